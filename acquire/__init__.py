@@ -1,0 +1,1 @@
+"""nearfield.acquire — see DESIGN §2."""

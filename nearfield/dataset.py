@@ -1,0 +1,186 @@
+"""The dataset folder (DESIGN §9): what a rig (real or simulated) hands to ``process``.
+
+``dataset.json`` (schema version 1)::
+
+    format       "nearfield-dataset"
+    version      1
+    setup        "A" | "B"
+    channels     ["R", "G", "B"] or ["Y"]
+    geometry     {z_s, d, grid{…}, pixels{…}}   (same block as the model file; for setup A
+                 pixels.origins are the sensor cells of each image, for setup B the M cells
+                 that processing resamples the screen into)
+    filter       {basis, dual_kind, tolerance, split, scales}   scales: (n_u, n_v, 2) = max⁺, max⁻
+    images       [{index: [i, j], sign: "positive"|"negative"|"signed",
+                   file: "…" , exposure: seconds}            one float image, or
+                  {index, sign, brackets: [{file, exposure}, …]}  LDR exposure brackets;
+                   optional pixel_to_m: 2×3 affine (setup A: must match geometry)]
+    calibration  {…}  optional: dark, flat, charuco, registration shots (read by process)
+    sensor, camera, screen, truth, config   optional objects
+
+File names are relative to the folder and must stay inside it.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from . import io
+from .basis import basis_names
+from .dual import DUAL_KINDS
+from .errors import FormatError
+from .geometry import TwoPlaneGeometry
+from .modelfile import parse_geometry
+from .schema import Reader
+
+__all__ = ["Dataset", "ImageEntry", "load_dataset", "write_manifest", "DATASET_FORMAT",
+           "DATASET_VERSION", "SIGNS"]
+
+DATASET_FORMAT = "nearfield-dataset"
+DATASET_VERSION = 1
+MANIFEST = "dataset.json"
+SIGNS = ("positive", "negative", "signed")
+OPTIONAL_BLOCKS = ("calibration", "sensor", "camera", "screen", "truth", "config")
+
+
+@dataclass(frozen=True)
+class ImageEntry:
+    index: tuple[int, int]
+    sign: str
+    files: tuple[str, ...]
+    exposures: tuple[float, ...]
+
+    @property
+    def bracketed(self) -> bool:
+        return len(self.files) > 1
+
+
+@dataclass(frozen=True)
+class Dataset:
+    """A validated dataset manifest plus the folder it lives in."""
+
+    root: Path
+    setup: str
+    channels: tuple[str, ...]
+    geometry: TwoPlaneGeometry
+    filter: dict
+    images: tuple[ImageEntry, ...]
+    extra: dict = field(default_factory=dict)
+
+    def entry(self, i: int, j: int, sign: str) -> ImageEntry:
+        for e in self.images:
+            if e.index == (i, j) and e.sign == sign:
+                return e
+        raise FormatError(f"{self.root / MANIFEST}: no {sign} image for position ({i}, {j})")
+
+    def read(self, entry: ImageEntry, bracket: int = 0) -> np.ndarray:
+        """Pixels of one image file, (H, W, C), with shape and finiteness checked."""
+        path = self.root / entry.files[bracket]
+        img = io.read_image(path)
+        px = self.geometry.pixels
+        if self.setup == "A" and img.shape[:2] != (px.n_t, px.n_s):
+            raise FormatError(f"{path}: image is {img.shape[1]}×{img.shape[0]}, manifest says "
+                              f"{px.n_s}×{px.n_t}")
+        if img.shape[2] != len(self.channels):
+            raise FormatError(f"{path}: {img.shape[2]} channels, manifest says {len(self.channels)}")
+        if img.dtype.kind == "f":
+            io.check_finite(img, str(path))
+        return img
+
+    @property
+    def truth(self) -> dict | None:
+        return self.extra.get("truth")
+
+
+def _parse_image(r: Reader, root: Path, n_u: int, n_v: int) -> ImageEntry:
+    idx = r.list("index")
+    if len(idx) != 2 or not all(isinstance(x, int) and not isinstance(x, bool) for x in idx):
+        r.fail("index", f"expected [i, j] integers, got {idx!r}")
+    if not (0 <= idx[0] < n_u and 0 <= idx[1] < n_v):
+        r.fail("index", f"{idx} outside the {n_u}×{n_v} grid")
+    sign = r.string("sign", choices=SIGNS)
+    if r.has("brackets"):
+        files, exps = [], []
+        for n, b in enumerate(r.list("brackets")):
+            br = Reader(b, r.source, f"{r.path}.brackets[{n}]")
+            files.append(br.string("file"))
+            exps.append(br.number("exposure", positive=True))
+            br.done()
+        if not files:
+            r.fail("brackets", "empty bracket list")
+    else:
+        files, exps = [r.string("file")], [r.number("exposure", 1.0, positive=True)]
+    if r.has("pixel_to_m"):
+        r.array("pixel_to_m", (2, 3))
+    r.done()
+    for f in files:
+        p = (root / f).resolve()
+        if root.resolve() not in p.parents:
+            r.fail("file", f"{f!r} points outside the dataset folder")
+        if not p.is_file():
+            raise FormatError(f"{root / f}: image file listed in {root / MANIFEST} is missing")
+    return ImageEntry((idx[0], idx[1]), sign, tuple(files), tuple(exps))
+
+
+def load_dataset(path) -> Dataset:
+    """Read and validate ``path/dataset.json`` (or the manifest path itself)."""
+    path = Path(path)
+    manifest = path if path.suffix == ".json" else path / MANIFEST
+    root = manifest.parent
+    r = Reader(io.read_json(manifest), str(manifest))
+    if r.string("format") != DATASET_FORMAT:
+        r.fail("format", f"expected {DATASET_FORMAT!r}")
+    version = r.integer("version")
+    if version != DATASET_VERSION:
+        r.fail("version", f"unsupported version {version} (this nearfield reads {DATASET_VERSION})")
+    setup = r.string("setup", choices=("A", "B"))
+    channels = r.list("channels")
+    if not channels or not all(isinstance(c, str) for c in channels):
+        r.fail("channels", "expected a non-empty list of channel names")
+    geo = parse_geometry(r.raw("geometry"), str(manifest))
+    fr = r.sub("filter")
+    filt = {"basis": fr.string("basis", choices=basis_names()),
+            "dual_kind": fr.string("dual_kind", choices=DUAL_KINDS),
+            "tolerance": fr.number("tolerance", positive=True),
+            "split": fr.boolean("split"),
+            "scales": fr.array("scales", (geo.grid.n_u, geo.grid.n_v, 2))}
+    fr.done()
+    images = tuple(_parse_image(Reader(e, str(manifest), f"images[{n}]"), root,
+                                geo.grid.n_u, geo.grid.n_v)
+                   for n, e in enumerate(r.list("images")))
+    extra = {}
+    for key in OPTIONAL_BLOCKS:
+        if r.has(key):
+            v = r.raw(key)
+            if not isinstance(v, dict):
+                r.fail(key, "expected an object")
+            extra[key] = v
+    r.done()
+    _check_coverage(images, geo, filt["split"], manifest)
+    return Dataset(root, setup, tuple(channels), geo, filt, images, extra)
+
+
+def _check_coverage(images, geo, split: bool, manifest) -> None:
+    seen = {}
+    for e in images:
+        key = (e.index, e.sign)
+        if key in seen:
+            raise FormatError(f"{manifest}: images: duplicate {e.sign} image for position {list(e.index)}")
+        seen[key] = e
+    need = ("positive", "negative") if split else ("signed",)
+    for i in range(geo.grid.n_u):
+        for j in range(geo.grid.n_v):
+            have = [s for s in need if ((i, j), s) in seen]
+            if split and len(have) == 1:
+                raise FormatError(f"{manifest}: images: position [{i}, {j}] has a {have[0]} image "
+                                  f"but no {'negative' if have[0] == 'positive' else 'positive'} one")
+            if not have:
+                raise FormatError(f"{manifest}: images: no image for position [{i}, {j}]")
+
+
+def write_manifest(folder, manifest: dict) -> Path:
+    """Write ``dataset.json`` atomically (validated by :func:`load_dataset` on read)."""
+    path = Path(folder) / MANIFEST
+    io.write_json(path, {"format": DATASET_FORMAT, "version": DATASET_VERSION, **manifest})
+    return path

@@ -1,0 +1,186 @@
+"""Two-plane geometry (DESIGN §3).
+
+Source frame in metres, +z the main emission axis. The sampling plane S is z = z_s;
+the measurement plane M is z = z_s + d. Filter positions form the grid
+c_ij = (u0 + i·h_u, v0 + j·h_v). Each image ij has its own pixel→M mapping: cell
+(k, l) covers [s0_ij + k·p_s, s0_ij + (k+1)·p_s) × [t0_ij + l·p_t, t0_ij + (l+1)·p_t)
+— fixed on the screen in setup B, moving with the filter in setup A. Image arrays
+are indexed [l, k] (row l ↔ t, column k ↔ s; row 0 at the smallest t).
+
+G(u, v, s, t) = cosθ_S·cosθ_M / R² = d² / R⁴ with R² = d² + (s−u)² + (t−v)².
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .errors import ConfigError
+
+__all__ = ["Grid", "PixelMapping", "TwoPlaneGeometry", "geometric_term"]
+
+
+def geometric_term(u, v, s, t, d: float) -> np.ndarray:
+    """G = d²/R⁴ [1/m²] for the ray from (u, v) on S to (s, t) on M."""
+    r2 = d * d + (np.asarray(s) - u) ** 2 + (np.asarray(t) - v) ** 2
+    return d * d / (r2 * r2)
+
+
+def _positive(name: str, value: float) -> float:
+    value = float(value)
+    if not (np.isfinite(value) and value > 0):
+        raise ConfigError(f"{name} must be a positive finite number, got {value!r}")
+    return value
+
+
+@dataclass(frozen=True)
+class Grid:
+    """Filter positions on S: n_u × n_v, spacing (h_u, h_v) [m], first centre (u0, v0) [m]."""
+
+    n_u: int
+    n_v: int
+    h_u: float
+    h_v: float
+    u0: float
+    v0: float
+
+    def __post_init__(self):
+        for name in ("n_u", "n_v"):
+            if int(getattr(self, name)) != getattr(self, name) or getattr(self, name) < 1:
+                raise ConfigError(f"grid.{name} must be a positive integer, got {getattr(self, name)!r}")
+        _positive("grid.h_u", self.h_u)
+        _positive("grid.h_v", self.h_v)
+
+    @classmethod
+    def centred(cls, n_u: int, n_v: int, h: float, centre=(0.0, 0.0), h_v: float | None = None) -> "Grid":
+        h_v = h if h_v is None else h_v
+        return cls(int(n_u), int(n_v), float(h), float(h_v),
+                   centre[0] - 0.5 * (n_u - 1) * h, centre[1] - 0.5 * (n_v - 1) * h_v)
+
+    @property
+    def shape(self) -> tuple[int, int]:
+        return self.n_u, self.n_v
+
+    @property
+    def cell_area(self) -> float:
+        """h_u·h_v = ∫φ_ij [m²]."""
+        return self.h_u * self.h_v
+
+    def centre(self, i, j) -> tuple[np.ndarray, np.ndarray]:
+        return self.u0 + np.asarray(i) * self.h_u, self.v0 + np.asarray(j) * self.h_v
+
+    def centres(self) -> np.ndarray:
+        """(n_u, n_v, 2) array of c_ij."""
+        i, j = np.meshgrid(np.arange(self.n_u), np.arange(self.n_v), indexing="ij")
+        return np.stack(self.centre(i, j), axis=-1)
+
+    def to_dict(self) -> dict:
+        return {"n_u": self.n_u, "n_v": self.n_v, "h_u": self.h_u, "h_v": self.h_v,
+                "u0": self.u0, "v0": self.v0}
+
+
+@dataclass(frozen=True)
+class PixelMapping:
+    """Per-image affine pixel→M mapping (axis-aligned cells).
+
+    origins: (n_u, n_v, 2) lower corner (s0, t0) of cell (0, 0) of image ij [m].
+    """
+
+    n_s: int
+    n_t: int
+    pitch_s: float
+    pitch_t: float
+    origins: np.ndarray = field(repr=False)
+
+    def __post_init__(self):
+        if int(self.n_s) != self.n_s or int(self.n_t) != self.n_t or self.n_s < 1 or self.n_t < 1:
+            raise ConfigError(f"pixel counts must be positive integers, got {self.n_s}×{self.n_t}")
+        _positive("pixels.pitch_s", self.pitch_s)
+        _positive("pixels.pitch_t", self.pitch_t)
+        o = np.asarray(self.origins, dtype=np.float64)
+        if o.ndim != 3 or o.shape[2] != 2:
+            raise ConfigError(f"pixels.origins must have shape (n_u, n_v, 2), got {o.shape}")
+        if not np.all(np.isfinite(o)):
+            raise ConfigError("pixels.origins holds non-finite values")
+        object.__setattr__(self, "origins", o)
+
+    @classmethod
+    def fixed(cls, grid: Grid, n_s: int, n_t: int, pitch_s: float, pitch_t: float | None = None,
+              centre=(0.0, 0.0)) -> "PixelMapping":
+        """Setup B: one cell grid on the screen, centred at ``centre``."""
+        pitch_t = pitch_s if pitch_t is None else pitch_t
+        o = np.empty((grid.n_u, grid.n_v, 2))
+        o[..., 0] = centre[0] - 0.5 * n_s * pitch_s
+        o[..., 1] = centre[1] - 0.5 * n_t * pitch_t
+        return cls(int(n_s), int(n_t), float(pitch_s), float(pitch_t), o)
+
+    @classmethod
+    def moving(cls, grid: Grid, n_s: int, n_t: int, pitch_s: float, pitch_t: float | None = None,
+               offset=(0.0, 0.0)) -> "PixelMapping":
+        """Setup A: the sensor moves with the filter; its centre sits at c_ij + offset."""
+        pitch_t = pitch_s if pitch_t is None else pitch_t
+        c = grid.centres()
+        o = np.empty_like(c)
+        o[..., 0] = c[..., 0] + offset[0] - 0.5 * n_s * pitch_s
+        o[..., 1] = c[..., 1] + offset[1] - 0.5 * n_t * pitch_t
+        return cls(int(n_s), int(n_t), float(pitch_s), float(pitch_t), o)
+
+    @property
+    def cell_area(self) -> float:
+        """A_kl [m²] (the same for every cell)."""
+        return self.pitch_s * self.pitch_t
+
+    def edges_s(self, i: int, j: int) -> np.ndarray:
+        return self.origins[i, j, 0] + np.arange(self.n_s + 1) * self.pitch_s
+
+    def edges_t(self, i: int, j: int) -> np.ndarray:
+        return self.origins[i, j, 1] + np.arange(self.n_t + 1) * self.pitch_t
+
+    def cell_centres(self, i: int, j: int) -> tuple[np.ndarray, np.ndarray]:
+        """(s_k, t_l) centre coordinates of image ij's cells (1D arrays)."""
+        return (self.origins[i, j, 0] + (np.arange(self.n_s) + 0.5) * self.pitch_s,
+                self.origins[i, j, 1] + (np.arange(self.n_t) + 0.5) * self.pitch_t)
+
+    def affine(self, i: int, j: int) -> list[list[float]]:
+        """2×3 matrix mapping (k, l, 1) of a cell's lower corner to (s, t)."""
+        s0, t0 = self.origins[i, j]
+        return [[self.pitch_s, 0.0, float(s0)], [0.0, self.pitch_t, float(t0)]]
+
+    def to_dict(self) -> dict:
+        return {"n_s": self.n_s, "n_t": self.n_t, "pitch_s": self.pitch_s, "pitch_t": self.pitch_t,
+                "origins": self.origins.tolist()}
+
+
+@dataclass(frozen=True)
+class TwoPlaneGeometry:
+    """S at z = z_s, M at z = z_s + d, the filter grid and the per-image cells."""
+
+    z_s: float
+    d: float
+    grid: Grid
+    pixels: PixelMapping
+
+    def __post_init__(self):
+        if not np.isfinite(self.z_s):
+            raise ConfigError(f"z_s must be finite, got {self.z_s!r}")
+        _positive("d", self.d)
+        if self.pixels.origins.shape[:2] != (self.grid.n_u, self.grid.n_v):
+            raise ConfigError(f"pixel mapping is for a {self.pixels.origins.shape[:2]} grid, "
+                              f"the grid is {self.grid.shape}")
+
+    def geometric_term(self, u, v, s, t) -> np.ndarray:
+        return geometric_term(u, v, s, t, self.d)
+
+    def centre_geometric_term(self) -> np.ndarray:
+        """G_ijkl = G(c_ij, centre_kl), shape (n_u, n_v, n_t, n_s) (shift-invariant model)."""
+        g = np.empty((self.grid.n_u, self.grid.n_v, self.pixels.n_t, self.pixels.n_s))
+        for i in range(self.grid.n_u):
+            for j in range(self.grid.n_v):
+                u, v = self.grid.centre(i, j)
+                s, t = self.pixels.cell_centres(i, j)
+                g[i, j] = geometric_term(u, v, s[None, :], t[:, None], self.d)
+        return g
+
+    def to_dict(self) -> dict:
+        return {"z_s": self.z_s, "d": self.d, "grid": self.grid.to_dict(),
+                "pixels": self.pixels.to_dict()}

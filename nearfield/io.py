@@ -1,0 +1,190 @@
+"""File helpers shared by every stage: atomic writes, JSON, EXR/PNG through OpenImageIO.
+
+Nothing is ever half-written: files go to a temporary name in the target folder and
+are renamed into place (``os.replace`` is atomic on POSIX); folders are built under a
+temporary name and swapped in at the end.
+"""
+from __future__ import annotations
+
+import contextlib
+import json
+import math
+import os
+import shutil
+import tempfile
+from pathlib import Path
+from typing import Iterator
+
+import numpy as np
+
+from .errors import FormatError
+
+__all__ = ["atomic_path", "atomic_dir", "write_json", "read_json", "write_image", "read_image",
+           "read_image_metadata", "check_finite"]
+
+
+@contextlib.contextmanager
+def atomic_path(path: str | os.PathLike, suffix: str | None = None) -> Iterator[Path]:
+    """Yield a temporary path beside ``path``; on success rename it to ``path``."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    suffix = path.suffix if suffix is None else suffix
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.stem}.", suffix=f".tmp{suffix}", dir=path.parent)
+    os.close(fd)
+    tmp = Path(tmp)
+    try:
+        yield tmp
+        os.replace(tmp, path)
+    finally:
+        if tmp.exists():
+            tmp.unlink()
+
+
+@contextlib.contextmanager
+def atomic_dir(path: str | os.PathLike) -> Iterator[Path]:
+    """Yield a temporary folder; on success it replaces ``path`` as a whole."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = Path(tempfile.mkdtemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent))
+    try:
+        yield tmp
+        if path.exists():
+            old = Path(tempfile.mkdtemp(prefix=f".{path.name}.", suffix=".old", dir=path.parent))
+            os.replace(path, old / path.name)
+            os.replace(tmp, path)
+            shutil.rmtree(old, ignore_errors=True)
+        else:
+            os.replace(tmp, path)
+    finally:
+        if tmp.exists():
+            shutil.rmtree(tmp, ignore_errors=True)
+
+
+def _json_default(o):
+    if isinstance(o, np.generic):
+        return o.item()
+    if isinstance(o, np.ndarray):
+        return o.tolist()
+    if isinstance(o, Path):
+        return str(o)
+    raise TypeError(f"not JSON serialisable: {type(o).__name__}")
+
+
+def dumps(obj) -> str:
+    return json.dumps(obj, indent=2, default=_json_default, allow_nan=False)
+
+
+def write_json(path, obj) -> None:
+    with atomic_path(path) as tmp:
+        tmp.write_text(dumps(obj) + "\n")
+
+
+def read_json(path) -> dict:
+    path = Path(path)
+    try:
+        text = path.read_text()
+    except FileNotFoundError:
+        raise FormatError(f"{path}: file not found") from None
+    except (OSError, UnicodeDecodeError) as e:
+        raise FormatError(f"{path}: unreadable ({e.__class__.__name__})") from None
+    try:
+        obj = json.loads(text, parse_constant=_reject_constant)
+    except (json.JSONDecodeError, ValueError) as e:
+        raise FormatError(f"{path}: invalid JSON ({e})") from None
+    if not isinstance(obj, dict):
+        raise FormatError(f"{path}: top level must be a JSON object")
+    return obj
+
+
+def _reject_constant(name):
+    raise ValueError(f"non-finite number {name} is not allowed")
+
+
+def check_finite(array: np.ndarray, what: str) -> None:
+    """Raise FormatError naming ``what`` if ``array`` holds NaN or Inf."""
+    if not np.all(np.isfinite(array)):
+        bad = int(np.count_nonzero(~np.isfinite(array)))
+        raise FormatError(f"{what}: {bad} non-finite value(s) (NaN/Inf)")
+
+
+# -- images through OpenImageIO --------------------------------------------------
+
+def _oiio():
+    import OpenImageIO as oiio
+    return oiio
+
+
+def write_image(path, pixels: np.ndarray, *, dtype: str | None = None,
+                attributes: dict[str, str] | None = None, channel_names=None) -> None:
+    """Write an (H, W[, C]) array atomically. EXR keeps float32 (or half with
+    ``dtype='half'``) losslessly (ZIP); PNG/TIFF take uint8/uint16."""
+    oiio = _oiio()
+    path = Path(path)
+    pixels = np.ascontiguousarray(pixels)
+    if pixels.ndim == 2:
+        pixels = pixels[:, :, None]
+    h, w, c = pixels.shape
+    fmt = {np.dtype(np.float32): oiio.FLOAT, np.dtype(np.float16): oiio.HALF,
+           np.dtype(np.uint8): oiio.UINT8, np.dtype(np.uint16): oiio.UINT16}.get(pixels.dtype)
+    if fmt is None:
+        raise FormatError(f"{path}: cannot write pixels of type {pixels.dtype}")
+    out_fmt = {"half": oiio.HALF, "float": oiio.FLOAT}.get(dtype, fmt)
+    spec = oiio.ImageSpec(w, h, c, out_fmt)
+    if channel_names:
+        spec.channelnames = tuple(channel_names)
+    if path.suffix.lower() == ".exr":
+        spec.attribute("compression", "zip")
+    for k, v in (attributes or {}).items():
+        spec.attribute(k, str(v))
+    with atomic_path(path) as tmp:
+        out = oiio.ImageOutput.create(str(tmp))
+        if out is None or not out.open(str(tmp), spec):
+            raise FormatError(f"{path}: cannot open for writing ({oiio.geterror()})")
+        ok = out.write_image(pixels)
+        out.close()
+        if not ok:
+            raise FormatError(f"{path}: write failed ({oiio.geterror()})")
+
+
+def read_image(path, *, dtype=None) -> np.ndarray:
+    """Read an image as (H, W, C) in its native type (or ``dtype``); one-line errors."""
+    oiio = _oiio()
+    path = Path(path)
+    if not path.is_file():
+        raise FormatError(f"{path}: file not found")
+    inp = oiio.ImageInput.open(str(path))
+    if inp is None:
+        raise FormatError(f"{path}: unreadable image ({oiio.geterror().splitlines()[0] if oiio.geterror() else 'unknown format'})")
+    try:
+        spec = inp.spec()
+        fmt = oiio.UNKNOWN if dtype is None else {np.float32: oiio.FLOAT, np.uint16: oiio.UINT16,
+                                                  np.uint8: oiio.UINT8, np.float16: oiio.HALF}[dtype]
+        data = inp.read_image(fmt)
+        err = oiio.geterror()
+    finally:
+        inp.close()
+    if data is None or (hasattr(data, "size") and data.size != spec.width * spec.height * spec.nchannels):
+        raise FormatError(f"{path}: truncated or corrupt image ({err.splitlines()[0] if err else 'short read'})")
+    return np.asarray(data).reshape(spec.height, spec.width, spec.nchannels)
+
+
+def read_image_metadata(path) -> dict[str, str]:
+    oiio = _oiio()
+    inp = oiio.ImageInput.open(str(path))
+    if inp is None:
+        raise FormatError(f"{path}: unreadable image")
+    try:
+        spec = inp.spec()
+        return {a.name: spec.getattribute(a.name) for a in spec.extra_attribs}
+    finally:
+        inp.close()
+
+
+def finite_float(value, what: str) -> float:
+    try:
+        v = float(value)
+    except (TypeError, ValueError):
+        raise FormatError(f"{what}: expected a number, got {value!r}") from None
+    if not math.isfinite(v):
+        raise FormatError(f"{what}: expected a finite number, got {value!r}")
+    return v

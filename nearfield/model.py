@@ -1,0 +1,282 @@
+"""The light-field model (DESIGN §5, §9).
+
+Coefficients L_ijkl (array ``[i, j, l, k, c]``) on the basis
+Ψ_ijkl = φ_ij(u, v)·χ_kl(s, t)/G (``exact``) or φ_ij·χ_kl (``shift_invariant``):
+
+    exact:            L̂(u,v,s,t) = (1/G(u,v,s,t)) Σ L_ijkl φ_ij(u,v) χ_kl(s,t)
+    shift_invariant:  L̂ᵃ(u,v,s,t) = Σ Lᵃ_ijkl φ_ij χ_kl,   Lᵃ = E / G(c_ij, centre_kl)
+
+Units: radiance W·m⁻²·sr⁻¹ (per channel); coefficients of the exact model are the
+measurements E_ijkl [W·m⁻⁴]; flux W; intensity W·sr⁻¹; irradiance W·m⁻².
+
+Irradiance at a point x (Δz = z_x − z_s > 0) with unit normal n. A ray from y ∈ S
+through x meets M at s = (1 − α)·y + α·x, α = d/Δz, so each cell's preimage on S
+is a rectangle and, for the exact model, the integrand collapses to
+
+    E(x) = (d²/Δz³) Σ_ij Σ_kl L_ijkl ∫_{pre(kl)} φ_ij(y) · n·(y − x) dy,
+
+a bilinear form in exact interval integrals of φ and t·φ: **exact to round-off**
+wherever x faces the whole support (n·(y − x) > 0). Where the horizon n·(y − x) = 0
+crosses a support, the support is split into sub-blocks and those whose centre
+faces away are dropped (error confined to the sub-blocks the horizon cuts). For the
+shift-invariant model the extra factor G(y, s(y))/1 = Δz⁴/(d² r⁴) is taken at the
+centre of each of ``subdivisions``² sub-blocks per support (midpoint rule on a smooth
+factor: relative error O((h/subdivisions)²/r²)).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field, replace
+
+import numpy as np
+
+from .basis import Basis, get_basis
+from .errors import ConfigError
+from .geometry import TwoPlaneGeometry
+
+__all__ = ["LightFieldModel", "MODEL_KINDS"]
+
+MODEL_KINDS = ("exact", "shift_invariant")
+
+
+@dataclass(frozen=True)
+class LightFieldModel:
+    """A 4D light-field model of a source.
+
+    Attributes
+    ----------
+    geometry: planes, grid and per-image pixel mapping.
+    basis: the basis φ on S.
+    coefficients: (n_u, n_v, n_t, n_s, C) array (float32 or float64).
+    kind: ``exact`` or ``shift_invariant``.
+    channels: channel names, e.g. ("R", "G", "B") or ("Y",).
+    pose: 4×4 rigid transform source frame → world.
+    metadata: free provenance (dual kind, tolerance, dataset, ...), JSON-serialisable.
+    """
+
+    geometry: TwoPlaneGeometry
+    basis: Basis
+    coefficients: np.ndarray = field(repr=False)
+    kind: str = "exact"
+    channels: tuple[str, ...] = ("R", "G", "B")
+    pose: np.ndarray = field(default_factory=lambda: np.eye(4), repr=False)
+    metadata: dict = field(default_factory=dict, repr=False)
+
+    def __post_init__(self):
+        if isinstance(self.basis, str):
+            object.__setattr__(self, "basis", get_basis(self.basis))
+        if self.kind not in MODEL_KINDS:
+            raise ConfigError(f"model kind must be one of {MODEL_KINDS}, got {self.kind!r}")
+        g, p = self.geometry.grid, self.geometry.pixels
+        want = (g.n_u, g.n_v, p.n_t, p.n_s, len(self.channels))
+        c = np.asarray(self.coefficients)
+        if c.shape != want:
+            raise ConfigError(f"coefficients have shape {c.shape}, expected {want} "
+                              "(n_u, n_v, n_t, n_s, channels)")
+        object.__setattr__(self, "coefficients", c)
+        object.__setattr__(self, "pose", np.asarray(self.pose, dtype=np.float64))
+        if self.pose.shape != (4, 4):
+            raise ConfigError(f"pose must be 4×4, got {self.pose.shape}")
+
+    # -- conversions --------------------------------------------------------------
+    @property
+    def n_channels(self) -> int:
+        return len(self.channels)
+
+    def to_shift_invariant(self) -> "LightFieldModel":
+        """Lᵃ = E / G(c_ij, centre_kl) (seed: constant geometric term per support)."""
+        if self.kind == "shift_invariant":
+            return self
+        G = self.geometry.centre_geometric_term()[..., None]
+        coeff = (self.coefficients.astype(np.float64) / G).astype(self.coefficients.dtype)
+        return replace(self, coefficients=coeff, kind="shift_invariant")
+
+    def measurements(self) -> np.ndarray:
+        """E_ijkl in float64: the coefficients (exact) or Lᵃ·G_ijkl (shift-invariant)."""
+        c = self.coefficients.astype(np.float64)
+        if self.kind == "exact":
+            return c
+        return c * self.geometry.centre_geometric_term()[..., None]
+
+    # -- radiance -------------------------------------------------------------------
+    def _support_indices(self, x: np.ndarray, n: int):
+        """Yield (index, weight) pairs of the basis functions that cover grid coordinate x."""
+        b = self.basis.support
+        lo = np.floor(x - b).astype(np.int64)
+        for off in range(int(np.ceil(2 * b)) + 2):
+            idx = lo + off
+            w = self.basis.value(x - idx)
+            w = np.where((idx >= 0) & (idx < n), w, 0.0)
+            yield np.clip(idx, 0, n - 1), w
+
+    def radiance_uvst(self, u, v, s, t) -> np.ndarray:
+        """L̂ for rays from (u, v) on S to (s, t) on M; returns (..., C)."""
+        geo = self.geometry
+        g, px = geo.grid, geo.pixels
+        u, v, s, t = (np.asarray(a, dtype=np.float64) for a in np.broadcast_arrays(u, v, s, t))
+        xu = (u - g.u0) / g.h_u
+        xv = (v - g.v0) / g.h_v
+        out = np.zeros(u.shape + (self.n_channels,))
+        coeff = self.coefficients
+        for iu, wu in self._support_indices(xu, g.n_u):
+            for jv, wv in self._support_indices(xv, g.n_v):
+                w = wu * wv
+                if not np.any(w):
+                    continue
+                o = px.origins[iu, jv]
+                k = np.floor((s - o[..., 0]) / px.pitch_s).astype(np.int64)
+                l = np.floor((t - o[..., 1]) / px.pitch_t).astype(np.int64)
+                inside = (k >= 0) & (k < px.n_s) & (l >= 0) & (l < px.n_t) & (w != 0)
+                val = coeff[iu, jv, np.clip(l, 0, px.n_t - 1), np.clip(k, 0, px.n_s - 1)]
+                out += np.where(inside[..., None], w[..., None] * val, 0.0)
+        if self.kind == "exact":
+            out /= geo.geometric_term(u, v, s, t)[..., None]
+        return out
+
+    def radiance(self, origins, directions) -> np.ndarray:
+        """L̂ along rays (model frame). Each ray is carried to S; rays that do not
+        travel toward +z get 0. Returns (..., C) [W·m⁻²·sr⁻¹]."""
+        o = np.asarray(origins, dtype=np.float64)
+        w = np.asarray(directions, dtype=np.float64)
+        o, w = np.broadcast_arrays(o, w)
+        geo = self.geometry
+        fwd = w[..., 2] > 1e-300
+        wz = np.where(fwd, w[..., 2], 1.0)
+        a = (geo.z_s - o[..., 2]) / wz
+        u = o[..., 0] + a * w[..., 0]
+        v = o[..., 1] + a * w[..., 1]
+        s = u + geo.d * w[..., 0] / wz
+        t = v + geo.d * w[..., 1] / wz
+        L = self.radiance_uvst(u, v, s, t)
+        return np.where(fwd[..., None], L, 0.0)
+
+    # -- integrals over the supports ----------------------------------------------
+    def _cell_weights(self, lo, hi, centre: float, h: float):
+        """Exact ∫φ((y−c)/h) dy and ∫y·φ((y−c)/h) dy over [lo, hi] (lo ≤ hi)."""
+        a, b = (lo - centre) / h, (hi - centre) / h
+        p0 = self.basis.interval_integral(a, b)
+        p1 = self.basis.interval_integral(a, b) * centre + h * self.basis.interval_moment(a, b)
+        return h * p0, h * p1
+
+    def _preimage(self, edges, x, alpha):
+        """Preimage on S of cell edges on M through point coordinate x: (lo, hi) per cell
+        (shape (P, K)). α = d/Δz; α = 1 means x lies on M."""
+        e = edges[None, :]
+        x = x[:, None]
+        a = alpha[:, None]
+        on_m = np.abs(1.0 - a) < 1e-12
+        den = np.where(on_m, 1.0, 1.0 - a)
+        y = (e - a * x) / den
+        lo, hi = np.minimum(y[:, :-1], y[:, 1:]), np.maximum(y[:, :-1], y[:, 1:])
+        # on M every ray lands on x: the cell containing x takes the whole line
+        inside = (e[:, :-1] <= x) & (x < e[:, 1:])
+        lo = np.where(on_m, np.where(inside, -np.inf, 0.0), lo)
+        hi = np.where(on_m, np.where(inside, np.inf, 0.0), hi)
+        return lo, hi
+
+    def irradiance(self, points, normals, *, subdivisions: int | None = None,
+                   chunk: int = 4096) -> np.ndarray:
+        """Irradiance E(x) [W·m⁻²] at points (model frame) on surfaces with unit
+        ``normals``; occlusion ignored. Points with z ≤ z_s receive 0. See the module
+        docstring for the accuracy reached. Returns (..., C)."""
+        pts = np.asarray(points, dtype=np.float64)
+        nrm = np.asarray(normals, dtype=np.float64)
+        pts, nrm = np.broadcast_arrays(pts, nrm)
+        shape = pts.shape[:-1]
+        pts = pts.reshape(-1, 3)
+        nrm = nrm.reshape(-1, 3)
+        out = np.zeros((pts.shape[0], self.n_channels))
+        for a in range(0, pts.shape[0], chunk):
+            out[a:a + chunk] = self._irradiance_chunk(pts[a:a + chunk], nrm[a:a + chunk], subdivisions)
+        return out.reshape(shape + (self.n_channels,))
+
+    def _sub_intervals(self, centre, h, nsub):
+        b = self.basis.support
+        edges = centre + h * np.linspace(-b, b, nsub + 1)
+        return list(zip(edges[:-1], edges[1:]))
+
+    def _irradiance_chunk(self, x, n, subdivisions):
+        geo = self.geometry
+        g, px = geo.grid, geo.pixels
+        dz = x[:, 2] - geo.z_s
+        valid = dz > 0
+        dz = np.where(valid, dz, 1.0)
+        alpha = geo.d / dz
+        pref = np.where(valid, geo.d ** 2 / dz ** 3, 0.0)
+        A = -n[:, 0] * x[:, 0] - n[:, 1] * x[:, 1] - n[:, 2] * dz
+        nsub_base = subdivisions or (1 if self.kind == "exact" else 4)
+        E = np.zeros((x.shape[0], self.n_channels))
+        coeff = self.coefficients
+        for i in range(g.n_u):
+            for j in range(g.n_v):
+                cu, cv = g.centre(i, j)
+                bu, bv = self.basis.support * g.h_u, self.basis.support * g.h_v
+                corners = np.array([[cu - bu, cv - bv], [cu + bu, cv - bv],
+                                    [cu - bu, cv + bv], [cu + bu, cv + bv]])
+                lin = A[:, None] + n[:, 0:1] * corners[None, :, 0] + n[:, 1:2] * corners[None, :, 1]
+                facing = lin.min(axis=1) >= 0
+                hidden = lin.max(axis=1) <= 0
+                act = valid & ~hidden
+                if not np.any(act):
+                    continue
+                nsub = nsub_base if np.all(facing[act]) else max(nsub_base, 16)
+                lo_u, hi_u = self._preimage(px.edges_s(i, j), x[act, 0], alpha[act])
+                lo_v, hi_v = self._preimage(px.edges_t(i, j), x[act, 1], alpha[act])
+                Lij = coeff[i, j].astype(np.float64)  # (n_t, n_s, C)
+                su = self._sub_intervals(cu, g.h_u, nsub)
+                sv = self._sub_intervals(cv, g.h_v, nsub)
+                Wu = [self._cell_weights(np.clip(lo_u, a, b), np.clip(hi_u, a, b), cu, g.h_u) for a, b in su]
+                Wv = [self._cell_weights(np.clip(lo_v, a, b), np.clip(hi_v, a, b), cv, g.h_v) for a, b in sv]
+                xa, na, Aa = x[act], n[act], A[act]
+                acc = np.zeros((xa.shape[0], self.n_channels))
+                # Σ_kl L_kl [A Pu_k Pv_l + n_u Qu_k Pv_l + n_v Pu_k Qv_l], per sub-block
+                LV = [(np.einsum("pl,lkc->pkc", Pv, Lij), np.einsum("pl,lkc->pkc", Qv, Lij))
+                      for Pv, Qv in Wv]
+                for p, (ua, ub) in enumerate(su):
+                    Pu, Qu = Wu[p]
+                    for q, (va, vb) in enumerate(sv):
+                        LPv, LQv = LV[q]
+                        uc, vc = 0.5 * (ua + ub), 0.5 * (va + vb)
+                        keep = (Aa + na[:, 0] * uc + na[:, 1] * vc > 0) | facing[act]
+                        if not np.any(keep):
+                            continue
+                        term = (Aa[:, None] * np.einsum("pk,pkc->pc", Pu, LPv)
+                                + na[:, 0:1] * np.einsum("pk,pkc->pc", Qu, LPv)
+                                + na[:, 1:2] * np.einsum("pk,pkc->pc", Pu, LQv))
+                        if self.kind == "shift_invariant":
+                            dza = xa[:, 2] - geo.z_s
+                            r2 = (xa[:, 0] - uc) ** 2 + (xa[:, 1] - vc) ** 2 + dza ** 2
+                            term *= (dza ** 4 / (geo.d ** 2 * r2 ** 2))[:, None]
+                        acc += np.where(keep[:, None], term, 0.0)
+                E[act] += pref[act, None] * acc
+        return E
+
+    def flux(self) -> np.ndarray:
+        """Total flux Φ = Σ E_ijkl·h_u·h_v·A_kl [W] per channel (exact for the exact
+        model; for a shift-invariant model, the flux of the measurements it came from)."""
+        geo = self.geometry
+        return self.measurements().sum(axis=(0, 1, 2, 3)) * geo.grid.cell_area * geo.pixels.cell_area
+
+    def far_field(self, directions) -> np.ndarray:
+        """Far-field intensity I(ω) = ∫_S L̂(y, ω) cosθ dA_y [W/sr] for unit
+        directions (model frame); 0 for directions with ω_z ≤ 0. Exact (closed form)."""
+        w = np.asarray(directions, dtype=np.float64)
+        shape = w.shape[:-1]
+        w = w.reshape(-1, 3)
+        geo = self.geometry
+        g, px = geo.grid, geo.pixels
+        fwd = w[:, 2] > 1e-12
+        wz = np.where(fwd, w[:, 2], 1.0)
+        du, dv = geo.d * w[:, 0] / wz, geo.d * w[:, 1] / wz
+        cos = np.where(fwd, wz / np.linalg.norm(w, axis=1), 0.0)
+        I = np.zeros((w.shape[0], self.n_channels))
+        for i in range(g.n_u):
+            for j in range(g.n_v):
+                cu, cv = g.centre(i, j)
+                es, et = px.edges_s(i, j), px.edges_t(i, j)
+                Pu, _ = self._cell_weights(es[None, :-1] - du[:, None], es[None, 1:] - du[:, None], cu, g.h_u)
+                Pv, _ = self._cell_weights(et[None, :-1] - dv[:, None], et[None, 1:] - dv[:, None], cv, g.h_v)
+                I += np.einsum("pk,pl,lkc->pc", Pu, Pv, self.coefficients[i, j].astype(np.float64))
+        with np.errstate(divide="ignore", invalid="ignore"):
+            fac = np.where(fwd, (geo.d ** 2 / np.where(fwd, cos, 1.0) ** 3) if self.kind == "exact"
+                           else cos, 0.0)
+        return (I * fac[:, None]).reshape(shape + (self.n_channels,))

@@ -1,0 +1,1 @@
+"""nearfield.process — see DESIGN §2."""

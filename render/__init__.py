@@ -1,0 +1,1 @@
+"""nearfield.render — see DESIGN §2."""
