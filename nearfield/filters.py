@@ -184,7 +184,16 @@ class SplitFilter:
         Iy = basis.interval_integral(ylo[None, :] - ov[:, None], yhi[None, :] - ov[:, None])
         B = Iy @ D @ Ix.T  # B[n, m] = ⟨D, φ(· − ou_m) φ(· − ov_n)⟩
         target = np.outer(ov == 0, ou == 0).astype(float)
-        return float(np.max(np.abs(B - target)))
+        # a finite-grid dual is biorthogonal to the grid's own functions only
+        mu = self._on_grid(self.dual_u, self.i, ou)
+        mv = self._on_grid(self.dual_v, self.j, ov)
+        return float(np.max(np.abs(B - target)[np.ix_(mv, mu)]))
+
+    @staticmethod
+    def _on_grid(dual: DualBasis1D, pos: int, offsets: np.ndarray) -> np.ndarray:
+        if dual.kind == "finite_grid":
+            return (offsets >= -pos) & (offsets <= dual.n - 1 - pos)
+        return np.ones(offsets.shape, dtype=bool)
 
 
 def split_filter(dual_u: DualBasis1D, dual_v: DualBasis1D | None = None, i: int = 0,

@@ -1,0 +1,181 @@
+"""The ``nearfield`` command line: parse, call the library, turn its errors into one line.
+
+Every library error (:class:`nearfield.errors.NearfieldError`) becomes
+``error: <message>`` on stderr with exit status 2; nothing is half-written because
+the library writes through temporary names.
+"""
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+import click
+import numpy as np
+
+from .errors import ConfigError, NearfieldError
+
+CONTEXT = {"help_option_names": ["-h", "--help"], "max_content_width": 100}
+
+
+class _Group(click.Group):
+    def invoke(self, ctx):
+        try:
+            return super().invoke(ctx)
+        except NearfieldError as e:
+            click.echo(f"error: {e}", err=True)
+            sys.exit(2)
+        except (MemoryError, KeyboardInterrupt):
+            raise
+
+
+@click.group(cls=_Group, context_settings=CONTEXT)
+@click.version_option(package_name="nearfield")
+def main():
+    """Acquire, process and render near-field light-source models."""
+
+
+# -- filters -------------------------------------------------------------------------
+
+def _progress_bar(label: str):
+    from tqdm import tqdm
+    bar = {}
+
+    def update(done, total):
+        if "b" not in bar:
+            bar["b"] = tqdm(total=total, desc=label, unit="pos", leave=False, disable=None)
+        bar["b"].n = done
+        bar["b"].refresh()
+        if done >= total:
+            bar["b"].close()
+    return update
+
+
+@main.command(context_settings=CONTEXT)
+@click.option("--basis", default="bell", show_default=True, help="Basis on S (box, tent, bell, cubic).")
+@click.option("--dual", "dual_kind", default="shift_invariant", show_default=True,
+              type=click.Choice(["shift_invariant", "finite_grid"]), help="Dual kind.")
+@click.option("--spacing", default="10mm", show_default=True, help="Grid spacing h, with unit (mm, cm, m, in).")
+@click.option("--grid", "grid", default="9x7", show_default=True, help="Positions N_UxN_V.")
+@click.option("--dpi", default=1200.0, show_default=True, type=float, help="Print resolution.")
+@click.option("--tolerance", default=1e-4, show_default=True, type=float,
+              help="Biorthogonality tolerance of the shift-invariant truncation.")
+@click.option("--regularization", default=0.0, show_default=True, type=float,
+              help="Tikhonov λ for ill-conditioned bases (0 refuses them).")
+@click.option("--print-levels", default=0, type=int, help="Printer grey levels (0: continuous).")
+@click.option("--print-range", default=None, help="Printer transmittance range T_MIN:T_MAX, e.g. 0.001:0.95.")
+@click.option("-o", "--output", required=True, type=click.Path(file_okay=False), help="Output folder.")
+def filters(basis, dual_kind, spacing, grid, dpi, tolerance, regularization, print_levels,
+            print_range, output):
+    """Write printable split-filter slides (16-bit PNG), a true-size page and filters.json."""
+    from .basis import get_basis
+    from .filters import PrintModel
+    from .filterset import FilterSetSpec, parse_grid, parse_length, write_filter_set
+
+    get_basis(basis)
+    pm = None
+    if print_levels or print_range:
+        lo, hi = 0.0, 1.0
+        if print_range:
+            try:
+                lo, hi = (float(x) for x in print_range.split(":"))
+            except ValueError:
+                raise ConfigError(f"--print-range {print_range!r}: expected T_MIN:T_MAX") from None
+        pm = PrintModel(lo, hi, print_levels)
+    spec = FilterSetSpec(basis, dual_kind, parse_length(spacing), parse_grid(grid), dpi, tolerance,
+                         regularization, pm)
+    doc = write_filter_set(spec, output, progress=_progress_bar("filters"))
+    click.echo(_filter_summary(doc, Path(output)))
+
+
+def _filter_summary(doc: dict, where: Path) -> str:
+    sp, sn = doc["scale_positive"], doc["scale_negative"]
+    if isinstance(sp, list):
+        sp = f"{np.min(sp):.6g}…{np.max(sp):.6g}"
+        sn = f"{np.min(sn):.6g}…{np.max(sn):.6g}"
+    else:
+        sp, sn = f"{sp:.6g}", f"{sn:.6g}"
+    worst = max(p["printed"]["biorthogonality_error"] for p in doc["positions"])
+    size = doc["positions"][0]["printed"]["size_m"]
+    lines = [
+        f"filter set        {where}",
+        f"basis / dual      {doc['basis']} / {doc['dual_kind']}",
+        f"grid, spacing     {doc['grid'][0]}×{doc['grid'][1]}, h = {doc['spacing_m'] * 1e3:g} mm",
+        f"support           ±{doc['support']:g} h  (= ±{doc['support'] * doc['spacing_m'] * 1e3:g} mm)",
+        f"biorthogonality   {doc['biorthogonality_error']:.3g} (1D), {doc['biorthogonality_error_2d']:.3g} (2D), "
+        f"{worst:.3g} (printed at {doc['dpi']:g} dpi)",
+        f"scales max+/max-  {sp} / {sn}",
+        f"slide size        {size[0] * 1e3:.1f} × {size[1] * 1e3:.1f} mm, {len(doc['positions'])} position(s)",
+        f"page              {where / doc['page']}",
+    ]
+    return "\n".join(lines)
+
+
+# -- info ----------------------------------------------------------------------------
+
+@main.command(context_settings=CONTEXT)
+@click.argument("path", required=False, type=click.Path())
+@click.option("--system", is_flag=True, help="Show versions, libLLVM, Mitsuba variant and GL renderer.")
+def info(path, system):
+    """Summarise a dataset, a model or a filter set (or the system with --system)."""
+    if system:
+        from .backend import format_system_info, system_info
+        click.echo(format_system_info(system_info()))
+        if path is None:
+            return
+    if path is None:
+        raise click.UsageError("give a PATH (dataset folder, model .exr, filter set) or --system")
+    click.echo(describe(Path(path)))
+
+
+def describe(path: Path) -> str:
+    """Human summary of whatever ``path`` is."""
+    from .errors import FormatError
+    if not path.exists():
+        raise FormatError(f"{path}: no such file or folder")
+    if (path / "dataset.json").is_file() or path.name == "dataset.json":
+        return _describe_dataset(path)
+    if (path / "filters.json").is_file() or path.name == "filters.json":
+        from .filterset import load_filter_set
+        doc = load_filter_set(path)
+        return _filter_summary(doc, path if path.is_dir() else path.parent)
+    if path.suffix.lower() == ".exr":
+        return _describe_model(path)
+    raise FormatError(f"{path}: not a dataset folder, model (.exr) or filter set")
+
+
+def _describe_model(path: Path) -> str:
+    from .modelfile import load_model
+    m = load_model(path)
+    g, p = m.geometry.grid, m.geometry.pixels
+    c = m.coefficients
+    neg = float(np.mean(c < 0)) if c.size else 0.0
+    flux = m.flux()
+    return "\n".join([
+        f"model             {path}",
+        f"kind / basis      {m.kind} / {m.basis.name}",
+        f"channels          {', '.join(m.channels)}",
+        f"grid on S         {g.n_u}×{g.n_v}, h = {g.h_u * 1e3:g}×{g.h_v * 1e3:g} mm, z_S = {m.geometry.z_s:g} m",
+        f"cells on M        {p.n_s}×{p.n_t}, pitch {p.pitch_s * 1e6:g}×{p.pitch_t * 1e6:g} µm, d = {m.geometry.d:g} m",
+        f"coefficients      {c.dtype}, range [{c.min():.4g}, {c.max():.4g}], {100 * neg:.2f} % negative",
+        f"flux              {', '.join(f'{x:.6g}' for x in flux)} W",
+    ])
+
+
+def _describe_dataset(path: Path) -> str:
+    from .dataset import load_dataset
+    ds = load_dataset(path)
+    g, p = ds.geometry.grid, ds.geometry.pixels
+    n_br = sum(len(e.files) for e in ds.images)
+    return "\n".join([
+        f"dataset           {ds.root}",
+        f"setup             {ds.setup}",
+        f"filter            {ds.filter['basis']} / {ds.filter['dual_kind']}, split = {ds.filter['split']}",
+        f"grid on S         {g.n_u}×{g.n_v}, h = {g.h_u * 1e3:g} mm, z_S = {ds.geometry.z_s:g} m",
+        f"cells on M        {p.n_s}×{p.n_t}, d = {ds.geometry.d:g} m",
+        f"images            {len(ds.images)} ({n_br} files), channels {', '.join(ds.channels)}",
+        f"truth             {'yes' if ds.truth else 'no'}",
+    ])
+
+
+if __name__ == "__main__":  # pragma: no cover
+    main()
