@@ -21,7 +21,8 @@ crosses a support, the support is split into sub-blocks and those whose centre
 faces away are dropped (error confined to the sub-blocks the horizon cuts). For the
 shift-invariant model the extra factor G(y, s(y))/1 = Δz⁴/(d² r⁴) is taken at the
 centre of each of ``subdivisions``² sub-blocks per support (midpoint rule on a smooth
-factor: relative error O((h/subdivisions)²/r²)).
+factor: relative error O((h/subdivisions)²/r²)). Points with z ≤ z_s receive 0; points
+closer to S than 1e-9·d are evaluated at Δz = 1e-9·d (E is continuous there).
 """
 from __future__ import annotations
 
@@ -199,7 +200,9 @@ class LightFieldModel:
         g, px = geo.grid, geo.pixels
         dz = x[:, 2] - geo.z_s
         valid = dz > 0
-        dz = np.where(valid, dz, 1.0)
+        # E is continuous as x approaches S from above (the rays that reach M come from
+        # a shrinking patch under x): evaluate at Δz ≥ 1e-9·d so d²/Δz³ stays finite.
+        dz = np.where(valid, np.maximum(dz, 1e-9 * geo.d), 1.0)
         alpha = geo.d / dz
         pref = np.where(valid, geo.d ** 2 / dz ** 3, 0.0)
         A = -n[:, 0] * x[:, 0] - n[:, 1] * x[:, 1] - n[:, 2] * dz
