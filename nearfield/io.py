@@ -163,7 +163,7 @@ def read_image(path, *, dtype=None) -> np.ndarray:
         raise FormatError(f"{path}: file not found")
     inp = oiio.ImageInput.open(str(path))
     if inp is None:
-        raise FormatError(f"{path}: unreadable image ({oiio.geterror().splitlines()[0] if oiio.geterror() else 'unknown format'})")
+        raise FormatError(f"{path}: unreadable image ({_first_line(oiio.geterror(), 'unknown format')})")
     try:
         spec = inp.spec()
         fmt = oiio.UNKNOWN if dtype is None else {np.float32: oiio.FLOAT, np.uint16: oiio.UINT16,
@@ -173,15 +173,20 @@ def read_image(path, *, dtype=None) -> np.ndarray:
     finally:
         inp.close()
     if data is None or (hasattr(data, "size") and data.size != spec.width * spec.height * spec.nchannels):
-        raise FormatError(f"{path}: truncated or corrupt image ({err.splitlines()[0] if err else 'short read'})")
+        raise FormatError(f"{path}: truncated or corrupt image ({_first_line(err, 'short read')})")
     return np.asarray(data).reshape(spec.height, spec.width, spec.nchannels)
+
+
+def _first_line(text: str, default: str) -> str:
+    lines = [l for l in (text or "").splitlines() if l.strip()]
+    return lines[0] if lines else default
 
 
 def read_image_metadata(path) -> dict[str, str]:
     oiio = _oiio()
     inp = oiio.ImageInput.open(str(path))
     if inp is None:
-        raise FormatError(f"{path}: unreadable image")
+        raise FormatError(f"{path}: unreadable image ({_first_line(oiio.geterror(), 'unknown format')})")
     try:
         spec = inp.spec()
         return {a.name: spec.getattribute(a.name) for a in spec.extra_attribs}
