@@ -518,7 +518,8 @@ def _safe(fn: Callable[[], Any]) -> Any:
         return f"error: {str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__}"
 
 
-def system_info(*, gl: bool = True, gl_timeout_s: float = 20.0) -> dict[str, Any]:
+def system_info(*, gl: bool = True, gl_timeout_s: float = 20.0,
+                variant: str | None = None) -> dict[str, Any]:
     """Collect what nearfield runs on, for ``nearfield info`` and bug reports.
 
     Never raises: a failing probe records ``"error: ..."`` in its field.
@@ -528,6 +529,7 @@ def system_info(*, gl: bool = True, gl_timeout_s: float = 20.0) -> dict[str, Any
     loaded), variant (what :func:`select_variant` picks; None with the reason
     in ``variant_error``), variant_warning, variants (available), cuda, llvm
     (bools), gl (:func:`gl_renderer_info`, or None with ``gl=False``).
+    ``variant`` is passed to :func:`select_variant` (as ``--variant`` would be).
     """
     configure_llvm()
     info: dict[str, Any] = {
@@ -554,7 +556,7 @@ def system_info(*, gl: bool = True, gl_timeout_s: float = 20.0) -> dict[str, Any
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always", SlowBackendWarning)
         try:
-            info["variant"] = select_variant()
+            info["variant"] = select_variant(variant)
         except Exception as exc:  # noqa: BLE001
             info["variant_error"] = str(exc)
     slow = [str(w.message) for w in caught if issubclass(w.category, SlowBackendWarning)]

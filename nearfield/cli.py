@@ -115,11 +115,16 @@ def _filter_summary(doc: dict, where: Path) -> str:
 @main.command(context_settings=CONTEXT)
 @click.argument("path", required=False, type=click.Path())
 @click.option("--system", is_flag=True, help="Show versions, libLLVM, Mitsuba variant and GL renderer.")
-def info(path, system):
+@click.option("--variant", default=None, help="Mitsuba variant to check instead of the automatic choice.")
+def info(path, system, variant):
     """Summarise a dataset, a model or a filter set (or the system with --system)."""
     if system:
         from .backend import format_system_info, system_info
-        click.echo(format_system_info(system_info()))
+        si = system_info(variant=variant)
+        if si.get("variant_error"):
+            from .errors import BackendError
+            raise BackendError(si["variant_error"])
+        click.echo(format_system_info(si))
         if path is None:
             return
     if path is None:

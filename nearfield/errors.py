@@ -32,3 +32,8 @@ def where(path=None, key=None) -> str:
     """Format a location prefix such as ``model.exr: grid.h``."""
     parts = [str(p) for p in (path, key) if p not in (None, "")]
     return ": ".join(parts)
+
+
+class CodecError(NumericalError, ValueError):
+    """A value cannot be stored in the requested encoding (sRGBE overflow, NaN/Inf).
+    Also a ValueError, as numpy-style callers expect."""

@@ -65,11 +65,11 @@ Zero and the exponent range
 * Large values: e <= 129 holds iff m < 2^128. Every finite float16 and float32 value fits
   (the largest finite float32, (2 - 2^-23) * 2^127, has e = 129 and decodes to
   127/255 * 2^129 ~= 3.3895e38, within the bound). Only float64 input can overflow.
-  ``overflow='raise'`` (default) raises ValueError naming the limit and the largest
+  ``overflow='raise'`` (default) raises CodecError (a ValueError) naming the limit and the largest
   offending magnitude; ``overflow='clip'`` uses e = 129 and saturates each channel to
   +-127/255 * 2^129 = MAX_DECODED (sign kept; the bound then becomes
   max(2^129/510, m - MAX_DECODED), which ``max_abs_error(..., overflow='clip')`` returns).
-* NaN or +-Inf input raises ValueError giving the number of non-finite values.
+* NaN or +-Inf input raises CodecError (a ValueError) giving the number of non-finite values.
 
 Byte 0 of a colour channel is never produced by the encoder; the decoder reads it as code 1
 (clamps codes to [1, 255]), so any uint8 quadruple decodes to a finite float32 value.
@@ -101,6 +101,8 @@ product is evaluated in float32 or float64 and whatever the tie rule: ``encode_f
 from __future__ import annotations
 
 import numpy as np
+
+from .errors import CodecError
 
 __all__ = [
     "E_MIN",
@@ -161,11 +163,11 @@ def _as_pixels(x) -> np.ndarray:
             f"sRGBE encode: expected float16/32/64 or integer input, got dtype {a.dtype}"
         )
     if a.ndim == 0 or a.shape[-1] != 3:
-        raise ValueError(f"sRGBE encode: expected shape (..., 3), got {a.shape}")
+        raise CodecError(f"sRGBE encode: expected shape (..., 3), got {a.shape}")
     a = a.astype(np.float64)
     bad = np.count_nonzero(~np.isfinite(a))
     if bad:
-        raise ValueError(
+        raise CodecError(
             f"sRGBE encode: input has {bad} non-finite value(s) (NaN or Inf) out of {a.size}; "
             "only finite values can be encoded"
         )
@@ -175,7 +177,7 @@ def _as_pixels(x) -> np.ndarray:
 def _exponents(x64: np.ndarray, overflow: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Per-pixel (m, e, overflowed) with e clamped to [E_MIN, E_MAX]."""
     if overflow not in _OVERFLOW_MODES:
-        raise ValueError(f"sRGBE encode: overflow must be 'raise' or 'clip', got {overflow!r}")
+        raise CodecError(f"sRGBE encode: overflow must be 'raise' or 'clip', got {overflow!r}")
     m = np.max(np.abs(x64), axis=-1)
     _, k = np.frexp(m)  # m = f * 2^k, f in [0.5, 1)  =>  floor(log2 m) = k - 1
     e = np.where(m > 0, k.astype(np.int64) + 1, E_MIN)
@@ -183,7 +185,7 @@ def _exponents(x64: np.ndarray, overflow: str) -> tuple[np.ndarray, np.ndarray, 
     over = e > E_MAX
     if over.any():
         if overflow == "raise":
-            raise ValueError(
+            raise CodecError(
                 f"sRGBE encode: {np.count_nonzero(over)} pixel(s) out of range: max |component| "
                 f"must be < 2**128 = {OVERFLOW_LIMIT:.8g}, got {float(m[over].max())!r} "
                 "(use overflow='clip' to saturate)"
@@ -262,15 +264,15 @@ def decode(q, dtype=np.float32) -> np.ndarray:
     """
     dt = np.dtype(dtype)
     if dt not in (np.dtype(np.float32), np.dtype(np.float64)):
-        raise ValueError(f"sRGBE decode: dtype must be float32 or float64, got {dt}")
+        raise CodecError(f"sRGBE decode: dtype must be float32 or float64, got {dt}")
     a = np.asarray(q)
     if a.ndim == 0 or a.shape[-1] != 4:
-        raise ValueError(f"sRGBE decode: expected shape (..., 4), got {a.shape}")
+        raise CodecError(f"sRGBE decode: expected shape (..., 4), got {a.shape}")
     if a.dtype == np.uint8:
         codes = a.astype(np.int64)
     elif a.dtype.kind in "iu":
         if a.size and (a.min() < 0 or a.max() > 255):
-            raise ValueError(
+            raise CodecError(
                 f"sRGBE decode: integer codes must be in 0..255, got range {a.min()}..{a.max()}"
             )
         codes = a.astype(np.int64)
@@ -278,13 +280,13 @@ def decode(q, dtype=np.float32) -> np.ndarray:
         f = a.astype(np.float64)
         finite = np.isfinite(f)
         if not finite.all():
-            raise ValueError(
+            raise CodecError(
                 f"sRGBE decode: input has {np.count_nonzero(~finite)} non-finite value(s)"
             )
         r = np.rint(f * 255.0)
         bad = (r < 0) | (r > 255)
         if bad.any():
-            raise ValueError(
+            raise CodecError(
                 f"sRGBE decode: {np.count_nonzero(bad)} float value(s) outside [0, 1] "
                 f"(range {f.min()!r}..{f.max()!r})"
             )

@@ -111,3 +111,8 @@ def test_info_system_reports_backends():
 def test_console_script_help_runs():
     r = subprocess.run([sys.executable, "-m", "nearfield.cli", "--help"], capture_output=True, text=True)
     assert r.returncode == 0 and "filters" in r.stdout and "info" in r.stdout
+
+
+def test_info_system_rejects_an_unknown_variant():
+    r = CliRunner().invoke(main, ["info", "--system", "--variant", "nonsense_rgb"])
+    assert r.exit_code == 2 and "nonsense_rgb" in r.output
