@@ -230,8 +230,12 @@ def shift_invariant_dual(basis: Basis | str, tolerance: float = DEFAULT_TOLERANC
     if not (0 < tolerance < 1):
         raise ConfigError(f"dual tolerance must be in (0, 1), got {tolerance!r}")
     cond = _check_condition(basis, max_condition, regularization)
+    if regularization > 0:
+        lo, hi = gram_symbol_bounds(basis)
+        cond = (hi + regularization) / max(lo + regularization, 1e-300)
     g = basis.gram_sequence()
     K = len(g) - 1
+    prev = np.inf
     for N in range(0, MAX_TRUNCATION + 1):
         rows = np.arange(-N - K, N + K + 1)
         cols = np.arange(-N, N + 1)
@@ -244,9 +248,12 @@ def shift_invariant_dual(basis: Basis | str, tolerance: float = DEFAULT_TOLERANC
         c = np.linalg.lstsq(A, rhs, rcond=None)[0]
         c = 0.5 * (c + c[::-1])  # the dual of a symmetric basis is symmetric
         err = float(np.max(np.abs(A[: len(rows)] @ c - rhs[: len(rows)])))
-        if err <= tolerance:
+        # regularisation leaves an error floor: stop when widening no longer helps,
+        # and report the error reached (never hide it)
+        if err <= tolerance or (regularization > 0 and prev - err <= 1e-3 * err):
             return DualBasis1D(basis, "shift_invariant", None, c, err, tolerance,
                                regularization, cond)
+        prev = err
     raise NumericalError(f"shift-invariant dual of {basis.name!r} does not reach tolerance "
                          f"{tolerance:g} within {MAX_TRUNCATION} coefficients (error {err:.3g})")
 

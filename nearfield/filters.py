@@ -52,6 +52,8 @@ class PrintModel:
         if not (0.0 <= self.t_min < self.t_max <= 1.0):
             raise ConfigError(f"print model needs 0 ≤ t_min < t_max ≤ 1, got t_min={self.t_min}, "
                               f"t_max={self.t_max}")
+        if isinstance(self.levels, bool) or int(self.levels) != self.levels:
+            raise ConfigError(f"print model levels must be an integer, got {self.levels!r}")
         if self.levels != 0 and self.levels < 2:
             raise ConfigError(f"print model levels must be 0 (continuous) or ≥ 2, got {self.levels}")
 
@@ -178,8 +180,8 @@ class SplitFilter:
     def _raster_biorthogonality(self, D, xlo, xhi, ylo, yhi) -> float:
         """max |⟨D_printed, φ_m φ_n⟩ − δ| over all basis functions the print touches."""
         basis = self.dual_u.basis
-        ou = np.arange(np.floor(xlo[0]) - basis.support, np.ceil(xhi[-1]) + basis.support + 1)
-        ov = np.arange(np.floor(ylo[0]) - basis.support, np.ceil(yhi[-1]) + basis.support + 1)
+        ou = np.arange(np.floor(xlo[0] - basis.support), np.ceil(xhi[-1] + basis.support) + 1)
+        ov = np.arange(np.floor(ylo[0] - basis.support), np.ceil(yhi[-1] + basis.support) + 1)
         Ix = basis.interval_integral(xlo[None, :] - ou[:, None], xhi[None, :] - ou[:, None])
         Iy = basis.interval_integral(ylo[None, :] - ov[:, None], yhi[None, :] - ov[:, None])
         B = Iy @ D @ Ix.T  # B[n, m] = ⟨D, φ(· − ou_m) φ(· − ov_n)⟩

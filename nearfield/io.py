@@ -96,17 +96,37 @@ def read_json(path) -> dict:
         raise FormatError(f"{path}: file not found") from None
     except (OSError, UnicodeDecodeError) as e:
         raise FormatError(f"{path}: unreadable ({e.__class__.__name__})") from None
+    return loads_checked(text, str(path))
+
+
+def loads_checked(text: str, source: str) -> dict:
+    """Parse a JSON object; a NaN/Infinity anywhere is an error naming its key path."""
     try:
-        obj = json.loads(text, parse_constant=_reject_constant)
+        obj = json.loads(text, parse_constant=float)
     except (json.JSONDecodeError, ValueError) as e:
-        raise FormatError(f"{path}: invalid JSON ({e})") from None
+        raise FormatError(f"{source}: invalid JSON ({e})") from None
     if not isinstance(obj, dict):
-        raise FormatError(f"{path}: top level must be a JSON object")
+        raise FormatError(f"{source}: top level must be a JSON object")
+    bad = _non_finite_key(obj, "")
+    if bad is not None:
+        raise FormatError(f"{source}: {bad or '(top level)'}: non-finite number (NaN/Inf) is not allowed")
     return obj
 
 
-def _reject_constant(name):
-    raise ValueError(f"non-finite number {name} is not allowed")
+def _non_finite_key(obj, where: str):
+    if isinstance(obj, float):
+        return None if math.isfinite(obj) else where
+    if isinstance(obj, dict):
+        items = ((f"{where}.{k}" if where else str(k), v) for k, v in obj.items())
+    elif isinstance(obj, list):
+        items = ((f"{where}[{n}]", v) for n, v in enumerate(obj))
+    else:
+        return None
+    for key, v in items:
+        bad = _non_finite_key(v, key)
+        if bad is not None:
+            return bad
+    return None
 
 
 def check_finite(array: np.ndarray, what: str) -> None:

@@ -12,7 +12,6 @@ reader divides it back out.
 """
 from __future__ import annotations
 
-import json
 from pathlib import Path
 
 import numpy as np
@@ -110,10 +109,7 @@ def load_model(path) -> LightFieldModel:
     meta = io.read_image_metadata(path)
     if ATTRIBUTE not in meta:
         raise FormatError(f"{path}: not a nearfield model (no '{ATTRIBUTE}' header attribute)")
-    try:
-        doc = json.loads(meta[ATTRIBUTE], parse_constant=io._reject_constant)
-    except ValueError as e:
-        raise FormatError(f"{path}: header '{ATTRIBUTE}' is not valid JSON ({e})") from None
+    doc = io.loads_checked(meta[ATTRIBUTE], f"{path}: header '{ATTRIBUTE}'")
     r = Reader(doc, str(path))
     if r.string("format") != MODEL_FORMAT:
         r.fail("format", f"expected {MODEL_FORMAT!r}")

@@ -6,6 +6,8 @@ against the piecewise-polynomial tables the module is built from.
 """
 from __future__ import annotations
 
+from functools import lru_cache
+
 import numpy as np
 import pytest
 from scipy import integrate, stats
@@ -24,10 +26,10 @@ def basis(request) -> Basis:
 
 
 def _quad(f, a: float, b: float, breaks) -> float:
-    """∫_a^b f by scipy quad, split at the breakpoints so each call sees one polynomial."""
+    """∫_a^b f by scipy's own Gauss–Legendre (fixed_quad, 8 nodes: exact to degree 15),
+    split at the breakpoints so each call sees one polynomial of degree ≤ 4."""
     pts = np.unique(np.concatenate([[a, b], [x for x in breaks if a < x < b]]))
-    return float(sum(integrate.quad(f, lo, hi, epsabs=1e-15, epsrel=1e-14, limit=200)[0]
-                     for lo, hi in zip(pts[:-1], pts[1:])))
+    return float(sum(integrate.fixed_quad(f, lo, hi, n=8)[0] for lo, hi in zip(pts[:-1], pts[1:])))
 
 
 # -- registry ---------------------------------------------------------------------
@@ -187,6 +189,14 @@ def _bins(basis: Basis, n_bins: int = 50) -> np.ndarray:
     return np.unique(edges)
 
 
+@lru_cache(maxsize=None)
+def _sampler_output(name: str, n: int = 200_000) -> np.ndarray:
+    """inverse_cdf of fixed-seed uniform numbers (computed once, shared by the tests)."""
+    out = BASES[name].inverse_cdf(np.random.default_rng(2003).random(n))
+    out.setflags(write=False)
+    return out
+
+
 def _chi2_pvalue(samples: np.ndarray, basis: Basis, edges: np.ndarray) -> float:
     probs = np.diff(basis.cdf(edges))  # exact bin probabilities
     counts, _ = np.histogram(samples, bins=edges)
@@ -207,8 +217,7 @@ def test_bell_sampler_matches_box_plus_half_tent():
     conv = u[0] + 0.5 * (u[1] + u[2])
     edges = _bins(bell)
     assert _chi2_pvalue(conv, bell, edges) > 1e-3
-    sampled = bell.inverse_cdf(np.random.default_rng(12).random(n))
-    assert stats.ks_2samp(sampled, conv).pvalue > 1e-3
+    assert stats.ks_2samp(_sampler_output("bell"), conv).pvalue > 1e-3
 
 
 # -- inverse CDF -----------------------------------------------------------------------
@@ -244,7 +253,8 @@ def test_inverse_cdf_is_monotone(basis):
     p = p[(p >= 0) & (p <= 1)]
     x = basis.inverse_cdf(p)
     assert np.all(np.diff(x) >= 0)
-    assert basis.sample(p[:10]).tolist() == x[:10].tolist()
+    # sample() is the same map (a different batch may differ by round-off only)
+    np.testing.assert_allclose(basis.sample(p[:10]), x[:10], rtol=0, atol=1e-14)
 
 
 def test_inverse_cdf_of_knots(basis):
@@ -258,16 +268,15 @@ def test_sampler_chi_square(basis):
     # 200 000 inverse-CDF samples of fixed-seed uniform numbers, ~50 equiprobable bins with
     # exact probabilities from the CDF; a correct sampler fails p > 1e-3 one time in 1000
     # (and with a fixed seed the outcome is deterministic).
-    n = 200_000
-    samples = basis.inverse_cdf(np.random.default_rng(2003).random(n))
+    samples = _sampler_output(basis.name)
+    assert np.all(np.abs(samples) <= basis.support)
     assert _chi2_pvalue(samples, basis, _bins(basis)) > 1e-3
 
 
 def test_sampler_detects_a_wrong_density():
     # The chi-square test above has power: bell samples judged against the tent's CDF fail.
     bell, tent = BASES["bell"], BASES["tent"]
-    samples = bell.inverse_cdf(np.random.default_rng(2003).random(200_000))
-    assert _chi2_pvalue(samples, tent, _bins(tent)) < 1e-10
+    assert _chi2_pvalue(_sampler_output("bell"), tent, _bins(tent)) < 1e-10
 
 
 # -- Gram sequence -----------------------------------------------------------------------
