@@ -19,8 +19,8 @@ a bilinear form in exact interval integrals of φ and t·φ: **exact to round-of
 wherever x faces the whole support (n·(y − x) > 0). Where the horizon n·(y − x) = 0
 crosses a support, the support is split into sub-blocks and those whose centre
 faces away are dropped (error confined to the sub-blocks the horizon cuts). For the
-shift-invariant model the extra factor G(y, s(y))/1 = Δz⁴/(d² r⁴) is taken at the
-centre of each of ``subdivisions``² sub-blocks per support (midpoint rule on a smooth
+shift-invariant model the integrand carries the extra factor G(y, s(y)) = Δz⁴/(d² r⁴)
+(r = |x − y|), taken at the centre of each of ``subdivisions``² sub-blocks per support (midpoint rule on a smooth
 factor: relative error O((h/subdivisions)²/r²)). Points with z ≤ z_s receive 0; points
 closer to S than 1e-9·d are evaluated at Δz = 1e-9·d (E is continuous there).
 """
