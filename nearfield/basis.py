@@ -16,7 +16,7 @@ Bases are created by name from :data:`BASES` (``get_basis("bell")``).
 """
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from functools import cached_property
 
 import numpy as np
@@ -46,7 +46,6 @@ class Basis:
     breaks: tuple[float, ...]
     pieces: tuple[tuple[float, ...], ...]
     description: str = ""
-    _cache: dict = field(default_factory=dict, compare=False, repr=False)
 
     # -- geometry ---------------------------------------------------------
     @property
@@ -164,15 +163,16 @@ class Basis:
     # -- inner products ---------------------------------------------------
     def gram_sequence(self) -> np.ndarray:
         """g_k = ∫ φ(x) φ(x − k) dx for k = 0 … K, where K is the last non-zero lag."""
-        key = "gram"
-        if key not in self._cache:
-            kmax = int(np.ceil(2 * self.support))
-            g = np.array([self.overlap_integral(self, float(k)) for k in range(kmax + 1)])
-            # drop trailing lags that only touch at a point
-            while len(g) > 1 and abs(g[-1]) < 1e-15:
-                g = g[:-1]
-            self._cache[key] = g
-        return self._cache[key]
+        return self._gram.copy()
+
+    @cached_property
+    def _gram(self) -> np.ndarray:
+        kmax = int(np.ceil(2 * self.support))
+        g = np.array([self.overlap_integral(self, float(k)) for k in range(kmax + 1)])
+        # drop trailing lags that only touch at a point
+        while len(g) > 1 and abs(g[-1]) < 1e-15:
+            g = g[:-1]
+        return g
 
     def overlap_integral(self, other: "Basis", shift: float) -> float:
         """∫ φ(x) ψ(x − shift) dx, exact by Gauss–Legendre on merged pieces."""
