@@ -1,0 +1,309 @@
+"""The direct estimator: cell-averaged irradiance behind the filter plate, in Dr.Jit.
+
+For a receiver cell χ (sensor pixel, screen patch or evaluation-plane cell, normal +z)
+and the plate's transmittance t on S (z = z_S), the quantity a real sensor records is
+
+    E_χ = (1/A_χ) ∫_χ ∫_src t(y(p, x)) · L(p, ω) · cosθ_p cosθ_x / |x − p|² dA_p dA_x,
+
+with ω = (x − p)/|x − p| and y(p, x) the point where the segment p → x crosses S. For a
+point source the inner integral is I(ω)·t(y)·cosθ_x/|x − p|².
+
+We sample x uniformly in the cell and p on the source's emitting geometry (its aperture,
+disk or exit opening) and weight by the filter transmittance — DESIGN §11: sampling the
+filter window instead wastes most rays (they miss the aperture). Samples come from
+Mitsuba's stratified ``multijitter`` (or ``ldsampler``) sampler, one stratified set per
+cell (lanes of a cell are contiguous), so the error falls faster than 1/√spp (measured:
+≈ 2× lower error than independent samples at 64–256 spp on the projector preset).
+Free space between the source and the receiver is assumed: the plate is the only
+occluder (transport beyond that is the business of Mitsuba's integrators).
+
+Every per-image number (cell origin, filter centre, seed) enters as an opaque value or
+an array, so one kernel serves every image of a dataset.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from nearfield.errors import ConfigError
+
+from .transmittance import FilterTransmittance, WindowDensity, shadow_mask
+
+__all__ = ["CellGrid", "CellQuads", "IrradianceEstimate", "cell_irradiance", "SAMPLERS",
+           "DEFAULT_CHUNK_LANES"]
+
+SAMPLERS = ("multijitter", "ldsampler", "independent")
+DEFAULT_CHUNK_LANES = 1 << 22
+
+
+@dataclass(frozen=True)
+class CellGrid:
+    """n_s × n_t axis-aligned cells on the plane z; cell (k, l) covers
+    [s0 + k·p_s, s0 + (k+1)·p_s) × [t0 + l·p_t, …). Flat index l·n_s + k ([l, k] images).
+    With ``jitter`` false every sample sits at the cell centre (point irradiance)."""
+
+    origin: tuple[float, float]
+    pitch: tuple[float, float]
+    shape: tuple[int, int]           # (n_s, n_t)
+    z: float
+    jitter: bool = True
+
+    @property
+    def count(self) -> int:
+        return int(self.shape[0] * self.shape[1])
+
+    def box(self):
+        """((s_min, s_max), (t_min, t_max)) covered by the cells [m]."""
+        return ((self.origin[0], self.origin[0] + self.shape[0] * self.pitch[0]),
+                (self.origin[1], self.origin[1] + self.shape[1] * self.pitch[1]))
+
+    def centres(self) -> np.ndarray:
+        """(n_t, n_s, 3) cell centres [m]."""
+        k = self.origin[0] + (np.arange(self.shape[0]) + 0.5) * self.pitch[0]
+        l = self.origin[1] + (np.arange(self.shape[1]) + 0.5) * self.pitch[1]
+        S, T = np.meshgrid(k, l)
+        return np.stack([S, T, np.full_like(S, self.z)], axis=-1)
+
+    def kernel(self, mi):
+        import drjit as dr
+        s0 = dr.opaque(mi.Float, self.origin[0])
+        t0 = dr.opaque(mi.Float, self.origin[1])
+        ps = dr.opaque(mi.Float, self.pitch[0])
+        pt = dr.opaque(mi.Float, self.pitch[1])
+        z = dr.opaque(mi.Float, self.z)
+        n_s = self.shape[0]
+        jitter = self.jitter
+
+        def point(cell, xi):
+            l = cell // n_s
+            k = cell - l * n_s
+            jx, jy = (xi.x, xi.y) if jitter else (0.5, 0.5)
+            return mi.Point3f(s0 + (mi.Float(k) + jx) * ps, t0 + (mi.Float(l) + jy) * pt, z)
+        return point
+
+
+@dataclass(frozen=True)
+class CellQuads:
+    """Arbitrary quadrilateral cells on the plane z (a camera pixel's footprint on the
+    screen): ``corners`` (N, 4, 2) in the order (0,0), (1,0), (1,1), (0,1) of the cell's
+    own parameter square; samples are uniform in that square mapped bilinearly, i.e.
+    uniform over the *camera pixel*, which is what the pixel integrates."""
+
+    corners: np.ndarray
+    z: float
+
+    @property
+    def count(self) -> int:
+        return int(self.corners.shape[0])
+
+    def box(self):
+        c = np.asarray(self.corners)
+        return ((float(c[..., 0].min()), float(c[..., 0].max())),
+                (float(c[..., 1].min()), float(c[..., 1].max())))
+
+    def kernel(self, mi):
+        import drjit as dr
+        c = np.asarray(self.corners, np.float64)
+        if c.ndim != 3 or c.shape[1:] != (4, 2):
+            raise ConfigError(f"cell quads need shape (N, 4, 2), got {c.shape}")
+        arr = [mi.Float(np.ascontiguousarray(c[:, m, a], np.float32)) for m in range(4) for a in range(2)]
+        z = dr.opaque(mi.Float, self.z)
+
+        def point(cell, xi):
+            g = [dr.gather(mi.Float, a, cell) for a in arr]
+            a, b = xi.x, xi.y
+            w = [(1 - a) * (1 - b), a * (1 - b), a * b, (1 - a) * b]
+            x = w[0] * g[0] + w[1] * g[2] + w[2] * g[4] + w[3] * g[6]
+            y = w[0] * g[1] + w[1] * g[3] + w[2] * g[5] + w[3] * g[7]
+            return mi.Point3f(x, y, z)
+        return point
+
+
+@dataclass(frozen=True)
+class IrradianceEstimate:
+    """Per-cell mean irradiance [W m⁻², RGB] (N, 3) float64 and the standard error of each
+    mean from the per-sample variance (conservative for low-discrepancy samples)."""
+
+    mean: np.ndarray
+    stderr: np.ndarray
+    samples: int           # samples (paths) traced in all
+
+    def relative_noise(self, floor: float = 0.05) -> float:
+        """RMS of stderr/mean over cells whose mean ≥ floor·max (DESIGN §10), 0 if none."""
+        m = self.mean.mean(axis=-1)
+        s = np.sqrt((self.stderr ** 2).mean(axis=-1))
+        keep = m >= floor * m.max() if m.max() > 0 else np.zeros(m.shape, bool)
+        return float(np.sqrt(np.mean((s[keep] / m[keep]) ** 2))) if keep.any() else 0.0
+
+
+def _make_sampler(mi, kind: str, spp: int):
+    if kind not in SAMPLERS:
+        raise ConfigError(f"simulation.sampler must be one of {', '.join(SAMPLERS)}, got {kind!r}")
+    if kind == "ldsampler" and (spp & (spp - 1) or (spp.bit_length() - 1) % 2):
+        raise ConfigError(f"simulation.spp must be a power of 4 for the ldsampler "
+                          f"(16, 64, 256, …), got {spp}")
+    s = mi.load_dict({"type": kind, "sample_count": int(spp)})
+    s.set_samples_per_wavefront(int(spp))
+    return s
+
+
+def _chunk_seed(seed: int, chunk: int) -> int:
+    # splitmix-style mixing keeps chunk seeds decorrelated and deterministic
+    x = (int(seed) * 0x9E3779B97F4A7C15 + chunk * 0xBF58476D1CE4E5B9 + 1) & 0xFFFFFFFFFFFFFFFF
+    x ^= x >> 31
+    return int(x & 0x7FFFFFFF)
+
+
+def cell_irradiance(mi, source_kernel, receiver, transmittance: FilterTransmittance, z_s: float, *,
+                    spp: int, seed: int, delta: bool = False, response_exponent: float = 0.0,
+                    sampler: str = "multijitter", mis: bool = True,
+                    chunk_lanes: int = DEFAULT_CHUNK_LANES) -> IrradianceEstimate:
+    """Cell-averaged irradiance on ``receiver`` (see module docstring).
+
+    response_exponent: sensor angular response cos^a θ_x (0 = ideal cosine receiver).
+    delta: the source is a point (``source_kernel`` has ``position`` and ``intensity``).
+    mis: add the second strategy (points on S drawn ∝ |filter|, traced back to the
+    source) and combine both with the balance heuristic. Aperture sampling alone wastes
+    samples where the filter is zero over most of the aperture; window sampling alone
+    wastes them where the window is much larger than the aperture; MIS keeps the better
+    of the two everywhere. Ignored for the open plate and point sources.
+    """
+    import drjit as dr
+    if isinstance(spp, bool) or int(spp) != spp or int(spp) < 1:
+        raise ConfigError(f"simulation.spp must be a positive integer, got {spp!r}")
+    spp = int(spp)
+    point_of = receiver.kernel(mi)
+    t_of = transmittance.kernel(mi)
+    density = None
+    if mis and not delta and transmittance.sign != "open":
+        density = WindowDensity.build(transmittance, shadow_mask(
+            source_kernel.patches, receiver.z, z_s), receiver.box())
+    dens = density.kernel(mi) if density is not None else None
+    zs = dr.opaque(mi.Float, z_s)
+    resp = dr.opaque(mi.Float, response_exponent) if response_exponent else None
+
+    def response(cos_x):
+        return dr.power(dr.maximum(cos_x, 1e-30), resp) if resp is not None else 1.0
+
+    smp = _make_sampler(mi, sampler, spp)
+    n = receiver.count
+    per = max(1, chunk_lanes // spp)
+    mean = np.empty((n, 3))
+    sq = np.empty((n, 3))
+    for c, start in enumerate(range(0, n, per)):
+        m = min(per, n - start)
+        smp.seed(_chunk_seed(seed, c), m * spp)
+        cell = dr.arange(mi.UInt32, m * spp) // spp + start
+        x = point_of(cell, smp.next_2d())
+        if delta:
+            f = _sample_delta(mi, dr, source_kernel, x, t_of, zs, response)
+        else:
+            f = _sample_area(mi, dr, source_kernel, smp, x, t_of, zs, response, dens)
+        sums = [dr.block_sum(f[k], spp) for k in range(3)] + \
+               [dr.block_sum(f[k] * f[k], spp) for k in range(3)]
+        dr.eval(*sums)
+        block = np.stack([np.asarray(s, np.float64) for s in sums], axis=-1)
+        mean[start:start + m] = block[:, :3] / spp
+        sq[start:start + m] = block[:, 3:] / spp
+    var = np.maximum(sq - mean ** 2, 0.0)
+    return IrradianceEstimate(mean, np.sqrt(var / spp), n * spp)
+
+
+def _crossing(dr, p, w, zs):
+    """Where the segment from p along ω crosses S (ω_z > 0, p_z ≤ z_S)."""
+    tz = (zs - p.z) / dr.maximum(w.z, 1e-12)
+    return p.x + w.x * tz, p.y + w.y * tz
+
+
+def _direction(dr, x, p):
+    d = x - p
+    r2 = dr.maximum(dr.squared_norm(d), 1e-30)
+    return d * dr.rsqrt(r2), r2
+
+
+def _sample_area(mi, dr, k, smp, x, t_of, zs, response, dens):
+    """Balance-heuristic MIS over up to three strategies, one sample each, all densities
+    expressed in the area measure of S at the crossing y (dA_p cosθ_p / r_p² = dA_y
+    cosθ_y / r_y², the same solid angle seen from x):
+
+    1. p uniform on the emitting patches (pdf pmf_k / A_k);
+    2. y on S ∝ |filter| inside the source's shadow (:class:`WindowDensity`);
+    3. p from the source's own guide, if it has one (the projector samples its slide).
+
+    Each sample contributes F(y) / Σ_i pdf_i(y) with F = L·t·cosθ_y·cosθ_x / r_y²."""
+    guide = getattr(k, "guide", None)
+    strategies = 1 + (dens is not None) + (guide is not None)
+    if strategies == 1:
+        p, n, inv_pdf, idx = k.sample_emission(smp)
+        w, r2 = _direction(dr, x, p)
+        cos_p, cos_x = dr.dot(n, w), w.z
+        u, v = _crossing(dr, p, w, zs)
+        t = t_of(u, v)
+        ok = (cos_p > 0) & (cos_x > 0) & (t != 0)
+        L = k.emitted(p, idx, w, smp, ok)
+        return dr.select(ok, L * (cos_p * cos_x / r2 * inv_pdf * t * response(cos_x)), 0.0)
+    patches = k.patches
+
+    def to_s(pdf_a, cos_p, rp2, cos_y, ry2):
+        return pdf_a * rp2 / dr.maximum(cos_p, 1e-30) * cos_y / dr.maximum(ry2, 1e-30)
+
+    def others(p, w, idx_pmf_area, rp2, cos_p, u, v, ry2):
+        """Σ of all strategies' pdfs (S measure) for the path through p and y = (u, v)."""
+        total = to_s(idx_pmf_area, cos_p, rp2, w.z, ry2)
+        if dens is not None:
+            total += dens[1](x, u, v)
+        if guide is not None:
+            total += to_s(guide.pdf(x, p), cos_p, rp2, w.z, ry2)
+        return total
+
+    def from_point(p, n, idx, pdf1_a, active):
+        w, rp2 = _direction(dr, x, p)
+        cos_p, cos_x = dr.dot(n, w), w.z
+        u, v = _crossing(dr, p, w, zs)
+        t = t_of(u, v)
+        ok = active & (cos_p > 0) & (cos_x > 0) & (t != 0)
+        L = k.emitted(p, idx, w, smp, ok)
+        ry2 = dr.squared_norm(x - mi.Point3f(u, v, zs))
+        F = t * cos_x * cos_x / dr.maximum(ry2, 1e-30) * response(cos_x)
+        return dr.select(ok, L * (F / dr.maximum(others(p, w, pdf1_a, rp2, cos_p, u, v, ry2), 1e-30)), 0.0)
+
+    # strategy 1
+    p, n, inv_pdf, idx = k.sample_emission(smp)
+    est = from_point(p, n, idx, 1.0 / inv_pdf, True)
+    # strategy 3
+    if guide is not None:
+        pg, okg = guide.sample(x, smp)
+        c, nn, radius, pmf = patches[0]
+        est += from_point(pg, mi.Vector3f(*nn), mi.UInt32(0), pmf / (math.pi * radius * radius), okg)
+    # strategy 2: y on S, traced back through every patch (emitters are mutually transparent)
+    if dens is not None:
+        u2, v2, q = dens[0](x, smp.next_2d())
+        y = mi.Point3f(u2, v2, zs)
+        w2, ry2 = _direction(dr, x, y)
+        t2 = t_of(u2, v2)
+        ok2 = (w2.z > 0) & (t2 != 0) & (q > 0)
+        F = t2 * w2.z * w2.z / ry2 * response(w2.z)
+        for kk, (centre, normal, radius, pmf) in enumerate(patches):
+            c = mi.Point3f(*centre)
+            nn = mi.Vector3f(*normal)
+            cos_k = dr.dot(nn, w2)
+            tb = dr.dot(y - c, nn) / dr.select(dr.abs(cos_k) > 1e-12, cos_k, 1e-12)
+            pk = y - w2 * tb
+            hit = ok2 & (cos_k > 0) & (tb >= 0) & (dr.squared_norm(pk - c) <= radius * radius)
+            Lk = k.emitted(pk, mi.UInt32(kk), w2, smp, hit)
+            rp2 = dr.squared_norm(x - pk)
+            total = others(pk, w2, pmf / (math.pi * radius * radius), rp2, cos_k, u2, v2, ry2)
+            est += dr.select(hit, Lk * (F / dr.maximum(total, 1e-30)), 0.0)
+    return est
+
+
+def _sample_delta(mi, dr, k, x, t_of, zs, response):
+    p = k.position
+    w, r2 = _direction(dr, x, p)
+    cos_x = w.z
+    u, v = _crossing(dr, p, w, zs)
+    t = t_of(u, v)
+    ok = (cos_x > 0) & (t != 0)
+    return dr.select(ok, k.intensity(w) * (t * cos_x / r2 * response(cos_x)), 0.0)
