@@ -630,7 +630,7 @@ class _FlashlightKernel:
         from .flashlight import FlashlightTracer
         # without the interreflection effect: the emitter's direct view and one mirror
         # bounce (the reflector's designed path); with it, the full path depth
-        depth = None if interreflection else 3
+        depth = None if interreflection else src.params.designed_depth
         self.mi, self.src = mi, src
         self.tracer = FlashlightTracer(src.params, mi, max_depth=depth)
         centre, radius, z = self.tracer.exit_aperture

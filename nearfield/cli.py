@@ -36,13 +36,13 @@ def main():
 
 # -- filters -------------------------------------------------------------------------
 
-def _progress_bar(label: str):
+def _progress_bar(label: str, unit: str = "pos"):
     from tqdm import tqdm
     bar = {}
 
     def update(done, total):
         if "b" not in bar:
-            bar["b"] = tqdm(total=total, desc=label, unit="pos", leave=False, disable=None)
+            bar["b"] = tqdm(total=total, desc=label, unit=unit, leave=False, disable=None)
         bar["b"].n = done
         bar["b"].refresh()
         if done >= total:
@@ -108,6 +108,41 @@ def _filter_summary(doc: dict, where: Path) -> str:
         f"page              {where / doc['page']}",
     ]
     return "\n".join(lines)
+
+
+# -- simulate-acquire ----------------------------------------------------------------
+
+@main.command("simulate-acquire", context_settings=CONTEXT)
+@click.argument("config", type=click.Path(dir_okay=False, path_type=Path))
+@click.option("-o", "--output", type=click.Path(file_okay=False, path_type=Path), default=None,
+              help="Dataset folder (default: <config name>_dataset beside the current folder).")
+@click.option("--set", "overrides", multiple=True, metavar="KEY=VALUE",
+              help="Override a config value (TOML syntax), e.g. --set grid.n_u=5. Repeatable.")
+@click.option("--seed", type=int, default=None, help="Base seed (same seed, same files).")
+@click.option("--resume", is_flag=True, help="Continue an interrupted run; finished images are kept.")
+@click.option("--explain", is_flag=True, help="Print the plan and why, and exit without simulating.")
+def simulate_acquire(config, output, overrides, seed, resume, explain):
+    """Simulate acquisition setup A or B for a synthetic source into a dataset folder."""
+    from nearfield.acquire.config import load_config
+    from nearfield.acquire.planner import explain as explain_plan
+    from nearfield.acquire.planner import make_plan
+
+    overrides = list(overrides) + ([f"simulation.seed={seed}"] if seed is not None else [])
+    cfg = load_config(config, overrides)
+    plan = make_plan(cfg)
+    if explain:
+        click.echo(explain_plan(cfg, plan))
+        return
+    from nearfield.acquire.simulate import simulate
+    out = output or Path(f"{config.stem}_dataset")
+    res = simulate(cfg, out, resume=resume, progress=_progress_bar("simulate-acquire", unit="image"))
+    noise = res.noise.get("images_mean_relative")
+    click.echo(f"dataset           {res.folder}\n"
+               f"plan              {plan.estimator}" + (f", camera {plan.camera}" if plan.camera else "") + "\n"
+               f"images            {res.computed} computed, {res.skipped} kept from an earlier run\n"
+               f"samples           {res.samples:,} in {res.seconds:.1f} s"
+               + (f" ({res.samples / res.seconds / 1e6:.1f} M/s)" if res.seconds > 0 and res.samples else "")
+               + (f"\nnoise (estimate)  {noise:.2%} mean relative standard error per image" if noise else ""))
 
 
 # -- info ----------------------------------------------------------------------------

@@ -1,0 +1,535 @@
+"""Acquisition configs (DESIGN §9): TOML → typed, validated dataclasses.
+
+A config file has the tables ``[source]``, ``[setup]``, ``[grid]``, ``[filter]``,
+``[sensor]`` (setup A) or ``[screen]`` + ``[camera]`` (setup B), ``[effects]``,
+``[simulation]`` and ``[evaluation]``. Unknown keys are errors naming the file and the key;
+``extends = "other.toml"`` (relative to the file) deep-merges this file over another, which
+is how the small ``ci`` variants of the presets are written. ``--set key.path=value``
+overrides (TOML values: ``--set grid.n_u=5 --set source.slide='"x.png"'``) are applied
+before validation. :meth:`AcquisitionConfig.to_dict` is the resolved config that is saved
+beside every output.
+"""
+from __future__ import annotations
+
+import copy
+import dataclasses
+import math
+import tomllib
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from nearfield.basis import basis_names, get_basis
+from nearfield.dual import DUAL_KINDS
+from nearfield.errors import ConfigError
+from nearfield.filters import PrintModel
+from nearfield.geometry import Grid
+from nearfield.schema import Reader
+
+from .camera import CameraModel, SensorResponse
+from .sources import Source, make_source
+
+__all__ = ["AcquisitionConfig", "SetupConfig", "FilterConfig", "SensorConfig", "ScreenConfig",
+           "CameraConfig", "EffectsConfig", "SimulationConfig", "EvaluationConfig",
+           "load_config", "parse_config", "apply_overrides", "EFFECTS", "UNSUPPORTED_EFFECTS"]
+
+#: Effects a config may ask for (DESIGN §7) and what each one simulates.
+EFFECTS = {
+    "print_model": "the printed slide: raster at filter.print_dpi, density range, grey levels",
+    "sensor_noise": "shot, read and dark-current noise (and dark frames to remove it)",
+    "sensor_angular_response": "setup A sensor sensitivity cos^a θ (sensor.angular_exponent)",
+    "exposure_brackets": "setup B LDR exposure brackets through the camera response curve",
+    "camera_vignetting": "setup B natural cos⁴ and lens vignetting (and a flat-field shot)",
+    "camera_distortion": "setup B radial/tangential lens distortion",
+    "source_interreflection": "light bouncing inside the source (reflector_flashlight: full path depth)",
+    "non_lambertian_screen": "setup B screen with a glossy lobe (forces the volpath estimator)",
+    "stray_light": "setup B light bouncing between screen and plate (forces the volpath estimator)",
+    "occluders": "objects between source and plate",
+    "spectral": "spectral rendering instead of RGB",
+}
+UNSUPPORTED_EFFECTS = {"occluders": "not simulated yet (no occluder geometry in the config schema)",
+                       "spectral": "not simulated yet (sources and sensors are RGB)"}
+
+
+def _where(r: Reader, key: str) -> str:
+    return f"{r.source}: {'.'.join(x for x in (r.path, key) if x)}"
+
+
+@dataclass(frozen=True)
+class SetupConfig:
+    """kind: "A" (bare sensor behind the filter, moving with it) or "B" (screen + camera).
+    z_s: sampling plane S, z = z_s [m] in the source frame (in front of the emitting geometry).
+    d: distance from S to the measurement plane M [m] (> 0)."""
+
+    kind: str = "A"
+    z_s: float = 0.02
+    d: float = 0.88
+
+
+@dataclass(frozen=True)
+class FilterConfig:
+    """basis: primal basis on S (box, tent, bell, cubic). dual_kind: shift_invariant or
+    finite_grid. tolerance: biorthogonality tolerance of the truncated shift-invariant dual.
+    regularization: Tikhonov λ for ill-conditioned Gram matrices (0 = none).
+    split: acquire positive and negative parts separately (required for signed duals).
+    print_dpi: printer resolution used when the ``print_model`` effect is on [dots/inch].
+    print_model: density range and grey levels of the print (``print_model`` effect)."""
+
+    basis: str = "bell"
+    dual_kind: str = "shift_invariant"
+    tolerance: float = 1e-4
+    regularization: float = 0.0
+    split: bool = True
+    print_dpi: float = 1200.0
+    print_model: PrintModel = field(default_factory=PrintModel)
+
+
+@dataclass(frozen=True)
+class SensorConfig:
+    """Setup A bare sensor. n_s × n_t pixels of pitch × pitch_t [m], centred at c_ij + offset;
+    exposure [s]; angular_exponent a of the cos^a θ response (``sensor_angular_response``);
+    full_well: saturation [J m⁻²] (0 = none); shot_noise_gain [electrons per J m⁻²],
+    read_noise [J m⁻²], dark_current [W m⁻²] (``sensor_noise``); dark_frames to record."""
+
+    n_s: int = 300
+    n_t: int = 300
+    pitch: float = 0.52 / 300
+    pitch_t: float = 0.52 / 300
+    offset: tuple = (0.0, 0.0)
+    exposure: float = 1.0
+    angular_exponent: float = 0.0
+    full_well: float = 0.0
+    shot_noise_gain: float = 0.0
+    read_noise: float = 0.0
+    dark_current: float = 0.0
+    dark_frames: int = 4
+
+
+@dataclass(frozen=True)
+class ScreenConfig:
+    """Setup B diffuse screen in M: the n_s × n_t cells of pitch × pitch_t [m] centred at
+    ``centre`` that processing resamples into; ``extent`` of the physical screen (half-sizes,
+    [m]; default 1.5 × the cell grid); albedo ρ; glossy lobe (``non_lambertian_screen``):
+    specular fraction and roughness; plate_albedo: reflectance of the plate's screen-facing
+    side (``stray_light``)."""
+
+    n_s: int = 300
+    n_t: int = 300
+    pitch: float = 0.0017
+    pitch_t: float = 0.0017
+    centre: tuple = (0.0, 0.0)
+    half_size: tuple = (0.0, 0.0)
+    albedo: float = 0.8
+    specular: float = 0.0
+    roughness: float = 0.2
+    plate_albedo: float = 0.05
+
+
+@dataclass(frozen=True)
+class CameraConfig:
+    """Setup B camera: the pinhole+distortion ``model``, its ``response`` (bit depth, curve,
+    noise), exposure brackets [s] (only the first is used without ``exposure_brackets``),
+    radiance_gain: sensor signal per unit screen radiance per second, calibration shots:
+    dark_frames per exposure, charuco_views, flat_radiance [W m⁻² sr⁻¹] of the flat field."""
+
+    model: CameraModel
+    response: SensorResponse = field(default_factory=SensorResponse)
+    exposures: tuple = (1.0,)
+    radiance_gain: float = 1.0
+    dark_frames: int = 2
+    charuco_views: int = 10
+    flat_radiance: float = 0.05
+
+
+@dataclass(frozen=True)
+class EffectsConfig:
+    """One switch per effect of :data:`EFFECTS`; an effect not asked for costs nothing."""
+
+    print_model: bool = False
+    sensor_noise: bool = False
+    sensor_angular_response: bool = False
+    exposure_brackets: bool = False
+    camera_vignetting: bool = False
+    camera_distortion: bool = False
+    source_interreflection: bool = False
+    non_lambertian_screen: bool = False
+    stray_light: bool = False
+    occluders: bool = False
+    spectral: bool = False
+
+    def enabled(self) -> list[str]:
+        return [k for k in EFFECTS if getattr(self, k)]
+
+
+@dataclass(frozen=True)
+class SimulationConfig:
+    """spp: samples per pixel of each acquisition image; seed: base seed (same seed, same
+    files); variant: Mitsuba variant or "auto"; sampler: multijitter | ldsampler |
+    independent; estimator: "auto" (the planner decides), "direct" or "volpath";
+    truth_noise: relative RMS noise target of the truth irradiance; truth_spp: its first
+    sample count (raised ×4 until the target is met, up to truth_max_spp)."""
+
+    spp: int = 64
+    seed: int = 1
+    variant: str = "auto"
+    sampler: str = "multijitter"
+    estimator: str = "auto"
+    truth_noise: float = 0.003
+    truth_spp: int = 256
+    truth_max_spp: int = 65536
+
+
+@dataclass(frozen=True)
+class EvaluationConfig:
+    """planes: z of the truth planes [m] (default: near S, 2·z_S, the source's far plane);
+    cells: cells per side of each truth plane; half_width: half-width [m] per plane (default:
+    the source's beam footprint there)."""
+
+    planes: tuple = ()
+    cells: int = 64
+    half_width: tuple = ()
+
+
+@dataclass(frozen=True)
+class AcquisitionConfig:
+    source: Source
+    setup: SetupConfig
+    grid: Grid
+    filter: FilterConfig
+    sensor: SensorConfig | None
+    screen: ScreenConfig | None
+    camera: CameraConfig | None
+    effects: EffectsConfig
+    simulation: SimulationConfig
+    evaluation: EvaluationConfig
+    path: str = "<config>"
+
+    @property
+    def z_m(self) -> float:
+        return self.setup.z_s + self.setup.d
+
+    def to_dict(self) -> dict:
+        """The resolved config (every default filled in), as TOML-ready data."""
+        def dc(obj):
+            out = {}
+            for f in dataclasses.fields(obj):
+                v = getattr(obj, f.name)
+                if isinstance(v, PrintModel):
+                    v = {"t_min": v.t_min, "t_max": v.t_max, "levels": v.levels}
+                elif isinstance(v, tuple):
+                    v = list(v)
+                out[f.name] = v
+            return out
+        g = self.grid
+        d = {"source": self.source.to_dict(), "setup": dc(self.setup),
+             "grid": {"n_u": g.n_u, "n_v": g.n_v, "h": g.h_u, "h_v": g.h_v,
+                      "centre": [g.u0 + 0.5 * (g.n_u - 1) * g.h_u, g.v0 + 0.5 * (g.n_v - 1) * g.h_v]},
+             "filter": dc(self.filter), "effects": dc(self.effects),
+             "simulation": dc(self.simulation), "evaluation": dc(self.evaluation)}
+        d["filter"]["print"] = d["filter"].pop("print_model")
+        if self.sensor is not None:
+            d["sensor"] = dc(self.sensor)
+        if self.screen is not None:
+            d["screen"] = dc(self.screen)
+        if self.camera is not None:
+            cam = self.camera
+            d["camera"] = {**cam.model.to_dict(), "exposures": list(cam.exposures),
+                           "radiance_gain": cam.radiance_gain, "dark_frames": cam.dark_frames,
+                           "charuco_views": cam.charuco_views, "flat_radiance": cam.flat_radiance,
+                           "response": cam.response.to_dict()}
+        return d
+
+
+# -- loading ----------------------------------------------------------------------------
+
+def _deep_merge(base: dict, over: dict) -> dict:
+    out = copy.deepcopy(base)
+    for k, v in over.items():
+        if isinstance(v, dict) and isinstance(out.get(k), dict):
+            out[k] = _deep_merge(out[k], v)
+        else:
+            out[k] = copy.deepcopy(v)
+    return out
+
+
+def _read_toml(path: Path, seen=()) -> dict:
+    if not path.is_file():
+        raise ConfigError(f"{path}: config file not found")
+    try:
+        data = tomllib.loads(path.read_text(encoding="utf-8"))
+    except tomllib.TOMLDecodeError as e:
+        raise ConfigError(f"{path}: invalid TOML: {e}") from None
+    except UnicodeDecodeError:
+        raise ConfigError(f"{path}: not a UTF-8 text file") from None
+    base = data.pop("extends", None)
+    if base is None:
+        return data
+    if not isinstance(base, str):
+        raise ConfigError(f"{path}: extends: expected a file name, got {base!r}")
+    bpath = (path.parent / base).resolve()
+    if bpath in seen:
+        raise ConfigError(f"{path}: extends: {base!r} includes itself")
+    return _deep_merge(_read_toml(bpath, seen + (path.resolve(),)), data)
+
+
+def apply_overrides(data: dict, overrides, source: str = "--set") -> dict:
+    """``key.path=value`` assignments (value in TOML syntax; bare words are strings)."""
+    data = copy.deepcopy(data)
+    for item in overrides or ():
+        if "=" not in item:
+            raise ConfigError(f"{source} {item!r}: expected key.path=value")
+        key, text = item.split("=", 1)
+        key = key.strip()
+        parts = key.split(".")
+        if not key or any(not p for p in parts):
+            raise ConfigError(f"{source} {item!r}: empty key")
+        try:
+            value = tomllib.loads(f"v = {text}")["v"]
+        except tomllib.TOMLDecodeError:
+            value = text
+        node = data
+        for p in parts[:-1]:
+            nxt = node.setdefault(p, {})
+            if not isinstance(nxt, dict):
+                raise ConfigError(f"{source} {key}: {p} is not a table")
+            node = nxt
+        node[parts[-1]] = value
+    return data
+
+
+def load_config(path, overrides=()) -> AcquisitionConfig:
+    """Read, merge (``extends``), override (``--set``) and validate a config file."""
+    path = Path(path)
+    data = apply_overrides(_read_toml(path), overrides)
+    return parse_config(data, str(path), path.parent)
+
+
+def parse_config(data: dict, source: str = "<config>", base_dir: Path | None = None) -> AcquisitionConfig:
+    r = Reader(data, source, error=ConfigError)
+    base_dir = Path(base_dir or ".")
+    src = make_source(r.sub("source"), base_dir)
+    setup = _setup(r.sub("setup"))
+    grid = _grid(r.sub("grid"))
+    filt = _filter(r.sub("filter", {}))
+    effects = _effects(r.sub("effects", {}))
+    sim = _simulation(r.sub("simulation", {}))
+    sensor = screen = camera = None
+    if setup.kind == "A":
+        sensor = _sensor(r.sub("sensor", {}))
+        for k in ("screen", "camera"):
+            if r.has(k):
+                r.fail(k, "only setup B has a screen and a camera")
+    else:
+        screen = _screen(r.sub("screen", {}))
+        camera = _camera(r.sub("camera"))
+        if r.has("sensor"):
+            r.fail("sensor", "setup B records with [camera]; [sensor] is for setup A")
+    evaluation = _evaluation(r.sub("evaluation", {}), setup, src)
+    r.done()
+    cfg = AcquisitionConfig(src, setup, grid, filt, sensor, screen, camera, effects, sim,
+                            evaluation, source)
+    _check_geometry(cfg)
+    return cfg
+
+
+def _setup(r: Reader) -> SetupConfig:
+    kind = r.string("kind", choices=("A", "B"))
+    z_s = r.number("z_s", 0.02)
+    d = r.raw("d", 0.88)
+    if isinstance(d, bool) or not isinstance(d, (int, float)) or not math.isfinite(d):
+        r.fail("d", f"expected a finite number, got {d!r}")
+    if d <= 0:
+        r.fail("d", f"must be > 0 (the {'sensor' if kind == 'A' else 'screen'} lies beyond S, "
+                    f"away from the source), got {d!r}")
+    r.done()
+    return SetupConfig(kind, z_s, float(d))
+
+
+def _grid(r: Reader) -> Grid:
+    n_u = r.integer("n_u", minimum=1)
+    n_v = r.integer("n_v", minimum=1)
+    h = r.number("h", positive=True)
+    h_v = r.number("h_v", h, positive=True)
+    centre = r.array("centre", (2,), [0.0, 0.0])
+    r.done()
+    return Grid.centred(n_u, n_v, h, tuple(centre), h_v=h_v)
+
+
+def _filter(r: Reader) -> FilterConfig:
+    basis = r.string("basis", "bell", choices=basis_names())
+    kind = r.string("dual_kind", "shift_invariant", choices=DUAL_KINDS)
+    tol = r.number("tolerance", 1e-4, positive=True)
+    reg = r.number("regularization", 0.0, minimum=0.0)
+    split = r.boolean("split", True)
+    dpi = r.number("print_dpi", 1200.0, positive=True)
+    pr = r.sub("print", {})
+    pm = PrintModel(pr.number("t_min", 0.0, minimum=0.0), pr.number("t_max", 1.0, maximum=1.0),
+                    pr.integer("levels", 0, minimum=0))
+    pr.done()
+    r.done()
+    return FilterConfig(basis, kind, tol, reg, split, dpi, pm)
+
+
+def _effects(r: Reader) -> EffectsConfig:
+    vals = {}
+    for k in EFFECTS:
+        vals[k] = r.boolean(k, False)
+        if vals[k] and k in UNSUPPORTED_EFFECTS:
+            r.fail(k, UNSUPPORTED_EFFECTS[k])
+    unknown = sorted(set(r.data) - set(EFFECTS))
+    if unknown:
+        r.fail(unknown[0], f"unknown effect; known: {', '.join(EFFECTS)}")
+    r.done()
+    return EffectsConfig(**vals)
+
+
+def _simulation(r: Reader) -> SimulationConfig:
+    from .estimator import SAMPLERS
+    spp = r.integer("spp", 64)
+    if spp < 1:
+        r.fail("spp", f"must be ≥ 1, got {spp}")
+    sampler = r.string("sampler", "multijitter", choices=SAMPLERS)
+    if sampler == "ldsampler" and (spp & (spp - 1) or (spp.bit_length() - 1) % 2):
+        r.fail("spp", f"must be a power of 4 for the ldsampler (16, 64, 256, …), got {spp}")
+    s = SimulationConfig(spp, r.integer("seed", 1, minimum=0), r.string("variant", "auto"), sampler,
+                         r.string("estimator", "auto", choices=("auto", "direct", "volpath")),
+                         r.number("truth_noise", 0.003, positive=True),
+                         r.integer("truth_spp", 256, minimum=1),
+                         r.integer("truth_max_spp", 65536, minimum=1))
+    r.done()
+    return s
+
+
+def _sensor(r: Reader) -> SensorConfig:
+    pitch = r.number("pitch", 0.52 / 300, positive=True)
+    s = SensorConfig(r.integer("n_s", 300, minimum=1), r.integer("n_t", 300, minimum=1), pitch,
+                     r.number("pitch_t", pitch, positive=True),
+                     tuple(r.array("offset", (2,), [0.0, 0.0]).tolist()),
+                     r.number("exposure", 1.0, positive=True),
+                     r.number("angular_exponent", 0.0, minimum=0.0),
+                     r.number("full_well", 0.0, minimum=0.0),
+                     r.number("shot_noise_gain", 0.0, minimum=0.0),
+                     r.number("read_noise", 0.0, minimum=0.0),
+                     r.number("dark_current", 0.0, minimum=0.0),
+                     r.integer("dark_frames", 4, minimum=0))
+    r.done()
+    return s
+
+
+def _screen(r: Reader) -> ScreenConfig:
+    pitch = r.number("pitch", 0.0017, positive=True)
+    s = ScreenConfig(r.integer("n_s", 300, minimum=1), r.integer("n_t", 300, minimum=1), pitch,
+                     r.number("pitch_t", pitch, positive=True),
+                     tuple(r.array("centre", (2,), [0.0, 0.0]).tolist()),
+                     tuple(r.array("half_size", (2,), [0.0, 0.0]).tolist()),
+                     r.number("albedo", 0.8, positive=True, maximum=1.0),
+                     r.number("specular", 0.0, minimum=0.0, maximum=1.0),
+                     r.number("roughness", 0.2, positive=True, maximum=1.0),
+                     r.number("plate_albedo", 0.05, minimum=0.0, maximum=1.0))
+    r.done()
+    if s.half_size == (0.0, 0.0):
+        s = dataclasses.replace(s, half_size=(0.75 * s.n_s * s.pitch, 0.75 * s.n_t * s.pitch_t))
+    return s
+
+
+CAMERA_KEYS = ("exposures", "radiance_gain", "dark_frames", "charuco_views", "flat_radiance", "response")
+
+
+def _camera(r: Reader) -> CameraConfig:
+    own = {k: r.data[k] for k in CAMERA_KEYS if k in r.data}
+    rest = {k: v for k, v in r.data.items() if k not in CAMERA_KEYS}
+    model = CameraModel.from_config(Reader(rest, r.source, r.path, ConfigError))
+    o = Reader(own, r.source, r.path, ConfigError)
+    exps = o.array("exposures", (None,), [1.0])
+    if exps.size == 0 or np.any(exps <= 0):
+        o.fail("exposures", f"needs positive exposure times [s], got {exps.tolist()}")
+    resp = SensorResponse.from_config(o.sub("response", {}))
+    c = CameraConfig(model, resp, tuple(float(x) for x in np.sort(exps)),
+                     o.number("radiance_gain", 1.0, positive=True), o.integer("dark_frames", 2, minimum=0),
+                     o.integer("charuco_views", 10, minimum=0), o.number("flat_radiance", 0.05, positive=True))
+    o.done()
+    for k in own:
+        r.raw(k)
+    for k in rest:
+        r.raw(k)
+    r.done()
+    return c
+
+
+def _evaluation(r: Reader, setup: SetupConfig, src: Source) -> EvaluationConfig:
+    planes = r.array("planes", (None,), []) if r.has("planes") else None
+    cells = r.integer("cells", 64, minimum=2)
+    hw = r.array("half_width", (None,), []) if r.has("half_width") else None
+    r.done()
+    if planes is None:
+        far = getattr(src, "focus_distance", None) or setup.z_s + 4 * setup.d
+        near = setup.z_s + 0.1 * setup.d
+        planes = np.array(sorted({round(near, 9), round(2 * setup.z_s if setup.z_s > 0 else setup.z_s + setup.d, 9),
+                                  round(float(far), 9)}))
+    if np.any(planes <= setup.z_s):
+        bad = float(planes[planes <= setup.z_s][0])
+        raise ConfigError(f"{_where(r, 'planes')}: truth plane z = {bad} must lie beyond S (z_s = {setup.z_s})")
+    if hw is not None and hw.size not in (0, planes.size):
+        raise ConfigError(f"{_where(r, 'half_width')}: give one half-width per plane ({planes.size}), got {hw.size}")
+    if hw is not None and np.any(hw <= 0):
+        raise ConfigError(f"{_where(r, 'half_width')}: half-widths must be > 0")
+    return EvaluationConfig(tuple(float(z) for z in planes), cells,
+                            tuple(float(x) for x in hw) if hw is not None else ())
+
+
+# -- geometry checks ----------------------------------------------------------------------
+
+def receiver_box(cfg: AcquisitionConfig):
+    """((x0, x1), (y0, y1)) of everything that records light on M (all sensor positions
+    for setup A, the physical screen for setup B)."""
+    g = cfg.grid
+    if cfg.sensor is not None:
+        s = cfg.sensor
+        hx, hy = 0.5 * s.n_s * s.pitch, 0.5 * s.n_t * s.pitch_t
+        return ((g.u0 + s.offset[0] - hx, g.u0 + (g.n_u - 1) * g.h_u + s.offset[0] + hx),
+                (g.v0 + s.offset[1] - hy, g.v0 + (g.n_v - 1) * g.h_v + s.offset[1] + hy))
+    sc = cfg.screen
+    return ((sc.centre[0] - sc.half_size[0], sc.centre[0] + sc.half_size[0]),
+            (sc.centre[1] - sc.half_size[1], sc.centre[1] + sc.half_size[1]))
+
+
+def light_on_s(cfg: AcquisitionConfig):
+    """Conservative ((u0, u1), (v0, v1)) of the points of S that light reaching M crosses."""
+    b = cfg.source.bounds()
+    zs, zm = cfg.setup.z_s, cfg.z_m
+    reach = np.inf
+    if b.max_angle < 0.5 * math.pi - 1e-9:
+        reach = b.radius + (zs - b.z_min) * math.tan(b.max_angle)
+    (x0, x1), (y0, y1) = receiver_box(cfg)
+    s = (zs - b.z_min) / max(zm - b.z_min, 1e-12)          # largest s over the source depth
+    box = []
+    for c, lo, hi in ((b.cx, x0, x1), (b.cy, y0, y1)):
+        # y = (1 − s)p + s·x: the receiver-limited range, intersected with the beam cone
+        a = min((1 - s) * (c - b.radius) + s * lo, c - b.radius)
+        z = max((1 - s) * (c + b.radius) + s * hi, c + b.radius)
+        box.append((max(a, c - reach), min(z, c + reach)))
+    return tuple(box)
+
+
+def _check_geometry(cfg: AcquisitionConfig) -> None:
+    src, st, g = cfg.source, cfg.setup, cfg.grid
+    b = src.bounds()
+    if b.z_max > st.z_s + 1e-12:
+        raise ConfigError(f"{cfg.path}: setup.z_s = {st.z_s} cuts through the source (it emits up to "
+                          f"z = {b.z_max}); the filter plane must lie in front of the source")
+    support = get_basis(cfg.filter.basis).support
+    (a0, a1), (c0, c1) = light_on_s(cfg)
+    cover_u = (g.u0 - support * g.h_u, g.u0 + (g.n_u - 1 + support) * g.h_u)
+    cover_v = (g.v0 - support * g.h_v, g.v0 + (g.n_v - 1 + support) * g.h_v)
+    for name, (lo, hi), (clo, chi) in (("n_u", (a0, a1), cover_u), ("n_v", (c0, c1), cover_v)):
+        axis = "u" if name == "n_u" else "v"
+        if lo < clo - 1e-12 or hi > chi + 1e-12:
+            raise ConfigError(f"{cfg.path}: grid.{name}: the grid does not cover the source: light crosses "
+                              f"S over {axis} ∈ [{lo:.4g}, {hi:.4g}] m but the basis supports reach only "
+                              f"[{clo:.4g}, {chi:.4g}] m; enlarge grid.{name} or grid.h")
+    if cfg.camera is not None:
+        cam = cfg.camera.model
+        if cam.position[2] >= cfg.z_m:
+            raise ConfigError(f"{cfg.path}: camera.position: the camera (z = {cam.position[2]}) must be in "
+                              f"front of the screen (z_M = {cfg.z_m}), on the source side")

@@ -1,0 +1,123 @@
+"""The effects planner (DESIGN §7): the cheapest estimator that is exact for the effects a
+config asks for, and why. ``nearfield simulate-acquire --explain`` prints :func:`explain`
+without running anything.
+
+Rules (each one a statement about the light transport that the chosen estimator is exact for):
+
+* Free space between source and plate, a black plate and a Lambertian screen (or a bare
+  sensor): every photon that reaches M left the source, crossed the filter once and never
+  bounced — the **direct** estimator (a Dr.Jit kernel integrating source × filter × geometric
+  term) is exact, and for setup B the camera sees L = ρE/π, so its image is the **exact
+  projection** of the screen irradiance over each pixel's footprint: no camera paths.
+* ``stray_light`` (screen ↔ plate bounces) or ``non_lambertian_screen`` need transport the
+  direct estimator does not model: Mitsuba's **volpath** renders the full scene (volpath, not
+  path: it honours the mask BSDF's null transmission on shadow rays, DESIGN §11).
+* A source without a closed-form radiance (``reflector_flashlight``) is traced by Mitsuba's
+  ``path`` integrator *inside* the direct estimator; ``source_interreflection`` sets its depth.
+* Sensor/camera effects (noise, brackets, vignetting, distortion, angular response) are
+  applied per pixel after transport and cost nothing when off.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+from nearfield.errors import ConfigError
+
+from .config import EFFECTS, AcquisitionConfig
+
+__all__ = ["Plan", "make_plan", "explain"]
+
+
+@dataclass(frozen=True)
+class Plan:
+    """What :func:`nearfield.acquire.simulate.simulate` will run."""
+
+    estimator: str                     # "direct" | "volpath"
+    camera: str | None                 # "projection" | "path traced" | None (setup A)
+    source_transport: str              # "analytic" | "traced (depth N)" | "point"
+    positions: int
+    images: int
+    samples_per_image: int
+    reasons: list[str] = field(default_factory=list)
+    effects_on: list[str] = field(default_factory=list)
+    effects_off: list[str] = field(default_factory=list)
+
+
+def make_plan(cfg: AcquisitionConfig) -> Plan:
+    fx, st, sim = cfg.effects, cfg.setup, cfg.simulation
+    reasons = []
+    needs_volpath = [k for k in ("stray_light", "non_lambertian_screen") if getattr(fx, k)]
+    for k in needs_volpath:
+        if st.kind != "B":
+            raise ConfigError(f"{cfg.path}: effects.{k} needs setup B (a screen)")
+    if sim.estimator == "volpath" and st.kind != "B":
+        raise ConfigError(f"{cfg.path}: simulation.estimator = \"volpath\" needs setup B")
+    if sim.estimator == "direct" and needs_volpath:
+        raise ConfigError(f"{cfg.path}: simulation.estimator = \"direct\" cannot simulate "
+                          f"effects.{needs_volpath[0]}; use \"auto\" or \"volpath\"")
+    estimator = "volpath" if (needs_volpath or sim.estimator == "volpath") else "direct"
+    src = cfg.source
+    if estimator == "volpath":
+        if src.delta:
+            raise ConfigError(f"{cfg.path}: the volpath reference needs an area source; "
+                              f"{src.type_name} is a point")
+        why = (f"effects {', '.join(needs_volpath)} need transport beyond the direct path"
+               if needs_volpath else "simulation.estimator asks for it")
+        reasons.append(f"volpath: full scene (source, masked plate, screen, camera) by Mitsuba volpath — {why}; "
+                       "volpath (not path) because shadow rays must honour the mask's null transmission")
+    else:
+        if src.delta:
+            reasons.append("direct: point source, E = I(ω)·t(y)·cosθ/r² is closed form per receiver point; "
+                           "only the pixel area is sampled")
+        else:
+            reasons.append("direct: free space between source and black plate, receiver is a bare sensor "
+                           "or a Lambertian screen, so each photon crosses the filter once and never bounces; "
+                           "Dr.Jit kernel, MIS of emitter sampling and filter-window sampling"
+                           + (" and slide sampling" if src.type_name == "slide_projector" else "")
+                           + f", {sim.sampler} sampler")
+    if src.delta:
+        transport = "point"
+    elif src.analytic:
+        transport = "analytic"
+    else:
+        depth = "full path depth" if fx.source_interreflection else \
+            f"depth {src.params.designed_depth}: emitter + one mirror bounce (no source_interreflection)"
+        transport = f"traced by Mitsuba path ({depth})"
+        reasons.append(f"source: {src.type_name} has no closed form; its radiance is traced inside the estimator")
+    camera = None
+    if st.kind == "B":
+        camera = "path traced" if estimator == "volpath" else "projection"
+        if camera == "projection":
+            reasons.append("camera: Lambertian screen, so the image is the exact projection of ρE/π over each "
+                           "pixel's footprint on the screen (no camera paths traced)")
+    n_pos = cfg.grid.n_u * cfg.grid.n_v
+    images = n_pos * (2 if cfg.filter.split else 1)
+    if cfg.sensor is not None:
+        px = cfg.sensor.n_s * cfg.sensor.n_t
+    else:
+        px = cfg.camera.model.width * cfg.camera.model.height
+    on = fx.enabled()
+    off = [k for k in EFFECTS if k not in on]
+    return Plan(estimator, camera, transport, n_pos, images, px * sim.spp, reasons, on, off)
+
+
+def explain(cfg: AcquisitionConfig, plan: Plan) -> str:
+    """Human-readable plan (what runs, why, what each effect costs)."""
+    st = cfg.setup
+    lines = [f"plan for {cfg.path}",
+             f"  setup {st.kind}: source {cfg.source.type_name} ({plan.source_transport}), S at z = {st.z_s} m, "
+             f"M at z = {cfg.z_m} m",
+             f"  filter: {cfg.filter.basis} {cfg.filter.dual_kind} dual, "
+             f"{'split ± ' if cfg.filter.split else ''}{plan.positions} positions → {plan.images} images",
+             f"  estimator: {plan.estimator}" + (f"; camera: {plan.camera}" if plan.camera else ""),
+             f"  samples: {plan.samples_per_image:,} per image ({cfg.simulation.spp} spp), "
+             f"{plan.samples_per_image * plan.images:,} in all; seed {cfg.simulation.seed}",
+             "  why:"]
+    lines += [f"    - {r}" for r in plan.reasons]
+    lines.append("  effects on: " + (", ".join(plan.effects_on) or "none"))
+    for k in plan.effects_on:
+        lines.append(f"    + {k}: {EFFECTS[k]}")
+    lines.append("  effects off (cost nothing): " + (", ".join(plan.effects_off) or "none"))
+    lines.append(f"  truth: irradiance on planes z = {', '.join(f'{z:g}' for z in cfg.evaluation.planes)} m, "
+                 f"{cfg.evaluation.cells}² points, noise ≤ {cfg.simulation.truth_noise:.2%}")
+    return "\n".join(lines)

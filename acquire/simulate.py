@@ -1,0 +1,579 @@
+"""simulate-acquire: a config in, a dataset folder out (DESIGN §6, §7, §9).
+
+The folder holds exactly what a real rig yields — the images of every filter position
+(split ± pairs), calibration shots, ``dataset.json`` — plus the resolved ``config.toml``
+and a ``truth`` section (the source description and its irradiance on the evaluation
+planes) that ``process`` never reads except to report.
+
+Robustness: every file is written under a temporary name and renamed; a journal
+(``.simulate-journal.json``) records finished files with their content hash, so
+``resume=True`` after an interruption redoes only unfinished images and refuses to mix
+runs of different configs. ``dataset.json`` is written last: a folder without it is not
+a dataset. Every image has its own seed derived from (seed, position, sign, kind), so the
+same seed gives byte-identical files whatever was resumed.
+"""
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import json
+import math
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+
+from nearfield import io
+from nearfield.dataset import write_manifest
+from nearfield.dual import make_dual
+from nearfield.errors import ConfigError
+from nearfield.filters import SplitFilter
+from nearfield.geometry import PixelMapping, TwoPlaneGeometry
+
+from .config import AcquisitionConfig, receiver_box
+from .estimator import CellGrid, CellQuads, IrradianceEstimate, cell_irradiance
+from .planner import Plan, make_plan
+from .transmittance import FilterTransmittance
+
+__all__ = ["simulate", "SimulationResult", "Acquisition", "JOURNAL", "image_seed"]
+
+JOURNAL = ".simulate-journal.json"
+CONFIG_FILE = "config.toml"
+
+
+def image_seed(seed: int, *key) -> int:
+    """Deterministic 31-bit seed for one image / shot."""
+    h = hashlib.sha256(json.dumps([int(seed), *key]).encode()).digest()
+    return int.from_bytes(h[:4], "little") & 0x7FFFFFFF
+
+
+@dataclass
+class SimulationResult:
+    folder: Path
+    plan: Plan
+    computed: int            # images/shots computed in this run
+    skipped: int             # already finished (resume)
+    samples: int             # Monte Carlo samples traced in this run
+    seconds: float
+    noise: dict              # {"images": mean relative noise estimate, "truth": [...]} where known
+
+
+class _Journal:
+    """Finished files and the config they were made with (atomic rewrite on every update)."""
+
+    def __init__(self, folder: Path, config_hash: str, resume: bool):
+        self.path = folder / JOURNAL
+        self.done: dict[str, dict] = {}
+        if self.path.exists():
+            if not resume:
+                raise ConfigError(f"{folder}: an interrupted simulation is here; pass --resume to continue "
+                                  "it, or choose another output folder")
+            data = io.read_json(self.path)
+            if data.get("config_hash") != config_hash:
+                raise ConfigError(f"{folder}: --resume: the config differs from the interrupted run's "
+                                  f"({folder / CONFIG_FILE}); use the same config or another folder")
+            self.done = data.get("done", {})
+        self.config_hash = config_hash
+
+    def finished(self, folder: Path, name: str) -> bool:
+        rec = self.done.get(name)
+        if rec is None:
+            return False
+        f = folder / name
+        return f.is_file() and f.stat().st_size == rec.get("size")
+
+    def record(self, name: str, size: int, info: dict | None = None) -> None:
+        self.done[name] = {"size": size, **(info or {})}
+        io.write_json(self.path, {"config_hash": self.config_hash, "done": self.done})
+
+    def info(self, name: str) -> dict:
+        return self.done.get(name, {})
+
+
+class Acquisition:
+    """One configured simulation: geometry, duals, source kernel and the per-image steps."""
+
+    def __init__(self, cfg: AcquisitionConfig):
+        from nearfield.backend import import_mitsuba
+        self.cfg = cfg
+        self.plan = make_plan(cfg)
+        variant = None if cfg.simulation.variant == "auto" else cfg.simulation.variant
+        self.mi = import_mitsuba(variant)
+        g = cfg.grid
+        f = cfg.filter
+        self.dual_u = make_dual(f.basis, f.dual_kind, g.n_u, tolerance=f.tolerance, regularization=f.regularization)
+        self.dual_v = self.dual_u if (g.n_v == g.n_u or f.dual_kind == "shift_invariant") else \
+            make_dual(f.basis, f.dual_kind, g.n_v, tolerance=f.tolerance, regularization=f.regularization)
+        self.signs = ("positive", "negative") if f.split else ("signed",)
+        self.kernel = cfg.source.kernel(self.mi, interreflection=cfg.effects.source_interreflection)
+        self.geometry = self._geometry()
+        self._splits = {}
+
+    # -- geometry ----------------------------------------------------------------------
+    def _geometry(self) -> TwoPlaneGeometry:
+        cfg, g = self.cfg, self.cfg.grid
+        if cfg.sensor is not None:
+            s = cfg.sensor
+            px = PixelMapping.moving(g, s.n_s, s.n_t, s.pitch, s.pitch_t, offset=s.offset)
+        else:
+            sc = cfg.screen
+            px = PixelMapping.fixed(g, sc.n_s, sc.n_t, sc.pitch, sc.pitch_t, centre=sc.centre)
+        return TwoPlaneGeometry(cfg.setup.z_s, cfg.setup.d, g, px)
+
+    def split(self, i: int, j: int) -> SplitFilter:
+        if (i, j) not in self._splits:
+            self._splits[(i, j)] = SplitFilter(self.dual_u, self.dual_v, i, j)
+        return self._splits[(i, j)]
+
+    def scales(self) -> np.ndarray:
+        g = self.cfg.grid
+        out = np.zeros((g.n_u, g.n_v, 2))
+        for i in range(g.n_u):
+            for j in range(g.n_v):
+                out[i, j] = self.split(i, j).scales
+        if not self.cfg.filter.split and np.any(out[..., 1] > 0):
+            raise ConfigError(f"{self.cfg.path}: filter.split = false, but the {self.cfg.filter.basis} "
+                              f"{self.cfg.filter.dual_kind} dual has negative lobes: a slide cannot print "
+                              "them; set filter.split = true")
+        return out
+
+    def transmittance(self, i: int, j: int, sign: str) -> FilterTransmittance:
+        cfg, g = self.cfg, self.cfg.grid
+        sf = self.split(i, j)
+        t_sign = "positive" if sign == "signed" else sign   # unsplit: the dual is ≥ 0 (checked)
+        pixel = None
+        pm = None
+        if cfg.effects.print_model:
+            pixel = 0.0254 / cfg.filter.print_dpi / g.h_u
+            pm = cfg.filter.print_model
+        return FilterTransmittance.for_position(sf, t_sign, g.centre(i, j), (g.h_u, g.h_v),
+                                                print_pixel=pixel, print_model=pm)
+
+    # -- one image -------------------------------------------------------------------
+    def irradiance(self, receiver, transmittance, seed: int, spp: int | None = None) -> IrradianceEstimate:
+        cfg = self.cfg
+        resp = cfg.sensor.angular_exponent if (cfg.sensor is not None and
+                                               cfg.effects.sensor_angular_response) else 0.0
+        return cell_irradiance(self.mi, self.kernel, receiver, transmittance, cfg.setup.z_s,
+                               spp=spp or cfg.simulation.spp, seed=seed, delta=cfg.source.delta,
+                               response_exponent=resp, sampler=cfg.simulation.sampler)
+
+    def sensor_receiver(self, i: int, j: int) -> CellGrid:
+        px = self.geometry.pixels
+        return CellGrid(tuple(px.origins[i, j]), (px.pitch_s, px.pitch_t), (px.n_s, px.n_t), self.cfg.z_m)
+
+    def camera_model(self):
+        cam = self.cfg.camera.model
+        if not self.cfg.effects.camera_distortion:
+            cam = dataclasses.replace(cam, distortion=(0.0, 0.0, 0.0, 0.0, 0.0))
+        return cam
+
+    def camera_receiver(self) -> CellQuads:
+        cam = self.camera_model()
+        fp = cam.footprints_on_plane(self.cfg.z_m)
+        return CellQuads(fp.reshape(-1, 4, 2), self.cfg.z_m)
+
+    def vignetting(self) -> np.ndarray:
+        cam = self.camera_model()
+        if not self.cfg.effects.camera_vignetting:
+            return np.ones((cam.height, cam.width))
+        return cam.vignetting_map()
+
+
+def _write_exr(folder: Path, name: str, pixels: np.ndarray, journal: _Journal, info=None) -> None:
+    path = folder / name
+    path.parent.mkdir(parents=True, exist_ok=True)
+    io.write_image(path, np.asarray(pixels, np.float32))
+    journal.record(name, path.stat().st_size, info)
+
+
+def _write_ldr(folder: Path, name: str, codes: np.ndarray, journal: _Journal, info=None) -> None:
+    path = folder / name
+    path.parent.mkdir(parents=True, exist_ok=True)
+    io.write_image(path, codes)
+    journal.record(name, path.stat().st_size, info)
+
+
+def simulate(cfg: AcquisitionConfig, out_dir, *, resume: bool = False,
+             progress: Callable[[int, int], None] | None = None) -> SimulationResult:
+    """Run the acquisition described by ``cfg`` into ``out_dir`` (see module docstring)."""
+    t0 = time.perf_counter()
+    folder = Path(out_dir)
+    resolved = cfg.to_dict()
+    import tomli_w
+    text = tomli_w.dumps(resolved)
+    chash = hashlib.sha256(text.encode()).hexdigest()
+    if folder.exists() and not folder.is_dir():
+        raise ConfigError(f"{folder}: output path exists and is not a folder")
+    if (folder / "dataset.json").exists() and not (folder / JOURNAL).exists():
+        old = (folder / CONFIG_FILE).read_text(encoding="utf-8") if (folder / CONFIG_FILE).exists() else ""
+        if not resume:
+            raise ConfigError(f"{folder}: a finished dataset is already here; choose another -o")
+        if old != text:
+            raise ConfigError(f"{folder}: --resume: the finished dataset was made with a different config")
+        return SimulationResult(folder, make_plan(cfg), 0, 0, 0, time.perf_counter() - t0, {})
+    if folder.exists() and any(folder.iterdir()) and not (folder / JOURNAL).exists():
+        raise ConfigError(f"{folder}: output folder exists and is not empty; choose another -o")
+    folder.mkdir(parents=True, exist_ok=True)
+    journal = _Journal(folder, chash, resume)
+    with io.atomic_path(folder / CONFIG_FILE) as tmp:
+        Path(tmp).write_text(text, encoding="utf-8")
+    acq = Acquisition(cfg)
+    runner = _SetupA(acq, folder, journal) if cfg.setup.kind == "A" else _SetupB(acq, folder, journal)
+    tasks = runner.tasks() + _truth_tasks(acq, folder, journal)
+    total = len(tasks)
+    stats = {"computed": 0, "skipped": 0, "samples": 0, "noise": []}
+    for n, (name, fn) in enumerate(tasks):
+        if journal.finished(folder, name):
+            stats["skipped"] += 1
+        else:
+            samples, noise = fn()
+            stats["computed"] += 1
+            stats["samples"] += samples
+            if noise is not None:
+                stats["noise"].append(noise)
+        if progress is not None:
+            progress(n + 1, total)
+    manifest = runner.manifest()
+    manifest["truth"] = _truth_block(acq, journal)
+    manifest["config"] = resolved
+    write_manifest(folder, manifest)
+    journal.path.unlink(missing_ok=True)
+    noise = {"images_mean_relative": float(np.mean(stats["noise"])) if stats["noise"] else None}
+    return SimulationResult(folder, acq.plan, stats["computed"], stats["skipped"], stats["samples"],
+                            time.perf_counter() - t0, noise)
+
+
+# --------------------------------------------------------------------------------------
+# setup A: bare sensor moving with the filter
+# --------------------------------------------------------------------------------------
+
+class _SetupA:
+    def __init__(self, acq: Acquisition, folder: Path, journal: _Journal):
+        self.acq, self.folder, self.journal = acq, folder, journal
+        self.cfg = acq.cfg
+        s = self.cfg.sensor
+        from .camera import SensorResponse
+        # the sensor model; full_well 0 means "never saturates"
+        self.response = SensorResponse(16, "linear", 2.2, s.full_well if s.full_well > 0 else 1e300, 0.0,
+                                       s.read_noise, s.shot_noise_gain, s.dark_current)
+
+    def _name(self, i, j, sign):
+        return f"images/pos_{i:02d}_{j:02d}_{sign}.exr"
+
+    def tasks(self):
+        out = []
+        g = self.cfg.grid
+        for j in range(g.n_v):
+            for i in range(g.n_u):
+                for sign in self.acq.signs:
+                    out.append((self._name(i, j, sign), lambda i=i, j=j, sign=sign: self._image(i, j, sign)))
+        fx = self.cfg.effects
+        if fx.sensor_noise:
+            for n in range(self.cfg.sensor.dark_frames):
+                out.append((f"calibration/dark_{n:02d}.exr", lambda n=n: self._dark(n)))
+        return out
+
+    def _record(self, E: np.ndarray, key) -> np.ndarray:
+        """Irradiance [W m⁻²] → recorded signal [J m⁻²] with the sensor effects asked for."""
+        s, fx = self.cfg.sensor, self.cfg.effects
+        if fx.sensor_noise:
+            rng = np.random.default_rng(image_seed(self.cfg.simulation.seed, "noise", *key))
+            return self.response.expose(np.maximum(E, 0.0), s.exposure, rng)
+        sig = E * s.exposure
+        return np.minimum(sig, s.full_well) if s.full_well > 0 else sig
+
+    def _image(self, i, j, sign):
+        acq = self.acq
+        t = acq.transmittance(i, j, sign)
+        est = acq.irradiance(acq.sensor_receiver(i, j), t, image_seed(self.cfg.simulation.seed, i, j, sign))
+        px = acq.geometry.pixels
+        E = est.mean.reshape(px.n_t, px.n_s, 3)
+        noise = est.relative_noise()
+        _write_exr(self.folder, self._name(i, j, sign), self._record(E, (i, j, sign)), self.journal,
+                   {"noise": noise})
+        return est.samples, noise
+
+    def _dark(self, n):
+        px = self.acq.geometry.pixels
+        sig = self._record(np.zeros((px.n_t, px.n_s, 3)), ("dark", n))
+        _write_exr(self.folder, f"calibration/dark_{n:02d}.exr", sig, self.journal)
+        return 0, None
+
+    def manifest(self) -> dict:
+        cfg, acq = self.cfg, self.acq
+        s = cfg.sensor
+        images = []
+        g = cfg.grid
+        for j in range(g.n_v):
+            for i in range(g.n_u):
+                for sign in acq.signs:
+                    images.append({"index": [i, j], "sign": sign, "file": self._name(i, j, sign),
+                                   "exposure": s.exposure,
+                                   "pixel_to_m": acq.geometry.pixels.affine(i, j)})
+        m = {"setup": "A", "channels": ["R", "G", "B"], "geometry": acq.geometry.to_dict(),
+             "filter": _filter_block(acq), "images": images,
+             "sensor": {"pixels": [s.n_s, s.n_t], "pitch": [s.pitch, s.pitch_t], "units": "J/m^2 (irradiance × exposure)",
+                        "saturation": s.full_well if s.full_well > 0 else None}}
+        if cfg.effects.sensor_noise and s.dark_frames:
+            m["calibration"] = {"dark": [{"file": f"calibration/dark_{n:02d}.exr", "exposure": s.exposure}
+                                         for n in range(s.dark_frames)]}
+        return m
+
+
+def _filter_block(acq: Acquisition) -> dict:
+    f = acq.cfg.filter
+    block = {"basis": f.basis, "dual_kind": f.dual_kind, "tolerance": f.tolerance, "split": f.split,
+             "scales": acq.scales().tolist()}
+    return block
+
+
+# --------------------------------------------------------------------------------------
+# setup B: screen photographed by a camera
+# --------------------------------------------------------------------------------------
+
+class _SetupB:
+    def __init__(self, acq: Acquisition, folder: Path, journal: _Journal):
+        self.acq, self.folder, self.journal = acq, folder, journal
+        self.cfg = acq.cfg
+        self.cam = acq.camera_model()
+        self._receiver = None
+        self._vignetting = None
+
+    @property
+    def receiver(self):
+        if self._receiver is None:
+            self._receiver = self.acq.camera_receiver()
+        return self._receiver
+
+    @property
+    def vig(self):
+        if self._vignetting is None:
+            self._vignetting = self.acq.vignetting()
+        return self._vignetting
+
+    @property
+    def exposures(self):
+        c = self.cfg.camera
+        return c.exposures if self.cfg.effects.exposure_brackets else c.exposures[:1]
+
+    def _names(self, i, j, sign):
+        if self.cfg.effects.exposure_brackets:
+            ext = "png"
+            return [f"images/pos_{i:02d}_{j:02d}_{sign}_e{n}.{ext}" for n in range(len(self.exposures))]
+        return [f"images/pos_{i:02d}_{j:02d}_{sign}.exr"]
+
+    def tasks(self):
+        out = []
+        g = self.cfg.grid
+        for j in range(g.n_v):
+            for i in range(g.n_u):
+                for sign in self.acq.signs:
+                    names = self._names(i, j, sign)
+                    # the last file of a position's brackets marks it finished
+                    out.append((names[-1], lambda i=i, j=j, sign=sign: self._image(i, j, sign)))
+        c, fx = self.cfg.camera, self.cfg.effects
+        if fx.sensor_noise:
+            for e in range(len(self.exposures)):
+                for n in range(c.dark_frames):
+                    out.append((self._dark_name(e, n), lambda e=e, n=n: self._dark(e, n)))
+        if fx.camera_vignetting:
+            out.append(("calibration/flat.exr", self._flat))
+        if fx.camera_distortion and c.charuco_views:
+            for n in range(c.charuco_views):
+                out.append((f"calibration/charuco_{n:02d}.png", lambda n=n: self._charuco(n)))
+        out.append(("calibration/registration.png", self._registration))
+        return out
+
+    def _dark_name(self, e, n):
+        ext = "png" if self.cfg.effects.exposure_brackets else "exr"
+        return f"calibration/dark_e{e}_{n:02d}.{ext}"
+
+    def _expose(self, rate: np.ndarray, exposure: float, key):
+        """Camera signal rate [signal/s] → stored pixels (float signal or LDR codes)."""
+        c, fx = self.cfg.camera, self.cfg.effects
+        resp = c.response
+        if fx.sensor_noise:
+            rng = np.random.default_rng(image_seed(self.cfg.simulation.seed, "noise", *key))
+            sig = resp.expose(np.maximum(rate, 0.0), exposure, rng)
+        else:
+            sig = np.minimum(rate * exposure, resp.full_well)
+        if fx.exposure_brackets:
+            return resp.encode(sig)
+        return sig
+
+    def _image(self, i, j, sign):
+        acq, c = self.acq, self.cfg.camera
+        t = acq.transmittance(i, j, sign)
+        est = acq.irradiance(self.receiver, t, image_seed(self.cfg.simulation.seed, i, j, sign))
+        E = est.mean.reshape(self.cam.height, self.cam.width, 3)
+        L = self.cfg.screen.albedo * E / math.pi                     # Lambertian screen radiance
+        rate = c.radiance_gain * self.vig[..., None] * L
+        names = self._names(i, j, sign)
+        for n, (name, exp) in enumerate(zip(names, self.exposures)):
+            pix = self._expose(rate, exp, (i, j, sign, n))
+            if self.cfg.effects.exposure_brackets:
+                _write_ldr(self.folder, name, pix, self.journal)
+            else:
+                _write_exr(self.folder, name, pix, self.journal)
+        return est.samples, est.relative_noise()
+
+    def _dark(self, e, n):
+        rate = np.zeros((self.cam.height, self.cam.width, 3))
+        pix = self._expose(rate, self.exposures[e], ("dark", e, n))
+        name = self._dark_name(e, n)
+        (_write_ldr if self.cfg.effects.exposure_brackets else _write_exr)(self.folder, name, pix, self.journal)
+        return 0, None
+
+    def _flat(self):
+        c = self.cfg.camera
+        rate = c.radiance_gain * self.vig[..., None] * c.flat_radiance * np.ones((1, 1, 3))
+        exp = 0.5 * c.response.full_well / max(float(rate.max()), 1e-300)
+        rng = np.random.default_rng(image_seed(self.cfg.simulation.seed, "flat"))
+        sig = c.response.expose(rate, exp, rng) if self.cfg.effects.sensor_noise else rate * exp
+        _write_exr(self.folder, "calibration/flat.exr", sig, self.journal, {"exposure": exp})
+        return 0, None
+
+    def _ldr_shot(self, name, img01, key):
+        """A calibration photo of a printed target: reflectance image in [0, 1] at 70 % of full scale."""
+        c = self.cfg.camera
+        resp = c.response
+        rate = 0.7 * resp.full_well * np.clip(img01, 0, 1) * self.vig
+        rng = np.random.default_rng(image_seed(self.cfg.simulation.seed, *key))
+        sig = resp.expose(rate, 1.0, rng) if self.cfg.effects.sensor_noise else np.minimum(rate, resp.full_well)
+        _write_ldr(self.folder, name, resp.encode(sig)[..., None], self.journal)
+
+    def _charuco(self, n):
+        from .camera import charuco_board, charuco_views
+        board, tex, extent = charuco_board()
+        rng = np.random.default_rng(image_seed(self.cfg.simulation.seed, "charuco_pose", n))
+        (img, _pose), = charuco_views(self.cam, tex, extent, 1, rng)
+        self._ldr_shot(f"calibration/charuco_{n:02d}.png", img, ("charuco", n))
+        return 0, None
+
+    def _registration(self):
+        from .camera import registration_markers, render_plane_texture
+        tex, extent, _ = self._markers()
+        img = render_plane_texture(self.cam, self.cfg.z_m, tex, extent, supersample=3, background=0.0)
+        self._ldr_shot("calibration/registration.png", img, ("registration",))
+        return 0, None
+
+    def _markers(self):
+        from .camera import registration_markers
+        sc = self.cfg.screen
+        ext = ((sc.centre[0] - sc.half_size[0], sc.centre[0] + sc.half_size[0]),
+               (sc.centre[1] - sc.half_size[1], sc.centre[1] + sc.half_size[1]))
+        return registration_markers(ext, self.cfg.z_m)
+
+    def manifest(self) -> dict:
+        cfg, acq, c = self.cfg, self.acq, self.cfg.camera
+        images = []
+        g = cfg.grid
+        for j in range(g.n_v):
+            for i in range(g.n_u):
+                for sign in acq.signs:
+                    names = self._names(i, j, sign)
+                    if len(names) > 1:
+                        images.append({"index": [i, j], "sign": sign, "brackets": [
+                            {"file": f, "exposure": e} for f, e in zip(names, self.exposures)]})
+                    else:
+                        images.append({"index": [i, j], "sign": sign, "file": names[0],
+                                       "exposure": self.exposures[0]})
+        _, _, corners = self._markers()
+        calib = {"registration": {"file": "calibration/registration.png", "plane_z": cfg.z_m,
+                                  "dictionary": "DICT_4X4_50",
+                                  "markers": {str(k): np.asarray(v)[:, :2].tolist() for k, v in corners.items()}}}
+        fx = cfg.effects
+        if fx.sensor_noise and c.dark_frames:
+            calib["dark"] = [{"file": self._dark_name(e, n), "exposure": exp}
+                             for e, exp in enumerate(self.exposures) for n in range(c.dark_frames)]
+        if fx.camera_vignetting:
+            calib["flat"] = {"file": "calibration/flat.exr",
+                             "exposure": self.journal.info("calibration/flat.exr").get("exposure", 1.0),
+                             "radiance": c.flat_radiance}
+        if fx.camera_distortion and c.charuco_views:
+            calib["charuco"] = {"files": [f"calibration/charuco_{n:02d}.png" for n in range(c.charuco_views)],
+                                "board": {"squares_x": 7, "squares_y": 5, "square_length": 0.04,
+                                          "marker_length": 0.03, "dictionary": "DICT_4X4_50"}}
+        return {"setup": "B", "channels": ["R", "G", "B"], "geometry": acq.geometry.to_dict(),
+                "filter": _filter_block(acq), "images": images, "calibration": calib,
+                "camera": {"width": self.cam.width, "height": self.cam.height,
+                           "format": f"{c.response.bit_depth}-bit PNG" if fx.exposure_brackets else "float EXR",
+                           "radiance_gain": c.radiance_gain},
+                "screen": {"albedo": cfg.screen.albedo, "plane_z": cfg.z_m,
+                           "half_size": list(cfg.screen.half_size)}}
+
+
+# --------------------------------------------------------------------------------------
+# truth: irradiance straight from the source on the evaluation planes
+# --------------------------------------------------------------------------------------
+
+def _truth_grid(acq: Acquisition, n: int) -> CellGrid:
+    cfg = acq.cfg
+    z = cfg.evaluation.planes[n]
+    cells = cfg.evaluation.cells
+    if cfg.evaluation.half_width:
+        hw = cfg.evaluation.half_width[n]
+    else:
+        b = cfg.source.bounds()
+        dz = z - b.z_min
+        ang = min(b.max_angle, math.radians(60.0))   # hemispherical sources: the central ±60°
+        hw = b.radius + dz * math.tan(ang)
+    b = cfg.source.bounds()
+    pitch = 2 * hw / cells
+    return CellGrid((b.cx - hw, b.cy - hw), (pitch, pitch), (cells, cells), z, jitter=False)
+
+
+def _truth_tasks(acq: Acquisition, folder: Path, journal: _Journal):
+    return [(f"truth/plane_{n}.exr", lambda n=n: _truth_plane(acq, folder, journal, n))
+            for n in range(len(acq.cfg.evaluation.planes))]
+
+
+def _truth_plane(acq: Acquisition, folder: Path, journal: _Journal, n: int):
+    """Point irradiance at the cell centres, spp ×4 until two independent halves agree to
+    the noise target (relative RMS over cells ≥ 5 % of the max, DESIGN §10)."""
+    cfg = acq.cfg
+    grid = _truth_grid(acq, n)
+    sim = cfg.simulation
+    spp, samples = sim.truth_spp, 0
+    open_plate = FilterTransmittance.open()
+    while True:
+        a = acq.irradiance(grid, open_plate, image_seed(sim.seed, "truth", n, spp, 0), spp)
+        b = acq.irradiance(grid, open_plate, image_seed(sim.seed, "truth", n, spp, 1), spp)
+        samples += a.samples + b.samples
+        mean = 0.5 * (a.mean + b.mean)
+        noise = _half_difference_noise(a.mean, b.mean)
+        if noise <= sim.truth_noise or spp * 4 > sim.truth_max_spp or cfg.source.delta:
+            break
+        spp *= 4
+    E = mean.reshape(grid.shape[1], grid.shape[0], 3)
+    _write_exr(folder, f"truth/plane_{n}.exr", E, journal, {"noise": noise, "spp": 2 * spp})
+    return samples, None
+
+
+def _half_difference_noise(a: np.ndarray, b: np.ndarray, floor: float = 0.05) -> float:
+    """Relative RMS error of mean(a, b) estimated from independent halves: RMS(a − b)/2."""
+    m = 0.5 * (a + b).mean(axis=-1)
+    keep = m >= floor * m.max() if m.max() > 0 else np.zeros(m.shape, bool)
+    if not keep.any():
+        return 0.0
+    diff = 0.5 * (a - b).mean(axis=-1)
+    return float(np.sqrt(np.mean((diff[keep] / m[keep]) ** 2)))
+
+
+def _truth_block(acq: Acquisition, journal: _Journal) -> dict:
+    cfg = acq.cfg
+    planes = []
+    for n, z in enumerate(cfg.evaluation.planes):
+        g = _truth_grid(acq, n)
+        info = journal.info(f"truth/plane_{n}.exr")
+        planes.append({"z": z, "file": f"truth/plane_{n}.exr", "origin": [g.origin[0] + 0.5 * g.pitch[0],
+                                                                           g.origin[1] + 0.5 * g.pitch[1]],
+                       "pitch": list(g.pitch), "shape": list(g.shape), "quantity": "irradiance W/m^2, normal +z",
+                       "noise": info.get("noise"), "spp": info.get("spp")})
+    src = cfg.source
+    return {"source": src.to_dict(),
+            "radiance": "point source" if src.delta else ("analytic" if src.analytic else "traced by Mitsuba"),
+            "planes": planes, "box_on_m": [list(x) for x in receiver_box(cfg)]}
