@@ -201,8 +201,11 @@ def cell_irradiance(mi, source_kernel, receiver, transmittance: FilterTransmitta
             f = _sample_delta(mi, dr, source_kernel, x, t_of, zs, response)
         else:
             f = _sample_area(mi, dr, source_kernel, smp, x, t_of, zs, response, dens)
-        sums = [dr.block_sum(f[k], spp) for k in range(3)] + \
-               [dr.block_sum(f[k] * f[k], spp) for k in range(3)]
+        # evaluated mode: a reduction kernel with a fixed order (the symbolic mode's atomic
+        # scatter-adds would make the same seed give different last bits)
+        lanes = [f[k] for k in range(3)] + [f[k] * f[k] for k in range(3)]
+        dr.eval(*lanes)
+        sums = [dr.block_sum(x, spp, mode="evaluated") for x in lanes]
         dr.eval(*sums)
         block = np.stack([np.asarray(s, np.float64) for s in sums], axis=-1)
         mean[start:start + m] = block[:, :3] / spp

@@ -163,6 +163,8 @@ def write_image(path, pixels: np.ndarray, *, dtype: str | None = None,
         spec.channelnames = tuple(channel_names)
     if path.suffix.lower() == ".exr":
         spec.attribute("compression", "zip")
+    # no capture timestamp: the same pixels must give the same bytes (same seed, same files)
+    spec.attribute("DateTime", "")
     for k, v in (attributes or {}).items():
         spec.attribute(k, str(v))
     with atomic_path(path) as tmp:

@@ -1,0 +1,262 @@
+"""simulate-acquire end to end: physics of the images, split filters, determinism, resume,
+and one-line errors for bad configs (issue 3)."""
+from __future__ import annotations
+
+import copy
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+from click.testing import CliRunner
+
+import nearfield
+from nearfield import io
+from nearfield.acquire.config import parse_config
+from nearfield.acquire.simulate import JOURNAL, Acquisition, simulate
+from nearfield.acquire.transmittance import FilterTransmittance
+from nearfield.cli import main
+from nearfield.filters import SplitFilter
+
+DISK_A = {
+    "source": {"type": "lambertian_disk", "radius": 0.01, "radiance": [1.0, 0.5, 0.25]},
+    "setup": {"kind": "A", "z_s": 0.01, "d": 0.05},
+    "grid": {"n_u": 3, "n_v": 3, "h": 0.01},
+    "filter": {"basis": "bell", "dual_kind": "shift_invariant", "split": True},
+    "sensor": {"n_s": 10, "n_t": 8, "pitch": 0.006},
+    "simulation": {"spp": 256, "seed": 3, "truth_spp": 64},
+    "evaluation": {"planes": [0.05], "cells": 9},
+}
+
+
+def config(over=None, base=DISK_A):
+    data = copy.deepcopy(base)
+    for k, v in (over or {}).items():
+        data.setdefault(k, {}).update(v)
+    return parse_config(data, "test.toml")
+
+
+def gauss(n, a, b):
+    x, w = np.polynomial.legendre.leggauss(n)
+    return 0.5 * (a + b) + 0.5 * (b - a) * x, 0.5 * (b - a) * w
+
+
+def quadrature_image(cfg, acq, i, j, sign):
+    """Independent quadrature of the measurement integral for a Lambertian disk:
+    (1/A_px) ∫_px ∫_disk t(y(p, x))·L·cosθ_p cosθ_x / |x − p|² dA_p dA_x, polar Gauss on the
+    disk (smooth there), 3×3 Gauss per pixel, the filter evaluated by its numpy reference."""
+    src = cfg.source
+    t = acq.transmittance(i, j, sign)
+    rr, wr = gauss(48, 0.0, src.radius)
+    aa, wa = gauss(96, 0.0, 2 * math.pi)
+    R, A = np.meshgrid(rr, aa, indexing="ij")
+    W = np.outer(wr, wa) * R
+    px_, py_ = (R * np.cos(A)).ravel(), (R * np.sin(A)).ravel()
+    W = W.ravel()
+    px = acq.geometry.pixels
+    s_edges, t_edges = px.edges_s(i, j), px.edges_t(i, j)
+    zs, zm = cfg.setup.z_s, cfg.z_m
+    out = np.zeros((px.n_t, px.n_s))
+    for l in range(px.n_t):
+        ys, wy = gauss(3, t_edges[l], t_edges[l + 1])
+        for k in range(px.n_s):
+            xs, wx = gauss(3, s_edges[k], s_edges[k + 1])
+            acc = 0.0
+            for x, wxx in zip(xs, wx):
+                for y, wyy in zip(ys, wy):
+                    dx, dy, dz = x - px_, y - py_, zm - src.z
+                    r2 = dx * dx + dy * dy + dz * dz
+                    cos = dz / np.sqrt(r2)
+                    sfrac = (zs - src.z) / dz
+                    tu, tv = px_ + dx * sfrac, py_ + dy * sfrac
+                    acc += wxx * wyy * np.sum(W * t.value(tu, tv) * cos * cos / r2)
+            out[l, k] = acc / (px.pitch_s * px.pitch_t)
+    return out[..., None] * np.asarray(src.radiance)
+
+
+@pytest.fixture(scope="module")
+def disk_run(tmp_path_factory):
+    cfg = config()
+    folder = tmp_path_factory.mktemp("disk") / "ds"
+    res = simulate(cfg, folder)
+    return cfg, folder, res
+
+
+def test_setup_a_lambertian_disk_matches_independent_quadrature(disk_run):
+    cfg, folder, _ = disk_run
+    acq = Acquisition(cfg)
+    ds = nearfield.load_dataset(folder)
+    from nearfield.acquire.simulate import image_seed
+    z2 = []
+    for (i, j, sign) in [(1, 1, "positive"), (1, 1, "negative"), (0, 2, "positive")]:
+        img = ds.read(ds.entry(i, j, sign)).astype(np.float64) / ds.entry(i, j, sign).exposures[0]
+        est = acq.irradiance(acq.sensor_receiver(i, j), acq.transmittance(i, j, sign),
+                             image_seed(cfg.simulation.seed, i, j, sign))
+        px = acq.geometry.pixels
+        mean = est.mean.reshape(px.n_t, px.n_s, 3)
+        np.testing.assert_allclose(img, mean, rtol=2e-7, atol=1e-30)     # the file is the estimate
+        ref = quadrature_image(cfg, acq, i, j, sign)
+        se = est.stderr.reshape(px.n_t, px.n_s, 3)
+        lit = ref > 0.05 * ref.max()
+        z = (img - ref)[lit] / np.maximum(se[lit], 1e-300)
+        z2.append(z)
+        # the quadrature error (48×96 polar Gauss over kinked filters) is ≪ the MC noise
+        assert np.abs(z).max() < 6.0, (i, j, sign, np.abs(z).max())
+    z = np.concatenate(z2)
+    # stderr is conservative for stratified samples: an unbiased estimator keeps RMS(z) ≲ 1
+    assert np.sqrt(np.mean(z ** 2)) < 1.5
+
+
+def test_split_images_combine_to_the_signed_filter(disk_run):
+    """E = (max⁺E⁺ − max⁻E⁻)/h² from the dataset's split images equals simulating the signed
+    dual directly (a test-only path: no slide can print it). Noise is measured, not assumed:
+    stratified samples beat the variance-based standard error, so the tolerance comes from
+    the spread between two independent seeds of each estimate."""
+    cfg, folder, _ = disk_run
+    acq = Acquisition(cfg)
+    g = cfg.grid
+    i, j = 1, 1
+    ds = nearfield.load_dataset(folder)
+    sp, sn = ds.filter["scales"][i][j]
+    rec = acq.sensor_receiver(i, j)
+    px = acq.geometry.pixels
+
+    def run(sign, seed):
+        t = acq.transmittance(i, j, sign) if sign != "signed" else FilterTransmittance.for_position(
+            acq.split(i, j), "signed", g.centre(i, j), (g.h_u, g.h_v))
+        return acq.irradiance(rec, t, seed).mean.reshape(px.n_t, px.n_s, 3)
+
+    ep = ds.read(ds.entry(i, j, "positive")).astype(np.float64)
+    en = ds.read(ds.entry(i, j, "negative")).astype(np.float64)
+    combined = [SplitFilter.combine(ep, en, g.h_u, sp, sn),
+                SplitFilter.combine(run("positive", 7), run("negative", 8), g.h_u, sp, sn)]
+    direct = [run("signed", s) / g.h_u ** 2 for s in (11, 12)]
+    lit = np.abs(direct[0]) > 0.05 * np.abs(direct[0]).max()
+    rms = lambda x: float(np.sqrt(np.mean(x[lit] ** 2)))  # noqa: E731
+    noise = math.sqrt(0.5 * rms(combined[0] - combined[1]) ** 2 + 0.5 * rms(direct[0] - direct[1]) ** 2)
+    assert rms(combined[0] - direct[0]) < 3.0 * noise
+    # the negative part matters: leaving it out is detected far outside the noise
+    only_pos = SplitFilter.combine(ep, 0 * en, g.h_u, sp, sn)
+    assert rms(only_pos - direct[0]) > 5.0 * noise
+
+
+def test_truth_plane_meets_its_noise_target(disk_run):
+    cfg, folder, _ = disk_run
+    ds = nearfield.load_dataset(folder)
+    plane = ds.truth["planes"][0]
+    assert plane["noise"] <= cfg.simulation.truth_noise
+    E = io.read_image(folder / plane["file"]).astype(np.float64)
+    # on-axis point irradiance of a uniform Lambertian disk: π L r² / (r² + z²)
+    n = plane["shape"][0]
+    src = cfg.source
+    xs = plane["origin"][0] + np.arange(n) * plane["pitch"][0]
+    k = n // 2
+    assert abs(xs[k]) < 1e-12                     # odd cell count: the centre cell is on the axis
+    # on-axis point irradiance of a uniform Lambertian disk: π L r² / (r² + z²)
+    z = plane["z"] - src.z
+    exact = math.pi * np.asarray(src.radiance) * src.radius ** 2 / (src.radius ** 2 + z ** 2)
+    np.testing.assert_allclose(E[k, k], exact, rtol=4 * cfg.simulation.truth_noise)
+
+
+def test_same_seed_same_files_and_resume_after_interruption(tmp_path):
+    cfg = config({"simulation": {"spp": 16, "truth_spp": 16, "truth_noise": 0.05},
+                  "sensor": {"n_s": 6, "n_t": 6}})
+    a, b, c = tmp_path / "a", tmp_path / "b", tmp_path / "c"
+    simulate(cfg, a)
+    simulate(cfg, b)
+    files = sorted(p.relative_to(a) for p in a.rglob("*") if p.is_file())
+    assert files and all((a / f).read_bytes() == (b / f).read_bytes() for f in files)
+
+    seen_partial = []
+
+    def interrupt_after_5(done, total):
+        for p in c.rglob("*"):
+            if p.is_file() and p.suffix == ".exr":
+                if p.name.startswith(".") or ".tmp" in p.name:
+                    seen_partial.append(p.name)
+                else:
+                    io.read_image(p)          # every visible image is complete
+        if done == 5:
+            raise KeyboardInterrupt
+
+    with pytest.raises(KeyboardInterrupt):
+        simulate(cfg, c, progress=interrupt_after_5)
+    assert not (c / "dataset.json").exists() and (c / JOURNAL).exists()
+    assert not seen_partial
+    assert not [p for p in c.rglob("*") if ".tmp" in p.name]
+    with pytest.raises(nearfield.NearfieldError, match="--resume"):
+        simulate(cfg, c)
+    res = simulate(cfg, c, resume=True)
+    assert res.skipped == 5 and res.computed == len(files) - 5 - 2   # dataset.json, config.toml
+    assert all((a / f).read_bytes() == (c / f).read_bytes() for f in files)
+    assert not (c / JOURNAL).exists()
+    # a different config cannot resume this folder
+    other = config({"simulation": {"spp": 32, "truth_spp": 16, "truth_noise": 0.05},
+                    "sensor": {"n_s": 6, "n_t": 6}})
+    with pytest.raises(nearfield.NearfieldError, match="different config"):
+        simulate(other, c, resume=True)
+
+
+def _cli(tmp_path, text, *args):
+    p = tmp_path / "bad.toml"
+    p.write_text(text)
+    r = CliRunner().invoke(main, ["simulate-acquire", str(p), "-o", str(tmp_path / "out"), *args])
+    return r.exit_code, r.output
+
+
+GOOD = """
+[source]
+type = "lambertian_disk"
+radius = 0.01
+[setup]
+kind = "A"
+z_s = 0.01
+d = 0.05
+[grid]
+n_u = 3
+n_v = 3
+h = 0.01
+[sensor]
+n_s = 4
+n_t = 4
+pitch = 0.01
+[simulation]
+spp = 4
+"""
+
+
+@pytest.mark.parametrize("edit, key", [
+    (("[grid]", "[grid]\ncolour = 3"), "grid.colour"),
+    (("d = 0.05", "d = -0.05"), "setup.d"),
+    (("n_u = 3", "n_u = 1"), "grid.n_u"),
+    (("spp = 4", "spp = 0"), "simulation.spp"),
+    (("z_s = 0.01", "z_s = -0.01"), "z_s"),
+    (("[sensor]", "[sensor]\npitch_x = 1"), "sensor.pitch_x"),
+    (("[setup]", "[effects]\nsparkle = true\n[setup]"), "effects.sparkle"),
+    (("[setup]", "[effects]\nspectral = true\n[setup]"), "effects.spectral"),
+])
+def test_bad_configs_give_one_line_errors_naming_the_key(tmp_path, edit, key):
+    code, out = _cli(tmp_path, GOOD.replace(*edit))
+    assert code == 2, out
+    lines = [ln for ln in out.strip().splitlines() if ln]
+    assert len(lines) == 1 and lines[0].startswith("error: ") and key in lines[0], out
+    assert not (tmp_path / "out").exists()
+
+
+def test_explain_prints_the_plan_without_running(tmp_path):
+    code, out = _cli(tmp_path, GOOD, "--explain")
+    assert code == 0, out
+    assert "estimator: direct" in out and "effects off" in out
+    assert not (tmp_path / "out").exists()
+
+
+def test_cli_runs_and_resume_of_a_finished_dataset_is_a_no_op(tmp_path):
+    code, out = _cli(tmp_path, GOOD)
+    assert code == 0, out
+    ds = nearfield.load_dataset(tmp_path / "out")
+    assert ds.setup == "A" and len(ds.images) == 18
+    assert (tmp_path / "out" / "config.toml").is_file()
+    code, out = _cli(tmp_path, GOOD, "--resume")
+    assert code == 0 and "0 computed" in out
+    code, out = _cli(tmp_path, GOOD)
+    assert code == 2 and "already here" in out
