@@ -142,7 +142,8 @@ def simulate_acquire(config, output, overrides, seed, resume, explain):
                f"images            {res.computed} computed, {res.skipped} kept from an earlier run\n"
                f"samples           {res.samples:,} in {res.seconds:.1f} s"
                + (f" ({res.samples / res.seconds / 1e6:.1f} M/s)" if res.seconds > 0 and res.samples else "")
-               + (f"\nnoise (estimate)  {noise:.2%} mean relative standard error per image" if noise else ""))
+               + (f"\nnoise bound       {noise:.2%} mean relative standard error per image (from the "
+                  "sample variance; stratified sampling does better)" if noise else ""))
 
 
 # -- info ----------------------------------------------------------------------------
