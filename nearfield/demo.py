@@ -1,8 +1,9 @@
 """``make demo``: the main job end to end on an embedded default.
 
 At this stage of the project: the printable filter set for the seed's bell basis
-(9×7 grid, h = 10 mm, 1200 dpi) and a plot of every basis against its dual.
-Later stages extend it to simulate → process → render.
+(9×7 grid, h = 10 mm, 1200 dpi), a plot of every basis against its dual, and a simulated
+setup-A acquisition of the seed's slide projector (the preset's small ``ci`` size) with a
+preview sheet of its images and truth planes. Later stages extend it to process → render.
 """
 from __future__ import annotations
 
@@ -41,6 +42,56 @@ def plot_bases(path: Path, tolerance: float = 1e-4) -> Path:
     return path
 
 
+PRESETS = Path(__file__).resolve().parents[1] / "configs"
+
+
+def preview_dataset(folder: Path, path: Path, positions=3) -> Path:
+    """A contact sheet: a few split images (E⁺, E⁻) and every truth plane of a dataset."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from . import io
+    from .dataset import load_dataset
+
+    ds = load_dataset(folder)
+    g = ds.geometry.grid
+    picks = [((g.n_u - 1) // 2, (g.n_v - 1) // 2), (0, 0), (g.n_u - 1, g.n_v // 2)][:positions]
+    planes = ds.truth["planes"] if ds.truth else []
+    cols = max(len(picks), len(planes))
+    fig, axes = plt.subplots(3, cols, figsize=(3.2 * cols, 9), constrained_layout=True, squeeze=False)
+    for ax in axes.flat:
+        ax.axis("off")
+    for c, (i, j) in enumerate(picks):
+        for r, sign in enumerate(("positive", "negative")):
+            e = ds.entry(i, j, sign)
+            img = ds.read(e, len(e.files) // 2).astype(np.float64)
+            axes[r, c].imshow(img / max(img.max(), 1e-30), origin="lower" if ds.setup == "A" else "upper")
+            axes[r, c].set_title(f"position ({i}, {j}) {sign}", fontsize=9)
+    for c, p in enumerate(planes):
+        E = io.read_image(folder / p["file"]).astype(np.float64)
+        axes[2, c].imshow(E / max(E.max(), 1e-30), origin="lower")
+        axes[2, c].set_title(f"truth irradiance z = {p['z']:g} m", fontsize=9)
+    with io.atomic_path(path) as tmp:
+        fig.savefig(tmp, dpi=90, format="png")
+    plt.close(fig)
+    return path
+
+
+def simulate_preset(name: str, out: Path) -> Path:
+    """Run ``configs/<name>.toml`` into ``out`` (a finished run is kept: resume is a no-op)."""
+    from .acquire.config import load_config
+    from .acquire.simulate import simulate
+    from .errors import ConfigError
+
+    path = PRESETS / f"{name}.toml"
+    if not path.is_file():
+        raise ConfigError(f"{path}: preset not found (the demo runs from a source checkout)")
+    cfg = load_config(path)
+    res = simulate(cfg, out, resume=out.exists())
+    return res.folder
+
+
 def main(argv=None) -> int:
     from .cli import _filter_summary
     from .filterset import FilterSetSpec, write_filter_set
@@ -51,6 +102,11 @@ def main(argv=None) -> int:
     plot = plot_bases(out / "bases_and_duals.png")
     print(_filter_summary(doc, out / "filters"))
     print(f"plot              {plot}")
+    ds = simulate_preset("slide_projector_A.ci", out / "slide_projector_A")
+    sheet = preview_dataset(ds, out / "slide_projector_A.png")
+    from .cli import describe
+    print(describe(ds))
+    print(f"preview           {sheet}")
     print(f"demo output in    {out.resolve()}")
     return 0
 
