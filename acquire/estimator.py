@@ -144,6 +144,13 @@ def _make_sampler(mi, kind: str, spp: int):
     if kind == "ldsampler" and (spp & (spp - 1) or (spp.bit_length() - 1) % 2):
         raise ConfigError(f"simulation.spp must be a power of 4 for the ldsampler "
                           f"(16, 64, 256, …), got {spp}")
+    if kind == "multijitter" and spp % math.isqrt(spp):
+        # Mitsuba stratifies ⌊√n⌋ × ⌈n/⌊√n⌋⌉ and would round n up, which breaks the
+        # one-wavefront-per-cell layout (an opaque RuntimeError); say so instead
+        a = math.isqrt(spp)
+        lower = next(n for n in range(spp, 0, -1) if n % math.isqrt(n) == 0)
+        raise ConfigError(f"simulation.spp must be a multiple of ⌊√spp⌋ for the multijitter sampler "
+                          f"(e.g. {lower} or {a * -(-spp // a)}), got {spp}")
     s = mi.load_dict({"type": kind, "sample_count": int(spp)})
     s.set_samples_per_wavefront(int(spp))
     return s
@@ -181,6 +188,9 @@ def cell_irradiance(mi, source_kernel, receiver, transmittance: FilterTransmitta
         density = WindowDensity.build(transmittance, shadow_mask(
             source_kernel.patches, receiver.z, z_s), receiver.box())
     dens = density.kernel(mi) if density is not None else None
+    guide = getattr(source_kernel, "guide", None)
+    if guide is not None and not guide.useful(receiver.z):
+        guide = None
     zs = dr.opaque(mi.Float, z_s)
     resp = dr.opaque(mi.Float, response_exponent) if response_exponent else None
 
@@ -200,7 +210,7 @@ def cell_irradiance(mi, source_kernel, receiver, transmittance: FilterTransmitta
         if delta:
             f = _sample_delta(mi, dr, source_kernel, x, t_of, zs, response)
         else:
-            f = _sample_area(mi, dr, source_kernel, smp, x, t_of, zs, response, dens)
+            f = _sample_area(mi, dr, source_kernel, smp, x, t_of, zs, response, dens, guide)
         # evaluated mode: a reduction kernel with a fixed order (the symbolic mode's atomic
         # scatter-adds would make the same seed give different last bits)
         lanes = [f[k] for k in range(3)] + [f[k] * f[k] for k in range(3)]
@@ -226,7 +236,7 @@ def _direction(dr, x, p):
     return d * dr.rsqrt(r2), r2
 
 
-def _sample_area(mi, dr, k, smp, x, t_of, zs, response, dens):
+def _sample_area(mi, dr, k, smp, x, t_of, zs, response, dens, guide):
     """Balance-heuristic MIS over up to three strategies, one sample each, all densities
     expressed in the area measure of S at the crossing y (dA_p cosθ_p / r_p² = dA_y
     cosθ_y / r_y², the same solid angle seen from x):
@@ -236,7 +246,6 @@ def _sample_area(mi, dr, k, smp, x, t_of, zs, response, dens):
     3. p from the source's own guide, if it has one (the projector samples its slide).
 
     Each sample contributes F(y) / Σ_i pdf_i(y) with F = L·t·cosθ_y·cosθ_x / r_y²."""
-    guide = getattr(k, "guide", None)
     strategies = 1 + (dens is not None) + (guide is not None)
     if strategies == 1:
         p, n, inv_pdf, idx = k.sample_emission(smp)

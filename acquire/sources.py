@@ -91,11 +91,12 @@ def _image(r: Reader, key: str, base_dir: Path, default: str) -> tuple[str, np.n
     if not path.is_file():
         r.fail(key, f"image file {str(path)!r} not found")
     from nearfield import io
-    img = io.read_image(path).astype(np.float64)
-    if img.dtype.kind != "f":
-        img = img / np.iinfo(img.dtype).max
-    if img.shape[2] == 1:
-        img = np.repeat(img, 3, axis=2)
+    raw = io.read_image(path)
+    img = raw.astype(np.float64)
+    if raw.dtype.kind != "f":   # 8/16-bit files: full scale is 1
+        img = img / np.iinfo(raw.dtype).max
+    if img.shape[2] < 3:        # grey (+ alpha): the grey channel for r, g and b
+        img = np.repeat(img[..., :1], 3, axis=2)
     return name, np.clip(img[..., :3], 0.0, None)
 
 
@@ -290,7 +291,7 @@ class _SlideGuide:
         from scipy.ndimage import maximum_filter
 
         from .tabulated import Tabulated2D
-        self.mi = mi
+        self.mi, self.src = mi, src
         lum = src.image[::-1].mean(axis=2)      # row 0 at the smallest y
         w = maximum_filter(lum, size=3, mode="nearest")   # bilinear lookup reaches neighbours
         w = w + 1e-2 * max(float(w.mean()), 1e-30)
@@ -301,6 +302,13 @@ class _SlideGuide:
         self._sample, self._pdf = self.table.kernel(mi)
         self.D = dr.opaque(mi.Float, src.focus_distance)
         self.a2 = src.aperture_radius ** 2
+
+    def useful(self, z_receiver: float) -> bool:
+        """Worth a third of the samples only when the aperture, seen from the receiver,
+        maps onto a good part of the slide: acceptance ≈ π((κ − 1)a)² / (W·H) ≥ 1/4."""
+        kappa = self.src.focus_distance / max(z_receiver, 1e-9)
+        area = math.pi * ((kappa - 1.0) * self.src.aperture_radius) ** 2
+        return area / (self.src.image_width * self.src.image_height) >= 0.25
 
     def _kappa(self, x):
         import drjit as dr
@@ -460,8 +468,10 @@ class LEDCluster(Source):
         rad = np.array([e.radius for e in self.leds])
         c = pos[:, :2].mean(axis=0)
         reach = float(np.max(np.linalg.norm(pos[:, :2] - c, axis=1) + rad))
-        return EmissionBounds(float(c[0]), float(c[1]), reach, float(pos[:, 2].min()),
-                              float(pos[:, 2].max()), 0.5 * math.pi)
+        # a disk tilted to axis a spans ±r·√(1 − a_z²) in z about its centre
+        dz = rad * np.sqrt(np.maximum(1.0 - np.array([e.axis[2] for e in self.leds]) ** 2, 0.0))
+        return EmissionBounds(float(c[0]), float(c[1]), reach, float((pos[:, 2] - dz).min()),
+                              float((pos[:, 2] + dz).max()), 0.5 * math.pi)
 
     def kernel(self, mi, **_):
         return _LEDKernel(self, mi)

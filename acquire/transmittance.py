@@ -117,12 +117,12 @@ class FilterTransmittance:
             raise ConfigError(f"filter sign must be one of {', '.join(FILTER_SIGNS[:3])}, got {sign!r}")
         centre = (float(centre[0]), float(centre[1]))
         h = (float(h[0]), float(h[1]))
-        if print_pixel is not None:
-            return cls._printed(split, sign, centre, h, print_pixel, print_model)
         scale = {"positive": split.scale_positive, "negative": split.scale_negative, "signed": 1.0}[sign]
         if scale <= 0.0:
             raise ConfigError(f"the {sign} part of filter ({split.i}, {split.j}) is empty "
                               "(a non-negative dual needs no split)")
+        if print_pixel is not None:
+            return cls._printed(split, sign, centre, h, print_pixel, print_model)
         return cls(sign, centre, h, piecewise_table(split.dual_u, split.i),
                    piecewise_table(split.dual_v, split.j), float(scale))
 
@@ -239,7 +239,7 @@ class WindowDensity:
     tiles: tuple[int, int]             # (n_x, n_y)
 
     @classmethod
-    def build(cls, filt: "FilterTransmittance", mask_fn, receiver_box, tiles=(4, 4), cells: int = 96,
+    def build(cls, filt: "FilterTransmittance", mask_fn, receiver_box, tiles=(8, 8), cells: int = 96,
               sub: int = 4) -> "WindowDensity | None":
         """Density for ``filt``; ``mask_fn(u, v, half_diagonal, box)`` → bool cells that can
         carry light to receiver points in ``box``. None when nothing transmits."""
