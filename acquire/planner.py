@@ -58,13 +58,19 @@ def make_plan(cfg: AcquisitionConfig) -> Plan:
     estimator = "volpath" if (needs_volpath or sim.estimator == "volpath") else "direct"
     src = cfg.source
     if estimator == "volpath":
-        if src.delta:
-            raise ConfigError(f"{cfg.path}: the volpath reference needs an area source; "
-                              f"{src.type_name} is a point")
+        if fx.camera_distortion:
+            raise ConfigError(f"{cfg.path}: effects.camera_distortion: Mitsuba's pinhole camera has no lens "
+                              "distortion, so it cannot be combined with the volpath estimator "
+                              f"({', '.join(needs_volpath) or 'simulation.estimator'})")
+        if cfg.camera.model.fx != cfg.camera.model.fy:
+            raise ConfigError(f"{cfg.path}: camera.fy: the volpath estimator needs square pixels (fx = fy)")
         why = (f"effects {', '.join(needs_volpath)} need transport beyond the direct path"
                if needs_volpath else "simulation.estimator asks for it")
         reasons.append(f"volpath: full scene (source, masked plate, screen, camera) by Mitsuba volpath — {why}; "
                        "volpath (not path) because shadow rays must honour the mask's null transmission")
+        if not fx.print_model:
+            reasons.append("volpath needs a printed mask: the filter is rasterised at h/64 "
+                           "(turn on print_model to choose the print)")
     else:
         if src.delta:
             reasons.append("direct: point source, E = I(ω)·t(y)·cosθ/r² is closed form per receiver point; "

@@ -40,6 +40,8 @@ from .transmittance import FilterTransmittance
 __all__ = ["simulate", "SimulationResult", "Acquisition", "JOURNAL", "image_seed"]
 
 JOURNAL = ".simulate-journal.json"
+#: print pixel (units of h) of the mask volpath renders when no print_model is asked for
+VOLPATH_PRINT_PIXEL = 1.0 / 64
 CONFIG_FILE = "config.toml"
 
 
@@ -404,12 +406,46 @@ class _SetupB:
             return resp.encode(sig)
         return sig
 
-    def _image(self, i, j, sign):
-        acq, c = self.acq, self.cfg.camera
+    def _radiance_volpath(self, i, j, sign):
+        """Screen radiance as the camera sees it, by Mitsuba volpath on the full scene (stray
+        light, glossy screen). The plate needs a printed mask: without the print_model effect
+        the filter is rasterised at VOLPATH_PRINT_PIXEL (the error of that is the print's)."""
+        from .volpath import render_setup_b, setup_b_scene
+        acq, cfg = self.acq, self.cfg
         t = acq.transmittance(i, j, sign)
-        est = acq.irradiance(self.receiver, t, image_seed(self.cfg.simulation.seed, i, j, sign))
+        if t.raster is None:
+            g = cfg.grid
+            t = FilterTransmittance.for_position(acq.split(i, j), "positive" if sign == "signed" else sign,
+                                                 g.centre(i, j), (g.h_u, g.h_v), print_pixel=VOLPATH_PRINT_PIXEL)
+        sc, fx = cfg.screen, cfg.effects
+        ext = ((sc.centre[0] - sc.half_size[0], sc.centre[0] + sc.half_size[0]),
+               (sc.centre[1] - sc.half_size[1], sc.centre[1] + sc.half_size[1]))
+        bsdf = None
+        if fx.non_lambertian_screen and sc.specular > 0:
+            bsdf = {"type": "blendbsdf", "weight": sc.specular,
+                    "bsdf_0": {"type": "diffuse", "reflectance": {"type": "rgb", "value": [sc.albedo] * 3}},
+                    "bsdf_1": {"type": "roughconductor", "alpha": sc.roughness, "material": "none",
+                               "specular_reflectance": {"type": "rgb", "value": [sc.albedo] * 3}}}
+        scene = setup_b_scene(acq.mi, cfg.source, t, z_s=cfg.setup.z_s, plate_half_size=max(sc.half_size),
+                              z_m=cfg.z_m, screen_extent=ext, albedo=sc.albedo, camera=self.cam,
+                              spp=cfg.simulation.spp, plate_albedo=sc.plate_albedo if fx.stray_light else 0.0,
+                              screen_bsdf=bsdf, sampler="multijitter")
+        spp = cfg.simulation.spp
+        L = render_setup_b(acq.mi, scene, spp, image_seed(cfg.simulation.seed, i, j, sign))
+        return L, self.cam.width * self.cam.height * spp, None
+
+    def _radiance_projection(self, i, j, sign):
+        t = self.acq.transmittance(i, j, sign)
+        est = self.acq.irradiance(self.receiver, t, image_seed(self.cfg.simulation.seed, i, j, sign))
         E = est.mean.reshape(self.cam.height, self.cam.width, 3)
-        L = self.cfg.screen.albedo * E / math.pi                     # Lambertian screen radiance
+        return self.cfg.screen.albedo * E / math.pi, est.samples, est.relative_noise()   # Lambertian
+
+    def _image(self, i, j, sign):
+        c = self.cfg.camera
+        if self.acq.plan.estimator == "volpath":
+            L, samples, noise = self._radiance_volpath(i, j, sign)
+        else:
+            L, samples, noise = self._radiance_projection(i, j, sign)
         rate = c.radiance_gain * self.vig[..., None] * L
         names = self._names(i, j, sign)
         for n, (name, exp) in enumerate(zip(names, self.exposures)):
@@ -418,7 +454,7 @@ class _SetupB:
                 _write_ldr(self.folder, name, pix, self.journal)
             else:
                 _write_exr(self.folder, name, pix, self.journal)
-        return est.samples, est.relative_noise()
+        return samples, noise
 
     def _dark(self, e, n):
         rate = np.zeros((self.cam.height, self.cam.width, 3))

@@ -260,3 +260,63 @@ def test_cli_runs_and_resume_of_a_finished_dataset_is_a_no_op(tmp_path):
     assert code == 0 and "0 computed" in out
     code, out = _cli(tmp_path, GOOD)
     assert code == 2 and "already here" in out
+
+
+def test_setup_b_default_plan_is_projection_not_volpath(tmp_path, monkeypatch):
+    """The minimal plan never touches the brute force (volpath equality: test_volpath.py)."""
+    from nearfield.acquire import volpath
+    from nearfield.acquire.config import load_config
+    from nearfield.acquire.planner import make_plan
+
+    def forbidden(*a, **k):
+        raise AssertionError("the default setup-B plan must not path-trace the camera")
+    monkeypatch.setattr(volpath, "render_setup_b", forbidden)
+    monkeypatch.setattr(volpath, "setup_b_scene", forbidden)
+    root = Path(__file__).resolve().parents[1] / "configs"
+    cfg = load_config(root / "slide_projector_B.ci.toml",
+                      ["grid.n_u=5", "grid.n_v=5", "camera.width=32", "camera.height=24",
+                       "camera.charuco_views=2", "simulation.spp=4", "simulation.truth_spp=16",
+                       "simulation.truth_noise=0.05", "evaluation.cells=8"])
+    plan = make_plan(cfg)
+    assert (plan.estimator, plan.camera) == ("direct", "projection")
+    res = simulate(cfg, tmp_path / "b")
+    ds = nearfield.load_dataset(tmp_path / "b")
+    assert ds.setup == "B" and len(ds.images) == 50
+    e = ds.entry(2, 2, "positive")
+    assert e.bracketed and len(e.files) == len(cfg.camera.exposures)
+    img = ds.read(e, 1)
+    assert img.dtype == np.uint8 and img.shape == (24, 32, 3) and img.max() > 0
+    cal = ds.extra["calibration"]
+    assert {"dark", "flat", "charuco", "registration"} <= set(cal)
+    assert len(cal["registration"]["markers"]) == 4
+    c = cfg.camera
+    shots = len(c.exposures) * c.dark_frames + 1 + c.charuco_views + 1     # dark, flat, ChArUco, markers
+    assert res.computed == 50 + shots + len(ds.truth["planes"])
+    assert len(list((tmp_path / "b" / "images").glob("*.png"))) == 50 * len(c.exposures)
+
+
+def test_stray_light_plans_volpath():
+    from nearfield.acquire.config import load_config
+    from nearfield.acquire.planner import explain, make_plan
+    root = Path(__file__).resolve().parents[1] / "configs"
+    cfg = load_config(root / "lambertian_disk_B.ci.toml", ["effects.stray_light=true"])
+    plan = make_plan(cfg)
+    assert plan.estimator == "volpath" and plan.camera == "path traced"
+    assert "stray_light" in explain(cfg, plan)
+    with pytest.raises(nearfield.NearfieldError, match="camera_distortion"):
+        make_plan(load_config(root / "slide_projector_B.ci.toml", ["effects.stray_light=true"]))
+
+
+@pytest.mark.slow
+def test_stray_light_adds_light_through_volpath(tmp_path):
+    from nearfield.acquire.config import load_config
+    root = Path(__file__).resolve().parents[1] / "configs"
+    over = ["camera.width=24", "camera.height=18", "simulation.spp=64", "simulation.truth_spp=16",
+            "simulation.truth_noise=0.2", "evaluation.cells=4", "screen.plate_albedo=0.8",
+            "simulation.estimator=volpath"]
+    base = simulate(load_config(root / "lambertian_disk_B.ci.toml", over), tmp_path / "a").folder
+    stray = simulate(load_config(root / "lambertian_disk_B.ci.toml", over + ["effects.stray_light=true"]),
+                     tmp_path / "b").folder
+    a = io.read_image(base / "images/pos_02_02_positive.exr").astype(float)
+    b = io.read_image(stray / "images/pos_02_02_positive.exr").astype(float)
+    assert b.sum() > 1.005 * a.sum()
