@@ -1,0 +1,417 @@
+"""acquire.estimator: the direct cell-irradiance estimator against closed forms and an
+independent numpy quadrature, its MIS strategies, samplers, determinism and error bars.
+
+Tolerances: |estimate − reference| ≤ 5·stderr + quadrature error (twice the difference
+between two quadrature resolutions) + float32 round-off of the kernel (a few 1e-6 of the
+largest value). The stderr the estimator reports is the per-sample one, which is exact
+for the independent sampler and conservative for the stratified ones (checked below)."""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+import nearfield  # noqa: F401  (configures libLLVM before Dr.Jit loads)
+from nearfield.acquire.estimator import CellGrid, CellQuads, IrradianceEstimate, cell_irradiance
+from nearfield.acquire.ies import isotropic_profile
+from nearfield.acquire.sources import LED, Goniometric, LambertianDisk, LEDCluster, SlideProjector
+from nearfield.acquire.transmittance import FilterTransmittance
+from nearfield.backend import import_mitsuba
+from nearfield.dual import make_dual
+from nearfield.errors import ConfigError
+from nearfield.filters import split_filter
+
+RGB = (1.0, 2.0, 0.5)
+Z_S = 0.02
+ROUND = 5e-6      # relative float32 round-off allowance of the kernels
+
+
+@pytest.fixture(scope="session")
+def mi():
+    return import_mitsuba(None)
+
+
+@pytest.fixture(scope="module")
+def bell():
+    return split_filter(make_dual("bell", "shift_invariant"))
+
+
+def _ft(sf, sign, centre=(0.004, -0.003), h=(0.01, 0.01)):
+    return FilterTransmittance.open() if sign == "open" else FilterTransmittance.for_position(sf, sign, centre, h)
+
+
+# --------------------------------------------------------------------------------------
+# independent references
+# --------------------------------------------------------------------------------------
+
+def disk_point_irradiance(L, r, rho, z):
+    """Closed form: irradiance at distance z, lateral offset ρ, from a Lambertian disk of
+    radius r (parallel planes): E = πL/2 · (1 − (z² + ρ² − r²)/√((z² + ρ² + r²)² − 4r²ρ²))."""
+    a = z * z + rho * rho
+    return 0.5 * math.pi * L * (1 - (a - r * r) / np.sqrt((a + r * r) ** 2 - 4 * r * r * rho * rho))
+
+
+def quadrature(patches, radiance, t_fn, x, z_s, n_r, n_phi, exponent=0.0):
+    """E(x) = Σ_disks ∫ L(p, ω)·t(y)·cosθ_p·cos^{1+a}θ_x / |x − p|² dA_p for receiver points
+    x (N, 3) with normal +z: Gauss–Legendre in ρ (weight ρ dρ), midpoint in φ (periodic)."""
+    x = np.atleast_2d(np.asarray(x, float))
+    gx, gw = np.polynomial.legendre.leggauss(n_r)
+    out = np.zeros((len(x), 3))
+    for c, n, r in patches:
+        c, n = np.asarray(c, float), np.asarray(n, float) / np.linalg.norm(n)
+        e1 = np.cross(n, [1.0, 0, 0] if abs(n[0]) < 0.9 else [0, 1.0, 0])
+        e1 /= np.linalg.norm(e1)
+        e2 = np.cross(n, e1)
+        rho = 0.5 * r * (gx + 1)
+        phi = (np.arange(n_phi) + 0.5) * 2 * np.pi / n_phi
+        P = (c + rho[:, None, None] * (np.cos(phi)[None, :, None] * e1 + np.sin(phi)[None, :, None] * e2)).reshape(-1, 3)
+        W = np.repeat(0.5 * r * gw * rho * 2 * np.pi / n_phi, n_phi)
+        for m, xm in enumerate(x):
+            d = xm - P
+            R2 = (d * d).sum(1)
+            w = d / np.sqrt(R2)[:, None]
+            cp, cx = np.maximum(w @ n, 0), np.maximum(w[:, 2], 0)
+            s = (z_s - P[:, 2]) / w[:, 2]
+            t = t_fn(P[:, 0] + w[:, 0] * s, P[:, 1] + w[:, 1] * s)
+            out[m] = (radiance(P, w) * (t * cp * cx ** (1 + exponent) / R2 * W)[:, None]).sum(0)
+    return out
+
+
+def quad_with_error(patches, radiance, t_fn, x, z_s, n_r, n_phi, exponent=0.0):
+    q1 = quadrature(patches, radiance, t_fn, x, z_s, n_r, n_phi, exponent)
+    q2 = quadrature(patches, radiance, t_fn, x, z_s, 2 * n_r, 2 * n_phi, exponent)
+    return q2, 2 * np.abs(q2 - q1)
+
+
+def lambertian(L):
+    return lambda P, w: np.where(w[:, 2:3] > 0, np.asarray(L, float), 0.0)
+
+
+def led_radiance(e: LED):
+    n = np.asarray(e.axis, float)
+    return lambda P, w: np.asarray(e.radiance) * (np.maximum(w @ n, 0.0) ** e.exponent)[:, None]
+
+
+def assert_within(est: IrradianceEstimate, ref, qerr=0.0, k=5.0):
+    ref = np.asarray(ref, float).reshape(est.mean.shape)
+    tol = k * est.stderr + qerr + ROUND * np.abs(ref).max()
+    bad = np.abs(est.mean - ref) > tol
+    assert not bad.any(), (f"{bad.sum()} of {bad.size} values off: worst "
+                           f"{np.max(np.abs(est.mean - ref) / np.maximum(tol, 1e-300)):.3g}× the tolerance")
+
+
+# --------------------------------------------------------------------------------------
+# closed forms
+# --------------------------------------------------------------------------------------
+
+@pytest.mark.parametrize("z", [0.03, 0.1, 0.9])
+def test_disk_on_axis_open_plate(mi, z):
+    r = 0.02
+    src = LambertianDisk(radius=r, z=0.0, radiance=RGB)
+    g = CellGrid((-1e-3, -1e-3), (2e-3, 2e-3), (1, 1), z, jitter=False)
+    est = cell_irradiance(mi, src.kernel(mi), g, FilterTransmittance.open(), min(Z_S, 0.5 * z), spp=1024, seed=2)
+    exact = math.pi * np.asarray(RGB) * r * r / (r * r + z * z)
+    assert_within(est, exact)
+    assert est.samples == 1024
+    # stratified disk sampling of a smooth integrand: far better than the error bar
+    assert np.all(np.abs(est.mean - exact) <= 1e-3 * exact)
+
+
+def test_disk_off_axis_matches_quadrature_and_closed_form(mi):
+    r, z = 0.02, 0.05
+    src = LambertianDisk(radius=r, z=0.003, radiance=RGB)
+    g = CellGrid((-0.06, -0.045), (0.015, 0.015), (8, 6), z + 0.003, jitter=False)
+    x = g.centres().reshape(-1, 3)
+    q, qerr = quad_with_error([((0, 0, 0.003), (0, 0, 1), r)],
+                              lambertian(RGB), lambda u, v: np.ones_like(u), x, 0.01, 48, 96)
+    closed = disk_point_irradiance(1.0, r, np.hypot(x[:, 0], x[:, 1]), z)[:, None] * np.asarray(RGB)
+    np.testing.assert_allclose(q, closed, rtol=1e-9, atol=1e-12)      # the two references agree
+    est = cell_irradiance(mi, src.kernel(mi), g, FilterTransmittance.open(), 0.01, spp=256, seed=4)
+    assert_within(est, closed, qerr)
+
+
+def test_cell_average_with_jitter(mi):
+    """jitter=True integrates over the cell: compare with Gauss–Legendre of the closed form."""
+    r, z = 0.02, 0.04
+    src = LambertianDisk(radius=r, radiance=RGB)
+    g = CellGrid((-0.05, -0.03), (0.025, 0.02), (4, 3), z, jitter=True)
+    gx, gw = np.polynomial.legendre.leggauss(12)
+    ref = np.zeros((g.count, 3))
+    for l in range(3):
+        for k in range(4):
+            s = g.origin[0] + (k + 0.5 * (gx + 1)) * g.pitch[0]
+            t = g.origin[1] + (l + 0.5 * (gx + 1)) * g.pitch[1]
+            S, T = np.meshgrid(s, t)
+            W = np.outer(gw, gw) / 4
+            ref[l * 4 + k] = (W * disk_point_irradiance(1.0, r, np.hypot(S, T), z)).sum() * np.asarray(RGB)
+    est = cell_irradiance(mi, src.kernel(mi), g, FilterTransmittance.open(), 0.01, spp=1024, seed=9)
+    assert_within(est, ref)
+    centre = cell_irradiance(mi, src.kernel(mi), CellGrid(g.origin, g.pitch, g.shape, z, jitter=False),
+                             FilterTransmittance.open(), 0.01, spp=64, seed=9)
+    # the point value at the centre is not the cell mean (the test above is not vacuous)
+    assert np.max(np.abs(centre.mean - ref) / ref) > 0.01
+
+
+def _gonio(mi, candela=150.0, position=(0.002, -0.001, -0.01), scale=0.01):
+    src = Goniometric("iso.ies", position, scale, (1.0, 0.5, 0.25), isotropic_profile(candela))
+    return src, src.kernel(mi)
+
+
+@pytest.mark.parametrize("sign", ["open", "positive", "signed"])
+@pytest.mark.parametrize("a", [0.0, 2.5])
+def test_point_source_exact(mi, bell, sign, a):
+    """E = I·t(y)·cos^{1+a}θ/r², per receiver point, no noise (delta path)."""
+    src, k = _gonio(mi)
+    ft = _ft(bell, sign)
+    g = CellGrid((-0.4, -0.3), (0.05, 0.05), (16, 12), 0.15, jitter=False)
+    est = cell_irradiance(mi, k, g, ft, Z_S, spp=4, seed=1, delta=True, response_exponent=a)
+    x = g.centres().reshape(-1, 3)
+    p = np.asarray(src.position)
+    d = x - p
+    r2 = (d * d).sum(1)
+    cos = d[:, 2] / np.sqrt(r2)
+    s = (Z_S - p[2]) / d[:, 2]
+    t = ft.value(p[0] + d[:, 0] * s, p[1] + d[:, 1] * s)
+    I = 150.0 * 0.01 * np.asarray(src.color)
+    exact = I[None, :] * (t * cos ** (1 + a) / r2)[:, None]
+    if sign != "open":
+        assert np.mean(np.abs(t) > 0) > 0.2 and np.mean(t == 0) > 0.05   # filter visible and cut
+    np.testing.assert_allclose(est.mean, exact, rtol=2e-5, atol=ROUND * np.abs(exact).max())
+    # no noise: what stderr shows is the float32 accumulation of Σf² (≲ √ε·|E|)
+    assert np.all(est.stderr <= 1e-3 * np.abs(exact).max())
+
+
+def test_point_source_cell_average(mi):
+    """Jittered cells of a point source: mean of I·cosθ/r² over the cell (Gauss–Legendre)."""
+    src, k = _gonio(mi, position=(0.0, 0.0, 0.0))
+    z = 0.05
+    g = CellGrid((-0.04, -0.04), (0.02, 0.02), (4, 4), z, jitter=True)
+    gx, gw = np.polynomial.legendre.leggauss(16)
+    I = 150.0 * 0.01 * np.asarray(src.color)
+    ref = np.zeros((g.count, 3))
+    for l in range(4):
+        for kk in range(4):
+            S, T = np.meshgrid(g.origin[0] + (kk + 0.5 * (gx + 1)) * g.pitch[0],
+                               g.origin[1] + (l + 0.5 * (gx + 1)) * g.pitch[1])
+            R2 = S * S + T * T + z * z
+            ref[l * 4 + kk] = (np.outer(gw, gw) / 4 * z / R2 ** 1.5).sum() * I
+    est = cell_irradiance(mi, k, g, FilterTransmittance.open(), Z_S, spp=1024, seed=3, delta=True)
+    assert_within(est, ref)
+
+
+def test_response_exponent_area_source(mi, bell):
+    src = LambertianDisk(radius=0.015, radiance=RGB)
+    ft = _ft(bell, "positive")
+    g = CellGrid((-0.06, -0.06), (0.03, 0.03), (4, 4), 0.08, jitter=False)
+    x = g.centres().reshape(-1, 3)
+    q, qerr = quad_with_error([((0, 0, 0), (0, 0, 1), 0.015)], lambertian(RGB), ft.value, x, Z_S, 48, 96,
+                              exponent=3.0)
+    est = cell_irradiance(mi, src.kernel(mi), g, ft, Z_S, spp=484, seed=8, response_exponent=3.0)
+    assert_within(est, q, qerr)
+    plain = cell_irradiance(mi, src.kernel(mi), g, ft, Z_S, spp=484, seed=8)
+    assert np.all(est.mean <= plain.mean + 1e-12) and est.mean.sum() < 0.9 * plain.mean.sum()
+
+
+# --------------------------------------------------------------------------------------
+# MIS: strategies must agree with each other and with the quadrature
+# --------------------------------------------------------------------------------------
+
+@pytest.mark.parametrize("sign", ["positive", "negative", "signed"])
+def test_split_bell_mis_and_emitter_sampling_agree(mi, bell, sign):
+    src = LambertianDisk(radius=0.02, radiance=RGB)
+    ft = _ft(bell, sign)
+    g = CellGrid((-0.06, -0.06), (0.02, 0.02), (6, 6), 0.12, jitter=False)
+    q, qerr = quad_with_error([((0, 0, 0), (0, 0, 1), 0.02)], lambertian(RGB), ft.value,
+                              g.centres().reshape(-1, 3), Z_S, 48, 96)
+    k = src.kernel(mi)
+    a = cell_irradiance(mi, k, g, ft, Z_S, spp=484, seed=5, mis=True)
+    b = cell_irradiance(mi, k, g, ft, Z_S, spp=484, seed=6, mis=False)
+    assert_within(a, q, qerr)
+    assert_within(b, q, qerr)
+    # against each other, aggregated over all cells (independent samples per cell)
+    diff = (a.mean - b.mean).sum(axis=0)
+    assert np.all(np.abs(diff) <= 5 * np.sqrt((a.stderr ** 2 + b.stderr ** 2).sum(axis=0)))
+    if sign == "positive":
+        # the window strategy pays where the filter cuts the aperture: lower total error bar
+        assert (a.stderr ** 2).sum() < (b.stderr ** 2).sum()
+
+
+@pytest.mark.parametrize("z,guided", [(0.9, False), (0.1, True)])
+@pytest.mark.parametrize("sign", ["open", "positive", "negative"])
+def test_defocused_projector_matches_quadrature(mi, bell, sign, z, guided):
+    """Slide projector (focused at 3 m) with a lamp falloff across the aperture, at 0.9 m
+    (emitter and window strategies) and at 0.1 m, where the aperture seen from the receiver
+    covers much of the slide and the slide-guided strategy joins the MIS."""
+    src = SlideProjector(lamp_nonuniformity=0.3, radiance=(1.0, 0.8, 1.2))
+    k = src.kernel(mi)
+    assert k.guide.useful(z) == guided
+    ft = _ft(bell, sign)
+    half = 0.1 if z > 0.5 else 0.05
+    g = CellGrid((-half, -half), (0.4 * half, 0.4 * half), (5, 5), z, jitter=False)
+    q, qerr = quad_with_error([((0, 0, 0), (0, 0, 1), src.aperture_radius)], src.radiance_np, ft.value,
+                              g.centres().reshape(-1, 3), Z_S, 64, 128)
+    assert np.abs(q).max() > 0
+    est = cell_irradiance(mi, k, g, ft, Z_S, spp=484, seed=12)
+    assert_within(est, q, qerr)
+    assert np.max(qerr) < 0.2 * np.max(np.abs(q))      # the reference is informative
+
+
+def test_led_cluster_is_sum_of_its_leds(mi, bell):
+    cluster = LEDCluster()
+    ft = _ft(bell, "positive")
+    g = CellGrid((-0.05, -0.05), (0.02, 0.02), (5, 5), 0.1, jitter=False)
+    x = g.centres().reshape(-1, 3)
+    whole = cell_irradiance(mi, cluster.kernel(mi), g, ft, Z_S, spp=484, seed=21)
+    parts = [cell_irradiance(mi, LEDCluster((e,)).kernel(mi), g, ft, Z_S, spp=256, seed=30 + n)
+             for n, e in enumerate(cluster.leds)]
+    s_mean = sum(p.mean for p in parts)
+    s_var = sum(p.stderr ** 2 for p in parts)
+    tol = 5 * np.sqrt(whole.stderr ** 2 + s_var) + ROUND * np.abs(s_mean).max()
+    assert np.all(np.abs(whole.mean - s_mean) <= tol)
+    # and each LED (tilted, cos^m lobe) against the quadrature
+    ref = np.zeros_like(s_mean)
+    rerr = np.zeros_like(s_mean)
+    for e, p in zip(cluster.leds, parts):
+        q, qerr = quad_with_error([(e.position, e.axis, e.radius)], led_radiance(e), ft.value, x, Z_S, 16, 32)
+        assert_within(p, q, qerr)
+        ref, rerr = ref + q, rerr + qerr
+    assert_within(whole, ref, rerr)
+
+
+# --------------------------------------------------------------------------------------
+# samplers, determinism, error bars, receivers
+# --------------------------------------------------------------------------------------
+
+def _small_case(mi, bell):
+    src = LambertianDisk(radius=0.02)
+    return src.kernel(mi), CellGrid((-0.06, -0.06), (0.02, 0.02), (6, 6), 0.12), _ft(bell, "positive")
+
+
+def test_determinism_and_seed_dependence(mi, bell):
+    k, g, ft = _small_case(mi, bell)
+    a = cell_irradiance(mi, k, g, ft, Z_S, spp=64, seed=1)
+    b = cell_irradiance(mi, k, g, ft, Z_S, spp=64, seed=1)
+    c = cell_irradiance(mi, k, g, ft, Z_S, spp=64, seed=2)
+    np.testing.assert_array_equal(a.mean, b.mean)
+    np.testing.assert_array_equal(a.stderr, b.stderr)
+    assert not np.array_equal(a.mean, c.mean)
+    assert np.all(np.abs(a.mean - c.mean) <= 5 * np.sqrt(a.stderr ** 2 + c.stderr ** 2) + 1e-12)
+    # chunked evaluation: deterministic too, and the same estimate within noise
+    d1 = cell_irradiance(mi, k, g, ft, Z_S, spp=64, seed=1, chunk_lanes=64 * 5)
+    d2 = cell_irradiance(mi, k, g, ft, Z_S, spp=64, seed=1, chunk_lanes=64 * 5)
+    np.testing.assert_array_equal(d1.mean, d2.mean)
+    assert not np.array_equal(d1.mean, a.mean)          # chunks get their own seeds
+    assert np.all(np.abs(a.mean - d1.mean) <= 5 * np.sqrt(a.stderr ** 2 + d1.stderr ** 2) + 1e-12)
+    assert d1.samples == a.samples == 36 * 64
+
+
+@pytest.mark.parametrize("sampler,lo,hi", [("independent", 0.5, 2.0), ("multijitter", 0.0, 1.5),
+                                           ("ldsampler", 0.0, 1.5)])
+def test_stderr_matches_spread_between_seeds(mi, bell, sampler, lo, hi):
+    """RMS over cells of the spread between 8 seeds vs the reported stderr: equal (within
+    sampling error) for independent samples, no larger for the stratified samplers."""
+    k, g, ft = _small_case(mi, bell)
+    runs = [cell_irradiance(mi, k, g, ft, Z_S, spp=256, seed=s, sampler=sampler) for s in range(8)]
+    M = np.stack([r.mean for r in runs])
+    S = np.stack([r.stderr for r in runs])
+    keep = M.mean(0) > 0.05 * M.mean(0).max()
+    ratio = np.sqrt(np.mean(M.std(axis=0, ddof=1)[keep] ** 2) / np.mean((S ** 2).mean(0)[keep]))
+    assert lo < ratio < hi, ratio
+
+
+def test_cell_quads_equal_cell_grid(mi, bell):
+    k, g, ft = _small_case(mi, bell)
+    c = g.centres()[..., :2].reshape(-1, 2)
+    hs, ht = 0.5 * g.pitch[0], 0.5 * g.pitch[1]
+    corners = np.stack([c + [-hs, -ht], c + [hs, -ht], c + [hs, ht], c + [-hs, ht]], axis=1)
+    quads = CellQuads(corners, g.z)
+    assert quads.count == g.count
+    np.testing.assert_allclose(np.ravel(quads.box()), np.ravel(g.box()), atol=1e-15)
+    a = cell_irradiance(mi, k, g, ft, Z_S, spp=64, seed=3)
+    b = cell_irradiance(mi, k, quads, ft, Z_S, spp=64, seed=3)
+    # same samples, bilinear map of a rectangle = the affine map: float32 round-off only
+    np.testing.assert_allclose(b.mean, a.mean, rtol=1e-4, atol=1e-6 * a.mean.max())
+
+
+def test_cell_quads_average_over_a_general_quad(mi):
+    """A point source under a general quadrilateral cell: the estimate is the mean of E over
+    the cell's bilinear parameter square, ∫₀¹∫₀¹ E(x(a, b)) da db (uniform over the camera
+    pixel, not over the screen area)."""
+    src, k = _gonio(mi, position=(0.0, 0.0, 0.0))
+    z = 0.05
+    corners = np.array([[[-0.03, -0.02], [0.01, -0.02], [0.03, 0.03], [-0.01, 0.02]]])
+    gx, gw = np.polynomial.legendre.leggauss(16)
+    A, B = np.meshgrid(0.5 * (gx + 1), 0.5 * (gx + 1))
+    w = [(1 - A) * (1 - B), A * (1 - B), A * B, (1 - A) * B]
+    X = sum(wi * corners[0, m, 0] for m, wi in enumerate(w))
+    Y = sum(wi * corners[0, m, 1] for m, wi in enumerate(w))
+    R2 = X * X + Y * Y + z * z
+    I = 150.0 * 0.01 * np.asarray(src.color)
+    ref = (np.outer(gw, gw) / 4 * z / R2 ** 1.5).sum() * I
+    est = cell_irradiance(mi, k, CellQuads(corners, z), FilterTransmittance.open(), Z_S, spp=4096, seed=2,
+                          delta=True)
+    assert_within(est, ref[None, :])
+
+
+def test_relative_noise():
+    mean = np.array([[1.0, 1.0, 1.0], [2.0, 2.0, 2.0], [0.01, 0.01, 0.01]])
+    se = np.array([[0.1, 0.1, 0.1], [0.1, 0.1, 0.1], [1.0, 1.0, 1.0]])
+    e = IrradianceEstimate(mean, se, 300)
+    # the third cell is below 5 % of the maximum: left out
+    assert e.relative_noise() == pytest.approx(math.sqrt((0.1 ** 2 + 0.05 ** 2) / 2))
+    assert IrradianceEstimate(np.zeros((2, 3)), np.zeros((2, 3)), 2).relative_noise() == 0.0
+
+
+@pytest.mark.parametrize("kw,match", [({"spp": 0}, "positive integer"), ({"spp": True}, "positive integer"),
+                                      ({"spp": 2.5}, "positive integer"),
+                                      ({"spp": 32, "sampler": "ldsampler"}, "power of 4"),
+                                      ({"spp": 8, "sampler": "ldsampler"}, "power of 4"),
+                                      ({"spp": 32}, r"multiple of ⌊√spp⌋ .*e\.g\. 30 or 35"),
+                                      ({"spp": 512}, "multiple of"),
+                                      ({"spp": 16, "sampler": "sobol"}, "sampler must be one of")])
+def test_bad_arguments(mi, bell, kw, match):
+    k, g, ft = _small_case(mi, bell)
+    with pytest.raises(ConfigError, match=match):
+        cell_irradiance(mi, k, g, ft, Z_S, seed=1, **kw)
+
+
+@pytest.mark.parametrize("sampler,spp", [("ldsampler", 16), ("multijitter", 30), ("multijitter", 49),
+                                         ("independent", 7)])
+def test_valid_sample_counts_run(mi, bell, sampler, spp):
+    k, g, ft = _small_case(mi, bell)
+    est = cell_irradiance(mi, k, g, ft, Z_S, spp=spp, seed=1, sampler=sampler)
+    assert est.mean.shape == (36, 3) and np.all(np.isfinite(est.mean)) and est.samples == 36 * spp
+
+
+def test_cell_quads_bad_shape(mi, bell):
+    k, _, ft = _small_case(mi, bell)
+    with pytest.raises(ConfigError, match=r"\(N, 4, 2\)"):
+        cell_irradiance(mi, k, CellQuads(np.zeros((3, 3, 2)), 0.1), ft, Z_S, spp=4, seed=1)
+
+
+def test_cell_grid_geometry():
+    g = CellGrid((-0.1, 0.2), (0.01, 0.02), (3, 2), 0.5)
+    assert g.count == 6
+    assert g.box() == ((-0.1, pytest.approx(-0.07)), (0.2, pytest.approx(0.24)))
+    c = g.centres()
+    assert c.shape == (2, 3, 3)
+    np.testing.assert_allclose(c[1, 2], [-0.075, 0.23, 0.5])
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("sign", ["positive", "negative"])
+def test_printed_filter_projector_high_spp(mi, bell, sign):
+    """A printed raster filter with a print model, through the defocused projector, at high
+    spp against a fine quadrature (the raster's pixel edges make the integrand discontinuous:
+    the quadrature error estimate covers them)."""
+    from nearfield.filters import PrintModel
+    src = SlideProjector(lamp_nonuniformity=0.2)
+    ft = FilterTransmittance.for_position(bell, sign, (0.004, -0.003), (0.01, 0.01), print_pixel=0.05,
+                                          print_model=PrintModel(0.01, 0.95, 64))
+    g = CellGrid((-0.12, -0.12), (0.06, 0.06), (4, 4), 0.9, jitter=False)
+    q, qerr = quad_with_error([((0, 0, 0), (0, 0, 1), src.aperture_radius)], src.radiance_np, ft.value,
+                              g.centres().reshape(-1, 3), Z_S, 256, 512)
+    est = cell_irradiance(mi, src.kernel(mi), g, ft, Z_S, spp=16384, seed=77)
+    assert_within(est, q, qerr)
+    assert np.all(est.stderr <= 0.01 * np.abs(q).max())
