@@ -125,6 +125,12 @@ class ScreenConfig:
     roughness: float = 0.2
     plate_albedo: float = 0.05
 
+    @property
+    def extent(self) -> tuple[tuple[float, float], tuple[float, float]]:
+        """((x0, x1), (y0, y1)) of the physical screen on M [m]."""
+        return ((self.centre[0] - self.half_size[0], self.centre[0] + self.half_size[0]),
+                (self.centre[1] - self.half_size[1], self.centre[1] + self.half_size[1]))
+
 
 @dataclass(frozen=True)
 class CameraConfig:
@@ -489,9 +495,7 @@ def receiver_box(cfg: AcquisitionConfig):
         hx, hy = 0.5 * s.n_s * s.pitch, 0.5 * s.n_t * s.pitch_t
         return ((g.u0 + s.offset[0] - hx, g.u0 + (g.n_u - 1) * g.h_u + s.offset[0] + hx),
                 (g.v0 + s.offset[1] - hy, g.v0 + (g.n_v - 1) * g.h_v + s.offset[1] + hy))
-    sc = cfg.screen
-    return ((sc.centre[0] - sc.half_size[0], sc.centre[0] + sc.half_size[0]),
-            (sc.centre[1] - sc.half_size[1], sc.centre[1] + sc.half_size[1]))
+    return cfg.screen.extent
 
 
 def light_on_s(cfg: AcquisitionConfig):

@@ -252,7 +252,18 @@ def simulate(cfg: AcquisitionConfig, out_dir, *, resume: bool = False,
 # setup A: bare sensor moving with the filter
 # --------------------------------------------------------------------------------------
 
-class _SetupA:
+class _Runner:
+    """What both setups share: the positions × signs in acquisition order."""
+
+    def positions(self):
+        g = self.cfg.grid
+        for j in range(g.n_v):
+            for i in range(g.n_u):
+                for sign in self.acq.signs:
+                    yield i, j, sign
+
+
+class _SetupA(_Runner):
     def __init__(self, acq: Acquisition, folder: Path, journal: _Journal):
         self.acq, self.folder, self.journal = acq, folder, journal
         self.cfg = acq.cfg
@@ -266,12 +277,8 @@ class _SetupA:
         return f"images/pos_{i:02d}_{j:02d}_{sign}.exr"
 
     def tasks(self):
-        out = []
-        g = self.cfg.grid
-        for j in range(g.n_v):
-            for i in range(g.n_u):
-                for sign in self.acq.signs:
-                    out.append((self._name(i, j, sign), lambda i=i, j=j, sign=sign: self._image(i, j, sign)))
+        out = [(self._name(i, j, sign), lambda i=i, j=j, sign=sign: self._image(i, j, sign))
+               for i, j, sign in self.positions()]
         fx = self.cfg.effects
         if fx.sensor_noise:
             for n in range(self.cfg.sensor.dark_frames):
@@ -307,14 +314,8 @@ class _SetupA:
     def manifest(self) -> dict:
         cfg, acq = self.cfg, self.acq
         s = cfg.sensor
-        images = []
-        g = cfg.grid
-        for j in range(g.n_v):
-            for i in range(g.n_u):
-                for sign in acq.signs:
-                    images.append({"index": [i, j], "sign": sign, "file": self._name(i, j, sign),
-                                   "exposure": s.exposure,
-                                   "pixel_to_m": acq.geometry.pixels.affine(i, j)})
+        images = [{"index": [i, j], "sign": sign, "file": self._name(i, j, sign), "exposure": s.exposure,
+                   "pixel_to_m": acq.geometry.pixels.affine(i, j)} for i, j, sign in self.positions()]
         m = {"setup": "A", "channels": ["R", "G", "B"], "geometry": acq.geometry.to_dict(),
              "filter": _filter_block(acq), "images": images,
              "sensor": {"pixels": [s.n_s, s.n_t], "pitch": [s.pitch, s.pitch_t], "units": "J/m^2 (irradiance × exposure)",
@@ -336,7 +337,7 @@ def _filter_block(acq: Acquisition) -> dict:
 # setup B: screen photographed by a camera
 # --------------------------------------------------------------------------------------
 
-class _SetupB:
+class _SetupB(_Runner):
     def __init__(self, acq: Acquisition, folder: Path, journal: _Journal):
         self.acq, self.folder, self.journal = acq, folder, journal
         self.cfg = acq.cfg
@@ -368,14 +369,9 @@ class _SetupB:
         return [f"images/pos_{i:02d}_{j:02d}_{sign}.exr"]
 
     def tasks(self):
-        out = []
-        g = self.cfg.grid
-        for j in range(g.n_v):
-            for i in range(g.n_u):
-                for sign in self.acq.signs:
-                    names = self._names(i, j, sign)
-                    # the last file of a position's brackets marks it finished
-                    out.append((names[-1], lambda i=i, j=j, sign=sign: self._image(i, j, sign)))
+        # the last file of a position's brackets marks it finished
+        out = [(self._names(i, j, sign)[-1], lambda i=i, j=j, sign=sign: self._image(i, j, sign))
+               for i, j, sign in self.positions()]
         c, fx = self.cfg.camera, self.cfg.effects
         if fx.sensor_noise:
             for e in range(len(self.exposures)):
@@ -418,8 +414,7 @@ class _SetupB:
             t = FilterTransmittance.for_position(acq.split(i, j), "positive" if sign == "signed" else sign,
                                                  g.centre(i, j), (g.h_u, g.h_v), print_pixel=VOLPATH_PRINT_PIXEL)
         sc, fx = cfg.screen, cfg.effects
-        ext = ((sc.centre[0] - sc.half_size[0], sc.centre[0] + sc.half_size[0]),
-               (sc.centre[1] - sc.half_size[1], sc.centre[1] + sc.half_size[1]))
+        ext = sc.extent
         bsdf = None
         if fx.non_lambertian_screen and sc.specular > 0:
             bsdf = {"type": "blendbsdf", "weight": sc.specular,
@@ -490,7 +485,7 @@ class _SetupB:
         return 0, None
 
     def _registration(self):
-        from .camera import registration_markers, render_plane_texture
+        from .camera import render_plane_texture
         tex, extent, _ = self._markers()
         img = render_plane_texture(self.cam, self.cfg.z_m, tex, extent, supersample=3, background=0.0)
         self._ldr_shot("calibration/registration.png", img, ("registration",))
@@ -498,25 +493,18 @@ class _SetupB:
 
     def _markers(self):
         from .camera import registration_markers
-        sc = self.cfg.screen
-        ext = ((sc.centre[0] - sc.half_size[0], sc.centre[0] + sc.half_size[0]),
-               (sc.centre[1] - sc.half_size[1], sc.centre[1] + sc.half_size[1]))
-        return registration_markers(ext, self.cfg.z_m)
+        return registration_markers(self.cfg.screen.extent, self.cfg.z_m)
 
     def manifest(self) -> dict:
         cfg, acq, c = self.cfg, self.acq, self.cfg.camera
         images = []
-        g = cfg.grid
-        for j in range(g.n_v):
-            for i in range(g.n_u):
-                for sign in acq.signs:
-                    names = self._names(i, j, sign)
-                    if len(names) > 1:
-                        images.append({"index": [i, j], "sign": sign, "brackets": [
-                            {"file": f, "exposure": e} for f, e in zip(names, self.exposures)]})
-                    else:
-                        images.append({"index": [i, j], "sign": sign, "file": names[0],
-                                       "exposure": self.exposures[0]})
+        for i, j, sign in self.positions():
+            names = self._names(i, j, sign)
+            if len(names) > 1:
+                images.append({"index": [i, j], "sign": sign, "brackets": [
+                    {"file": f, "exposure": e} for f, e in zip(names, self.exposures)]})
+            else:
+                images.append({"index": [i, j], "sign": sign, "file": names[0], "exposure": self.exposures[0]})
         _, _, corners = self._markers()
         calib = {"registration": {"file": "calibration/registration.png", "plane_z": cfg.z_m,
                                   "dictionary": "DICT_4X4_50",

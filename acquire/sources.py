@@ -626,7 +626,6 @@ class ReflectorFlashlight(Source):
         return {"type": self.type_name, **self.params.to_dict()}
 
     def bounds(self):
-        from .flashlight import FlashlightParams  # noqa: F401  (params validated there)
         p = self.params
         top = p.glass_thickness if p.cover_glass else 0.0
         return EmissionBounds(0.0, 0.0, p.opening_radius, top, top, 0.5 * math.pi)

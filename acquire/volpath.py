@@ -83,6 +83,7 @@ import numpy as np
 from nearfield.errors import ConfigError
 
 from .camera import CameraModel
+from .camera import _extent as _camera_extent
 from .estimator import SAMPLERS, CellQuads, cell_irradiance
 from .transmittance import FilterTransmittance
 
@@ -455,13 +456,7 @@ def _check_transmittance(t) -> FilterTransmittance:
 
 
 def _extent(name, extent):
-    try:
-        (x0, x1), (y0, y1) = extent
-        x0, x1, y0, y1 = (float(v) for v in (x0, x1, y0, y1))
-    except (TypeError, ValueError):
-        raise ConfigError(f"{name} must be ((x0, x1), (y0, y1)) in metres, got {extent!r}") from None
-    if not all(math.isfinite(v) for v in (x0, x1, y0, y1)) or not (x0 < x1 and y0 < y1):
-        raise ConfigError(f"{name} must be finite with x0 < x1 and y0 < y1, got {extent!r}")
+    x0, x1, y0, y1 = _camera_extent(extent, name)
     return (x0, x1), (y0, y1)
 
 
