@@ -370,11 +370,29 @@ def _filter(r: Reader) -> FilterConfig:
     split = r.boolean("split", True)
     dpi = r.number("print_dpi", 1200.0, positive=True)
     pr = r.sub("print", {})
-    pm = PrintModel(pr.number("t_min", 0.0, minimum=0.0), pr.number("t_max", 1.0, maximum=1.0),
-                    pr.integer("levels", 0, minimum=0))
+    t_min, t_max = pr.number("t_min", 0.0, minimum=0.0), pr.number("t_max", 1.0, maximum=1.0)
+    levels = pr.integer("levels", 0, minimum=0)
     pr.done()
+    try:
+        pm = PrintModel(t_min, t_max, levels)
+    except ConfigError as e:
+        pr.fail("levels" if "levels" in str(e) else "t_min", str(e))
     r.done()
+    _check_split(r, basis, kind, tol, reg, split)
     return FilterConfig(basis, kind, tol, reg, split, dpi, pm)
+
+
+def _check_split(r: Reader, basis: str, kind: str, tol: float, reg: float, split: bool) -> None:
+    """A split needs a negative part somewhere; no split needs none anywhere."""
+    from nearfield.dual import make_dual
+    n = 9   # the sign pattern of a finite-grid dual does not depend on the grid size here
+    dual = make_dual(basis, kind, None if kind == "shift_invariant" else n, tolerance=tol, regularization=reg)
+    negative = any(dual.extrema(i)[1] < 0 for i in range(1 if kind == "shift_invariant" else n))
+    if split and not negative:
+        r.fail("split", f"the {basis} {kind} dual is non-negative: nothing to split; set filter.split = false")
+    if not split and negative:
+        r.fail("split", f"the {basis} {kind} dual has negative lobes, which no slide can print; "
+                        "set filter.split = true")
 
 
 def _effects(r: Reader) -> EffectsConfig:
@@ -391,13 +409,16 @@ def _effects(r: Reader) -> EffectsConfig:
 
 
 def _simulation(r: Reader) -> SimulationConfig:
-    from .estimator import SAMPLERS
+    from .estimator import SAMPLERS, check_sample_count
     spp = r.integer("spp", 64)
     if spp < 1:
         r.fail("spp", f"must be ≥ 1, got {spp}")
     sampler = r.string("sampler", "multijitter", choices=SAMPLERS)
-    if sampler == "ldsampler" and (spp & (spp - 1) or (spp.bit_length() - 1) % 2):
-        r.fail("spp", f"must be a power of 4 for the ldsampler (16, 64, 256, …), got {spp}")
+    for key in ("spp", "truth_spp"):
+        try:
+            check_sample_count(sampler, spp if key == "spp" else r.data.get(key, 256))
+        except ConfigError as e:
+            r.fail(key, str(e).split(": ", 1)[-1].replace(f"simulation.{key} ", "", 1))
     s = SimulationConfig(spp, r.integer("seed", 1, minimum=0), r.string("variant", "auto"), sampler,
                          r.string("estimator", "auto", choices=("auto", "direct", "volpath")),
                          r.number("truth_noise", 0.003, positive=True),

@@ -138,19 +138,36 @@ class IrradianceEstimate:
         return float(np.sqrt(np.mean((s[keep] / m[keep]) ** 2))) if keep.any() else 0.0
 
 
-def _make_sampler(mi, kind: str, spp: int):
+def check_sample_count(kind: str, spp: int, key: str = "simulation.spp") -> None:
+    """ConfigError unless ``spp`` samples per cell suit sampler ``kind``: the ldsampler needs a
+    power of 4; Mitsuba's multijitter stratifies ⌊√n⌋ × ⌈n/⌊√n⌋⌉ and would round other n up,
+    breaking the one-wavefront-per-cell layout."""
     if kind not in SAMPLERS:
         raise ConfigError(f"simulation.sampler must be one of {', '.join(SAMPLERS)}, got {kind!r}")
+    if isinstance(spp, bool) or int(spp) != spp or spp < 1:
+        raise ConfigError(f"{key} must be a positive integer, got {spp!r}")
     if kind == "ldsampler" and (spp & (spp - 1) or (spp.bit_length() - 1) % 2):
-        raise ConfigError(f"simulation.spp must be a power of 4 for the ldsampler "
-                          f"(16, 64, 256, …), got {spp}")
+        raise ConfigError(f"{key} must be a power of 4 for the ldsampler (16, 64, 256, …), got {spp}")
     if kind == "multijitter" and spp % math.isqrt(spp):
-        # Mitsuba stratifies ⌊√n⌋ × ⌈n/⌊√n⌋⌉ and would round n up, which breaks the
-        # one-wavefront-per-cell layout (an opaque RuntimeError); say so instead
         a = math.isqrt(spp)
         lower = next(n for n in range(spp, 0, -1) if n % math.isqrt(n) == 0)
-        raise ConfigError(f"simulation.spp must be a multiple of ⌊√spp⌋ for the multijitter sampler "
+        raise ConfigError(f"{key} must be a multiple of ⌊√spp⌋ for the multijitter sampler "
                           f"(e.g. {lower} or {a * -(-spp // a)}), got {spp}")
+
+
+def valid_sample_count(kind: str, at_least: int) -> int:
+    """The smallest sample count ≥ ``at_least`` that sampler ``kind`` accepts."""
+    n = max(1, int(at_least))
+    while True:
+        try:
+            check_sample_count(kind, n)
+            return n
+        except ConfigError:
+            n += 1
+
+
+def _make_sampler(mi, kind: str, spp: int):
+    check_sample_count(kind, spp)
     s = mi.load_dict({"type": kind, "sample_count": int(spp)})
     s.set_samples_per_wavefront(int(spp))
     return s

@@ -33,7 +33,7 @@ from nearfield.filters import SplitFilter
 from nearfield.geometry import PixelMapping, TwoPlaneGeometry
 
 from .config import AcquisitionConfig, receiver_box
-from .estimator import CellGrid, CellQuads, IrradianceEstimate, cell_irradiance
+from .estimator import CellGrid, CellQuads, IrradianceEstimate, cell_irradiance, valid_sample_count
 from .planner import Plan, make_plan
 from .transmittance import FilterTransmittance
 
@@ -319,7 +319,8 @@ class _SetupA(_Runner):
         m = {"setup": "A", "channels": ["R", "G", "B"], "geometry": acq.geometry.to_dict(),
              "filter": _filter_block(acq), "images": images,
              "sensor": {"pixels": [s.n_s, s.n_t], "pitch": [s.pitch, s.pitch_t], "units": "J/m^2 (irradiance × exposure)",
-                        "saturation": s.full_well if s.full_well > 0 else None}}
+                        "saturation": s.full_well if s.full_well > 0 else None,
+                        "angular_exponent": s.angular_exponent if cfg.effects.sensor_angular_response else 0.0}}
         if cfg.effects.sensor_noise and s.dark_frames:
             m["calibration"] = {"dark": [{"file": f"calibration/dark_{n:02d}.exr", "exposure": s.exposure}
                                          for n in range(s.dark_frames)]}
@@ -571,7 +572,7 @@ def _truth_plane(acq: Acquisition, folder: Path, journal: _Journal, n: int):
         noise = _half_difference_noise(a.mean, b.mean)
         if noise <= sim.truth_noise or spp * 4 > sim.truth_max_spp or cfg.source.delta:
             break
-        spp *= 4
+        spp = valid_sample_count(sim.sampler, spp * 4)
     E = mean.reshape(grid.shape[1], grid.shape[0], 3)
     _write_exr(folder, f"truth/plane_{n}.exr", E, journal, {"noise": noise, "spp": 2 * spp})
     return samples, None

@@ -407,8 +407,17 @@ def test_point_and_traced_sources_transport():
 
 
 def test_unsplit_filter_counts_one_image_per_position():
-    p = make_plan(parse(_set(base_data(), "filter.split", False)))
+    d = _set(_set(base_data(), "filter.split", False), "filter.basis", "box")
+    p = make_plan(parse(d))
     assert p.images == p.positions
+
+
+@pytest.mark.parametrize("basis, split, words", [("bell", False, "negative lobes"),
+                                                 ("box", True, "nothing to split")])
+def test_split_must_match_the_sign_of_the_dual(basis, split, words):
+    d = _set(_set(base_data(), "filter.split", split), "filter.basis", basis)
+    with pytest.raises(ConfigError, match=f"filter.split: .*{words}"):
+        parse(d)
 
 
 @pytest.mark.parametrize("effects", [{}, {"sensor_noise": True, "print_model": True},

@@ -191,7 +191,7 @@ def test_same_seed_same_files_and_resume_after_interruption(tmp_path):
     assert all((a / f).read_bytes() == (c / f).read_bytes() for f in files)
     assert not (c / JOURNAL).exists()
     # a different config cannot resume this folder
-    other = config({"simulation": {"spp": 32, "truth_spp": 16, "truth_noise": 0.05},
+    other = config({"simulation": {"spp": 36, "truth_spp": 16, "truth_noise": 0.05},
                     "sensor": {"n_s": 6, "n_t": 6}})
     with pytest.raises(nearfield.NearfieldError, match="different config"):
         simulate(other, c, resume=True)
