@@ -320,3 +320,31 @@ def test_stray_light_adds_light_through_volpath(tmp_path):
     a = io.read_image(base / "images/pos_02_02_positive.exr").astype(float)
     b = io.read_image(stray / "images/pos_02_02_positive.exr").astype(float)
     assert b.sum() > 1.005 * a.sum()
+
+
+COMMITTED = Path(__file__).resolve().parents[1] / "datasets_synthetic"
+
+
+@pytest.mark.parametrize("name", sorted(p.name for p in COMMITTED.iterdir() if (p / "dataset.json").is_file()))
+def test_committed_datasets_load_and_match_their_presets(name):
+    import tomli_w
+
+    from nearfield.acquire.config import load_config
+    ds = nearfield.load_dataset(COMMITTED / name)
+    cfg = load_config(COMMITTED.parent / "configs" / f"{name}.ci.toml")
+    assert (COMMITTED / name / "config.toml").read_text() == tomli_w.dumps(cfg.to_dict())
+    assert ds.setup == cfg.setup.kind and len(ds.images) == cfg.grid.n_u * cfg.grid.n_v * 2
+    for e in ds.images[:3]:
+        assert ds.read(e, 0).size > 0
+    assert len(ds.truth["planes"]) == len(cfg.evaluation.planes)
+
+
+@pytest.mark.slow
+def test_regenerating_a_committed_dataset_is_byte_exact(tmp_path):
+    from nearfield.acquire.config import load_config
+    name = "slide_projector_A"
+    simulate(load_config(COMMITTED.parent / "configs" / f"{name}.ci.toml"), tmp_path / name)
+    files = sorted(p.relative_to(COMMITTED / name) for p in (COMMITTED / name).rglob("*") if p.is_file())
+    assert files
+    for f in files:
+        assert (COMMITTED / name / f).read_bytes() == (tmp_path / name / f).read_bytes(), f
