@@ -76,7 +76,7 @@ def test_ci_preset_extends_the_full_one():
     assert (ci.grid.n_u, ci.grid.n_v) == (5, 5) and ci.grid.h_u == full.grid.h_u
     assert (ci.sensor.n_s, ci.sensor.n_t, ci.sensor.pitch) == (48, 48, 0.011)
     assert ci.sensor.pitch_t == 0.011 and ci.sensor.exposure == full.sensor.exposure
-    assert (ci.simulation.spp, ci.simulation.truth_spp, ci.simulation.seed) == (16, 64, 1)
+    assert (ci.simulation.spp, ci.simulation.truth_spp, ci.simulation.seed) == (64, 64, 1)
     assert ci.evaluation.cells == 24 and ci.evaluation.planes == full.evaluation.planes
     assert ci.source.to_dict() == full.source.to_dict()
     assert ci.setup == full.setup and ci.filter == full.filter
