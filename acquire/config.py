@@ -537,6 +537,56 @@ def light_on_s(cfg: AcquisitionConfig):
     return tuple(box)
 
 
+def covered_box(cfg: AcquisitionConfig, z: float, samples: int = 4001):
+    """((x0, x1), (y0, y1)) on the plane z of the points whose light the acquisition records
+    completely: every ray from the source's emitting disk to the point crosses S inside the
+    grid's centres [u_0, u_last] (where the basis sums to one) and lands on the recording
+    area of M — setup A: within the sensor of every position whose support covers the
+    crossing (sensor half-width minus the support), setup B: within the M cells. None if empty.
+    Per axis, with the extreme source points c ± r (the conditions are linear in p)."""
+    b = cfg.source.bounds()
+    g, zs, zm = cfg.grid, cfg.setup.z_s, cfg.z_m
+    zp = b.z_min
+    if z <= zs:
+        return None
+    a = (zs - zp) / (z - zp)
+    bm = (zm - zp) / (z - zp)
+    sup = get_basis(cfg.filter.basis).support
+    out = []
+    for axis, (c, lo_s, hi_s, h) in enumerate(((b.cx, g.u0, g.u0 + (g.n_u - 1) * g.h_u, g.h_u),
+                                               (b.cy, g.v0, g.v0 + (g.n_v - 1) * g.h_v, g.h_v))):
+        if cfg.sensor is not None:
+            half = 0.5 * (cfg.sensor.n_s * cfg.sensor.pitch if axis == 0 else cfg.sensor.n_t * cfg.sensor.pitch_t)
+            off = cfg.sensor.offset[axis]
+            rel = (off - half + sup * h, off + half - sup * h)      # m − y
+            fixed = None
+        else:
+            sc = cfg.screen
+            n, pitch = (sc.n_s, sc.pitch) if axis == 0 else (sc.n_t, sc.pitch_t)
+            fixed = (sc.centre[axis] - 0.5 * n * pitch, sc.centre[axis] + 0.5 * n * pitch)
+        reach = abs(c) + b.radius + 4.0 * (z - zp) + 1.0
+        x = np.linspace(c - reach, c + reach, samples)
+        ok = np.ones_like(x, bool)
+        tan_max = math.tan(min(b.max_angle, 0.5 * math.pi - 1e-6))
+        for p in (c - b.radius, c + b.radius):
+            y = p + (x - p) * a
+            m = p + (x - p) * bm
+            cond = (y >= lo_s) & (y <= hi_s)
+            if fixed is None:
+                cond &= (m - y >= rel[0]) & (m - y <= rel[1])
+            else:
+                cond &= (m >= fixed[0]) & (m <= fixed[1])
+            # a ray steeper than the source ever emits carries no light: nothing to record
+            ok &= cond | (np.abs(x - p) > tan_max * (z - zp))
+        if not ok.any():
+            # so close to S that steep rays miss the recording area: judge the window itself
+            out.append((lo_s, hi_s))
+            continue
+        idx = np.flatnonzero(ok)
+        out.append((float(x[idx[0]]), float(x[idx[-1]])))
+    return tuple(out)
+
+
 def _check_geometry(cfg: AcquisitionConfig) -> None:
     src, st, g = cfg.source, cfg.setup, cfg.grid
     b = src.bounds()

@@ -32,7 +32,7 @@ from nearfield.errors import ConfigError
 from nearfield.filters import SplitFilter
 from nearfield.geometry import PixelMapping, TwoPlaneGeometry
 
-from .config import AcquisitionConfig, receiver_box
+from .config import AcquisitionConfig, covered_box, receiver_box
 from .estimator import CellGrid, CellQuads, IrradianceEstimate, cell_irradiance, valid_sample_count
 from .planner import Plan, make_plan
 from .transmittance import FilterTransmittance
@@ -539,16 +539,23 @@ def _truth_grid(acq: Acquisition, n: int) -> CellGrid:
     cfg = acq.cfg
     z = cfg.evaluation.planes[n]
     cells = cfg.evaluation.cells
+    b = cfg.source.bounds()
+    dz = z - b.z_min
+    beam = b.radius + dz * math.tan(min(b.max_angle, math.radians(60.0)))   # hemispheres: ±60°
+    cx, cy = b.cx, b.cy
     if cfg.evaluation.half_width:
         hw = cfg.evaluation.half_width[n]
     else:
-        b = cfg.source.bounds()
-        dz = z - b.z_min
-        ang = min(b.max_angle, math.radians(60.0))   # hemispherical sources: the central ±60°
-        hw = b.radius + dz * math.tan(ang)
-    b = cfg.source.bounds()
+        # the region the acquisition records completely (where a model can be judged), within the beam
+        box = covered_box(cfg, z)
+        if box is None:
+            hw = beam
+        else:
+            (x0, x1), (y0, y1) = box
+            cx, cy = 0.5 * (x0 + x1), 0.5 * (y0 + y1)
+            hw = min(beam, 0.5 * (x1 - x0), 0.5 * (y1 - y0))
     pitch = 2 * hw / cells
-    return CellGrid((b.cx - hw, b.cy - hw), (pitch, pitch), (cells, cells), z, jitter=False)
+    return CellGrid((cx - hw, cy - hw), (pitch, pitch), (cells, cells), z, jitter=False)
 
 
 def _truth_tasks(acq: Acquisition, folder: Path, journal: _Journal):
@@ -596,7 +603,7 @@ def _truth_block(acq: Acquisition, journal: _Journal) -> dict:
         info = journal.info(f"truth/plane_{n}.exr")
         planes.append({"z": z, "file": f"truth/plane_{n}.exr", "origin": [g.origin[0] + 0.5 * g.pitch[0],
                                                                            g.origin[1] + 0.5 * g.pitch[1]],
-                       "pitch": list(g.pitch), "shape": list(g.shape), "quantity": "irradiance W/m^2, normal +z",
+                       "pitch": list(g.pitch), "shape": list(g.shape), "quantity": "irradiance W/m^2 on a surface facing the source (normal −z)",
                        "noise": info.get("noise"), "spp": info.get("spp")})
     src = cfg.source
     return {"source": src.to_dict(),

@@ -146,6 +146,51 @@ def simulate_acquire(config, output, overrides, seed, resume, explain):
                   "sample variance; stratified sampling does better)" if noise else ""))
 
 
+# -- process / evaluate ----------------------------------------------------------------
+
+@main.command(context_settings=CONTEXT)
+@click.argument("dataset", type=click.Path(file_okay=False, path_type=Path))
+@click.option("-o", "--output", type=click.Path(dir_okay=False, path_type=Path), default=None,
+              help="Model file (.exr; default: DATASET/model.exr). The report goes beside it.")
+@click.option("--shift-invariant", is_flag=True, help="Store the shift-invariant coefficients (seed's model).")
+@click.option("--half", is_flag=True, help="Store coefficients as float16 (scaled), not float32.")
+def process(dataset, output, shift_invariant, half):
+    """Calibrated images of a dataset → signed light-field coefficients (a model file)."""
+    from nearfield.process.pipeline import process_dataset, report_summary
+    res = process_dataset(dataset, output, shift_invariant=shift_invariant,
+                          storage="half" if half else "float32", progress=_progress_bar("process", unit="image"))
+    click.echo(f"model             {res.model_path} ({res.model.kind})\n"
+               f"report            {res.report_path}\n" + report_summary(res.report) +
+               f"\ntime              {res.seconds:.1f} s")
+
+
+@main.command(context_settings=CONTEXT)
+@click.argument("model", type=click.Path(dir_okay=False, path_type=Path))
+@click.option("--distance", "-z", required=True, type=float, help="Plane z = Z [m] in the source frame.")
+@click.option("--size", type=float, default=None, help="Side of the square plane [m] (default: a ±45° field).")
+@click.option("--resolution", type=int, default=64, show_default=True, help="Cells per side.")
+@click.option("--truth", type=click.Path(file_okay=False, path_type=Path), default=None,
+              help="Dataset with a truth plane at that z: compare on its grid.")
+@click.option("-o", "--output", type=click.Path(dir_okay=False, path_type=Path), default=None,
+              help="Irradiance EXR (a PNG is written beside it).")
+def evaluate(model, distance, size, resolution, truth, output):
+    """Irradiance of a model on a plane; with --truth, the relative L2 error (last line)."""
+    from nearfield.modelfile import load_model
+    from nearfield.process.evaluate import evaluate_plane, write_evaluation
+    m = load_model(model)
+    ev = evaluate_plane(m, distance, size=size, resolution=resolution, truth=truth)
+    out = output or model.with_name(f"{model.stem}_z{distance:g}.exr")
+    files = write_evaluation(ev, out)
+    E = ev.irradiance
+    click.echo(f"plane             z = {ev.z:g} m, {E.shape[1]}×{E.shape[0]} cells of {ev.pitch[0] * 1e3:.3g} mm\n"
+               f"irradiance        max {E.max():.4g} W/m², mean {E.mean():.4g} W/m²\n"
+               f"files             {', '.join(str(f) for f in files)}")
+    if ev.rel_l2 is not None:
+        if ev.truth_noise is not None:
+            click.echo(f"truth noise       {ev.truth_noise:.3%}")
+        click.echo(f"relative L2 error {ev.rel_l2:.4%}")
+
+
 # -- info ----------------------------------------------------------------------------
 
 @main.command(context_settings=CONTEXT)

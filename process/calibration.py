@@ -1,0 +1,622 @@
+"""Camera calibration for setup B (DESIGN §6): what it takes to turn photographs of the
+screen into screen radiance in known screen coordinates.
+
+* :func:`merge_brackets` — HDR merge of LDR exposure brackets in the linear domain: codes are
+  linearised through a response table (code → linear signal), the dark level is subtracted,
+  each bracket is divided by its exposure, and the brackets are averaged with a hat weight
+  that is **zero at the lowest and the highest code** (clipped codes carry no information;
+  OpenCV's own triangle weights are 1 there), times t² (see :func:`merge_brackets`).
+  :func:`exposure_rate` is the one-image analogue for float (linear) images.
+* :func:`calibrate_response` — the response table from the brackets themselves (Debevec &
+  Malik through ``cv2.createCalibrateDebevec``), for cameras whose curve is unknown. The
+  table is known only **up to scale** (normalised to 1 at the middle code).
+* :func:`intrinsics_from_charuco` — K and the distortion from ChArUco shots (wraps
+  :func:`nearfield.acquire.camera.calibrate_intrinsics`).
+* :func:`screen_homography` — screen plane (s, t) [m] → undistorted pixel coordinates, from
+  the ArUco registration markers whose corner positions on the screen the manifest gives.
+* :func:`flat_field` — per-pixel gain (signal per second per unit screen radiance), i.e.
+  vignetting × the camera's absolute gain, so that L_screen = rate / gain.
+* :func:`undistort_pixels` — distorted → undistorted (pinhole) pixel coordinates.
+
+Conventions are those of :mod:`nearfield.acquire.camera`: pixel coordinates (u, v) =
+(column, row) with the centre of pixel (r, c) at (c, r); OpenCV intrinsics K and distortion
+(k1, k2, p1, p2[, k3, …]). Images are (H, W, C) arrays (a 2D array is one channel).
+Everything is float64. Nothing here prints; bad input raises
+:class:`~nearfield.errors.FormatError` (malformed or inconsistent data) or
+:class:`~nearfield.errors.NumericalError` (the data do not determine the answer), with one
+line that starts with the ``source`` the caller names (a file or a group of files).
+"""
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping, Sequence
+
+import cv2
+import numpy as np
+
+from nearfield.acquire.camera import calibrate_intrinsics, charuco_board, detect_markers
+from nearfield.errors import ConfigError, FormatError, NumericalError
+
+__all__ = ["MergeResult", "merge_brackets", "WEIGHTINGS", "exposure_rate", "hat_weights", "calibrate_response",
+           "intrinsics_from_charuco", "screen_homography", "undistort_pixels", "flat_field",
+           "BOARD_KEYS"]
+
+# keys of a ChArUco board description (the manifest's calibration.charuco.board)
+BOARD_KEYS = ("squares_x", "squares_y", "square_length", "marker_length", "dictionary")
+
+# Debevec calibration: samples handed to OpenCV (a square number: see _debevec) and the
+# smoothness weight λ of its objective. OpenCV solves the dense system by SVD, so the cost
+# grows as samples³ (≈0.2 s at 484, ≈15 s at 2000); ~500 samples stratified over the codes
+# recover an 8-bit sRGB curve to ~1 % over the mid codes (tests/test_process_calibration.py).
+_DEBEVEC_SAMPLES = 484
+_DEBEVEC_LAMBDA = 50.0
+_MIN_SAMPLES = 64
+# bracket weights of merge_brackets: "hat_t2" = hat(z)·t², "hat" = hat(z) (Debevec & Malik)
+WEIGHTINGS = ("hat_t2", "hat")
+# cv2.undistortPoints: iterate to round-off (its default stops at ~1e-4 px)
+_UNDIST_CRIT = (cv2.TERM_CRITERIA_COUNT + cv2.TERM_CRITERIA_EPS, 100, 1e-14)
+
+
+# --------------------------------------------------------------------------------------
+# input checks
+# --------------------------------------------------------------------------------------
+
+def _as_hwc(a, what: str, source: str) -> np.ndarray:
+    try:
+        a = np.asarray(a)
+    except (TypeError, ValueError):
+        raise FormatError(f"{source}: {what} is not an array") from None
+    if a.ndim == 2:
+        a = a[:, :, None]
+    if a.ndim != 3 or a.shape[0] < 1 or a.shape[1] < 1 or a.shape[2] < 1:
+        raise FormatError(f"{source}: {what} must have shape (H, W) or (H, W, C), got {a.shape}")
+    return a
+
+
+def _finite(a: np.ndarray, what: str, source: str) -> np.ndarray:
+    a = np.asarray(a, dtype=np.float64)
+    if not np.all(np.isfinite(a)):
+        raise NumericalError(f"{source}: {what} holds non-finite values")
+    return a
+
+
+def _brackets(images, source: str) -> list[np.ndarray]:
+    if isinstance(images, np.ndarray) and images.ndim == 4:
+        images = list(images)
+    if not isinstance(images, Sequence) or isinstance(images, (str, bytes)) or len(images) == 0:
+        raise FormatError(f"{source}: expected a non-empty list of bracket images")
+    out = [_as_hwc(im, f"bracket {n}", source) for n, im in enumerate(images)]
+    shape, dtype = out[0].shape, out[0].dtype
+    for n, im in enumerate(out):
+        if im.dtype.kind not in "ui":
+            raise FormatError(f"{source}: bracket {n} holds {im.dtype} values; brackets must be "
+                              f"integer codes (uint8/uint16), float images go through exposure_rate")
+        if im.shape != shape:
+            raise FormatError(f"{source}: bracket {n} is {_shape(im)}, bracket 0 is {_shape(out[0])}")
+        if im.dtype != dtype:
+            raise FormatError(f"{source}: bracket {n} is {im.dtype}, bracket 0 is {dtype}")
+        if im.size and im.min() < 0:
+            raise FormatError(f"{source}: bracket {n} holds negative codes")
+    return out
+
+
+def _shape(a: np.ndarray) -> str:
+    return f"{a.shape[1]}×{a.shape[0]}×{a.shape[2]}"
+
+
+def _exposures(exposures, n: int, source: str) -> np.ndarray:
+    try:
+        t = np.asarray(exposures, dtype=np.float64).reshape(-1)
+    except (TypeError, ValueError):
+        raise FormatError(f"{source}: exposures must be numbers, got {exposures!r}") from None
+    if t.size != n:
+        raise FormatError(f"{source}: {n} images but {t.size} exposures")
+    if not np.all(np.isfinite(t)) or np.any(t <= 0):
+        raise FormatError(f"{source}: exposures must be finite and > 0 seconds, got {t.tolist()}")
+    return t
+
+
+def _table(response, levels_needed: int, channels: int, source: str) -> np.ndarray:
+    """A response table (levels,) or (levels, C), float64, finite, non-decreasing."""
+    tab = _finite(response, "response table", source)
+    if tab.ndim == 1:
+        tab = tab[:, None]
+    if tab.ndim != 2 or tab.shape[1] not in (1, channels):
+        raise FormatError(f"{source}: response table must have shape (levels,) or (levels, {channels}), "
+                          f"got {np.shape(response)}")
+    if tab.shape[0] < 2:
+        raise FormatError(f"{source}: response table needs ≥ 2 levels, got {tab.shape[0]}")
+    if tab.shape[0] < levels_needed:
+        raise FormatError(f"{source}: images hold code {levels_needed - 1} but the response table has "
+                          f"only {tab.shape[0]} levels")
+    if np.any(np.diff(tab, axis=0) < 0):
+        raise FormatError(f"{source}: response table must be non-decreasing (code → linear signal)")
+    return tab
+
+
+def _lookup(tab: np.ndarray, codes: np.ndarray) -> np.ndarray:
+    """Linear values of (H, W, C) codes through a (levels, 1|C) table."""
+    if tab.shape[1] == 1:
+        return tab[codes, 0]
+    return tab[codes, np.arange(codes.shape[2])]
+
+
+def hat_weights(levels: int) -> np.ndarray:
+    """(levels,) hat weight w(z) = min(z, levels − 1 − z): 0 at the lowest and the highest
+    code, peak at the middle. Codes 0 and max are clipped (under/over-exposed) and say only
+    that the signal is below/above the range, so they carry no weight at all."""
+    z = np.arange(int(levels), dtype=np.float64)
+    return np.minimum(z, levels - 1 - z)
+
+
+# --------------------------------------------------------------------------------------
+# HDR merge
+# --------------------------------------------------------------------------------------
+
+class MergeResult(tuple):
+    """What :func:`merge_brackets` returns: a 3-tuple ``(radiance_rate, weight_sum,
+    saturated)`` that also carries
+
+    * ``absolute`` — True when the rate is in the response table's signal units per second;
+      False when the table was calibrated from the brackets (:func:`calibrate_response`),
+      so the rate is known only **up to one global scale** (the table is 1 at its middle code);
+    * ``response`` — the (levels, 1|C) table that was used.
+    """
+
+    def __new__(cls, rate, weight_sum, saturated, *, absolute: bool, response: np.ndarray):
+        obj = super().__new__(cls, (rate, weight_sum, saturated))
+        obj.absolute = bool(absolute)
+        obj.response = response
+        return obj
+
+    @property
+    def rate(self) -> np.ndarray:
+        return self[0]
+
+    @property
+    def weight_sum(self) -> np.ndarray:
+        return self[1]
+
+    @property
+    def saturated(self) -> np.ndarray:
+        return self[2]
+
+
+def _dark_levels(dark, exposures: np.ndarray, shape, tab, source: str) -> list:
+    """One linear dark level (H, W, C) or None per bracket."""
+    if dark is None:
+        return [None] * len(exposures)
+    if isinstance(dark, Mapping):
+        per = []
+        keys = [(float(k), v) for k, v in dark.items()]
+        for t in exposures:
+            match = [v for k, v in keys if abs(k - t) <= 1e-9 * max(abs(k), abs(t))]
+            if not match:
+                raise FormatError(f"{source}: no dark frames for the exposure of {t:g} s "
+                                  f"(dark frames are given for {sorted(k for k, _ in keys)})")
+            per.append(match[0])
+    elif isinstance(dark, Sequence) and not isinstance(dark, (str, bytes)):
+        if len(dark) != len(exposures):
+            raise FormatError(f"{source}: {len(exposures)} brackets but {len(dark)} dark entries")
+        per = list(dark)
+    else:
+        raise FormatError(f"{source}: dark must be a list (one entry per bracket) or a mapping "
+                          f"exposure → frames")
+    return [None if d is None else _dark_level(d, shape, tab, f"{source}: dark for bracket {n}")
+            for n, d in enumerate(per)]
+
+
+def _dark_level(frames, shape, tab, what: str) -> np.ndarray:
+    """Mean of dark frames in the linear domain. Integer frames are codes (linearised through
+    ``tab`` first); a float array is taken as a linear dark level already."""
+    if isinstance(frames, np.ndarray) and frames.ndim == 4:
+        frames = list(frames)
+    if not isinstance(frames, (list, tuple)):
+        frames = [frames]
+    if not frames:
+        raise FormatError(f"{what}: no frames")
+    acc = np.zeros(shape)
+    for k, f in enumerate(frames):
+        f = np.asarray(f)
+        if f.ndim == 2:
+            f = f[:, :, None]
+        if f.shape != tuple(shape):
+            raise FormatError(f"{what}: frame {k} has shape {f.shape}, the images {tuple(shape)}")
+        if f.dtype.kind in "ui":
+            if tab is None:
+                raise FormatError(f"{what}: integer dark frames need a response table")
+            if f.size and (f.min() < 0 or f.max() >= tab.shape[0]):
+                raise FormatError(f"{what}: frame {k} holds codes outside the response table")
+            acc += _lookup(tab, f.astype(np.intp))
+        else:
+            acc += _finite(f, f"frame {k}", what)
+    return acc / len(frames)
+
+
+def merge_brackets(images, exposures, *, response=None, dark=None, weighting: str = "hat_t2",
+                   source: str = "brackets"):
+    """HDR merge of exposure brackets in the linear domain.
+
+    images: list of (H, W[, C]) uint8/uint16 code images of one scene; exposures: their
+    exposure times [s]. response: code → linear signal table, (levels,) or (levels, C)
+    (e.g. :meth:`SensorResponse.response_table`); with None it is calibrated from the
+    brackets themselves (:func:`calibrate_response`, 8-bit only), and the result is then
+    known **only up to one global scale** (``result.absolute`` is False). dark: per bracket
+    None or dark frames of the same exposure (one array, a (K, H, W, C) stack or a list;
+    integer codes are linearised and averaged; a float array is taken as a linear dark
+    level), either as a list aligned with ``images`` or as a mapping exposure → frames.
+
+    Per pixel and channel, with x_n = (response[z_n] − dark_n)/t_n and the hat
+    h(z) = min(z, max − z) (:func:`hat_weights`, zero at code 0 and at the top code):
+    rate = Σ w_n·x_n / Σ w_n with w_n = h(z_n)·t_n² (``weighting="hat_t2"``, the default)
+    or w_n = h(z_n) (``"hat"``, Debevec & Malik's). x_n carries the noise of its bracket
+    amplified by 1/t_n, so the t² factor is the inverse-variance weight for read-noise and
+    quantisation-limited codes; the plain hat lets the short brackets dominate dim pixels
+    (measured on an 8-bit sRGB sensor with exposures 0.25/1/4 s: twice the noise everywhere
+    and +20 % bias at codes ≈ 3/13/34, against 1 % with the t² factor). Where every weight
+    is zero the rate falls back to the shortest bracket if the pixel is saturated in all of
+    them (a lower bound, flagged in ``saturated``), else to the longest unsaturated bracket
+    (≈ the dark level: below range).
+
+    Returns a :class:`MergeResult`, unpacking as (rate (H, W, C) float64 [signal/s],
+    weight_sum (H, W, C) = Σ w_n [s² for "hat_t2"; 0 where no bracket is well exposed],
+    saturated (H, W, C) bool: top code in every bracket). Raises
+    FormatError for inconsistent input and NumericalError if every pixel is saturated in
+    every bracket (messages start with ``source``)."""
+    imgs = _brackets(images, source)
+    t = _exposures(exposures, len(imgs), source)
+    if weighting not in WEIGHTINGS:
+        raise ConfigError(f"merge_brackets: weighting must be one of {', '.join(WEIGHTINGS)}, "
+                          f"got {weighting!r}")
+    shape = imgs[0].shape
+    top = max(int(im.max()) for im in imgs)
+    if response is None:
+        if imgs[0].dtype != np.uint8:
+            raise FormatError(f"{source}: {imgs[0].dtype} brackets need a response table (the "
+                              f"Debevec calibration is 8-bit only; a linear sensor's table is "
+                              f"np.arange(levels))")
+        tab = calibrate_response(imgs, t, source=source)[:, None]
+        absolute = False
+    else:
+        tab = _table(response, top + 1, shape[2], source)
+        absolute = True
+    levels = tab.shape[0]
+    zmax = levels - 1
+    w = hat_weights(levels)
+    darks = _dark_levels(dark, t, shape, tab, source)
+
+    num = np.zeros(shape)
+    den = np.zeros(shape)
+    sat = np.ones(shape, dtype=bool)
+    fallback = np.full(shape, np.nan)
+    order = np.argsort(t)
+    for n in order[::-1]:            # longest first: the fallback keeps the longest unsaturated
+        z = imgs[n].astype(np.intp)
+        x = _lookup(tab, z)
+        if darks[n] is not None:
+            x = x - darks[n]
+        x /= t[n]
+        wn = w[z] * (t[n] ** 2 if weighting == "hat_t2" else 1.0)
+        num += wn * x
+        den += wn
+        top_code = z == zmax
+        sat &= top_code
+        fallback = np.where(np.isnan(fallback) & ~top_code, x, fallback)
+    if np.all(sat):
+        raise NumericalError(f"{source}: every pixel is saturated (code {zmax}) in every bracket; "
+                             f"shorten the exposures")
+    shortest = order[0]
+    x0 = _lookup(tab, imgs[shortest].astype(np.intp))
+    if darks[shortest] is not None:
+        x0 = x0 - darks[shortest]
+    fallback = np.where(sat, x0 / t[shortest], fallback)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        rate = np.where(den > 0, num / np.where(den > 0, den, 1.0), fallback)
+    return MergeResult(rate, den, sat, absolute=absolute, response=tab)
+
+
+def exposure_rate(image, exposure: float, *, dark=None, source: str = "image") -> np.ndarray:
+    """Signal rate [signal/s] of one linear (float) image: (image − mean dark)/exposure.
+    dark: None, one float frame or a list/stack of frames of the same exposure."""
+    img = _finite(_as_hwc(image, "image", source), "image", source)
+    t = _exposures([exposure], 1, source)[0]
+    if dark is not None:
+        if np.asarray(dark[0] if isinstance(dark, (list, tuple)) else dark).dtype.kind in "ui":
+            raise FormatError(f"{source}: integer dark frames for a float image; linearise them first")
+        img = img - _dark_level(dark, img.shape, None, f"{source}: dark")
+    return img / t
+
+
+# --------------------------------------------------------------------------------------
+# response calibration (Debevec & Malik through OpenCV)
+# --------------------------------------------------------------------------------------
+
+def _isotonic(y: np.ndarray) -> np.ndarray:
+    """Least-squares non-decreasing fit (pool adjacent violators, unit weights)."""
+    vals, cnts = [], []
+    for v in y:
+        vals.append(float(v))
+        cnts.append(1)
+        while len(vals) > 1 and vals[-2] > vals[-1]:
+            c = cnts[-2] + cnts[-1]
+            vals[-2] = (vals[-2] * cnts[-2] + vals[-1] * cnts[-1]) / c
+            cnts[-2] = c
+            vals.pop()
+            cnts.pop()
+    return np.repeat(vals, cnts)
+
+
+def _stratified(ref: np.ndarray, n: int, rng: np.random.Generator) -> np.ndarray:
+    """Indices of ≤ n samples spread evenly over the codes of ``ref``: round robin over the
+    distinct codes (each code's samples in random order), so rare codes are not starved."""
+    perm = rng.permutation(ref.size)
+    c = ref[perm]
+    order = np.argsort(c, kind="stable")
+    sc = c[order]
+    rank = np.arange(sc.size) - np.searchsorted(sc, sc, side="left")
+    pri = np.lexsort((sc, rank))
+    return perm[order][pri][:n]
+
+
+def calibrate_response(images, exposures, *, samples: int = _DEBEVEC_SAMPLES,
+                       smoothness: float = _DEBEVEC_LAMBDA, per_channel: bool = False,
+                       seed: int = 0, source: str = "brackets") -> np.ndarray:
+    """The camera's response table (code → linear signal, **up to scale**) from 8-bit
+    exposure brackets of a static scene, by Debevec & Malik (``cv2.createCalibrateDebevec``).
+
+    OpenCV samples pixels itself, which starves rare codes, and solves its dense system by
+    SVD (cost ∝ samples³); its hat weights are 1, not 0, at codes 0 and 255, so pixels clipped
+    in some bracket bend the ends of the curve. Here the samples are chosen beforehand: only
+    pixels that are well exposed (codes 1…254) in at least two brackets, spread round robin
+    over the codes of the middle bracket, ``samples`` of them (rounded down to a square: they
+    are handed to OpenCV as a small image it reads completely). Channels share one curve
+    (their samples are pooled) unless ``per_channel``. The log curve is then made
+    non-decreasing (isotonic least squares) and normalised to 1 at code 128.
+
+    Returns (256,) float64 (or (256, C) with ``per_channel``). Accuracy is limited by the
+    noise and the exposure spread: the mid codes of an sRGB curve come out to ~1 %, the
+    lowest codes (where noise and clipping dominate) worse. Raises NumericalError when fewer
+    than two distinct exposures or too few well-exposed samples are given."""
+    imgs = _brackets(images, source)
+    t = _exposures(exposures, len(imgs), source)
+    if imgs[0].dtype != np.uint8:
+        raise FormatError(f"{source}: response calibration needs 8-bit brackets, got {imgs[0].dtype}")
+    if np.unique(t).size < 2:
+        raise NumericalError(f"{source}: response calibration needs ≥ 2 distinct exposures, got {t.tolist()}")
+    if isinstance(samples, bool) or not isinstance(samples, (int, np.integer)) or samples < _MIN_SAMPLES:
+        raise ConfigError(f"calibrate_response: samples must be an integer ≥ {_MIN_SAMPLES}, got {samples!r}")
+    lam = float(smoothness)
+    if not math.isfinite(lam) or lam <= 0:
+        raise ConfigError(f"calibrate_response: smoothness must be > 0, got {smoothness!r}")
+    C = imgs[0].shape[2]
+    stack = np.stack([im.reshape(-1, C) for im in imgs])           # (J, P, C)
+    groups = [stack[:, :, c] for c in range(C)] if per_channel else [stack.reshape(len(imgs), -1)]
+    ref = int(np.argsort(t)[len(t) // 2])
+    rng = np.random.default_rng(seed)
+    tables = []
+    for g, codes in enumerate(groups):
+        good = ((codes > 0) & (codes < 255)).sum(axis=0) >= 2
+        idx = np.flatnonzero(good)
+        what = f" (channel {g})" if per_channel else ""
+        if idx.size < _MIN_SAMPLES:
+            raise NumericalError(f"{source}: only {idx.size} pixels{what} are well exposed in two "
+                                 f"brackets; response calibration needs ≥ {_MIN_SAMPLES}")
+        pick = idx[_stratified(codes[ref, idx], samples, rng)]
+        if np.unique(codes[ref, pick]).size < 8:
+            raise NumericalError(f"{source}: the brackets{what} span only "
+                                 f"{np.unique(codes[ref, pick]).size} codes; the response cannot be "
+                                 f"calibrated from so flat a scene")
+        side = math.isqrt(pick.size)
+        pick = pick[:side * side]
+        tables.append(_debevec(codes[:, pick], t, side, lam, source))
+    return tables[0] if len(tables) == 1 else np.stack(tables, axis=1)
+
+
+def _debevec(codes: np.ndarray, t: np.ndarray, side: int, lam: float, source: str) -> np.ndarray:
+    # With random=False OpenCV reads a grid of x_points × y_points with
+    # x_points = ⌊√(samples·cols/rows)⌋ and steps cols/x_points: on a side × side image with
+    # samples = side² that is every pixel, exactly the samples chosen here.
+    ims = [np.ascontiguousarray(c.reshape(side, side, 1).astype(np.uint8)) for c in codes]
+    cal = cv2.createCalibrateDebevec(samples=side * side, lambda_=lam, random=False)
+    try:
+        r = np.asarray(cal.process(ims, np.asarray(t, np.float32)), np.float64).reshape(-1)
+    except cv2.error as e:
+        raise NumericalError(f"{source}: cv2 CalibrateDebevec failed: "
+                             f"{str(e).strip().splitlines()[-1]}") from None
+    if r.size != 256 or not np.all(np.isfinite(r)) or np.any(r <= 0):
+        raise NumericalError(f"{source}: the Debevec response came out non-finite or non-positive")
+    g = _isotonic(np.log(r))
+    return np.exp(g - g[128])
+
+
+# --------------------------------------------------------------------------------------
+# intrinsics, registration, flat field
+# --------------------------------------------------------------------------------------
+
+def _board(board_params, source: str):
+    if not isinstance(board_params, Mapping):
+        raise FormatError(f"{source}: board must be a table with {', '.join(BOARD_KEYS)}")
+    extra = sorted(set(board_params) - set(BOARD_KEYS))
+    if extra:
+        raise FormatError(f"{source}: unknown board key {extra[0]!r} (expected {', '.join(BOARD_KEYS)})")
+    try:
+        board, _, _ = charuco_board(**dict(board_params))
+    except ConfigError as e:
+        raise FormatError(f"{source}: {e}") from None
+    return board
+
+
+def intrinsics_from_charuco(images, board_params: Mapping, *, fix_k3: bool = False,
+                            source: str = "charuco"):
+    """Camera intrinsics from ChArUco shots. board_params: {squares_x, squares_y,
+    square_length [m], marker_length [m], dictionary} (the manifest's
+    calibration.charuco.board; missing keys take :func:`charuco_board`'s defaults).
+
+    Returns (K (3, 3), dist (5,) = k1, k2, p1, p2, k3, rms reprojection error [px]); see
+    :func:`nearfield.acquire.camera.calibrate_intrinsics`, which does the work. Raises
+    FormatError for a bad board or mismatched images, NumericalError when the board is found
+    in too few images."""
+    board = _board(board_params, source)
+    images = list(images) if not isinstance(images, np.ndarray) or images.ndim == 4 else [images]
+    try:
+        return calibrate_intrinsics(images, board, fix_k3=fix_k3)
+    except NumericalError as e:
+        raise NumericalError(f"{source}: {e}") from None
+    except ConfigError as e:
+        raise FormatError(f"{source}: {e}") from None
+
+
+def _intrinsics(K, dist, source: str):
+    if K is None:
+        if dist is not None and np.any(np.asarray(dist, np.float64) != 0):
+            raise FormatError(f"{source}: distortion given without K")
+        return None, None
+    K = _finite(K, "K", source)
+    if K.shape != (3, 3) or K[0, 0] <= 0 or K[1, 1] <= 0 or not np.allclose(K[2], [0, 0, 1]):
+        raise FormatError(f"{source}: K must be a 3×3 camera matrix with fx, fy > 0 and last row 0 0 1")
+    d = np.zeros(5) if dist is None else _finite(dist, "distortion", source).reshape(-1)
+    if d.size not in (4, 5, 8, 12, 14):
+        raise FormatError(f"{source}: distortion must have 4, 5, 8, 12 or 14 OpenCV coefficients, got {d.size}")
+    return K, d
+
+
+def undistort_pixels(pixels, K, dist, *, source: str = "pixels") -> np.ndarray:
+    """(N, 2) distorted pixel coordinates → (N, 2) undistorted (pinhole, same K) pixel
+    coordinates (cv2.undistortPoints with P = K, iterated to round-off)."""
+    K, d = _intrinsics(K, dist, source)
+    px = _finite(pixels, "pixels", source)
+    if px.ndim != 2 or px.shape[1] != 2:
+        raise FormatError(f"{source}: pixels must have shape (N, 2), got {px.shape}")
+    if K is None or len(px) == 0:
+        return px.copy()
+    out = cv2.undistortPoints(np.ascontiguousarray(px.reshape(-1, 1, 2)), K, d, P=K, criteria=_UNDIST_CRIT)
+    return np.asarray(out, np.float64).reshape(-1, 2)
+
+
+def _marker_table(markers, source: str) -> dict[int, np.ndarray]:
+    if not isinstance(markers, Mapping) or not markers:
+        raise FormatError(f"{source}: markers must be a non-empty mapping id → 4 screen corners (s, t)")
+    out = {}
+    for k, v in markers.items():
+        try:
+            mid = int(k)
+        except (TypeError, ValueError):
+            raise FormatError(f"{source}: marker id {k!r} is not an integer") from None
+        c = np.asarray(v, dtype=np.float64) if not isinstance(v, str) else np.zeros(0)
+        if c.ndim != 2 or c.shape[0] != 4 or c.shape[1] not in (2, 3) or not np.all(np.isfinite(c)):
+            raise FormatError(f"{source}: marker {k} must list 4 finite corners (s, t) [m], got shape {c.shape}")
+        out[mid] = c[:, :2]
+    return out
+
+
+def screen_homography(image, markers: Mapping, dictionary: str = "DICT_4X4_50", K=None, dist=None,
+                      *, min_markers: int = 3, source: str = "registration"):
+    """The screen → image homography from a photograph of the registration markers.
+
+    markers: {id: (4, 2) corners (s, t) [m] on the screen plane, in ArUco corner order}
+    (the manifest's calibration.registration.markers; string ids are fine). The markers are
+    detected (:func:`nearfield.acquire.camera.detect_markers`, sub-pixel corners); with K
+    (and dist) the detected corners are undistorted (:func:`undistort_pixels`) and H maps
+    (s, t, 1) to **undistorted** pixel coordinates of that K; without K it maps to raw pixel
+    coordinates (right only for a distortion-free lens). H is fitted to all corners of the
+    markers found (cv2.findHomography, least squares refined by Levenberg–Marquardt).
+
+    Returns (H (3, 3) with H[2, 2] = 1, rms reprojection error [px] of the corners in the
+    undistorted image). Raises NumericalError when fewer than ``min_markers`` of the
+    manifest's markers are found."""
+    table = _marker_table(markers, source)
+    K, d = _intrinsics(K, dist, source)
+    img = _as_hwc(image, "image", source)
+    try:
+        found = detect_markers(img, dictionary)
+    except ConfigError as e:
+        raise FormatError(f"{source}: {e}") from None
+    except NumericalError as e:
+        raise NumericalError(f"{source}: {e}") from None
+    ids = sorted(set(found) & set(table))
+    need = max(1, int(min_markers))
+    if len(ids) < need:
+        raise NumericalError(f"{source}: found {len(ids)} of the {len(table)} registration markers "
+                             f"{sorted(table)} (detected ids {sorted(found)}); need ≥ {need}")
+    src = np.concatenate([table[i] for i in ids])
+    dst = undistort_pixels(np.concatenate([found[i] for i in ids]), K, d, source=source)
+    if np.linalg.matrix_rank(src - src.mean(0), tol=1e-9 * max(np.abs(src).max(), 1e-300)) < 2:
+        raise NumericalError(f"{source}: the marker corners are collinear on the screen")
+    H, _ = cv2.findHomography(src, dst, 0)
+    if H is None or not np.all(np.isfinite(H)) or abs(H[2, 2]) < 1e-300:
+        raise NumericalError(f"{source}: cv2.findHomography failed on {len(src)} marker corners")
+    H = np.asarray(H, np.float64) / H[2, 2]
+    h = np.c_[src, np.ones(len(src))] @ H.T
+    rms = float(np.sqrt(np.mean(np.sum((h[:, :2] / h[:, 2:] - dst) ** 2, axis=1))))
+    return H, rms
+
+
+def _poly_smooth(a: np.ndarray, degree: int) -> np.ndarray:
+    """Least-squares fit of each channel of (H, W, C) by a 2D polynomial (Legendre, total
+    degree ≤ ``degree``) in the pixel coordinates scaled to [−1, 1]."""
+    Hh, W, C = a.shape
+    x = np.linspace(-1, 1, W) if W > 1 else np.zeros(1)
+    y = np.linspace(-1, 1, Hh) if Hh > 1 else np.zeros(1)
+    Px = np.polynomial.legendre.legvander(x, degree)       # (W, d+1)
+    Py = np.polynomial.legendre.legvander(y, degree)       # (H, d+1)
+    terms = [(i, j) for i in range(degree + 1) for j in range(degree + 1 - i)]
+    A = np.stack([np.outer(Py[:, j], Px[:, i]).ravel() for i, j in terms], axis=1)
+    coef, *_ = np.linalg.lstsq(A, a.reshape(-1, C), rcond=None)
+    return (A @ coef).reshape(Hh, W, C)
+
+
+def flat_field(flat_image, exposure: float, radiance, *, dark=None, response=None,
+               smooth_degree: int | None = None, source: str = "flat"):
+    """Per-pixel gain from a flat-field shot of a uniform screen of known radiance.
+
+    flat_image: (H, W) or (H, W, C) linear signal (float; integer codes need ``response``,
+    a table as in :func:`merge_brackets`), or a list of such shots (averaged); exposure [s];
+    radiance: the screen radiance of the shot (scalar or per channel). dark: optional dark
+    level (frames or a linear level, as in :func:`merge_brackets`). smooth_degree: if given,
+    replace the gain by its least-squares 2D polynomial of that total degree per channel
+    (suppresses the flat's own noise; vignetting is smooth, pixel-to-pixel sensitivity is not).
+
+    Returns gain, the same shape as one flat image, float64: signal per second per unit
+    screen radiance at each pixel (vignetting × the camera's absolute gain), so that
+    L_screen = rate / gain. Raises NumericalError where the gain is not positive."""
+    shots = list(flat_image) if isinstance(flat_image, (list, tuple)) else [flat_image]
+    if not shots:
+        raise FormatError(f"{source}: no flat-field image")
+    two_d = np.asarray(shots[0]).ndim == 2
+    arrs = [_as_hwc(s, f"flat {k}", source) for k, s in enumerate(shots)]
+    shape = arrs[0].shape
+    tab = None
+    if response is not None:
+        top = max(int(a.max()) for a in arrs if a.dtype.kind in "ui") if any(
+            a.dtype.kind in "ui" for a in arrs) else 0
+        tab = _table(response, top + 1, shape[2], source)
+    acc = np.zeros(shape)
+    for k, a in enumerate(arrs):
+        if a.shape != shape:
+            raise FormatError(f"{source}: flat {k} is {_shape(a)}, flat 0 is {_shape(arrs[0])}")
+        if a.dtype.kind in "ui":
+            if tab is None:
+                raise FormatError(f"{source}: integer flat-field codes need a response table")
+            acc += _lookup(tab, a.astype(np.intp))
+        else:
+            acc += _finite(a, f"flat {k}", source)
+    sig = acc / len(arrs)
+    t = _exposures([exposure], 1, source)[0]
+    L = _finite(radiance, "radiance", source).reshape(-1)
+    if L.size not in (1, shape[2]) or np.any(L <= 0):
+        raise FormatError(f"{source}: radiance must be > 0, one value or one per channel "
+                          f"({shape[2]}), got {np.asarray(radiance).tolist()}")
+    if dark is not None:
+        sig = sig - _dark_level(dark, shape, tab, f"{source}: dark")
+    gain = sig / (t * L)
+    if smooth_degree is not None:
+        if isinstance(smooth_degree, bool) or not isinstance(smooth_degree, (int, np.integer)) \
+                or not 0 <= smooth_degree <= 16:
+            raise ConfigError(f"flat_field: smooth_degree must be an integer in 0…16, got {smooth_degree!r}")
+        gain = _poly_smooth(gain, int(smooth_degree))
+    if not np.all(gain > 0):
+        r, c, ch = np.unravel_index(int(np.flatnonzero(~(gain > 0).ravel())[0]), gain.shape)
+        raise NumericalError(f"{source}: flat-field gain is not positive at pixel (row {r}, col {c}"
+                             f"{f', channel {ch}' if shape[2] > 1 else ''}); the flat is too dark or "
+                             f"the dark level too high")
+    return gain[..., 0] if two_d else gain

@@ -1,0 +1,123 @@
+"""evaluate: a model's irradiance on a plane, and its error against the truth (DESIGN §10).
+
+The plane is parallel to S at z = ``distance`` in the model's source frame, facing the source, a
+square of ``size`` metres sampled at ``resolution``² cell centres; with a truth dataset the
+plane, extent and sampling are the truth plane's own (the one at that z), and the error is
+the relative L2 norm ‖E_model − E_true‖₂ / ‖E_true‖₂ over all cells and channels.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from nearfield import io
+from nearfield.dataset import load_dataset
+from nearfield.errors import ConfigError, FormatError
+from nearfield.model import LightFieldModel
+
+__all__ = ["PlaneEvaluation", "evaluate_plane", "truth_plane", "relative_l2", "write_evaluation"]
+
+
+@dataclass
+class PlaneEvaluation:
+    z: float
+    origin: tuple[float, float]       # centre of cell (0, 0) [m]
+    pitch: tuple[float, float]
+    irradiance: np.ndarray            # (n_y, n_x, C) model irradiance [W/m²], row 0 at the smallest y
+    truth: np.ndarray | None = None
+    truth_noise: float | None = None
+    rel_l2: float | None = None
+
+    @property
+    def error(self) -> np.ndarray | None:
+        return None if self.truth is None else self.irradiance - self.truth
+
+
+def relative_l2(estimate: np.ndarray, truth: np.ndarray) -> float:
+    t = np.asarray(truth, np.float64)
+    n = float(np.linalg.norm(t))
+    if n == 0:
+        raise ConfigError("the truth irradiance is zero on this plane: relative error undefined")
+    return float(np.linalg.norm(np.asarray(estimate, np.float64) - t) / n)
+
+
+def truth_plane(dataset, z: float, tol: float = 1e-6):
+    """(plane record, truth image) of a dataset's truth plane at z."""
+    ds = load_dataset(dataset)
+    if not ds.truth:
+        raise FormatError(f"{ds.root}: the dataset has no truth section")
+    planes = ds.truth.get("planes", [])
+    for p in planes:
+        if abs(p["z"] - z) <= tol * max(1.0, abs(z)):
+            return p, io.read_image(ds.root / p["file"]).astype(np.float64)
+    have = ", ".join(f"{p['z']:g}" for p in planes)
+    raise ConfigError(f"{ds.root}: no truth plane at z = {z:g} m (it has z = {have})")
+
+
+def _grid_points(origin, pitch, shape, z):
+    xs = origin[0] + np.arange(shape[0]) * pitch[0]
+    ys = origin[1] + np.arange(shape[1]) * pitch[1]
+    X, Y = np.meshgrid(xs, ys)
+    return np.stack([X, Y, np.full_like(X, z)], axis=-1)
+
+
+def evaluate_plane(model: LightFieldModel, distance: float, *, size: float | None = None,
+                   resolution: int = 64, centre=(0.0, 0.0), truth=None) -> PlaneEvaluation:
+    """Model irradiance on the plane z = ``distance`` (and the error against ``truth``, a
+    dataset folder with a truth plane at that z)."""
+    z = float(distance)
+    if not np.isfinite(z) or z <= model.geometry.z_s:
+        raise ConfigError(f"--distance {distance!r}: the plane must lie beyond S (z_s = {model.geometry.z_s} m)")
+    tr = noise = None
+    if truth is not None:
+        rec, tr = truth_plane(truth, z)
+        origin, pitch, shape = tuple(rec["origin"]), tuple(rec["pitch"]), tuple(rec["shape"])
+        noise = rec.get("noise")
+    else:
+        if resolution < 1:
+            raise ConfigError(f"--resolution must be ≥ 1, got {resolution}")
+        if size is None:
+            g = model.geometry.grid
+            size = 2 * max(abs(g.u0), abs(g.v0)) + 2 * (z - model.geometry.z_s)   # a ±45° field
+        if not size > 0:
+            raise ConfigError(f"--size must be > 0, got {size}")
+        pitch = (size / resolution, size / resolution)
+        origin = (centre[0] - 0.5 * size + 0.5 * pitch[0], centre[1] - 0.5 * size + 0.5 * pitch[1])
+        shape = (resolution, resolution)
+    pts = _grid_points(origin, pitch, shape, z)
+    E = model.irradiance(pts, np.array([0.0, 0.0, -1.0]))   # a wall facing the source
+    ev = PlaneEvaluation(z, origin, pitch, E, tr, noise)
+    if tr is not None:
+        if tr.shape != E.shape:
+            raise FormatError(f"truth plane at z = {z:g} has {tr.shape}, the model gives {E.shape}")
+        ev.rel_l2 = relative_l2(E, tr)
+    return ev
+
+
+def _png(path: Path, img: np.ndarray, scale: float) -> None:
+    """Display image: row 0 on top is the largest y; linear, scaled to the given peak, sRGB."""
+    x = np.clip(np.asarray(img, np.float64)[::-1] / max(scale, 1e-300), 0.0, 1.0)
+    x = np.where(x <= 0.0031308, 12.92 * x, 1.055 * np.power(x, 1 / 2.4) - 0.055)
+    io.write_image(path, np.rint(x * 255).astype(np.uint8))
+
+
+def write_evaluation(ev: PlaneEvaluation, out: Path) -> list[Path]:
+    """``out`` (.exr, model irradiance) and a .png beside it; with truth also *_truth.exr and
+    *_error.exr (signed) and an error PNG (|error| on the truth's scale)."""
+    out = Path(out)
+    if out.suffix.lower() != ".exr":
+        raise ConfigError(f"{out}: the output image must be an .exr (a .png is written beside it)")
+    files = [out, out.with_suffix(".png")]
+    io.write_image(out, ev.irradiance.astype(np.float32))
+    peak = float(ev.truth.max() if ev.truth is not None else ev.irradiance.max())
+    _png(files[1], ev.irradiance, peak)
+    if ev.truth is not None:
+        t, e = out.with_name(out.stem + "_truth.exr"), out.with_name(out.stem + "_error.exr")
+        io.write_image(t, ev.truth.astype(np.float32))
+        io.write_image(e, ev.error.astype(np.float32))
+        ep = out.with_name(out.stem + "_error.png")
+        _png(ep, np.abs(ev.error), 0.1 * peak)
+        files += [t, e, ep]
+    return files
