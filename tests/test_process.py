@@ -1,0 +1,103 @@
+"""process + evaluate on simulated datasets (issue 4, setup A part)."""
+from __future__ import annotations
+
+import shutil
+from pathlib import Path
+
+import numpy as np
+import pytest
+from click.testing import CliRunner
+
+import nearfield
+from nearfield import io
+from nearfield.acquire.config import load_config
+from nearfield.acquire.simulate import simulate
+from nearfield.cli import main
+from nearfield.process.evaluate import evaluate_plane
+from nearfield.process.pipeline import process_dataset
+
+ROOT = Path(__file__).resolve().parents[1]
+COMMITTED = ROOT / "datasets_synthetic"
+
+
+@pytest.fixture(scope="module")
+def disk(tmp_path_factory):
+    """A Lambertian disk through a 7×7 bell grid (h = 8 mm), 64² pixels of 4 mm, 256 spp."""
+    cfg = load_config(ROOT / "configs" / "lambertian_disk_A.ci.toml",
+                      ["grid.n_u=7", "grid.n_v=7", "grid.h=0.008", "simulation.spp=256",
+                       "sensor.n_s=64", "sensor.n_t=64", "sensor.pitch=0.004",
+                       "evaluation.planes=[0.105, 1.0]", "evaluation.cells=16"])
+    folder = tmp_path_factory.mktemp("disk") / "ds"
+    simulate(cfg, folder)
+    res = process_dataset(folder)
+    return cfg, folder, res
+
+
+def test_lambertian_disk_model_matches_truth_where_the_window_sees(disk):
+    cfg, folder, res = disk
+    for z in (0.105, 1.0):
+        ev = evaluate_plane(res.model, z, truth=folder)
+        # 2 % (issue 4) on the region the acquisition records completely (the truth planes)
+        assert ev.rel_l2 < 0.02, (z, ev.rel_l2)
+
+
+def test_model_file_and_report_are_written(disk):
+    cfg, folder, res = disk
+    m = nearfield.load_model(res.model_path)
+    np.testing.assert_array_equal(m.coefficients, res.model.coefficients.astype(np.float32))
+    rep = io.read_json(res.report_path)
+    assert rep["setup"] == "A" and len(rep["flux_W"]) == 3
+    # the flux of the model is the measured flux: ≤ the disk's total π·L·A, and most of it
+    total = np.pi * 1.0 * np.pi * cfg.source.radius ** 2
+    assert 0.5 * total < rep["flux_W"][0] <= total * 1.01
+    assert 0 < rep["negative_coefficients"]["fraction"] < 1
+
+
+def test_exact_and_shift_invariant_models_differ_and_both_evaluate(disk):
+    cfg, folder, res = disk
+    si = res.model.to_shift_invariant()
+    e_exact = evaluate_plane(res.model, 1.0, truth=folder).rel_l2
+    e_si = evaluate_plane(si, 1.0, truth=folder).rel_l2
+    assert e_exact < 0.02 and e_si != e_exact
+
+
+def test_cli_process_and_evaluate(tmp_path):
+    ds = tmp_path / "ds"
+    shutil.copytree(COMMITTED / "lambertian_disk_A", ds)
+    r = CliRunner().invoke(main, ["process", str(ds), "-o", str(tmp_path / "m.exr")])
+    assert r.exit_code == 0, r.output
+    assert (tmp_path / "m.exr").is_file() and (tmp_path / "m.report.json").is_file()
+    r = CliRunner().invoke(main, ["evaluate", str(tmp_path / "m.exr"), "-z", "1.0", "--truth", str(ds),
+                                  "-o", str(tmp_path / "e.exr")])
+    assert r.exit_code == 0, r.output
+    last = r.output.strip().splitlines()[-1]
+    assert last.startswith("relative L2 error") and float(last.split()[-1].rstrip("%")) < 5
+    for f in ("e.exr", "e.png", "e_truth.exr", "e_error.exr", "e_error.png"):
+        assert (tmp_path / f).is_file()
+    r = CliRunner().invoke(main, ["evaluate", str(tmp_path / "m.exr"), "-z", "0.3"])
+    assert r.exit_code == 0 and "irradiance" in r.output
+
+
+def _broken(tmp_path, how):
+    ds = tmp_path / "ds"
+    shutil.copytree(COMMITTED / "lambertian_disk_A", ds)
+    f = ds / "images" / "pos_01_02_negative.exr"
+    if how == "missing":
+        f.unlink()
+    elif how == "nan":
+        img = io.read_image(f)
+        img[3, 4, 1] = np.nan
+        io.write_image(f, img)
+    elif how == "size":
+        io.write_image(f, np.zeros((5, 7, 3), np.float32))
+    return ds, f.name
+
+
+@pytest.mark.parametrize("how", ["missing", "nan", "size"])
+def test_bad_input_gives_one_line_naming_the_file_and_writes_nothing(tmp_path, how):
+    ds, name = _broken(tmp_path, how)
+    r = CliRunner().invoke(main, ["process", str(ds)])
+    assert r.exit_code == 2, r.output
+    lines = r.output.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("error: ") and name in lines[0], r.output
+    assert not (ds / "model.exr").exists() and not (ds / "model.report.json").exists()
