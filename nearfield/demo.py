@@ -1,9 +1,10 @@
 """``make demo``: the main job end to end on an embedded default.
 
 At this stage of the project: the printable filter set for the seed's bell basis
-(9×7 grid, h = 10 mm, 1200 dpi), a plot of every basis against its dual, and a simulated
-setup-A acquisition of the seed's slide projector (the preset's small ``ci`` size) with a
-preview sheet of its images and truth planes. Later stages extend it to process → render.
+(9×7 grid, h = 10 mm, 1200 dpi), a plot of every basis against its dual, a simulated
+setup-A acquisition of the seed's slide projector (a small size, :data:`DEMO_SIZE`) with a
+preview sheet of its images and truth planes, the model processed from it, and its
+irradiance at the 3 m focus plane against the truth. Later stages extend it to render.
 """
 from __future__ import annotations
 
@@ -78,7 +79,13 @@ def preview_dataset(folder: Path, path: Path, positions=3) -> Path:
     return path
 
 
-def simulate_preset(name: str, out: Path) -> Path:
+#: the demo's size of the seed's projector: 7×7 positions (the grid covers the aperture),
+#: 96² pixels of 5.5 mm on the sensor at 0.9 m, 64 spp (about 20 s on two cores)
+DEMO_SIZE = ["grid.n_u=7", "grid.n_v=7", "sensor.n_s=96", "sensor.n_t=96", "sensor.pitch=0.0055",
+             "evaluation.cells=48"]
+
+
+def simulate_preset(name: str, out: Path, overrides=()) -> Path:
     """Run ``configs/<name>.toml`` into ``out`` (a finished run is kept: resume is a no-op)."""
     from .acquire.config import load_config
     from .acquire.simulate import simulate
@@ -87,7 +94,7 @@ def simulate_preset(name: str, out: Path) -> Path:
     path = PRESETS / f"{name}.toml"
     if not path.is_file():
         raise ConfigError(f"{path}: preset not found (the demo runs from a source checkout)")
-    cfg = load_config(path)
+    cfg = load_config(path, list(overrides))
     res = simulate(cfg, out, resume=out.exists())
     return res.folder
 
@@ -102,11 +109,21 @@ def main(argv=None) -> int:
     plot = plot_bases(out / "bases_and_duals.png")
     print(_filter_summary(doc, out / "filters"))
     print(f"plot              {plot}")
-    ds = simulate_preset("slide_projector_A.ci", out / "slide_projector_A")
+    ds = simulate_preset("slide_projector_A", out / "slide_projector_A", DEMO_SIZE)
     sheet = preview_dataset(ds, out / "slide_projector_A.png")
     from .cli import describe
     print(describe(ds))
     print(f"preview           {sheet}")
+    # process the images into a model and judge it at the projector's focus plane (3 m)
+    from .process.evaluate import evaluate_plane, write_evaluation
+    from .process.pipeline import process_dataset, report_summary
+    res = process_dataset(ds, out / "slide_projector_A_model.exr")
+    print(f"model             {res.model_path}")
+    print(report_summary(res.report))
+    ev = evaluate_plane(res.model, 3.0, truth=ds)
+    files = write_evaluation(ev, out / "slide_projector_A_z3.exr")
+    print(f"evaluation        {files[1]} (model), {files[-1]} (|error|)")
+    print(f"relative L2 error {ev.rel_l2:.2%} at the 3 m focus plane (7×7 grid, 96² pixels: the demo size)")
     print(f"demo output in    {out.resolve()}")
     return 0
 

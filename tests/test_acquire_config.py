@@ -73,7 +73,7 @@ def test_preset_values():
 
 def test_ci_preset_extends_the_full_one():
     full, ci = load_config(PRESET), load_config(PRESET_CI)
-    assert (ci.grid.n_u, ci.grid.n_v) == (5, 5) and ci.grid.h_u == full.grid.h_u
+    assert (ci.grid.n_u, ci.grid.n_v) == (7, 7) and ci.grid.h_u == full.grid.h_u
     assert (ci.sensor.n_s, ci.sensor.n_t, ci.sensor.pitch) == (48, 48, 0.011)
     assert ci.sensor.pitch_t == 0.011 and ci.sensor.exposure == full.sensor.exposure
     assert (ci.simulation.spp, ci.simulation.truth_spp, ci.simulation.seed) == (64, 64, 1)
@@ -99,7 +99,7 @@ def test_every_preset_loads_plans_and_round_trips(path):
 def test_resolved_config_fills_defaults():
     d = load_config(PRESET_CI).to_dict()
     assert set(d) == {"source", "setup", "grid", "filter", "effects", "simulation", "evaluation", "sensor"}
-    assert d["grid"] == {"n_u": 5, "n_v": 5, "h": 0.01, "h_v": 0.01, "centre": [0.0, 0.0]}
+    assert d["grid"] == {"n_u": 7, "n_v": 7, "h": 0.01, "h_v": 0.01, "centre": [0.0, 0.0]}
     assert d["filter"]["print"] == {"t_min": 0.0, "t_max": 1.0, "levels": 0}
     assert set(d["effects"]) == set(EFFECTS) and not any(d["effects"].values())
     assert d["simulation"]["truth_max_spp"] == 65536 and d["sensor"]["dark_frames"] == 4
