@@ -329,7 +329,7 @@ def test_source_behind_or_through_the_plate():
 def test_grid_coverage_uses_the_sensor_extent():
     """A hemispherical emitter: a wider sensor sees light crossing S further out, so the
     same grid stops covering (in u only: the sensor grows along s)."""
-    ok = base_data()
+    ok = _set(_set(base_data(), "grid.n_u", 5), "grid.n_v", 5)
     ok["source"] = {"type": "lambertian_disk", "radius": 0.01}
     assert parse(ok).grid.n_u == 5
     with pytest.raises(ConfigError, match=r"grid\.n_u: the grid does not cover the source"):
