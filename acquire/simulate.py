@@ -524,9 +524,14 @@ class _SetupB(_Runner):
                                           "marker_length": 0.03, "dictionary": "DICT_4X4_50"}}
         return {"setup": "B", "channels": ["R", "G", "B"], "geometry": acq.geometry.to_dict(),
                 "filter": _filter_block(acq), "images": images, "calibration": calib,
+                # what a rig knows of its camera: size, file format, the datasheet response
+                # curve and a nominal gain (the flat field measures the real one)
                 "camera": {"width": self.cam.width, "height": self.cam.height,
                            "format": f"{c.response.bit_depth}-bit PNG" if fx.exposure_brackets else "float EXR",
-                           "radiance_gain": c.radiance_gain},
+                           "radiance_gain": c.radiance_gain,
+                           "response": {k: v for k, v in c.response.to_dict().items()
+                                        if k in ("bit_depth", "curve", "gamma", "full_well", "black_level")},
+                           "shot_noise_gain": c.response.shot_noise_gain if fx.sensor_noise else 0.0},
                 "screen": {"albedo": cfg.screen.albedo, "plane_z": cfg.z_m,
                            "half_size": list(cfg.screen.half_size)}}
 
