@@ -446,11 +446,17 @@ def _board(board_params, source: str):
     return board
 
 
-def intrinsics_from_charuco(images, board_params: Mapping, *, fix_k3: bool = False,
+def intrinsics_from_charuco(images, board_params: Mapping, *, fix_k3: bool = True,
                             source: str = "charuco"):
     """Camera intrinsics from ChArUco shots. board_params: {squares_x, squares_y,
     square_length [m], marker_length [m], dictionary} (the manifest's
     calibration.charuco.board; missing keys take :func:`charuco_board`'s defaults).
+
+    ``fix_k3`` (default True) holds k3 at 0: a handful of shots in which the board never
+    reaches the image corners does not determine k2 and k3 together, and the free fit trades
+    them off (k2 ≈ −1, k3 ≈ +6 on the 640×480 preset with 8 shots) so that the corners of the
+    image — where the screen's registration markers are — undistort several pixels off.
+    Set it False for wide-angle lenses shot with many views that fill the frame.
 
     Returns (K (3, 3), dist (5,) = k1, k2, p1, p2, k3, rms reprojection error [px]); see
     :func:`nearfield.acquire.camera.calibrate_intrinsics`, which does the work. Raises
@@ -521,8 +527,12 @@ def screen_homography(image, markers: Mapping, dictionary: str = "DICT_4X4_50", 
     coordinates (right only for a distortion-free lens). H is fitted to all corners of the
     markers found (cv2.findHomography, least squares refined by Levenberg–Marquardt).
 
-    Returns (H (3, 3) with H[2, 2] = 1, rms reprojection error [px] of the corners in the
-    undistorted image). Raises NumericalError when fewer than ``min_markers`` of the
+    Returns (H (3, 3), scaled so that H[2, 2] = ±1 and w > 0 in (u·w, v·w, w) = H·(s, t, 1)
+    on the visible screen, rms reprojection error [px] of the corners in the undistorted
+    image). The rms is dominated by ArUco's sub-pixel corners themselves (≈ 0.6 px on the
+    rendered 480×360 and 640×480 preset shots, a near-symmetric enlargement of each marker
+    that the fit largely averages out: screen points then map to within ≈ 0.07 px mean,
+    0.2 px max, of the true pixels). Raises NumericalError when fewer than ``min_markers`` of the
     manifest's markers are found."""
     table = _marker_table(markers, source)
     K, d = _intrinsics(K, dist, source)
@@ -547,6 +557,8 @@ def screen_homography(image, markers: Mapping, dictionary: str = "DICT_4X4_50", 
         raise NumericalError(f"{source}: cv2.findHomography failed on {len(src)} marker corners")
     H = np.asarray(H, np.float64) / H[2, 2]
     h = np.c_[src, np.ones(len(src))] @ H.T
+    if np.median(h[:, 2]) < 0:        # the visible side of the screen gets w > 0
+        H, h = -H, -h
     rms = float(np.sqrt(np.mean(np.sum((h[:, :2] / h[:, 2:] - dst) ** 2, axis=1))))
     return H, rms
 

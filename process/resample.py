@@ -23,7 +23,7 @@ import numpy as np
 
 from nearfield.errors import ConfigError, FormatError, NumericalError
 
-__all__ = ["resample_to_cells", "screen_to_pixels", "cells_of"]
+__all__ = ["resample_to_cells", "CellResampler", "screen_to_pixels", "cells_of"]
 
 # sample points per chunk (bounds the temporaries)
 _CHUNK = 1 << 20
@@ -88,52 +88,138 @@ def _fold_radius2(d: np.ndarray) -> float:
 
 def screen_to_pixels(points, H, K=None, dist=None, *, source: str = "screen") -> np.ndarray:
     """(N, 2) screen points (s, t) [m] → (N, 2) distorted pixel coordinates (u, v): the
-    homography to undistorted pixels, then OpenCV's distortion model (cv2.projectPoints of the
-    normalised ray). Points behind the camera, or beyond the radius where the radial lens
+    homography to undistorted pixels, then OpenCV's distortion model (the formula of
+    cv2.projectPoints). Points behind the camera (w ≤ 0 in (u·w, v·w, w) = H·(s, t, 1): the
+    visible side of the screen must have w > 0), or beyond the radius where the radial lens
     model folds over, give NaN."""
     H = _homography(H, source)
     K, d = _intrinsics(K, dist, source)
     P = np.asarray(points, dtype=np.float64)
     if P.ndim != 2 or P.shape[1] != 2:
         raise FormatError(f"{source}: points must have shape (N, 2), got {P.shape}")
-    h = P @ H[:, :2].T + H[:, 2]
-    out = np.full((len(P), 2), np.nan)
-    # with a homography from a real camera the screen's visible side has w > 0
-    ok = h[:, 2] > 0
-    if not np.any(ok):
-        return out
-    uv = h[ok, :2] / h[ok, 2:]
+    u, v = _map(P[:, 0], P[:, 1], H, K, d)
+    return np.stack([u, v], axis=-1)
+
+
+def _map(s: np.ndarray, t: np.ndarray, H: np.ndarray, K, d):
+    """Flat arrays of screen points → flat arrays (u, v) of distorted pixels (NaN where not
+    seen). Written elementwise: this runs on millions of points."""
+    G = H if K is None else np.linalg.inv(K) @ H          # screen → normalised coordinates
+    w = G[2, 0] * s + G[2, 1] * t + G[2, 2]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        iw = np.where(w > 0, 1.0 / w, np.nan)
+    x = (G[0, 0] * s + G[0, 1] * t + G[0, 2]) * iw
+    y = (G[1, 0] * s + G[1, 1] * t + G[1, 2]) * iw
     if K is None:
-        out[ok] = uv
-        return out
-    Kinv = np.linalg.inv(K)
-    xy = uv @ Kinv[:2, :2].T + Kinv[:2, 2]
-    r2 = np.sum(xy * xy, axis=1)
-    fine = r2 < _fold_radius2(d)
-    idx = np.flatnonzero(ok)[fine]
-    if idx.size:
-        pts = np.c_[xy[fine], np.ones(int(fine.sum()))]
-        proj, _ = cv2.projectPoints(np.ascontiguousarray(pts.reshape(-1, 1, 3)), np.zeros(3), np.zeros(3), K, d)
-        out[idx] = proj.reshape(-1, 2)
-    return out
+        return x, y
+    if d.size > 5 and np.any(d[5:] != 0):
+        # rational / thin-prism / tilted models: OpenCV itself
+        ok = np.isfinite(x)
+        u = np.full(x.shape, np.nan)
+        v = np.full(x.shape, np.nan)
+        if np.any(ok):
+            pts = np.stack([x[ok], y[ok], np.ones(int(ok.sum()))], axis=-1)
+            proj, _ = cv2.projectPoints(np.ascontiguousarray(pts.reshape(-1, 1, 3)), np.zeros(3),
+                                        np.zeros(3), K, d)
+            u[ok], v[ok] = proj.reshape(-1, 2).T
+        return u, v
+    k1, k2, p1, p2 = d[:4]
+    k3 = d[4] if d.size > 4 else 0.0
+    r2 = x * x + y * y
+    with np.errstate(invalid="ignore"):
+        r2 = np.where(r2 < _fold_radius2(d), r2, np.nan)
+    rad = 1 + r2 * (k1 + r2 * (k2 + r2 * k3))
+    xy2 = 2 * x * y
+    xd = x * rad + p1 * xy2 + p2 * (r2 + 2 * x * x)
+    yd = y * rad + p1 * (r2 + 2 * y * y) + p2 * xy2
+    return K[0, 0] * xd + K[0, 1] * yd + K[0, 2], K[1, 1] * yd + K[1, 2]
 
 
-def _bilinear(img: np.ndarray, u: np.ndarray, v: np.ndarray) -> np.ndarray:
-    """Bilinear lookup at pixel coordinates (pixel centres at integers), clamped to the edge
-    pixels. img (H, W, C); u, v (N,) → (N, C)."""
-    Hh, W, C = img.shape
-    u = np.clip(u, 0, W - 1)
-    v = np.clip(v, 0, Hh - 1)
-    c0 = np.minimum(np.floor(u).astype(np.intp), W - 1)
-    r0 = np.minimum(np.floor(v).astype(np.intp), Hh - 1)
-    c1 = np.minimum(c0 + 1, W - 1)
-    r1 = np.minimum(r0 + 1, Hh - 1)
-    wu = (u - c0)[:, None]
-    wv = (v - r0)[:, None]
-    flat = img.reshape(Hh * W, C)
-    top = flat[r0 * W + c0] * (1 - wu) + flat[r0 * W + c1] * wu
-    bot = flat[r1 * W + c0] * (1 - wu) + flat[r1 * W + c1] * wu
-    return top * (1 - wv) + bot * wv
+class CellResampler:
+    """The linear map from camera images of one shape to M-cell means, built once for a
+    fixed registration (H, K, dist), cell grid and supersampling, then applied to every
+    image of a dataset (a sparse (n_t·n_s) × (H·W) matrix: 4·S² bilinear weights per cell).
+    See :func:`resample_to_cells` for the meaning of the arguments and of the result.
+
+    Attributes: ``coverage`` (n_t, n_s) fraction of each cell's samples inside the image;
+    ``image_shape`` (H, W); ``cells`` ((s0, t0), (ps, pt), (n_s, n_t)); ``matrix``
+    (scipy.sparse CSR)."""
+
+    def __init__(self, H_screen_to_pixels, K, dist, cells, image_shape, supersample: int = 4, *,
+                 source: str = "image"):
+        from scipy import sparse
+        Hm = _homography(H_screen_to_pixels, source)
+        Kc, d = _intrinsics(K, dist, source)
+        s0, t0, ps, pt, ns, nt = _cells(cells, source)
+        if isinstance(supersample, bool) or not isinstance(supersample, (int, np.integer)) or supersample < 1:
+            raise ConfigError(f"resample_to_cells: supersample must be an integer ≥ 1, got {supersample!r}")
+        try:
+            Hh, W = (int(x) for x in tuple(image_shape)[:2])
+        except (TypeError, ValueError):
+            raise FormatError(f"{source}: image_shape must be (H, W), got {image_shape!r}") from None
+        if Hh < 1 or W < 1:
+            raise FormatError(f"{source}: image_shape must be positive, got {image_shape!r}")
+        S = int(supersample)
+        self.image_shape = (Hh, W)
+        self.cells = ((s0, t0), (ps, pt), (ns, nt))
+        self.supersample = S
+        off = (np.arange(S) + 0.5) / S                # sub-cell centres in [0, 1]
+        rows_per = max(1, _CHUNK // max(1, ns * S * S))
+        ks = np.arange(ns, dtype=np.float64)
+        rows, cols, vals = [], [], []
+        n_in = np.zeros(nt * ns, dtype=np.int64)
+        for l0 in range(0, nt, rows_per):
+            l1 = min(nt, l0 + rows_per)
+            ls = np.arange(l0, l1, dtype=np.float64)
+            # sample points, shape (l1 − l0, n_s, S [t], S [s])
+            s = s0 + (ks[None, :, None, None] + off[None, None, None, :]) * ps
+            t = t0 + (ls[:, None, None, None] + off[None, None, :, None]) * pt
+            s, t = np.broadcast_arrays(s, t)
+            u, v = _map(s.ravel(), t.ravel(), Hm, Kc, d)
+            with np.errstate(invalid="ignore"):
+                inside = (u >= -0.5) & (u <= W - 0.5) & (v >= -0.5) & (v <= Hh - 0.5)
+            cell = np.repeat(np.arange(l0 * ns, l1 * ns), S * S)[inside]
+            n_in += np.bincount(cell, minlength=nt * ns)
+            u, v = u[inside], v[inside]
+            # bilinear weights between pixel centres, clamped to the edge pixels
+            u = np.clip(u, 0, W - 1)
+            v = np.clip(v, 0, Hh - 1)
+            c0 = np.minimum(np.floor(u).astype(np.intp), max(W - 2, 0))
+            r0 = np.minimum(np.floor(v).astype(np.intp), max(Hh - 2, 0))
+            c1 = np.minimum(c0 + 1, W - 1)
+            r1 = np.minimum(r0 + 1, Hh - 1)
+            wu, wv = u - c0, v - r0
+            for rr, cc, ww in ((r0, c0, (1 - wu) * (1 - wv)), (r0, c1, wu * (1 - wv)),
+                               (r1, c0, (1 - wu) * wv), (r1, c1, wu * wv)):
+                rows.append(cell)
+                cols.append(rr * W + cc)
+                vals.append(ww)
+        rows = np.concatenate(rows) if rows else np.zeros(0, np.intp)
+        cols = np.concatenate(cols) if cols else np.zeros(0, np.intp)
+        vals = np.concatenate(vals) if vals else np.zeros(0)
+        vals = vals / np.maximum(n_in, 1)[rows]
+        self.matrix = sparse.csr_matrix((vals, (rows, cols)), shape=(nt * ns, Hh * W))
+        self.coverage = (n_in / (S * S)).reshape(nt, ns)
+        self._seen = (n_in > 0).reshape(nt, ns)
+
+    def __call__(self, image, *, fill: float = 0.0, source: str = "image") -> np.ndarray:
+        """(n_t, n_s, C) cell means of an (H, W, C) image ((n_t, n_s) for (H, W))."""
+        img = np.asarray(image)
+        two_d = img.ndim == 2
+        if two_d:
+            img = img[:, :, None]
+        if img.ndim != 3 or img.shape[2] < 1:
+            raise FormatError(f"{source}: image must have shape (H, W) or (H, W, C), got {np.shape(image)}")
+        if img.shape[:2] != self.image_shape:
+            raise FormatError(f"{source}: image is {img.shape[1]}×{img.shape[0]}, the resampler was "
+                              f"built for {self.image_shape[1]}×{self.image_shape[0]}")
+        img = np.asarray(img, dtype=np.float64)
+        if not np.all(np.isfinite(img)):
+            raise NumericalError(f"{source}: image holds non-finite values")
+        (_, _), (_, _), (ns, nt) = self.cells
+        out = np.asarray(self.matrix @ img.reshape(-1, img.shape[2])).reshape(nt, ns, img.shape[2])
+        out[~self._seen] = fill
+        return out[..., 0] if two_d else out
 
 
 def resample_to_cells(image, H_screen_to_pixels, K, dist, cells, supersample: int = 4, *,
@@ -145,63 +231,28 @@ def resample_to_cells(image, H_screen_to_pixels, K, dist, cells, supersample: in
     :func:`nearfield.process.calibration.screen_homography` gives), or raw pixel
     coordinates when K is None. K, dist: OpenCV intrinsics and distortion of the image (None:
     no lens model). cells: ((s0, t0) lower corner of cell (0, 0) [m], (ps, pt) pitches [m],
-    (n_s, n_t) counts). supersample: S, the cell is sampled at S × S stratified points
-    (cell-centred sub-cells; S = 1 is a point sample at the cell centre). For the mean to
-    average the image rather than alias it, the sub-cell spacing should be ≲ one pixel's
-    footprint on the screen.
+    (n_s, n_t) counts) (:func:`cells_of` reads them from a PixelMapping). supersample: S,
+    the cell is sampled at S × S stratified points (cell-centred sub-cells; S = 1 is a point
+    sample at the cell centre). For the mean to average the image rather than alias it, the
+    sub-cell spacing should be ≲ one pixel's footprint on the screen.
 
-    Returns (n_t, n_s, C) float64 ((n_t, n_s) for a 2D image) — **row l ↔ t increasing (row 0 = smallest t), column k ↔
-    s increasing** — and, with ``return_coverage``, also (n_t, n_s) the fraction of each
-    cell's samples that land inside the image (1 = fully seen). Samples outside the image
-    (beyond the outer pixel edges, behind the camera, or past the lens model's fold) are left
-    out of the mean; a cell with none gets ``fill``.
+    Returns (n_t, n_s, C) float64 ((n_t, n_s) for a 2D image) — **row l ↔ t increasing
+    (row 0 = smallest t), column k ↔ s increasing** — and, with ``return_coverage``, also
+    (n_t, n_s) the fraction of each cell's samples that land inside the image (1 = fully
+    seen). Samples outside the image (beyond the outer pixel edges, behind the camera, or
+    past the lens model's fold) are left out of the mean; a cell with none gets ``fill``.
+
+    For many images with one registration build a :class:`CellResampler` once and call it
+    per image (the mapping is the costly part: ~1 s for 300 × 300 cells at S = 4).
 
     Accuracy: the image is already a box-filtered (pixel-area) view of the screen, and
     bilinear interpolation adds its own O(p²) error, so for a smooth screen radiance the
     result matches the true cell means to O(p²·|∇²L|) with p the pixel footprint on the screen."""
     img = np.asarray(image)
-    two_d = img.ndim == 2
-    if two_d:
-        img = img[:, :, None]
-    if img.ndim != 3 or img.shape[0] < 1 or img.shape[1] < 1 or img.shape[2] < 1:
+    if img.ndim not in (2, 3) or img.shape[0] < 1 or img.shape[1] < 1 or (img.ndim == 3 and img.shape[2] < 1):
         raise FormatError(f"{source}: image must have shape (H, W) or (H, W, C), got {np.shape(image)}")
-    img = np.asarray(img, dtype=np.float64)
-    if not np.all(np.isfinite(img)):
+    if img.dtype.kind not in "uif" or not np.all(np.isfinite(img)):
         raise NumericalError(f"{source}: image holds non-finite values")
-    Hm = _homography(H_screen_to_pixels, source)
-    Kc, d = _intrinsics(K, dist, source)
-    s0, t0, ps, pt, ns, nt = _cells(cells, source)
-    if isinstance(supersample, bool) or not isinstance(supersample, (int, np.integer)) or supersample < 1:
-        raise ConfigError(f"resample_to_cells: supersample must be an integer ≥ 1, got {supersample!r}")
-    S = int(supersample)
-    Hh, W, C = img.shape
-    off = (np.arange(S) + 0.5) / S                    # sub-cell centres in [0, 1]
-    # sample points: (n_t, n_s, S [t], S [s])
-    rows = max(1, _CHUNK // max(1, ns * S * S))
-    out = np.empty((nt, ns, C))
-    cover = np.empty((nt, ns))
-    ks = np.arange(ns, dtype=np.float64)
-    for l0 in range(0, nt, rows):
-        l1 = min(nt, l0 + rows)
-        ls = np.arange(l0, l1, dtype=np.float64)
-        s = s0 + (ks[None, :, None, None] + off[None, None, None, :]) * ps
-        t = t0 + (ls[:, None, None, None] + off[None, None, :, None]) * pt
-        s, t = np.broadcast_arrays(s, t)
-        shape = s.shape
-        uv = screen_to_pixels(np.stack([s.ravel(), t.ravel()], axis=-1), Hm, Kc, d, source=source)
-        u, v = uv[:, 0], uv[:, 1]
-        with np.errstate(invalid="ignore"):
-            inside = (u >= -0.5) & (u <= W - 0.5) & (v >= -0.5) & (v <= Hh - 0.5)
-        val = np.zeros((u.size, C))
-        if np.any(inside):
-            val[inside] = _bilinear(img, u[inside], v[inside])
-        inside = inside.reshape(shape)
-        n_in = inside.sum(axis=(2, 3))
-        tot = (val.reshape(shape + (C,)) * inside[..., None]).sum(axis=(2, 3))
-        with np.errstate(invalid="ignore", divide="ignore"):
-            mean = np.where(n_in[..., None] > 0, tot / np.maximum(n_in, 1)[..., None], fill)
-        out[l0:l1] = mean
-        cover[l0:l1] = n_in / (S * S)
-    if two_d:
-        out = out[..., 0]
-    return (out, cover) if return_coverage else out
+    r = CellResampler(H_screen_to_pixels, K, dist, cells, img.shape[:2], supersample, source=source)
+    out = r(img, fill=fill, source=source)
+    return (out, r.coverage) if return_coverage else out
