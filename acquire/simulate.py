@@ -184,10 +184,13 @@ class Acquisition:
         return cam.vignetting_map()
 
 
-def _write_exr(folder: Path, name: str, pixels: np.ndarray, journal: _Journal, info=None) -> None:
+def _write_exr(folder: Path, name: str, pixels: np.ndarray, journal: _Journal, info=None,
+               half: bool = False) -> None:
+    """float32 EXR (sensor data, truth) or half (a camera's HDR output: 11-bit mantissa,
+    far below the simulation noise)."""
     path = folder / name
     path.parent.mkdir(parents=True, exist_ok=True)
-    io.write_image(path, np.asarray(pixels, np.float32))
+    io.write_image(path, np.asarray(pixels, np.float32), dtype="half" if half else None)
     journal.record(name, path.stat().st_size, info)
 
 
@@ -449,7 +452,7 @@ class _SetupB(_Runner):
             if self.cfg.effects.exposure_brackets:
                 _write_ldr(self.folder, name, pix, self.journal)
             else:
-                _write_exr(self.folder, name, pix, self.journal)
+                _write_exr(self.folder, name, pix, self.journal, half=True)
         return samples, noise
 
     def _dark(self, e, n):
@@ -494,7 +497,15 @@ class _SetupB(_Runner):
 
     def _markers(self):
         from .camera import registration_markers
-        return registration_markers(self.cfg.screen.extent, self.cfg.z_m)
+        # markers just around the M cells (what processing resamples, so what the camera must
+        # see), within the physical screen; large (20 % of the short side) so small cameras see them
+        px = self.acq.geometry.pixels
+        (sx0, sx1), (sy0, sy1) = self.cfg.screen.extent
+        cs, ct = px.edges_s(0, 0), px.edges_t(0, 0)
+        mx, my = 0.12 * (cs[-1] - cs[0]), 0.12 * (ct[-1] - ct[0])
+        ext = ((max(sx0, cs[0] - mx), min(sx1, cs[-1] + mx)), (max(sy0, ct[0] - my), min(sy1, ct[-1] + my)))
+        size = 0.2 * min(ext[0][1] - ext[0][0], ext[1][1] - ext[1][0])
+        return registration_markers(ext, self.cfg.z_m, marker_size=size)
 
     def manifest(self) -> dict:
         cfg, acq, c = self.cfg, self.acq, self.cfg.camera
@@ -527,7 +538,7 @@ class _SetupB(_Runner):
                 # what a rig knows of its camera: size, file format, the datasheet response
                 # curve and a nominal gain (the flat field measures the real one)
                 "camera": {"width": self.cam.width, "height": self.cam.height,
-                           "format": f"{c.response.bit_depth}-bit PNG" if fx.exposure_brackets else "float EXR",
+                           "format": f"{c.response.bit_depth}-bit PNG" if fx.exposure_brackets else "half-float EXR",
                            "radiance_gain": c.radiance_gain,
                            "response": {k: v for k, v in c.response.to_dict().items()
                                         if k in ("bit_depth", "curve", "gamma", "full_well", "black_level")},

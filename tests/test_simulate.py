@@ -275,6 +275,7 @@ def test_setup_b_default_plan_is_projection_not_volpath(tmp_path, monkeypatch):
     root = Path(__file__).resolve().parents[1] / "configs"
     cfg = load_config(root / "slide_projector_B.ci.toml",
                       ["grid.n_u=5", "grid.n_v=5", "camera.width=32", "camera.height=24",
+                       "effects.camera_distortion=true",
                        "camera.charuco_views=2", "simulation.spp=4", "simulation.truth_spp=16",
                        "simulation.truth_noise=0.05", "evaluation.cells=8"])
     plan = make_plan(cfg)
@@ -304,7 +305,7 @@ def test_stray_light_plans_volpath():
     assert plan.estimator == "volpath" and plan.camera == "path traced"
     assert "stray_light" in explain(cfg, plan)
     with pytest.raises(nearfield.NearfieldError, match="camera_distortion"):
-        make_plan(load_config(root / "slide_projector_B.ci.toml", ["effects.stray_light=true"]))
+        make_plan(load_config(root / "slide_projector_B.toml", ["effects.stray_light=true"]))
 
 
 @pytest.mark.slow

@@ -1,0 +1,160 @@
+"""Setup B calibration chain: camera photos of the screen → irradiance on the M cells.
+
+Everything comes from what a rig records (DESIGN §6): the manifest's camera block (size,
+datasheet response curve, nominal gain), the calibration shots (dark frames per exposure,
+a flat field of known radiance, ChArUco views, a registration view of markers on the
+screen plane) and the images. Per image:
+
+    rate   = HDR merge of the brackets (dark-subtracted, hat·t² weights, through the response)
+    L      = rate / gain          gain from the flat field (vignetting × absolute gain), else
+                                  the nominal camera gain
+    L_cell = mean of L over each M cell's footprint (undistort with the ChArUco intrinsics,
+             registration homography, area-correct resampling: :class:`~.resample.CellResampler`)
+    E      = π·L_cell/ρ           (Lambertian screen of albedo ρ)
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from nearfield import io
+from nearfield.dataset import Dataset, ImageEntry
+from nearfield.errors import FormatError
+
+from .calibration import (exposure_rate, flat_field, intrinsics_from_charuco, merge_brackets,
+                          screen_homography)
+from .resample import CellResampler, cells_of
+
+__all__ = ["SetupBCalibration"]
+
+
+def _read(ds: Dataset, name: str) -> np.ndarray:
+    path = ds.root / name
+    if not path.is_file():
+        raise FormatError(f"{path}: calibration shot listed in the manifest is missing")
+    return io.read_image(path)
+
+
+def _to_8bit(img: np.ndarray) -> np.ndarray:
+    """A grey 8-bit view of a calibration photo for the marker detectors (which expect 8 bits)."""
+    a = np.asarray(img)
+    if a.ndim == 3:
+        a = a.mean(axis=2) if a.shape[2] > 1 else a[..., 0]
+    if a.dtype == np.uint8:
+        return a
+    a = a.astype(np.float64)
+    top = 65535.0 if np.asarray(img).dtype == np.uint16 else max(float(a.max()), 1e-300)
+    return np.clip(np.rint(a / top * 255.0), 0, 255).astype(np.uint8)
+
+
+def _homography(img, markers, dictionary, K, dist, source):
+    """screen → pixel homography; small markers (a low-resolution camera) are retried on the
+    image upsampled ×2 (pixel centres: x_up = 2x + ½), then mapped back."""
+    from nearfield.errors import NumericalError
+    try:
+        return screen_homography(img, markers, dictionary, K, dist, source=source)
+    except NumericalError:
+        import cv2
+        up = cv2.resize(img, None, fx=2, fy=2, interpolation=cv2.INTER_CUBIC)
+        S = np.array([[2.0, 0.0, 0.5], [0.0, 2.0, 0.5], [0.0, 0.0, 1.0]])
+        K_up = S @ K if K is not None else None
+        H_up, rms = screen_homography(up, markers, dictionary, K_up, dist, source=source)
+        H = np.linalg.inv(S) @ H_up
+        return H / H[2, 2], rms / 2.0
+
+
+@dataclass
+class SetupBCalibration:
+    ds: Dataset
+    response: np.ndarray | None            # code → linear signal table (None: float images)
+    darks: dict                            # exposure → list of frames
+    gain: np.ndarray | float               # signal per second per unit radiance
+    K: np.ndarray | None
+    dist: np.ndarray | None
+    H: np.ndarray
+    resampler: CellResampler
+    albedo: float
+    info: dict = field(default_factory=dict)
+
+    @classmethod
+    def from_dataset(cls, ds: Dataset) -> "SetupBCalibration":
+        cam = ds.extra.get("camera", {})
+        cal = ds.extra.get("calibration", {})
+        scr = ds.extra.get("screen", {})
+        where = ds.root / "dataset.json"
+        if "registration" not in cal:
+            raise FormatError(f"{where}: calibration.registration: setup B needs a registration view of "
+                              "markers on the screen")
+        if "albedo" not in scr:
+            raise FormatError(f"{where}: screen.albedo: setup B needs the screen's albedo")
+        info = {}
+        response = None
+        if "response" in cam:
+            from nearfield.acquire.camera import SensorResponse
+            r = cam["response"]
+            response = SensorResponse(int(r["bit_depth"]), r["curve"], float(r.get("gamma", 2.2)),
+                                      float(r.get("full_well", 1.0)), float(r.get("black_level", 0.0))
+                                      ).response_table()
+        darks = {}
+        for d in cal.get("dark", []):
+            darks.setdefault(float(d["exposure"]), []).append(_read(ds, d["file"]))
+        K = dist = None
+        if "charuco" in cal:
+            views = [_to_8bit(_read(ds, f)) for f in cal["charuco"]["files"]]
+            K, dist, rms = intrinsics_from_charuco(views, cal["charuco"]["board"],
+                                                   source=str(ds.root / "calibration/charuco"))
+            info["reprojection_rms_px"] = float(rms)
+            info["intrinsics"] = {"K": K.tolist(), "dist": list(map(float, dist))}
+        reg = cal["registration"]
+        img = _to_8bit(_read(ds, reg["file"]))
+        markers = {int(k): np.asarray(v, np.float64) for k, v in reg["markers"].items()}
+        H, hrms = _homography(img, markers, reg.get("dictionary", "DICT_4X4_50"), K, dist,
+                              str(ds.root / reg["file"]))
+        info["homography_rms_px"] = float(hrms)
+        gain = float(cam.get("radiance_gain", 1.0))
+        if "flat" in cal:
+            f = cal["flat"]
+            flat = _read(ds, f["file"]).astype(np.float64)
+            gain = flat_field(flat, float(f["exposure"]), float(f["radiance"]), smooth_degree=8,
+                              source=str(ds.root / f["file"]))
+            info["flat_field"] = "polynomial degree 8 fit of the flat shot"
+        px = ds.geometry.pixels
+        shape = (int(cam.get("height", img.shape[0])), int(cam.get("width", img.shape[1])))
+        rs = CellResampler(H, K if K is not None else np.eye(3), dist if dist is not None else np.zeros(5),
+                           cells_of(px), shape, supersample=4, source=str(ds.root))
+        cov = rs.coverage
+        info["cells_fully_seen"] = float(np.mean(cov >= 1.0))
+        return cls(ds, response, darks, gain, K, dist, H, rs, float(scr["albedo"]), info)
+
+    def rate(self, e: ImageEntry) -> tuple[np.ndarray, dict]:
+        """Camera signal rate [signal/s] of one image (merged brackets or one float image)."""
+        src = str(self.ds.root / e.files[0])
+        if e.bracketed:
+            imgs = [self.ds.read(e, n) for n in range(len(e.files))]
+            dark = [self.darks.get(float(t)) for t in e.exposures]
+            res = merge_brackets(imgs, list(e.exposures), response=self.response,
+                                 dark=dark if any(d is not None for d in dark) else None, source=src)
+            rate, _w, sat = res
+            return rate, {"saturated": int(np.count_nonzero(sat))}
+        img = self.ds.read(e).astype(np.float64)
+        dark = self.darks.get(float(e.exposures[0]))
+        if dark is not None and np.asarray(dark[0]).dtype.kind in "ui" and self.response is not None:
+            dark = [self.response[np.asarray(d, np.int64)] for d in dark]
+        rate = exposure_rate(img, e.exposures[0], dark=[np.asarray(d, np.float64) for d in dark]
+                             if dark is not None else None, source=src)
+        return rate, {"saturated": 0}
+
+    def irradiance(self, e: ImageEntry) -> tuple[np.ndarray, dict]:
+        """E on the M cells (n_t, n_s, C) [W m⁻²] for one image."""
+        rate, stats = self.rate(e)
+        g = self.gain if np.ndim(self.gain) == 0 else np.asarray(self.gain)
+        if np.ndim(g) == 2:
+            g = g[..., None]
+        L = rate / np.maximum(g, 1e-300)
+        cells = self.resampler(L)
+        return math.pi * cells / self.albedo, stats
+
+    def summary(self) -> dict:
+        return dict(self.info)
