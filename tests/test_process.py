@@ -101,3 +101,46 @@ def test_bad_input_gives_one_line_naming_the_file_and_writes_nothing(tmp_path, h
     lines = r.output.strip().splitlines()
     assert len(lines) == 1 and lines[0].startswith("error: ") and name in lines[0], r.output
     assert not (ds / "model.exr").exists() and not (ds / "model.report.json").exists()
+
+
+@pytest.mark.parametrize("name, bound", [("lambertian_disk_B", 0.03), ("led_cluster_B", 0.06)])
+def test_setup_b_committed_dataset_processes_to_an_accurate_model(tmp_path, name, bound):
+    """Camera photos → screen radiance → M cells → coefficients; judged on the truth planes
+    beyond M (the near-S plane is limited by the coarse ci grid, see the issue notes)."""
+    ds = tmp_path / name
+    shutil.copytree(COMMITTED / name, ds)
+    res = process_dataset(ds)
+    cal = res.report["calibration"]
+    assert cal["homography_rms_px"] < 1.0
+    planes = nearfield.load_dataset(ds).truth["planes"]
+    for p in planes[1:]:
+        err = evaluate_plane(res.model, p["z"], truth=ds).rel_l2
+        assert err < bound, (p["z"], err)
+
+
+def test_setup_b_brackets_noise_and_vignetting(tmp_path):
+    """The projector's B ci dataset: LDR brackets through an sRGB response, noise, dark
+    frames, vignetting + flat field. Its error at M (z = 0.11 m) stays within 2.5 points of
+    the same source through an ideal setup A of the same size."""
+    ds = tmp_path / "b"
+    shutil.copytree(COMMITTED / "slide_projector_B", ds)
+    res = process_dataset(ds)
+    assert res.report["saturated_pixels"] >= 0 and "homography_rms_px" in res.report["calibration"]
+    err_b = evaluate_plane(res.model, 0.11, truth=ds).rel_l2
+    cfg = load_config(ROOT / "configs" / "slide_projector_A.ci.toml",
+                      ["grid.n_u=5", "grid.n_v=5", "grid.h=0.012", "evaluation.planes=[0.11]"])
+    a = tmp_path / "a"
+    simulate(cfg, a)
+    err_a = evaluate_plane(process_dataset(a).model, 0.11, truth=a).rel_l2
+    assert err_b < err_a + 0.025, (err_a, err_b)
+
+
+def test_all_saturated_brackets_are_refused(tmp_path):
+    ds = tmp_path / "b"
+    shutil.copytree(COMMITTED / "slide_projector_B", ds)
+    for f in (ds / "images").glob("pos_02_02_positive_e*.png"):
+        img = io.read_image(f)
+        io.write_image(f, np.full_like(img, np.iinfo(img.dtype).max))
+    r = CliRunner().invoke(main, ["process", str(ds)])
+    assert r.exit_code == 2 and "pos_02_02_positive" in r.output and len(r.output.strip().splitlines()) == 1
+    assert not (ds / "model.exr").exists()
