@@ -144,3 +144,24 @@ def test_all_saturated_brackets_are_refused(tmp_path):
     r = CliRunner().invoke(main, ["process", str(ds)])
     assert r.exit_code == 2 and "pos_02_02_positive" in r.output and len(r.output.strip().splitlines()) == 1
     assert not (ds / "model.exr").exists()
+
+
+@pytest.mark.slow
+def test_setup_b_every_camera_effect_costs_at_most_two_points(tmp_path):
+    """Issue 4: LDR brackets, noise, vignetting, lens distortion (ChArUco intrinsics), off-axis
+    camera — the model's error stays within 2 percentage points of an ideal setup B."""
+    base = ["grid.n_u=5", "grid.n_v=5", "grid.h=0.012", "screen.n_s=48", "screen.n_t=48", "screen.pitch=0.011",
+            "camera.width=480", "camera.height=360", "camera.charuco_views=8", "simulation.spp=16",
+            "simulation.truth_spp=64", "evaluation.planes=[0.11]", "evaluation.cells=16"]
+    ideal = base + ["effects.exposure_brackets=false", "effects.sensor_noise=false",
+                    "effects.camera_vignetting=false", "effects.camera_distortion=false"]
+    errs = {}
+    for name, over in (("full", base), ("ideal", ideal)):
+        cfg = load_config(ROOT / "configs" / "slide_projector_B.toml", over)
+        simulate(cfg, tmp_path / name)
+        res = process_dataset(tmp_path / name)
+        errs[name] = evaluate_plane(res.model, 0.11, truth=tmp_path / name).rel_l2
+        if name == "full":
+            cal = res.report["calibration"]
+            assert cal["reprojection_rms_px"] < 1.0 and cal["homography_rms_px"] < 1.0
+    assert errs["full"] < errs["ideal"] + 0.02, errs
