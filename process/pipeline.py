@@ -204,7 +204,7 @@ def report_summary(rep: dict) -> str:
              f"negative coeffs   {rep['negative_coefficients']['fraction']:.1%} of them, "
              f"{rep['negative_coefficients']['magnitude_relative']:.2%} of Σ|L|",
              f"border energy     {rep['border_energy_fraction']:.2%}",
-             f"saturated pixels  {rep['saturated_pixels']}"]
+             f"saturated pixels  {rep['saturated_pixels']} (clipped dark in every bracket: {rep['clipped_pixels']})"]
     noise = rep.get("noise") or {}
     if noise.get("coefficient_std") is not None:
         lines.append(f"noise             σ(L) ≈ {noise['coefficient_std']:.3g} W/m⁴ ({noise['source']})")

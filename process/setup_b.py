@@ -136,8 +136,10 @@ class SetupBCalibration:
             dark = [self.darks.get(float(t)) for t in e.exposures]
             res = merge_brackets(imgs, list(e.exposures), response=self.response,
                                  dark=dark if any(d is not None for d in dark) else None, source=src)
-            rate, _w, sat = res
-            return rate, {"saturated": int(np.count_nonzero(sat))}
+            rate, w, sat = res
+            # clipped: no bracket exposed the pixel well (dark in every one, or saturated)
+            return rate, {"saturated": int(np.count_nonzero(sat)),
+                          "clipped": int(np.count_nonzero((w <= 0) & ~sat))}
         img = self.ds.read(e).astype(np.float64)
         dark = self.darks.get(float(e.exposures[0]))
         if dark is not None and np.asarray(dark[0]).dtype.kind in "ui" and self.response is not None:
