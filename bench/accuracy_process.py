@@ -33,6 +33,12 @@ CASES = [
     ("flashlight h=5mm 9x9", "flashlight_A", ["sensor.n_s=48", "sensor.n_t=48", "sensor.pitch=0.005",
                                               "simulation.spp=16", "evaluation.cells=24",
                                               "evaluation.planes=[0.05, 0.5]", "simulation.truth_noise=0.01"]),
+    ("LED cluster B h=8mm 5x5", "led_cluster_B", ["grid.n_u=5", "grid.n_v=5", "grid.h=0.008", "screen.n_s=64",
+                                                  "screen.n_t=64", "screen.pitch=0.00625", "camera.width=320",
+                                                  "camera.height=240", "evaluation.cells=32"]),
+    ("LED cluster B h=4mm 11x11", "led_cluster_B", ["grid.n_u=11", "grid.n_v=11", "grid.h=0.004", "screen.n_s=64",
+                                                  "screen.n_t=64", "screen.pitch=0.00625", "camera.width=320",
+                                                  "camera.height=240", "evaluation.cells=32"]),
 ]
 
 
