@@ -171,14 +171,25 @@ def process(dataset, output, shift_invariant, half):
 @click.option("--resolution", type=int, default=64, show_default=True, help="Cells per side.")
 @click.option("--truth", type=click.Path(file_okay=False, path_type=Path), default=None,
               help="Dataset with a truth plane at that z: compare on its grid.")
+@click.option("--normal", default=None, metavar="NX,NY,NZ",
+              help="Tilted plane through (0, 0, Z) with this normal (facing the source: NZ < 0).")
 @click.option("-o", "--output", type=click.Path(dir_okay=False, path_type=Path), default=None,
               help="Irradiance EXR (a PNG is written beside it).")
-def evaluate(model, distance, size, resolution, truth, output):
+def evaluate(model, distance, size, resolution, truth, normal, output):
     """Irradiance of a model on a plane; with --truth, the relative L2 error (last line)."""
     from nearfield.modelfile import load_model
-    from nearfield.process.evaluate import evaluate_plane, write_evaluation
+    from nearfield.process.evaluate import evaluate_plane, evaluate_tilted, write_evaluation
     m = load_model(model)
-    ev = evaluate_plane(m, distance, size=size, resolution=resolution, truth=truth)
+    if normal is not None:
+        if truth is not None:
+            raise ConfigError("--normal and --truth: the truth planes are parallel to S; drop one")
+        try:
+            nv = [float(x) for x in normal.split(",")]
+        except ValueError:
+            raise ConfigError(f"--normal {normal!r}: expected NX,NY,NZ") from None
+        ev = evaluate_tilted(m, (0.0, 0.0, distance), nv, size=size or distance, resolution=resolution)
+    else:
+        ev = evaluate_plane(m, distance, size=size, resolution=resolution, truth=truth)
     out = output or model.with_name(f"{model.stem}_z{distance:g}.exr")
     files = write_evaluation(ev, out)
     E = ev.irradiance

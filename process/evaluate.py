@@ -17,7 +17,8 @@ from nearfield.dataset import load_dataset
 from nearfield.errors import ConfigError, FormatError
 from nearfield.model import LightFieldModel
 
-__all__ = ["PlaneEvaluation", "evaluate_plane", "truth_plane", "relative_l2", "write_evaluation"]
+__all__ = ["PlaneEvaluation", "evaluate_plane", "evaluate_tilted", "plane_frame", "truth_plane",
+           "relative_l2", "write_evaluation"]
 
 
 @dataclass
@@ -63,10 +64,43 @@ def _grid_points(origin, pitch, shape, z):
     return np.stack([X, Y, np.full_like(X, z)], axis=-1)
 
 
+def plane_frame(normal) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(a, b, n): an orthonormal frame of a plane whose unit normal n faces the source
+    (n_z < 0); a, b span the plane, a ≈ +x."""
+    n = np.asarray(normal, np.float64)
+    if n.shape != (3,) or not np.all(np.isfinite(n)) or np.linalg.norm(n) == 0:
+        raise ConfigError(f"--normal {normal!r}: expected three finite numbers, not all zero")
+    n = n / np.linalg.norm(n)
+    if n[2] >= 0:
+        raise ConfigError(f"--normal {tuple(normal)}: the plane must face the source (a negative z component)")
+    a = np.array([1.0, 0.0, 0.0]) - n[0] * n
+    if np.linalg.norm(a) < 1e-6:
+        a = np.array([0.0, 1.0, 0.0]) - n[1] * n
+    a /= np.linalg.norm(a)
+    return a, np.cross(n, a), n
+
+
+def evaluate_tilted(model: LightFieldModel, centre, normal, *, size: float, resolution: int = 64
+                    ) -> PlaneEvaluation:
+    """Irradiance on a plane of any pose: centre (x, y, z) [m], unit normal facing the source;
+    a size × size square sampled at resolution² cell centres (row 0 at the smallest b)."""
+    a, b, n = plane_frame(normal)
+    c = np.asarray(centre, np.float64)
+    if c.shape != (3,) or not np.all(np.isfinite(c)):
+        raise ConfigError(f"--centre {centre!r}: expected x, y, z")
+    if not size > 0 or resolution < 1:
+        raise ConfigError(f"--size must be > 0 and --resolution ≥ 1, got {size}, {resolution}")
+    t = (np.arange(resolution) + 0.5) / resolution * size - 0.5 * size
+    A, B = np.meshgrid(t, t)
+    pts = c + A[..., None] * a + B[..., None] * b
+    E = model.irradiance(pts, n)
+    return PlaneEvaluation(float(c[2]), (float(t[0]), float(t[0])), (size / resolution,) * 2, E)
+
+
 def evaluate_plane(model: LightFieldModel, distance: float, *, size: float | None = None,
                    resolution: int = 64, centre=(0.0, 0.0), truth=None) -> PlaneEvaluation:
-    """Model irradiance on the plane z = ``distance`` (and the error against ``truth``, a
-    dataset folder with a truth plane at that z)."""
+    """Model irradiance on the plane z = ``distance`` facing the source (and the error against
+    ``truth``, a dataset folder with a truth plane at that z)."""
     z = float(distance)
     if not np.isfinite(z) or z <= model.geometry.z_s:
         raise ConfigError(f"--distance {distance!r}: the plane must lie beyond S (z_s = {model.geometry.z_s} m)")

@@ -165,3 +165,17 @@ def test_setup_b_every_camera_effect_costs_at_most_two_points(tmp_path):
             cal = res.report["calibration"]
             assert cal["reprojection_rms_px"] < 1.0 and cal["homography_rms_px"] < 1.0
     assert errs["full"] < errs["ideal"] + 0.02, errs
+
+
+def test_tilted_plane_follows_the_cosine_law(disk):
+    """At 1 m from a 2 cm disk the light arrives from ±1°: tilting the wall by α scales the
+    irradiance at its centre by cos α (to ~1e-3), and the plane must face the source."""
+    from nearfield.process.evaluate import evaluate_tilted
+    cfg, folder, res = disk
+    flat = evaluate_tilted(res.model, (0, 0, 1.0), (0, 0, -1), size=0.02, resolution=3).irradiance[1, 1]
+    a = np.radians(30)
+    tilt = evaluate_tilted(res.model, (0, 0, 1.0), (np.sin(a), 0, -np.cos(a)), size=0.02,
+                           resolution=3).irradiance[1, 1]
+    np.testing.assert_allclose(tilt / flat, np.cos(a), rtol=2e-3)
+    with pytest.raises(nearfield.NearfieldError, match="face the source"):
+        evaluate_tilted(res.model, (0, 0, 1.0), (0, 0, 1), size=0.1)
