@@ -207,7 +207,8 @@ def report_summary(rep: dict) -> str:
              f"saturated pixels  {rep['saturated_pixels']} (clipped dark in every bracket: {rep['clipped_pixels']})"]
     noise = rep.get("noise") or {}
     if noise.get("coefficient_std") is not None:
-        lines.append(f"noise             σ(L) ≈ {noise['coefficient_std']:.3g} W/m⁴ ({noise['source']})")
+        rel = f", {noise['relative_rms']:.2%} of |L| (RMS, |L| ≥ 5 % max)" if noise.get("relative_rms") else ""
+        lines.append(f"noise             median σ(L) ≈ {noise['coefficient_std']:.3g} W/m⁴{rel} ({noise['source']})")
     cal = rep.get("calibration") or {}
     if "reprojection_rms_px" in cal:
         lines.append(f"calibration       ChArUco reprojection RMS {cal['reprojection_rms_px']:.3f} px")
@@ -234,6 +235,27 @@ def _noise_estimate(ds: Dataset) -> dict:
             "source": "dark-frame read/dark noise (shot noise not included)"}
 
 
+def _noise_from_variances(ds: Dataset, E: np.ndarray, variances: dict) -> dict:
+    """σ of every coefficient from per-cell variances of the split images:
+    σ_L² = (max⁺²·σ⁺² + max⁻²·σ⁻²)/h⁴ (the same combination as the signal)."""
+    g = ds.geometry.grid
+    sc = np.asarray(ds.filter["scales"], np.float64)
+    var = np.zeros_like(E)
+    for i in range(g.n_u):
+        for j in range(g.n_v):
+            sp, sn = sc[i, j]
+            if ds.filter["split"]:
+                var[i, j] = sp ** 2 * variances[(i, j, "positive")] + sn ** 2 * variances[(i, j, "negative")]
+            else:
+                var[i, j] = sp ** 2 * variances[(i, j, "signed")]
+    sig = np.sqrt(var) / (g.h_u * g.h_v)
+    m = np.abs(E)
+    keep = m >= 0.05 * m.max() if m.max() > 0 else np.zeros(m.shape, bool)
+    rel = float(np.sqrt(np.mean((sig[keep] / m[keep]) ** 2))) if keep.any() else None
+    return {"coefficient_std": float(np.median(sig)), "relative_rms": rel,
+            "source": "shot + read noise model (camera.shot_noise_gain, dark frames), per cell"}
+
+
 def process_dataset(path, out_model=None, *, shift_invariant: bool = False, storage: str = "float32",
                     progress: Callable[[int, int], None] | None = None) -> ProcessResult:
     """Calibrate every image of the dataset at ``path``, combine the split pairs into signed
@@ -241,11 +263,13 @@ def process_dataset(path, out_model=None, *, shift_invariant: bool = False, stor
     ``report.json`` beside it. Nothing is written unless everything succeeded."""
     t0 = time.perf_counter()
     ds = load_dataset(path)
-    images, stats, nbytes = {}, [], 0
+    images, stats, nbytes, variances = {}, [], 0, {}
     for key, E, st in calibrated_images(ds, progress):
         if not np.all(np.isfinite(E)):
             raise NumericalError(f"{ds.root}: image {key} has non-finite calibrated values")
         images[key] = E
+        if "variance" in st:
+            variances[key] = st.pop("variance")
         stats.append(st)
     for e in ds.images:
         nbytes += sum((ds.root / f).stat().st_size for f in e.files)
@@ -255,7 +279,9 @@ def process_dataset(path, out_model=None, *, shift_invariant: bool = False, stor
     model = LightFieldModel(ds.geometry, ds.filter["basis"], E, "exact", tuple(ds.channels), metadata=meta)
     if shift_invariant:
         model = model.to_shift_invariant()
-    rep = _report(ds, E, stats, dict(calibrated_images.last_calibration), _noise_estimate(ds))
+    noise = _noise_from_variances(ds, E, variances) if variances else _noise_estimate(ds)
+    cal = {k: v for k, v in calibrated_images.last_calibration.items() if not k.startswith("_")}
+    rep = _report(ds, E, stats, cal, noise)
     rep["model_kind"] = model.kind
     out = Path(out_model) if out_model else ds.root / "model.exr"
     save_model(model, out, storage=storage)

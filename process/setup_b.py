@@ -128,8 +128,37 @@ class SetupBCalibration:
         info["cells_fully_seen"] = float(np.mean(cov >= 1.0))
         return cls(ds, response, darks, gain, K, dist, H, rs, float(scr["albedo"]), info)
 
+    def _read_noise(self) -> float:
+        """σ of the linear signal from repeated dark frames (0 without two of one exposure)."""
+        if "_read_noise" not in self.info:
+            sd = 0.0
+            for frames in self.darks.values():
+                if len(frames) >= 2:
+                    st = np.stack([self._linear(f) for f in frames])
+                    sd = float(np.sqrt(np.mean(st.var(axis=0, ddof=1))))
+                    break
+            self.info["_read_noise"] = sd
+        return self.info["_read_noise"]
+
+    def _linear(self, frame) -> np.ndarray:
+        f = np.asarray(frame)
+        if f.dtype.kind in "ui" and self.response is not None:
+            return self.response[f.astype(np.int64)]
+        return f.astype(np.float64)
+
+    def rate_variance(self, rate: np.ndarray, t_best: np.ndarray) -> np.ndarray:
+        """Variance of the measured rate per pixel from a shot + read noise model, using the
+        longest well-exposed bracket t* (conservative: the merge averages several):
+        var = rate/(g·t*) + σ_read²/t*², g = camera.shot_noise_gain (0: no shot term)."""
+        g = float(self.ds.extra.get("camera", {}).get("shot_noise_gain") or 0.0)
+        v = self._read_noise() ** 2 / t_best ** 2
+        if g > 0:
+            v = v + np.maximum(rate, 0.0) / (g * t_best)
+        return v
+
     def rate(self, e: ImageEntry) -> tuple[np.ndarray, dict]:
-        """Camera signal rate [signal/s] of one image (merged brackets or one float image)."""
+        """Camera signal rate [signal/s] of one image (merged brackets or one float image),
+        with the per-pixel longest well-exposed exposure in stats["t_best"]."""
         src = str(self.ds.root / e.files[0])
         if e.bracketed:
             imgs = [self.ds.read(e, n) for n in range(len(e.files))]
@@ -137,26 +166,40 @@ class SetupBCalibration:
             res = merge_brackets(imgs, list(e.exposures), response=self.response,
                                  dark=dark if any(d is not None for d in dark) else None, source=src)
             rate, w, sat = res
+            top = (1 << 8) - 1 if imgs[0].dtype == np.uint8 else (1 << 16) - 1
+            t_best = np.full(rate.shape, float(min(e.exposures)))
+            for img, t in sorted(zip(imgs, e.exposures), key=lambda p: p[1]):
+                ok = np.asarray(img).reshape(rate.shape) < top
+                t_best = np.where(ok, float(t), t_best)
             # clipped: no bracket exposed the pixel well (dark in every one, or saturated)
             return rate, {"saturated": int(np.count_nonzero(sat)),
-                          "clipped": int(np.count_nonzero((w <= 0) & ~sat))}
+                          "clipped": int(np.count_nonzero((w <= 0) & ~sat)), "t_best": t_best}
         img = self.ds.read(e).astype(np.float64)
         dark = self.darks.get(float(e.exposures[0]))
         if dark is not None and np.asarray(dark[0]).dtype.kind in "ui" and self.response is not None:
             dark = [self.response[np.asarray(d, np.int64)] for d in dark]
         rate = exposure_rate(img, e.exposures[0], dark=[np.asarray(d, np.float64) for d in dark]
                              if dark is not None else None, source=src)
-        return rate, {"saturated": 0}
+        return rate, {"saturated": 0, "t_best": np.full(rate.shape, float(e.exposures[0]))}
 
     def irradiance(self, e: ImageEntry) -> tuple[np.ndarray, dict]:
-        """E on the M cells (n_t, n_s, C) [W m⁻²] for one image."""
+        """E on the M cells (n_t, n_s, C) [W m⁻²] for one image; stats["variance"] is the
+        variance of each cell from the noise model, resampled with squared weights
+        (independent pixels: var(Σ w_j x_j) = Σ w_j² var_j)."""
         rate, stats = self.rate(e)
         g = self.gain if np.ndim(self.gain) == 0 else np.asarray(self.gain)
         if np.ndim(g) == 2:
             g = g[..., None]
-        L = rate / np.maximum(g, 1e-300)
+        gg = np.maximum(g, 1e-300)
+        L = rate / gg
         cells = self.resampler(L)
-        return math.pi * cells / self.albedo, stats
+        var_L = self.rate_variance(rate, stats.pop("t_best")) / gg ** 2
+        W2 = self.resampler.matrix.multiply(self.resampler.matrix).tocsr()
+        H, Wd = var_L.shape[:2]
+        var_cells = np.stack([W2 @ var_L[..., c].ravel() for c in range(var_L.shape[2])], axis=-1)
+        k = math.pi / self.albedo
+        stats["variance"] = (k * k) * var_cells.reshape(cells.shape)
+        return k * cells, stats
 
     def summary(self) -> dict:
         return dict(self.info)

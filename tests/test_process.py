@@ -179,3 +179,17 @@ def test_tilted_plane_follows_the_cosine_law(disk):
     np.testing.assert_allclose(tilt / flat, np.cos(a), rtol=2e-3)
     with pytest.raises(nearfield.NearfieldError, match="face the source"):
         evaluate_tilted(res.model, (0, 0, 1.0), (0, 0, 1), size=0.1)
+
+
+def test_setup_b_noise_estimate_follows_the_shot_noise_model(tmp_path):
+    import json
+    ds = tmp_path / "b"
+    shutil.copytree(COMMITTED / "slide_projector_B", ds)
+    n1 = process_dataset(ds).report["noise"]
+    assert n1["coefficient_std"] > 0 and 0 < n1["relative_rms"] < 0.2
+    man = json.loads((ds / "dataset.json").read_text())
+    man["camera"]["shot_noise_gain"] /= 16          # 16× fewer electrons per signal unit
+    (ds / "dataset.json").write_text(json.dumps(man))
+    n2 = process_dataset(ds).report["noise"]
+    # shot-limited cells: σ grows ≤ 4× (read noise does not change)
+    assert 1.5 < n2["relative_rms"] / n1["relative_rms"] <= 4.0 + 1e-9
