@@ -193,3 +193,48 @@ def test_setup_b_noise_estimate_follows_the_shot_noise_model(tmp_path):
     n2 = process_dataset(ds).report["noise"]
     # shot-limited cells: σ grows ≤ 4× (read noise does not change)
     assert 1.5 < n2["relative_rms"] / n1["relative_rms"] <= 4.0 + 1e-9
+
+
+def _view_factor_rect(x0, x1, y0, y1, d):
+    """View factor from a point (origin, facing +z) to the parallel rectangle [x0,x1]×[y0,y1]
+    at distance d: signed sum of corner rectangles (Howell's catalogue, case B-3)."""
+    def corner(a, b):
+        A, B = a / d, b / d
+        sa, sb = np.sqrt(1 + A * A), np.sqrt(1 + B * B)
+        return np.sign(a) * np.sign(b) * (np.abs(A) / sa * np.arctan(np.abs(B) / sa)
+                                          + np.abs(B) / sb * np.arctan(np.abs(A) / sb)) / (2 * np.pi)
+    return corner(x1, y1) - corner(x0, y1) - corner(x1, y0) + corner(x0, y0)
+
+
+def test_flux_equals_the_truth_flux_through_the_window(tmp_path):
+    """S on the disk (z_S = 0): every ray through y leaves the disk at y, so the flux the
+    acquisition records is Σ_ij ∫_disk D_ij(y)·πL·F_ij(y) dA — D the 2D dual (unit grid),
+    F_ij the view factor from y to the sensor of position ij (closed form). model.flux()
+    must give it within 1 %."""
+    from nearfield.acquire.simulate import Acquisition
+    cfg = load_config(ROOT / "configs" / "lambertian_disk_A.ci.toml",
+                      ["setup.z_s=0.0", "grid.n_u=7", "grid.n_v=7", "grid.h=0.008", "sensor.n_s=32",
+                       "sensor.n_t=32", "sensor.pitch=0.008", "evaluation.planes=[0.5]", "evaluation.cells=4"])
+    simulate(cfg, tmp_path / "ds")
+    flux = process_dataset(tmp_path / "ds").model.flux()
+    acq = Acquisition(cfg)
+    src, g, px = cfg.source, cfg.grid, acq.geometry.pixels
+    x, w = np.polynomial.legendre.leggauss(64)
+    r = 0.5 * src.radius * (x + 1)
+    wr = 0.5 * src.radius * w * r
+    a = np.pi * (x + 1)
+    wa = np.pi * w
+    R, A = np.meshgrid(r, a, indexing="ij")
+    W = np.outer(wr, wa)
+    U, V = R * np.cos(A), R * np.sin(A)
+    total = 0.0
+    for i in range(g.n_u):
+        for j in range(g.n_v):
+            sf = acq.split(i, j)
+            cu, cv = g.centre(i, j)
+            D = sf.dual_value((U - cu) / g.h_u, (V - cv) / g.h_v)
+            es, et = px.edges_s(i, j), px.edges_t(i, j)
+            F = _view_factor_rect(es[0] - U, es[-1] - U, et[0] - V, et[-1] - V, cfg.setup.d)
+            total += np.sum(W * D * np.pi * F)
+    truth = total * np.asarray(src.radiance)
+    np.testing.assert_allclose(flux, truth, rtol=0.01)
