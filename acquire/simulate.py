@@ -323,7 +323,8 @@ class _SetupA(_Runner):
              "filter": _filter_block(acq), "images": images,
              "sensor": {"pixels": [s.n_s, s.n_t], "pitch": [s.pitch, s.pitch_t], "units": "J/m^2 (irradiance × exposure)",
                         "saturation": s.full_well if s.full_well > 0 else None,
-                        "angular_exponent": s.angular_exponent if cfg.effects.sensor_angular_response else 0.0}}
+                        "angular_exponent": s.angular_exponent if cfg.effects.sensor_angular_response else 0.0,
+                        "shot_noise_gain": s.shot_noise_gain if cfg.effects.sensor_noise else 0.0}}
         if cfg.effects.sensor_noise and s.dark_frames:
             m["calibration"] = {"dark": [{"file": f"calibration/dark_{n:02d}.exr", "exposure": s.exposure}
                                          for n in range(s.dark_frames)]}

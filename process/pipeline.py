@@ -89,9 +89,13 @@ def _angular_correction(ds: Dataset, i: int, j: int) -> np.ndarray | None:
 
 
 def _images_a(ds: Dataset, progress):
-    """Yield ((i, j, sign), E (n_t, n_s, C) float64, stats) for setup A."""
+    """Yield ((i, j, sign), E (n_t, n_s, C) float64, stats) for setup A; with repeated dark
+    frames or a shot-noise gain in the manifest, stats["variance"] of E from the sensor's
+    noise model: var = signal/g + σ_dark² (signal units), over exposure²."""
     dark = _mean_dark(ds)
     sat = ds.extra.get("sensor", {}).get("saturation")
+    gain = float(ds.extra.get("sensor", {}).get("shot_noise_gain") or 0.0)
+    sd = _dark_noise(ds) or 0.0
     for n, e in enumerate(ds.images):
         img = ds.read(e).astype(np.float64)
         stats = {"saturated": int(np.count_nonzero(img >= sat)) if sat else 0}
@@ -99,10 +103,16 @@ def _images_a(ds: Dataset, progress):
             if dark.shape != img.shape:
                 raise FormatError(f"{ds.root / e.files[0]}: {img.shape} pixels but the dark frame has {dark.shape}")
             img = img - dark
-        E = img / e.exposures[0]
+        t = e.exposures[0]
+        E = img / t
+        if gain > 0 or sd > 0:
+            var = (sd * sd + (np.maximum(img, 0.0) / gain if gain > 0 else 0.0)) / (t * t)
+            stats["variance"] = var * np.ones_like(E)
         corr = _angular_correction(ds, *e.index)
         if corr is not None:
             E = E / corr[..., None]
+            if "variance" in stats:
+                stats["variance"] = stats["variance"] / corr[..., None] ** 2
         if progress:
             progress(n + 1, len(ds.images))
         yield (e.index[0], e.index[1], e.sign), E, stats
@@ -253,7 +263,7 @@ def _noise_from_variances(ds: Dataset, E: np.ndarray, variances: dict) -> dict:
     keep = m >= 0.05 * m.max() if m.max() > 0 else np.zeros(m.shape, bool)
     rel = float(np.sqrt(np.mean((sig[keep] / m[keep]) ** 2))) if keep.any() else None
     return {"coefficient_std": float(np.median(sig)), "relative_rms": rel,
-            "source": "shot + read noise model (camera.shot_noise_gain, dark frames), per cell"}
+            "source": "shot + read noise model (shot_noise_gain, repeated dark frames), per cell"}
 
 
 def process_dataset(path, out_model=None, *, shift_invariant: bool = False, storage: str = "float32",

@@ -238,3 +238,38 @@ def test_flux_equals_the_truth_flux_through_the_window(tmp_path):
             total += np.sum(W * D * np.pi * F)
     truth = total * np.asarray(src.radiance)
     np.testing.assert_allclose(flux, truth, rtol=0.01)
+
+
+def test_setup_a_noise_estimate_matches_repeated_shots(tmp_path):
+    """Two noisy recordings of the same light (Poisson shot noise + Gaussian read noise, dark
+    frames in the manifest): the spread of their coefficients matches the reported σ."""
+    import json
+    src = tmp_path / "clean"
+    shutil.copytree(COMMITTED / "lambertian_disk_A", src)
+    g, sr = 2e5, 2e-5
+    Ls = []
+    for k in range(2):
+        ds = tmp_path / f"noisy{k}"
+        shutil.copytree(src, ds)
+        rng = np.random.default_rng(100 + k)
+        man = json.loads((ds / "dataset.json").read_text())
+        for e in man["images"]:
+            f = ds / e["file"]
+            img = io.read_image(f).astype(np.float64)
+            noisy = rng.poisson(np.maximum(img, 0) * g) / g + rng.normal(0, sr, img.shape)
+            io.write_image(f, noisy.astype(np.float32))
+        shape = io.read_image(ds / man["images"][0]["file"]).shape
+        man.setdefault("calibration", {})["dark"] = []
+        for n in range(4):
+            name = f"calibration/dark_{n}.exr"
+            io.write_image(ds / name, rng.normal(0, sr, shape).astype(np.float32))
+            man["calibration"]["dark"].append({"file": name, "exposure": 1.0})
+        man["sensor"]["shot_noise_gain"] = g
+        (ds / "dataset.json").write_text(json.dumps(man))
+        res = process_dataset(ds)
+        Ls.append(res.model.coefficients.astype(np.float64))
+        noise = res.report["noise"]
+    m = np.abs(0.5 * (Ls[0] + Ls[1]))
+    keep = m >= 0.05 * m.max()
+    measured = float(np.sqrt(np.mean((((Ls[0] - Ls[1]) / np.sqrt(2))[keep] / m[keep]) ** 2)))
+    assert 0.75 < measured / noise["relative_rms"] < 1.33, (measured, noise)
