@@ -8,13 +8,14 @@ bench/results/accuracy_process.json and prints a table.
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 import tempfile
 import time
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from figures import write_figures  # noqa: E402
 
 # (label, preset, overrides): medium sizes that run in minutes on two cores
 CASES = [
@@ -85,10 +86,7 @@ def main(argv=None) -> int:
                                for p in r["planes"])
             print(f"{label:24s} exact / shift-invariant  {planes}   (border {r['border_energy_fraction']:.1%}, "
                   f"sim {r['simulate_s']:.0f} s)", flush=True)
-    out = Path(args.output)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    out.write_text(json.dumps(rows, indent=2))
-    print(f"figures in {out}")
+    write_figures(args.output, rows)
     return 0
 
 

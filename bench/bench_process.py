@@ -20,6 +20,8 @@ from pathlib import Path
 import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from figures import write_figures  # noqa: E402
 
 
 def _measure_process(folder: Path) -> dict:
@@ -75,10 +77,7 @@ def main(argv=None) -> int:
     print(f"process: {mpix:.1f} Mpx in {proc['seconds']:.1f} s = {res['throughput_mpix_per_s']:.2f} Mpx/s; "
           f"numpy read-modify-write of the same files: {base:.1f} s ({res['baseline_mpix_per_s']:.2f} Mpx/s); "
           f"ratio {res['ratio_process_over_baseline_time']:.2f}×; peak RSS {proc['peak_rss_mb']:.0f} MB")
-    out = Path(args.output)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    out.write_text(json.dumps(res, indent=2))
-    print(f"figures in {out}")
+    write_figures(args.output, res)
     return 0
 
 

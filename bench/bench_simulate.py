@@ -17,7 +17,6 @@ Figures go to JSON; nothing here is asserted (times are machine-dependent).
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import sys
 import time
@@ -26,6 +25,8 @@ from pathlib import Path
 import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from figures import write_figures  # noqa: E402
 
 
 def rel_rms(est: np.ndarray, ref: np.ndarray, floor: float = 0.05) -> float:
@@ -160,10 +161,7 @@ def main(argv=None) -> int:
             print(f"(b) skipped: {b['skipped']}")
         else:
             print(f"(b) setup B equal-noise time ratio volpath / planned: {b['equal_noise_ratio']:.1f}×")
-    out = Path(args.output)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    out.write_text(json.dumps(res, indent=2))
-    print(f"figures in {out}")
+    write_figures(args.output, res)
     return 0
 
 
