@@ -214,7 +214,8 @@ def report_summary(rep: dict) -> str:
              f"negative coeffs   {rep['negative_coefficients']['fraction']:.1%} of them, "
              f"{rep['negative_coefficients']['magnitude_relative']:.2%} of Σ|L|",
              f"border energy     {rep['border_energy_fraction']:.2%}",
-             f"saturated pixels  {rep['saturated_pixels']} (clipped dark in every bracket: {rep['clipped_pixels']})"]
+             f"saturated pixels  {rep['saturated_pixels']}"
+             + (f" (and {rep['clipped_pixels']} no bracket exposed)" if rep['setup'] == "B" else "")]
     noise = rep.get("noise") or {}
     if noise.get("coefficient_std") is not None:
         rel = f", {noise['relative_rms']:.2%} of |L| (RMS, |L| ≥ 5 % max)" if noise.get("relative_rms") else ""
