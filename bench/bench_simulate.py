@@ -8,7 +8,7 @@
     ratio printed is the equal-noise speed-up of the planned estimator over it.
 (b) Setup B: equal-noise time ratio of the planned estimator (direct + exact projection)
     against a brute-force Mitsuba ``volpath`` render of the full scene (needs
-    ``nearfield.acquire.volpath``).
+    ``nearfield.acquire.volpath``; bench/volpath_equal_noise.py).
 
     .venv/bin/python bench/bench_simulate.py [--full] [--part a|b] [-o bench/results/simulate.json]
 
@@ -127,7 +127,7 @@ def part_b() -> dict:
         from nearfield.acquire import volpath  # noqa: F401
     except ImportError:
         return {"skipped": "nearfield.acquire.volpath not available"}
-    from bench_volpath import measure  # noqa: E402  (kept beside this file)
+    from volpath_equal_noise import measure  # noqa: E402  (kept beside this file)
     return measure()
 
 
