@@ -1,0 +1,577 @@
+"""Mitsuba emitter plugin ``"nearfield_lightfield"``: a light-field model as a light (DESIGN §8).
+
+The model (:class:`~nearfield.model.LightFieldModel`, metres, source frame with S at
+z = z_s and M at z = z_s + d) becomes a ``rectangle`` shape covering the support of the
+basis on S (grid extent ± basis support) with the Python emitter attached. The
+*shape* carries the scaling of the unit square onto that rectangle; the *emitter*
+carries only the rigid frame model → world, ``to_world @ model.pose`` (DESIGN §11).
+Scene units are metres.
+
+Usage (any Mitsuba 3 user; ``emitter_dict`` registers the plugin and does the
+bookkeeping of frames and extents)::
+
+    import mitsuba as mi
+    mi.set_variant("llvm_ad_rgb")
+    from nearfield.render.emitter import emitter_dict
+    scene = mi.load_dict({
+        "type": "scene",
+        "integrator": {"type": "path"},            # or volpath, ptracer
+        "sensor": {...},
+        "floor": {"type": "rectangle", ...},
+        "source": emitter_dict("lamp.exr",      # a model file, or a LightFieldModel
+                               to_world=mi.ScalarTransform4f().translate([0, 0, 1])),
+    })
+
+``emitter_dict("lamp.exr")`` returns, for a model with pose I and S support
+[-0.02, 0.02]² at z_s = 0, the plain dictionary::
+
+    {"type": "rectangle",
+     "to_world": ScalarTransform4f(frame @ translate(centre) @ scale(half_u, half_v, 1)),
+     "emitter": {"type": "nearfield_lightfield",
+                 "model": "lamp.exr",                 # a path, or a registry key
+                 "to_world": ScalarTransform4f(frame)}}   # rigid
+
+which can be written by hand after :func:`register` (the rectangle must cover the
+support, and its frame must agree with the emitter's: the emitter evaluates the
+model at the hit point, it does not use the shape's parametrisation).
+
+What the plugin computes (Dr.Jit, vectorised; per-model constants are opaque):
+
+* ``eval(si)``: L̂ of the model for light leaving S at ``si.p`` in the direction
+  ``si.to_world(si.wi)`` (toward the viewer), 0 for directions with z ≤ 0 in the model
+  frame. Sums L_ijkl φ_ij χ_kl over the basis functions covering the point (gathers from
+  the coefficient array; φ evaluated from its polynomial pieces; the exact model's 1/G).
+  Negative radiance is returned as is (signed models).
+* ``sample_direction(it, sample)``: a measure ij is chosen per lane with probability
+  P_ij(x) = (1 − ε)·w_ij(x)/Σw + ε/N, w_ij ≈ radiance of measure ij toward x (max of |L|
+  over the 3×3 cells around the cell that the ray c_ij → x meets on M, times 1/G for the
+  exact model) · cosθ_y/r², ε = 0.1 (N ≤ ~100 positions; the walk is unrolled).
+  The uniform is reused, and (u, v) = c_ij + h·(F⁻¹(U₀), F⁻¹(U₁)) with the basis inverse
+  CDF. Density on S: p_A(y) = Σ_ij P_ij(x)·φ_ij(y)/(h_u h_v); pdf in solid angle
+  p_A·r²/cosθ_y; weight L̂·(cosθ_y/r²)/p_A. ``pdf_direction`` returns the same density.
+* ``sample_ray``: an alias table (numpy, O(n) to build, O(1) per sample) over
+  a_n = Σ_c |E_n,c| (n = ijkl; E the measurements, proportional to |L_ijkl|·h²·A_kl)
+  picks n from ``sample2.x`` (with sample reuse for u), (u, v) from the basis inverse
+  CDF, (s, t) uniform in cell kl of image ij (per-image origins) from ``sample3``; the
+  ray goes from (u, v, z_s) toward (s, t, z_s + d). Weight per channel:
+  L_n,c·h_u h_v A·(Σa/a_n) for the exact model (times G(y, m) for the shift-invariant
+  one, whose L̂·G carries the geometric term), so E[weight] = model.flux() (exact) and
+  the flux through any receiver is the model's. The sign rides on the weight.
+* ``sample_wavelengths(si)`` returns L̂ at ``si.p`` toward ``si.wi`` (the particle
+  tracer takes a directly visible emitter's radiance from it, DESIGN §11);
+  ``sample_position`` is uniform by area on the rectangle (weight = area).
+
+Models with one channel render grey (Y → RGB); three channels map to RGB.
+"""
+from __future__ import annotations
+
+import itertools
+import math
+import threading
+from pathlib import Path
+
+import numpy as np
+
+from nearfield.errors import ConfigError
+from nearfield.model import LightFieldModel
+
+__all__ = ["register", "emitter_dict", "support_rectangle", "model_to_world",
+           "alias_table", "PLUGIN_NAME"]
+
+PLUGIN_NAME = "nearfield_lightfield"
+#: fraction of the direction-sampling probability spread uniformly over the measures
+DEFENSIVE = 0.1
+#: entries of the inverse-CDF table used as the Newton bracket
+_TABLE = 1025
+_NEWTON = 8
+
+_lock = threading.Lock()
+_CLASSES: dict[str, type] = {}
+_MODELS: dict[str, LightFieldModel] = {}
+_KEYS = itertools.count()
+
+
+# --------------------------------------------------------------------------------------
+# numpy helpers
+# --------------------------------------------------------------------------------------
+
+def alias_table(weights) -> tuple[np.ndarray, np.ndarray, float]:
+    """Walker/Vose alias table of non-negative ``weights`` in O(n): returns
+    (prob, alias, total); index i is kept with probability prob[i], else alias[i].
+    All-zero weights give the uniform table (total 0)."""
+    w = np.asarray(weights, dtype=np.float64).ravel()
+    n = w.size
+    total = float(w.sum())
+    if n == 0:
+        raise ConfigError("alias table of no weights")
+    if not np.all(np.isfinite(w)) or np.any(w < 0):
+        raise ConfigError("alias table weights must be finite and non-negative")
+    prob = np.ones(n)
+    alias = np.arange(n)
+    if total <= 0:
+        return prob, alias, 0.0
+    q = w * (n / total)
+    small = [i for i in range(n) if q[i] < 1.0]
+    large = [i for i in range(n) if q[i] >= 1.0]
+    while small and large:
+        s, g = small.pop(), large.pop()
+        prob[s], alias[s] = q[s], g
+        q[g] -= 1.0 - q[s]
+        (small if q[g] < 1.0 else large).append(g)
+    for i in small + large:   # leftovers are 1 up to round-off
+        prob[i], alias[i] = 1.0, i
+    return prob, alias, total
+
+
+def support_rectangle(model: LightFieldModel) -> tuple[float, float, float, float]:
+    """(centre_u, centre_v, half_u, half_v) of the basis support on S [m]."""
+    g = model.geometry.grid
+    b = model.basis.support
+    lo_u, hi_u = g.u0 - b * g.h_u, g.u0 + (g.n_u - 1 + b) * g.h_u
+    lo_v, hi_v = g.v0 - b * g.h_v, g.v0 + (g.n_v - 1 + b) * g.h_v
+    return 0.5 * (lo_u + hi_u), 0.5 * (lo_v + hi_v), 0.5 * (hi_u - lo_u), 0.5 * (hi_v - lo_v)
+
+
+def _matrix(m) -> np.ndarray:
+    if m is None:
+        return np.eye(4)
+    if hasattr(m, "matrix"):
+        m = m.matrix
+    a = np.array(m, dtype=np.float64)
+    if a.shape != (4, 4):
+        raise ConfigError(f"to_world must be a 4×4 transform, got shape {a.shape}")
+    return a
+
+
+def _check_rigid(M: np.ndarray, what: str) -> None:
+    R = M[:3, :3]
+    if not (np.allclose(R.T @ R, np.eye(3), atol=1e-6) and np.linalg.det(R) > 0
+            and np.allclose(M[3], [0, 0, 0, 1])):
+        raise ConfigError(f"{what} must be rigid (rotation + translation; the rectangle "
+                          "shape carries the scaling)")
+
+
+def model_to_world(model: LightFieldModel, to_world=None) -> np.ndarray:
+    """The emitter's rigid frame: model frame → world = ``to_world @ model.pose``."""
+    M = _matrix(to_world) @ model.pose
+    _check_rigid(M, "to_world @ model.pose")
+    return M
+
+
+def _resolve_model(spec) -> LightFieldModel:
+    if isinstance(spec, LightFieldModel):
+        return spec
+    key = str(spec)
+    with _lock:
+        if key in _MODELS:
+            return _MODELS[key]
+    from nearfield.modelfile import load_model
+    return load_model(Path(key))
+
+
+def _mitsuba(mi):
+    if mi is not None:
+        return mi
+    from nearfield.backend import import_mitsuba
+    return import_mitsuba(None)
+
+
+# --------------------------------------------------------------------------------------
+# public API
+# --------------------------------------------------------------------------------------
+
+def register(mi=None):
+    """Register the ``"nearfield_lightfield"`` emitter for the current variant (once per
+    variant) and return its class. Properties: ``model`` (a model-file path, or a key
+    that :func:`emitter_dict` registered for an in-memory model), ``to_world`` (rigid,
+    model frame → world) and Mitsuba's ``sampling_weight``."""
+    mi = _mitsuba(mi)
+    variant = mi.variant()
+    with _lock:
+        if variant not in _CLASSES:
+            _CLASSES[variant] = _define(mi)
+            cls = _CLASSES[variant]
+            mi.register_emitter(PLUGIN_NAME, lambda props: cls(props))
+        return _CLASSES[variant]
+
+
+def emitter_dict(model_or_path, to_world=None, *, sampling_weight: float = 1.0, mi=None) -> dict:
+    """Scene-dict fragment: a ``rectangle`` covering the model's S support with the
+    ``nearfield_lightfield`` emitter attached. ``model_or_path``: a LightFieldModel (kept
+    in a module registry under a fresh key for the life of the process) or a model file
+    path. ``to_world``: rigid placement (4×4 array or ``ScalarTransform4f``) applied after
+    the model's pose."""
+    mi = _mitsuba(mi)
+    register(mi)
+    if isinstance(model_or_path, LightFieldModel):
+        model = model_or_path
+        key = f"nearfield-model:{next(_KEYS)}"
+        with _lock:
+            _MODELS[key] = model
+    else:
+        key = str(Path(model_or_path))
+        model = _resolve_model(key)
+    _colour_map(model)   # fail early on unsupported channel counts
+    M = model_to_world(model, to_world)
+    cu, cv, hu, hv = support_rectangle(model)
+    shape = M @ np.array([[hu, 0, 0, cu], [0, hv, 0, cv], [0, 0, 1, model.geometry.z_s],
+                          [0, 0, 0, 1.0]])
+    T = mi.ScalarTransform4f
+    return {"type": "rectangle", "to_world": T(shape.tolist()),
+            "emitter": {"type": PLUGIN_NAME, "model": key, "to_world": T(M.tolist()),
+                        "sampling_weight": float(sampling_weight)}}
+
+
+def _colour_map(model: LightFieldModel) -> list[int]:
+    """Model channel feeding R, G, B."""
+    if model.n_channels == 1:
+        return [0, 0, 0]
+    if model.n_channels == 3:
+        return [0, 1, 2]
+    raise ConfigError(f"nearfield_lightfield renders 1- or 3-channel models, this one has "
+                      f"{model.n_channels} ({', '.join(model.channels)})")
+
+
+# --------------------------------------------------------------------------------------
+# the plugin
+# --------------------------------------------------------------------------------------
+
+def _define(mi):
+    import drjit as dr
+    Wavelength = type(dr.zeros(mi.SurfaceInteraction3f).wavelengths)
+    Float, Int = mi.Float, mi.Int32
+
+    def op(x):
+        return dr.opaque(Float, float(x))
+
+    def poly(x, coeffs):
+        out = Float(0.0)
+        for c in reversed(list(coeffs)):
+            out = out * x + float(c)
+        return out
+
+    class LightFieldEmitter(mi.Emitter):
+        """A light-field model on its S rectangle (see :mod:`nearfield.render.emitter`)."""
+
+        def __init__(self, props):
+            super().__init__(props)
+            model = _resolve_model(props["model"])
+            M = _matrix(props["to_world"] if "to_world" in props else None)
+            _check_rigid(M, "nearfield_lightfield: to_world")
+            self.m_flags = mi.EmitterFlags.Surface
+            self.model, self.frame_np = model, M
+            geo, g, px = model.geometry, model.geometry.grid, model.geometry.pixels
+            b = model.basis
+            self.exact = model.kind == "exact"
+            self.n_u, self.n_v, self.n_s, self.n_t = g.n_u, g.n_v, px.n_s, px.n_t
+            self.n_c = model.n_channels
+            self.cmap = _colour_map(model)
+            self.nb = int(np.ceil(2 * b.support)) + 2
+            self.support = b.support
+            self.breaks = [float(x) for x in b.breaks]
+            self.pieces = [tuple(float(c) for c in p) for p in b.pieces]
+            self.anti = [tuple(float(c) for c in a) for a in b._anti]
+            # frame
+            self._c = [op(M[k, 3]) for k in range(3)]
+            self._ax = [[op(M[k, a]) for k in range(3)] for a in range(3)]
+            self._zs, self._d = op(geo.z_s), op(geo.d)
+            self._u0, self._v0, self._hu, self._hv = op(g.u0), op(g.v0), op(g.h_u), op(g.h_v)
+            self._ps, self._pt = op(px.pitch_s), op(px.pitch_t)
+            self._inv_h2 = op(1.0 / g.cell_area)
+            coeff = np.asarray(model.coefficients, dtype=np.float64)
+            self._coef = Float(coeff.ravel().astype(np.float32))
+            self._org = Float(px.origins.reshape(-1).astype(np.float32))
+            # rectangle (sample_position)
+            cu, cv, hu, hv = support_rectangle(model)
+            self.rect_np = (cu, cv, hu, hv)
+            self.area = 4.0 * hu * hv
+            self._rect = [op(cu), op(cv), op(hu), op(hv)]
+            self._area = op(self.area)
+            # direction sampling: |L| max-filtered over 3×3 cells, per image
+            a = np.abs(coeff).sum(axis=-1)                       # (n_u, n_v, n_t, n_s)
+            pad = np.pad(a, ((0, 0), (0, 0), (1, 1), (1, 1)))
+            mf = np.max([pad[:, :, 1 + dl:1 + dl + self.n_t, 1 + dk:1 + dk + self.n_s]
+                         for dl in (-1, 0, 1) for dk in (-1, 0, 1)], axis=0)
+            self._wtab = Float(mf.ravel().astype(np.float32))
+            self._cent = [(op(cu_), op(cv_), i, j)
+                          for i in range(g.n_u) for j in range(g.n_v)
+                          for cu_, cv_ in [g.centre(i, j)]]
+            # particle emission: alias table over |E_n| (n = ijkl)
+            E = np.abs(model.measurements()).sum(axis=-1).ravel()
+            prob, alias, total = alias_table(E)
+            self._prob = Float(prob.astype(np.float32))
+            self._alias = mi.UInt32(alias.astype(np.uint32))
+            scale = np.zeros_like(E)
+            nz = E > 0
+            scale[nz] = g.cell_area * px.cell_area * total / E[nz]
+            self._rw = Float((coeff.reshape(-1, self.n_c) * scale[:, None]).ravel().astype(np.float32))
+            self.n_meas = E.size
+            # basis inverse CDF bracket table
+            tab = b.inverse_cdf(np.linspace(0.0, 1.0, _TABLE))
+            self._icdf = Float(tab.astype(np.float32))
+
+        # -- frames --------------------------------------------------------------------
+        def _axis(self, a):
+            return mi.Vector3f(*self._ax[a])
+
+        def _to_local_p(self, p):
+            q = p - mi.Point3f(*self._c)
+            return mi.Point3f(dr.dot(q, self._axis(0)), dr.dot(q, self._axis(1)), dr.dot(q, self._axis(2)))
+
+        def _to_local_v(self, w):
+            return mi.Vector3f(dr.dot(w, self._axis(0)), dr.dot(w, self._axis(1)), dr.dot(w, self._axis(2)))
+
+        def _to_world_p(self, u, v):
+            return (mi.Point3f(*self._c) + self._axis(0) * u + self._axis(1) * v
+                    + self._axis(2) * self._zs)
+
+        def _to_world_v(self, w):
+            return self._axis(0) * w.x + self._axis(1) * w.y + self._axis(2) * w.z
+
+        # -- basis ---------------------------------------------------------------------
+        def _piecewise(self, x, coeffs, above):
+            out = Float(0.0)
+            br = self.breaks
+            for a, b_, c in zip(br[:-1], br[1:], coeffs):
+                out = dr.select((x >= a) & (x < b_), poly(x, c), out)
+            return dr.select(x >= br[-1], above, out)
+
+        def phi(self, x):
+            return self._piecewise(x, self.pieces, 0.0)
+
+        def cdf(self, x):
+            return self._piecewise(x, self.anti, 1.0)
+
+        def inverse_cdf(self, p):
+            """Exact inverse CDF to float32: bracket from a table of the exact inverse,
+            then safeguarded Newton on the piecewise-polynomial CDF."""
+            p = dr.clip(Float(p), 0.0, 1.0)
+            x = p * (_TABLE - 1)
+            i = dr.minimum(Int(dr.floor(x)), _TABLE - 2)
+            f = x - Float(i)
+            lo = dr.gather(Float, self._icdf, i)
+            hi = dr.gather(Float, self._icdf, i + 1)
+            x = dr.fma(f, hi - lo, lo)
+            for _ in range(_NEWTON):
+                F = self.cdf(x) - p
+                hi = dr.select(F > 0, x, hi)
+                lo = dr.select(F <= 0, x, lo)
+                dF = self.phi(x)
+                step = x - F / dr.maximum(dF, 1e-30)
+                ok = (dF > 0) & (step >= lo) & (step <= hi)
+                x = dr.select(ok, step, 0.5 * (lo + hi))
+            return x
+
+        # -- radiance --------------------------------------------------------------------
+        def _gather_coef(self, base, ok):
+            return [dr.gather(Float, self._coef, base + c, ok) for c in range(self.n_c)]
+
+        def _radiance_local(self, y, w, active):
+            """L̂ for light leaving S at local (y.x, y.y) in local direction w (any length)."""
+            fwd = active & (w.z > 0)
+            wz = dr.select(fwd, w.z, 1.0)
+            u, v = y.x, y.y
+            du, dv = self._d * w.x / wz, self._d * w.y / wz
+            s, t = u + du, v + dv
+            xu, xv = (u - self._u0) / self._hu, (v - self._v0) / self._hv
+            lo_u = Int(dr.floor(xu - self.support))
+            lo_v = Int(dr.floor(xv - self.support))
+            acc = [Float(0.0) for _ in range(self.n_c)]
+            for ou in range(self.nb):
+                iu = lo_u + ou
+                wu = self.phi(xu - Float(iu))
+                okU = fwd & (iu >= 0) & (iu < self.n_u) & (wu != 0)
+                for ov in range(self.nb):
+                    jv = lo_v + ov
+                    wv = self.phi(xv - Float(jv))
+                    ok = okU & (jv >= 0) & (jv < self.n_v) & (wv != 0)
+                    ij = iu * self.n_v + jv
+                    os_ = dr.gather(Float, self._org, 2 * ij, ok)
+                    ot_ = dr.gather(Float, self._org, 2 * ij + 1, ok)
+                    k = Int(dr.floor((s - os_) / self._ps))
+                    l = Int(dr.floor((t - ot_) / self._pt))
+                    ok &= (k >= 0) & (k < self.n_s) & (l >= 0) & (l < self.n_t)
+                    base = ((ij * self.n_t + l) * self.n_s + k) * self.n_c
+                    vals = self._gather_coef(base, ok)
+                    ww = dr.select(ok, wu * wv, 0.0)
+                    for c in range(self.n_c):
+                        acc[c] = dr.fma(ww, vals[c], acc[c])
+            if self.exact:
+                r2 = (self._d * self._d + du * du + dv * dv) / self._d
+                inv_g = r2 * r2   # R⁴/d²
+                acc = [a * inv_g for a in acc]
+            out = mi.Color3f(*(acc[c] for c in self.cmap))
+            return dr.select(fwd, out, 0.0)
+
+        def _radiance_world(self, p, w, active):
+            return self._radiance_local(self._to_local_p(p), self._to_local_v(w), active)
+
+        # -- direction sampling ------------------------------------------------------------
+        def _measure_probs(self, x):
+            """P_ij(x) for every measure (list, in the order of self._cent)."""
+            dz = x.z - self._zs
+            above = dz > 0
+            dzs = dr.select(above, dz, 1.0)
+            ws = []
+            for cu, cv, i, j in self._cent:
+                ex, ey = x.x - cu, x.y - cv
+                r2 = ex * ex + ey * ey + dzs * dzs
+                s = cu + self._d * ex / dzs
+                t = cv + self._d * ey / dzs
+                ij = i * self.n_v + j
+                org = self.model.geometry.pixels.origins[i, j]
+                k = Int(dr.floor((s - float(org[0])) / self._ps))
+                l = Int(dr.floor((t - float(org[1])) / self._pt))
+                ok = above & (k >= 0) & (k < self.n_s) & (l >= 0) & (l < self.n_t)
+                a = dr.gather(Float, self._wtab, (ij * self.n_t + l) * self.n_s + k, ok)
+                if self.exact:
+                    rm = (self._d * self._d + (s - cu) ** 2 + (t - cv) ** 2) / self._d
+                    a = a * rm * rm
+                ws.append(dr.select(ok, a * dzs / (r2 * dr.sqrt(r2)), 0.0))
+            total = Float(0.0)
+            for w in ws:
+                total += w
+            n = len(ws)
+            good = total > 0
+            inv = dr.select(good, (1.0 - DEFENSIVE) / dr.select(good, total, 1.0), 0.0)
+            eps = dr.select(good, DEFENSIVE / n, 1.0 / n)
+            return [dr.fma(w, inv, eps) for w in ws]
+
+        def _area_pdf(self, probs, y):
+            p = Float(0.0)
+            for P, (cu, cv, _, _) in zip(probs, self._cent):
+                p += P * self.phi((y.x - cu) / self._hu) * self.phi((y.y - cv) / self._hv)
+            return p * self._inv_h2
+
+        def sample_direction(self, it, sample, active=True):
+            x = self._to_local_p(it.p)
+            probs = self._measure_probs(x)
+            U = Float(sample.x)
+            cum = Float(0.0)
+            cu_sel, cv_sel, reuse = Float(0.0), Float(0.0), Float(0.0)
+            last = len(probs) - 1
+            for m, (P, (cu, cv, _, _)) in enumerate(zip(probs, self._cent)):
+                hit = (U >= cum) if m == last else ((U >= cum) & (U < cum + P))
+                cu_sel = dr.select(hit, cu, cu_sel)
+                cv_sel = dr.select(hit, cv, cv_sel)
+                reuse = dr.select(hit, (U - cum) / P, reuse)
+                cum = cum + P
+            reuse = dr.clip(reuse, 0.0, 1.0 - 1e-7)
+            u = cu_sel + self._hu * self.inverse_cdf(reuse)
+            v = cv_sel + self._hv * self.inverse_cdf(sample.y)
+            y = mi.Point3f(u, v, self._zs)
+            pA = self._area_pdf(probs, y)
+            p = self._to_world_p(u, v)
+            n = self._axis(2)
+            vec = p - it.p
+            dist2 = dr.squared_norm(vec)
+            dist = dr.sqrt(dist2)
+            d = vec / dr.maximum(dist, 1e-30)
+            cos = -dr.dot(d, n)
+            ok = active & (cos > 0) & (dist > 0) & (pA > 0)
+            ds = dr.zeros(mi.DirectionSample3f)
+            ds.p, ds.n, ds.uv, ds.time, ds.d, ds.dist = p, n, mi.Point2f(u, v), it.time, d, dist
+            ds.delta = mi.Bool(False)
+            ds.pdf = dr.select(ok, pA * dist2 / dr.maximum(cos, 1e-30), 0.0)
+            ds.emitter = mi.EmitterPtr(self)
+            L = self._radiance_local(y, self._to_local_v(-d), ok)
+            return ds, dr.select(ok, L / dr.maximum(ds.pdf, 1e-30), 0.0)
+
+        def pdf_direction(self, it, ds, active=True):
+            x = self._to_local_p(it.p)
+            y = self._to_local_p(ds.p)
+            cos = -dr.dot(ds.d, self._axis(2))
+            ok = active & (cos > 0)
+            pA = self._area_pdf(self._measure_probs(x), y)
+            return dr.select(ok, pA * ds.dist * ds.dist / dr.maximum(cos, 1e-30), 0.0)
+
+        def eval_direction(self, it, ds, active=True):
+            ok = active & (-dr.dot(ds.d, self._axis(2)) > 0)
+            return self._radiance_world(ds.p, -ds.d, ok)
+
+        # -- surface interface --------------------------------------------------------------
+        def eval(self, si, active=True):
+            return self._radiance_world(si.p, si.to_world(si.wi), active)
+
+        def sample_position(self, time, sample, active=True):
+            cu, cv, hu, hv = self._rect
+            u = cu + (2.0 * sample.x - 1.0) * hu
+            v = cv + (2.0 * sample.y - 1.0) * hv
+            ps = dr.zeros(mi.PositionSample3f)
+            ps.p, ps.n, ps.uv, ps.time = self._to_world_p(u, v), self._axis(2), sample, time
+            ps.delta = mi.Bool(False)
+            ps.pdf = dr.rcp(mi.Float(self._area))
+            return ps, dr.select(active, mi.Float(self._area), 0.0)
+
+        def pdf_position(self, ps, active=True):
+            return dr.select(active, dr.rcp(mi.Float(self._area)), 0.0)
+
+        def sample_ray_local(self, sample2, sample3):
+            """(u, v, s, t, per-channel weight list) of an emitted particle (model frame)."""
+            N = self.n_meas
+            x = Float(sample2.x) * N
+            idx = mi.UInt32(dr.minimum(Int(dr.floor(x)), N - 1))
+            frac = x - Float(idx)
+            q = dr.gather(Float, self._prob, idx)
+            keep = frac < q
+            n = dr.select(keep, idx, dr.gather(mi.UInt32, self._alias, idx))
+            reuse = dr.select(keep, frac / dr.maximum(q, 1e-30),
+                              (frac - q) / dr.maximum(1.0 - q, 1e-30))
+            reuse = dr.clip(reuse, 0.0, 1.0 - 1e-7)
+            n = Int(n)
+            per_img = self.n_t * self.n_s
+            ij = n // per_img
+            rem = n - ij * per_img
+            l = rem // self.n_s
+            k = rem - l * self.n_s
+            i = ij // self.n_v
+            j = ij - i * self.n_v
+            u = self._u0 + self._hu * (Float(i) + self.inverse_cdf(reuse))
+            v = self._v0 + self._hv * (Float(j) + self.inverse_cdf(sample2.y))
+            s = dr.gather(Float, self._org, 2 * ij) + (Float(k) + sample3.x) * self._ps
+            t = dr.gather(Float, self._org, 2 * ij + 1) + (Float(l) + sample3.y) * self._pt
+            w = [dr.gather(Float, self._rw, n * self.n_c + c) for c in range(self.n_c)]
+            if not self.exact:
+                r2 = (self._d * self._d + (s - u) ** 2 + (t - v) ** 2)
+                G = self._d * self._d / (r2 * r2)
+                w = [a * G for a in w]
+            return u, v, s, t, w
+
+        def sample_ray(self, time, sample1, sample2, sample3, active=True):
+            u, v, s, t, w = self.sample_ray_local(sample2, sample3)
+            d = dr.normalize(self._to_world_v(mi.Vector3f(s - u, t - v, self._d)))
+            p = self._to_world_p(u, v)
+            # leave the rectangle's own surface, as SurfaceInteraction.spawn_ray does
+            o = p + self._axis(2) * ((1.0 + dr.max(dr.abs(p))) * mi.math.RayEpsilon)
+            ray = mi.Ray3f(o, d, time, dr.zeros(Wavelength))
+            weight = mi.Color3f(*(w[c] for c in self.cmap))
+            return ray, dr.select(active, weight, 0.0)
+
+        def sample_wavelengths(self, si, sample, active=True):
+            # the particle tracer passes the world direction toward the sensor in si.wi
+            return dr.zeros(Wavelength), self._radiance_world(si.p, dr.normalize(si.wi), active)
+
+        def pdf_wavelengths(self, wavelengths, active=True):
+            return dr.zeros(mi.Color3f)
+
+        def bbox(self):
+            cu, cv, hu, hv = self.rect_np
+            z = self.model.geometry.z_s
+            pts = np.array([[cu + a * hu, cv + b * hv, z, 1.0] for a in (-1, 1) for b in (-1, 1)])
+            w = (self.frame_np @ pts.T).T[:, :3]
+            return mi.ScalarBoundingBox3f(mi.ScalarPoint3f(*w.min(axis=0)),
+                                          mi.ScalarPoint3f(*w.max(axis=0)))
+
+        def traverse(self, callback):
+            pass
+
+        def parameters_changed(self, keys):
+            pass
+
+        def to_string(self):
+            g = self.model.geometry
+            return (f"NearfieldLightFieldEmitter[kind={self.model.kind}, basis={self.model.basis.name}, "
+                    f"grid={g.grid.n_u}x{g.grid.n_v}, cells={g.pixels.n_s}x{g.pixels.n_t}, "
+                    f"channels={self.n_c}]")
+
+    return LightFieldEmitter

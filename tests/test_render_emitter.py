@@ -1,0 +1,328 @@
+"""The Mitsuba light-field emitter (render/emitter.py) against the numpy model."""
+from __future__ import annotations
+
+from dataclasses import replace
+
+import numpy as np
+import pytest
+from scipy import stats
+
+from nearfield.backend import import_mitsuba
+from nearfield.basis import basis_names
+from nearfield.errors import ConfigError
+from nearfield.render import emitter as E
+
+from conftest import random_model
+
+mi = import_mitsuba(None)
+import drjit as dr  # noqa: E402  (after mitsuba has configured libLLVM)
+
+
+def _rotation(seed):
+    q = np.linalg.qr(np.random.default_rng(seed).normal(size=(3, 3)))[0]
+    return q * np.sign(np.linalg.det(q))
+
+
+def _pose(seed=3):
+    P = np.eye(4)
+    P[:3, :3] = _rotation(seed)
+    P[:3, 3] = [0.1, -0.2, 0.3]
+    return P
+
+
+def _emitter(model, to_world=None):
+    scene = mi.load_dict({"type": "scene", "source": E.emitter_dict(model, to_world)})
+    (em,) = scene.emitters()
+    return em
+
+
+def _f(a):
+    return mi.Float(np.asarray(a, np.float32))
+
+
+def _p3(a):
+    a = np.asarray(a, np.float32)
+    return mi.Point3f(_f(a[:, 0]), _f(a[:, 1]), _f(a[:, 2]))
+
+
+def _v3(a):
+    a = np.asarray(a, np.float32)
+    return mi.Vector3f(_f(a[:, 0]), _f(a[:, 1]), _f(a[:, 2]))
+
+
+def _world(M, a, w=1.0):
+    a = np.asarray(a, np.float64)
+    return a @ M[:3, :3].T + (M[:3, 3] if w else 0.0)
+
+
+def _eval(em, p_world, w_world):
+    n = len(p_world)
+    si = dr.zeros(mi.SurfaceInteraction3f, n)
+    si.p = _p3(p_world)
+    si.sh_frame = mi.Frame3f(_v3(np.tile([0.0, 0.0, 1.0], (n, 1))))
+    si.wi = si.sh_frame.to_local(_v3(w_world))
+    return np.array(em.eval(si))           # (3, n)
+
+
+def _random_rays(model, n, seed):
+    rng = np.random.default_rng(seed)
+    cu, cv, hu, hv = E.support_rectangle(model)
+    o = np.stack([cu + hu * rng.uniform(-1, 1, n), cv + hv * rng.uniform(-1, 1, n),
+                  np.full(n, model.geometry.z_s)], axis=1)
+    w = rng.normal(size=(n, 3))
+    w[:, 2] = np.abs(w[:, 2]) + 0.2
+    w /= np.linalg.norm(w, axis=1)[:, None]
+    return o, w
+
+
+@pytest.mark.parametrize("kind", ["exact", "shift_invariant"])
+@pytest.mark.parametrize("basis", ["bell", "box", "cubic"])
+def test_eval_matches_model_radiance(setup, kind, basis):
+    model = random_model(setup, seed=5, basis=basis, channels=("R", "G", "B"))
+    if kind == "shift_invariant":
+        model = model.to_shift_invariant()
+    model = replace(model, pose=_pose())
+    T = np.eye(4)
+    T[:3, 3] = [0.0, 0.5, 0.0]
+    em = _emitter(model, T)
+    M = T @ model.pose
+    o, w = _random_rays(model, 2000, seed=1)
+    ref = model.radiance(o, w)                      # model frame
+    got = _eval(em, _world(M, o), _world(M, w, 0))
+    scale = np.abs(ref).max()
+    assert scale > 0
+    np.testing.assert_allclose(got.T, ref, atol=2e-5 * scale)
+    # light travelling toward −z gets nothing
+    back = _eval(em, _world(M, o), _world(M, -w, 0))
+    assert np.all(back == 0)
+
+
+def test_grey_model_renders_grey():
+    model = random_model("B", seed=2)
+    o, w = _random_rays(model, 100, seed=2)
+    got = _eval(_emitter(model), o, w)
+    np.testing.assert_array_equal(got[0], got[1])
+    np.testing.assert_allclose(got[0], model.radiance(o, w)[:, 0], atol=2e-5 * np.abs(got).max())
+
+
+@pytest.mark.parametrize("basis", basis_names())
+def test_inverse_cdf_matches_basis(basis):
+    model = random_model("A", seed=0, basis=basis)
+    em = _emitter(model)
+    p = np.concatenate([np.linspace(0, 1, 4001), np.geomspace(1e-7, 1e-2, 50),
+                        1 - np.geomspace(1e-7, 1e-2, 50)])
+    got = np.array(em.inverse_cdf(_f(p)))
+    p32 = p.astype(np.float32).astype(np.float64)
+    # accuracy in probability (x itself is ill-conditioned where φ → 0 at the support's ends)
+    np.testing.assert_allclose(model.basis.cdf(got.astype(np.float64)), p32, atol=2e-6)
+    inner = (p32 > 1e-3) & (p32 < 1 - 1e-3)
+    np.testing.assert_allclose(got[inner], model.basis.inverse_cdf(p32[inner]), atol=2e-5)
+    order = np.argsort(p32[inner], kind="stable")
+    assert np.all(np.diff(got[inner][order]) >= 0)
+
+
+def _dir_samples(em, x, n, seed):
+    it = dr.zeros(mi.Interaction3f, n)
+    it.p = mi.Point3f(*[float(a) for a in x])
+    rng = np.random.default_rng(seed)
+    smp = mi.Point2f(_f(rng.random(n)), _f(rng.random(n)))
+    ds, wt = em.sample_direction(it, smp)
+    return it, ds, np.array(wt), np.array(ds.d).T, np.array(ds.p).T
+
+
+@pytest.mark.parametrize("x", [(0.003, -0.002, 0.015), (0.03, 0.01, 0.01)])
+def test_sample_direction_chi2(setup, x):
+    """Sampled points on S follow pdf_direction (converted to area density)."""
+    model = random_model(setup, seed=7)
+    em = _emitter(model)
+    n = 200_000
+    it, ds, wt, d, p = _dir_samples(em, x, n, seed=11)
+    pdf = np.array(ds.pdf)
+    np.testing.assert_allclose(np.array(em.pdf_direction(it, ds)), pdf, rtol=1e-5)
+    cu, cv, hu, hv = E.support_rectangle(model)
+    nb, sub = 16, 8
+    eu = np.linspace(cu - hu, cu + hu, nb + 1)
+    ev = np.linspace(cv - hv, cv + hv, nb + 1)
+    counts, _, _ = np.histogram2d(p[:, 0], p[:, 1], [eu, ev])
+    # area density from pdf_direction at fine midpoints: p_A = pdf·cos/r²
+    mu = cu - hu + (np.arange(nb * sub) + 0.5) * (2 * hu / (nb * sub))
+    mv = cv - hv + (np.arange(nb * sub) + 0.5) * (2 * hv / (nb * sub))
+    U, V = np.meshgrid(mu, mv, indexing="ij")
+    y = np.stack([U.ravel(), V.ravel(), np.zeros(U.size)], axis=1)
+    vec = y - np.asarray(x)
+    dist = np.linalg.norm(vec, axis=1)
+    q = dr.zeros(mi.DirectionSample3f, len(y))
+    q.p, q.d, q.dist = _p3(y), _v3(vec / dist[:, None]), _f(dist)
+    q.n = _v3(np.tile([0.0, 0.0, 1.0], (len(y), 1)))
+    itq = dr.zeros(mi.Interaction3f, len(y))
+    itq.p = mi.Point3f(*[float(a) for a in x])
+    pA = np.array(em.pdf_direction(itq, q)) * (-vec[:, 2] / dist) / dist ** 2
+    cell = (2 * hu / (nb * sub)) * (2 * hv / (nb * sub))
+    expected = (pA.reshape(nb, sub, nb, sub).sum(axis=(1, 3)) * cell) * n
+    assert abs(expected.sum() / n - 1) < 2e-3        # the density integrates to 1
+    keep = expected > 5
+    assert counts[~keep].sum() <= max(5.0, 2 * expected[~keep].sum() + 10)
+    chi2 = ((counts[keep] - expected[keep]) ** 2 / expected[keep]).sum()
+    pval = stats.chi2.sf(chi2, keep.sum() - 1)
+    assert pval > 1e-3, (chi2, keep.sum())
+
+
+@pytest.mark.parametrize("kind", ["exact", "shift_invariant"])
+def test_sample_direction_irradiance(setup, kind):
+    model = random_model(setup, seed=3)
+    if kind == "shift_invariant":
+        model = model.to_shift_invariant()
+    em = _emitter(model)
+    pts = [(0.003, -0.002, 0.015), (0.02, 0.01, 0.03), (-0.01, 0.0, 0.005)]
+    nrm = np.array([[0, 0, -1.0], [0.3, 0.1, -1], [0, 0.5, -1]])
+    nrm /= np.linalg.norm(nrm, axis=1)[:, None]
+    n = 200_000
+    for k, (x, nv) in enumerate(zip(pts, nrm)):
+        _, _, wt, d, _ = _dir_samples(em, x, n, seed=20 + k)
+        f = wt[0] * np.maximum(d @ nv, 0.0)
+        ref = model.irradiance(np.asarray(x), nv, subdivisions=16)[0]
+        sigma = f.std() / np.sqrt(n)
+        assert abs(f.mean() - ref) < 5 * sigma + 1e-5 * abs(ref), (x, f.mean(), ref, sigma)
+
+
+def _rays(em, n, seed):
+    rng = np.random.default_rng(seed)
+    r = [_f(rng.random(n)), mi.Point2f(_f(rng.random(n)), _f(rng.random(n))),
+         mi.Point2f(_f(rng.random(n)), _f(rng.random(n)))]
+    ray, w = em.sample_ray(0.0, *r)
+    return np.array(ray.o).T, np.array(ray.d).T, np.array(w)
+
+
+def test_sample_ray_mean_weight_is_flux(setup):
+    model = random_model(setup, seed=4, channels=("R", "G", "B"))
+    em = _emitter(model)
+    n = 200_000
+    _, d, w = _rays(em, n, seed=1)
+    assert np.all(d[:, 2] > 0)
+    flux = model.flux()
+    sigma = w.std(axis=1) / np.sqrt(n)
+    assert np.all(np.abs(w.mean(axis=1) - flux) < 5 * sigma + 1e-5 * np.abs(flux)), (w.mean(axis=1), flux)
+
+
+@pytest.mark.parametrize("kind", ["exact", "shift_invariant"])
+def test_sample_ray_irradiance_on_a_plane(setup, kind):
+    model = random_model(setup, seed=6)
+    if kind == "shift_invariant":
+        model = model.to_shift_invariant()
+    model = replace(model, pose=_pose(8))
+    em = _emitter(model)
+    M = model.pose
+    n = 400_000
+    o, d, w = _rays(em, n, seed=2)
+    # back to the model frame, intersect z = z_p
+    R, c = M[:3, :3], M[:3, 3]
+    o, d = (o - c) @ R, d @ R
+    z_p = 0.03
+    a = (z_p - o[:, 2]) / d[:, 2]
+    hit = o[:, :2] + a[:, None] * d[:, :2]
+    nb, half = 6, 0.03
+    edges = np.linspace(-half, half, nb + 1)
+    area = (edges[1] - edges[0]) ** 2
+    ix = np.clip(np.searchsorted(edges, hit[:, 0]) - 1, -1, nb)
+    iy = np.clip(np.searchsorted(edges, hit[:, 1]) - 1, -1, nb)
+    inside = (ix >= 0) & (ix < nb) & (iy >= 0) & (iy < nb)
+    flat = np.where(inside, ix * nb + iy, nb * nb)
+    wt = w[0] / (n * area)
+    est = np.bincount(flat, wt, nb * nb + 1)[:-1]
+    sq = np.bincount(flat, wt ** 2, nb * nb + 1)[:-1]
+    sigma = np.sqrt(np.maximum(sq - est ** 2 / n, 0.0))
+    # bin averages of model.irradiance (4×4 Gauss points per bin)
+    g, gw = np.polynomial.legendre.leggauss(4)
+    cen = 0.5 * (edges[:-1] + edges[1:])
+    hw = 0.5 * (edges[1] - edges[0])
+    X = (cen[:, None] + hw * g[None, :]).ravel()
+    PX, PY = np.meshgrid(X, X, indexing="ij")
+    pts = np.stack([PX, PY, np.full(PX.shape, z_p)], axis=-1)
+    Eirr = model.irradiance(pts, np.array([0.0, 0.0, -1.0]), subdivisions=8)[..., 0]
+    W = np.outer(gw, gw) / 4.0
+    ref = np.einsum("aibj,ij->ab", Eirr.reshape(nb, 4, nb, 4), W).ravel()
+    z = (est - ref) / np.maximum(sigma, 1e-30)
+    assert np.all(np.abs(z) < 5.0), np.abs(z).max()
+    assert np.abs(ref).max() > 0
+
+
+def test_zero_model_is_finite():
+    model = random_model("A", seed=1)
+    model = replace(model, coefficients=np.zeros_like(model.coefficients))
+    em = _emitter(model)
+    o, w = _random_rays(model, 200, seed=0)
+    assert np.all(_eval(em, o, w) == 0)
+    it, ds, wt, d, p = _dir_samples(em, (0.0, 0.0, 0.02), 1000, seed=0)
+    assert np.all(wt == 0)
+    pdf = np.array(ds.pdf)
+    assert np.all(np.isfinite(pdf)) and np.all(np.isfinite(p))
+    assert np.all(np.isfinite(np.array(em.pdf_direction(it, ds))))
+    ro, rd, rw = _rays(em, 1000, seed=0)
+    assert np.all(rw == 0) and np.all(np.isfinite(ro)) and np.all(np.isfinite(rd))
+
+
+def test_emitter_dict_geometry_and_file(tmp_path):
+    from nearfield.modelfile import save_model
+    model = replace(random_model("B", seed=9, channels=("R", "G", "B")), pose=_pose(1))
+    d = E.emitter_dict(model)
+    assert d["type"] == "rectangle" and d["emitter"]["type"] == E.PLUGIN_NAME
+    Ms = np.array(d["to_world"].matrix)
+    Me = np.array(d["emitter"]["to_world"].matrix)
+    np.testing.assert_allclose(Me, model.pose, atol=1e-6)
+    cu, cv, hu, hv = E.support_rectangle(model)
+    g, b = model.geometry.grid, model.basis.support
+    assert np.isclose(cu - hu, g.u0 - b * g.h_u) and np.isclose(cv + hv, g.v0 + (g.n_v - 1 + b) * g.h_v)
+    corner = Ms @ np.array([1.0, 1.0, 0.0, 1.0])
+    np.testing.assert_allclose(corner, model.pose @ [cu + hu, cv + hv, model.geometry.z_s, 1.0], atol=1e-6)
+    # a scene built from the model file evaluates like the model
+    path = save_model(model, tmp_path / "m.exr")
+    d2 = E.emitter_dict(str(path))
+    assert d2["emitter"]["model"] == str(path)
+    em = _emitter(str(path))
+    o, w = _random_rays(model, 300, seed=4)
+    ref = model.radiance(o, w)
+    got = _eval(em, _world(model.pose, o), _world(model.pose, w, 0))
+    np.testing.assert_allclose(got.T, ref, atol=2e-5 * np.abs(ref).max())
+    with pytest.raises(ConfigError):
+        E.emitter_dict(model, np.diag([2.0, 2.0, 2.0, 1.0]))
+
+
+def test_alias_table():
+    rng = np.random.default_rng(0)
+    w = rng.random(50) * (rng.random(50) > 0.3)
+    prob, alias, total = E.alias_table(w)
+    p = prob / len(w)
+    np.add.at(p, alias, (1 - prob) / len(w))
+    np.testing.assert_allclose(p, w / w.sum(), atol=1e-12)
+    assert total == pytest.approx(w.sum())
+    prob, alias, total = E.alias_table(np.zeros(4))
+    assert total == 0 and np.all(prob == 1)
+
+
+def test_direct_render_with_path_integrator():
+    """A camera looking straight at the source sees L̂ (path integrator, 1 spp per pixel
+    centre, box filter)."""
+    model = random_model("B", seed=2, channels=("R", "G", "B"))
+    scene = mi.load_dict({
+        "type": "scene", "integrator": {"type": "path", "max_depth": 2},
+        "sensor": {"type": "perspective", "fov": 20.0,
+                   "to_world": mi.ScalarTransform4f().look_at([0.0, 0.0, 0.2], [0, 0, 0], [0, 1, 0]),
+                   "film": {"type": "hdrfilm", "width": 16, "height": 16, "rfilter": {"type": "box"}},
+                   "sampler": {"type": "independent", "sample_count": 64}},
+        "source": E.emitter_dict(model)})
+    img = np.array(mi.render(scene, seed=1))
+    assert np.all(np.isfinite(img)) and np.abs(img).max() > 0
+    # mean over the image equals the model's radiance averaged over the same rays
+    sensor = scene.sensors()[0]
+    rng = np.random.default_rng(0)
+    n = 65536
+    ray, _ = sensor.sample_ray(0.0, 0.5, mi.Point2f(_f(rng.random(n)), _f(rng.random(n))),
+                               mi.Point2f(0.5, 0.5))
+    o, dd = np.array(ray.o).T, np.array(ray.d).T
+    a = -o[:, 2] / dd[:, 2]
+    y = o + a[:, None] * dd
+    ref = model.radiance(y, -dd)
+    ref = np.where(np.all(np.abs(y[:, :2]) < 1.0, axis=1)[:, None], ref, 0.0).mean(axis=0)
+    got = img.reshape(-1, 3).mean(axis=0)
+    tol = 5 * np.abs(model.radiance(y, -dd)).std(axis=0) / np.sqrt(16 * 16 * 64) + 1e-6
+    assert np.all(np.abs(got - ref) < tol), (got, ref)
