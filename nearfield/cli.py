@@ -202,6 +202,73 @@ def evaluate(model, distance, size, resolution, truth, normal, output):
         click.echo(f"relative L2 error {ev.rel_l2:.4%}")
 
 
+# -- render ----------------------------------------------------------------------------
+
+@main.command(context_settings=CONTEXT)
+@click.argument("model", type=click.Path(dir_okay=False, path_type=Path))
+@click.option("--scene", "scene_path", required=True, type=click.Path(dir_okay=False, path_type=Path),
+              help="Scene file (TOML: [camera], [light], [[objects]]).")
+@click.option("--backend", default="mitsuba", show_default=True, type=click.Choice(["mitsuba", "gl"]),
+              help="Renderer.")
+@click.option("--integrator", default="path", show_default=True,
+              type=click.Choice(["path", "volpath", "ptracer"]), help="Mitsuba integrator.")
+@click.option("--spp", default=64, show_default=True, type=click.IntRange(min=1), help="Samples per pixel.")
+@click.option("--max-depth", default=8, show_default=True, type=click.IntRange(min=1), help="Longest path.")
+@click.option("--seed", default=0, show_default=True, type=click.IntRange(0, 2 ** 31 - 1), help="Seed.")
+@click.option("--variant", default=None, help="Mitsuba variant (default: automatic).")
+@click.option("--truth", type=click.Path(file_okay=False, path_type=Path), default=None,
+              help="Also render the scene lit by this dataset's original source (IMG_truth.exr) "
+                   "and compare the model render with it.")
+@click.option("--compare", "compare_path", type=click.Path(dir_okay=False, path_type=Path), default=None,
+              help="Compare with this reference EXR: relative L2 error (last line), IMG_error.exr.")
+@click.option("-o", "--output", required=True, type=click.Path(dir_okay=False, path_type=Path),
+              help="Image (.exr; a tone-mapped .png preview is written beside it).")
+def render(model, scene_path, backend, integrator, spp, max_depth, seed, variant, truth,
+           compare_path, output):
+    """Render a scene lit by a light-field model (EXR + PNG preview)."""
+    import time
+
+    from nearfield.render.scene import load_scene
+    if backend == "gl":
+        raise ConfigError("the GPU renderer is not available yet (issue 6); use --backend mitsuba")
+    if truth is not None and compare_path is not None:
+        raise ConfigError("--truth and --compare both name a reference; give one")
+    if output.suffix.lower() != ".exr":
+        raise ConfigError(f"{output}: the render is written as OpenEXR; name it *.exr")
+    from nearfield.io import read_image
+    from nearfield.render.mitsuba_render import compare, render_model, render_truth, write_render
+    scene = load_scene(scene_path)
+    ref = None
+    if compare_path is not None:
+        ref = np.asarray(read_image(compare_path), np.float64)[..., :3]
+        c = scene.camera
+        if ref.shape != (c.height, c.width, 3):
+            raise ConfigError(f"{compare_path}: {ref.shape[1]}×{ref.shape[0]} pixels, the scene's "
+                              f"camera renders {c.width}×{c.height}")
+    kw = dict(integrator=integrator, spp=spp, max_depth=max_depth, seed=seed, variant=variant)
+    t0 = time.perf_counter()
+    img = render_model(model, scene, progress=_progress_bar("render", unit="pass"), **kw)
+    files = write_render(img, output)
+    if truth is not None:
+        ref = render_truth(truth, scene, progress=_progress_bar("render truth", unit="pass"), **kw)
+        files += write_render(ref, output.with_name(f"{output.stem}_truth.exr"))
+    seconds = time.perf_counter() - t0
+    lum = img @ np.array([0.2126, 0.7152, 0.0722])
+    click.echo(f"scene             {scene_path}, {scene.triangle_count()} triangles, "
+               f"{scene.camera.width}×{scene.camera.height} px\n"
+               f"render            mitsuba {integrator}, {spp} spp, max depth {max_depth}, seed {seed}, "
+               f"{seconds:.1f} s\n"
+               f"radiance          mean {lum.mean():.4g}, max {lum.max():.4g}\n"
+               f"files             {', '.join(str(f) for f in files)}")
+    if ref is not None:
+        rel, err = compare(img, ref)
+        err_path = output.with_name(f"{output.stem}_error.exr")
+        from nearfield.io import write_image
+        write_image(err_path, err.astype(np.float32), channel_names=("R", "G", "B"))
+        click.echo(f"error image       {err_path}")
+        click.echo(f"relative L2 error {rel:.4%}")
+
+
 # -- info ----------------------------------------------------------------------------
 
 @main.command(context_settings=CONTEXT)

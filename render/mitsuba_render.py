@@ -1,0 +1,202 @@
+"""Mitsuba renders of a scene file (:mod:`.scene`) lit by a light-field model or by the
+synthetic source it was measured from (DESIGN §8).
+
+* :func:`render_model` — the model as a light (:func:`nearfield.render.emitter.emitter_dict`),
+  placed at the scene's light pose (``scene.light`` = model frame → world, applied after the
+  model's own pose). The model's S rectangle gets a black BSDF (like the housing of the truth
+  source), so it absorbs what falls back on it.
+* :func:`render_truth` — the same scene lit by the original source of a dataset: the
+  resolved ``config.toml`` that ``simulate-acquire`` saved beside the dataset is read, the
+  source built, and its emitters attached as :mod:`nearfield.acquire.volpath` does (one
+  ``disk`` per kernel patch with the ``"nearfield_source"`` Python emitter; point sources
+  as ``"nearfield_point_source"``), at the same light pose. The kernels evaluate radiance
+  in the source frame, so they are wrapped to take world positions/directions.
+  ``reflector_flashlight`` (its own millimetre scene of mirror, bulb and glass) is not
+  supported yet and raises ConfigError.
+* :func:`compare` — relative L2 error and signed error image.
+* :func:`write_render` — EXR (float32, atomic) plus a tone-mapped sRGB PNG preview.
+
+Images are (H, W, 3) float64 radiance [W m⁻² sr⁻¹ in the model's units], row 0 at the top.
+``spp`` samples per pixel are rendered in passes of at most :data:`PASS_SPP` (progress is
+reported per pass; pass k > 0 is seeded from (seed, k)).
+"""
+from __future__ import annotations
+
+from pathlib import Path
+from types import SimpleNamespace
+
+import numpy as np
+
+from nearfield.errors import ConfigError
+
+from .scene import Scene, load_scene
+
+__all__ = ["render_model", "render_truth", "compare", "write_render", "tonemap_srgb",
+           "INTEGRATORS", "PASS_SPP"]
+
+INTEGRATORS = ("path", "volpath", "ptracer")
+#: most samples per pixel in one ``mi.render`` call
+PASS_SPP = 64
+
+
+def _scene(scene) -> Scene:
+    return scene if isinstance(scene, Scene) else load_scene(scene)
+
+
+def _check(integrator, spp, max_depth, seed):
+    if integrator not in INTEGRATORS:
+        raise ConfigError(f"integrator must be one of {', '.join(INTEGRATORS)}, got {integrator!r}")
+    for name, v, lo in (("spp", spp, 1), ("max_depth", max_depth, 1), ("seed", seed, 0)):
+        if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < lo:
+            raise ConfigError(f"{name} must be an integer ≥ {lo}, got {v!r}")
+    if seed >= 2 ** 31:
+        raise ConfigError(f"seed must be < 2^31, got {seed!r}")
+
+
+def _render(mi, scene: Scene, lights: dict, integrator, spp, max_depth, seed, progress) -> np.ndarray:
+    from nearfield.acquire.volpath import _pass_seed
+    n_pass = -(-int(spp) // PASS_SPP)
+    passes = [spp // n_pass + (k < spp % n_pass) for k in range(n_pass)]
+    loaded = mi.load_dict(scene.to_mitsuba(mi, lights, integrator=integrator,
+                                           max_depth=max_depth, spp=passes[0]))
+    c = scene.camera
+    total = np.zeros((c.height, c.width, 3))
+    if progress:
+        progress(0, n_pass)
+    for k, n in enumerate(passes):
+        s = int(seed) if k == 0 else _pass_seed(seed, k)
+        img = np.asarray(mi.render(loaded, spp=int(n), seed=s), dtype=np.float64)
+        total += img[..., :3] * n
+        if progress:
+            progress(k + 1, n_pass)
+    return total / spp
+
+
+def _black():
+    return {"type": "diffuse", "reflectance": {"type": "rgb", "value": [0.0, 0.0, 0.0]}}
+
+
+def render_model(model_path_or_model, scene, *, integrator: str = "path", spp: int = 64,
+                 max_depth: int = 8, seed: int = 0, variant: str | None = None,
+                 progress=None) -> np.ndarray:
+    """Render ``scene`` (a :class:`Scene` or a scene file) lit by a light-field model
+    (a :class:`~nearfield.model.LightFieldModel` or a model file) at the scene's light
+    pose. ``integrator``: path, volpath or ptracer; ``progress(done, total)`` per pass."""
+    from nearfield.backend import import_mitsuba
+    from .emitter import emitter_dict
+    _check(integrator, spp, max_depth, seed)
+    scene = _scene(scene)
+    mi = import_mitsuba(variant)
+    frag = emitter_dict(model_path_or_model, to_world=scene.light, mi=mi)
+    frag["bsdf"] = _black()
+    return _render(mi, scene, {"nearfield_light": frag}, integrator, spp, max_depth, seed, progress)
+
+
+class _PosedKernel:
+    """A source kernel placed in the world by the rigid ``pose`` (source frame → world):
+    positions and directions are taken back to the source frame before evaluation."""
+
+    def __init__(self, mi, kernel, pose: np.ndarray):
+        import drjit as dr
+        self.mi, self.inner, self.pose = mi, kernel, pose
+        self._t = [dr.opaque(mi.Float, float(pose[k, 3])) for k in range(3)]
+        self._ax = [[dr.opaque(mi.Float, float(pose[k, a])) for k in range(3)] for a in range(3)]
+        if hasattr(kernel, "src") and hasattr(kernel.src, "position"):
+            pos = pose @ np.append(np.asarray(kernel.src.position, np.float64), 1.0)
+            self.src = SimpleNamespace(position=tuple(pos[:3]))
+
+    def _v(self, w):
+        import drjit as dr
+        mi = self.mi
+        return mi.Vector3f(*(dr.dot(w, mi.Vector3f(*self._ax[a])) for a in range(3)))
+
+    def _p(self, p):
+        mi = self.mi
+        q = self._v(p - mi.Point3f(*self._t))
+        return mi.Point3f(q.x, q.y, q.z)
+
+    def emitted(self, p, index, w, sampler=None, active=True):
+        return self.inner.emitted(self._p(p), index, self._v(w), sampler, active)
+
+    def intensity(self, w):
+        return self.inner.intensity(self._v(w))
+
+
+def _truth_lights(mi, source, pose: np.ndarray) -> dict:
+    from nearfield.acquire import volpath as V
+    if source.type_name == "reflector_flashlight":
+        raise ConfigError("render --truth: reflector_flashlight sources are not supported yet "
+                          "(their reflector scene is built in millimetres)")
+    T = mi.ScalarTransform4f
+    kernel = _PosedKernel(mi, source.kernel(mi), pose)
+    if source.delta:
+        return {"nearfield_truth": V._load_with_kernel(mi, kernel, {"type": "nearfield_point_source",
+                                                                     "units_per_metre": 1.0})}
+    out = {}
+    R = pose[:3, :3]
+    for k, (centre, normal, radius, pmf) in enumerate(kernel.inner.patches):
+        c = pose[:3, :3] @ np.asarray(centre, np.float64) + pose[:3, 3]
+        n = R @ np.asarray(normal, np.float64)
+        M = V._rigid_frame(c, n, 1.0)
+        out[f"nearfield_truth_{k}"] = {
+            "type": "disk", "bsdf": _black(),
+            "to_world": T(M) @ T().scale([radius, radius, 1.0]),
+            "emitter": V._source_emitter(mi, kernel, k, c, n, radius, pmf, 1.0)}
+    return out
+
+
+def render_truth(dataset_dir, scene, *, integrator: str = "path", spp: int = 64,
+                 max_depth: int = 8, seed: int = 0, variant: str | None = None,
+                 progress=None) -> np.ndarray:
+    """Render ``scene`` lit by the original synthetic source of ``dataset_dir`` (from its
+    saved ``config.toml``) at the scene's light pose; same arguments as
+    :func:`render_model`. Raises ConfigError for ``reflector_flashlight`` sources."""
+    from nearfield.acquire.config import load_config
+    from nearfield.backend import import_mitsuba
+    _check(integrator, spp, max_depth, seed)
+    scene = _scene(scene)
+    cfg_path = Path(dataset_dir) / "config.toml"
+    if not cfg_path.is_file():
+        raise ConfigError(f"{dataset_dir}: no config.toml (the resolved config simulate-acquire "
+                          "saves); cannot rebuild the source for --truth")
+    cfg = load_config(cfg_path)
+    mi = import_mitsuba(variant)
+    lights = _truth_lights(mi, cfg.source, scene.light)
+    return _render(mi, scene, lights, integrator, spp, max_depth, seed, progress)
+
+
+def compare(img, ref) -> tuple[float, np.ndarray]:
+    """(‖img − ref‖₂ / ‖ref‖₂ over all pixels and channels, signed error img − ref)."""
+    a, b = np.asarray(img, np.float64), np.asarray(ref, np.float64)
+    if a.shape != b.shape:
+        raise ConfigError(f"cannot compare images of shapes {a.shape} and {b.shape}")
+    err = a - b
+    norm = float(np.linalg.norm(b))
+    if norm == 0:
+        raise ConfigError("the reference image is black: relative error undefined")
+    return float(np.linalg.norm(err)) / norm, err
+
+
+def tonemap_srgb(img, *, percentile: float = 99.0) -> np.ndarray:
+    """(H, W, 3) uint8 preview: scaled so the ``percentile`` of luminance maps to 1,
+    clipped (negative values to 0), sRGB-encoded."""
+    a = np.nan_to_num(np.asarray(img, np.float64)[..., :3], nan=0.0, posinf=0.0, neginf=0.0)
+    lum = np.maximum(a @ np.array([0.2126, 0.7152, 0.0722]), 0.0)
+    ref = float(np.percentile(lum, percentile)) if lum.size else 0.0
+    x = np.clip(a / ref if ref > 0 else a, 0.0, 1.0)
+    s = np.where(x <= 0.0031308, 12.92 * x, 1.055 * np.power(x, 1 / 2.4) - 0.055)
+    return np.round(s * 255.0).astype(np.uint8)
+
+
+def write_render(img, path) -> list[Path]:
+    """Write ``img`` as float32 EXR at ``path`` and its :func:`tonemap_srgb` preview
+    beside it (same name, ``.png``), both atomically; returns both paths."""
+    from nearfield.io import write_image
+    path = Path(path)
+    if path.suffix.lower() != ".exr":
+        raise ConfigError(f"{path}: the render is written as OpenEXR; name it *.exr")
+    write_image(path, np.asarray(img, np.float32), channel_names=("R", "G", "B"))
+    png = path.with_suffix(".png")
+    write_image(png, tonemap_srgb(img))
+    return [path, png]
+

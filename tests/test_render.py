@@ -1,0 +1,287 @@
+"""Scene files (render/scene.py), Mitsuba renders of models and of their original sources
+(render/mitsuba_render.py) and the ``nearfield render`` verb."""
+from __future__ import annotations
+
+import shutil
+from pathlib import Path
+
+import numpy as np
+import pytest
+from click.testing import CliRunner
+
+from nearfield.backend import import_mitsuba
+from nearfield.cli import main
+from nearfield.errors import ConfigError
+from nearfield.io import read_image
+from nearfield.render import mitsuba_render as R
+from nearfield.render.scene import SPHERE_TRIANGLES, load_scene, mesh_triangle_count
+
+mi = import_mitsuba(None)
+
+ROOT = Path(__file__).resolve().parents[1]
+SCENES = ROOT / "configs" / "scenes"
+DATASETS = ROOT / "datasets_synthetic"
+
+
+@pytest.fixture(scope="module")
+def projector(tmp_path_factory):
+    """(dataset copy, processed model file) of datasets_synthetic/slide_projector_A."""
+    from nearfield.process.pipeline import process_dataset
+    ds = tmp_path_factory.mktemp("render") / "slide_projector_A"
+    shutil.copytree(DATASETS / "slide_projector_A", ds)
+    return ds, process_dataset(ds).model_path
+
+
+@pytest.fixture(scope="module")
+def small_scene(tmp_path_factory):
+    """room.toml at 32×24 pixels (through ``extends``)."""
+    p = tmp_path_factory.mktemp("scene") / "small.toml"
+    p.write_text(f'extends = "{(SCENES / "room.toml").as_posix()}"\n[camera]\nwidth = 32\nheight = 24\n')
+    return p
+
+
+def _write(tmp_path, text, name="s.toml"):
+    p = tmp_path / name
+    p.write_text(text)
+    return p
+
+
+BASE = """
+[camera]
+position = [0, 1, 0]
+look_at = [0, 1, 3]
+width = 8
+height = 6
+[light]
+position = [0, 1, 0.5]
+direction = [0, 0, 1]
+"""
+
+
+# -- scene files ------------------------------------------------------------------------
+
+def test_room_scenes_load_with_their_triangle_budgets():
+    room, detailed = load_scene(SCENES / "room.toml"), load_scene(SCENES / "room_detailed.toml")
+    assert abs(room.triangle_count() - 500) <= 100
+    assert abs(detailed.triangle_count() - 8000) <= 1600
+    assert detailed.triangle_count() == room.triangle_count() + 3 * 2400
+    assert len(detailed.objects) == len(room.objects) + 3   # extends keeps the base objects
+    assert (room.camera.width, room.camera.height) == (160, 120)
+    # the light looks along +z from near the back wall toward the far wall ~3 m away
+    L = room.light
+    np.testing.assert_allclose(L[:3, :3], np.eye(3), atol=1e-12)
+    far = next(o for o in room.objects if o.name == "far wall")
+    assert 2.0 < far.to_world[2, 3] - L[2, 3] < 3.5
+
+
+def test_scene_dict_loads_in_mitsuba():
+    s = load_scene(SCENES / "room_detailed.toml")
+    d = s.to_mitsuba(mi, {}, integrator="path", max_depth=3, spp=4)
+    assert d["sensor"]["film"]["rfilter"] == {"type": "box"}
+    scene = mi.load_dict(d)
+    assert len(scene.shapes()) == len(s.objects)
+    mesh_faces = sum(sh.face_count() for sh in scene.shapes() if sh.is_mesh())
+    # rectangles, cubes and the three tori are meshes in Mitsuba (the spheres are exact)
+    assert mesh_faces == s.triangle_count() - 2 * SPHERE_TRIANGLES
+
+
+def test_light_pose_forms(tmp_path):
+    a = load_scene(_write(tmp_path, BASE + "up = [0, 1, 0]\n[[objects]]\ntype = 'cube'\n"))
+    b = load_scene(_write(tmp_path, BASE.replace("direction = [0, 0, 1]", "look_at = [0, 1, 7]")
+                          + "[[objects]]\ntype = 'cube'\n", "b.toml"))
+    np.testing.assert_allclose(a.light, b.light)
+    m = np.array([[0, 0, 1, 1], [0, 1, 0, 2], [-1, 0, 0, 3], [0, 0, 0, 1.0]])
+    text = BASE.split("[light]")[0] + f"[light]\nmatrix = {m.tolist()}\n[[objects]]\ntype = 'sphere'\n"
+    np.testing.assert_allclose(load_scene(_write(tmp_path, text, "c.toml")).light, m)
+    # look_at with direction: +x axis is up × z, +y completes the frame
+    L = load_scene(_write(tmp_path, BASE.replace("direction = [0, 0, 1]", "direction = [1, 0, 0]")
+                          + "[[objects]]\ntype = 'cube'\n", "d.toml")).light
+    np.testing.assert_allclose(L[:3, 2], [1, 0, 0], atol=1e-12)
+    np.testing.assert_allclose(L[:3, 1], [0, 1, 0], atol=1e-12)
+
+
+def test_object_transform_and_materials(tmp_path):
+    text = BASE + """
+[[objects]]
+type = "rectangle"
+translate = [1, 2, 3]
+rotate = [[0, 0, 1, 90]]
+scale = [2, 3, 1]
+material = { type = "roughplastic", reflectance = [0.1, 0.2, 0.3], alpha = 0.25 }
+[[objects]]
+type = "sphere"
+scale = 0.5
+material = { type = "glossy", reflectance = [0.9, 0.9, 0.9], alpha = 0.1 }
+"""
+    s = load_scene(_write(tmp_path, text))
+    M = s.objects[0].to_world
+    np.testing.assert_allclose(M @ [1, 0, 0, 1], [1, 4, 3, 1], atol=1e-12)   # x → y, scaled 2
+    np.testing.assert_allclose(M @ [0, 1, 0, 1], [-2, 2, 3, 1], atol=1e-12)  # y → −x, scaled 3
+    assert s.objects[0].material.to_mitsuba()["bsdf"]["type"] == "roughplastic"
+    assert s.objects[1].material.to_mitsuba()["bsdf"]["type"] == "roughconductor"
+    np.testing.assert_allclose(np.diag(s.objects[1].to_world)[:3], 0.5)
+    assert s.triangle_count() == 2 + SPHERE_TRIANGLES
+
+
+@pytest.mark.parametrize("extra, key", [
+    ("colour = 1\n", "s.toml: colour: unknown key"),
+    ("[[objects]]\ntype = 'cube'\nshininess = 3\n", "s.toml: objects[0].shininess: unknown key"),
+    ("[[objects]]\ntype = 'cube'\nmaterial = { type = 'diffuse', albedo = 0.5 }\n",
+     "s.toml: objects[0].material.albedo: unknown key"),
+    ("[[objects]]\ntype = 'cone'\n", "s.toml: objects[0].type: must be one of"),
+    ("[[objects]]\ntype = 'cube'\nmaterial = { type = 'diffuse', reflectance = [2, 0, 0] }\n",
+     "objects[0].material.reflectance: must lie in [0, 1]"),
+    ("[[objects]]\ntype = 'mesh'\nfile = 'missing.obj'\n", "objects[0].file: mesh file"),
+    ("[[objects]]\ntype = 'cube'\nrotate = [[0, 0, 1]]\n", "objects[0].rotate[0]: expected"),
+    ("", "s.toml: objects: a scene needs at least one object"),
+])
+def test_strict_errors_name_file_and_key(tmp_path, extra, key):
+    with pytest.raises(ConfigError, match=None) as e:
+        load_scene(_write(tmp_path, BASE + extra if not extra.startswith("colour") else extra + BASE))
+    assert key in str(e.value)
+
+
+def test_light_and_camera_errors(tmp_path):
+    with pytest.raises(ConfigError, match=r"light.look_at: give exactly one"):
+        load_scene(_write(tmp_path, BASE + "look_at = [0, 0, 1]\n[[objects]]\ntype = 'cube'\n"))
+    bad = BASE.split("[light]")[0] + "[light]\nmatrix = [[2,0,0,0],[0,1,0,0],[0,0,1,0],[0,0,0,1]]\n"
+    with pytest.raises(ConfigError, match=r"light.matrix: must be rigid"):
+        load_scene(_write(tmp_path, bad + "[[objects]]\ntype = 'cube'\n"))
+    with pytest.raises(ConfigError, match=r"camera.width: missing required key"):
+        load_scene(_write(tmp_path, BASE.replace("width = 8\n", "") + "[[objects]]\ntype = 'cube'\n"))
+    with pytest.raises(ConfigError, match="scene file not found"):
+        load_scene(tmp_path / "nope.toml")
+
+
+def test_mesh_triangle_counts(tmp_path):
+    assert mesh_triangle_count(SCENES / "meshes" / "torus.obj") == 2400
+    obj = _write(tmp_path, "v 0 0 0\nv 1 0 0\nv 1 1 0\nv 0 1 0\nf 1 2 3 4\nf 1 2 3\n", "q.obj")
+    assert mesh_triangle_count(obj) == 3
+    ply = tmp_path / "t.ply"
+    ply.write_bytes(b"ply\nformat binary_little_endian 1.0\nelement vertex 3\nproperty float x\n"
+                    b"element face 7\nproperty list uchar int vertex_indices\nend_header\n")
+    assert mesh_triangle_count(ply) == 7
+
+
+def test_make_meshes_reproduces_the_committed_file(tmp_path, monkeypatch):
+    import importlib.util
+    spec = importlib.util.spec_from_file_location("make_meshes", SCENES / "make_meshes.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    monkeypatch.setattr(mod, "HERE", tmp_path)
+    mod.main()
+    assert (tmp_path / "meshes" / "torus.obj").read_bytes() == (SCENES / "meshes" / "torus.obj").read_bytes()
+
+
+# -- renders ----------------------------------------------------------------------------
+
+def test_model_render_is_finite_and_lit(projector, small_scene):
+    _, model = projector
+    img = R.render_model(model, small_scene, spp=16, seed=0)
+    assert img.shape == (24, 32, 3)
+    assert np.all(np.isfinite(img))
+    assert img.mean() > 0 and img.max() > 10 * img.mean()   # the projected slide stands out
+    # signed model: negative (noise) contributions are a small part of the light
+    assert -img[img < 0].sum() < 0.05 * img[img > 0].sum()
+
+
+def test_path_and_ptracer_agree(projector, small_scene):
+    """Direct lighting (max_depth 2): image means of the two integrators agree within 5σ,
+    σ from the spread over 4 seeds each. (At max_depth 8 the two differ by ~6 % in this
+    room with both the model and the truth source; see the issue report.)"""
+    _, model = projector
+    means = {}
+    for integ in ("path", "ptracer"):
+        m = [R.render_model(model, small_scene, integrator=integ, spp=64, seed=s, max_depth=2).mean()
+             for s in range(4)]
+        means[integ] = (np.mean(m), np.std(m, ddof=1) / 2.0)
+    (a, sa), (b, sb) = means["path"], means["ptracer"]
+    assert abs(a - b) < 5 * np.hypot(sa, sb), means
+
+
+def test_truth_render_matches_model_render(projector, small_scene):
+    """Same scene lit by the original slide projector: with the same seed the two renders
+    share their sample sequences, so what remains is the model's error plus uncorrelated
+    noise. Measured 8 % at 64 spp (the noise of one render at 64 spp, seed vs seed, is ~8 %
+    after dividing by √2, so the coarse ci model's own error is below the noise); bound 15 %."""
+    ds, model = projector
+    kw = dict(spp=64, seed=0)
+    truth = R.render_truth(ds, small_scene, **kw)
+    img = R.render_model(model, small_scene, **kw)
+    assert truth.mean() > 0 and img.mean() > 0
+    rel, err = R.compare(img, truth)
+    assert rel < 0.15
+    np.testing.assert_allclose(err, img - truth)
+    assert np.corrcoef(img.ravel(), truth.ravel())[0, 1] > 0.98
+
+
+def test_truth_point_source_and_unsupported_flashlight(small_scene, tmp_path):
+    # the saved config names its IES file relative to configs/ (not the dataset folder)
+    gonio = tmp_path / "goniometric_A"
+    gonio.mkdir()
+    shutil.copy(DATASETS / "goniometric_A" / "config.toml", gonio)
+    shutil.copytree(ROOT / "configs" / "ies", gonio / "ies")
+    img = R.render_truth(gonio, small_scene, spp=4, seed=0, max_depth=2)
+    assert np.all(np.isfinite(img)) and img.max() > 0
+    with pytest.raises(ConfigError, match="reflector_flashlight sources are not supported yet"):
+        R.render_truth(DATASETS / "flashlight_A", small_scene, spp=4)
+    with pytest.raises(ConfigError, match="no config.toml"):
+        R.render_truth(small_scene.parent, small_scene, spp=4)
+
+
+def test_argument_checks_and_compare(projector, small_scene):
+    _, model = projector
+    with pytest.raises(ConfigError, match="integrator must be one of"):
+        R.render_model(model, small_scene, integrator="bdpt")
+    with pytest.raises(ConfigError, match="spp must be"):
+        R.render_model(model, small_scene, spp=0)
+    with pytest.raises(ConfigError, match="shapes"):
+        R.compare(np.zeros((2, 2, 3)), np.ones((2, 3, 3)))
+    with pytest.raises(ConfigError, match="black"):
+        R.compare(np.ones((2, 2, 3)), np.zeros((2, 2, 3)))
+    rel, _ = R.compare(np.full((2, 2, 3), 1.1), np.ones((2, 2, 3)))
+    assert rel == pytest.approx(0.1)
+    png = R.tonemap_srgb(np.array([[[0.0, 0.5, 1.0], [2.0, -1.0, np.nan]]]))
+    assert png.dtype == np.uint8 and png.shape == (1, 2, 3)
+
+
+# -- CLI --------------------------------------------------------------------------------
+
+def test_cli_render_writes_exr_png_and_compares_last(projector, small_scene, tmp_path):
+    ds, model = projector
+    run = CliRunner().invoke
+    out = tmp_path / "a.exr"
+    r = run(main, ["render", str(model), "--scene", str(small_scene), "--spp", "8", "-o", str(out)])
+    assert r.exit_code == 0, r.output
+    assert out.is_file() and out.with_suffix(".png").is_file()
+    img = read_image(out)
+    assert img.shape == (24, 32, 3) and read_image(out.with_suffix(".png")).dtype == np.uint8
+    out2 = tmp_path / "b.exr"
+    r = run(main, ["render", str(model), "--scene", str(small_scene), "--spp", "8", "--seed", "1",
+                   "--integrator", "ptracer", "--max-depth", "3", "--compare", str(out), "-o", str(out2)])
+    assert r.exit_code == 0, r.output
+    last = r.output.strip().splitlines()[-1]
+    assert last.startswith("relative L2 error ") and last.endswith("%")
+    err = read_image(tmp_path / "b_error.exr")
+    np.testing.assert_allclose(err, read_image(out2) - img, atol=1e-6)
+    r = run(main, ["render", str(model), "--scene", str(small_scene), "--spp", "4", "--truth", str(ds),
+                   "-o", str(tmp_path / "t.exr")])
+    assert r.exit_code == 0, r.output
+    assert (tmp_path / "t_truth.exr").is_file() and (tmp_path / "t_error.exr").is_file()
+    assert r.output.strip().splitlines()[-1].startswith("relative L2 error ")
+
+
+def test_cli_render_errors(projector, small_scene, tmp_path):
+    _, model = projector
+    run = CliRunner().invoke
+    r = run(main, ["render", str(model), "--scene", str(small_scene), "--backend", "gl",
+                   "-o", str(tmp_path / "x.exr")])
+    assert r.exit_code == 2
+    assert "the GPU renderer is not available yet (issue 6)" in r.output
+    bad = _write(tmp_path, BASE + "[[objects]]\ntype = 'cube'\nfoo = 1\n")
+    r = run(main, ["render", str(model), "--scene", str(bad), "-o", str(tmp_path / "x.exr")])
+    assert r.exit_code == 2 and "objects[0].foo: unknown key" in r.output
+    assert len(r.output.strip().splitlines()) == 1
+    r = run(main, ["render", str(model), "--scene", str(small_scene), "-o", str(tmp_path / "x.png")])
+    assert r.exit_code == 2 and "*.exr" in r.output
+    assert not (tmp_path / "x.exr").exists()
