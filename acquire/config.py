@@ -210,6 +210,7 @@ class AcquisitionConfig:
     simulation: SimulationConfig
     evaluation: EvaluationConfig
     path: str = "<config>"
+    base_dir: str = "."          # where relative file names in the config (IES, slide) start
 
     @property
     def z_m(self) -> float:
@@ -334,7 +335,7 @@ def parse_config(data: dict, source: str = "<config>", base_dir: Path | None = N
     evaluation = _evaluation(r.sub("evaluation", {}), setup, src)
     r.done()
     cfg = AcquisitionConfig(src, setup, grid, filt, sensor, screen, camera, effects, sim,
-                            evaluation, source)
+                            evaluation, source, str(base_dir))
     _check_geometry(cfg)
     return cfg
 

@@ -18,6 +18,7 @@ import dataclasses
 import hashlib
 import json
 import math
+import shutil
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -201,12 +202,34 @@ def _write_ldr(folder: Path, name: str, codes: np.ndarray, journal: _Journal, in
     journal.record(name, path.stat().st_size, info)
 
 
+INPUT_KEYS = ("ies", "slide", "texture")
+BUILTIN_INPUTS = ("test_pattern", "none")
+
+
+def _with_local_inputs(cfg: AcquisitionConfig) -> tuple[dict, list[tuple[Path, str]]]:
+    """The resolved config with every input file the source names (IES file, slide or
+    texture image) rewritten to a copy under ``inputs/`` in the dataset, so ``config.toml``
+    stays loadable from the dataset folder alone; and the (source, destination) pairs."""
+    resolved = cfg.to_dict()
+    copies = []
+    src = resolved["source"]
+    for key in INPUT_KEYS:
+        v = src.get(key)
+        if not isinstance(v, str) or v in BUILTIN_INPUTS or not v:
+            continue
+        p = Path(v) if Path(v).is_absolute() else Path(cfg.base_dir) / v
+        dst = f"inputs/{p.name}"
+        copies.append((p, dst))
+        src[key] = dst
+    return resolved, copies
+
+
 def simulate(cfg: AcquisitionConfig, out_dir, *, resume: bool = False,
              progress: Callable[[int, int], None] | None = None) -> SimulationResult:
     """Run the acquisition described by ``cfg`` into ``out_dir`` (see module docstring)."""
     t0 = time.perf_counter()
     folder = Path(out_dir)
-    resolved = cfg.to_dict()
+    resolved, inputs = _with_local_inputs(cfg)
     import tomli_w
     text = tomli_w.dumps(resolved)
     chash = hashlib.sha256(text.encode()).hexdigest()
@@ -223,6 +246,9 @@ def simulate(cfg: AcquisitionConfig, out_dir, *, resume: bool = False,
         raise ConfigError(f"{folder}: output folder exists and is not empty; choose another -o")
     folder.mkdir(parents=True, exist_ok=True)
     journal = _Journal(folder, chash, resume)
+    for src, dst in inputs:          # the files the config names travel with the dataset
+        with io.atomic_path(folder / dst) as tmp:
+            shutil.copyfile(src, tmp)
     with io.atomic_path(folder / CONFIG_FILE) as tmp:
         Path(tmp).write_text(text, encoding="utf-8")
     acq = Acquisition(cfg)
@@ -243,6 +269,7 @@ def simulate(cfg: AcquisitionConfig, out_dir, *, resume: bool = False,
             progress(n + 1, total)
     manifest = runner.manifest()
     manifest["truth"] = _truth_block(acq, journal)
+    manifest["truth"]["source"] = resolved["source"]      # input files as copied into the dataset
     manifest["config"] = resolved
     write_manifest(folder, manifest)
     journal.path.unlink(missing_ok=True)

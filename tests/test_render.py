@@ -216,12 +216,8 @@ def test_truth_render_matches_model_render(projector, small_scene):
 
 
 def test_truth_point_source_and_unsupported_flashlight(small_scene, tmp_path):
-    # the saved config names its IES file relative to configs/ (not the dataset folder)
-    gonio = tmp_path / "goniometric_A"
-    gonio.mkdir()
-    shutil.copy(DATASETS / "goniometric_A" / "config.toml", gonio)
-    shutil.copytree(ROOT / "configs" / "ies", gonio / "ies")
-    img = R.render_truth(gonio, small_scene, spp=4, seed=0, max_depth=2)
+    # the dataset carries its IES file (inputs/), so it renders from the folder alone
+    img = R.render_truth(DATASETS / "goniometric_A", small_scene, spp=4, seed=0, max_depth=2)
     assert np.all(np.isfinite(img)) and img.max() > 0
     with pytest.raises(ConfigError, match="reflector_flashlight sources are not supported yet"):
         R.render_truth(DATASETS / "flashlight_A", small_scene, spp=4)

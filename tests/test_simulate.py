@@ -333,7 +333,10 @@ def test_committed_datasets_load_and_match_their_presets(name):
     from nearfield.acquire.config import load_config
     ds = nearfield.load_dataset(COMMITTED / name)
     cfg = load_config(COMMITTED.parent / "configs" / f"{name}.ci.toml")
-    assert (COMMITTED / name / "config.toml").read_text() == tomli_w.dumps(cfg.to_dict())
+    from nearfield.acquire.simulate import _with_local_inputs
+    assert (COMMITTED / name / "config.toml").read_text() == tomli_w.dumps(_with_local_inputs(cfg)[0])
+    # the saved config loads from the dataset folder alone (input files travel with it)
+    assert load_config(COMMITTED / name / "config.toml").source.to_dict()["type"] == cfg.source.type_name
     assert ds.setup == cfg.setup.kind and len(ds.images) == cfg.grid.n_u * cfg.grid.n_v * 2
     for e in ds.images[:3]:
         assert ds.read(e, 0).size > 0
