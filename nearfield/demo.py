@@ -4,7 +4,8 @@ At this stage of the project: the printable filter set for the seed's bell basis
 (9×7 grid, h = 10 mm, 1200 dpi), a plot of every basis against its dual, a simulated
 setup-A acquisition of the seed's slide projector (a small size, :data:`DEMO_SIZE`) with a
 preview sheet of its images and truth planes, the model processed from it, and its
-irradiance at the 3 m focus plane against the truth. Later stages extend it to render.
+irradiance at the 3 m focus plane against the truth, and a Mitsuba render of the room
+scene lit by the model beside the same room lit by the original source.
 """
 from __future__ import annotations
 
@@ -124,6 +125,18 @@ def main(argv=None) -> int:
     files = write_evaluation(ev, out / "slide_projector_A_z3.exr")
     print(f"evaluation        {files[1]} (model), {files[-1]} (|error|)")
     print(f"relative L2 error {ev.rel_l2:.2%} at the 3 m focus plane (7×7 grid, 96² pixels: the demo size)")
+    # global illumination: the room lit by the processed model, beside the room lit by the source
+    from .render.mitsuba_render import compare, render_model, render_truth, write_render
+    from .render.scene import load_scene
+    scene = load_scene(PRESETS / "scenes" / "room.toml").with_camera(width=160, height=120)
+    img = render_model(res.model, scene, spp=64, seed=1)
+    ref = render_truth(ds, scene, spp=64, seed=2)
+    write_render(img, out / "room_model.exr")
+    write_render(ref, out / "room_truth.exr")
+    rel, _ = compare(img, ref)
+    print(f"room renders      {out / 'room_model.png'} (model), {out / 'room_truth.png'} (true source), "
+          f"160×120, 64 spp, path")
+    print(f"relative L2       {rel:.2%} model vs source render (includes both renders' Monte Carlo noise)")
     print(f"demo output in    {out.resolve()}")
     return 0
 
