@@ -299,12 +299,22 @@ def _define(mi):
             # particle emission: alias table over |E_n| (n = ijkl)
             E = np.abs(model.measurements()).sum(axis=-1).ravel()
             prob, alias, total = alias_table(E)
-            self._prob = Float(prob.astype(np.float32))
-            self._alias = mi.UInt32(alias.astype(np.uint32))
             scale = np.zeros_like(E)
             nz = E > 0
             scale[nz] = g.cell_area * px.cell_area * total / E[nz]
-            self._rw = Float((coeff.reshape(-1, self.n_c) * scale[:, None]).ravel().astype(np.float32))
+            rw = (coeff.reshape(-1, self.n_c) * scale[:, None]).astype(np.float32)
+            # one record per alias-table slot: [prob, alias (bits), weights of the slot,
+            # weights of its alias] — a particle reads one contiguous record, so the cost per
+            # particle stays one memory access however large the model (O(1) in practice, not
+            # only in operation count)
+            nc = self.n_c
+            self._stride = 2 + 2 * nc
+            rec = np.empty((E.size, self._stride), np.float32)
+            rec[:, 0] = prob
+            rec[:, 1] = alias.astype(np.uint32).view(np.float32)
+            rec[:, 2:2 + nc] = rw
+            rec[:, 2 + nc:] = rw[alias]
+            self._records = Float(rec.ravel())
             self.n_meas = E.size
             # basis inverse CDF bracket table
             tab = b.inverse_cdf(np.linspace(0.0, 1.0, _TABLE))
@@ -512,9 +522,11 @@ def _define(mi):
             x = Float(sample2.x) * N
             idx = mi.UInt32(dr.minimum(Int(dr.floor(x)), N - 1))
             frac = x - Float(idx)
-            q = dr.gather(Float, self._prob, idx)
+            base = idx * self._stride
+            q = dr.gather(Float, self._records, base)
             keep = frac < q
-            n = dr.select(keep, idx, dr.gather(mi.UInt32, self._alias, idx))
+            alias_n = dr.reinterpret_array(mi.UInt32, dr.gather(Float, self._records, base + 1))
+            n = dr.select(keep, idx, alias_n)
             reuse = dr.select(keep, frac / dr.maximum(q, 1e-30),
                               (frac - q) / dr.maximum(1.0 - q, 1e-30))
             reuse = dr.clip(reuse, 0.0, 1.0 - 1e-7)
@@ -530,7 +542,8 @@ def _define(mi):
             v = self._v0 + self._hv * (Float(j) + self.inverse_cdf(sample2.y))
             s = dr.gather(Float, self._org, 2 * ij) + (Float(k) + sample3.x) * self._ps
             t = dr.gather(Float, self._org, 2 * ij + 1) + (Float(l) + sample3.y) * self._pt
-            w = [dr.gather(Float, self._rw, n * self.n_c + c) for c in range(self.n_c)]
+            off = dr.select(keep, 2, 2 + self.n_c)
+            w = [dr.gather(Float, self._records, base + off + c) for c in range(self.n_c)]
             if not self.exact:
                 r2 = (self._d * self._d + (s - u) ** 2 + (t - v) ** 2)
                 G = self._d * self._d / (r2 * r2)
