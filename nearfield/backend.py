@@ -410,7 +410,17 @@ def import_mitsuba(variant: str | None = None, *, spectral: bool = False):
             except Exception as exc:  # noqa: BLE001 - Mitsuba raises plain exceptions
                 msg = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
                 raise BackendError(f"cannot set Mitsuba variant {chosen!r}: {msg}") from exc
+        _register_plugins(mi)
         return mi
+
+
+def _register_plugins(mi) -> None:
+    """nearfield's Mitsuba plugins (the light-field emitter ``nearfield_lightfield``), for
+    the variant just set, so scene dicts and XML can name them without further calls."""
+    if not (mi.variant() or "").startswith(("llvm_", "cuda_")) or not mi.variant().endswith("_rgb"):
+        return            # the Python plugins are written for the JIT RGB variants
+    from nearfield.render.emitter import register
+    register(mi)
 
 
 # --------------------------------------------------------------------------- #

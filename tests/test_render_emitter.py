@@ -326,3 +326,17 @@ def test_direct_render_with_path_integrator():
     got = img.reshape(-1, 3).mean(axis=0)
     tol = 5 * np.abs(model.radiance(y, -dd)).std(axis=0) / np.sqrt(16 * 16 * 64) + 1e-6
     assert np.all(np.abs(got - ref) < tol), (got, ref)
+
+
+def test_plugin_is_registered_by_import_mitsuba(tmp_path):
+    """A plain scene dict can name the plugin once nearfield has set the variant."""
+    import nearfield
+    from nearfield.backend import import_mitsuba
+    from nearfield.modelfile import save_model
+    from conftest import random_model
+    mi = import_mitsuba(None)
+    m = random_model("B", channels=("R", "G", "B"))
+    path = save_model(m, tmp_path / "m.exr")
+    shape = mi.load_dict({"type": "rectangle",
+                          "emitter": {"type": "nearfield_lightfield", "model": str(path)}})
+    assert shape.emitter() is not None and nearfield.load_model(path).coefficients.shape == m.coefficients.shape
