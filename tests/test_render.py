@@ -186,17 +186,18 @@ def test_model_render_is_finite_and_lit(projector, small_scene):
 
 
 def test_path_and_ptracer_agree(projector, small_scene):
-    """Direct lighting (max_depth 2): image means of the two integrators agree within 5σ,
+    """Direct lighting (max_depth 2): image means of path, volpath and ptracer agree within 5σ,
     σ from the spread over 4 seeds each. (At max_depth 8 the two differ by ~6 % in this
     room with both the model and the truth source; see the issue report.)"""
     _, model = projector
     means = {}
-    for integ in ("path", "ptracer"):
+    for integ in ("path", "volpath", "ptracer"):
         m = [R.render_model(model, small_scene, integrator=integ, spp=64, seed=s, max_depth=2).mean()
              for s in range(4)]
         means[integ] = (np.mean(m), np.std(m, ddof=1) / 2.0)
-    (a, sa), (b, sb) = means["path"], means["ptracer"]
+    (a, sa), (b, sb), (c, sc) = means["path"], means["ptracer"], means["volpath"]
     assert abs(a - b) < 5 * np.hypot(sa, sb), means
+    assert abs(a - c) < 5 * np.hypot(sa, sc), means
 
 
 def test_truth_render_matches_model_render(projector, small_scene):
