@@ -18,6 +18,7 @@ in :data:`SOURCES` (pbrt-style); unknown parameters are errors naming the key.
 """
 from __future__ import annotations
 
+import abc
 import math
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -126,25 +127,30 @@ class EmissionBounds:
     max_angle: float
 
 
-class Source:
-    """Interface of a synthetic source (see module docstring)."""
+class Source(abc.ABC):
+    """Interface of a synthetic source (see module docstring); every registered source
+    implements all four methods (abstract: an incomplete source cannot be instantiated)."""
 
     type_name: ClassVar[str] = ""
     delta: ClassVar[bool] = False
     analytic: ClassVar[bool] = True   # radiance in closed form (no transport to simulate)
 
     @classmethod
+    @abc.abstractmethod
     def from_config(cls, r: Reader, base_dir: Path) -> "Source":
-        raise NotImplementedError
+        """Build the source from its config table (keys checked by the caller's ``done()``)."""
 
+    @abc.abstractmethod
     def to_dict(self) -> dict:
-        raise NotImplementedError
+        """The resolved parameters, re-parseable by :meth:`from_config`."""
 
+    @abc.abstractmethod
     def bounds(self) -> EmissionBounds:
-        raise NotImplementedError
+        """Where light can come from (coverage checks, truth extents)."""
 
+    @abc.abstractmethod
     def kernel(self, mi, **options):
-        raise NotImplementedError
+        """Dr.Jit kernel bound to the variant of ``mi`` (see module docstring)."""
 
 
 # --------------------------------------------------------------------------------------
