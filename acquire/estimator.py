@@ -104,6 +104,13 @@ class CellQuads:
                 (float(c[..., 1].min()), float(c[..., 1].max())))
 
     def kernel(self, mi):
+        # the footprints are the same for every image of a dataset: upload them once per variant
+        cache = self.__dict__.setdefault("_kernels", {})
+        if mi.variant() not in cache:
+            cache[mi.variant()] = self._kernel(mi)
+        return cache[mi.variant()]
+
+    def _kernel(self, mi):
         import drjit as dr
         c = np.asarray(self.corners, np.float64)
         if c.ndim != 3 or c.shape[1:] != (4, 2):

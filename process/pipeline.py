@@ -16,7 +16,6 @@ the dataset's ``truth`` or ``config`` blocks.
 from __future__ import annotations
 
 import json
-import math
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -50,30 +49,18 @@ class ProcessResult:
 # setup A
 # --------------------------------------------------------------------------------------
 
-def _mean_dark(ds: Dataset, exposure: float | None = None) -> np.ndarray | None:
-    cal = ds.extra.get("calibration", {})
-    darks = [d for d in cal.get("dark", []) if exposure is None or math.isclose(d["exposure"], exposure)]
+def _dark_frames(ds: Dataset) -> np.ndarray | None:
+    """(K, H, W, C) float64 stack of the dark frames the manifest lists, read once."""
+    darks = ds.extra.get("calibration", {}).get("dark", [])
     if not darks:
         return None
-    acc = None
+    frames = []
     for d in darks:
         path = ds.root / d["file"]
         if not path.is_file():
             raise FormatError(f"{path}: dark frame listed in the manifest is missing")
-        img = io.read_image(path).astype(np.float64)
-        acc = img if acc is None else acc + img
-    return acc / len(darks)
-
-
-def _dark_noise(ds: Dataset) -> float | None:
-    """Per-pixel standard deviation of the dark frames (read + dark-current noise), when
-    there are at least two."""
-    cal = ds.extra.get("calibration", {})
-    darks = cal.get("dark", [])
-    if len(darks) < 2:
-        return None
-    stack = np.stack([io.read_image(ds.root / d["file"]).astype(np.float64) for d in darks])
-    return float(np.sqrt(np.mean(stack.var(axis=0, ddof=1))))
+        frames.append(io.read_image(path).astype(np.float64))
+    return np.stack(frames)
 
 
 def _angular_correction(ds: Dataset, i: int, j: int) -> np.ndarray | None:
@@ -92,10 +79,12 @@ def _images_a(ds: Dataset, progress):
     """Yield ((i, j, sign), E (n_t, n_s, C) float64, stats) for setup A; with repeated dark
     frames or a shot-noise gain in the manifest, stats["variance"] of E from the sensor's
     noise model: var = signal/g + σ_dark² (signal units), over exposure²."""
-    dark = _mean_dark(ds)
+    frames = _dark_frames(ds)
+    dark = frames.mean(axis=0) if frames is not None else None
+    # read + dark-current noise per pixel, from repeated dark frames
+    sd = float(np.sqrt(np.mean(frames.var(axis=0, ddof=1)))) if frames is not None and len(frames) >= 2 else 0.0
     sat = ds.extra.get("sensor", {}).get("saturation")
     gain = float(ds.extra.get("sensor", {}).get("shot_noise_gain") or 0.0)
-    sd = _dark_noise(ds) or 0.0
     for n, e in enumerate(ds.images):
         img = ds.read(e).astype(np.float64)
         stats = {"saturated": int(np.count_nonzero(img >= sat)) if sat else 0}
@@ -230,20 +219,8 @@ def report_summary(rep: dict) -> str:
     return "\n".join(lines)
 
 
-def _noise_estimate(ds: Dataset) -> dict:
-    """σ of one coefficient from the dark-frame noise (setup A, ≥ 2 dark frames): σ_E per
-    image = σ_dark/exposure, combined like the split: σ_L = √(max⁺² + max⁻²)·σ_E/h²."""
-    if ds.setup != "A":
-        return {"coefficient_std": None, "source": "not estimated for setup B yet"}
-    sd = _dark_noise(ds)
-    if sd is None:
-        return {"coefficient_std": None, "source": "no repeated dark frames"}
-    e0 = ds.images[0].exposures[0]
-    sc = np.asarray(ds.filter["scales"], np.float64)
-    g = ds.geometry.grid
-    k = float(np.sqrt(np.mean(sc[..., 0] ** 2 + sc[..., 1] ** 2)))
-    return {"coefficient_std": k * sd / e0 / (g.h_u * g.h_v),
-            "source": "dark-frame read/dark noise (shot noise not included)"}
+NO_NOISE_MODEL = {"coefficient_std": None,
+                  "source": "no noise model: the manifest gives no shot-noise gain and fewer than two dark frames"}
 
 
 def _noise_from_variances(ds: Dataset, E: np.ndarray, variances: dict) -> dict:
@@ -290,7 +267,7 @@ def process_dataset(path, out_model=None, *, shift_invariant: bool = False, stor
     model = LightFieldModel(ds.geometry, ds.filter["basis"], E, "exact", tuple(ds.channels), metadata=meta)
     if shift_invariant:
         model = model.to_shift_invariant()
-    noise = _noise_from_variances(ds, E, variances) if variances else _noise_estimate(ds)
+    noise = _noise_from_variances(ds, E, variances) if variances else dict(NO_NOISE_MODEL)
     cal = {k: v for k, v in calibrated_images.last_calibration.items() if not k.startswith("_")}
     rep = _report(ds, E, stats, cal, noise)
     rep["model_kind"] = model.kind

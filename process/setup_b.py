@@ -77,6 +77,7 @@ class SetupBCalibration:
     resampler: CellResampler
     albedo: float
     info: dict = field(default_factory=dict)
+    _w2: object = field(default=None, repr=False)
 
     @classmethod
     def from_dataset(cls, ds: Dataset) -> "SetupBCalibration":
@@ -182,6 +183,12 @@ class SetupBCalibration:
                              if dark is not None else None, source=src)
         return rate, {"saturated": 0, "t_best": np.full(rate.shape, float(e.exposures[0]))}
 
+    def _squared_weights(self):
+        """The resampling matrix with squared entries (variance propagation), built once."""
+        if self._w2 is None:
+            self._w2 = self.resampler.matrix.multiply(self.resampler.matrix).tocsr()
+        return self._w2
+
     def irradiance(self, e: ImageEntry) -> tuple[np.ndarray, dict]:
         """E on the M cells (n_t, n_s, C) [W m⁻²] for one image; stats["variance"] is the
         variance of each cell from the noise model, resampled with squared weights
@@ -194,8 +201,7 @@ class SetupBCalibration:
         L = rate / gg
         cells = self.resampler(L)
         var_L = self.rate_variance(rate, stats.pop("t_best")) / gg ** 2
-        W2 = self.resampler.matrix.multiply(self.resampler.matrix).tocsr()
-        H, Wd = var_L.shape[:2]
+        W2 = self._squared_weights()
         var_cells = np.stack([W2 @ var_L[..., c].ravel() for c in range(var_L.shape[2])], axis=-1)
         k = math.pi / self.albedo
         stats["variance"] = (k * k) * var_cells.reshape(cells.shape)
