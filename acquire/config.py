@@ -20,6 +20,7 @@ from pathlib import Path
 
 import numpy as np
 
+from nearfield import io
 from nearfield.basis import basis_names, get_basis
 from nearfield.dual import DUAL_KINDS
 from nearfield.errors import ConfigError
@@ -261,14 +262,7 @@ def _deep_merge(base: dict, over: dict) -> dict:
 
 
 def _read_toml(path: Path, seen=()) -> dict:
-    if not path.is_file():
-        raise ConfigError(f"{path}: config file not found")
-    try:
-        data = tomllib.loads(path.read_text(encoding="utf-8"))
-    except tomllib.TOMLDecodeError as e:
-        raise ConfigError(f"{path}: invalid TOML: {e}") from None
-    except UnicodeDecodeError:
-        raise ConfigError(f"{path}: not a UTF-8 text file") from None
+    data = io.read_toml(path, "config")
     base = data.pop("extends", None)
     if base is None:
         return data

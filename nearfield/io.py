@@ -224,3 +224,20 @@ def finite_float(value, what: str) -> float:
     if not math.isfinite(v):
         raise FormatError(f"{what}: expected a finite number, got {value!r}")
     return v
+
+
+def read_toml(path, what: str = "config") -> dict:
+    """A TOML file as a dict; one-line ConfigError naming the file when it is missing,
+    not UTF-8 or not valid TOML."""
+    import tomllib
+
+    from .errors import ConfigError
+    path = Path(path)
+    if not path.is_file():
+        raise ConfigError(f"{path}: {what} file not found")
+    try:
+        return tomllib.loads(path.read_text(encoding="utf-8"))
+    except tomllib.TOMLDecodeError as e:
+        raise ConfigError(f"{path}: invalid TOML: {e}") from None
+    except UnicodeDecodeError:
+        raise ConfigError(f"{path}: not a UTF-8 text file") from None

@@ -43,12 +43,12 @@ from __future__ import annotations
 
 import copy
 import math
-import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
+from nearfield import io
 from nearfield.errors import ConfigError
 from nearfield.schema import Reader
 
@@ -235,14 +235,7 @@ def mesh_triangle_count(path) -> int:
 # --------------------------------------------------------------------------------------
 
 def _read_toml(path: Path, seen=()) -> dict:
-    if not path.is_file():
-        raise ConfigError(f"{path}: scene file not found")
-    try:
-        data = tomllib.loads(path.read_text(encoding="utf-8"))
-    except tomllib.TOMLDecodeError as e:
-        raise ConfigError(f"{path}: invalid TOML: {e}") from None
-    except UnicodeDecodeError:
-        raise ConfigError(f"{path}: not a UTF-8 text file") from None
+    data = io.read_toml(path, "scene")
     base = data.pop("extends", None)
     objs = data.get("objects", [])
     if isinstance(objs, list):   # mesh files resolve relative to the file that names them
