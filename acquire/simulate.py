@@ -32,6 +32,7 @@ from nearfield.dual import make_dual
 from nearfield.errors import ConfigError
 from nearfield.filters import SplitFilter
 from nearfield.geometry import PixelMapping, TwoPlaneGeometry
+from nearfield.metrics import half_difference_noise
 
 from .config import AcquisitionConfig, covered_box, receiver_box
 from .estimator import CellGrid, CellQuads, IrradianceEstimate, cell_irradiance, valid_sample_count
@@ -620,23 +621,13 @@ def _truth_plane(acq: Acquisition, folder: Path, journal: _Journal, n: int):
         b = acq.irradiance(grid, open_plate, image_seed(sim.seed, "truth", n, spp, 1), spp)
         samples += a.samples + b.samples
         mean = 0.5 * (a.mean + b.mean)
-        noise = _half_difference_noise(a.mean, b.mean)
+        noise = half_difference_noise(a.mean, b.mean)
         if noise <= sim.truth_noise or spp * 4 > sim.truth_max_spp or cfg.source.delta:
             break
         spp = valid_sample_count(sim.sampler, spp * 4)
     E = mean.reshape(grid.shape[1], grid.shape[0], 3)
     _write_exr(folder, f"truth/plane_{n}.exr", E, journal, {"noise": noise, "spp": 2 * spp})
     return samples, None
-
-
-def _half_difference_noise(a: np.ndarray, b: np.ndarray, floor: float = 0.05) -> float:
-    """Relative RMS error of mean(a, b) estimated from independent halves: RMS(a − b)/2."""
-    m = 0.5 * (a + b).mean(axis=-1)
-    keep = m >= floor * m.max() if m.max() > 0 else np.zeros(m.shape, bool)
-    if not keep.any():
-        return 0.0
-    diff = 0.5 * (a - b).mean(axis=-1)
-    return float(np.sqrt(np.mean((diff[keep] / m[keep]) ** 2)))
 
 
 def _truth_block(acq: Acquisition, journal: _Journal) -> dict:

@@ -28,22 +28,18 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from figures import write_figures  # noqa: E402
 
+from nearfield.metrics import relative_l2, relative_rms  # noqa: E402
+
 
 def rel_rms(est: np.ndarray, ref: np.ndarray, floor: float = 0.05) -> float:
-    """RMS over pixels ≥ floor·max of the per-pixel relative error (the strict reading of
-    'per-pixel relative RMS noise': dim pixels weigh as much as bright ones)."""
-    m = ref.mean(axis=-1)
-    keep = m >= floor * m.max()
-    d = (est - ref).mean(axis=-1)
-    return float(np.sqrt(np.mean((d[keep] / m[keep]) ** 2)))
+    """Per-pixel relative RMS over pixels ≥ floor·max (the strict reading of 'per-pixel
+    relative RMS noise': dim pixels weigh as much as bright ones)."""
+    return relative_rms(np.asarray(est, np.float64) - ref, ref, floor)
 
 
 def rel_rms_global(est: np.ndarray, ref: np.ndarray, floor: float = 0.05) -> float:
     """‖E − E_ref‖₂ / ‖E_ref‖₂ over the same pixels (the error metric of DESIGN §10)."""
-    m = ref.mean(axis=-1)
-    keep = m >= floor * m.max()
-    d = (est - ref).mean(axis=-1)
-    return float(np.linalg.norm(d[keep]) / np.linalg.norm(m[keep]))
+    return relative_l2(est, ref, floor)
 
 
 def fit_power(spps, errs):

@@ -16,14 +16,14 @@ from pathlib import Path
 
 import numpy as np
 
+from nearfield.metrics import half_difference_noise
+
 ROOT = Path(__file__).resolve().parents[1]
 
 
 def _noise(a, b, floor=0.05):
-    m = 0.5 * (a + b).mean(axis=-1)
-    keep = m >= floor * m.max()
-    d = (a - b).mean(axis=-1) / np.sqrt(2.0)
-    return float(np.sqrt(np.mean((d[keep] / m[keep]) ** 2)))
+    """Relative RMS noise of ONE of two independent renders a, b."""
+    return half_difference_noise(a, b, floor, of="single")
 
 
 def measure(target: float = 0.01) -> dict:
