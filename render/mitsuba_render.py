@@ -13,6 +13,16 @@ synthetic source it was measured from (DESIGN §8).
   in the source frame, so they are wrapped to take world positions/directions.
   ``reflector_flashlight`` (its own millimetre scene of mirror, bulb and glass) is not
   supported yet and raises ConfigError.
+* **ptracer without Russian roulette** (``rr_depth = max_depth``). Mitsuba 3.9's particle
+  tracer decides survival with q = min(max(throughput)·η², 0.95), where the throughput
+  starts at the emitter's sample weight (for a light-field model, the source's flux in W,
+  ~1e-4 for the datasets here). Past ``rr_depth`` (default 5) almost every particle dies
+  and the survivors carry weight 1/q: unbiased only in expectation, with a tail so heavy
+  that 4–16 renders at 64 spp missed it (−2.3 % … +1.8 % against ``path`` on the room at
+  max_depth 8, 0.1 % without roulette); and a particle with a negative weight (signed
+  models) gets q < 0 and is dropped uncompensated, a real bias. The camera-side roulette
+  of ``path`` / ``volpath`` starts from importance 1 and is scale-free, so it is kept.
+  ``max_depth`` bounds the cost of the particle paths instead.
 * :func:`compare` — relative L2 error and signed error image.
 * :func:`write_render` — EXR (float32, atomic) plus a tone-mapped sRGB PNG preview.
 
@@ -57,8 +67,10 @@ def _render(mi, scene: Scene, lights: dict, integrator, spp, max_depth, seed, pr
     from nearfield.acquire.volpath import _pass_seed
     n_pass = -(-int(spp) // PASS_SPP)
     passes = [spp // n_pass + (k < spp % n_pass) for k in range(n_pass)]
-    loaded = mi.load_dict(scene.to_mitsuba(mi, lights, integrator=integrator,
-                                           max_depth=max_depth, spp=passes[0]))
+    d = scene.to_mitsuba(mi, lights, integrator=integrator, max_depth=max_depth, spp=passes[0])
+    if integrator == "ptracer":
+        d["integrator"]["rr_depth"] = int(max_depth)   # no roulette: see the module docstring
+    loaded = mi.load_dict(d)
     c = scene.camera
     total = np.zeros((c.height, c.width, 3))
     if progress:

@@ -185,19 +185,49 @@ def test_model_render_is_finite_and_lit(projector, small_scene):
     assert -img[img < 0].sum() < 0.05 * img[img > 0].sum()
 
 
+def _mean_and_sigma(render, n_pass, **kw):
+    """Image mean over ``n_pass`` independent passes and its standard error (per-pass spread)."""
+    m = np.array([render(seed=s, **kw).mean() for s in range(n_pass)])
+    return m.mean(), m.std(ddof=1) / np.sqrt(n_pass)
+
+
 def test_path_and_ptracer_agree(projector, small_scene):
-    """Direct lighting (max_depth 2): image means of path, volpath and ptracer agree within 5σ,
-    σ from the spread over 4 seeds each. (At max_depth 8 the two differ by ~6 % in this
-    room with both the model and the truth source; see the issue report.)"""
+    """Image means of path, volpath and ptracer agree within 4σ (σ from the per-pass spread,
+    16 / 8 / 4 passes of 64 spp) with interreflections (max_depth 8; measured: ptracer/path
+    0.9988 ± 0.0025 at 32 / 16 passes). With ptracer's Russian roulette on (Mitsuba's
+    default, see mitsuba_render) the particles (weight ≈ flux ≈ 1e-4 W) nearly all died past
+    depth 5 and the ratio read 0.977 (4 passes) or 1.018 (16, one firefly): a heavy tail this
+    test may miss; the negation test below catches the roulette deterministically."""
     _, model = projector
-    means = {}
-    for integ in ("path", "volpath", "ptracer"):
-        m = [R.render_model(model, small_scene, integrator=integ, spp=64, seed=s, max_depth=2).mean()
-             for s in range(4)]
-        means[integ] = (np.mean(m), np.std(m, ddof=1) / 2.0)
-    (a, sa), (b, sb), (c, sc) = means["path"], means["ptracer"], means["volpath"]
-    assert abs(a - b) < 5 * np.hypot(sa, sb), means
-    assert abs(a - c) < 5 * np.hypot(sa, sc), means
+    kw = dict(spp=64, max_depth=8)
+
+    def render(integ, **k):
+        return R.render_model(model, small_scene, integrator=integ, **kw, **k)
+    a, sa = _mean_and_sigma(lambda **k: render("path", **k), 16)
+    b, sb = _mean_and_sigma(lambda **k: render("ptracer", **k), 8)
+    c, sc = _mean_and_sigma(lambda **k: render("volpath", **k), 4)
+    assert sb < 0.01 * b and sa < 0.01 * a        # the test can resolve a 4 % difference
+    assert abs(a - b) < 4 * np.hypot(sa, sb), (a, sa, b, sb)
+    assert abs(a - c) < 4 * np.hypot(sa, sc), (a, sa, c, sc)
+
+
+def test_signed_model_renders_linearly_with_ptracer(projector, small_scene):
+    """A model and its negation give exactly opposite ptracer images at max_depth 8 (same
+    seed, same samples: the alias table is over |E|): no roulette drops the negative
+    particles (Mitsuba's q = min(max(throughput), 0.95) is < 0 for them). The model is
+    scaled to 1 W so that positive particles would survive roulette: with it on, the
+    negated image came out 3 % dimmer."""
+    _, model_path = projector
+    from dataclasses import replace
+    from nearfield.modelfile import load_model
+    model = load_model(model_path)
+    model = replace(model, coefficients=model.coefficients / model.flux().mean())
+    neg = replace(model, coefficients=-model.coefficients)
+    kw = dict(integrator="ptracer", spp=16, max_depth=8, seed=3)
+    a = R.render_model(model, small_scene, **kw)
+    b = R.render_model(neg, small_scene, **kw)
+    assert a.mean() > 0
+    np.testing.assert_allclose(b, -a, rtol=1e-5, atol=1e-6 * np.abs(a).max())
 
 
 def test_truth_render_matches_model_render(projector, small_scene):
