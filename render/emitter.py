@@ -51,8 +51,10 @@ What the plugin computes (Dr.Jit, vectorised; per-model constants are opaque):
   p_A·r²/cosθ_y; weight L̂·(cosθ_y/r²)/p_A. ``pdf_direction`` returns the same density.
 * ``sample_ray``: an alias table (numpy, O(n) to build, O(1) per sample) over
   a_n = Σ_c |E_n,c| (n = ijkl; E the measurements, proportional to |L_ijkl|·h²·A_kl)
-  picks n from ``sample2.x`` (with sample reuse for u), (u, v) from the basis inverse
-  CDF, (s, t) uniform in cell kl of image ij (per-image origins) from ``sample3``; the
+  picks n from ``sample2.x`` (refined below float32 resolution by the otherwise unused
+  wavelength sample, in float64; the remainder inside the alias column is reused for u,
+  so low-discrepancy samplers stay stratified through the choice), (u, v) from the
+  basis inverse CDF, (s, t) uniform in cell kl of image ij (per-image origins) from ``sample3``; the
   ray goes from (u, v, z_s) toward (s, t, z_s + d). Weight per channel:
   L_n,c·h_u h_v A·(Σa/a_n) for the exact model (times G(y, m) for the shift-invariant
   one, whose L̂·G carries the geometric term), so E[weight] = model.flux() (exact) and
@@ -184,7 +186,8 @@ def register(mi=None):
     """Register the ``"nearfield_lightfield"`` emitter for the current variant (once per
     variant) and return its class. Properties: ``model`` (a model-file path, or a key
     that :func:`emitter_dict` registered for an in-memory model), ``to_world`` (rigid,
-    model frame → world) and Mitsuba's ``sampling_weight``."""
+    model frame → world), ``sample_reuse`` (bool, default true; false is an ablation of
+    the particle sampling) and Mitsuba's ``sampling_weight``."""
     mi = _mitsuba(mi)
     variant = mi.variant()
     with _lock:
@@ -195,12 +198,14 @@ def register(mi=None):
         return _CLASSES[variant]
 
 
-def emitter_dict(model_or_path, to_world=None, *, sampling_weight: float = 1.0, mi=None) -> dict:
+def emitter_dict(model_or_path, to_world=None, *, sampling_weight: float = 1.0,
+                 sample_reuse: bool = True, mi=None) -> dict:
     """Scene-dict fragment: a ``rectangle`` covering the model's S support with the
     ``nearfield_lightfield`` emitter attached. ``model_or_path``: a LightFieldModel (kept
     in a module registry under a fresh key for the life of the process) or a model file
     path. ``to_world``: rigid placement (4×4 array or ``ScalarTransform4f``) applied after
-    the model's pose."""
+    the model's pose. ``sample_reuse=False`` is an ablation of ``sample_ray`` (u from a
+    fresh number instead of the alias remainder; see ``sample_ray_local``)."""
     mi = _mitsuba(mi)
     register(mi)
     if isinstance(model_or_path, LightFieldModel):
@@ -219,7 +224,8 @@ def emitter_dict(model_or_path, to_world=None, *, sampling_weight: float = 1.0, 
     T = mi.ScalarTransform4f
     return {"type": "rectangle", "to_world": T(shape.tolist()),
             "emitter": {"type": PLUGIN_NAME, "model": key, "to_world": T(M.tolist()),
-                        "sampling_weight": float(sampling_weight)}}
+                        "sampling_weight": float(sampling_weight),
+                        "sample_reuse": bool(sample_reuse)}}
 
 
 def _colour_map(model: LightFieldModel) -> list[int]:
@@ -316,6 +322,7 @@ def _define(mi):
             rec[:, 2 + nc:] = rw[alias]
             self._records = Float(rec.ravel())
             self.n_meas = E.size
+            self.reuse = bool(props["sample_reuse"]) if "sample_reuse" in props else True
             # basis inverse CDF bracket table
             tab = b.inverse_cdf(np.linspace(0.0, 1.0, _TABLE))
             self._icdf = Float(tab.astype(np.float32))
@@ -516,20 +523,39 @@ def _define(mi):
         def pdf_position(self, ps, active=True):
             return dr.select(active, dr.rcp(mi.Float(self._area)), 0.0)
 
-        def sample_ray_local(self, sample2, sample3):
-            """(u, v, s, t, per-channel weight list) of an emitted particle (model frame)."""
+        def sample_ray_local(self, sample1, sample2, sample3):
+            """(u, v, s, t, per-channel weight list) of an emitted particle (model frame).
+
+            The alias slot and its keep/alias decision come from ξ = sample2.x, refined
+            below float32 resolution by sample1 (the wavelength sample, which an RGB
+            emitter does not otherwise need): ξ' = frac(ξ + 2⁻²³·sample1) in float64, so
+            the N ≫ 2¹⁰ slots of a large model each get probability 1/N, not a whole number
+            of 2⁻²³ steps of the sampler's float32 output. The remainder of ξ' inside the
+            chosen column, rescaled to [0, 1), places u (sample reuse): the high bits of
+            the sampler's stratified coordinate choose the measure, the low bits the
+            position, so a low-discrepancy sequence stays stratified in (measure, u).
+            With ``sample_reuse = false`` (an ablation), u comes from sample1 instead and
+            the choice from ξ alone."""
             N = self.n_meas
-            x = Float(sample2.x) * N
-            idx = mi.UInt32(dr.minimum(Int(dr.floor(x)), N - 1))
-            frac = x - Float(idx)
+            F64 = mi.Float64
+            xi = F64(sample2.x)
+            if self.reuse:
+                xi = xi + F64(sample1) * (2.0 ** -23)
+                xi = xi - dr.floor(xi)
+            x = xi * N
+            idx = mi.UInt32(dr.clip(Int(dr.floor(x)), 0, N - 1))
+            frac = x - F64(idx)
             base = idx * self._stride
-            q = dr.gather(Float, self._records, base)
+            q = F64(dr.gather(Float, self._records, base))
             keep = frac < q
             alias_n = dr.reinterpret_array(mi.UInt32, dr.gather(Float, self._records, base + 1))
             n = dr.select(keep, idx, alias_n)
-            reuse = dr.select(keep, frac / dr.maximum(q, 1e-30),
-                              (frac - q) / dr.maximum(1.0 - q, 1e-30))
-            reuse = dr.clip(reuse, 0.0, 1.0 - 1e-7)
+            if self.reuse:
+                reuse = Float(dr.select(keep, frac / dr.maximum(q, 1e-300),
+                                        (frac - q) / dr.maximum(1.0 - q, 1e-300)))
+                reuse = dr.clip(reuse, 0.0, 1.0 - 1e-7)
+            else:
+                reuse = Float(sample1)
             n = Int(n)
             per_img = self.n_t * self.n_s
             ij = n // per_img
@@ -551,7 +577,7 @@ def _define(mi):
             return u, v, s, t, w
 
         def sample_ray(self, time, sample1, sample2, sample3, active=True):
-            u, v, s, t, w = self.sample_ray_local(sample2, sample3)
+            u, v, s, t, w = self.sample_ray_local(sample1, sample2, sample3)
             d = dr.normalize(self._to_world_v(mi.Vector3f(s - u, t - v, self._d)))
             p = self._to_world_p(u, v)
             # leave the rectangle's own surface, as SurfaceInteraction.spawn_ray does

@@ -340,3 +340,47 @@ def test_plugin_is_registered_by_import_mitsuba(tmp_path):
     shape = mi.load_dict({"type": "rectangle",
                           "emitter": {"type": "nearfield_lightfield", "model": str(path)}})
     assert shape.emitter() is not None and nearfield.load_model(path).coefficients.shape == m.coefficients.shape
+
+
+def _ld_fraction_below(em, model, kind, spp, groups, seed, fresh_independent=False):
+    """Estimate of the flux emitted from u < a (a inside the grid) from ``groups``
+    sequences of ``spp`` particles, as Mitsuba's ptracer draws them (sample1, sample2,
+    sample3 in that order from the sensor's sampler, one sequence per pixel)."""
+    g = model.geometry.grid
+    a = g.u0 + 0.8 * g.h_u
+    smp = mi.load_dict({"type": kind, "sample_count": spp})
+    smp.set_samples_per_wavefront(spp)
+    smp.seed(seed, groups * spp)
+    s1, s2, s3 = smp.next_1d(), smp.next_2d(), smp.next_2d()
+    if fresh_independent:
+        s1 = _f(np.random.default_rng(seed + 1000).random(groups * spp))
+    ray, w = em.sample_ray(0.0, s1, s2, s3)
+    u = np.array(ray.o)[0]
+    return float((np.array(w)[0] * (u < a)).mean()), a
+
+
+def test_sample_ray_keeps_low_discrepancy_through_the_choice():
+    """The alias remainder placing u keeps ldsampler's stratification through the discrete
+    choice: the flux from u < a (exact: Σ L·h²A·F((a − c_i)/h)) from 64 sequences of 256
+    particles has, over 16 seeds, a relative RMS error ~10× below the independent
+    sampler's (measured 0.08–0.10), and 4–10× below the same ldsampler run with u from a
+    fresh number (the next LD dimension, or an independent one). A model of 6 measures:
+    the gain needs sequences much longer than the alias table (on a 72-measure model at
+    256 spp it shrinks to ~0.5 and reuse ≈ fresh)."""
+    model = random_model("A", seed=4, n_s=1, n_t=1)          # signed, 3×2 measures
+    g = model.geometry.grid
+    ems = {r: mi.load_dict(E.emitter_dict(model, sample_reuse=r)).emitter() for r in (True, False)}
+    a = g.u0 + 0.8 * g.h_u
+    F = model.basis.cdf((a - (g.u0 + np.arange(g.n_u) * g.h_u)) / g.h_u)
+    exact = float((model.coefficients[..., 0].sum(axis=(1, 2, 3)) * F).sum()
+                  * g.cell_area * model.geometry.pixels.cell_area)
+
+    def rmse(reuse, kind, fresh=False):
+        e = np.array([_ld_fraction_below(ems[reuse], model, kind, 256, 64, s, fresh)[0]
+                      for s in range(16)])
+        return float(np.sqrt(np.mean((e / exact - 1.0) ** 2)))
+    ld, indep = rmse(True, "ldsampler"), rmse(True, "independent")
+    fresh_ld, fresh_indep = rmse(False, "ldsampler"), rmse(False, "ldsampler", fresh=True)
+    assert indep < 0.1                          # the estimator resolves the model at all
+    assert ld < 0.25 * indep, (ld, indep)
+    assert ld < 0.4 * min(fresh_ld, fresh_indep), (ld, fresh_ld, fresh_indep)
