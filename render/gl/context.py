@@ -1,0 +1,185 @@
+"""OpenGL contexts for the GPU renderer, and the few raw GL calls moderngl 5.13 lacks.
+
+:func:`create_context` gives a moderngl context of at least GL ``require`` (4.5 by
+default): EGL headless when asked or when there is no ``DISPLAY`` (Mesa's llvmpipe on a
+machine without a GPU, the driver's EGL on an NVIDIA one), otherwise moderngl's default
+standalone context (GLX/WGL). Failure is one :class:`~nearfield.errors.ConfigError` line.
+
+:class:`RawGL` (DESIGN §11): moderngl 5.13 has no depth texture arrays and cannot attach a
+texture array to a framebuffer, so the renderer creates its layered shadow-map target
+itself — ``glTexImage3D(GL_TEXTURE_2D_ARRAY, GL_DEPTH_COMPONENT32F)`` plus
+``glFramebufferTexture`` (a *layered* attachment: one instanced draw whose geometry shader
+writes ``gl_Layer`` fills every layer) — through function pointers from
+``eglGetProcAddress`` (EGL) or ``glXGetProcAddressARB`` (GLX). The shaders that sample it
+declare ``layout(binding = N)`` (assigning a ``sampler2DArrayShadow`` uniform from moderngl
+silently fails), and the renderer binds the texture to unit N before each draw.
+"""
+from __future__ import annotations
+
+import ctypes
+import ctypes.util
+import os
+
+from nearfield.errors import ConfigError
+
+__all__ = ["create_context", "RawGL", "GL_TEXTURE_2D_ARRAY"]
+
+GL_TEXTURE0 = 0x84C0
+GL_TEXTURE_2D_ARRAY = 0x8C1A
+GL_DEPTH_COMPONENT = 0x1902
+GL_DEPTH_COMPONENT32F = 0x8CAC
+GL_FLOAT = 0x1406
+GL_UNSIGNED_BYTE = 0x1401
+GL_RGBA = 0x1908
+GL_TEXTURE_MIN_FILTER = 0x2801
+GL_TEXTURE_MAG_FILTER = 0x2800
+GL_TEXTURE_WRAP_S = 0x2802
+GL_TEXTURE_WRAP_T = 0x2803
+GL_NEAREST = 0x2600
+GL_LINEAR = 0x2601
+GL_CLAMP_TO_EDGE = 0x812F
+GL_TEXTURE_COMPARE_MODE = 0x884C
+GL_TEXTURE_COMPARE_FUNC = 0x884D
+GL_COMPARE_REF_TO_TEXTURE = 0x884E
+GL_LEQUAL = 0x0203
+GL_FRAMEBUFFER = 0x8D40
+GL_DEPTH_ATTACHMENT = 0x8D00
+GL_FRAMEBUFFER_COMPLETE = 0x8CD5
+GL_NONE = 0
+GL_UNPACK_ALIGNMENT = 0x0CF5
+
+
+def create_context(*, headless: bool | None = None, require: int = 450):
+    """A moderngl context with GL ≥ ``require`` (e.g. 450 = 4.5).
+
+    ``headless=None`` picks EGL when ``DISPLAY`` is unset, else the default standalone
+    context; ``True`` forces EGL, ``False`` forces the default. Raises ConfigError (one
+    line) when no context of that version can be created."""
+    import moderngl
+    if headless is None:
+        headless = not os.environ.get("DISPLAY")
+    tries = [("egl", {"backend": "egl"})] if headless else [("default", {}), ("egl", {"backend": "egl"})]
+    errors = []
+    for name, kw in tries:
+        try:
+            ctx = moderngl.create_standalone_context(require=require, **kw)
+        except Exception as e:   # moderngl raises plain Exception with multi-line text
+            errors.append(f"{name}: {str(e).strip().splitlines()[0] if str(e).strip() else type(e).__name__}")
+            continue
+        if ctx.version_code < require:
+            errors.append(f"{name}: GL {ctx.version_code} < {require}")
+            ctx.release()
+            continue
+        ctx.extra = {"backend": name}
+        return ctx
+    raise ConfigError(f"no OpenGL {require // 100}.{require % 100 // 10} context "
+                      f"({'; '.join(errors)}); on a machine without a GPU install Mesa's EGL (libegl-mesa0)")
+
+
+def _proc_loader(backend: str):
+    """A function name → address lookup for the current context's GL."""
+    if backend == "egl":
+        lib = ctypes.CDLL(ctypes.util.find_library("EGL") or "libEGL.so.1")
+        get = lib.eglGetProcAddress
+    else:
+        lib = ctypes.CDLL(ctypes.util.find_library("GL") or "libGL.so.1")
+        get = lib.glXGetProcAddressARB
+    get.restype = ctypes.c_void_p
+    get.argtypes = [ctypes.c_char_p]
+
+    def load(name: str, restype, *argtypes):
+        addr = get(name.encode())
+        if not addr:
+            raise ConfigError(f"OpenGL function {name} not found")
+        return ctypes.CFUNCTYPE(restype, *argtypes)(addr)
+    return load
+
+
+class RawGL:
+    """The handful of GL 4.5 entry points the renderer needs beyond moderngl."""
+
+    def __init__(self, ctx):
+        backend = getattr(ctx, "extra", None) or {}
+        backend = backend.get("backend", "egl" if not os.environ.get("DISPLAY") else "default")
+        load = _proc_loader("egl" if backend == "egl" else "glx")
+        u, i, p, v = ctypes.c_uint, ctypes.c_int, ctypes.c_void_p, None
+        self.GenTextures = load("glGenTextures", v, i, ctypes.POINTER(u))
+        self.DeleteTextures = load("glDeleteTextures", v, i, ctypes.POINTER(u))
+        self.BindTexture = load("glBindTexture", v, u, u)
+        self.ActiveTexture = load("glActiveTexture", v, u)
+        self.TexImage3D = load("glTexImage3D", v, u, i, i, i, i, i, i, u, u, p)
+        self.TexSubImage3D = load("glTexSubImage3D", v, u, i, i, i, i, i, i, i, u, u, p)
+        self.TexParameteri = load("glTexParameteri", v, u, u, i)
+        self.GenFramebuffers = load("glGenFramebuffers", v, i, ctypes.POINTER(u))
+        self.DeleteFramebuffers = load("glDeleteFramebuffers", v, i, ctypes.POINTER(u))
+        self.BindFramebuffer = load("glBindFramebuffer", v, u, u)
+        self.FramebufferTexture = load("glFramebufferTexture", v, u, u, u, i)
+        self.CheckFramebufferStatus = load("glCheckFramebufferStatus", u, u)
+        self.DrawBuffer = load("glDrawBuffer", v, u)
+        self.ReadBuffer = load("glReadBuffer", v, u)
+        self.PixelStorei = load("glPixelStorei", v, u, i)
+        self.GetIntegerv = load("glGetIntegerv", v, u, ctypes.POINTER(i))
+
+    def depth_array(self, size: int, layers: int, *, compare: bool = True, linear: bool = True) -> int:
+        """A ``size``² × ``layers`` GL_DEPTH_COMPONENT32F texture array (linear or nearest
+        filtering; depth comparison ≤ when ``compare``); returns its GL name."""
+        name = ctypes.c_uint(0)
+        self.GenTextures(1, ctypes.byref(name))
+        t = GL_TEXTURE_2D_ARRAY
+        self.ActiveTexture(GL_TEXTURE0)
+        self.BindTexture(t, name.value)
+        self.TexImage3D(t, 0, GL_DEPTH_COMPONENT32F, size, size, layers, 0, GL_DEPTH_COMPONENT, GL_FLOAT, None)
+        f = GL_LINEAR if linear else GL_NEAREST
+        for k, val in ((GL_TEXTURE_MIN_FILTER, f), (GL_TEXTURE_MAG_FILTER, f),
+                       (GL_TEXTURE_WRAP_S, GL_CLAMP_TO_EDGE), (GL_TEXTURE_WRAP_T, GL_CLAMP_TO_EDGE)):
+            self.TexParameteri(t, k, val)
+        if compare:
+            self.TexParameteri(t, GL_TEXTURE_COMPARE_MODE, GL_COMPARE_REF_TO_TEXTURE)
+            self.TexParameteri(t, GL_TEXTURE_COMPARE_FUNC, GL_LEQUAL)
+        self.BindTexture(t, 0)
+        return name.value
+
+    def layered_depth_framebuffer(self, texture: int) -> int:
+        """A framebuffer whose depth attachment is every layer of ``texture`` (layered
+        rendering: the geometry shader's ``gl_Layer`` picks the layer); no colour."""
+        fbo = ctypes.c_uint(0)
+        prev = ctypes.c_int(0)
+        self.GetIntegerv(0x8CA6, ctypes.byref(prev))   # GL_DRAW_FRAMEBUFFER_BINDING
+        self.GenFramebuffers(1, ctypes.byref(fbo))
+        self.BindFramebuffer(GL_FRAMEBUFFER, fbo.value)
+        self.FramebufferTexture(GL_FRAMEBUFFER, GL_DEPTH_ATTACHMENT, texture, 0)
+        self.DrawBuffer(GL_NONE)
+        self.ReadBuffer(GL_NONE)
+        status = self.CheckFramebufferStatus(GL_FRAMEBUFFER)
+        self.BindFramebuffer(GL_FRAMEBUFFER, prev.value)
+        if status != GL_FRAMEBUFFER_COMPLETE:
+            raise ConfigError(f"layered shadow framebuffer incomplete (status 0x{status:x})")
+        return fbo.value
+
+    def bind_array(self, unit: int, texture: int) -> None:
+        self.ActiveTexture(GL_TEXTURE0 + unit)
+        self.BindTexture(GL_TEXTURE_2D_ARRAY, texture)
+        self.ActiveTexture(GL_TEXTURE0)
+
+    def write_array_level(self, texture: int, level: int, data, width: int, height: int, layers: int) -> None:
+        """Upload RGBA8 ``data`` (layers, height, width, 4) into mip ``level`` of a texture
+        array (moderngl's TextureArray.write has no level argument)."""
+        import numpy as np
+        buf = np.ascontiguousarray(data, dtype=np.uint8)
+        self.ActiveTexture(GL_TEXTURE0)
+        self.BindTexture(GL_TEXTURE_2D_ARRAY, texture)
+        self.PixelStorei(GL_UNPACK_ALIGNMENT, 1)
+        self.TexSubImage3D(GL_TEXTURE_2D_ARRAY, level, 0, 0, 0, width, height, layers, GL_RGBA,
+                           GL_UNSIGNED_BYTE, buf.ctypes.data_as(ctypes.c_void_p))
+        self.BindTexture(GL_TEXTURE_2D_ARRAY, 0)
+
+    def delete_texture(self, texture: int) -> None:
+        n = ctypes.c_uint(texture)
+        self.DeleteTextures(1, ctypes.byref(n))
+
+    def delete_framebuffer(self, fbo: int) -> None:
+        n = ctypes.c_uint(fbo)
+        self.DeleteFramebuffers(1, ctypes.byref(n))
+
+    def bind_framebuffer(self, fbo: int) -> None:
+        self.BindFramebuffer(GL_FRAMEBUFFER, fbo)

@@ -1,0 +1,733 @@
+"""One-pass moderngl renderer of scenes lit by light-field models (DESIGN §8, issue 6).
+
+Each measure ij of each model is a projective-textured light at c_ij with its own shadow
+map (one layer of a GL_DEPTH_COMPONENT32F texture array, all layers filled by one
+instanced draw through a layered framebuffer, see :mod:`.context`); the measure images
+live in one texture array (one layer per measure); one lighting pass sums every measure
+(``shaders/lighting_fs.glsl`` has the formulas and their derivation from
+:mod:`nearfield.model`). The approximations are compile-time ``#define`` switches
+(:class:`GLOptions`; DESIGN §11: no uniform ``if``).
+
+Camera: Mitsuba's ``perspective`` sensor (horizontal ``fov``, look-at frame, pixel centres
+at (k + ½)/W) and box pixel filter: the image is rendered at ``supersample``² sub-pixels
+per pixel (regular grid) and box-averaged, so with ``supersample`` > 1 silhouettes approach
+Mitsuba's pixel integrals; smooth regions agree at any ``supersample``.
+
+Units: the image is linear radiance [W m⁻² sr⁻¹ in the model's units], like
+:func:`nearfield.render.mitsuba_render.render_model` (direct lighting only: that function
+with ``max_depth=2``). Each model's S rectangle is drawn black (Mitsuba's render gives it
+a black BSDF) and casts no shadow (light leaves S toward +z).
+"""
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, fields, replace
+from importlib import resources
+from typing import Sequence
+
+import numpy as np
+
+from nearfield.errors import ConfigError
+from nearfield.model import LightFieldModel
+from nearfield.render.scene import Camera, Scene
+
+from .context import RawGL
+from .meshes import VERTEX_FORMAT, scene_batches
+
+__all__ = ["GLOptions", "OPTION_CHOICES", "FrameTimings", "GLRenderer", "camera_matrices",
+           "basis_nodes", "shader_source"]
+
+#: Allowed values of every :class:`GLOptions` field (the GUI builds its panel from it).
+OPTION_CHOICES: dict[str, tuple] = {
+    "lookup": ("centre", "footprint", "samples"),
+    "filtering": ("linear", "nearest"),
+    "samples": (1, 4, 9, 16, 25, 36, 64),
+    "shadows": ("none", "hard", "pcf", "per_sample"),
+    "storage": ("float32", "float16", "srgbe"),
+    "shadow_size": (256, 512, 1024, 2048),
+    "supersample": (1, 2, 3, 4),
+}
+
+#: most bytes the per-sample shadow maps may take (their size shrinks to fit)
+PER_SAMPLE_BYTES = 512 * 2 ** 20
+
+
+@dataclass(frozen=True)
+class GLOptions:
+    """Compile-time switches of the GPU renderer (each becomes a ``#define``)."""
+
+    lookup: str = "samples"
+    """``centre``: the seed's shift-invariant approximation, texture L^a at the cell hit from
+    the measure centre c_ij (point light); ``footprint``: the same point light, texture
+    averaged over the support's image on M (mip level, the seed's mip-map/summed-area
+    idea); ``samples``: K product nodes per basis support, the exact model's integral
+    (converges to the exact direct lighting as K grows)."""
+    filtering: str = "linear"
+    """``linear``: bilinear texture filtering (``samples``: each node's stratum averaged
+    exactly over its image on M); ``nearest``: one cell (the seed's blocky look; for
+    ``samples`` the midpoint rule)."""
+    samples: int = 16
+    """K nodes per support for ``lookup="samples"`` (a perfect square, √K per axis)."""
+    shadows: str = "pcf"
+    """``none``; ``hard`` (one shadow map at c_ij per measure, one depth test);
+    ``pcf`` (the same maps, 3×3 bilinear percentage-closer filter); ``per_sample``
+    (``samples`` only: one shadow map per node, sizes shrink to fit 512 MiB)."""
+    storage: str = "float32"
+    """Measure texture format: ``float32``, ``float16``, ``srgbe`` (8-bit RGBA signed RGBE,
+    decoded in the shader before filtering)."""
+    shadow_size: int = 1024
+    """Shadow map side [texels]."""
+    supersample: int = 1
+    """Sub-pixels per pixel side (box-averaged, like Mitsuba's box filter)."""
+
+    def __post_init__(self):
+        for f in fields(self):
+            v = getattr(self, f.name)
+            if v not in OPTION_CHOICES[f.name] or (isinstance(v, bool)):
+                raise ConfigError(f"GL option {f.name}={v!r}: expected one of "
+                                  f"{', '.join(str(c) for c in OPTION_CHOICES[f.name])}")
+        if self.shadows == "per_sample" and self.lookup != "samples":
+            raise ConfigError("GL option shadows=per_sample needs lookup=samples")
+
+    @property
+    def nodes_per_axis(self) -> int:
+        return int(round(np.sqrt(self.samples))) if self.lookup == "samples" else 1
+
+    def defines(self) -> dict[str, str]:
+        """The ``#define``s these options compile to."""
+        return {f"LOOKUP_{self.lookup.upper()}": "1", f"FILTER_{self.filtering.upper()}": "1",
+                "KA": str(self.nodes_per_axis), f"SHADOW_{self.shadows.upper()}": "1",
+                f"STORAGE_{self.storage.upper()}": "1", "SHADOW_SIZE": str(self.shadow_size),
+                "SUPERSAMPLE": str(self.supersample)}
+
+    @classmethod
+    def parse(cls, items: Sequence[str], base: "GLOptions | None" = None) -> "GLOptions":
+        """Options from ``key=value`` strings (the CLI's ``--option``), on top of ``base``."""
+        kw = {}
+        names = {f.name: f for f in fields(cls)}
+        for item in items:
+            key, sep, value = str(item).partition("=")
+            key, value = key.strip(), value.strip()
+            if not sep or key not in names:
+                raise ConfigError(f"--option {item!r}: expected key=value with key one of {', '.join(names)}")
+            choices = OPTION_CHOICES[key]
+            if isinstance(choices[0], int):
+                try:
+                    value = int(value)
+                except ValueError:
+                    raise ConfigError(f"--option {key}={value!r}: expected one of "
+                                      f"{', '.join(map(str, choices))}") from None
+            if value not in choices:
+                raise ConfigError(f"--option {key}={value!r}: expected one of {', '.join(map(str, choices))}")
+            kw[key] = value
+        return replace(base or cls(), **kw)
+
+
+@dataclass
+class FrameTimings:
+    """Wall-clock milliseconds of one frame, each pass timed after ``ctx.finish()`` (GPU
+    timer queries under-report on llvmpipe); ``shadow_ms`` is 0 when the maps were reused."""
+    shadow_ms: float
+    lighting_ms: float
+    total_ms: float
+
+
+def shader_source(name: str) -> str:
+    return resources.files("nearfield.render.gl").joinpath("shaders", name).read_text(encoding="utf-8")
+
+
+def _compose(name: str, defines: dict[str, str]) -> str:
+    from nearfield.srgbe import GLSL_DECODE
+    head = "#version 450 core\n" + "".join(f"#define {k} {v}\n" for k, v in defines.items())
+    return head + shader_source(name).replace("SRGBE_DECODE", GLSL_DECODE)
+
+
+def camera_matrices(camera: Camera, near: float = 1e-2, far: float = 1e3, aspect_size=None):
+    """(view_proj 4×4, camera position): Mitsuba's perspective sensor (``fov`` horizontal,
+    frame from look_at/up) as a GL projection (NDC y up: row 0 of the GL image is the
+    bottom)."""
+    o = np.asarray(camera.position, np.float64)
+    f = np.asarray(camera.look_at, np.float64) - o
+    f /= np.linalg.norm(f)
+    left = np.cross(np.asarray(camera.up, np.float64), f)
+    left /= np.linalg.norm(left)
+    up = np.cross(f, left)
+    right = -left
+    V = np.eye(4)
+    V[0, :3], V[1, :3], V[2, :3] = right, up, -f
+    V[:3, 3] = -V[:3, :3] @ o
+    w, h = aspect_size or (camera.width, camera.height)
+    sx = 1.0 / np.tan(np.radians(camera.fov) / 2)
+    sy = sx * w / h
+    P = np.zeros((4, 4))
+    P[0, 0], P[1, 1] = sx, sy
+    P[2, 2], P[2, 3] = -(far + near) / (far - near), -2 * far * near / (far - near)
+    P[3, 2] = -1.0
+    return P @ V, o
+
+
+def basis_nodes(basis, ka: int) -> np.ndarray:
+    """(ka, 4) rows (ξ, Δξ, weight, 0), units of h: stratum a = [F⁻¹(a/ka), F⁻¹((a+1)/ka)]
+    of the basis CDF F (mass 1/ka each), ξ its φ-weighted centroid (so the linear factor
+    n·(y − x) is integrated exactly per stratum), Δξ its width."""
+    edges = basis.inverse_cdf(np.arange(ka + 1) / ka)
+    edges[0], edges[-1] = -basis.support, basis.support
+    mass = basis.interval_integral(edges[:-1], edges[1:])
+    centroid = basis.interval_moment(edges[:-1], edges[1:]) / mass
+    out = np.zeros((ka, 4))
+    out[:, 0], out[:, 1], out[:, 2] = centroid, np.diff(edges), mass / basis.integral
+    return out
+
+
+def _variance_width(basis) -> float:
+    """√(12·Var φ): the width of the box with φ's variance (units of h)."""
+    b = basis.support
+    x = np.linspace(-b, b, 4001)
+    w = basis.value(x)
+    var = np.trapezoid(w * x * x, x) / np.trapezoid(w, x)
+    return float(np.sqrt(12 * var))
+
+
+def _pow2(n: int) -> int:
+    return 1 << max(int(n) - 1, 0).bit_length()
+
+
+def _frustum(l, r, b, t, n, f) -> np.ndarray:
+    """World-from-view frustum with the view looking along +Z (clip w = Z)."""
+    P = np.zeros((4, 4))
+    P[0, 0], P[0, 2] = 2 * n / (r - l), -(r + l) / (r - l)
+    P[1, 1], P[1, 2] = 2 * n / (t - b), -(t + b) / (t - b)
+    P[2, 2], P[2, 3] = (f + n) / (f - n), -2 * f * n / (f - n)
+    P[3, 2] = 1.0
+    return P
+
+
+def _attribs(prog, vbo):
+    """(vbo, format, names…) for :data:`VERTEX_FORMAT`, skipping (padding over) the
+    attributes the compiler dropped from ``prog``."""
+    fmt, names = [], []
+    for f, name in zip(VERTEX_FORMAT.split(), ("in_pos", "in_nrm", "in_rgb", "in_par")):
+        if name in prog:
+            fmt.append(f)
+            names.append(name)
+        else:
+            fmt.append(f"{int(f[0]) * 4}x")
+    return (vbo, " ".join(fmt), *names)
+
+
+class GLRenderer:
+    """Direct lighting of ``scene`` by ``models`` (see the module docstring).
+
+    ``poses``: 4×4 rigid transforms per model (default ``scene.light`` for each); the
+    model frame → world is ``pose @ model.pose`` (:func:`nearfield.render.emitter.model_to_world`).
+    """
+
+    #: texture units: 0 measures, 1 shadow array, 2 shadow matrices, 3-5 baseline maps
+    def __init__(self, ctx, scene: Scene, models: Sequence[LightFieldModel],
+                 poses: Sequence[np.ndarray] | None = None, options: GLOptions = GLOptions()):
+        from nearfield.render.emitter import model_to_world
+        self._model_to_world = model_to_world
+        self.ctx = ctx
+        self.gl = RawGL(ctx)
+        self.scene = scene
+        self.models = list(models)
+        if not self.models:
+            raise ConfigError("the GL renderer needs at least one light-field model")
+        for k, m in enumerate(self.models):
+            if m.n_channels not in (1, 3):
+                raise ConfigError(f"model {k}: {m.n_channels} channels; the renderer takes 1 (Y) or 3 (RGB)")
+        poses = [scene.light] * len(self.models) if poses is None else list(poses)
+        if len(poses) != len(self.models):
+            raise ConfigError(f"{len(poses)} poses for {len(self.models)} models")
+        self._poses = [np.asarray(p, np.float64) for p in poses]
+        self._world = [model_to_world(m, p) for m, p in zip(self.models, self._poses)]
+        self._options = options
+        self._camera = scene.camera
+        self._layers = [m.geometry.grid.n_u * m.geometry.grid.n_v for m in self.models]
+        self._first = np.concatenate([[0], np.cumsum(self._layers)[:-1]]).astype(int)
+        self.n_layers = int(sum(self._layers))
+        self._tex_size = (_pow2(max(m.geometry.pixels.n_s for m in self.models)),
+                          _pow2(max(m.geometry.pixels.n_t for m in self.models)))
+        self._w_phi = [_variance_width(m.basis) for m in self.models]
+        self._build_geometry()
+        self._res = {}            # GL objects by role
+        self._tex_key = self._prog_key = self._shadow_key = None
+        self._shadow_dirty = True
+        self._fb_size = None
+        self._setup()
+
+    # -- public -------------------------------------------------------------------------
+    @property
+    def options(self) -> GLOptions:
+        return self._options
+
+    def set_options(self, options: GLOptions) -> None:
+        """Switch options: recompiles programs / re-uploads textures / re-allocates shadow
+        maps only where the change needs it."""
+        if not isinstance(options, GLOptions):
+            raise ConfigError(f"expected GLOptions, got {type(options).__name__}")
+        self._options = options
+        self._setup()
+
+    def set_light_pose(self, index: int, matrix) -> None:
+        """Place model ``index`` with the rigid 4×4 ``matrix`` (model frame → world is
+        ``matrix @ model.pose``); the shadow maps are re-rendered on the next frame."""
+        if not 0 <= index < len(self.models):
+            raise ConfigError(f"light index {index} out of range (0..{len(self.models) - 1})")
+        M = np.asarray(matrix, np.float64)
+        self._world[index] = self._model_to_world(self.models[index], M)
+        self._poses[index] = M
+        self._build_emitter_quads()
+        self._shadow_dirty = True
+        self._setup_shadow_matrices()
+
+    def light_pose(self, index: int) -> np.ndarray:
+        return self._poses[index].copy()
+
+    def set_camera(self, camera: Camera) -> None:
+        """New camera; a size change re-allocates the frame buffers."""
+        self._camera = camera
+        self._alloc_framebuffers()
+
+    @property
+    def camera(self) -> Camera:
+        return self._camera
+
+    @property
+    def color_texture(self):
+        """RGBA32F linear radiance of the last frame (GL orientation: row 0 at the bottom)."""
+        return self._res["color"]
+
+    @property
+    def triangle_count(self) -> int:
+        """Scene triangles drawn (equals ``scene.triangle_count()``; the models' black S
+        rectangles come on top)."""
+        return self.scene.triangle_count()
+
+    @property
+    def shadow_layers(self) -> int:
+        return self._shadow_layers
+
+    @property
+    def effective_shadow_size(self) -> int:
+        return self._shadow_size
+
+    def render(self) -> FrameTimings:
+        """Shadow pass (skipped when nothing moved: ``shadow_ms`` = 0) and lighting pass
+        into the RGBA32F frame buffer, then the box resolve into :attr:`color_texture`."""
+        ctx = self.ctx
+        t0 = time.perf_counter()
+        shadow_ms = 0.0
+        if self._shadow_dirty and self._options.shadows != "none":
+            self._shadow_pass()
+            ctx.finish()
+            shadow_ms = (time.perf_counter() - t0) * 1e3
+        self._shadow_dirty = False
+        t1 = time.perf_counter()
+        self._lighting_pass()
+        self._resolve()
+        ctx.finish()
+        t2 = time.perf_counter()
+        return FrameTimings(shadow_ms, (t2 - t1) * 1e3, (t2 - t0) * 1e3)
+
+    def image(self) -> np.ndarray:
+        """(H, W, 3) float32 linear radiance of the last frame, row 0 at the top."""
+        c = self._camera
+        raw = self._res["color"].read(alignment=1)
+        a = np.frombuffer(raw, np.float32).reshape(c.height, c.width, 4)
+        return np.ascontiguousarray(a[::-1, :, :3])
+
+    def measure_image(self, model_index: int, i: int, j: int) -> np.ndarray:
+        """(n_t, n_s, C) coefficients of measure ij of model ``model_index`` as stored in
+        the model (row l ↔ t)."""
+        m = self.models[model_index]
+        g = m.geometry.grid
+        if not (0 <= i < g.n_u and 0 <= j < g.n_v):
+            raise ConfigError(f"measure ({i}, {j}) outside the {g.n_u}×{g.n_v} grid")
+        return np.array(m.coefficients[i, j])
+
+    def release(self) -> None:
+        """Free every GL object this renderer made (the context stays)."""
+        for key, obj in list(self._res.items()):
+            if key in ("shadow_tex",):
+                self.gl.delete_texture(obj)
+            elif key in ("shadow_fbo",):
+                self.gl.delete_framebuffer(obj)
+            elif isinstance(obj, list):
+                for o in obj:
+                    o.release()
+            elif isinstance(obj, dict):
+                for o in obj.values():
+                    o.release()
+            elif obj is not None and hasattr(obj, "release"):
+                obj.release()
+        self._res.clear()
+
+    # -- set-up --------------------------------------------------------------------------
+    def _build_geometry(self):
+        ctx = self.ctx
+        self._build_emitter_quads()
+        casters = [b.vertices[b.casts, 0:3] for b in self._batches.values()]
+        caster = np.ascontiguousarray(np.concatenate(casters), np.float32)
+        self._res_geo = {"caster_vbo": ctx.buffer(caster.tobytes())}
+        self._caster_count = len(caster)
+        lo, hi = caster.min(axis=0), caster.max(axis=0)
+        self._bbox = np.array([[x, y, z] for x in (lo[0], hi[0]) for y in (lo[1], hi[1]) for z in (lo[2], hi[2])])
+
+    def _build_emitter_quads(self):
+        from nearfield.render.emitter import support_rectangle
+        quads = []
+        for m, W in zip(self.models, self._world):
+            cu, cv, hu, hv = support_rectangle(m)
+            z = m.geometry.z_s
+            p = np.array([[cu - hu, cv - hv, z], [cu + hu, cv - hv, z], [cu + hu, cv + hv, z], [cu - hu, cv + hv, z]])
+            pw = p @ W[:3, :3].T + W[:3, 3]
+            tri = pw[[[0, 1, 2], [0, 2, 3]]]
+            nrm = np.broadcast_to(W[:3, 2], tri.shape).copy()
+            quads.append((tri, nrm))
+        self._batches = scene_batches(self.scene, quads)
+        ctx = self.ctx
+        old = getattr(self, "_scene_vbos", {})
+        for b in old.values():
+            b.release()
+        self._scene_vbos = {k: ctx.buffer(np.ascontiguousarray(b.vertices).tobytes()) for k, b in self._batches.items()}
+        self._res_vaos_dirty = True
+
+    def _setup(self):
+        o = self._options
+        tex_key = (o.lookup == "samples", o.storage, o.lookup == "footprint")
+        if tex_key != self._tex_key:
+            self._upload_measures()
+            self._tex_key = tex_key
+        self._setup_sampler()
+        ka = o.nodes_per_axis
+        sh_key = (o.shadows, o.shadow_size, ka if o.shadows == "per_sample" else 0)
+        if sh_key != self._shadow_key:
+            self._alloc_shadows()
+            self._shadow_key = sh_key
+            self._shadow_dirty = True
+        prog_key = o
+        if prog_key != self._prog_key:
+            self._compile()
+            self._prog_key = prog_key
+        self._setup_shadow_matrices()
+        self._alloc_framebuffers()
+
+    def _layer_images(self, model: LightFieldModel, shift_invariant: bool) -> np.ndarray:
+        c = model.to_shift_invariant().coefficients if shift_invariant else model.coefficients
+        c = np.asarray(c, np.float64)
+        if c.shape[-1] == 1:
+            c = np.repeat(c, 3, axis=-1)
+        g, p = model.geometry.grid, model.geometry.pixels
+        W, H = self._tex_size
+        out = np.zeros((g.n_u * g.n_v, H, W, 3))
+        out[:, :p.n_t, :p.n_s] = c.reshape(g.n_u * g.n_v, p.n_t, p.n_s, 3)
+        return out
+
+    def _upload_measures(self):
+        o = self._options
+        exact_samples = o.lookup == "samples"
+        imgs = np.concatenate([self._layer_images(m, shift_invariant=not exact_samples or m.kind != "exact")
+                               for m in self.models])
+        # kinds of what is uploaded: 0 exact (E), 1 shift-invariant (L^a)
+        self._kinds = [0.0 if (exact_samples and m.kind == "exact") else 1.0 for m in self.models]
+        mips = o.lookup == "footprint"
+        W, H = self._tex_size
+        n = imgs.shape[0]
+        old = self._res.pop("meas", None)
+        if old is not None:
+            old.release()
+        ctx = self.ctx
+        if o.storage == "srgbe":
+            from nearfield.srgbe import encode
+            tex = ctx.texture_array((W, H, n), 4, encode(imgs, overflow="clip").tobytes(), dtype="f1")
+            if mips:
+                tex.build_mipmaps()      # allocates the levels; their contents are written below
+                lvl, a = 0, imgs
+                while a.shape[1] > 1 or a.shape[2] > 1:
+                    hh, ww = max(a.shape[1] // 2, 1), max(a.shape[2] // 2, 1)
+                    a = a[:, :2 * hh, :2 * ww].reshape(n, hh, a.shape[1] // hh, ww, a.shape[2] // ww, 3).mean(axis=(2, 4))
+                    lvl += 1
+                    self.gl.write_array_level(tex.glo, lvl, encode(a, overflow="clip"), ww, hh, n)
+        else:
+            dt = "f4" if o.storage == "float32" else "f2"
+            npdt = np.float32 if o.storage == "float32" else np.float16
+            rgba = np.zeros(imgs.shape[:3] + (4,), npdt)
+            rgba[..., :3] = imgs
+            tex = ctx.texture_array((W, H, n), 4, rgba.tobytes(), dtype=dt)
+            if mips:
+                tex.build_mipmaps()
+        tex.repeat_x = tex.repeat_y = False
+        self._res["meas"] = tex
+        self._has_mips = mips
+
+    def _setup_sampler(self):
+        import moderngl
+        old = self._res.pop("sampler", None)
+        if old is not None:
+            old.release()
+        lin = self._options.filtering == "linear" and self._options.storage != "srgbe"
+        if self._has_mips:
+            f = (moderngl.LINEAR_MIPMAP_LINEAR if lin else moderngl.NEAREST_MIPMAP_NEAREST,
+                 moderngl.LINEAR if lin else moderngl.NEAREST)
+        else:
+            f = (moderngl.LINEAR, moderngl.LINEAR) if lin else (moderngl.NEAREST, moderngl.NEAREST)
+        self._res["sampler"] = self.ctx.sampler(repeat_x=False, repeat_y=False, filter=f,
+                                               border_color=(0.0, 0.0, 0.0, 0.0))
+
+    def _shadow_lights(self):
+        """Per shadow layer: (model index, light position on S in the model frame (2,),
+        pad [m]). Layers: one per measure, or one per node (per_sample)."""
+        o = self._options
+        out = []
+        nodes_ka = o.nodes_per_axis
+        for mi, m in enumerate(self.models):
+            g = m.geometry.grid
+            b = m.basis.support
+            nodes = basis_nodes(m.basis, nodes_ka)[:, 0] if o.shadows == "per_sample" else None
+            for i in range(g.n_u):
+                for j in range(g.n_v):
+                    cu, cv = g.centre(i, j)
+                    if nodes is None:
+                        out.append((mi, i, j, float(cu), float(cv), 2 * b * max(g.h_u, g.h_v)))
+                    else:
+                        for a in range(nodes_ka):
+                            for bb in range(nodes_ka):
+                                out.append((mi, i, j, float(cu + g.h_u * nodes[a]), float(cv + g.h_v * nodes[bb]),
+                                            b * max(g.h_u, g.h_v)))
+        return out
+
+    def _alloc_shadows(self):
+        o = self._options
+        v = self._res.pop("shadow_mfbo", None)
+        for key, rel in (("shadow_fbo", self.gl.delete_framebuffer), ("shadow_tex", self.gl.delete_texture)):
+            v = self._res.pop(key, None)
+            if v is not None:
+                rel(v)
+        self._lights = self._shadow_lights()
+        self._shadow_layers = len(self._lights)
+        size = o.shadow_size
+        if o.shadows == "per_sample":
+            if self._shadow_layers > 2048:
+                raise ConfigError(f"shadows=per_sample needs {self._shadow_layers} shadow maps "
+                                  "(> 2048 array layers); use fewer samples")
+            size = min(size, int(np.sqrt(PER_SAMPLE_BYTES / (4 * self._shadow_layers))))
+        self._shadow_size = int(size)
+        if o.shadows == "none":
+            return
+        tex = self.gl.depth_array(self._shadow_size, self._shadow_layers,
+                                  linear=o.shadows != "hard")
+        self._res["shadow_tex"] = tex
+        self._res["shadow_fbo"] = self.gl.layered_depth_framebuffer(tex)
+        # moderngl wrapper of the raw framebuffer, so moderngl's own state tracking
+        # (use / clear / viewport) applies to it
+        self._res["shadow_mfbo"] = self.ctx.detect_framebuffer(self._res["shadow_fbo"])
+
+    def _setup_shadow_matrices(self):
+        """P·V per shadow layer (world → clip of a frustum from the light position looking
+        along the model's +z through image ij's rectangle on M, padded), and the linear
+        depth range."""
+        mats = []
+        far = 0.0
+        for W in self._world:
+            Winv = np.linalg.inv(W)
+            zc = (self._bbox @ Winv[:3, :3].T + Winv[:3, 3])[:, 2]
+            far = max(far, float(zc.max()))
+        self._shadow_far = max(far * 1.02, 1e-3)
+        self._texel_angle = []
+        per_model = {}
+        for (mi, i, j, pu, pv, pad) in self._lights:
+            m = self.models[mi]
+            geo = m.geometry
+            px = geo.pixels
+            d = geo.d
+            s0, t0 = px.origins[i, j]
+            l, r = s0 - pu - pad, s0 + px.n_s * px.pitch_s - pu + pad
+            b, t = t0 - pv - pad, t0 + px.n_t * px.pitch_t - pv + pad
+            n = min(1e-3, 0.01 * d)
+            P = _frustum(l * n / d, r * n / d, b * n / d, t * n / d, n, self._shadow_far)
+            T = np.eye(4)
+            T[:3, 3] = [-pu, -pv, -geo.z_s]
+            mats.append(P @ T @ np.linalg.inv(self._world[mi]))
+            per_model[mi] = max(per_model.get(mi, 0.0), max(r - l, t - b) / d / self._shadow_size)
+        self._texel_angle = [per_model.get(k, 0.0) for k in range(len(self.models))]
+        data = np.stack([M.T for M in mats]).astype(np.float32) if mats else np.zeros((1, 4, 4), np.float32)
+        old = self._res.pop("shadow_mats", None)
+        if old is not None:
+            old.release()
+        tex = self.ctx.texture((4, len(data)), 4, data.tobytes(), dtype="f4")
+        tex.filter = (self._nearest(), self._nearest())
+        self._res["shadow_mats"] = tex
+
+    @staticmethod
+    def _nearest():
+        import moderngl
+        return moderngl.NEAREST
+
+    def _model_defines(self) -> dict[str, str]:
+        return {"N_MODELS": str(len(self.models)), "N_LAYERS": str(self.n_layers)}
+
+    def _lighting_defines(self, material: str) -> dict[str, str]:
+        d = dict(self._options.defines())
+        d.update(self._model_defines())
+        d[f"MATERIAL_{material.upper()}"] = "1"
+        return d
+
+    def _compile(self):
+        ctx = self.ctx
+        for key in ("progs", "vaos", "shadow_prog", "shadow_vao", "resolve_prog", "resolve_vao"):
+            v = self._res.pop(key, None)
+            if isinstance(v, dict):
+                for x in v.values():
+                    x.release()
+            elif v is not None:
+                v.release()
+        o = self._options
+        progs = {}
+        for mat in self._batches:
+            progs[mat] = ctx.program(vertex_shader=_compose("scene_vs.glsl", {}),
+                                     fragment_shader=_compose("lighting_fs.glsl", self._lighting_defines(mat)))
+        self._res["progs"] = progs
+        self._make_vaos()
+        sp = ctx.program(vertex_shader=_compose("shadow_vs.glsl", {"LAYERED": "1"}),
+                         geometry_shader=_compose("shadow_gs.glsl", {}),
+                         fragment_shader=_compose("shadow_fs.glsl", {}))
+        self._res["shadow_prog"] = sp
+        self._res["shadow_vao"] = ctx.vertex_array(sp, [(self._res_geo["caster_vbo"], "3f", "in_pos")])
+        rp = ctx.program(vertex_shader=_compose("resolve_vs.glsl", {}),
+                         fragment_shader=_compose("resolve_fs.glsl", {"SUPERSAMPLE": str(o.supersample)}))
+        self._res["resolve_prog"] = rp
+        self._res["resolve_vao"] = ctx.vertex_array(rp, [])
+
+    def _make_vaos(self):
+        ctx = self.ctx
+        old = self._res.pop("vaos", None)
+        if old:
+            for v in old.values():
+                v.release()
+        self._res["vaos"] = {mat: ctx.vertex_array(p, [_attribs(p, self._scene_vbos[mat])])
+                             for mat, p in self._res["progs"].items()}
+        self._res_vaos_dirty = False
+
+    def _alloc_framebuffers(self):
+        c = self._camera
+        ss = self._options.supersample
+        key = (c.width, c.height, ss)
+        if key == self._fb_size:
+            return
+        for k in ("hires_fbo", "hires", "depth", "color_fbo", "color"):
+            v = self._res.pop(k, None)
+            if v is not None:
+                v.release()
+        ctx = self.ctx
+        hi = (c.width * ss, c.height * ss)
+        self._res["hires"] = ctx.texture(hi, 4, dtype="f4")
+        self._res["hires"].filter = (self._nearest(), self._nearest())
+        self._res["depth"] = ctx.depth_renderbuffer(hi)
+        self._res["hires_fbo"] = ctx.framebuffer([self._res["hires"]], self._res["depth"])
+        self._res["color"] = ctx.texture((c.width, c.height), 4, dtype="f4")
+        self._res["color"].filter = (self._nearest(), self._nearest())
+        self._res["color_fbo"] = ctx.framebuffer([self._res["color"]])
+        self._fb_size = key
+
+    # -- uniforms ------------------------------------------------------------------------
+    def _set(self, prog, name, value):
+        if name in prog:
+            u = prog[name]
+            if isinstance(value, np.ndarray):
+                u.write(np.ascontiguousarray(value, np.float32).tobytes())
+            else:
+                u.value = value
+
+    def _common_uniforms(self, prog):
+        c = self._camera
+        ss = self._options.supersample
+        VP, cam = camera_matrices(c, *self._clip_range(), aspect_size=(c.width * ss, c.height * ss))
+        self._set(prog, "view_proj", VP.T.astype(np.float32).copy())
+        self._set(prog, "cam_pos", tuple(float(x) for x in cam))
+        W2M, geo, info, shadow = [], [], [], []
+        px, cc, nodes = [], [], []
+        ka = self._options.nodes_per_axis
+        first_shadow = 0
+        for mi, m in enumerate(self.models):
+            W2M.append(np.linalg.inv(self._world[mi]).T)
+            g = m.geometry
+            geo.append([g.z_s, g.d, g.grid.h_u, g.grid.h_v])
+            info.append([self._first[mi], self._layers[mi], self._kinds[mi], self._w_phi[mi]])
+            shadow.append([self._texel_angle[mi], first_shadow, 0, 0])
+            first_shadow += self._layers[mi] * (ka * ka if self._options.shadows == "per_sample" else 1)
+            p = g.pixels
+            for i in range(g.grid.n_u):
+                for j in range(g.grid.n_v):
+                    s0, t0 = p.origins[i, j]
+                    px.append([s0, t0, 1.0 / p.pitch_s, 1.0 / p.pitch_t])
+                    u, v = g.grid.centre(i, j)
+                    cc.append([u, v, mi, 0.0])
+            nodes.append(basis_nodes(m.basis, ka))
+        self._set(prog, "world_to_model", np.array(W2M))
+        self._set(prog, "model_geo", np.array(geo))
+        self._set(prog, "model_info", np.array(info))
+        self._set(prog, "model_shadow", np.array(shadow))
+        self._set(prog, "layer_px", np.array(px))
+        self._set(prog, "layer_c", np.array(cc))
+        self._set(prog, "nodes", np.concatenate(nodes))
+        self._set(prog, "shadow_far", float(self._shadow_far))
+        self._set(prog, "shadow_size", float(self._shadow_size))
+        self._set(prog, "tex_size", tuple(float(x) for x in self._tex_size))
+
+    def _clip_range(self):
+        cam = np.asarray(self._camera.position, np.float64)
+        dist = np.linalg.norm(self._bbox - cam, axis=1).max()
+        return 1e-3 * dist + 1e-4, 2.0 * dist + 1.0
+
+    # -- passes --------------------------------------------------------------------------
+    def _shadow_pass(self):
+        import moderngl
+        ctx = self.ctx
+        fbo = self._res["shadow_mfbo"]
+        fbo.use()
+        s = self._shadow_size
+        ctx.viewport = (0, 0, s, s)
+        ctx.enable(moderngl.DEPTH_TEST)
+        ctx.disable(moderngl.BLEND | moderngl.CULL_FACE)
+        ctx.depth_func = "<"
+        fbo.clear(depth=1.0, viewport=(0, 0, s, s))   # a layered attachment: clears every layer
+        prog = self._res["shadow_prog"]
+        self._set(prog, "shadow_far", float(self._shadow_far))
+        self._res["shadow_mats"].use(2)
+        self._res["shadow_vao"].render(moderngl.TRIANGLES, instances=self._shadow_layers)
+
+    def _bind_lighting_textures(self):
+        self._res["meas"].use(0)
+        self._res["sampler"].use(0)
+        self._res["shadow_mats"].use(2)
+        if "shadow_tex" in self._res:
+            self.gl.bind_array(1, self._res["shadow_tex"])
+
+    def _lighting_pass(self):
+        import moderngl
+        ctx = self.ctx
+        if self._res_vaos_dirty:
+            self._make_vaos()
+        fbo = self._res["hires_fbo"]
+        fbo.use()
+        ctx.viewport = (0, 0) + fbo.size
+        ctx.enable(moderngl.DEPTH_TEST)
+        ctx.disable(moderngl.BLEND | moderngl.CULL_FACE)
+        ctx.depth_func = "<"
+        fbo.clear(0.0, 0.0, 0.0, 0.0, depth=1.0)
+        self._bind_lighting_textures()
+        for mat, vao in self._res["vaos"].items():
+            self._common_uniforms(vao.program)
+            vao.render(moderngl.TRIANGLES)
+        self._res["sampler"].clear(0)
+
+    def _resolve(self):
+        import moderngl
+        ctx = self.ctx
+        fbo = self._res["color_fbo"]
+        fbo.use()
+        ctx.viewport = (0, 0) + fbo.size
+        ctx.disable(moderngl.DEPTH_TEST | moderngl.BLEND)
+        self._res["hires"].use(0)
+        self._res["resolve_vao"].render(moderngl.TRIANGLES, vertices=3)

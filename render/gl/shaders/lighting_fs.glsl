@@ -1,0 +1,295 @@
+// One-pass lighting: every measure ij of every model lights the fragment (DESIGN §8).
+// Compile-time switches (renderer.GLOptions.defines): LOOKUP_{CENTRE,FOOTPRINT,SAMPLES},
+// FILTER_{LINEAR,NEAREST}, KA (= √K nodes per axis), SHADOW_{NONE,HARD,PCF,PER_SAMPLE},
+// STORAGE_SRGBE, MATERIAL_{DIFFUSE,ROUGHPLASTIC,GLOSSY}, N_MODELS, N_LAYERS, BASELINE.
+//
+// Physics (nearfield/model.py). In a model's frame S is z = z_s, M is z = z_s + d. A point
+// x with Δz = x_z − z_s > 0 and α = d/Δz sees the ray from y ∈ S meet M at
+// s(y) = (1 − α)·y + α·x. Irradiance from measure ij:
+//   exact model:  E_ij(x) = (d²/Δz³) Σ_kl L_ijkl ∫ φ_ij(y) χ_kl(s(y)) n·(y − x) dy
+//     (L̂ = Σ Lφχ/G with G = d²/R⁴, R = r·d/Δz, cosθ_y = Δz/r, cosθ_x = n·(y−x)/r:
+//      L̂ cosθ_y cosθ_x/r² = Σ Lφχ · d²/Δz³ · n·(y−x));
+//   shift-invariant model: the same with L^a and the factor Δz·n·(y−x)/r⁴ instead.
+// LOOKUP_SAMPLES integrates ∫φ_ij(y)(…)dy with KA×KA product nodes y = c_ij + h·(ξ_a, ξ_b):
+// ξ_a = F⁻¹((a+½)/KA) (stratified inverse-CDF midpoints of φ, weight 1/KA each, stratum
+// width Δξ_a = F⁻¹((a+1)/KA) − F⁻¹(a/KA)); with FILTER_LINEAR the texture part of each
+// stratum is averaged exactly over the stratum's image on M (width Δξ·h·|1−α|, a box
+// against box cells: a remapped bilinear fetch, see stratum_coord) — exact while that
+// image is ≤ 1 texel; FILTER_NEAREST takes χ at the node (midpoint rule).
+// LOOKUP_CENTRE (the seed): measure ij is a point light at c_ij with radiance
+// L^a(cell of s(c_ij)) toward x and ∫φ_ij = h_u·h_v:  E = h_u h_v L^a cosθ_y cosθ_x / r².
+// LOOKUP_FOOTPRINT: the same point light with L^a averaged over the support's image on M
+// (mip level of width w_φ·h·|1−α|, w_φ = √(12·Var φ) the box of the same variance).
+// Signed coefficients are summed as they are (no clamping before the sum).
+
+in vec3 v_pos;
+in vec3 v_nrm;
+flat in vec3 v_rgb;
+flat in vec3 v_par;
+out vec4 frag;
+
+uniform vec3 cam_pos;                           // world [m]
+uniform mat4 world_to_model[N_MODELS];          // rigid
+uniform vec4 model_geo[N_MODELS];               // (z_s, d, h_u, h_v) [m]
+uniform vec4 model_info[N_MODELS];              // (first layer, layer count, kind (1 = shift-invariant), w_φ)
+uniform vec4 model_shadow[N_MODELS];            // (shadow texel angle [rad], first shadow layer, -, -)
+uniform vec4 layer_px[N_LAYERS];                // (s0, t0, 1/pitch_s, 1/pitch_t) of image ij on M
+uniform vec4 layer_c[N_LAYERS];                 // (u_c, v_c, -, -) measure centre c_ij on S
+uniform vec4 nodes[N_MODELS * KA];              // (ξ, Δξ, weight, -) in units of h
+uniform float shadow_far;                       // [m], linear depth scale of the shadow maps
+uniform float shadow_size;                      // texels per side
+uniform vec2 tex_size;                          // measure texture layer size (texels)
+
+layout(binding = 0) uniform sampler2DArray meas;        // coefficients, one layer per measure
+layout(binding = 2) uniform sampler2D shadow_mats;      // P·V per shadow layer (4 texels each)
+#ifdef BASELINE
+layout(binding = 3) uniform sampler2DShadow shadow_b0;  // the seed: one 2D depth map per measure
+layout(binding = 4) uniform sampler2DShadow shadow_b1;
+layout(binding = 5) uniform sampler2DShadow shadow_b2;
+uniform int first_layer;                                // this pass's three measures
+uniform int pass_count;
+#else
+layout(binding = 1) uniform sampler2DArrayShadow shadow_tex;
+#endif
+
+SRGBE_DECODE
+
+// -- measure texture lookups; q in texel units of level 0 (texel k covers [k, k+1)) ------
+vec3 fetch(int layer, ivec2 q, int lod) {
+    ivec2 sz = textureSize(meas, lod).xy;
+    if (any(lessThan(q, ivec2(0))) || any(greaterThanEqual(q, sz))) return vec3(0.0);
+#ifdef STORAGE_SRGBE
+    return srgbe_decode(texelFetch(meas, ivec3(q, layer), lod));
+#else
+    return texelFetch(meas, ivec3(q, layer), lod).rgb;
+#endif
+}
+
+vec3 lookup_nearest(int layer, vec2 q, int lod) {
+    return fetch(layer, ivec2(floor(q / float(1 << lod))), lod);
+}
+
+vec3 lookup_bilinear(int layer, vec2 q, float lod) {
+#ifdef STORAGE_SRGBE
+    // decode, then filter (8-bit codes cannot be interpolated): manual (tri)linear
+    int l0 = int(floor(lod));
+    vec3 acc[2];
+    for (int k = 0; k < 2; ++k) {
+        int l = l0 + k;
+        vec2 ql = q / float(1 << l) - 0.5;
+        vec2 f = ql - floor(ql);
+        ivec2 i0 = ivec2(floor(ql));
+        vec3 a = fetch(layer, i0, l), b = fetch(layer, i0 + ivec2(1, 0), l);
+        vec3 c = fetch(layer, i0 + ivec2(0, 1), l), d = fetch(layer, i0 + ivec2(1, 1), l);
+        acc[k] = mix(mix(a, b, f.x), mix(c, d, f.x), f.y);
+        if (lod == float(l0)) { acc[1] = acc[0]; break; }
+    }
+    return mix(acc[0], acc[1], lod - float(l0));
+#else
+    return textureLod(meas, vec3(q / tex_size, float(layer)), lod).rgb;
+#endif
+}
+
+// Box average of width w (texels, ≤ 1) of box cells around p, as one bilinear fetch:
+// the nearest cell boundary b gets the weight t = clamp((p − b)/w + ½, 0, 1) for cell b.
+vec2 stratum_coord(vec2 p, vec2 w) {
+    vec2 b = floor(p + 0.5);
+    vec2 t = clamp((p - b) / max(min(w, vec2(1.0)), vec2(1e-6)) + 0.5, 0.0, 1.0);
+    return b - 0.5 + t;
+}
+
+// -- shadows -------------------------------------------------------------------------------
+mat4 shadow_matrix(int k) {
+    return mat4(texelFetch(shadow_mats, ivec2(0, k), 0), texelFetch(shadow_mats, ivec2(1, k), 0),
+                texelFetch(shadow_mats, ivec2(2, k), 0), texelFetch(shadow_mats, ivec2(3, k), 0));
+}
+
+// visibility of shadow layer k from world point xw (already offset along the normal)
+float visibility(int k, vec3 xw, int slot) {
+#ifdef SHADOW_NONE
+    return 1.0;
+#else
+    vec4 c = shadow_matrix(k) * vec4(xw, 1.0);
+    if (c.w <= 0.0) return 1.0;
+    vec2 uv = c.xy / c.w * 0.5 + 0.5;
+    if (any(lessThan(uv, vec2(0.0))) || any(greaterThan(uv, vec2(1.0)))) return 1.0;
+    float ref = c.w / shadow_far * (1.0 - 2e-4);
+#ifdef BASELINE
+    vec3 p = vec3(uv, ref);
+    return slot == 0 ? texture(shadow_b0, p) : (slot == 1 ? texture(shadow_b1, p) : texture(shadow_b2, p));
+#else
+#ifdef SHADOW_PCF
+    float v = 0.0;
+    for (int j = -1; j <= 1; ++j)
+        for (int i = -1; i <= 1; ++i)
+            v += texture(shadow_tex, vec4(uv + vec2(i, j) / shadow_size, float(k), ref));
+    return v / 9.0;
+#else
+    return texture(shadow_tex, vec4(uv, float(k), ref));
+#endif
+#endif
+#endif
+}
+
+// -- BSDFs (Mitsuba 3's, two-sided; wi toward the light, wo toward the viewer, both unit,
+//    in a frame where n is the shading normal turned toward the viewer). f_r without cosθ.
+float fresnel_dielectric(float cos_i, float eta) {   // unpolarised, from outside, eta = n_int/n_ext
+    float s2 = (1.0 - cos_i * cos_i) / (eta * eta);
+    if (s2 >= 1.0) return 1.0;
+    float ct = sqrt(1.0 - s2);
+    float rs = (cos_i - eta * ct) / (cos_i + eta * ct);
+    float rp = (eta * cos_i - ct) / (eta * cos_i + ct);
+    return 0.5 * (rs * rs + rp * rp);
+}
+float ggx_d(float cos_m, float a) {
+    if (cos_m <= 0.0) return 0.0;
+    float c2 = cos_m * cos_m, a2 = a * a;
+    float t = (1.0 - c2) / a2 + c2;
+    return 1.0 / (3.14159265358979 * a2 * t * t);
+}
+float smith_g1(float cos_v, float dot_vm, float a) {
+    if (dot_vm * cos_v <= 0.0) return 0.0;
+    float t2 = (1.0 - cos_v * cos_v) / (cos_v * cos_v) * a * a;
+    return 2.0 / (1.0 + sqrt(1.0 + t2));
+}
+vec3 brdf(vec3 n, vec3 wi, vec3 wo) {
+    float ci = dot(n, wi), co = dot(n, wo);
+    if (ci <= 0.0 || co <= 0.0) return vec3(0.0);
+#ifdef MATERIAL_DIFFUSE
+    return v_rgb * 0.318309886183791;
+#else
+    float a = v_par.x;
+    vec3 H = normalize(wi + wo);
+    float cm = dot(n, H);
+    float DG = ggx_d(cm, a) * smith_g1(co, dot(wo, H), a) * smith_g1(ci, dot(wi, H), a);
+#ifdef MATERIAL_GLOSSY
+    // roughconductor, material "none" (F = 1), specular_reflectance = reflectance
+    return v_rgb * DG / (4.0 * ci * co);
+#else
+    // roughplastic (nonlinear = false): specular F·D·G/(4 cosθ_i cosθ_o)·specular plus the
+    // diffuse ρ/(1 − R_int)·t_i·t_o/(π η²); Mitsuba tabulates the rough interface's
+    // transmittances t; here t = 1 − F_smooth and R_int is the smooth interface's internal
+    // diffuse reflectance (Egan–Hilgeman fit), the documented difference.
+    float eta = v_par.z / 1.000277;
+    float F = fresnel_dielectric(dot(wo, H), eta);
+    float spec = v_par.y * F * DG / (4.0 * ci * co);
+    float fdr_ext = -1.4399 / (eta * eta) + 0.7099 / eta + 0.6681 + 0.0636 * eta;
+    float r_int = 1.0 - (1.0 - fdr_ext) / (eta * eta);
+    float ti = 1.0 - fresnel_dielectric(ci, eta), to = 1.0 - fresnel_dielectric(co, eta);
+    return vec3(spec) + v_rgb / (1.0 - r_int) * ti * to * 0.318309886183791 / (eta * eta);
+#endif
+#endif
+}
+
+void main() {
+    vec3 xw = v_pos;
+    vec3 wo_w = normalize(cam_pos - xw);
+    vec3 nw = normalize(v_nrm);
+    if (dot(nw, wo_w) < 0.0) nw = -nw;          // two-sided
+    vec3 acc = vec3(0.0);   // diffuse: irradiance [W m⁻²]; others: outgoing radiance
+#ifdef BASELINE
+    int m_lo = 0, m_hi = N_MODELS;
+#else
+    int m_lo = 0, m_hi = N_MODELS;
+#endif
+    for (int m = m_lo; m < m_hi; ++m) {
+        mat4 W = world_to_model[m];
+        vec3 x = (W * vec4(xw, 1.0)).xyz;
+        vec3 n = mat3(W) * nw;
+        vec3 wo = mat3(W) * wo_w;
+        vec4 g = model_geo[m];
+        float zs = g.x, d = g.y, hu = g.z, hv = g.w;
+        float dz = x.z - zs;
+        if (dz <= 1e-9 * d) continue;
+        float alpha = d / dz;
+        float first = model_info[m].x, count = model_info[m].y, kind = model_info[m].z;
+        // normal offset against shadow acne: 1.5 shadow texels at this depth
+        float off = 1.5 * model_shadow[m].x * dz;
+#ifdef BASELINE
+        int L_lo = max(first_layer, int(first)), L_hi = min(first_layer + pass_count, int(first + count));
+#else
+        int L_lo = int(first), L_hi = int(first + count);
+#endif
+        for (int L = L_lo; L < L_hi; ++L) {
+            vec4 px = layer_px[L];
+            vec2 cc = layer_c[L].xy;
+            vec3 cd = vec3(cc, zs) - x;
+            float side = dot(n, cd) >= 0.0 ? 1.0 : -1.0;
+            vec3 xs = xw + nw * side * off;
+#ifdef BASELINE
+            int slot = L - first_layer;
+#else
+            int slot = 0;
+#endif
+#ifdef LOOKUP_SAMPLES
+#if !defined(SHADOW_PER_SAMPLE)
+            float vis = visibility(L, xs, slot);
+            if (vis <= 0.0) continue;
+#endif
+            float gexact = d * d / (dz * dz * dz);
+            for (int a = 0; a < KA; ++a) {
+                vec4 na = nodes[m * KA + a];
+                for (int b = 0; b < KA; ++b) {
+                    vec4 nb = nodes[m * KA + b];
+                    vec2 y = cc + vec2(hu * na.x, hv * nb.x);
+                    vec3 dv = vec3(y, zs) - x;
+                    float ndot = dot(n, dv);
+                    if (ndot <= 0.0) continue;
+                    vec2 p = ((1.0 - alpha) * y + alpha * x.xy - px.xy) * px.zw;
+#ifdef FILTER_LINEAR
+                    vec2 w = vec2(na.y * hu, nb.y * hv) * abs(1.0 - alpha) * px.zw;
+                    vec3 Lv = lookup_bilinear(L, stratum_coord(p, w), 0.0);
+#else
+                    vec3 Lv = lookup_nearest(L, p, 0);
+#endif
+                    float r2 = dot(dv, dv);
+                    float geo = mix(gexact, dz / (r2 * r2), kind) * ndot * (na.z * nb.z * hu * hv);
+#ifdef SHADOW_PER_SAMPLE
+                    float vs = visibility(int(model_shadow[m].y) + (L - int(first)) * KA * KA + a * KA + b, xs, 0);
+#else
+                    float vs = vis;
+#endif
+#ifdef MATERIAL_DIFFUSE
+                    acc += Lv * (geo * vs);
+#else
+                    acc += Lv * brdf(n, normalize(dv), wo) * (geo * vs);
+#endif
+                }
+            }
+#else   // centre / footprint: a point light at c_ij
+            float ndot = dot(n, cd);
+            if (ndot <= 0.0) continue;
+            vec2 p = (cc + alpha * (x.xy - cc) - px.xy) * px.zw;     // s(c_ij) in texels
+#ifdef LOOKUP_FOOTPRINT
+            float wt = model_info[m].w * abs(1.0 - alpha) * max(hu * px.z, hv * px.w);
+            float lod = max(log2(max(wt, 1e-6)), 0.0);
+#ifdef FILTER_LINEAR
+            vec3 Lv = lookup_bilinear(L, p, lod);
+#else
+            vec3 Lv = lookup_nearest(L, p, int(floor(lod + 0.5)));
+#endif
+#else
+#ifdef FILTER_LINEAR
+            vec3 Lv = lookup_bilinear(L, p, 0.0);
+#else
+            vec3 Lv = lookup_nearest(L, p, 0);
+#endif
+#endif
+            float r2 = dot(cd, cd);
+            float r = sqrt(r2);
+            float geo = hu * hv * (dz / r) * (ndot / r) / r2;
+            float vs = visibility(L, xs, slot);
+#ifdef MATERIAL_DIFFUSE
+            acc += Lv * (geo * vs);
+#else
+            acc += Lv * brdf(n, cd / r, wo) * (geo * vs);
+#endif
+#endif
+        }
+    }
+#ifdef MATERIAL_DIFFUSE
+    frag = vec4(v_rgb * 0.318309886183791 * acc, 1.0);
+#else
+    frag = vec4(acc, 1.0);
+#endif
+}
