@@ -21,9 +21,15 @@ __all__ = ["Grid", "PixelMapping", "TwoPlaneGeometry", "geometric_term"]
 
 
 def geometric_term(u, v, s, t, d: float) -> np.ndarray:
-    """G = d²/R⁴ [1/m²] for the ray from (u, v) on S to (s, t) on M."""
-    r2 = d * d + (np.asarray(s) - u) ** 2 + (np.asarray(t) - v) ** 2
-    return d * d / (r2 * r2)
+    """G = d²/R⁴ [1/m²] for the ray from (u, v) on S to (s, t) on M.
+
+    Limits: G ≤ 1/d² (reached on the normal, cosθ = 1); G → 0 as the ray grazes the
+    planes (cosθ = d/R → 0). Where R⁴ exceeds float64's range (|s − u| ≳ 1e77 m) the
+    result is exactly 0, without an overflow warning; never Inf or NaN for finite input.
+    """
+    with np.errstate(over="ignore"):
+        r2 = d * d + (np.asarray(s) - u) ** 2 + (np.asarray(t) - v) ** 2
+        return d * d / (r2 * r2)
 
 
 def _positive(name: str, value: float) -> float:

@@ -23,6 +23,23 @@ shift-invariant model the integrand carries the extra factor G(y, s(y)) = Δz⁴
 (r = |x − y|), taken at the centre of each of ``subdivisions``² sub-blocks per support (midpoint rule on a smooth
 factor: relative error O((h/subdivisions)²/r²)). Points with z ≤ z_s receive 0; points
 closer to S than 1e-9·d are evaluated at Δz = 1e-9·d (E is continuous there).
+
+Limits at grazing geometry (all finite, never Inf/NaN; tested in tests/test_hard_cases.py):
+
+* x → S from above (Δz → 0⁺), normal −z: E(x) → the exitance of the exact model at the
+  foot point, Σ_ijkl L_ijkl φ_ij(x)·A_kl (every ray leaving that point reaches some
+  cell); E(x) = 0 on S itself and behind it (z ≤ z_s): a step, documented, not a NaN.
+* x on M (α = 1): E(x) = Σ_ij L_ij,kl·h_u h_v with kl image ij's cell containing x (the
+  rays from all of S converge on x; 0 outside every cell); |1 − α| < 1e-12 counts as on M
+  and E is continuous across M.
+* Normals tangent to or facing away from S: the horizon split above; E = 0 where the
+  whole S is behind the surface. Normals are used as given (unit length expected).
+* Far points: E → I(ω)·cos/r² (far field), the prefactor (d/Δz)²/Δz underflows to 0
+  rather than overflowing.
+* Radiance and far field at ω_z → 0⁺: 0 once d·tanθ clears the cells (see
+  :meth:`LightFieldModel.radiance`, :meth:`LightFieldModel.far_field`); toward cells far
+  off-axis (very wide sensors) the exact model's 1/G = R⁴/d² and d²/cos³θ grow but stay
+  finite.
 """
 from __future__ import annotations
 
@@ -102,6 +119,9 @@ class LightFieldModel:
     def _support_indices(self, x: np.ndarray, n: int):
         """Yield (index, weight) pairs of the basis functions that cover grid coordinate x."""
         b = self.basis.support
+        # far outside the grid every weight is 0: clamp first, so that huge coordinates
+        # (grazing rays) never overflow the integer cast
+        x = np.clip(x, -b - 2.0, n + b + 1.0)
         lo = np.floor(x - b).astype(np.int64)
         for off in range(int(np.ceil(2 * b)) + 2):
             idx = lo + off
@@ -110,10 +130,19 @@ class LightFieldModel:
             yield np.clip(idx, 0, n - 1), w
 
     def radiance_uvst(self, u, v, s, t) -> np.ndarray:
-        """L̂ for rays from (u, v) on S to (s, t) on M; returns (..., C)."""
+        """L̂ for rays from (u, v) on S to (s, t) on M; returns (..., C) [W·m⁻²·sr⁻¹].
+
+        0 outside the supports and cells. Exact model: L̂ = (Σ L φ χ)/G with
+        G = d²/R⁴, so L̂ grows like R⁴/d² = d²/cos⁴θ toward cells far off-axis (finite for
+        every cell of a finite sensor); where G underflows to 0 (R ≳ 1e77 m, no cell
+        there) L̂ is 0. Non-finite input raises :class:`ConfigError`."""
         geo = self.geometry
         g, px = geo.grid, geo.pixels
         u, v, s, t = (np.asarray(a, dtype=np.float64) for a in np.broadcast_arrays(u, v, s, t))
+        for name, a in zip("uvst", (u, v, s, t)):
+            if not np.all(np.isfinite(a)):
+                raise ConfigError(f"radiance_uvst: {np.count_nonzero(~np.isfinite(a))} non-finite "
+                                  f"value(s) in {name}")
         xu = (u - g.u0) / g.h_u
         xv = (v - g.v0) / g.h_v
         out = np.zeros(u.shape + (self.n_channels,))
@@ -124,31 +153,45 @@ class LightFieldModel:
                 if not np.any(w):
                     continue
                 o = px.origins[iu, jv]
-                k = np.floor((s - o[..., 0]) / px.pitch_s).astype(np.int64)
-                l = np.floor((t - o[..., 1]) / px.pitch_t).astype(np.int64)
+                k = np.floor(np.clip((s - o[..., 0]) / px.pitch_s, -1.0, px.n_s)).astype(np.int64)
+                l = np.floor(np.clip((t - o[..., 1]) / px.pitch_t, -1.0, px.n_t)).astype(np.int64)
                 inside = (k >= 0) & (k < px.n_s) & (l >= 0) & (l < px.n_t) & (w != 0)
                 val = coeff[iu, jv, np.clip(l, 0, px.n_t - 1), np.clip(k, 0, px.n_s - 1)]
                 out += np.where(inside[..., None], w[..., None] * val, 0.0)
         if self.kind == "exact":
-            out /= geo.geometric_term(u, v, s, t)[..., None]
+            G = geo.geometric_term(u, v, s, t)[..., None]
+            out = np.divide(out, G, out=np.zeros_like(out), where=G > 0)
         return out
 
     def radiance(self, origins, directions) -> np.ndarray:
-        """L̂ along rays (model frame). Each ray is carried to S; rays that do not
-        travel toward +z get 0. Returns (..., C) [W·m⁻²·sr⁻¹]."""
+        """L̂ along rays (model frame). Returns (..., C) [W·m⁻²·sr⁻¹].
+
+        Each ray is carried to S (origins may lie before, on or beyond S: the model
+        describes the light crossing S, occlusion ignored) and on to M. Rays that do not
+        travel toward +z (ω_z ≤ 0, including exactly parallel to S) get 0. As ω_z → 0⁺
+        the ray meets M ever farther off-axis, outside every cell, so L̂ → 0; rays whose
+        crossing points overflow float64 (ω_z tiny against the distance to S) get 0 too.
+        Never Inf/NaN; non-finite origins or directions raise :class:`ConfigError`."""
         o = np.asarray(origins, dtype=np.float64)
         w = np.asarray(directions, dtype=np.float64)
         o, w = np.broadcast_arrays(o, w)
+        for name, a in (("origins", o), ("directions", w)):
+            if not np.all(np.isfinite(a)):
+                raise ConfigError(f"radiance: {np.count_nonzero(~np.isfinite(a))} non-finite "
+                                  f"value(s) in {name}")
         geo = self.geometry
-        fwd = w[..., 2] > 1e-300
+        fwd = w[..., 2] > 0
         wz = np.where(fwd, w[..., 2], 1.0)
-        a = (geo.z_s - o[..., 2]) / wz
-        u = o[..., 0] + a * w[..., 0]
-        v = o[..., 1] + a * w[..., 1]
-        s = u + geo.d * w[..., 0] / wz
-        t = v + geo.d * w[..., 1] / wz
+        with np.errstate(over="ignore", invalid="ignore"):
+            a = (geo.z_s - o[..., 2]) / wz
+            u = o[..., 0] + a * w[..., 0]
+            v = o[..., 1] + a * w[..., 1]
+            s = u + geo.d * w[..., 0] / wz
+            t = v + geo.d * w[..., 1] / wz
+        ok = fwd & np.isfinite(u) & np.isfinite(v) & np.isfinite(s) & np.isfinite(t)
+        u, v, s, t = (np.where(ok, x, 0.0) for x in (u, v, s, t))
         L = self.radiance_uvst(u, v, s, t)
-        return np.where(fwd[..., None], L, 0.0)
+        return np.where(ok[..., None], L, 0.0)
 
     # -- integrals over the supports ----------------------------------------------
     def _cell_weights(self, lo, hi, centre: float, h: float):
@@ -182,6 +225,10 @@ class LightFieldModel:
         pts = np.asarray(points, dtype=np.float64)
         nrm = np.asarray(normals, dtype=np.float64)
         pts, nrm = np.broadcast_arrays(pts, nrm)
+        for name, a in (("points", pts), ("normals", nrm)):
+            if not np.all(np.isfinite(a)):
+                raise ConfigError(f"irradiance: {np.count_nonzero(~np.isfinite(a))} non-finite "
+                                  f"value(s) in {name}")
         shape = pts.shape[:-1]
         pts = pts.reshape(-1, 3)
         nrm = nrm.reshape(-1, 3)
@@ -204,7 +251,8 @@ class LightFieldModel:
         # a shrinking patch under x): evaluate at Δz ≥ 1e-9·d so d²/Δz³ stays finite.
         dz = np.where(valid, np.maximum(dz, 1e-9 * geo.d), 1.0)
         alpha = geo.d / dz
-        pref = np.where(valid, geo.d ** 2 / dz ** 3, 0.0)
+        # (d/Δz)²/Δz, not d²/Δz³: no overflow for far points (the prefactor → 0 there)
+        pref = np.where(valid, alpha * alpha / dz, 0.0)
         A = -n[:, 0] * x[:, 0] - n[:, 1] * x[:, 1] - n[:, 2] * dz
         nsub_base = subdivisions or (1 if self.kind == "exact" else 4)
         E = np.zeros((x.shape[0], self.n_channels))
@@ -260,17 +308,29 @@ class LightFieldModel:
         return self.measurements().sum(axis=(0, 1, 2, 3)) * geo.grid.cell_area * geo.pixels.cell_area
 
     def far_field(self, directions) -> np.ndarray:
-        """Far-field intensity I(ω) = ∫_S L̂(y, ω) cosθ dA_y [W/sr] for unit
-        directions (model frame); 0 for directions with ω_z ≤ 0. Exact (closed form)."""
+        """Far-field intensity I(ω) = ∫_S L̂(y, ω) cosθ dA_y [W/sr] for directions ω
+        (model frame; normalised here, any positive length). Exact (closed form).
+
+        Grazing limit: the rays of direction ω cross M displaced by d·tanθ, so I(ω) = 0
+        once that displacement clears every cell; directions with cosθ ≤ 1e-12, with
+        ω_z ≤ 0, or of zero length give 0. Inside, the exact model's factor d²/cos³θ is
+        finite. Never Inf/NaN; non-finite directions raise :class:`ConfigError`."""
         w = np.asarray(directions, dtype=np.float64)
+        if not np.all(np.isfinite(w)):
+            raise ConfigError(f"far_field: {np.count_nonzero(~np.isfinite(w))} non-finite "
+                              "value(s) in directions")
         shape = w.shape[:-1]
         w = w.reshape(-1, 3)
+        # normalise without overflow or division by zero (scale by the largest component)
+        big = np.max(np.abs(w), axis=1, keepdims=True)
+        w = w / np.where(big > 0, big, 1.0)
+        w = w / np.where(big > 0, np.linalg.norm(w, axis=1, keepdims=True), 1.0)
         geo = self.geometry
         g, px = geo.grid, geo.pixels
         fwd = w[:, 2] > 1e-12
         wz = np.where(fwd, w[:, 2], 1.0)
         du, dv = geo.d * w[:, 0] / wz, geo.d * w[:, 1] / wz
-        cos = np.where(fwd, wz / np.linalg.norm(w, axis=1), 0.0)
+        cos = np.where(fwd, wz, 0.0)
         I = np.zeros((w.shape[0], self.n_channels))
         for i in range(g.n_u):
             for j in range(g.n_v):
