@@ -36,6 +36,7 @@ DUAL_KINDS = ("shift_invariant", "finite_grid")
 DEFAULT_TOLERANCE = 1e-4
 DEFAULT_MAX_CONDITION = 1e8
 MAX_TRUNCATION = 400
+_REACHABILITY_CHECK_AT = 32
 
 
 def gram_symbol_bounds(basis: Basis, samples: int = 4097) -> tuple[float, float]:
@@ -235,8 +236,8 @@ def shift_invariant_dual(basis: Basis | str, tolerance: float = DEFAULT_TOLERANC
         cond = (hi + regularization) / max(lo + regularization, 1e-300)
     g = basis.gram_sequence()
     K = len(g) - 1
-    prev = np.inf
-    for N in range(0, MAX_TRUNCATION + 1):
+
+    def solve(N):
         rows = np.arange(-N - K, N + K + 1)
         cols = np.arange(-N, N + 1)
         lag = np.abs(np.subtract.outer(rows, cols))
@@ -247,7 +248,29 @@ def shift_invariant_dual(basis: Basis | str, tolerance: float = DEFAULT_TOLERANC
             rhs = np.concatenate([rhs, np.zeros(len(cols))])
         c = np.linalg.lstsq(A, rhs, rcond=None)[0]
         c = 0.5 * (c + c[::-1])  # the dual of a symmetric basis is symmetric
-        err = float(np.max(np.abs(A[: len(rows)] @ c - rhs[: len(rows)])))
+        return c, A[: len(rows)] @ c - rhs[: len(rows)]
+
+    def check_reachable():
+        # Near-singular Gram matrices need very wide duals. Decide with one solve whether
+        # any N ≤ MAX_TRUNCATION can work: the least-squares residual's 2-norm cannot grow
+        # with N (the N solution padded with zeros is feasible for N + 1 with the same
+        # residual), and ‖r‖∞ ≥ ‖r‖₂/√rows, so ‖r_max‖₂/√rows_max > tolerance proves that
+        # every N fails, without the O(N⁴) scan.
+        _, r = solve(MAX_TRUNCATION)
+        floor = float(np.linalg.norm(r)) / np.sqrt(len(r))
+        if floor > tolerance:
+            raise NumericalError(
+                f"shift-invariant dual of {basis.name!r} cannot reach tolerance {tolerance:g} "
+                f"within {MAX_TRUNCATION} coefficients each side (error ≥ {floor:.3g} for any "
+                f"truncation; Gram condition {cond:.3g}): use the finite-grid dual, a "
+                "looser tolerance or regularization > 0")
+
+    prev = np.inf
+    for N in range(0, MAX_TRUNCATION + 1):
+        if N == _REACHABILITY_CHECK_AT and regularization <= 0:
+            check_reachable()  # only wide duals pay for it
+        c, r = solve(N)
+        err = float(np.max(np.abs(r)))
         # regularisation leaves an error floor: stop when widening no longer helps,
         # and report the error reached (never hide it)
         if err <= tolerance or (regularization > 0 and prev - err <= 1e-3 * err):
@@ -255,7 +278,8 @@ def shift_invariant_dual(basis: Basis | str, tolerance: float = DEFAULT_TOLERANC
                                regularization, cond)
         prev = err
     raise NumericalError(f"shift-invariant dual of {basis.name!r} does not reach tolerance "
-                         f"{tolerance:g} within {MAX_TRUNCATION} coefficients (error {err:.3g})")
+                         f"{tolerance:g} within {MAX_TRUNCATION} coefficients (error {err:.3g}; "
+                         f"Gram condition {cond:.3g})")
 
 
 def finite_grid_dual(basis: Basis | str, n: int, *, max_condition: float = DEFAULT_MAX_CONDITION,
