@@ -11,8 +11,9 @@ synthetic source it was measured from (DESIGN §8).
   ``disk`` per kernel patch with the ``"nearfield_source"`` Python emitter; point sources
   as ``"nearfield_point_source"``), at the same light pose. The kernels evaluate radiance
   in the source frame, so they are wrapped to take world positions/directions.
-  ``reflector_flashlight`` (its own millimetre scene of mirror, bulb and glass) is not
-  supported yet and raises ConfigError.
+  ``reflector_flashlight``: its own mirror, bulb and glass are placed in the room, the
+  whole scene in the source frame in millimetres, rendered with ``ptracer``
+  (:func:`render_truth`).
 * **ptracer without Russian roulette** (``rr_depth = max_depth``). Mitsuba 3.9's particle
   tracer decides survival with q = min(max(throughput)·η², 0.95), where the throughput
   starts at the emitter's sample weight (for a light-field model, the source's flux in W,
@@ -63,13 +64,20 @@ def _check(integrator, spp, max_depth, seed):
         raise ConfigError(f"seed must be < 2^31, got {seed!r}")
 
 
-def _render(mi, scene: Scene, lights: dict, integrator, spp, max_depth, seed, progress) -> np.ndarray:
+def _scene_dict(mi, scene: Scene, lights: dict, integrator, max_depth, spp) -> dict:
+    d = scene.to_mitsuba(mi, lights, integrator=integrator, max_depth=max_depth, spp=spp)
+    if integrator == "ptracer":
+        d["integrator"]["rr_depth"] = int(max_depth)   # no roulette: see the module docstring
+    return d
+
+
+def _render(mi, scene: Scene, lights, integrator, spp, max_depth, seed, progress) -> np.ndarray:
+    """``lights``: name → scene-dict entry, or a callable (spp of one pass) → scene dict."""
     from nearfield.acquire.volpath import _pass_seed
     n_pass = -(-int(spp) // PASS_SPP)
     passes = [spp // n_pass + (k < spp % n_pass) for k in range(n_pass)]
-    d = scene.to_mitsuba(mi, lights, integrator=integrator, max_depth=max_depth, spp=passes[0])
-    if integrator == "ptracer":
-        d["integrator"]["rr_depth"] = int(max_depth)   # no roulette: see the module docstring
+    d = lights(passes[0]) if callable(lights) else _scene_dict(mi, scene, lights, integrator,
+                                                               max_depth, passes[0])
     loaded = mi.load_dict(d)
     c = scene.camera
     total = np.zeros((c.height, c.width, 3))
@@ -136,9 +144,6 @@ class _PosedKernel:
 
 def _truth_lights(mi, source, pose: np.ndarray) -> dict:
     from nearfield.acquire import volpath as V
-    if source.type_name == "reflector_flashlight":
-        raise ConfigError("render --truth: reflector_flashlight sources are not supported yet "
-                          "(their reflector scene is built in millimetres)")
     T = mi.ScalarTransform4f
     kernel = _PosedKernel(mi, source.kernel(mi), pose)
     if source.delta:
@@ -157,12 +162,48 @@ def _truth_lights(mi, source, pose: np.ndarray) -> dict:
     return out
 
 
+def _flashlight_dict(mi, scene: Scene, params, integrator: str, max_depth: int, spp: int) -> dict:
+    """The room with the flashlight's own objects (reflector mesh, emitting sphere, cover
+    glass, bezel; :func:`nearfield.acquire.flashlight.build_scene`) at the light pose. The
+    whole scene is expressed in the *source frame in millimetres*: Mitsuba offsets spawned
+    rays by (1 + max|p|)·8.9e-5 scene units, ~1 µm near a flashlight at the origin in mm but
+    0.1–0.4 mm (half the 0.8 mm bulb) in metres or anywhere far from the origin. Room
+    shapes get G·to_world with G = scale(1000)·light⁻¹ (a similarity), the camera its
+    transformed position, target and up; radiance does not depend on the length unit."""
+    from nearfield.acquire.flashlight import SCENE_UNITS_PER_METRE as unit, build_scene
+    T = mi.ScalarTransform4f
+    G = np.diag([unit, unit, unit, 1.0]) @ np.linalg.inv(scene.light)
+    c = scene.camera
+
+    def pt(x):
+        return tuple(float(v) for v in (G @ np.append(np.asarray(x, np.float64), 1.0))[:3])
+    up = tuple(float(v) for v in scene.light[:3, :3].T @ np.asarray(c.up, np.float64))
+    moved = scene.with_camera(position=pt(c.position), look_at=pt(c.look_at), up=up)
+    d = _scene_dict(mi, moved, {}, integrator, max_depth, spp)
+    own = {"type", "integrator", "sensor"}
+    for k, v in d.items():
+        if k not in own and "to_world" in v:
+            v["to_world"] = T(G.tolist()) @ v["to_world"]
+    d["sensor"]["near_clip"] = 1e-3 * unit
+    d["sensor"]["far_clip"] = 1e4 * unit
+    for k, shape in enumerate(build_scene(params, mi).shapes()):
+        d[f"nearfield_flashlight_{k}"] = shape
+    return d
+
+
 def render_truth(dataset_dir, scene, *, integrator: str = "path", spp: int = 64,
                  max_depth: int = 8, seed: int = 0, variant: str | None = None,
                  progress=None) -> np.ndarray:
     """Render ``scene`` lit by the original synthetic source of ``dataset_dir`` (from its
     saved ``config.toml``) at the scene's light pose; same arguments as
-    :func:`render_model`. Raises ConfigError for ``reflector_flashlight`` sources."""
+    :func:`render_model`.
+
+    ``reflector_flashlight``: its own geometry is placed in the room (see
+    :func:`_flashlight_dict`) and rendered with ``ptracer`` whatever ``integrator`` says
+    (a 0.8 mm bulb seen only through a mirror and glass — specular chains that the
+    camera-side ``path`` / ``volpath`` reach only by chance); ``max_depth`` is extended by
+    the flashlight's own designed path (reflector and both glass faces: designed_depth − 1
+    vertices) so the room bounces count as in the model render."""
     from nearfield.acquire.config import load_config
     from nearfield.backend import import_mitsuba
     _check(integrator, spp, max_depth, seed)
@@ -173,6 +214,13 @@ def render_truth(dataset_dir, scene, *, integrator: str = "path", spp: int = 64,
                           "saves); cannot rebuild the source for --truth")
     cfg = load_config(cfg_path)
     mi = import_mitsuba(variant)
+    if cfg.source.type_name == "reflector_flashlight":
+        params = cfg.source.params
+        depth = int(max_depth) + params.designed_depth - 1
+
+        def lights(n):
+            return _flashlight_dict(mi, scene, params, "ptracer", depth, n)
+        return _render(mi, scene, lights, "ptracer", spp, depth, seed, progress)
     lights = _truth_lights(mi, cfg.source, scene.light)
     return _render(mi, scene, lights, integrator, spp, max_depth, seed, progress)
 

@@ -246,14 +246,33 @@ def test_truth_render_matches_model_render(projector, small_scene):
     assert np.corrcoef(img.ravel(), truth.ravel())[0, 1] > 0.98
 
 
-def test_truth_point_source_and_unsupported_flashlight(small_scene, tmp_path):
+def test_truth_point_source_and_missing_config(small_scene, tmp_path):
     # the dataset carries its IES file (inputs/), so it renders from the folder alone
     img = R.render_truth(DATASETS / "goniometric_A", small_scene, spp=4, seed=0, max_depth=2)
     assert np.all(np.isfinite(img)) and img.max() > 0
-    with pytest.raises(ConfigError, match="reflector_flashlight sources are not supported yet"):
-        R.render_truth(DATASETS / "flashlight_A", small_scene, spp=4)
     with pytest.raises(ConfigError, match="no config.toml"):
         R.render_truth(small_scene.parent, small_scene, spp=4)
+
+
+def test_flashlight_truth_matches_its_model(small_scene, tmp_path):
+    """The reflector flashlight's own mirror, bulb and glass in the room (ptracer, mm source
+    frame) against its processed 5×5×32² model (ptracer, same seed). Measured at 256 spp:
+    relative L2 12.3 % with render noise 3.1 % (model) and 1.9 % (truth), so the coarse
+    model's own error is ~12 %; image means −2.9 %. At 64 spp (noise ~7 %): bound 20 %;
+    means within 6 % (the mean's noise is < 1 %)."""
+    from nearfield.process.pipeline import process_dataset
+    ds = tmp_path / "flashlight_A"
+    shutil.copytree(DATASETS / "flashlight_A", ds)
+    model = process_dataset(ds).model_path
+    kw = dict(integrator="ptracer", spp=64, seed=0)
+    truth = R.render_truth(ds, small_scene, **kw)
+    img = R.render_model(model, small_scene, **kw)
+    assert np.all(np.isfinite(truth)) and truth.min() >= 0 and truth.mean() > 0
+    rel, _ = R.compare(img, truth)
+    assert rel < 0.20, rel
+    assert abs(img.mean() / truth.mean() - 1.0) < 0.06, (img.mean(), truth.mean())
+    # the default integrator (path) is replaced by ptracer for this source: same image
+    np.testing.assert_array_equal(R.render_truth(ds, small_scene, spp=64, seed=0), truth)
 
 
 def test_argument_checks_and_compare(projector, small_scene):
