@@ -269,6 +269,82 @@ def render(model, scene_path, backend, integrator, spp, max_depth, seed, variant
         click.echo(f"relative L2 error {rel:.4%}")
 
 
+# -- view ----------------------------------------------------------------------------
+
+def _default_scene() -> Path:
+    here = Path(__file__).resolve().parents[1] / "configs" / "scenes" / "room.toml"
+    if not here.is_file():
+        raise ConfigError("view: no default scene (configs/scenes/room.toml) here; give --scene")
+    return here
+
+
+@main.command(context_settings=CONTEXT)
+@click.argument("models", nargs=-1, required=True, metavar="MODEL...",
+                type=click.Path(dir_okay=False, path_type=Path))
+@click.option("--scene", "scene_path", type=click.Path(dir_okay=False, path_type=Path), default=None,
+              help="Scene file (TOML; default: configs/scenes/room.toml).")
+@click.option("--option", "options", multiple=True, metavar="KEY=VALUE",
+              help="Initial renderer option (lookup, filtering, samples, shadows, storage, shadow_size). "
+                   "Repeatable; all of them can be switched live in the panel.")
+@click.option("--renderer", "renderer_kind", default="onepass", show_default=True,
+              type=click.Choice(["onepass", "baseline"]),
+              help="One-pass renderer, or the seed's multi-pass algorithm (for comparison).")
+@click.option("--exposure", default=None, type=float, help="Exposure [stops] (default: automatic from the first frame).")
+@click.option("--window-size", nargs=2, type=int, default=None, metavar="W H", help="View size in pixels.")
+@click.option("--render-scale", type=float, default=None,
+              help="Render at this fraction (0, 1] of the window (default 1; ½ in a window on llvmpipe).")
+@click.option("--headless", is_flag=True, help="Render with EGL, no window (the default when there is no DISPLAY).")
+@click.option("--frames", default=None, type=int, help="Stop after N frames (required with --headless).")
+@click.option("--screenshot", default=None, type=click.Path(dir_okay=False, path_type=Path),
+              help="PNG of the displayed frame (+ EXR of the linear radiance beside it): written at the "
+                   "end of a --frames run, and by the screenshot key (P / F12).")
+@click.option("--camera-path", default=None, type=click.Path(dir_okay=False, path_type=Path),
+              help="Scripted camera: TOML/JSON keyframes (frame, position, look_at[, fov, up]), linearly interpolated.")
+def view(models, scene_path, options, renderer_kind, exposure, window_size, render_scale, headless,
+         frames, screenshot, camera_path):
+    """Interactive view of a scene lit by light-field models (window, or headless EGL).
+
+    Left drag orbits, middle / shift + left drag pans, the wheel zooms; arrows, PageUp and
+    PageDown move the selected light (shift + arrows turn it), 1–9 select it; R / L reset
+    camera / lights; P or F12 writes a screenshot; H hides the panel; Esc quits.
+    """
+    from nearfield.modelfile import load_model
+    from nearfield.render.gl.orbit import load_camera_path
+    from nearfield.render.gl.renderer import GLOptions
+    from nearfield.render.gl.viewer import Viewer, has_display
+    from nearfield.render.scene import load_scene
+
+    if frames is not None and frames < 1:
+        raise ConfigError(f"--frames {frames}: must be ≥ 1")
+    if window_size is not None and (window_size[0] < 1 or window_size[1] < 1):
+        raise ConfigError(f"--window-size {window_size[0]} {window_size[1]}: must be positive")
+    if screenshot is not None and screenshot.suffix.lower() != ".png":
+        raise ConfigError(f"--screenshot {screenshot}: screenshots are PNG; name it *.png")
+    if exposure is not None and not np.isfinite(exposure):
+        raise ConfigError(f"--exposure {exposure}: must be finite")
+    if render_scale is not None and not 0 < render_scale <= 1:
+        raise ConfigError(f"--render-scale {render_scale}: must lie in (0, 1]")
+    headless = headless or not has_display()
+    if headless and frames is None:
+        raise ConfigError("view: headless (no DISPLAY or --headless) needs --frames N")
+    # the seed's interactive approximation first (fast on llvmpipe); the panel switches it
+    opts = GLOptions.parse(list(options), base=GLOptions(lookup="centre"))
+    path = load_camera_path(camera_path) if camera_path is not None else None
+    scene = load_scene(scene_path if scene_path is not None else _default_scene())
+    loaded = [load_model(m) for m in models]
+    viewer = Viewer(loaded, scene, options=opts, size=window_size, headless=headless, exposure=exposure,
+                    camera_path=path, renderer=renderer_kind, screenshot=screenshot,
+                    render_scale=render_scale, report=lambda line: click.echo(line))
+    try:
+        res = viewer.run(frames)
+    finally:
+        viewer.release()
+    click.echo(f"frames            {res.frames} at {res.size[0]}×{res.size[1]} ({'EGL' if headless else 'window'}), "
+               f"exposure {res.exposure:+.2f} EV\n"
+               f"ms/frame          shadow {res.shadow_ms:.2f}, lighting {res.lighting_ms:.2f}, "
+               f"total {res.total_ms:.2f} (renderer); {res.fps:.2f} fps (whole frame)")
+
+
 # -- info ----------------------------------------------------------------------------
 
 @main.command(context_settings=CONTEXT)
