@@ -9,6 +9,31 @@ Storage: ``float32`` (lossless ZIP, bit-exact round trip) or ``half`` (float16).
 For half storage, values are multiplied by a power of two ``storage_scale`` chosen
 so the largest magnitude fits below float16's 65504 (never clipped silently); the
 reader divides it back out.
+
+Precision of the storage (what is checked, what is reported)
+------------------------------------------------------------
+* float32: each stored coefficient is the correctly rounded float32 of the float64 one,
+  relative error ≤ 2⁻²⁴ of itself (not of the split parts E± it came from), for
+  |L| ≥ 2⁻¹²⁶ ≈ 1.2e-38; below that float32 subnormals keep an absolute error ≤ 2⁻¹⁵⁰.
+  Values beyond float32's range (≥ 2¹²⁸ ≈ 3.4e38) are a :class:`FormatError`.
+* half: one power-of-two scale s per file puts the largest |L| in [2¹⁴, 2¹⁵] (overflow is
+  impossible, and nothing is clipped). Coefficients with |L|·s ≥ 2⁻¹⁴ (≥ 2⁻²⁸ ≈ 3.7e-9
+  of the peak) keep float16's relative error 2⁻¹¹; smaller ones become subnormals or 0
+  (absolute error ≤ 2⁻²⁵/s ≤ 2⁻³⁹ of the peak). One scale covers about 9 decades at full
+  precision, so:
+
+  - a **channel** whose own peak falls below float16's normal range (|peak|·s < 2⁻¹⁴,
+    i.e. ≲ 3.7e-9 of the brightest channel, e.g. channels at 1e10 and 1e-10) cannot be
+    stored: :func:`save_model` raises :class:`NumericalError` naming the channel, the
+    fraction of its non-zero coefficients that would be 0 or subnormal and the relative
+    error, and writes nothing (store float32 instead);
+  - below that, individual coefficients that underflow are **reported**: the header's
+    ``storage_loss`` gives the fractions of non-zero coefficients stored as 0
+    (``zero_fraction``) and as subnormals (``subnormal_fraction``), the largest relative
+    error of any non-zero coefficient (``max_relative_error``) and the largest error
+    relative to its channel's peak (``max_error_relative_to_peak``);
+    ``process`` repeats it as a warning in its report. :func:`storage_loss` computes the
+    same figures without writing.
 """
 from __future__ import annotations
 
@@ -18,20 +43,21 @@ import numpy as np
 
 from . import io
 from .basis import get_basis, basis_names
-from .errors import FormatError, ConfigError
+from .errors import FormatError, ConfigError, NumericalError
 from .geometry import Grid, PixelMapping, TwoPlaneGeometry
 from .model import MODEL_KINDS, LightFieldModel
 from .schema import Reader
 
-__all__ = ["save_model", "load_model", "MODEL_FORMAT", "MODEL_VERSION"]
+__all__ = ["save_model", "load_model", "storage_loss", "MODEL_FORMAT", "MODEL_VERSION"]
 
 MODEL_FORMAT = "nearfield-model"
 MODEL_VERSION = 1
 ATTRIBUTE = "nearfield:model"
 FLOAT16_MAX = 65504.0
+FLOAT16_MIN_NORMAL = 2.0 ** -14
 
 
-def _header(model: LightFieldModel, storage: str, scale: float) -> dict:
+def _header(model: LightFieldModel, storage: str, scale: float, loss: dict) -> dict:
     return {
         "format": MODEL_FORMAT,
         "version": MODEL_VERSION,
@@ -43,6 +69,7 @@ def _header(model: LightFieldModel, storage: str, scale: float) -> dict:
         "pose": model.pose.tolist(),
         "storage": storage,
         "storage_scale": scale,
+        "storage_loss": {k: v for k, v in loss.items() if not k.startswith("_")},
         "metadata": model.metadata,
     }
 
@@ -57,26 +84,94 @@ def _half_scale(c: np.ndarray) -> float:
     return float(2.0 ** np.clip(e, -1000, 1000))
 
 
+def _quantise(c: np.ndarray, storage: str, what: str):
+    """(stored array, scale) for ``storage``; float32 overflow is a FormatError."""
+    if storage == "float32":
+        with np.errstate(over="ignore"):
+            data = c.astype(np.float32)
+        if not np.all(np.isfinite(data)):
+            raise FormatError(f"{what}: coefficients overflow float32 "
+                              f"(max |L| = {float(np.max(np.abs(c))):.4g} ≥ 3.4e38)")
+        return data, 1.0
+    if storage == "half":
+        scale = _half_scale(c)
+        with np.errstate(under="ignore"):
+            return (c * scale).astype(np.float16), scale
+    raise ConfigError(f"storage must be 'float32' or 'half', got {storage!r}")
+
+
+def storage_loss(coefficients, storage: str = "half", channels=None) -> dict:
+    """What storing ``coefficients`` (…, C) as ``storage`` loses (see the module docstring).
+
+    Returns ``zero_fraction`` and ``subnormal_fraction`` (of the non-zero coefficients),
+    ``max_relative_error`` (over non-zero coefficients, |stored − L|/|L|),
+    ``max_error_relative_to_peak`` (max over channels of max|stored − L|/max|L_channel|),
+    ``scale`` and, under ``_unfit``, the channels whose peak is not representable in the
+    normal range (half storage only: these make :func:`save_model` refuse)."""
+    c = np.asarray(coefficients, dtype=np.float64)
+    data, scale = _quantise(c, storage, "storage_loss")
+    tiny = FLOAT16_MIN_NORMAL if storage == "half" else float(np.finfo(np.float32).tiny)
+    back = data.astype(np.float64) / scale
+    nz = c != 0
+    n_nz = int(np.count_nonzero(nz))
+    stored = np.abs(data.astype(np.float64))
+    zero = nz & (stored == 0)
+    sub = nz & (stored != 0) & (stored < tiny)
+    err = np.abs(back - c)
+    rel = float(np.max(err[nz] / np.abs(c[nz]))) if n_nz else 0.0
+    C = c.shape[-1] if c.ndim else 1
+    names = list(channels) if channels is not None else [str(k) for k in range(C)]
+    per_peak, unfit = [], []
+    for k in range(C):
+        ck = c[..., k]
+        peak = float(np.max(np.abs(ck))) if ck.size else 0.0
+        if peak == 0:
+            per_peak.append(0.0)
+            continue
+        per_peak.append(float(np.max(err[..., k])) / peak)
+        if storage == "half" and peak * scale < FLOAT16_MIN_NORMAL:
+            nzk = ck != 0
+            unfit.append({"channel": names[k], "peak": peak,
+                          "zero_fraction": float(np.count_nonzero(zero[..., k]) / np.count_nonzero(nzk)),
+                          "subnormal_fraction": float(np.count_nonzero(sub[..., k]) / np.count_nonzero(nzk)),
+                          "max_relative_error": float(np.max(err[..., k][nzk] / np.abs(ck[nzk])))})
+    return {"storage": storage, "scale": scale,
+            "zero_fraction": float(np.count_nonzero(zero) / n_nz) if n_nz else 0.0,
+            "subnormal_fraction": float(np.count_nonzero(sub) / n_nz) if n_nz else 0.0,
+            "max_relative_error": rel,
+            "max_error_relative_to_peak": max(per_peak, default=0.0),
+            "_unfit": unfit, "_data": data}
+
+
 def save_model(model: LightFieldModel, path, *, storage: str = "float32") -> Path:
-    """Write ``model`` to ``path`` (an .exr) atomically."""
+    """Write ``model`` to ``path`` (an .exr) atomically.
+
+    ``storage='half'`` refuses (:class:`NumericalError`, nothing written) a model with a
+    channel that one float16 scale cannot hold, and records the underflow of individual
+    coefficients in the header (``storage_loss``); see the module docstring."""
     path = Path(path)
     if path.suffix.lower() != ".exr":
         raise ConfigError(f"{path}: model files are OpenEXR; use the .exr extension")
     c = model.coefficients
     io.check_finite(c, f"{path}: coefficients")
-    if storage == "float32":
-        scale = 1.0
-        data = c.astype(np.float32)
-        if not np.all(np.isfinite(data)):
-            raise FormatError(f"{path}: coefficients overflow float32")
-    elif storage == "half":
-        scale = _half_scale(c.astype(np.float64))
-        data = (c.astype(np.float64) * scale).astype(np.float16)
-    else:
+    if storage not in ("float32", "half"):
         raise ConfigError(f"storage must be 'float32' or 'half', got {storage!r}")
+    try:
+        loss = storage_loss(c, storage, model.channels)
+    except FormatError as e:
+        raise FormatError(str(e).replace("storage_loss", str(path), 1)) from None
+    if loss["_unfit"]:
+        parts = "; ".join(
+            f"channel {u['channel']!r} (peak {u['peak']:.3g}): {u['zero_fraction']:.1%} of its non-zero "
+            f"coefficients would be stored as 0 and {u['subnormal_fraction']:.1%} as subnormals, "
+            f"relative error up to {u['max_relative_error']:.3g}" for u in loss["_unfit"])
+        raise NumericalError(
+            f"{path}: float16 storage with one scale (2^{int(np.log2(loss['scale']))}, set by the "
+            f"peak {float(np.max(np.abs(c))):.3g}) cannot hold {parts}; store float32 instead")
+    data, scale = loss["_data"], loss["scale"]
     n_u, n_v, n_t, n_s, C = data.shape
     mosaic = data.transpose(1, 2, 0, 3, 4).reshape(n_v * n_t, n_u * n_s, C)
-    attrs = {ATTRIBUTE: io.dumps(_header(model, storage, scale))}
+    attrs = {ATTRIBUTE: io.dumps(_header(model, storage, scale, loss))}
     io.write_image(path, mosaic, attributes=attrs, channel_names=list(model.channels))
     return path
 
@@ -129,6 +224,14 @@ def load_model(path) -> LightFieldModel:
     pose = r.array("pose", (4, 4))
     storage = r.string("storage", choices=("float32", "half"))
     scale = r.number("storage_scale", positive=True)
+    if r.has("storage_loss"):
+        loss = r.sub("storage_loss")
+        for key in ("zero_fraction", "subnormal_fraction"):
+            loss.number(key, minimum=0.0, maximum=1.0)
+        for key in ("max_relative_error", "max_error_relative_to_peak", "scale"):
+            loss.number(key, minimum=0.0)
+        loss.string("storage", choices=("float32", "half"))
+        loss.done()
     metadata = r.raw("metadata")
     if not isinstance(metadata, dict):
         r.fail("metadata", "expected an object")

@@ -28,7 +28,7 @@ from nearfield.dataset import Dataset, load_dataset
 from nearfield.errors import FormatError, NumericalError
 from nearfield.filters import SplitFilter
 from nearfield.model import LightFieldModel
-from nearfield.modelfile import save_model
+from nearfield.modelfile import save_model, storage_loss
 
 __all__ = ["process_dataset", "ProcessResult", "calibrated_images", "coefficients_from_images",
            "report_summary"]
@@ -273,6 +273,14 @@ def process_dataset(path, out_model=None, *, shift_invariant: bool = False, stor
     rep["model_kind"] = model.kind
     out = Path(out_model) if out_model else ds.root / "model.exr"
     save_model(model, out, storage=storage)
+    loss = storage_loss(model.coefficients, storage, model.channels)
+    rep["storage"] = {k: v for k, v in loss.items() if not k.startswith("_")}
+    if loss["zero_fraction"] or loss["subnormal_fraction"]:
+        rep["warnings"].append(
+            f"{storage} storage: {loss['zero_fraction']:.3%} of the non-zero coefficients are stored as 0 "
+            f"and {loss['subnormal_fraction']:.3%} as subnormals (relative error up to "
+            f"{loss['max_relative_error']:.3g}; at most {loss['max_error_relative_to_peak']:.3g} of "
+            "the channel's peak)")
     rpath = out.with_name(out.stem + ".report.json")
     io.write_json(rpath, rep)
     return ProcessResult(model, out, rep, rpath, time.perf_counter() - t0, nbytes)
