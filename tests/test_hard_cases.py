@@ -333,3 +333,277 @@ def test_irradiance_with_grazing_normals_and_far_points_is_finite():
     assert np.all(E[4] == 0)
     with pytest.raises(ConfigError, match="non-finite"):
         m.irradiance([0.0, 0.0, np.nan], [0.0, 0.0, -1.0])
+
+
+# =========================================================================================
+# helpers: hand-built datasets (what a rig would hand to process)
+# =========================================================================================
+
+def _write_dataset(root, geo, images, *, channels=("Y",), basis="bell", dual="shift_invariant",
+                   split=True, exposure=1.0, dark=None):
+    """``images``: {(i, j, sign): (n_t, n_s, C) float32}. Returns the dataset's scales."""
+    root.mkdir(parents=True, exist_ok=True)
+    (root / "images").mkdir(exist_ok=True)
+    if dual == "shift_invariant":
+        sf = split_filter(shift_invariant_dual(basis, 1e-4))
+        scales = np.broadcast_to(np.array(sf.scales), (geo.grid.n_u, geo.grid.n_v, 2)).copy()
+    else:
+        scales = np.ones((geo.grid.n_u, geo.grid.n_v, 2))
+        scales[..., 1] = 0.0
+    entries = []
+    for (i, j, sign), img in images.items():
+        name = f"images/pos_{i:02d}_{j:02d}_{sign}.exr"
+        io.write_image(root / name, np.asarray(img, np.float32))
+        entries.append({"index": [i, j], "sign": sign, "file": name, "exposure": exposure})
+    manifest = {"setup": "A", "channels": list(channels), "geometry": geo.to_dict(),
+                "filter": {"basis": basis, "dual_kind": "shift_invariant", "tolerance": 1e-4,
+                           "split": split, "scales": scales},
+                "images": entries}
+    if dark is not None:
+        files = []
+        for n, dk in enumerate(dark):
+            io.write_image(root / f"images/dark_{n}.exr", np.asarray(dk, np.float32))
+            files.append({"file": f"images/dark_{n}.exr"})
+        manifest["calibration"] = {"dark": files}
+    write_manifest(root, manifest)
+    return scales
+
+
+def _geometry_a(n_u=3, n_v=3, n_s=5, n_t=4, h=0.01, d=0.05):
+    grid = Grid.centred(n_u, n_v, h)
+    return TwoPlaneGeometry(0.0, d, grid, PixelMapping.moving(grid, n_s, n_t, 0.004, 0.0035))
+
+
+def _fr(x) -> Fraction:
+    return Fraction(float(x))
+
+
+# =========================================================================================
+# 2. E⁺ ≈ E⁻ cancellation, through process and the model file
+# =========================================================================================
+
+@pytest.mark.parametrize("exposure, with_dark", [(1.0, False), (0.37, True)])
+def test_nearly_cancelling_split_pairs_are_recovered_through_process(tmp_path, exposure, with_dark):
+    """sp·E⁺ and sn·E⁻ agree to ~1e-6 relative (≈ 8 float32 ulps: a difference a float32
+    image pair can carry). process must give, for the float32 numbers in the files,
+    E = (sp·(P − D)/t − sn·(N − D)/t)/h² to float64 accuracy: P − D is exact (two float32
+    whose exponents differ by < 29 bits), /t, ×sp, ×sn, −, /h² are 5 roundings of terms
+    ≤ sp|E⁺|, sn|E⁻|, so |E − exact| ≤ 6ε·(sp|P−D| + sn|N−D|)/(t·h²). Relative to E that is
+    6ε·κ with κ ≈ 2e6: ~3e-9, far from a sign flip. The model file (float32) then holds
+    the correctly rounded E: relative error ≤ 2⁻²⁴ of E itself."""
+    geo = _geometry_a()
+    g, px = geo.grid, geo.pixels
+    sf = split_filter(shift_invariant_dual("bell", 1e-4))
+    sp, sn = sf.scales
+    rng = np.random.default_rng(5)
+    D = np.full((px.n_t, px.n_s, 1), 0.25, np.float32) if with_dark else None
+    images, pairs = {}, {}
+    for i in range(g.n_u):
+        for j in range(g.n_v):
+            N = rng.uniform(1.0, 10.0, (px.n_t, px.n_s, 1)).astype(np.float32)
+            rel = rng.choice([-1.0, 1.0], N.shape) * rng.uniform(0.5e-6, 1.5e-6, N.shape)
+            base = N.astype(np.float64) - (D if with_dark else 0.0)
+            P = (base * (sn / sp) * (1 + rel) + (D if with_dark else 0.0)).astype(np.float32)
+            images[(i, j, "positive")], images[(i, j, "negative")] = P, N
+            pairs[(i, j)] = (P, N)
+    _write_dataset(tmp_path / "ds", geo, images, exposure=exposure,
+                   dark=[D, D] if with_dark else None)
+    from nearfield.process.pipeline import process_dataset
+    res = process_dataset(tmp_path / "ds", tmp_path / "m.exr")
+    E = res.model.coefficients
+    assert E.dtype == np.float64
+    fh2 = _fr(g.h_u) * _fr(g.h_v)
+    dk = _fr(D[0, 0, 0]) if with_dark else Fraction(0)
+    worst_rel = 0.0
+    for (i, j), (P, N) in pairs.items():
+        for idx in np.ndindex(P.shape):
+            ep, en = _fr(P[idx]) - dk, _fr(N[idx]) - dk
+            exact = (_fr(sp) * ep - _fr(sn) * en) / (_fr(exposure) * fh2)
+            got = E[(i, j) + idx]
+            bound = 6 * EPS * float((_fr(sp) * abs(ep) + _fr(sn) * abs(en)) / (_fr(exposure) * fh2))
+            assert abs(Fraction(got) - exact) <= Fraction(bound)
+            assert np.sign(got) == np.sign(float(exact)) != 0
+            worst_rel = max(worst_rel, abs(float((Fraction(got) - exact) / exact)))
+    assert worst_rel < 1e-8                      # 6ε·κ, κ ≲ 4e6
+    # the model file: correctly rounded float32 of E (relative to E, not to E±)
+    back = load_model(tmp_path / "m.exr").coefficients
+    assert back.dtype == np.float32
+    assert np.all(np.abs(back.astype(np.float64) - E) <= EPS32 * np.abs(E))
+    assert np.all(np.sign(back) == np.sign(E))
+    # flux sums the float32 coefficients in float64: no accumulation in float32
+    m32 = load_model(tmp_path / "m.exr")
+    terms = [Fraction(float(x)) for x in back.ravel()]
+    want = float(sum(terms)) * g.cell_area * px.cell_area
+    n = back.size
+    assert abs(m32.flux()[0] - want) <= (n + 2) * EPS * float(np.abs(back.astype(np.float64)).sum()) * g.cell_area * px.cell_area
+
+
+def test_float32_coefficients_are_accumulated_in_float64():
+    """A float32 model whose coefficients cancel in their sum: flux, far field, radiance
+    and irradiance must accumulate in float64 (a float32 running sum loses the residual
+    entirely: 1e8 + 1 − 1e8 = 0 in float32)."""
+    m = random_model("B", seed=1, dtype=np.float32)
+    c = np.zeros_like(m.coefficients)
+    c[0, 0, 0, 0, 0] = np.float32(1e8)
+    c[1, 0, 0, 0, 0] = np.float32(1.0)
+    c[2, 1, 0, 0, 0] = np.float32(-1e8)
+    object.__setattr__(m, "coefficients", c)
+    g, px = m.geometry.grid, m.geometry.pixels
+    assert m.flux()[0] == pytest.approx(1.0 * g.cell_area * px.cell_area, rel=1e-7)
+    assert m.measurements().dtype == np.float64
+
+
+# =========================================================================================
+# 3. dynamic range 1e-10 … 1e10: simulate → process → model file (float32, half) → sRGBE
+# =========================================================================================
+
+@pytest.fixture(scope="module")
+def wide_range_dataset(tmp_path_factory):
+    """The lambertian_disk_A ci preset, shrunk (3×3 positions, 8×8 pixels, 4 spp), with
+    the channels' radiance at 1e10, 1e-10 and 1: simulate can express the whole range at
+    once, one decade span per channel, from the same samples."""
+    from nearfield.acquire.config import load_config
+    from nearfield.acquire.simulate import simulate
+    from pathlib import Path
+    root = Path(__file__).resolve().parents[1]
+    cfg = load_config(root / "configs" / "lambertian_disk_A.ci.toml",
+                      ["source.radiance=[1e10, 1e-10, 1.0]", "grid.n_u=3", "grid.n_v=3",
+                       "sensor.n_s=8", "sensor.n_t=8", "simulation.spp=4",
+                       "simulation.truth_spp=4", "evaluation.cells=4"])
+    out = tmp_path_factory.mktemp("wide") / "ds"
+    simulate(cfg, out)
+    return out
+
+
+def test_dynamic_range_survives_simulate_and_process_float32(wide_range_dataset, tmp_path):
+    from nearfield.dataset import load_dataset
+    from nearfield.process.pipeline import process_dataset
+    ds = load_dataset(wide_range_dataset)
+    sp, sn = np.asarray(ds.filter["scales"])[0, 0]
+    kappa_img = {}
+    for e in ds.images:
+        a = ds.read(e).astype(np.float64)
+        assert a.dtype == np.float64 and np.all(np.isfinite(a))
+        nz = a[..., 2] != 0
+        assert np.array_equal(nz, a[..., 0] != 0) and np.array_equal(nz, a[..., 1] != 0)
+        # the three channels are the same samples times 1e10, 1e-10, 1, each rounded to
+        # float32 after a short float32 computation: a few ulps (≤ 8·2⁻²⁴) apart
+        assert np.all(np.abs(a[..., 0][nz] / (1e10 * a[..., 2][nz]) - 1) <= 8 * EPS32)
+        assert np.all(np.abs(a[..., 1][nz] / (1e-10 * a[..., 2][nz]) - 1) <= 8 * EPS32)
+        kappa_img[(e.index, e.sign)] = a[..., 2]
+    res = process_dataset(wide_range_dataset, tmp_path / "m.exr")
+    E = res.model.coefficients
+    assert np.all(np.isfinite(E))
+    back = load_model(tmp_path / "m.exr").coefficients.astype(np.float64)
+    # float32 file: each coefficient correctly rounded, relative to itself
+    assert np.all(np.abs(back - E) <= EPS32 * np.abs(E))
+    assert res.report["storage"]["max_relative_error"] <= EPS32
+    # channel ratios: images 8 ulps apart, amplified by the cancellation κ = (sp E⁺ + sn E⁻)/|E|
+    # of each coefficient, plus the two float32 roundings of the file
+    for (i, j) in np.ndindex(E.shape[:2]):
+        ep = kappa_img[((i, j), "positive")]
+        en = kappa_img[((i, j), "negative")]
+        ref = E[i, j, ..., 2]
+        nz = ref != 0
+        kappa = (sp * ep + sn * en)[nz] / (np.abs(ref[nz]) * ds.geometry.grid.cell_area)
+        tol = 8 * EPS32 * kappa + 2 * EPS32
+        for ch, k in ((0, 1e10), (1, 1e-10)):
+            assert np.all(np.abs(back[i, j, ..., ch][nz] / (k * back[i, j, ..., 2][nz]) - 1) <= tol)
+
+
+def test_half_storage_refuses_channels_one_scale_cannot_hold(wide_range_dataset, tmp_path):
+    from nearfield.process.pipeline import process_dataset
+    out = tmp_path / "m16.exr"
+    with pytest.raises(NumericalError) as info:
+        process_dataset(wide_range_dataset, out, storage="half")
+    msg = str(info.value)
+    # the 1e-10 channel is 1e-20 of the peak (float16 holds ~2⁻²⁹ with one scale), the
+    # 1-radiance channel 1e-10: both are named, with their fraction lost and the error
+    assert "\n" not in msg and "'G'" in msg and "'B'" in msg and "100.0% of its non-zero" in msg
+    assert "relative error up to 1" in msg and "float32" in msg
+    assert not out.exists() and not (tmp_path / "m16.report.json").exists()
+    # the bright channel alone fits: scaled by a power of two, not clipped (1e12 ≫ 65504)
+    from nearfield.dataset import load_dataset
+    m = process_dataset(wide_range_dataset, tmp_path / "m32.exr").model
+    from dataclasses import replace
+    r = replace(m, coefficients=m.coefficients[..., :1], channels=("R",))
+    back = load_model(save_model(r, tmp_path / "r16.exr", storage="half")).coefficients
+    c = r.coefficients
+    assert np.abs(c).max() > 1e11
+    assert np.all(np.abs(back - c) <= HALF_REL * np.abs(c))
+    hdr = json.loads(io.read_image_metadata(tmp_path / "r16.exr")[ATTRIBUTE])
+    assert hdr["storage_scale"] < 2.0 ** -20 and math.log2(hdr["storage_scale"]).is_integer()
+    assert hdr["storage_loss"]["zero_fraction"] == 0 and hdr["storage_loss"]["subnormal_fraction"] == 0
+
+
+def test_half_storage_reports_coefficients_that_underflow(tmp_path):
+    """One channel spanning 1e-10 … 1e10: the scale s puts 1e10 in [2¹⁴, 2¹⁵]; then
+    |L|·s < 2⁻²⁵ rounds to 0, 2⁻²⁵ < |L|·s < 2⁻¹⁴ is subnormal (absolute error ≤ 2⁻²⁵/s),
+    the rest keeps 2⁻¹¹ relative. The fractions in the header are those counts."""
+    geo = _geometry_a(n_u=3, n_v=3, n_s=7, n_t=1)
+    vals = 10.0 ** np.linspace(-10, 10, 63)          # ~3 per decade
+    s = 2.0 ** math.floor(math.log2(65504 / 2 / 1e10))
+    # keep clear of the rounding boundaries 2⁻²⁵ (to 0) and 2⁻¹⁴ (to the normal range)
+    near = np.isclose(vals * s, 2.0 ** -25, rtol=1e-2) | np.isclose(vals * s, 2.0 ** -14, rtol=1e-2)
+    vals = np.where(near, vals * 1.05, vals)
+    signs = np.where(np.arange(63) % 2, -1.0, 1.0)
+    c = (signs * vals).reshape(3, 3, 1, 7, 1)
+    m = LightFieldModel(geo, "bell", c, "exact", ("Y",))
+    a = vals * s
+    n_zero = np.count_nonzero(a < 2.0 ** -25)
+    n_sub = np.count_nonzero((a > 2.0 ** -25) & (a < 2.0 ** -14))
+    back = load_model(save_model(m, tmp_path / "h.exr", storage="half")).coefficients
+    loss = json.loads(io.read_image_metadata(tmp_path / "h.exr")[ATTRIBUTE])["storage_loss"]
+    assert loss["zero_fraction"] == pytest.approx(n_zero / 63, abs=0)
+    assert loss["subnormal_fraction"] == pytest.approx(n_sub / 63, abs=0)
+    assert loss["max_relative_error"] == 1.0          # the flushed ones
+    assert loss["max_error_relative_to_peak"] <= 2.0 ** -11
+    normal = a >= 2.0 ** -14
+    flat = c.ravel()
+    assert np.all(np.abs(back.ravel() - flat)[normal] <= HALF_REL * np.abs(flat)[normal])
+    assert np.all(np.abs(back.ravel() - flat)[~normal] <= 2.0 ** -25 / s)
+    assert np.all(np.sign(back.ravel())[back.ravel() != 0] == np.sign(flat)[back.ravel() != 0])
+
+
+def test_float32_storage_refuses_overflow_and_reports_underflow(tmp_path):
+    geo = _geometry_a(n_u=1, n_v=1, n_s=3, n_t=1)
+    m = LightFieldModel(geo, "bell", np.array([1e39, 1.0, 2.0]).reshape(1, 1, 1, 3, 1), "exact", ("Y",))
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        with pytest.raises(Exception, match="overflow float32"):
+            save_model(m, tmp_path / "o.exr")
+    assert not (tmp_path / "o.exr").exists()
+    m = LightFieldModel(geo, "bell", np.array([1e-50, 1e-40, 2.0]).reshape(1, 1, 1, 3, 1), "exact", ("Y",))
+    save_model(m, tmp_path / "u.exr")
+    loss = json.loads(io.read_image_metadata(tmp_path / "u.exr")[ATTRIBUTE])["storage_loss"]
+    assert loss["zero_fraction"] == pytest.approx(1 / 3) and loss["subnormal_fraction"] == pytest.approx(1 / 3)
+
+
+def test_wide_range_model_through_srgbe(wide_range_dataset, tmp_path):
+    """sRGBE stores one exponent per pixel: |decode − L| ≤ 2^e/510 per channel with
+    max|L| ∈ [2^(e−2), 2^(e−1)), i.e. ≤ (2/255)·max channel of the pixel. A pixel with
+    R ~ 1e11 therefore stores G ~ 1e-9 and B ~ 10 as 0 (within the bound); a model of
+    the 1e-10 channel alone keeps 2/255 of its own values. Exponents stay inside
+    [E_MIN, E_MAX] = [−126, 129] (1e±12 → e ≈ ±40)."""
+    from nearfield.process.pipeline import process_dataset
+    c = process_dataset(wide_range_dataset, tmp_path / "m.exr").model.coefficients
+    rgb = c.reshape(-1, 3)
+    q = srgbe.encode(rgb)
+    dec = srgbe.decode(q, dtype=np.float64)
+    bound = srgbe.max_abs_error(rgb)
+    assert np.all(np.abs(dec - rgb) <= bound[:, None])
+    mx = np.abs(rgb).max(axis=1)
+    assert np.all(bound <= 2 / 255 * mx * (1 + EPS))
+    e = q[:, 3].astype(int) - srgbe.ALPHA_BIAS
+    assert e.min() > srgbe.E_MIN and e.max() < srgbe.E_MAX
+    for ch in (1, 2):                                       # a channel on its own
+        mono = np.repeat(rgb[:, ch:ch + 1], 3, axis=1)
+        d1 = srgbe.decode(srgbe.encode(mono), dtype=np.float64)
+        assert np.all(np.abs(d1 - mono) <= 2 / 255 * np.abs(mono) * (1 + EPS))
+        assert np.all(np.sign(d1) == np.sign(mono))          # no sign flips
+    # the codec's own limits, explicitly: zero, negative, float32-extreme, overflow
+    x = np.array([[0.0, -0.0, 0.0], [-1e-10, 1e-10, 0.0], [3.4e38, -3.4e38, 1.0], [1e-45, 0, 0]])
+    dx = srgbe.decode(srgbe.encode(x), dtype=np.float64)
+    assert np.all(dx[0] == 0) and np.all(np.abs(dx - x) <= srgbe.max_abs_error(x)[:, None])
+    with pytest.raises(NumericalError, match="2\\*\\*128"):
+        srgbe.encode(np.array([[1e39, 0.0, 0.0]]))
