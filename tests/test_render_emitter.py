@@ -384,3 +384,43 @@ def test_sample_ray_keeps_low_discrepancy_through_the_choice():
     assert indep < 0.1                          # the estimator resolves the model at all
     assert ld < 0.25 * indep, (ld, indep)
     assert ld < 0.4 * min(fresh_ld, fresh_indep), (ld, fresh_ld, fresh_indep)
+
+
+@pytest.mark.parametrize("kind", ["exact", "shift_invariant"])
+def test_integrators_agree_with_zero_energy_measures(kind):
+    """A signed RGB model with one all-zero image (a zero-energy measure) lighting a wall
+    and a floor: path, volpath and ptracer (max_depth 3, so one interreflection) give
+    finite images whose means agree within 5σ (σ from the spread over 4 seeds)."""
+    model = random_model("B", seed=8, channels=("R", "G", "B"))
+    c = model.coefficients.copy()
+    c[0, 0] = 0.0
+    model = replace(model, coefficients=c)
+    if kind == "shift_invariant":
+        model = model.to_shift_invariant()
+    T = mi.ScalarTransform4f
+    def white(r):
+        return {"type": "diffuse", "reflectance": {"type": "rgb", "value": [r, r, r]}}
+    means = {}
+    for integ in ("path", "volpath", "ptracer"):
+        scene = mi.load_dict({
+            "type": "scene", "integrator": {"type": integ, "max_depth": 3, "rr_depth": 3},
+            "sensor": {"type": "perspective", "fov": 60.0,
+                       "to_world": T().look_at([0.06, 0.0, -0.01], [0.0, 0.0, 0.05], [0, 1, 0]),
+                       "film": {"type": "hdrfilm", "width": 16, "height": 12, "rfilter": {"type": "box"}},
+                       "sampler": {"type": "independent", "sample_count": 64}},
+            "wall": {"type": "rectangle", "flip_normals": True, "bsdf": white(0.8),
+                     "to_world": T().translate([0, 0, 0.05]).scale(0.1)},
+            "floor": {"type": "rectangle", "bsdf": white(0.7),
+                      "to_world": T().translate([0, -0.03, 0.05]).rotate([1, 0, 0], -90).scale(0.1)},
+            "source": E.emitter_dict(model)})
+        m = []
+        for s in range(4):
+            img = np.array(mi.render(scene, seed=s))
+            assert np.all(np.isfinite(img))
+            m.append(img.mean())
+        means[integ] = (np.mean(m), np.std(m, ddof=1) / 2.0)
+    (a, sa) = means["path"]
+    assert a > 0 and sa < 0.05 * a, means      # resolves a few-% disagreement
+    for integ in ("volpath", "ptracer"):
+        b, sb = means[integ]
+        assert abs(a - b) < 5 * np.hypot(sa, sb) + 1e-4 * abs(a), (integ, means)
