@@ -221,16 +221,31 @@ def evaluate(model, distance, size, resolution, truth, normal, output):
                    "and compare the model render with it.")
 @click.option("--compare", "compare_path", type=click.Path(dir_okay=False, path_type=Path), default=None,
               help="Compare with this reference EXR: relative L2 error (last line), IMG_error.exr.")
+@click.option("--option", "gl_options", multiple=True, metavar="KEY=VALUE",
+              help="GPU renderer option (--backend gl; repeatable): lookup=centre|footprint|samples, "
+                   "filtering=linear|nearest, samples=K, shadows=none|hard|pcf|per_sample, "
+                   "storage=float32|float16|srgbe, shadow_size=N, supersample=N.")
+@click.option("--gl-renderer", "gl_renderer", default="onepass", show_default=True,
+              type=click.Choice(["onepass", "baseline"]),
+              help="--backend gl: the one-pass renderer or the seed's multi-pass baseline.")
 @click.option("-o", "--output", required=True, type=click.Path(dir_okay=False, path_type=Path),
               help="Image (.exr; a tone-mapped .png preview is written beside it).")
 def render(model, scene_path, backend, integrator, spp, max_depth, seed, variant, truth,
-           compare_path, output):
-    """Render a scene lit by a light-field model (EXR + PNG preview)."""
+           compare_path, gl_options, gl_renderer, output):
+    """Render a scene lit by a light-field model (EXR + PNG preview).
+
+    --backend mitsuba: global illumination (--integrator, --spp, --max-depth). --backend gl:
+    direct lighting on the GPU (EGL headless without a display), deterministic; its
+    approximations are set with --option (compare with Mitsuba at --max-depth 2)."""
     import time
 
     from nearfield.render.scene import load_scene
+    opts = None
     if backend == "gl":
-        raise ConfigError("the GPU renderer is not available yet (issue 6); use --backend mitsuba")
+        from nearfield.render.gl.renderer import GLOptions
+        opts = GLOptions.parse(gl_options)
+    elif gl_options:
+        raise ConfigError("--option sets the GPU renderer; add --backend gl")
     if truth is not None and compare_path is not None:
         raise ConfigError("--truth and --compare both name a reference; give one")
     if output.suffix.lower() != ".exr":
@@ -247,7 +262,11 @@ def render(model, scene_path, backend, integrator, spp, max_depth, seed, variant
                               f"camera renders {c.width}×{c.height}")
     kw = dict(integrator=integrator, spp=spp, max_depth=max_depth, seed=seed, variant=variant)
     t0 = time.perf_counter()
-    img = render_model(model, scene, progress=_progress_bar("render", unit="pass"), **kw)
+    if opts is not None:
+        img, how = _render_gl(model, scene, opts, gl_renderer)
+    else:
+        img = render_model(model, scene, progress=_progress_bar("render", unit="pass"), **kw)
+        how = f"mitsuba {integrator}, {spp} spp, max depth {max_depth}, seed {seed}"
     files = write_render(img, output)
     if truth is not None:
         ref = render_truth(truth, scene, progress=_progress_bar("render truth", unit="pass"), **kw)
@@ -256,8 +275,7 @@ def render(model, scene_path, backend, integrator, spp, max_depth, seed, variant
     lum = img @ np.array([0.2126, 0.7152, 0.0722])
     click.echo(f"scene             {scene_path}, {scene.triangle_count()} triangles, "
                f"{scene.camera.width}×{scene.camera.height} px\n"
-               f"render            mitsuba {integrator}, {spp} spp, max depth {max_depth}, seed {seed}, "
-               f"{seconds:.1f} s\n"
+               f"render            {how}, {seconds:.1f} s\n"
                f"radiance          mean {lum.mean():.4g}, max {lum.max():.4g}\n"
                f"files             {', '.join(str(f) for f in files)}")
     if ref is not None:
@@ -267,6 +285,31 @@ def render(model, scene_path, backend, integrator, spp, max_depth, seed, variant
         write_image(err_path, err.astype(np.float32), channel_names=("R", "G", "B"))
         click.echo(f"error image       {err_path}")
         click.echo(f"relative L2 error {rel:.4%}")
+
+
+def _render_gl(model_path, scene, opts, which: str):
+    """One GPU frame of ``scene`` lit by the model file: (image, description)."""
+    from nearfield.modelfile import load_model
+    from nearfield.render.gl.context import create_context
+    if which == "baseline":
+        from nearfield.render.gl.baseline import SeedBaselineRenderer as cls
+    else:
+        from nearfield.render.gl.renderer import GLRenderer as cls
+    m = load_model(model_path)
+    ctx = create_context()
+    r = cls(ctx, scene, [m], options=opts)
+    try:
+        t = r.render()
+        img = r.image().astype(np.float64)
+        o = r.options
+        desc = (f"gl {which} ({ctx.info['GL_RENDERER']}), lookup={o.lookup}, filtering={o.filtering}, "
+                f"samples={o.samples}, shadows={o.shadows}, storage={o.storage}, "
+                f"shadow_size={o.shadow_size}, supersample={o.supersample}; first frame "
+                f"{t.total_ms:.0f} ms (shadow {t.shadow_ms:.0f}, lighting {t.lighting_ms:.0f}, incl. compile)")
+    finally:
+        r.release()
+        ctx.release()
+    return img, desc
 
 
 # -- view ----------------------------------------------------------------------------

@@ -76,13 +76,29 @@ def create_context(*, headless: bool | None = None, require: int = 450):
                       f"({'; '.join(errors)}); on a machine without a GPU install Mesa's EGL (libegl-mesa0)")
 
 
-def _proc_loader(backend: str):
-    """A function name → address lookup for the current context's GL."""
-    if backend == "egl":
+def _egl_current() -> bool:
+    """Whether an EGL context is current on this thread (then EGL resolves GL names)."""
+    try:
+        lib = ctypes.CDLL(ctypes.util.find_library("EGL") or "libEGL.so.1")
+    except OSError:
+        return False
+    f = lib.eglGetCurrentContext
+    f.restype = ctypes.c_void_p
+    return bool(f())
+
+
+def _proc_loader():
+    """A function name → address lookup for the current context's GL: eglGetProcAddress
+    when an EGL context is current (headless, or a glfw window on the EGL API), else
+    glXGetProcAddressARB."""
+    if _egl_current():
         lib = ctypes.CDLL(ctypes.util.find_library("EGL") or "libEGL.so.1")
         get = lib.eglGetProcAddress
     else:
-        lib = ctypes.CDLL(ctypes.util.find_library("GL") or "libGL.so.1")
+        try:
+            lib = ctypes.CDLL(ctypes.util.find_library("GL") or "libGL.so.1")
+        except OSError as e:
+            raise ConfigError(f"cannot load libGL for the current GL context ({e})") from None
         get = lib.glXGetProcAddressARB
     get.restype = ctypes.c_void_p
     get.argtypes = [ctypes.c_char_p]
@@ -99,9 +115,7 @@ class RawGL:
     """The handful of GL 4.5 entry points the renderer needs beyond moderngl."""
 
     def __init__(self, ctx):
-        backend = getattr(ctx, "extra", None) or {}
-        backend = backend.get("backend", "egl" if not os.environ.get("DISPLAY") else "default")
-        load = _proc_loader("egl" if backend == "egl" else "glx")
+        load = _proc_loader()
         u, i, p, v = ctypes.c_uint, ctypes.c_int, ctypes.c_void_p, None
         self.GenTextures = load("glGenTextures", v, i, ctypes.POINTER(u))
         self.DeleteTextures = load("glDeleteTextures", v, i, ctypes.POINTER(u))

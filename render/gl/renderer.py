@@ -45,7 +45,7 @@ OPTION_CHOICES: dict[str, tuple] = {
     "shadows": ("none", "hard", "pcf", "per_sample"),
     "storage": ("float32", "float16", "srgbe"),
     "shadow_size": (256, 512, 1024, 2048),
-    "supersample": (1, 2, 3, 4),
+    "supersample": (1, 2, 3, 4, 6, 8),
 }
 
 #: most bytes the per-sample shadow maps may take (their size shrinks to fit)
@@ -362,6 +362,9 @@ class GLRenderer:
             elif obj is not None and hasattr(obj, "release"):
                 obj.release()
         self._res.clear()
+        for obj in list(self._res_geo.values()) + list(self._scene_vbos.values()):
+            obj.release()
+        self._res_geo, self._scene_vbos = {}, {}
 
     # -- set-up --------------------------------------------------------------------------
     def _build_geometry(self):

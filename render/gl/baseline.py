@@ -1,0 +1,177 @@
+"""The seed's multi-pass renderer (Goesele et al. 2003, "Interactive Visualization of Complex
+Real-World Light Sources"), reproduced to measure the one-pass renderer against it.
+
+Pass structure of the seed, on the same shaders and scene data as :class:`GLRenderer`:
+
+* one shadow pass **per measure**, each into its own 2D depth texture (N draws of the
+  scene, N framebuffer switches);
+* a depth pre-pass, then lighting passes that each accumulate **three** measures into a
+  float frame buffer with additive blending (⌈N/3⌉ draws of the scene; the seed's GPU
+  could bind three projective textures and three shadow maps per pass);
+* measure images in **8-bit sRGBE**, decoded in the shader, **nearest** lookup at the
+  measure centre (the shift-invariant point-light approximation), one depth test
+  (hard shadows).
+
+Options other than ``shadow_size`` and ``supersample`` are fixed to that configuration
+(``lookup=centre, filtering=nearest, storage=srgbe, shadows=hard``); the image equals the
+one-pass renderer's with those options up to float summation order.
+"""
+from __future__ import annotations
+
+from dataclasses import replace
+
+import numpy as np
+
+from .renderer import GLOptions, GLRenderer, _compose
+
+__all__ = ["SeedBaselineRenderer", "SEED_OPTIONS"]
+
+#: the options the seed's algorithm corresponds to
+SEED_OPTIONS = dict(lookup="centre", filtering="nearest", storage="srgbe", shadows="hard")
+
+
+class SeedBaselineRenderer(GLRenderer):
+    """Same API as :class:`GLRenderer`; see the module docstring for the pass structure."""
+
+    MEASURES_PER_PASS = 3
+
+    def __init__(self, ctx, scene, models, poses=None, options: GLOptions = GLOptions()):
+        super().__init__(ctx, scene, models, poses, replace(options, **SEED_OPTIONS))
+
+    def set_options(self, options: GLOptions) -> None:
+        super().set_options(replace(options, **SEED_OPTIONS))
+
+    # -- shadows: one 2D depth texture + framebuffer per measure ----------------------------
+    def _alloc_shadows(self):
+        for key in ("b_shadow_fbos", "b_shadow_texs"):
+            for obj in self._res.pop(key, []):
+                obj.release()
+        self._lights = self._shadow_lights()
+        self._shadow_layers = len(self._lights)
+        self._shadow_size = int(self._options.shadow_size)
+        s = self._shadow_size
+        texs, fbos = [], []
+        for _ in range(self._shadow_layers):
+            t = self.ctx.depth_texture((s, s))
+            t.compare_func = "<="
+            t.filter = (self._nearest(), self._nearest())
+            t.repeat_x = t.repeat_y = False
+            texs.append(t)
+            fbos.append(self.ctx.framebuffer(depth_attachment=t))
+        self._res["b_shadow_texs"] = texs
+        self._res["b_shadow_fbos"] = fbos
+
+    def _compile(self):
+        ctx = self.ctx
+        for key in ("b_vaos", "b_depth_vaos", "b_shadow_vao", "b_progs", "b_shadow_prog", "b_depth_prog"):
+            v = self._res.pop(key, None)
+            if isinstance(v, dict):
+                for x in v.values():
+                    x.release()
+            elif v is not None:
+                v.release()
+        super()._compile()
+        from .renderer import _attribs
+        progs = {}
+        for mat in self._batches:
+            d = self._lighting_defines(mat)
+            d["BASELINE"] = "1"
+            progs[mat] = ctx.program(vertex_shader=_compose("scene_vs.glsl", {}),
+                                     fragment_shader=_compose("lighting_fs.glsl", d))
+        self._res["b_progs"] = progs
+        sp = ctx.program(vertex_shader=_compose("shadow_vs.glsl", {}),
+                         fragment_shader=_compose("shadow_fs.glsl", {}))
+        self._res["b_shadow_prog"] = sp
+        self._res["b_shadow_vao"] = ctx.vertex_array(sp, [(self._res_geo["caster_vbo"], "3f", "in_pos")])
+        dp = ctx.program(vertex_shader=_compose("scene_vs.glsl", {}),
+                         fragment_shader=_compose("depth_fs.glsl", {}))
+        self._res["b_depth_prog"] = dp
+        self._b_attribs = _attribs
+        self._make_vaos()
+
+    def _make_vaos(self):
+        super()._make_vaos()
+        if "b_progs" not in self._res:
+            return
+        ctx = self.ctx
+        for key in ("b_vaos", "b_depth_vaos"):
+            for v in (self._res.pop(key, None) or {}).values():
+                v.release()
+        self._res["b_vaos"] = {m: ctx.vertex_array(p, [self._b_attribs(p, self._scene_vbos[m])])
+                               for m, p in self._res["b_progs"].items()}
+        dp = self._res["b_depth_prog"]
+        self._res["b_depth_vaos"] = {m: ctx.vertex_array(dp, [self._b_attribs(dp, vbo)])
+                                     for m, vbo in self._scene_vbos.items()}
+
+    def _shadow_pass(self):
+        import moderngl
+        ctx = self.ctx
+        s = self._shadow_size
+        prog = self._res["b_shadow_prog"]
+        self._set(prog, "shadow_far", float(self._shadow_far))
+        self._res["shadow_mats"].use(2)
+        ctx.enable(moderngl.DEPTH_TEST)
+        ctx.disable(moderngl.BLEND | moderngl.CULL_FACE)
+        ctx.depth_func = "<"
+        for k, fbo in enumerate(self._res["b_shadow_fbos"]):
+            fbo.use()
+            ctx.viewport = (0, 0, s, s)
+            fbo.clear(depth=1.0)
+            prog["layer"].value = k
+            self._res["b_shadow_vao"].render(moderngl.TRIANGLES)
+
+    def _lighting_pass(self):
+        import moderngl
+        ctx = self.ctx
+        if self._res_vaos_dirty:
+            self._make_vaos()
+        fbo = self._res["hires_fbo"]
+        fbo.use()
+        ctx.viewport = (0, 0) + fbo.size
+        ctx.disable(moderngl.BLEND | moderngl.CULL_FACE)
+        ctx.enable(moderngl.DEPTH_TEST)
+        ctx.depth_func = "<"
+        fbo.clear(0.0, 0.0, 0.0, 0.0, depth=1.0)
+        # depth pre-pass: additive passes must only touch the visible surface
+        fbo.color_mask = (False, False, False, False)
+        for mat, vao in self._res["b_depth_vaos"].items():
+            self._set(vao.program, "view_proj", self._view_proj())
+            vao.render(moderngl.TRIANGLES)
+        fbo.color_mask = (True, True, True, True)
+        fbo.depth_mask = False
+        ctx.depth_func = "<="
+        ctx.enable(moderngl.BLEND)
+        ctx.blend_func = moderngl.ONE, moderngl.ONE
+        ctx.blend_equation = moderngl.FUNC_ADD
+        self._res["meas"].use(0)
+        self._res["sampler"].use(0)
+        self._res["shadow_mats"].use(2)
+        texs = self._res["b_shadow_texs"]
+        n = self.MEASURES_PER_PASS
+        for vao in self._res["b_vaos"].values():
+            self._common_uniforms(vao.program)
+        for first in range(0, self.n_layers, n):
+            for k in range(n):
+                texs[min(first + k, len(texs) - 1)].use(3 + k)
+            for vao in self._res["b_vaos"].values():
+                prog = vao.program
+                self._set(prog, "first_layer", first)
+                self._set(prog, "pass_count", min(n, self.n_layers - first))
+                vao.render(moderngl.TRIANGLES)
+        ctx.disable(moderngl.BLEND)
+        fbo.depth_mask = True
+        ctx.depth_func = "<"
+        self._res["sampler"].clear(0)
+
+    def _view_proj(self) -> np.ndarray:
+        from .renderer import camera_matrices
+        c = self._camera
+        ss = self._options.supersample
+        VP, _ = camera_matrices(c, *self._clip_range(), aspect_size=(c.width * ss, c.height * ss))
+        return VP.T.astype(np.float32).copy()
+
+    def release(self) -> None:
+        for key in ("b_shadow_fbos", "b_shadow_texs"):
+            for obj in self._res.pop(key, []):
+                obj.release()
+        super().release()
