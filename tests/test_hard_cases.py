@@ -607,3 +607,159 @@ def test_wide_range_model_through_srgbe(wide_range_dataset, tmp_path):
     assert np.all(dx[0] == 0) and np.all(np.abs(dx - x) <= srgbe.max_abs_error(x)[:, None])
     with pytest.raises(NumericalError, match="2\\*\\*128"):
         srgbe.encode(np.array([[1e39, 0.0, 0.0]]))
+
+
+# =========================================================================================
+# 5. degenerate models
+# =========================================================================================
+
+def test_all_zero_images_process_to_an_all_zero_model(tmp_path):
+    geo = _geometry_a()
+    g, px = geo.grid, geo.pixels
+    zero = np.zeros((px.n_t, px.n_s, 3), np.float32)
+    imgs = {(i, j, s): zero for i in range(g.n_u) for j in range(g.n_v) for s in ("positive", "negative")}
+    _write_dataset(tmp_path / "ds", geo, imgs, channels=("R", "G", "B"))
+    from nearfield.process.pipeline import process_dataset
+    for storage in ("float32", "half"):
+        out = tmp_path / f"m_{storage}.exr"
+        res = process_dataset(tmp_path / "ds", out, storage=storage)
+        rep = json.loads(out.with_name(out.stem + ".report.json").read_text())   # no NaN in it
+        assert rep["flux_W"] == [0.0, 0.0, 0.0] and rep["border_energy_fraction"] == 0.0
+        assert rep["negative_coefficients"] == {"fraction": 0.0, "magnitude_relative": 0.0}
+        assert rep["warnings"] == [] and rep["storage"]["zero_fraction"] == 0.0
+        m = load_model(out)
+        assert np.all(m.coefficients == 0)
+        assert json.loads(io.read_image_metadata(out)[ATTRIBUTE])["storage_scale"] == 1.0
+    pts = np.array([[0.0, 0.0, 0.03], [0.01, 0.0, geo.d], [0.0, 0.0, 10.0]])
+    assert np.all(m.irradiance(pts, [0.0, 0.0, -1.0]) == 0)
+    assert np.all(m.flux() == 0) and np.all(m.far_field([[0, 0, 1.0], [0.5, 0, 0.5]]) == 0)
+    assert np.all(m.radiance([0, 0, 0.0], [0, 0, 1.0]) == 0)
+    assert np.array_equal(srgbe.encode(m.coefficients.reshape(-1, 3)),
+                          np.broadcast_to(srgbe.CANONICAL_ZERO, (m.coefficients.size // 3, 4)))
+
+
+def _one_coefficient_model(L=2.5, at=(1, 0, 2, 3)):
+    geo = _geometry_a(n_u=3, n_v=2, n_s=5, n_t=4, h=0.01, d=0.05)
+    g, px = geo.grid, geo.pixels
+    c = np.zeros((g.n_u, g.n_v, px.n_t, px.n_s, 1))
+    c[at + (0,)] = L
+    return LightFieldModel(geo, "bell", c, "exact", ("Y",)), at
+
+
+def test_single_coefficient_flux_irradiance_on_M_and_far_field_closed_forms():
+    L = 2.5
+    m, (i, j, l, k) = _one_coefficient_model(L)
+    geo = m.geometry
+    g, px = geo.grid, geo.pixels
+    h2, A = g.cell_area, px.cell_area
+    # flux: Φ = L·h_u·h_v·A_kl
+    assert m.flux()[0] == pytest.approx(L * h2 * A, rel=4 * EPS)
+    # on M the rays from all of S converge on x: E(x) = L·h_u·h_v inside image ij's cell
+    # kl, 0 outside it
+    es, et = px.edges_s(i, j), px.edges_t(i, j)
+    inside = [0.5 * (es[k] + es[k + 1]), 0.3 * et[l] + 0.7 * et[l + 1], geo.z_s + geo.d]
+    outside = [es[k] - 1e-4, inside[1], geo.z_s + geo.d]
+    E = m.irradiance(np.array([inside, outside]), [0.0, 0.0, -1.0])
+    assert E[0, 0] == pytest.approx(L * h2, rel=16 * EPS) and E[1, 0] == 0
+    # far field: I(ω) = L·d²/cos³θ · ∫φ_i(u)·1[u + d·ω_x/ω_z ∈ cell k] du · (same in v),
+    # integrated here by Gauss–Legendre between all breakpoints (exact for the quadratic
+    # pieces), independently of the model's antiderivatives
+    cu, cv = g.centre(i, j)
+    for w in ([0.0, 0.0, 1.0], [0.02, -0.01, 1.0], [0.1, 0.05, 1.0], [-0.3, 0.2, 1.0]):
+        w = _unit(w)
+        du, dv = geo.d * w[0] / w[2], geo.d * w[1] / w[2]
+
+        def one_d(c, h, lo, hi, shift):
+            br = np.concatenate([c + h * m.basis.breakpoints(), [lo - shift, hi - shift]])
+            x, wt = gauss_nodes(np.clip(br, c - h, c + h), 3)
+            return np.sum(wt * m.basis.value((x - c) / h) * ((x + shift >= lo) & (x + shift < hi)))
+
+        want = L * geo.d ** 2 / w[2] ** 3 * one_d(cu, g.h_u, es[k], es[k + 1], du) \
+            * one_d(cv, g.h_v, et[l], et[l + 1], dv)
+        got = m.far_field(w)[0]
+        assert got == pytest.approx(want, rel=1e-12, abs=1e-15 * L * geo.d ** 2 * h2)
+
+
+def _alias_probabilities(prob, alias):
+    """The distribution an alias table samples: P(i) = (prob_i + Σ_{j: alias_j = i}(1 − prob_j))/n."""
+    n = len(prob)
+    p = np.asarray(prob, np.float64) / n
+    np.add.at(p, np.asarray(alias), (1.0 - np.asarray(prob, np.float64)) / n)
+    return p
+
+
+def test_alias_table_never_picks_zero_energy_measures():
+    """Zero-energy measures (all-zero images, dark cells) must get probability exactly 0:
+    prob_i = 0 and no slot aliases to them; the rest follows w/Σw to the round-off of
+    Vose's update chain: q = w·n/Σw carries O(ε·n) absolute error in q-units and each of
+    the ≤ n updates q_g −= 1 − q_s adds ≤ ε·n, so |P − w/Σw| ≤ 4nε is generous."""
+    from nearfield.render.emitter import alias_table
+    rng = np.random.default_rng(0)
+    for trial in range(20):
+        n = int(rng.integers(1, 300))
+        w = rng.exponential(size=n) * 10.0 ** rng.uniform(-10, 10, n)
+        w[rng.random(n) < 0.4] = 0.0
+        if not w.any():
+            w[0] = 1.0
+        prob, alias, total = alias_table(w)
+        assert np.all(np.isfinite(prob)) and np.all((prob >= 0) & (prob <= 1))
+        zero = w == 0
+        assert np.all(prob[zero] == 0) and not np.any(zero[alias[prob < 1]])
+        P = _alias_probabilities(prob, alias)
+        assert np.all(P[zero] == 0)
+        np.testing.assert_allclose(P, w / w.sum(), rtol=0, atol=4 * n * EPS)
+        # sampling as the emitter does (slot = ⌊ξn⌋, keep if frac < prob): no zero picks
+        x = rng.random(20000) * n
+        slot = np.minimum(np.floor(x).astype(int), n - 1)
+        pick = np.where(x - slot < prob[slot], slot, alias[slot])
+        assert not np.any(zero[pick])
+    # all-zero energy (an all-black model): documented uniform table with total 0 (the
+    # emitter's weights are then all 0)
+    prob, alias, total = alias_table(np.zeros(5))
+    assert total == 0 and np.all(prob == 1) and np.array_equal(alias, np.arange(5))
+    with pytest.raises(ConfigError):
+        alias_table([1.0, np.nan])
+
+
+@pytest.mark.xfail(strict=True, raises=(AssertionError, RuntimeWarning), reason=(
+    "render/emitter.alias_table normalises by n/Σw: when Σw overflows (Σw = inf) every q is 0, "
+    "and when Σw is subnormal n/Σw = inf makes q = inf/NaN; either way the leftover loop "
+    "gives every slot, zero-energy ones included, prob = 1 (uniform); the subnormal case also "
+    "warns (overflow in n/Σw). Reported to the "
+    "emitter's owner; normalising by the largest weight first would fix it."))
+@pytest.mark.parametrize("w", [[1.7e308, 1.7e308, 0.0], [5e-324, 0.0, 0.0]])
+def test_alias_table_extreme_totals_keep_zero_measures_out(w):
+    from nearfield.render.emitter import alias_table
+    prob, alias, total = alias_table(np.array(w))
+    P = _alias_probabilities(prob, alias)
+    assert np.all(P[np.array(w) == 0] == 0)
+
+
+def test_border_energy_warning_gives_the_fraction_of_a_known_construction(tmp_path):
+    """Box basis (its dual is itself, scale 1), one signed image per position, constant
+    per image: measure ij holds energy Σ_kl E·h²·A = v_ij·n_s·n_t·A. Interior 2×2 at 1,
+    the 12 border measures at ±0.25 (a source spilling past the grid): border fraction
+    Σ_border|e|/Σ|e| = 3/(3 + 4) = 3/7 exactly; below 5 % no warning."""
+    from nearfield.process.pipeline import process_dataset
+    geo = _geometry_a(n_u=4, n_v=4, n_s=3, n_t=2)
+    g, px = geo.grid, geo.pixels
+
+    def build(root, border):
+        imgs = {}
+        for i in range(4):
+            for j in range(4):
+                edge = i in (0, 3) or j in (0, 3)
+                v = (border * (-1 if (i + j) % 2 else 1)) if edge else 1.0
+                imgs[(i, j, "signed")] = np.full((px.n_t, px.n_s, 1), v, np.float32)
+        _write_dataset(root, geo, imgs, basis="box", split=False)
+        return process_dataset(root, root / "m.exr").report
+
+    rep = build(tmp_path / "a", 0.25)
+    assert rep["border_energy_fraction"] == pytest.approx(3 / 7, rel=4 * EPS)
+    assert any(w.startswith("42.9% of the energy is in the grid's border") for w in rep["warnings"])
+    e = np.asarray(rep["energy_per_measure_W"])[..., 0]
+    assert e[1, 1] == pytest.approx(1.0 / g.cell_area * g.cell_area * px.n_s * px.n_t * px.cell_area)
+    # 12·b/(12·b + 4) < 5 % for b = 0.01: 0.12/4.12 ≈ 2.9 %, reported, not warned
+    rep = build(tmp_path / "b", 0.01)
+    assert rep["border_energy_fraction"] == pytest.approx(0.12 / 4.12, rel=1e-6)
+    assert not any("border" in w for w in rep["warnings"])
