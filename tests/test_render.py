@@ -321,9 +321,9 @@ def test_cli_render_errors(projector, small_scene, tmp_path):
     _, model = projector
     run = CliRunner().invoke
     r = run(main, ["render", str(model), "--scene", str(small_scene), "--backend", "gl",
-                   "-o", str(tmp_path / "x.exr")])
-    assert r.exit_code == 2
-    assert "the GPU renderer is not available yet (issue 6)" in r.output
+                   "--option", "bogus=1", "-o", str(tmp_path / "x.exr")])
+    assert r.exit_code == 2 and "bogus" in r.output, r.output
+    assert len(r.output.strip().splitlines()) == 1
     bad = _write(tmp_path, BASE + "[[objects]]\ntype = 'cube'\nfoo = 1\n")
     r = run(main, ["render", str(model), "--scene", str(bad), "-o", str(tmp_path / "x.exr")])
     assert r.exit_code == 2 and "objects[0].foo: unknown key" in r.output
