@@ -388,6 +388,51 @@ def view(models, scene_path, options, renderer_kind, exposure, window_size, rend
                f"total {res.total_ms:.2f} (renderer); {res.fps:.2f} fps (whole frame)")
 
 
+# -- study ---------------------------------------------------------------------------
+
+@main.command(context_settings=CONTEXT)
+@click.argument("config", type=click.Path(dir_okay=False, path_type=Path))
+@click.option("-o", "--output", required=True, type=click.Path(file_okay=False, path_type=Path),
+              help="Report folder: report.md, PNG plots, points.csv, planes.csv, results.json, study.toml.")
+@click.option("--work", type=click.Path(file_okay=False, path_type=Path), default=None,
+              help="Cache of datasets, models and truth renders (default: OUTPUT/work).")
+@click.option("--report-only", is_flag=True, help="Rewrite the report from the finished points; run nothing.")
+@click.option("--list", "list_points", is_flag=True, help="List the points the study expands to, and exit.")
+@click.option("--strict", is_flag=True, help="Stop at the first failing point (default: report it, go on).")
+def study(config, output, work, report_only, list_points, strict):
+    """Run the pipeline over a grid of choices: what accuracy costs in time (report.md).
+
+    Rerunning the same command resumes: finished points (DIR/journal.json) are skipped,
+    equal acquisitions share one dataset."""
+    import shlex
+
+    from .study import StudyRunner, load_study, run_study, write_report
+    st = load_study(config)
+    if list_points:
+        runner = StudyRunner(st, output, work=work)
+        for p in runner.points:
+            click.echo(f"{p.id}  {p.source.name:16s} " + ", ".join(f"{a}={v}" for a, v in p.memberships))
+        click.echo(f"{len(runner.points)} points")
+        return
+    command = "nearfield " + " ".join(shlex.quote(a) for a in sys.argv[1:])
+    if report_only:
+        runner = StudyRunner(st, output, work=work)
+        recs = [r for p in runner.points if (r := runner.journal.get("points", p.id)) is not None]
+        files = write_report(st, recs, output, runner=runner, command=command)
+    else:
+        bar = {}
+
+        def progress(msg):
+            if msg.startswith("["):
+                click.echo(msg, err=True)
+            bar["last"] = msg
+        res = run_study(st, output, work=work, progress=progress, command=command, strict=strict)
+        recs, files = res["points"], res["files"]
+    failed = sum(1 for r in recs if r.get("failed"))
+    click.echo(f"points            {len(recs)}" + (f" ({failed} failed: see the report)" if failed else "") +
+               f"\nreport            {files[0] if files else '-'}")
+
+
 # -- info ----------------------------------------------------------------------------
 
 @main.command(context_settings=CONTEXT)
