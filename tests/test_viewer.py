@@ -360,6 +360,47 @@ def test_light_keys_move_the_pose_and_change_the_frame(egl, projector_model, roo
         assert v.should_close
 
 
+def test_panel_offers_every_option_and_switches_it_live(egl, projector_model, room, monkeypatch):
+    """The panel (drawn headless over the target) has one combo per GLOptions field with
+    exactly OPTION_CHOICES; picking a value in it switches the renderer; the measure
+    browser shows the signed colour map of renderer.measure_image."""
+    import dataclasses
+
+    from imgui_bundle import imgui
+
+    from nearfield.render.gl.renderer import OPTION_CHOICES, GLOptions
+    with _viewer(projector_model, room, headless=True, gui=True, exposure=None) as v:
+        v.open_sections |= {"Measure images", "Camera"}
+        v.render_frame()
+        v.render_frame()                                 # ImGui lays windows out on frame 2
+        tone = tonemap(v.renderer.image(), v.exposure).astype(int)
+        with_panel = v.displayed_image().astype(int)     # headless: the panel is drawn over it
+        assert np.abs(with_panel - tone).max() > 32
+        clean = v._displayed_png_pixels().astype(int)    # what screenshots save: no panel
+        assert np.abs(clean - tone).max() <= 1
+        seen, real_combo = {}, imgui.combo
+        pick = {"filtering": "nearest"}
+
+        def combo(label, current, items, *a):
+            seen[label] = list(items)
+            if label in pick and items[current] != pick[label]:
+                return True, items.index(pick[label])
+            return real_combo(label, current, items, *a)
+        monkeypatch.setattr(imgui, "combo", combo)
+        v.render_frame()
+        for f in dataclasses.fields(GLOptions):
+            assert seen[f.name] == [str(x) for x in OPTION_CHOICES[f.name]], f.name
+        assert v.renderer.options.filtering == "nearest" and v.options == v.renderer.options
+        assert v._dirty                                  # the next frame re-renders
+        # the browser texture: the central measure through the signed colour map
+        b = v._browser
+        assert (b["i"], b["j"]) == (3, 3)
+        vals = np.asarray(v.renderer.measure_image(0, 3, 3), np.float64)[..., b["channel"]]
+        tex = np.frombuffer(v._browser_tex.read(), np.uint8).reshape(*vals.shape, 4)[..., :3]
+        assert np.array_equal(tex, np.round(signed_colormap(vals) * 255).astype(np.uint8))
+        assert b["vmax"] == np.abs(vals).max() > 0
+
+
 # --------------------------------------------------------------------------------------
 # the window, under Xvfb
 # --------------------------------------------------------------------------------------
@@ -427,7 +468,9 @@ def test_window_takes_scripted_input_and_matches_the_headless_frame(xvfb, egl, p
         head = h.displayed_image().astype(float)
     assert win.std() > 10 and win.max() >= 128          # lit, not constant
     rel = np.linalg.norm(win - head) / np.linalg.norm(head)
-    assert rel < 0.02, rel                               # same camera, same renderer, same GL
+    # same camera, renderer, options and exposure: only driver rounding may differ between a
+    # window context and EGL (a few pixels at shadow edges); llvmpipe gives identical bytes
+    assert rel < 0.01 and np.abs(win - head).mean() < 0.5, rel
 
 
 # --------------------------------------------------------------------------------------
@@ -440,12 +483,17 @@ def _run(*args):
     return r.exit_code, r.output
 
 
-def test_cli_headless_run_writes_the_screenshot(egl, projector_model, tmp_path):
+@pytest.mark.parametrize("renderer", ["onepass", "baseline"])
+def test_cli_headless_run_writes_the_screenshot(egl, projector_model, tmp_path, renderer):
+    from nearfield import io
     shot = tmp_path / "cli.png"
     code, out = _run(projector_model, "--scene", SCENES / "room.toml", "--headless", "--frames", "2",
-                     "--window-size", "64", "48", "--option", "shadow_size=256", "--screenshot", shot)
+                     "--window-size", "64", "48", "--option", "shadow_size=256", "--screenshot", shot,
+                     "--renderer", renderer)
     assert code == 0, out
-    assert shot.is_file() and "first frame" in out and "ms/frame" in out
+    assert shot.is_file() and "first frame" in out and "ms/frame" in out and "64×48" in out
+    png = io.read_image(shot)
+    assert png.shape == (48, 64, 3) and png.std() > 5
 
 
 @pytest.mark.parametrize("args, match", [

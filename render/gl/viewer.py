@@ -250,6 +250,8 @@ class Viewer:
         self.frame = 0
         self.should_close = False
         self.show_gui = True
+        #: panel sections open at the start
+        self.open_sections = {"Options", "Light pose"}
         self.files: list[Path] = []
         self.window = None
         self._cursor = (0.0, 0.0)
@@ -257,7 +259,9 @@ class Viewer:
         self._fps = 0.0
         self._last_frame_t: float | None = None
         self._timings = None
-        self._browser = {"model": 0, "i": 0, "j": 0, "channel": 0, "dirty": True, "vmax": 0.0}
+        g0 = self.models[0].geometry.grid       # the browser starts at the central measure
+        self._browser = {"model": 0, "i": g0.n_u // 2, "j": g0.n_v // 2, "channel": 0, "dirty": True,
+                         "vmax": 0.0}
         self._browser_tex = None
         self._browser_ref = None
         self._last_shadow_ms = 0.0
@@ -297,6 +301,7 @@ class Viewer:
         self.gui = None
         try:
             self.renderer = self._make_renderer()
+            self.options = self.renderer.options
             if self.gui_enabled:
                 from .imgui_adapter import ImguiAdapter
                 self.gui = ImguiAdapter(self.ctx, self._window_size(), self._fb_scale())
@@ -460,8 +465,8 @@ class Viewer:
         self.set_light_pose(index, move_light(self.poses[index], **kw))
 
     def set_options(self, options) -> None:
-        self.options = options
         self.renderer.set_options(options)
+        self.options = self.renderer.options     # what it runs (the baseline fixes some)
         self._browser["dirty"] = True
         self._dirty = True
 
@@ -553,13 +558,19 @@ class Viewer:
             changed, k = imgui.combo("render scale", cur, [f"{x:g}" for x in scales])
             if changed:
                 self.set_render_scale(scales[k])
-            if imgui.collapsing_header("Options", imgui.TreeNodeFlags_.default_open):
+            def section(name):
+                flags = imgui.TreeNodeFlags_.default_open if name in self.open_sections else 0
+                return imgui.collapsing_header(name, flags)
+            if section("Options"):
+                if self.renderer_kind == "baseline":
+                    from .baseline import SEED_OPTIONS
+                    imgui.text_wrapped(f"baseline: the seed's algorithm fixes {', '.join(SEED_OPTIONS)}")
                 self._gui_options(imgui, OPTION_CHOICES)
-            if imgui.collapsing_header("Light pose", imgui.TreeNodeFlags_.default_open):
+            if section("Light pose"):
                 self._gui_light(imgui)
-            if imgui.collapsing_header("Measure images"):
+            if section("Measure images"):
                 self._gui_browser(imgui)
-            if imgui.collapsing_header("Camera"):
+            if section("Camera"):
                 e, g = self.orbit.eye, self.orbit.target
                 imgui.text(f"eye    {e[0]:+.3f} {e[1]:+.3f} {e[2]:+.3f} m")
                 imgui.text(f"target {g[0]:+.3f} {g[1]:+.3f} {g[2]:+.3f} m")
@@ -633,7 +644,8 @@ class Viewer:
         if len(self.models) > 1:
             changed, v = imgui.slider_int("model", b["model"], 0, len(self.models) - 1)
             if changed:
-                b.update(model=v, i=0, j=0, channel=0, dirty=True)
+                gv = self.models[v].geometry.grid
+                b.update(model=v, i=gv.n_u // 2, j=gv.n_v // 2, channel=0, dirty=True)
                 m = self.models[v]
                 g = m.geometry.grid
         for key, n in (("i", g.n_u), ("j", g.n_v)):
@@ -647,7 +659,7 @@ class Viewer:
         if b["dirty"]:
             self._update_browser()
         ni, nj = self._browser_tex.size
-        s = min(300.0 / ni, 300.0 / nj)
+        s = min(240.0 / ni, 240.0 / nj)
         # texture row 0 = t index 0; show t growing upwards
         imgui.image(self._browser_ref, (ni * s, nj * s), (0, 1), (1, 0))
         imgui.text(f"measure ({b['i']}, {b['j']}): ±{b['vmax']:.4g} (blue < 0 < red)")
@@ -709,11 +721,14 @@ class Viewer:
     # -- main loop -------------------------------------------------------------------
 
     def run(self, frames: int | None = None) -> ViewResult:
-        """Draw frames until ``frames`` are done (required headless), Esc, or the window
-        closes; a ``screenshot`` path given to the viewer is written at the end of a
-        ``frames``-limited run. Returns the session's :class:`ViewResult`."""
+        """Draw frames until ``frames`` are done (required headless; every frame is then
+        rendered, ``continuous``), Esc, or the window closes; a ``screenshot`` path given
+        to the viewer is written at the end of a ``frames``-limited run. Returns the
+        session's :class:`ViewResult`."""
         if self.headless and frames is None:
             raise ConfigError("view --headless needs --frames N")
+        if frames is not None:           # a scripted run measures every frame
+            self.continuous = True
         import glfw
         first = None
         since = "process start" if process_age() is not None else "viewer start"
