@@ -344,6 +344,20 @@ def test_headless_camera_path_moves_the_camera(egl, projector_model, room, tmp_p
 
 def test_light_keys_move_the_pose_and_change_the_frame(egl, projector_model, room):
     import glfw
+
+    from nearfield.modelfile import load_model
+    from nearfield.render.gl.renderer import GLOptions
+    from nearfield.render.gl.viewer import Viewer
+    m = load_model(projector_model)
+    with Viewer([m, m], room, size=SIZE, headless=True, options=GLOptions.parse(["shadow_size=256"])) as v:
+        v.on_key(glfw.KEY_2, glfw.PRESS)                                 # select the second light
+        v.on_key(glfw.KEY_UP, glfw.PRESS)
+        assert v.selected == 1 and np.array_equal(v.poses[0], room.light)
+        assert np.allclose(v.poses[1][:3, 3], room.light[:3, 3] + 0.05 * room.light[:3, 1])
+        assert np.allclose(v.renderer.light_pose(1), v.poses[1])
+        v.on_key(glfw.KEY_1, glfw.PRESS)
+        v.on_key(glfw.KEY_3, glfw.PRESS)                                 # no third light: ignored
+        assert v.selected == 0
     with _viewer(projector_model, room, headless=True) as v:
         v.render_frame()
         before = v.renderer.image().copy()
@@ -460,6 +474,14 @@ def test_window_takes_scripted_input_and_matches_the_headless_frame(xvfb, egl, p
         eye, target, exposure = v.orbit.eye.copy(), v.orbit.target.copy(), v.exposure
         v.on_key(glfw.KEY_ESCAPE, glfw.PRESS)
         assert v.should_close
+        glfw.set_window_size(v.window, 64, 40)  # a resize re-sizes the target and the camera
+        for _ in range(50):
+            glfw.poll_events()
+            if glfw.get_framebuffer_size(v.window) == (64, 40):
+                break
+        v.render_frame()
+        assert v.render_size == (64, 40) and v.renderer.image().shape == (40, 64, 3)
+        assert v.displayed_image().shape == (40, 64, 3)
     win = io.read_image(shot).astype(float)
     cam = room.camera.__class__(tuple(eye), tuple(target), room.camera.up, room.camera.fov, *SIZE)
     with _viewer(projector_model, room.with_camera(position=cam.position, look_at=cam.look_at),
@@ -522,3 +544,11 @@ def test_cli_bad_input_is_one_line_and_nonzero(projector_model, tmp_path, args, 
 def test_cli_headless_without_frames_is_an_error(projector_model):
     code, out = _run(projector_model, "--headless")
     assert code != 0 and out.strip().startswith("error: ") and "--frames" in out
+
+
+def test_cli_unreachable_display_is_one_line(projector_model, monkeypatch):
+    monkeypatch.setenv("DISPLAY", ":65000")          # no X server there
+    monkeypatch.delenv("WAYLAND_DISPLAY", raising=False)
+    code, out = _run(projector_model, "--frames", "1")
+    lines = [line for line in out.splitlines() if line.strip()]
+    assert code != 0 and len(lines) == 1 and lines[0].startswith("error: no window"), out

@@ -119,8 +119,9 @@ def open_window(width: int, height: int, title: str = "nearfield view", visible:
     window can be made."""
     import glfw
     import moderngl
-    if not glfw.init():
-        raise BackendError("glfw could not initialise (no display? use --headless)")
+    ok, why = _quiet_glfw(glfw.init)
+    if not ok:
+        raise BackendError(f"no window: glfw could not initialise ({why or 'no display'}); use --headless")
     window = None
     for api in (glfw.EGL_CONTEXT_API, glfw.NATIVE_CONTEXT_API):
         glfw.default_window_hints()
@@ -132,12 +133,13 @@ def open_window(width: int, height: int, title: str = "nearfield view", visible:
         glfw.window_hint(glfw.VISIBLE, bool(visible))
         glfw.window_hint(glfw.DEPTH_BITS, 0)
         glfw.window_hint(glfw.STENCIL_BITS, 0)
-        window = _quiet_glfw(glfw.create_window, int(width), int(height), title, None, None)
+        window, why = _quiet_glfw(glfw.create_window, int(width), int(height), title, None, None)
         if window:
             break
     if not window:
         glfw.terminate()
-        raise BackendError("glfw could not create an OpenGL 4.5 core window (use --headless for EGL)")
+        raise BackendError(f"glfw could not create an OpenGL 4.5 core window ({why or 'unknown reason'}); "
+                           "use --headless for EGL")
     glfw.make_context_current(window)
     glfw.swap_interval(0)        # no vsync: the fps shown is the renderer's
     egl = glfw.get_window_attrib(window, glfw.CONTEXT_CREATION_API) == glfw.EGL_CONTEXT_API
@@ -163,16 +165,19 @@ def open_window(width: int, height: int, title: str = "nearfield view", visible:
 
 
 def _quiet_glfw(fn, *args):
-    """Call glfw ``fn``; its failures come back as None/0, not as GLFWError warnings."""
+    """Call glfw ``fn``: (its result, or None on failure; glfw's last error message or "")
+    — errors do not escape as GLFWError warnings or exceptions."""
     import warnings
 
     import glfw
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore", glfw.GLFWError)
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always", glfw.GLFWError)
         try:
-            return fn(*args)
-        except glfw.GLFWError:
-            return None
+            out = fn(*args)
+        except glfw.GLFWError as e:
+            out, caught = None, [*caught, e]
+    msgs = [str(getattr(w, "message", w)) for w in caught]
+    return out, (msgs[-1].splitlines()[0] if msgs else "")
 
 
 # --------------------------------------------------------------------------------------
