@@ -327,8 +327,9 @@ def _default_scene() -> Path:
 @click.option("--scene", "scene_path", type=click.Path(dir_okay=False, path_type=Path), default=None,
               help="Scene file (TOML; default: configs/scenes/room.toml).")
 @click.option("--option", "options", multiple=True, metavar="KEY=VALUE",
-              help="Initial renderer option (lookup, filtering, samples, shadows, storage, shadow_size). "
-                   "Repeatable; all of them can be switched live in the panel.")
+              help="Initial renderer option (lookup, filtering, samples, shadows, storage, shadow_size, "
+                   "supersample). Repeatable; all of them can be switched live in the panel. Without "
+                   "lookup/samples options the view starts with lookup=centre (the seed's, fast).")
 @click.option("--renderer", "renderer_kind", default="onepass", show_default=True,
               type=click.Choice(["onepass", "baseline"]),
               help="One-pass renderer, or the seed's multi-pass algorithm (for comparison).")
@@ -370,22 +371,31 @@ def view(models, scene_path, options, renderer_kind, exposure, window_size, rend
     headless = headless or not has_display()
     if headless and frames is None:
         raise ConfigError("view: headless (no DISPLAY or --headless) needs --frames N")
-    # the seed's interactive approximation first (fast on llvmpipe); the panel switches it
-    opts = GLOptions.parse(list(options), base=GLOptions(lookup="centre"))
+    # the seed's interactive approximation first (fast on llvmpipe) unless the options ask
+    # for the K-sample model; the panel switches it
+    given = {o.partition("=")[0].strip(): o.partition("=")[2].strip() for o in options}
+    wants_lookup = "lookup" in given or "samples" in given or given.get("shadows") == "per_sample"
+    opts = GLOptions.parse(list(options), base=None if wants_lookup else GLOptions(lookup="centre"))
     path = load_camera_path(camera_path) if camera_path is not None else None
     scene = load_scene(scene_path if scene_path is not None else _default_scene())
     loaded = [load_model(m) for m in models]
     viewer = Viewer(loaded, scene, options=opts, size=window_size, headless=headless, exposure=exposure,
                     camera_path=path, renderer=renderer_kind, screenshot=screenshot,
                     render_scale=render_scale, report=lambda line: click.echo(line))
+    import dataclasses
+    click.echo("options           " + ", ".join(f"{k}={v}" for k, v in dataclasses.asdict(viewer.options).items()))
     try:
         res = viewer.run(frames)
     finally:
         viewer.release()
     click.echo(f"frames            {res.frames} at {res.size[0]}×{res.size[1]} ({'EGL' if headless else 'window'}), "
                f"exposure {res.exposure:+.2f} EV\n"
-               f"ms/frame          shadow {res.shadow_ms:.2f}, lighting {res.lighting_ms:.2f}, "
-               f"total {res.total_ms:.2f} (renderer); {res.fps:.2f} fps (whole frame)")
+               f"first frame ms    shadow pass {res.first_shadow_ms:.1f}, lighting pass {res.first_lighting_ms:.1f} "
+               "(shader compilation included)")
+    if res.averaged:
+        click.echo(f"ms/frame          shadow {res.shadow_ms:.2f}, lighting {res.lighting_ms:.2f}, total "
+                   f"{res.total_ms:.2f} (mean of {res.averaged} frames after the first; shadow 0 = maps "
+                   f"reused); {res.fps:.2f} fps")
 
 
 # -- study ---------------------------------------------------------------------------

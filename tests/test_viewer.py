@@ -516,6 +516,15 @@ def test_cli_headless_run_writes_the_screenshot(egl, projector_model, tmp_path, 
     assert shot.is_file() and "first frame" in out and "ms/frame" in out and "64×48" in out
     png = io.read_image(shot)
     assert png.shape == (48, 64, 3) and png.std() > 5
+    assert ("lookup=centre" in out) and ("storage=srgbe" in out) == (renderer == "baseline")
+
+
+def test_cli_starts_with_the_centre_lookup_unless_asked(egl, projector_model):
+    args = ["--headless", "--frames", "1", "--window-size", "32", "24", "--option", "shadow_size=256"]
+    code, out = _run(projector_model, *args)
+    assert code == 0 and "lookup=centre" in out, out
+    code, out = _run(projector_model, *args, "--option", "samples=4")
+    assert code == 0 and "lookup=samples" in out and "samples=4" in out, out
 
 
 @pytest.mark.parametrize("args, match", [

@@ -189,7 +189,9 @@ class ViewResult:
     """What a viewing session did: ``first_frame_s`` (since process start where known,
     else since the viewer was created), ``frames`` drawn, mean renderer timings over the
     frames after the first [ms], ``fps`` (frames after the first / their wall time),
-    ``size`` the render size [px], ``files`` written (screenshots)."""
+    ``size`` the render size [px], ``files`` written (screenshots); the first frame's
+    shadow / lighting pass [ms] (shader compilation included), ``averaged`` = frames in the
+    means (0: the means are the first frame's)."""
     first_frame_s: float
     first_frame_since: str
     frames: int
@@ -201,6 +203,9 @@ class ViewResult:
     gl_renderer: str
     size: tuple[int, int]
     files: list[Path] = field(default_factory=list)
+    first_shadow_ms: float = 0.0
+    first_lighting_ms: float = 0.0
+    averaged: int = 0
 
 
 class Viewer:
@@ -739,6 +744,7 @@ class Viewer:
         since = "process start" if process_age() is not None else "viewer start"
         sums = np.zeros(3)
         n = 0
+        first_t = None
         t_after_first = None
         while not self.should_close:
             if self.window is not None:
@@ -754,6 +760,7 @@ class Viewer:
                 first = age if age is not None else time.perf_counter() - self.t_start
                 self._report(f"first frame       {first:.2f} s after {since} ({self.gl_renderer})")
                 t_after_first = time.perf_counter()
+                first_t = self._timings
             elif rendered:
                 t = self._timings
                 sums += (t.shadow_ms, t.lighting_ms, t.total_ms)
@@ -770,7 +777,9 @@ class Viewer:
         return ViewResult(first or 0.0, since, self.frame, *map(float, mean),
                           fps=(n / wall if n and wall > 0 else float("nan")),
                           exposure=float(self.exposure or 0.0), gl_renderer=self.gl_renderer,
-                          size=self.render_size, files=list(self.files))
+                          size=self.render_size, files=list(self.files),
+                          first_shadow_ms=float(first_t.shadow_ms) if first_t else 0.0,
+                          first_lighting_ms=float(first_t.lighting_ms) if first_t else 0.0, averaged=n)
 
     def release(self) -> None:
         """Free GL objects, the GUI and the window."""
