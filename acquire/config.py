@@ -330,8 +330,64 @@ def parse_config(data: dict, source: str = "<config>", base_dir: Path | None = N
     r.done()
     cfg = AcquisitionConfig(src, setup, grid, filt, sensor, screen, camera, effects, sim,
                             evaluation, source, str(base_dir))
+    _check_ranges(cfg)
     _check_geometry(cfg)
     return cfg
+
+
+#: Lengths the simulation can represent [m]: it runs in float32 (Dr.Jit), where 1/length,
+#: length² and coordinate differences must stay finite and resolved; 1 nm … 1000 km covers
+#: every rig (and keeps products of two lengths inside float32's 1e±38).
+LENGTH_RANGE = (1e-9, 1e6)
+#: Largest radiance a source may have [W m⁻² sr⁻¹]: ~1e8 above the Sun's (2e7). The Monte
+#: Carlo estimator accumulates float32 second moments (max 3.4e38), so per-sample values
+#: must stay well below 1e19; 1e15 leaves 1e4 for sample weights.
+RADIANCE_MAX = 1e15
+
+
+def _check_ranges(cfg: AcquisitionConfig) -> None:
+    """Refuse, by key and value, numbers that are valid TOML but that the float32
+    simulation cannot represent (they used to end in a ZeroDivisionError or NaN images)."""
+    lo, hi = LENGTH_RANGE
+
+    def length(key, v, signed=False):
+        a = abs(float(v))
+        if a > hi or (not signed and a < lo):
+            what = f"|{key}| ≤ {hi:g} m" if signed else f"{lo:g} m ≤ {key} ≤ {hi:g} m"
+            raise ConfigError(f"{cfg.path}: {key}: {float(v)!r} m is outside the range the "
+                              f"simulation represents ({what})")
+
+    st, g = cfg.setup, cfg.grid
+    length("setup.z_s", st.z_s, signed=True)
+    length("setup.d", st.d)
+    length("grid.h", g.h_u)
+    length("grid.h_v", g.h_v)
+    length("grid.centre", max(abs(g.u0), abs(g.u0 + (g.n_u - 1) * g.h_u),
+                              abs(g.v0), abs(g.v0 + (g.n_v - 1) * g.h_v)), signed=True)
+    for name, part in (("sensor", cfg.sensor), ("screen", cfg.screen)):
+        if part is not None:
+            length(f"{name}.pitch", part.pitch)
+            length(f"{name}.pitch_t", part.pitch_t)
+            length(f"{name}.pitch", max(part.n_s * part.pitch, part.n_t * part.pitch_t))
+    b = cfg.source.bounds()
+    length("source (extent)", max(abs(b.cx), abs(b.cy)) + b.radius, signed=True)
+    length("source (z)", max(abs(b.z_min), abs(b.z_max)), signed=True)
+    for z in cfg.evaluation.planes:
+        length("evaluation.planes", z, signed=True)
+
+    def radiances(obj, key=""):
+        if isinstance(obj, dict):
+            for k, v in obj.items():
+                yield from radiances(v, k)
+        elif isinstance(obj, (list, tuple)):
+            for v in obj:
+                yield from radiances(v, key)
+        elif key == "radiance" and isinstance(obj, (int, float)) and not isinstance(obj, bool):
+            yield float(obj)
+    peak = max(radiances(cfg.source.to_dict()), default=0.0)
+    if peak > RADIANCE_MAX:
+        raise ConfigError(f"{cfg.path}: source.radiance: {peak:g} W m⁻² sr⁻¹ exceeds {RADIANCE_MAX:g} "
+                          "(the simulation's float32 second moments would overflow; the Sun is ~2e7)")
 
 
 def _setup(r: Reader) -> SetupConfig:
