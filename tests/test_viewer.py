@@ -413,6 +413,20 @@ def test_panel_offers_every_option_and_switches_it_live(egl, projector_model, ro
         tex = np.frombuffer(v._browser_tex.read(), np.uint8).reshape(*vals.shape, 4)[..., :3]
         assert np.array_equal(tex, np.round(signed_colormap(vals) * 255).astype(np.uint8))
         assert b["vmax"] == np.abs(vals).max() > 0
+        # input over the panel goes to ImGui: a press there does not start an orbit; a
+        # focused panel still lets the light keys through (only text editing takes keys)
+        import glfw
+        v.on_cursor(30, 5)
+        v.render_frame()
+        assert v.gui.want_capture_mouse
+        v.on_mouse_button(glfw.MOUSE_BUTTON_LEFT, glfw.PRESS)
+        assert not v.controls.dragging
+        v.render_frame()
+        v.on_mouse_button(glfw.MOUSE_BUTTON_LEFT, glfw.RELEASE)
+        v.render_frame()
+        p0 = v.poses[0].copy()
+        v.on_key(glfw.KEY_PAGE_DOWN, glfw.PRESS)
+        assert np.allclose(v.poses[0][:3, 3], p0[:3, 3] - 0.05 * p0[:3, 2])
 
 
 # --------------------------------------------------------------------------------------

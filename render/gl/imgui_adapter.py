@@ -13,7 +13,7 @@ own Python back ends need PyOpenGL, so this module draws ImGui's output with mod
   straight-alpha blending, into whatever framebuffer is bound;
 * input: glfw-style events (:meth:`mouse_pos`, :meth:`mouse_button`, :meth:`scroll`,
   :meth:`key`, :meth:`char`) are forwarded to ImGui's IO queue; ``want_capture_mouse`` /
-  ``want_capture_keyboard`` tell the application whether ImGui took them.
+  ``want_capture_keyboard`` / ``want_text_input`` tell the application whether ImGui took them.
 
 Units: display pixels (origin top left, y down), as glfw reports window coordinates;
 ``framebuffer_scale`` maps them to framebuffer pixels (HiDPI).
@@ -136,6 +136,11 @@ class ImguiAdapter:
     @property
     def want_capture_keyboard(self) -> bool:
         return bool(self._current().want_capture_keyboard)
+
+    @property
+    def want_text_input(self) -> bool:
+        """A text field is being edited (the application should leave keys alone)."""
+        return bool(self._current().want_text_input)
 
     # -- frame ---------------------------------------------------------------------
 

@@ -434,7 +434,8 @@ class Viewer:
         if key == glfw.KEY_ESCAPE:
             self.should_close = True
             return
-        if self.gui is not None and self.show_gui and self.gui.want_capture_keyboard:
+        # a focused panel keeps ImGui's want_capture_keyboard set; only text editing takes keys
+        if self.gui is not None and self.show_gui and self.gui.want_text_input:
             return
         shift = bool(mods & glfw.MOD_SHIFT)
         moves = {glfw.KEY_LEFT: (-1, 0, 0), glfw.KEY_RIGHT: (1, 0, 0), glfw.KEY_UP: (0, 1, 0),
