@@ -1,8 +1,10 @@
 """The ``nearfield`` command line: parse, call the library, turn its errors into one line.
 
 Every library error (:class:`nearfield.errors.NearfieldError`) becomes
-``error: <message>`` on stderr with exit status 2; nothing is half-written because
-the library writes through temporary names.
+``error: <message>`` on stderr with exit status 2; so does an operating-system error
+(an output path under a file, a read-only or full disk: ``error: <path>: <reason>``).
+The message is always one line. Nothing is half-written because the library writes
+through temporary names. Anything else is a bug and keeps its traceback.
 """
 from __future__ import annotations
 
@@ -17,15 +19,23 @@ from .errors import ConfigError, NearfieldError
 CONTEXT = {"help_option_names": ["-h", "--help"], "max_content_width": 100}
 
 
+def _one_line(text: str) -> str:
+    return " ".join(part.strip() for part in str(text).splitlines() if part.strip())
+
+
 class _Group(click.Group):
     def invoke(self, ctx):
         try:
             return super().invoke(ctx)
         except NearfieldError as e:
-            click.echo(f"error: {e}", err=True)
+            click.echo(f"error: {_one_line(e)}", err=True)
             sys.exit(2)
         except (MemoryError, KeyboardInterrupt):
             raise
+        except OSError as e:
+            where = f"{e.filename}: " if e.filename else ""
+            click.echo(f"error: {where}{_one_line(e.strerror or e)}", err=True)
+            sys.exit(2)
 
 
 @click.group(cls=_Group, context_settings=CONTEXT)

@@ -33,27 +33,43 @@ __all__ = ["atomic_path", "atomic_dir", "write_json", "read_json", "write_image"
 def atomic_path(path: str | os.PathLike, suffix: str | None = None) -> Iterator[Path]:
     """Yield a temporary path beside ``path``; on success rename it to ``path``."""
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    suffix = path.suffix if suffix is None else suffix
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.stem}.", suffix=f".tmp{suffix}", dir=path.parent)
+    with _naming(path):
+        path.parent.mkdir(parents=True, exist_ok=True)
+        suffix = path.suffix if suffix is None else suffix
+        fd, tmp = tempfile.mkstemp(prefix=f".{path.stem}.", suffix=f".tmp{suffix}", dir=path.parent)
     os.close(fd)
     tmp = Path(tmp)
     try:
         yield tmp
         if tmp.exists():
             os.chmod(tmp, 0o666 & ~_umask())  # mkstemp makes 0600; give the usual mode
-        os.replace(tmp, path)
+        with _naming(path):
+            os.replace(tmp, path)
     finally:
         if tmp.exists():
             tmp.unlink()
 
 
 @contextlib.contextmanager
+def _naming(path: Path):
+    """Re-raise an OSError of the atomic writers with the *target* path as its filename
+    (not the temporary name beside it), so that callers can report it in one line."""
+    try:
+        yield
+    except (FileExistsError, NotADirectoryError) as e:
+        raise type(e)(e.errno, "cannot create it: a file stands where a folder on its path "
+                      f"should be ({e.strerror})", str(path)) from None
+    except OSError as e:
+        raise type(e)(e.errno, e.strerror or str(e), str(path)) from None
+
+
+@contextlib.contextmanager
 def atomic_dir(path: str | os.PathLike) -> Iterator[Path]:
     """Yield a temporary folder; on success it replaces ``path`` as a whole."""
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent))
+    with _naming(path):
+        path.parent.mkdir(parents=True, exist_ok=True)
+        tmp = Path(tempfile.mkdtemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent))
     try:
         yield tmp
         os.chmod(tmp, 0o777 & ~_umask())
