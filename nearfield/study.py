@@ -66,7 +66,7 @@ from typing import Callable
 import numpy as np
 
 from . import io
-from .errors import ConfigError, NearfieldError
+from .errors import BackendError, ConfigError, NearfieldError
 from .schema import Reader
 
 __all__ = ["StudyConfig", "SourceSpec", "RenderChoice", "AxisValue", "Axis", "Product", "RoomConfig",
@@ -239,17 +239,20 @@ class RoomConfig:
 
 @dataclass(frozen=True)
 class GLConfig:
-    """GPU-renderer timings (only when it is available). scenes: the scenes of the
-    "20× more polygons ⇒ 2× slower" claim (the base model of each source is timed in each).
-    frames: frames timed per measurement (the median is reported); warmup: frames rendered
-    first and not timed. width, height: frame size [pixels]. timing: true also times every
-    point's model in the first scene (frame time vs grid size)."""
+    """GPU-renderer timings (only when it is available), default options. scenes: the
+    scenes of the "20× more polygons ⇒ 2× slower" claim (the base model of each source is
+    timed in each). frames: frames timed per measurement (the median is reported); warmup:
+    frames rendered first and not timed. width, height: frame size [pixels]. axes: the axes
+    whose points are also timed in the first scene (frame time vs grid size). Each timing is
+    taken twice: a static light (shadow maps reused: lighting pass only) and a moving light
+    (shadow maps redone every frame). timing: false skips all of it."""
 
     scenes: tuple = (str(PRESETS / "scenes" / "room.toml"), str(PRESETS / "scenes" / "room_detailed.toml"))
-    frames: int = 10
-    warmup: int = 2
-    width: int = 320
-    height: int = 240
+    frames: int = 5
+    warmup: int = 1
+    width: int = 160
+    height: int = 120
+    axes: tuple = ("grid",)
     timing: bool = True
 
 
@@ -528,8 +531,13 @@ def parse_study(data: dict, source: str = "<study>", base_dir: Path | None = Non
     g = r.sub("gl", {})
     scenes = tuple(_file(g, "scenes", base_dir, s) for s in g.list("scenes", list(GLConfig.scenes))) \
         if g.has("scenes") else tuple(_abs(base_dir, s) for s in GLConfig.scenes)
-    glc = GLConfig(scenes, g.integer("frames", 10, minimum=1), g.integer("warmup", 2, minimum=0),
-                   g.integer("width", 320, minimum=1), g.integer("height", 240, minimum=1),
+    gl_axes = tuple(g.list("axes")) if g.has("axes") else ()
+    for a in gl_axes:
+        if a not in anames:
+            g.fail("axes", f"no axis named {a!r} (axes: {', '.join(anames) or 'none'})")
+    glc = GLConfig(scenes, g.integer("frames", 5, minimum=1), g.integer("warmup", 1, minimum=0),
+                   g.integer("width", 160, minimum=1), g.integer("height", 120, minimum=1),
+                   gl_axes if g.has("axes") else tuple(a for a in GLConfig.axes if a in anames),
                    g.boolean("timing", True))
     g.done()
     r.done()
@@ -811,24 +819,39 @@ class GLBackend(RenderBackend):
             self._ctx = create_context(headless=True)
         return self._ctx
 
-    def frame_times(self, model, scene, options: dict) -> tuple[np.ndarray, list[float]]:
+    def frame_times(self, model, scene, options: dict, moving: bool = False
+                    ) -> tuple[np.ndarray, list[float], list[float]]:
+        """(image, static-light ms per frame, moving-light ms per frame — empty unless
+        ``moving``): FrameTimings.total_ms of ``frames`` frames after ``warmup``; a moving
+        light redoes the shadow maps every frame (``invalidate_shadows``)."""
         from .render.gl.renderer import GLOptions, GLRenderer
         try:
             opts = GLOptions(**options)
         except TypeError as e:
             raise ConfigError(f"render.gl: {e}") from None
-        r = GLRenderer(self.context(), scene, [model], options=opts)
-        for _ in range(self.warmup):
-            r.render()
-        ms = [float(r.render().total_ms) for _ in range(self.frames)]
-        img = np.asarray(r.image(), np.float64)[..., :3]
-        release = getattr(r, "release", None)
-        if callable(release):
-            release()
-        return img, ms
+        try:
+            r = GLRenderer(self.context(), scene, [model], options=opts)
+            try:
+                for _ in range(self.warmup):
+                    r.render()
+                ms = [float(r.render().total_ms) for _ in range(self.frames)]
+                img = np.asarray(r.image(), np.float64)[..., :3]
+                mv = []
+                if moving:
+                    for _ in range(self.frames):
+                        r.invalidate_shadows()
+                        mv.append(float(r.render().total_ms))
+            finally:
+                r.release()
+        except NearfieldError:
+            raise
+        except Exception as e:    # moderngl raises plain Exception (shader compile/link, context)
+            first = (str(e).strip().splitlines() or [type(e).__name__])[0]
+            raise BackendError(f"GPU renderer failed: {type(e).__name__}: {first}") from None
+        return img, ms, mv
 
     def render(self, model, scene, choice, seed):
-        img, ms = self.frame_times(model, scene, dict(choice.gl))
+        img, ms, _ = self.frame_times(model, scene, dict(choice.gl))
         return img, statistics.median(ms) / 1000.0
 
 
@@ -1061,6 +1084,8 @@ class StudyRunner:
             # the model render's own noise, assuming the truth's per-sample variance
             own = tn * math.sqrt(trec["spp"] / ch.spp)
             out["room_noise_floor"] = math.sqrt(tn * tn + own * own)
+        elif tn is not None:
+            out["room_noise_floor"] = tn      # a GL image has no Monte Carlo noise of its own
         return out
 
     def gl_timings(self, point: Point, mkey: str) -> dict:
@@ -1071,17 +1096,27 @@ class StudyRunner:
         be = self.backends.get("gl")
         if not gl.timing or be is None or be.available():
             return {}
-        scenes = gl.scenes if ("base", "base") in point.memberships else gl.scenes[:1]
+        is_base = ("base", "base") in point.memberships
+        if not is_base and not any(a in gl.axes for a, _ in point.memberships):
+            return {}
+        if point.choice.render.backend == "gl":
+            return {}                 # a GL point is timed by its own render
+        scenes = gl.scenes if is_base else gl.scenes[:1]
         out = {}
         for s in scenes:
-            key = _hash([mkey, s, gl.width, gl.height, gl.frames])
+            key = _hash([mkey, s, gl.width, gl.height, gl.frames, gl.warmup])
             rec = self.journal.get("gl", key)
             if rec is None:
                 self.progress(f"{point.source.name}: GL timing {Path(s).name}")
                 scene = self.scene(s, gl.width, gl.height)
-                _, ms = be.frame_times(load_model(self.journal.get("models", mkey)["file"]), scene, {})
-                rec = {"scene": s, "triangles": scene.triangle_count(), "ms": ms,
-                       "median_ms": statistics.median(ms)}
+                try:
+                    _, ms, mv = be.frame_times(load_model(self.journal.get("models", mkey)["file"]), scene, {},
+                                               moving=True)
+                except BackendError:
+                    return {}         # not recorded: a rerun tries again (the point still counts)
+                rec = {"scene": s, "triangles": scene.triangle_count(), "ms": ms, "moving_ms": mv,
+                       "median_ms": statistics.median(ms), "moving_median_ms": statistics.median(mv),
+                       "size": [gl.width, gl.height]}
                 self.journal.put("gl", key, rec)
             out[Path(s).stem] = rec
         return out
@@ -1119,7 +1154,8 @@ class StudyRunner:
             self.progress(f"[{n + 1}/{len(self.points)}] {p.source.name}: "
                           + ", ".join(f"{a}={v}" for a, v in p.memberships))
             rec = self.journal.get("points", p.id)
-            if rec is not None and rec.get("final") and gl_ok and self.study.gl.timing and not rec.get("gl"):
+            if rec is not None and rec.get("final") and gl_ok and self.study.gl.timing and \
+                    len(rec.get("gl") or {}) < (len(self.study.gl.scenes) if ("base", "base") in p.memberships else 1):
                 # finished before the GPU renderer was there: add its timings now
                 rec = {**rec, "gl": self.gl_timings(p, rec["model_key"])}
                 self.journal.put("points", p.id, rec)
@@ -1512,15 +1548,17 @@ def _markdown(study, records, by_src, fronts, plots, truths, gl_reason, command,
                       if study.products else "") + " (not the full factorial).", ""]
     L += ["**Reading the figures.** *acq* is the simulated acquisition (the filter images; the truth "
           "planes are timed apart and not counted), *proc* processing (incl. the storage codec), "
-          "*render* the room render (Mitsuba: wall clock of one image incl. scene load and JIT; GL: "
-          "median frame time); *total* = acq + proc + render. Times are wall-clock seconds on a "
+          "*render* the room render (Mitsuba: wall clock of one image incl. scene load, after an untimed "
+          "1-spp render that compiles the kernels; GL: median frame time); *total* = acq + proc + render. Times are wall-clock seconds on a "
           "shared 2-core machine (noisy; use them as ratios and trends). *planes* is the mean "
           "relative L2 error ‖E_model − E_true‖₂/‖E_true‖₂ over the evaluation planes (all points "
           "of a source use the same planes, pinned to its base configuration); *SI vs exact* the "
           "largest deviation of the shift-invariant model from the exact one over those planes; "
           "*room* the relative L2 between the room lit by the model and by the true source at equal "
-          "settings, with its Monte Carlo noise floor (truth-half difference, scaled to the model "
-          "render's spp): a room error near its floor is noise, not model error.", ""]
+          "settings (GL: against the Mitsuba direct-light render, path at depth 2, since the GPU renderer "
+          "computes direct light only), with its Monte Carlo noise floor (truth-half difference, scaled to "
+          "the model render's spp; GL: the truth's alone): a room error near its floor is noise, not model "
+          "error.", ""]
     if failed:
         L += [f"**{len(failed)} point(s) failed** (retried by a rerun):", ""]
         L += [f"- {r['source']}, " + ", ".join(f"{a}={v}" for a, v in r["memberships"]) + f": {r['failed']}"
@@ -1636,20 +1674,30 @@ def _claim_polygons(records, gl_reason) -> list[str]:
     if not rows:
         why = gl_reason or "no base point has GL timings in two scenes"
         return L + [f"Not checked: {why}.", ""]
-    L += ["| source | scene | triangles | ms/frame (median) |", "|---|---|---|---|"]
+    g0 = next(iter(rows[0]["gl"].values()))
+    size = g0.get("size", ["?", "?"])
+    L += [f"The base model of each source in both scenes, default GPU options, {size[0]}×{size[1]} pixels, "
+          "median wall-clock ms per frame (after `ctx.finish()`). *static light*: the shadow maps are "
+          "reused (lighting pass only); *moving light*: every frame redoes the shadow maps, as the "
+          "seed's renderer did.", "",
+          "| source | scene | triangles | measures | static light ms | moving light ms |", "|---|---|---|---|---|---|"]
     ratios = []
     for r in rows:
         items = sorted(r["gl"].values(), key=lambda g: g["triangles"])
         for g in items:
-            L.append(f"| {r['source']} | {Path(g['scene']).name} | {g['triangles']} | {g['median_ms']:.2f} |")
+            L.append(f"| {r['source']} | {Path(g['scene']).name} | {g['triangles']} | {r['measures']} | "
+                     f"{g['median_ms']:.1f} | {g.get('moving_median_ms', float('nan')):.1f} |")
         lo, hi = items[0], items[-1]
-        ratios.append((hi["triangles"] / lo["triangles"], hi["median_ms"] / lo["median_ms"]))
+        ratios.append((hi["triangles"] / lo["triangles"], hi["median_ms"] / lo["median_ms"],
+                       hi.get("moving_median_ms", np.nan) / lo.get("moving_median_ms", np.nan)))
     tri = ratios[0][0]
-    slow = [x for _, x in ratios]
-    L += ["", f"**Verdict:** {tri:.1f}× more triangles ⇒ {min(slow):.2f}–{max(slow):.2f}× the frame time "
-          f"(seed: 20× ⇒ 2×). " + ("Consistent with the seed: the frame cost is dominated by the "
-                                   "per-measure lighting, not the geometry." if max(slow) <= 2.5 else
-                                   "Geometry costs more here than in the seed."), ""]
+    st = [x for _, x, _ in ratios]
+    mv = [x for _, _, x in ratios]
+    L += ["", f"**Verdict:** {tri:.1f}× more triangles ⇒ {min(mv):.2f}–{max(mv):.2f}× the frame time with a "
+          f"moving light, {min(st):.2f}–{max(st):.2f}× with a static one (seed: 20× ⇒ 2×). " +
+          ("Consistent with the seed (at most ~2× for ~20× the geometry): the cost per frame is dominated "
+           "by the per-measure lighting, not the triangles." if max(mv) <= 2.5 else
+           "Geometry costs more here than the seed found (software rasteriser: llvmpipe)."), ""]
     return L
 
 
@@ -1657,20 +1705,37 @@ def _claim_grid_fps(records, study, gl_reason) -> list[str]:
     L = ["### Grid size vs frame rate", ""]
     pts = [r for r in records if (r.get("gl") or {})]
     first = Path(study.gl.scenes[0]).stem if study.gl.scenes else None
-    rows = sorted({(r["source"], r["measures"], r["gl"][first]["median_ms"]) for r in pts if first in r["gl"]})
+    rows = sorted({(r["source"], r["measures"], r["grid"], r["gl"][first]["median_ms"],
+                    r["gl"][first].get("moving_median_ms", float("nan")))
+                   for r in pts if first in r["gl"]})
     mits = sorted({(r["source"], r["measures"], r["grid"], r["render_s"]) for r in records
                    if r["render"]["backend"] == "mitsuba" and r.get("render_s") is not None
                    and r["model"] == "exact" and r["storage"] == "float32"
                    and r["render"] == records[0]["render"]})
     if rows:
-        L += ["| source | measures | GL ms/frame |", "|---|---|---|"]
-        L += [f"| {s} | {m} | {ms:.2f} |" for s, m, ms in rows]
+        L += [f"GL frame time of the models of the grid sweep in `{first}` (default options, "
+              f"{study.gl.width}×{study.gl.height}):", "",
+              "| source | grid | measures | static light ms | fps | moving light ms | fps |", "|---|---|---|---|---|---|---|"]
+        L += [f"| {s} | {g} | {m} | {ms:.1f} | {1000 / ms:.2f} | {mv:.1f} | {1000 / mv:.2f} |"
+              for s, m, g, ms, mv in rows]
         L.append("")
+        slopes = []
         for s in sorted({x[0] for x in rows}):
-            xs = [(m, ms) for src, m, ms in rows if src == s]
+            xs = [(m, ms, mv) for src, m, _, ms, mv in rows if src == s]
             if len(xs) >= 2:
-                (m0, t0), (m1, t1) = xs[0], xs[-1]
-                L.append(f"- {s}: {m1 / m0:.1f}× the measures ⇒ {t1 / t0:.2f}× the frame time.")
+                (m0, t0, v0), (m1, t1, v1) = xs[0], xs[-1]
+                slope = np.polyfit(np.log([x[0] for x in xs]), np.log([x[1] for x in xs]), 1)[0]
+                slopes.append(slope)
+                L.append(f"- {s}: {m1 / m0:.1f}× the measures ⇒ {t1 / t0:.2f}× the frame time (static light), "
+                         f"{v1 / v0:.2f}× (moving light); log-log slope {slope:.2f} (1 = linear in the "
+                         "number of measures).")
+        if slopes:
+            lo, hi = min(slopes), max(slopes)
+            L += ["", f"**Verdict:** frame time ∝ (measures)^{lo:.2f}…{hi:.2f} (static light) — " +
+                  ("close to linear: each measure is one more projective light to sum, so the grid size "
+                   "sets the frame rate." if lo > 0.6 else
+                   "clearly sub-linear here: fixed per-frame costs still weigh at these sizes." if hi > 0.2 else
+                   "almost flat here: fixed per-frame costs dominate at these sizes.")]
         L.append("")
     else:
         L += [f"GL frame times: not measured ({gl_reason or 'no GL timings'})."]
