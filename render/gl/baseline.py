@@ -143,9 +143,7 @@ class SeedBaselineRenderer(GLRenderer):
         ctx.enable(moderngl.BLEND)
         ctx.blend_func = moderngl.ONE, moderngl.ONE
         ctx.blend_equation = moderngl.FUNC_ADD
-        self._res["meas"].use(0)
-        self._res["sampler"].use(0)
-        self._res["shadow_mats"].use(2)
+        self._bind_lighting_textures()
         texs = self._res["b_shadow_texs"]
         n = self.MEASURES_PER_PASS
         for vao in self._res["b_vaos"].values():

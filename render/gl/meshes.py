@@ -22,12 +22,13 @@ import numpy as np
 from nearfield.errors import ConfigError
 from nearfield.render.scene import MATERIAL_TYPES, SPHERE_SEGMENTS, Scene, SceneObject
 
-__all__ = ["Batch", "object_triangles", "scene_batches", "VERTEX_FORMAT", "VERTEX_FLOATS",
+__all__ = ["Batch", "plastic_rows", "object_triangles", "scene_batches", "VERTEX_FORMAT", "VERTEX_FLOATS",
            "rectangle", "cube", "uv_sphere"]
 
-#: per vertex: position (3), normal (3), reflectance (3), (alpha, specular, ior) (3)
-VERTEX_FORMAT = "3f 3f 3f 3f"
-VERTEX_FLOATS = 12
+#: per vertex: position (3), normal (3), reflectance (3), (alpha, specular, ior, table row) (4);
+#: the row indexes :func:`plastic_rows` (roughplastic transmittance tables), −1 otherwise
+VERTEX_FORMAT = "3f 3f 3f 4f"
+VERTEX_FLOATS = 13
 
 
 def rectangle() -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -128,8 +129,19 @@ def _vertices(P, N, mat_rgb, params) -> np.ndarray:
     out[:, 0:3] = P.reshape(-1, 3)
     out[:, 3:6] = N.reshape(-1, 3)
     out[:, 6:9] = mat_rgb
-    out[:, 9:12] = params
+    out[:, 9:13] = params
     return out
+
+
+def plastic_rows(scene: Scene) -> list[tuple[float, float]]:
+    """The distinct (alpha, ior) of the scene's roughplastic materials, in order: one
+    transmittance table each (renderer.rough_plastic_table)."""
+    rows: list[tuple[float, float]] = []
+    for obj in scene.objects:
+        m = obj.material
+        if m.type == "roughplastic" and (m.alpha, m.ior) not in rows:
+            rows.append((m.alpha, m.ior))
+    return rows
 
 
 def scene_batches(scene: Scene, extra: list[tuple[np.ndarray, np.ndarray]] = ()) -> dict[str, Batch]:
@@ -137,14 +149,16 @@ def scene_batches(scene: Scene, extra: list[tuple[np.ndarray, np.ndarray]] = ())
     triangle sets drawn black in the diffuse batch and casting no shadow (the models'
     S rectangles, which Mitsuba's render gives a black BSDF)."""
     parts: dict[str, list] = {m: [] for m in MATERIAL_TYPES}
+    rows = plastic_rows(scene)
     for obj in scene.objects:
         P, N = object_triangles(obj)
         if len(P) != obj.triangle_count():
             raise ConfigError(f"{obj.name}: {len(P)} triangles drawn, the scene counts {obj.triangle_count()}")
         m = obj.material
-        parts[m.type].append((_vertices(P, N, m.reflectance, (m.alpha, m.specular, m.ior)), True))
+        row = rows.index((m.alpha, m.ior)) if m.type == "roughplastic" else -1
+        parts[m.type].append((_vertices(P, N, m.reflectance, (m.alpha, m.specular, m.ior, row)), True))
     for P, N in extra:
-        parts["diffuse"].append((_vertices(P, N, (0.0, 0.0, 0.0), (0.1, 0.0, 1.5)), False))
+        parts["diffuse"].append((_vertices(P, N, (0.0, 0.0, 0.0), (0.1, 0.0, 1.5, -1)), False))
     out = {}
     for m, items in parts.items():
         if items:

@@ -32,10 +32,10 @@ from nearfield.model import LightFieldModel
 from nearfield.render.scene import Camera, Scene
 
 from .context import RawGL
-from .meshes import VERTEX_FORMAT, scene_batches
+from .meshes import VERTEX_FORMAT, plastic_rows, scene_batches
 
 __all__ = ["GLOptions", "OPTION_CHOICES", "FrameTimings", "GLRenderer", "camera_matrices",
-           "basis_nodes", "shader_source"]
+           "basis_nodes", "shader_source", "rough_plastic_table", "rough_reflectance"]
 
 #: Allowed values of every :class:`GLOptions` field (the GUI builds its panel from it).
 OPTION_CHOICES: dict[str, tuple] = {
@@ -179,6 +179,56 @@ def basis_nodes(basis, ka: int) -> np.ndarray:
     return out
 
 
+def _fresnel(cos_i, eta):
+    """Unpolarised dielectric Fresnel reflectance (eta = n_t/n_i; 1 on total reflection)."""
+    s2 = (1 - cos_i ** 2) / eta ** 2
+    ct = np.sqrt(np.maximum(1 - s2, 0.0))
+    with np.errstate(divide="ignore", invalid="ignore"):   # 0/0 at grazing: masked below
+        rs = (cos_i - eta * ct) / (cos_i + eta * ct)
+        rp = (eta * cos_i - ct) / (eta * cos_i + ct)
+    return np.where(s2 >= 1, 1.0, np.nan_to_num(0.5 * (rs ** 2 + rp ** 2), nan=1.0))
+
+
+def rough_reflectance(mu, alpha: float, eta: float, n: int = 256) -> np.ndarray:
+    """Directional albedo of the GGX dielectric interface's reflection lobe,
+    R(μ) = ∫ F(w_i·m) D(m) G(w_i, w_o) / (4 cos θ_i) dω_o (Mitsuba's
+    ``MicrofacetDistribution::eval_reflectance``), for incidence cos θ_i = μ. With
+    dω_o = 4 (w_i·m) dω_m and m drawn from D(m) cos θ_m (tan²θ_m = α² u/(1 − u)) on an
+    n × n/4 midpoint grid: R = E[F·G·(w_i·m)/(μ cos θ_m)]."""
+    mu = np.atleast_1d(np.asarray(mu, np.float64))
+    u = (np.arange(n) + 0.5) / n
+    ph = 2 * np.pi * (np.arange(n // 4) + 0.5) / (n // 4)
+    t2 = alpha ** 2 * u / (1 - u)
+    ct = 1 / np.sqrt(1 + t2)
+    st = np.sqrt(1 - ct ** 2)
+    m = np.stack([np.outer(st, np.cos(ph)), np.outer(st, np.sin(ph)), np.outer(ct, np.ones_like(ph))], -1)
+    out = np.empty(mu.shape)
+
+    def g1(v, vm):
+        t2v = (1 - v[..., 2] ** 2) / v[..., 2] ** 2 * alpha ** 2
+        return np.where(vm * v[..., 2] > 0, 2 / (1 + np.sqrt(1 + t2v)), 0.0)
+    for k, c in enumerate(mu):
+        wi = np.array([np.sqrt(1 - c * c), 0.0, c])
+        d = m @ wi
+        wo = 2 * d[..., None] * m - wi
+        ok = (d > 0) & (wo[..., 2] > 0)
+        G = g1(np.broadcast_to(wi, wo.shape), d) * g1(np.where(ok[..., None], wo, [0, 0, 1.0]), d)
+        val = _fresnel(np.clip(d, 0, 1), eta) * G * d / (c * m[..., 2])
+        out[k] = np.where(ok, val, 0.0).mean()
+    return out
+
+
+def rough_plastic_table(alpha: float, ior: float) -> np.ndarray:
+    """(65,) float32: Mitsuba 3 roughplastic's external transmittance t(μ_i) = 1 − R(μ_i, η)
+    at μ_i = max(i/63, 1e-6), i < 64, then its internal reflectance
+    R_int = 2·mean_i(R(μ_i, 1/η)·μ_i); η = ior / 1.000277 (air outside)."""
+    eta = ior / 1.000277
+    mu = np.maximum(np.arange(64) / 63.0, 1e-6)
+    t = 1 - rough_reflectance(mu, alpha, eta)
+    r_int = 2 * np.mean(rough_reflectance(mu, alpha, 1 / eta) * mu)
+    return np.append(t, r_int).astype(np.float32)
+
+
 def _variance_width(basis) -> float:
     """√(12·Var φ): the width of the box with φ's variance (units of h)."""
     b = basis.support
@@ -254,6 +304,8 @@ class GLRenderer:
         self._tex_key = self._prog_key = self._shadow_key = None
         self._shadow_dirty = True
         self._fb_size = None
+        #: shadow passes rendered so far (a pass is skipped when nothing moved)
+        self.shadow_passes = 0
         self._setup()
 
     # -- public -------------------------------------------------------------------------
@@ -280,6 +332,10 @@ class GLRenderer:
         self._build_emitter_quads()
         self._shadow_dirty = True
         self._setup_shadow_matrices()
+
+    def invalidate_shadows(self) -> None:
+        """Re-render the shadow maps on the next frame (benchmarks time every pass)."""
+        self._shadow_dirty = True
 
     def light_pose(self, index: int) -> np.ndarray:
         return self._poses[index].copy()
@@ -320,6 +376,7 @@ class GLRenderer:
         shadow_ms = 0.0
         if self._shadow_dirty and self._options.shadows != "none":
             self._shadow_pass()
+            self.shadow_passes += 1
             ctx.finish()
             shadow_ms = (time.perf_counter() - t0) * 1e3
         self._shadow_dirty = False
@@ -374,6 +431,12 @@ class GLRenderer:
         caster = np.ascontiguousarray(np.concatenate(casters), np.float32)
         self._res_geo = {"caster_vbo": ctx.buffer(caster.tobytes())}
         self._caster_count = len(caster)
+        rows = plastic_rows(self.scene)
+        if rows:
+            tab = np.stack([rough_plastic_table(a, ior) for a, ior in rows])
+            t = ctx.texture((65, len(rows)), 1, tab.tobytes(), dtype="f4")
+            t.filter = (self._nearest(), self._nearest())
+            self._res_geo["plastic_tables"] = t
         lo, hi = caster.min(axis=0), caster.max(axis=0)
         self._bbox = np.array([[x, y, z] for x in (lo[0], hi[0]) for y in (lo[1], hi[1]) for z in (lo[2], hi[2])])
 
@@ -701,6 +764,8 @@ class GLRenderer:
         self._res["shadow_vao"].render(moderngl.TRIANGLES, instances=self._shadow_layers)
 
     def _bind_lighting_textures(self):
+        if "plastic_tables" in self._res_geo:
+            self._res_geo["plastic_tables"].use(6)
         self._res["meas"].use(0)
         self._res["sampler"].use(0)
         self._res["shadow_mats"].use(2)

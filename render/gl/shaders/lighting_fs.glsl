@@ -25,7 +25,7 @@
 in vec3 v_pos;
 in vec3 v_nrm;
 flat in vec3 v_rgb;
-flat in vec3 v_par;
+flat in vec4 v_par;
 out vec4 frag;
 
 uniform vec3 cam_pos;                           // world [m]
@@ -42,6 +42,9 @@ uniform vec2 tex_size;                          // measure texture layer size (t
 
 layout(binding = 0) uniform sampler2DArray meas;        // coefficients, one layer per measure
 layout(binding = 2) uniform sampler2D shadow_mats;      // P·V per shadow layer (4 texels each)
+#ifdef MATERIAL_ROUGHPLASTIC
+layout(binding = 6) uniform sampler2D plastic_tables;   // per row: t(μ_i) for i < 64, then R_int
+#endif
 #ifdef BASELINE
 layout(binding = 3) uniform sampler2DShadow shadow_b0;  // the seed: one 2D depth map per measure
 layout(binding = 4) uniform sampler2DShadow shadow_b1;
@@ -166,16 +169,21 @@ vec3 brdf(vec3 n, vec3 wi, vec3 wo) {
     // roughconductor, material "none" (F = 1), specular_reflectance = reflectance
     return v_rgb * DG / (4.0 * ci * co);
 #else
-    // roughplastic (nonlinear = false): specular F·D·G/(4 cosθ_i cosθ_o)·specular plus the
-    // diffuse ρ/(1 − R_int)·t_i·t_o/(π η²); Mitsuba tabulates the rough interface's
-    // transmittances t; here t = 1 − F_smooth and R_int is the smooth interface's internal
-    // diffuse reflectance (Egan–Hilgeman fit), the documented difference.
+    // roughplastic (nonlinear = false), as Mitsuba 3: specular F·D·G/(4 cosθ_i cosθ_o)·specular
+    // plus the diffuse ρ/(1 − R_int)·t(cosθ_i)·t(cosθ_o)/(π η²), with t the rough interface's
+    // transmittance tabulated at μ_i = i/63 and interpolated linearly (lerp_gather), and R_int
+    // its internal diffuse reflectance (renderer.rough_plastic_table computes both).
     float eta = v_par.z / 1.000277;
     float F = fresnel_dielectric(dot(wo, H), eta);
     float spec = v_par.y * F * DG / (4.0 * ci * co);
-    float fdr_ext = -1.4399 / (eta * eta) + 0.7099 / eta + 0.6681 + 0.0636 * eta;
-    float r_int = 1.0 - (1.0 - fdr_ext) / (eta * eta);
-    float ti = 1.0 - fresnel_dielectric(ci, eta), to = 1.0 - fresnel_dielectric(co, eta);
+    int row = int(v_par.w);
+    float r_int = texelFetch(plastic_tables, ivec2(64, row), 0).r;
+    float xi = ci * 63.0, xo = co * 63.0;
+    int ii = min(int(xi), 62), io = min(int(xo), 62);
+    float ti = mix(texelFetch(plastic_tables, ivec2(ii, row), 0).r,
+                   texelFetch(plastic_tables, ivec2(ii + 1, row), 0).r, xi - float(ii));
+    float to = mix(texelFetch(plastic_tables, ivec2(io, row), 0).r,
+                   texelFetch(plastic_tables, ivec2(io + 1, row), 0).r, xo - float(io));
     return vec3(spec) + v_rgb / (1.0 - r_int) * ti * to * 0.318309886183791 / (eta * eta);
 #endif
 #endif

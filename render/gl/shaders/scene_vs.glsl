@@ -3,12 +3,12 @@
 layout(location = 0) in vec3 in_pos;      // world position [m]
 layout(location = 1) in vec3 in_nrm;      // world normal (unit)
 layout(location = 2) in vec3 in_rgb;      // material reflectance
-layout(location = 3) in vec3 in_par;      // (GGX alpha, specular weight, interior ior)
+layout(location = 3) in vec4 in_par;      // (GGX alpha, specular weight, interior ior, table row)
 uniform mat4 view_proj;
 out vec3 v_pos;
 out vec3 v_nrm;
 flat out vec3 v_rgb;
-flat out vec3 v_par;
+flat out vec4 v_par;
 invariant gl_Position;
 void main() {
     v_pos = in_pos;
