@@ -1154,11 +1154,13 @@ class StudyRunner:
             self.progress(f"[{n + 1}/{len(self.points)}] {p.source.name}: "
                           + ", ".join(f"{a}={v}" for a, v in p.memberships))
             rec = self.journal.get("points", p.id)
-            if rec is not None and rec.get("final") and gl_ok and self.study.gl.timing and \
-                    len(rec.get("gl") or {}) < (len(self.study.gl.scenes) if ("base", "base") in p.memberships else 1):
-                # finished before the GPU renderer was there: add its timings now
-                rec = {**rec, "gl": self.gl_timings(p, rec["model_key"])}
-                self.journal.put("points", p.id, rec)
+            if rec is not None and rec.get("final") and gl_ok and self.study.gl.timing:
+                # finished before the GPU renderer was there, or with other GL settings: the
+                # timings of the current settings (journaled, so cheap when already done)
+                g = self.gl_timings(p, rec["model_key"])
+                if g != (rec.get("gl") or {}):
+                    rec = {**rec, "gl": g}
+                    self.journal.put("points", p.id, rec)
             records.append(self.run_point(p))
         return records
 

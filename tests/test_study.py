@@ -330,3 +330,46 @@ def test_cli_study_list(tmp_path):
     bad = write(tmp_path, TINY.replace("[gl]", "[gl]\nfps = 3"), "bad.toml")
     res = CliRunner().invoke(main, ["study", str(bad), "-o", str(tmp_path / "o")])
     assert res.exit_code == 2 and "gl.fps: unknown key" in res.output
+
+
+class _FakeGL(S.RenderBackend):
+    """A stand-in GPU renderer: a black image in 2.5 ms, or unavailable."""
+    name = "gl"
+
+    def __init__(self, reason=None):
+        self.reason, self.calls = reason, 0
+
+    def available(self):
+        return self.reason
+
+    def render(self, model, scene, choice, seed):
+        import numpy as np
+        self.calls += 1
+        c = scene.camera
+        return np.zeros((c.height, c.width, 3)), 0.0025
+
+
+def test_pluggable_render_backend_and_unavailable_gl(tmp_path):
+    text = TINY.replace('values = [{{ grid = "3x3" }}, {{ grid = "4x4" }}]'.replace("{{", "{").replace("}}", "}"),
+                        'values = [{ grid = "3x3" }]')
+    text = text.replace('name = "storage"\nvalues = [{ storage = "float32" }, { storage = "srgbe" }]',
+                        'name = "gl"\nvalues = [{ render = { backend = "gl", gl = { lookup = "centre" } } }]')
+    st = S.load_study(write(tmp_path, text))
+    out = tmp_path / "out"
+    absent = _FakeGL("GPU renderer not available (test)")
+    recs = S.run_study(st, out, backends={"mitsuba": S.MitsubaBackend(), "gl": absent})["points"]
+    gl = next(r for r in recs if r["render"]["backend"] == "gl")
+    assert not gl["final"] and "not available (test)" in gl["render_note"] and gl["room_rel_l2"] is None
+    assert absent.calls == 0
+    md = (out / "report.md").read_text()
+    assert "not available (test)" in md
+    # the renderer arrives: only the GL point is redone, against the direct-light truth the
+    # base point (path, max_depth 2) already rendered
+    fake = _FakeGL()
+    res = S.run_study(st, out, backends={"mitsuba": S.MitsubaBackend(), "gl": fake})
+    assert fake.calls == 1
+    assert res["runner"].calls == {"simulate": 0, "process": 0, "render": 1, "truth": 0}
+    gl = next(r for r in res["points"] if r["render"]["backend"] == "gl")
+    assert gl["final"] and gl["gl_ms_per_frame"] == pytest.approx(2.5)
+    assert gl["room_rel_l2"] == 1.0          # ‖0 − truth‖/‖truth‖
+    assert gl["render"]["gl"] == {"lookup": "centre"}
