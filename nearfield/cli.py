@@ -440,12 +440,9 @@ def study(config, output, work, report_only, list_points, strict):
         recs = [r for p in runner.points if (r := runner.journal.get("points", p.id)) is not None]
         files = write_report(st, recs, output, runner=runner, command=command)
     else:
-        bar = {}
-
         def progress(msg):
-            if msg.startswith("["):
+            if msg.startswith("["):          # one line per point; the steps stay quiet
                 click.echo(msg, err=True)
-            bar["last"] = msg
         res = run_study(st, output, work=work, progress=progress, command=command, strict=strict)
         recs, files = res["points"], res["files"]
     failed = sum(1 for r in recs if r.get("failed"))

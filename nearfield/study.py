@@ -956,13 +956,12 @@ class StudyRunner:
         if rec is not None and (folder / "dataset.json").is_file():
             return key, {**rec, "reused": True}
         self.progress(f"{point.source.name}: simulate-acquire {key}")
-        n_img = None
         marks = []
         t0 = time.perf_counter()
 
         def prog(done, total):
             marks.append((done, total, time.perf_counter() - t0))
-        res = _call(simulate, cfg, folder, resume=folder.exists(), progress=prog)
+        res = simulate(cfg, folder, resume=folder.exists(), progress=prog)
         self.calls["simulate"] += 1
         total_s = time.perf_counter() - t0
         n_planes = len(cfg.evaluation.planes)
@@ -991,7 +990,7 @@ class StudyRunner:
         self.progress(f"{point.source.name}: process {c.model}/{c.storage}")
         t0 = time.perf_counter()
         storage = {"float32": "float32", "float16": "half", "srgbe": "float32"}[c.storage]
-        res = _call(process_dataset, folder, path, shift_invariant=(c.model == "shift_invariant"),
+        res = process_dataset(folder, path, shift_invariant=(c.model == "shift_invariant"),
                     storage=storage)
         self.calls["process"] += 1
         codec = {}
@@ -1068,7 +1067,7 @@ class StudyRunner:
         model = load_model(self.journal.get("models", mkey)["file"])
         self.progress(f"{point.source.name}: render {ch.backend} {ch.integrator if ch.backend == 'mitsuba' else ''}")
         scene = self.scene(room.scene, room.width, room.height)
-        img, seconds = _call(be.render, model, scene, ch, room.seed)
+        img, seconds = be.render(model, scene, ch, room.seed)
         self.calls["render"] += 1
         out = {"render_s": seconds, "final": True}
         if ch.backend == "gl":
@@ -1163,11 +1162,6 @@ class StudyRunner:
                     self.journal.put("points", p.id, rec)
             records.append(self.run_point(p))
         return records
-
-
-def _call(fn, *args, **kw):
-    """Call a library step; a NearfieldError propagates as is."""
-    return fn(*args, **kw)
 
 
 def _srgbe_roundtrip(model):
@@ -1351,21 +1345,41 @@ def _save(fig, path: Path):
     plt.close(fig)
 
 
+def _plain_log(ax, which="both"):
+    """Log axes with plain tick labels (2, 5, 10, 20 … not 2×10⁰)."""
+    from matplotlib.ticker import FuncFormatter, LogLocator
+    fmt = FuncFormatter(lambda v, _: f"{v:g}")
+    axes = {"x": [ax.xaxis], "y": [ax.yaxis], "both": [ax.xaxis, ax.yaxis]}[which]
+    for a in axes:
+        a.set_major_locator(LogLocator(base=10, subs=(1.0, 2.0, 5.0)))
+        a.set_major_formatter(fmt)
+        a.set_minor_formatter(FuncFormatter(lambda v, _: ""))
+
+
 def _plot_pareto(source, recs, front_ids, path: Path):
     plt = _plt()
     have_room = any(r.get("room_rel_l2") is not None for r in recs)
-    fig, axes = plt.subplots(1, 2 if have_room else 1, figsize=(12 if have_room else 7, 5),
+    fig, axes = plt.subplots(1, 2 if have_room else 1, figsize=(13 if have_room else 7, 5.5),
                              constrained_layout=True, squeeze=False)
     for ax, key, title in zip(axes[0], ("plane_error_mean", "room_rel_l2"),
                               ("mean relative L2 on the truth planes", "relative L2 of the room render")):
         pts = [r for r in recs if r.get(key) is not None]
         front = pareto_front(pts, error_key=key)
-        ax.scatter([r["total_s"] for r in pts], [100 * r[key] for r in pts], c="0.55", s=22, label="points")
+        for gl, style in ((False, dict(c="0.55", marker="o", label="points (Mitsuba render)")),
+                          (True, dict(c="C2", marker="^", label="points (GPU render vs direct-light truth)"))):
+            sel = [r for r in pts if (r["render"]["backend"] == "gl") == gl]
+            if sel:
+                ax.scatter([r["total_s"] for r in sel], [100 * r[key] for r in sel], s=22, **style)
         fr = [pts[k] for k in front]
-        ax.plot([r["total_s"] for r in fr], [100 * r[key] for r in fr], "o-", c="C3", label="Pareto front")
-        for r in pts:
-            ax.annotate(_short(r), (r["total_s"], 100 * r[key]), fontsize=6, alpha=0.8,
-                        xytext=(3, 2), textcoords="offset points")
+        ax.plot([r["total_s"] for r in fr], [100 * r[key] for r in fr], "o-", c="C3", mfc="none", ms=9,
+                label="Pareto front")
+        labelled = {}
+        for r in fr + [r for r in pts if ["base", "base"] in r["memberships"]]:
+            xy = (round(np.log10(r["total_s"]), 1), round(np.log10(100 * r[key]), 1))   # ~25 % buckets
+            labelled.setdefault(xy, (r, []))[1].append(_short(r))
+        for (r, labels) in labelled.values():
+            ax.annotate(", ".join(dict.fromkeys(labels)), (r["total_s"], 100 * r[key]), fontsize=7,
+                        xytext=(4, 3), textcoords="offset points")
         if key == "room_rel_l2" and any(r.get("room_noise_floor") for r in pts):
             for r in pts:
                 if r.get("room_noise_floor"):
@@ -1373,11 +1387,12 @@ def _plot_pareto(source, recs, front_ids, path: Path):
             ax.plot([], [], "_", c="C0", label="Monte Carlo noise floor")
         ax.set_xscale("log")
         ax.set_yscale("log")
+        _plain_log(ax)
         ax.set_xlabel("total time: acquisition + processing + render [s]")
         ax.set_ylabel(f"{title} [%]")
-        ax.set_title(f"{source}: error vs time")
+        ax.set_title(f"{source}: error vs time (labels: the Pareto front and the base)")
         ax.grid(True, which="both", alpha=0.3)
-        ax.legend(fontsize=8)
+        ax.legend(fontsize=7)
     _save(fig, path)
 
 
@@ -1426,10 +1441,12 @@ def _plot_axis(axis: Axis, series: dict, path: Path):
           "label": axis.name}[axis.x]
     for ax in (a1, a2):
         ax.set_xlabel(xl)
-        ax.grid(True, alpha=0.3)
+        ax.grid(True, which="both", alpha=0.3)
         if numeric:
             ax.set_xscale("log")
+            _plain_log(ax, "x")
     a1.set_yscale("log")
+    _plain_log(a1, "y")
     a1.set_ylabel("relative L2 error [%]")
     a1.set_title(f"error vs {axis.name}")
     a2.set_ylabel("total time [s]")
@@ -1454,6 +1471,7 @@ def _plot_si(records, path: Path):
     ax.axhline(100 * SI_BOUND, c="k", ls="--", lw=1, label="seed: ≤ 8 %")
     ax.set_xscale("log")
     ax.set_yscale("log")
+    _plain_log(ax)
     ax.set_xlabel("truth plane z [m]")
     ax.set_ylabel("‖E_shift-invariant − E_exact‖ / ‖E_exact‖ [%]")
     ax.set_title("shift-invariant vs exact model, every point and plane")
