@@ -20,7 +20,6 @@ from __future__ import annotations
 
 from dataclasses import replace
 
-import numpy as np
 
 from .renderer import GLOptions, GLRenderer, _compose
 
@@ -63,7 +62,7 @@ class SeedBaselineRenderer(GLRenderer):
 
     def _compile(self):
         ctx = self.ctx
-        for key in ("b_vaos", "b_depth_vaos", "b_shadow_vao", "b_progs", "b_shadow_prog", "b_depth_prog"):
+        for key in ("b_vaos", "b_shadow_vao", "b_progs", "b_shadow_prog"):
             v = self._res.pop(key, None)
             if isinstance(v, dict):
                 for x in v.values():
@@ -83,9 +82,6 @@ class SeedBaselineRenderer(GLRenderer):
                          fragment_shader=_compose("shadow_fs.glsl", {}))
         self._res["b_shadow_prog"] = sp
         self._res["b_shadow_vao"] = ctx.vertex_array(sp, [(self._res_geo["caster_vbo"], "3f", "in_pos")])
-        dp = ctx.program(vertex_shader=_compose("scene_vs.glsl", {}),
-                         fragment_shader=_compose("depth_fs.glsl", {}))
-        self._res["b_depth_prog"] = dp
         self._b_attribs = _attribs
         self._make_vaos()
 
@@ -94,14 +90,10 @@ class SeedBaselineRenderer(GLRenderer):
         if "b_progs" not in self._res:
             return
         ctx = self.ctx
-        for key in ("b_vaos", "b_depth_vaos"):
-            for v in (self._res.pop(key, None) or {}).values():
-                v.release()
+        for v in (self._res.pop("b_vaos", None) or {}).values():
+            v.release()
         self._res["b_vaos"] = {m: ctx.vertex_array(p, [self._b_attribs(p, self._scene_vbos[m])])
                                for m, p in self._res["b_progs"].items()}
-        dp = self._res["b_depth_prog"]
-        self._res["b_depth_vaos"] = {m: ctx.vertex_array(dp, [self._b_attribs(dp, vbo)])
-                                     for m, vbo in self._scene_vbos.items()}
 
     def _shadow_pass(self):
         import moderngl
@@ -133,13 +125,7 @@ class SeedBaselineRenderer(GLRenderer):
         ctx.depth_func = "<"
         fbo.clear(0.0, 0.0, 0.0, 0.0, depth=1.0)
         # depth pre-pass: additive passes must only touch the visible surface
-        fbo.color_mask = (False, False, False, False)
-        for mat, vao in self._res["b_depth_vaos"].items():
-            self._set(vao.program, "view_proj", self._view_proj())
-            vao.render(moderngl.TRIANGLES)
-        fbo.color_mask = (True, True, True, True)
-        fbo.depth_mask = False
-        ctx.depth_func = "<="
+        self._depth_prepass(fbo)
         ctx.enable(moderngl.BLEND)
         ctx.blend_func = moderngl.ONE, moderngl.ONE
         ctx.blend_equation = moderngl.FUNC_ADD
@@ -160,13 +146,6 @@ class SeedBaselineRenderer(GLRenderer):
         fbo.depth_mask = True
         ctx.depth_func = "<"
         self._res["sampler"].clear(0)
-
-    def _view_proj(self) -> np.ndarray:
-        from .renderer import camera_matrices
-        c = self._camera
-        ss = self._options.supersample
-        VP, _ = camera_matrices(c, *self._clip_range(), aspect_size=(c.width * ss, c.height * ss))
-        return VP.T.astype(np.float32).copy()
 
     def release(self) -> None:
         for key in ("b_shadow_fbos", "b_shadow_texs"):

@@ -641,7 +641,8 @@ class GLRenderer:
 
     def _compile(self):
         ctx = self.ctx
-        for key in ("progs", "vaos", "shadow_prog", "shadow_vao", "resolve_prog", "resolve_vao"):
+        for key in ("vaos", "depth_vaos", "progs", "depth_prog", "shadow_vao", "shadow_prog",
+                    "resolve_vao", "resolve_prog"):
             v = self._res.pop(key, None)
             if isinstance(v, dict):
                 for x in v.values():
@@ -654,10 +655,16 @@ class GLRenderer:
             progs[mat] = ctx.program(vertex_shader=_compose("scene_vs.glsl", {}),
                                      fragment_shader=_compose("lighting_fs.glsl", self._lighting_defines(mat)))
         self._res["progs"] = progs
+        self._res["depth_prog"] = ctx.program(vertex_shader=_compose("scene_vs.glsl", {}),
+                                              fragment_shader=_compose("depth_fs.glsl", {}))
         self._make_vaos()
-        sp = ctx.program(vertex_shader=_compose("shadow_vs.glsl", {"LAYERED": "1"}),
-                         geometry_shader=_compose("shadow_gs.glsl", {}),
-                         fragment_shader=_compose("shadow_fs.glsl", {}))
+        if "GL_ARB_shader_viewport_layer_array" in ctx.extensions:   # no geometry shader
+            sp = ctx.program(vertex_shader=_compose("shadow_vs.glsl", {"LAYERED": "1", "VS_LAYER": "1"}),
+                             fragment_shader=_compose("shadow_fs.glsl", {}))
+        else:
+            sp = ctx.program(vertex_shader=_compose("shadow_vs.glsl", {"LAYERED": "1"}),
+                             geometry_shader=_compose("shadow_gs.glsl", {}),
+                             fragment_shader=_compose("shadow_fs.glsl", {}))
         self._res["shadow_prog"] = sp
         self._res["shadow_vao"] = ctx.vertex_array(sp, [(self._res_geo["caster_vbo"], "3f", "in_pos")])
         rp = ctx.program(vertex_shader=_compose("resolve_vs.glsl", {}),
@@ -667,12 +674,14 @@ class GLRenderer:
 
     def _make_vaos(self):
         ctx = self.ctx
-        old = self._res.pop("vaos", None)
-        if old:
-            for v in old.values():
+        for key in ("vaos", "depth_vaos"):
+            for v in (self._res.pop(key, None) or {}).values():
                 v.release()
         self._res["vaos"] = {mat: ctx.vertex_array(p, [_attribs(p, self._scene_vbos[mat])])
                              for mat, p in self._res["progs"].items()}
+        dp = self._res["depth_prog"]
+        self._res["depth_vaos"] = {mat: ctx.vertex_array(dp, [_attribs(dp, vbo)])
+                                   for mat, vbo in self._scene_vbos.items()}
         self._res_vaos_dirty = False
 
     def _alloc_framebuffers(self):
@@ -757,7 +766,7 @@ class GLRenderer:
         ctx.enable(moderngl.DEPTH_TEST)
         ctx.disable(moderngl.BLEND | moderngl.CULL_FACE)
         ctx.depth_func = "<"
-        fbo.clear(depth=1.0, viewport=(0, 0, s, s))   # a layered attachment: clears every layer
+        fbo.clear(depth=1.0)   # a layered attachment: clears every layer
         prog = self._res["shadow_prog"]
         self._set(prog, "shadow_far", float(self._shadow_far))
         self._res["shadow_mats"].use(2)
@@ -784,11 +793,34 @@ class GLRenderer:
         ctx.disable(moderngl.BLEND | moderngl.CULL_FACE)
         ctx.depth_func = "<"
         fbo.clear(0.0, 0.0, 0.0, 0.0, depth=1.0)
+        self._depth_prepass(fbo)
         self._bind_lighting_textures()
         for mat, vao in self._res["vaos"].items():
             self._common_uniforms(vao.program)
             vao.render(moderngl.TRIANGLES)
+        fbo.depth_mask = True
+        ctx.depth_func = "<"
         self._res["sampler"].clear(0)
+
+    def _depth_prepass(self, fbo):
+        """Depth only (colour masked), then depth test ≤ without writes: the expensive
+        lighting shader runs once per visible sub-pixel (``invariant gl_Position`` makes
+        both passes' depths equal)."""
+        import moderngl
+        ctx = self.ctx
+        fbo.color_mask = (False, False, False, False)
+        for vao in self._res["depth_vaos"].values():
+            self._set(vao.program, "view_proj", self._view_proj())
+            vao.render(moderngl.TRIANGLES)
+        fbo.color_mask = (True, True, True, True)
+        fbo.depth_mask = False
+        ctx.depth_func = "<="
+
+    def _view_proj(self) -> np.ndarray:
+        c = self._camera
+        ss = self._options.supersample
+        VP, _ = camera_matrices(c, *self._clip_range(), aspect_size=(c.width * ss, c.height * ss))
+        return VP.T.astype(np.float32).copy()
 
     def _resolve(self):
         import moderngl

@@ -1,0 +1,135 @@
+"""bench/gl (issue 6): ms/frame of the one-pass GPU renderer against the seed's multi-pass
+algorithm (SeedBaselineRenderer) in the same process, split into shadow and lighting passes,
+for (25 measures, 512², room.toml, 496 triangles) and (63 measures, 1024×768,
+room_detailed.toml, 7696 triangles), with the seed's approximation (lookup=centre) and the
+exact K-sample mode; plus the ms/frame of every option at the small size (the accuracy of
+each is measured by tests/test_render_gl.py against Mitsuba).
+
+Every timed frame re-renders the shadow maps (``invalidate_shadows``), i.e. the light
+moves every frame; wall clock after ``ctx.finish()`` (GPU timer queries under-report on
+llvmpipe); medians over the frames after one warm-up frame (shader compilation).
+Models are synthetic, of the stated sizes (64² cells per measure, a projector-like
+geometry: z_s = 2 cm, d = 88 cm, h = 1 cm).
+
+    .venv/bin/python bench/bench_gl.py [-o bench/results/gl.json] [--quick]
+"""
+from __future__ import annotations
+
+import argparse
+import statistics
+import sys
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from figures import write_figures  # noqa: E402
+
+ROOT = Path(__file__).resolve().parents[1]
+SCENES = ROOT / "configs" / "scenes"
+#: the seed's interactive renderer on a 2003 GPU (talk slides): 1.2–3.2 frames per second
+SEED_FPS = (1.2, 3.2)
+
+
+def synthetic_model(n_u: int, n_v: int, cells: int = 64, seed: int = 0):
+    """A projector-like exact model: n_u × n_v measures of cells² smooth positive RGB values
+    with a little signed ringing (like a bell-basis dual's)."""
+    from nearfield.geometry import Grid, PixelMapping, TwoPlaneGeometry
+    from nearfield.model import LightFieldModel
+    g = Grid.centred(n_u, n_v, 0.01)
+    px = PixelMapping.moving(g, cells, cells, 0.5 / cells)
+    rng = np.random.default_rng(seed)
+    k = np.linspace(-1, 1, cells)
+    base = np.exp(-(k[None, :] ** 2 + k[:, None] ** 2) * 2.0)
+    c = base[None, None, :, :, None] * (1.0 + 0.3 * rng.standard_normal((n_u, n_v, cells, cells, 3)))
+    return LightFieldModel(TwoPlaneGeometry(0.02, 0.88, g, px), "bell", c.astype(np.float32), "exact")
+
+
+def time_frames(renderers: dict, frames: int) -> dict:
+    """Median timings per renderer; frames are interleaved across the renderers so that
+    load changes on a shared machine hit them alike."""
+    for r in renderers.values():
+        r.render()                        # compiles, first shadow pass
+    rows = {k: [] for k in renderers}
+    for _ in range(frames):
+        for k, r in renderers.items():
+            r.invalidate_shadows()
+            rows[k].append(r.render())
+    med = lambda xs: float(statistics.median(xs))   # noqa: E731
+    return {k: {"shadow_ms": med([t.shadow_ms for t in v]), "lighting_ms": med([t.lighting_ms for t in v]),
+                "total_ms": med([t.total_ms for t in v]), "frames": frames} for k, v in rows.items()}
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("-o", "--output", default=str(ROOT / "bench" / "results" / "gl.json"))
+    ap.add_argument("--quick", action="store_true", help="one timed frame each, small config only")
+    args = ap.parse_args(argv)
+    from nearfield.render.gl.baseline import SeedBaselineRenderer
+    from nearfield.render.gl.context import create_context
+    from nearfield.render.gl.renderer import GLOptions, GLRenderer
+    from nearfield.render.scene import load_scene
+
+    ctx = create_context()
+    out = {"gl_renderer": ctx.info["GL_RENDERER"], "gl_version": ctx.info["GL_VERSION"],
+           "seed_fps_2003": SEED_FPS, "configs": {}}
+    print(f"GL: {out['gl_renderer']} ({out['gl_version']})", flush=True)
+    configs = [("25 measures, 512², room.toml", (5, 5), "room.toml", (512, 512), 5),
+               ("63 measures, 1024×768, room_detailed.toml", (9, 7), "room_detailed.toml", (1024, 768), 3)]
+    if args.quick:
+        configs = [(n, g, s, r, 1) for n, g, s, r, _ in configs[:1]]
+    for name, (nu, nv), scene_file, (w, h), frames in configs:
+        scene = load_scene(SCENES / scene_file).with_camera(width=w, height=h)
+        model = synthetic_model(nu, nv)
+        res = {"measures": nu * nv, "triangles": scene.triangle_count(), "size": [w, h]}
+        runs = {"onepass centre": (GLRenderer, GLOptions(lookup="centre")),
+                "onepass samples K=16": (GLRenderer, GLOptions(lookup="samples", samples=16)),
+                "onepass seed options": (GLRenderer, GLOptions(lookup="centre", filtering="nearest",
+                                                              storage="srgbe", shadows="hard")),
+                "seed multi-pass baseline": (SeedBaselineRenderer, GLOptions())}
+        rend = {label: cls(ctx, scene, [model], options=opts) for label, (cls, opts) in runs.items()}
+        timed = time_frames(rend, frames)
+        for label, r in rend.items():
+            r.release()
+            t = timed[label]
+            t["fps"] = 1000.0 / t["total_ms"]
+            res[label] = t
+            print(f"{name:42s} {label:26s} shadow {t['shadow_ms']:8.1f} ms  lighting {t['lighting_ms']:8.1f} ms  "
+                  f"total {t['total_ms']:8.1f} ms  ({t['fps']:.2f} fps)", flush=True)
+        base = res["seed multi-pass baseline"]["total_ms"]
+        res["speedup_onepass_seed_options"] = base / res["onepass seed options"]["total_ms"]
+        res["speedup_onepass_centre"] = base / res["onepass centre"]["total_ms"]
+        res["shadow_speedup"] = res["seed multi-pass baseline"]["shadow_ms"] / res["onepass seed options"]["shadow_ms"]
+        res["lighting_speedup"] = (res["seed multi-pass baseline"]["lighting_ms"]
+                                   / res["onepass seed options"]["lighting_ms"])
+        print(f"{name}: baseline / one-pass (same options) {res['speedup_onepass_seed_options']:.2f}× "
+              f"(shadow {res['shadow_speedup']:.2f}×, lighting {res['lighting_speedup']:.2f}×); "
+              f"baseline / one-pass centre (float32, linear, pcf) {res['speedup_onepass_centre']:.2f}×; "
+              f"seed on a 2003 GPU: {SEED_FPS[0]}–{SEED_FPS[1]} fps", flush=True)
+        out["configs"][name] = res
+    # ms/frame of every option at the small configuration (errors: tests/test_render_gl.py)
+    modes = {"samples K=1": dict(samples=1), "samples K=4": dict(samples=4), "samples K=16": dict(samples=16),
+             "samples K=64": dict(samples=64), "samples K=16 nearest": dict(samples=16, filtering="nearest"),
+             "centre": dict(lookup="centre"), "centre nearest": dict(lookup="centre", filtering="nearest"),
+             "footprint": dict(lookup="footprint"), "K=16 float16": dict(samples=16, storage="float16"),
+             "K=16 srgbe": dict(samples=16, storage="srgbe"), "K=16 shadows=none": dict(samples=16, shadows="none"),
+             "K=16 shadows=hard": dict(samples=16, shadows="hard"),
+             "K=16 shadows=per_sample": dict(samples=16, shadows="per_sample")}
+    if args.quick:
+        modes = dict(list(modes.items())[:2])
+    scene = load_scene(SCENES / "room.toml").with_camera(width=512, height=512)
+    model = synthetic_model(5, 5)
+    out["modes_25_measures_512"] = {}
+    for label, kw in modes.items():
+        r = GLRenderer(ctx, scene, [model], options=GLOptions(**kw))
+        t = time_frames({label: r}, 1 if args.quick else 3)[label]
+        r.release()
+        out["modes_25_measures_512"][label] = t
+        print(f"mode {label:24s} shadow {t['shadow_ms']:8.1f}  lighting {t['lighting_ms']:8.1f}  "
+              f"total {t['total_ms']:8.1f} ms", flush=True)
+    write_figures(args.output, out)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
