@@ -46,14 +46,41 @@ def relative_l2(estimate: np.ndarray, truth: np.ndarray) -> float:
 
 def truth_plane(dataset, z: float, tol: float = 1e-6):
     """(plane record, truth image) of a dataset's truth plane at z."""
+    from nearfield.schema import Reader
     ds = load_dataset(dataset)
     if not ds.truth:
         raise FormatError(f"{ds.root}: the dataset has no truth section")
-    planes = ds.truth.get("planes", [])
-    for p in planes:
-        if abs(p["z"] - z) <= tol * max(1.0, abs(z)):
-            return p, io.read_image(ds.root / p["file"]).astype(np.float64)
-    have = ", ".join(f"{p['z']:g}" for p in planes)
+    source = str(ds.root / "dataset.json")
+    planes = Reader(ds.truth, source, "truth").list("planes", [])
+    zs = []
+    for n, p in enumerate(planes):
+        r = Reader(p, source, f"truth.planes[{n}]")
+        zs.append(r.number("z"))
+        if abs(zs[-1] - z) > tol * max(1.0, abs(z)):
+            continue
+        rec = dict(p)
+        rec["origin"] = tuple(r.array("origin", (2,)))
+        pitch = r.array("pitch", (2,))
+        if not np.all(pitch > 0):
+            r.fail("pitch", f"must be positive, got {pitch.tolist()}")
+        rec["pitch"] = tuple(pitch)
+        shape = r.list("shape")
+        if len(shape) != 2 or not all(isinstance(k, int) and not isinstance(k, bool) and k >= 1
+                                      for k in shape):
+            r.fail("shape", f"expected [n_y, n_x] positive integers, got {shape!r}")
+        rec["shape"] = tuple(shape)
+        rec["noise"] = None if r.raw("noise", None) is None else r.number("noise", minimum=0.0)
+        name = r.string("file")
+        path = (ds.root / name).resolve()
+        if ds.root.resolve() not in path.parents:
+            r.fail("file", f"{name!r} points outside the dataset folder")
+        img = io.read_image(ds.root / name)
+        io.check_finite(img, str(ds.root / name))
+        if img.shape[:2] != tuple(shape):
+            raise FormatError(f"{ds.root / name}: {img.shape[1]}×{img.shape[0]} pixels, the manifest "
+                              f"says {shape[1]}×{shape[0]}")
+        return rec, img.astype(np.float64)
+    have = ", ".join(f"{v:g}" for v in zs)
     raise ConfigError(f"{ds.root}: no truth plane at z = {z:g} m (it has z = {have})")
 
 
@@ -143,6 +170,13 @@ def write_evaluation(ev: PlaneEvaluation, out: Path) -> list[Path]:
     out = Path(out)
     if out.suffix.lower() != ".exr":
         raise ConfigError(f"{out}: the output image must be an .exr (a .png is written beside it)")
+    for name, a in (("irradiance", ev.irradiance), ("truth", ev.truth)):
+        if a is not None:
+            io.check_finite(a, f"{out}: {name}")
+    with np.errstate(over="ignore"):
+        if np.max(np.abs(ev.irradiance)) >= np.finfo(np.float32).max or (
+                ev.truth is not None and np.max(np.abs(ev.truth)) >= np.finfo(np.float32).max):
+            raise FormatError(f"{out}: irradiance beyond float32's range (≥ 3.4e38 W/m²)")
     files = [out, out.with_suffix(".png")]
     io.write_image(out, ev.irradiance.astype(np.float32))
     peak = float(ev.truth.max() if ev.truth is not None else ev.irradiance.max())
