@@ -51,20 +51,39 @@ class ProcessResult:
 
 def _dark_frames(ds: Dataset) -> np.ndarray | None:
     """(K, H, W, C) float64 stack of the dark frames the manifest lists, read once."""
-    darks = ds.extra.get("calibration", {}).get("dark", [])
+    from nearfield.schema import Reader
+    where = str(ds.root / "dataset.json")
+    darks = Reader(ds.extra.get("calibration", {}), where, "calibration").list("dark", [])
     if not darks:
         return None
     frames = []
-    for d in darks:
-        path = ds.root / d["file"]
+    for n, d in enumerate(darks):
+        name = Reader(d, where, f"calibration.dark[{n}]").string("file")
+        path = ds.root / name
+        if ds.root.resolve() not in path.resolve().parents:
+            raise FormatError(f"{where}: calibration.dark[{n}].file: {name!r} points outside the dataset folder")
         if not path.is_file():
             raise FormatError(f"{path}: dark frame listed in the manifest is missing")
-        frames.append(io.read_image(path).astype(np.float64))
+        img = io.read_image(path)
+        if img.dtype.kind == "f":
+            io.check_finite(img, str(path))
+        frames.append(img.astype(np.float64))
+    if any(f.shape != frames[0].shape for f in frames):
+        raise FormatError(f"{where}: calibration.dark: the dark frames differ in size")
     return np.stack(frames)
 
 
+def _sensor_number(ds: Dataset, key: str, **kw) -> float | None:
+    """sensor.<key> of the manifest: None when absent or null, else a checked number."""
+    from nearfield.schema import Reader
+    r = Reader(ds.extra.get("sensor", {}), str(ds.root / "dataset.json"), "sensor")
+    if not r.has(key) or r.raw(key) is None:
+        return None
+    return r.number(key, **kw)
+
+
 def _angular_correction(ds: Dataset, i: int, j: int) -> np.ndarray | None:
-    a = float(ds.extra.get("sensor", {}).get("angular_exponent") or 0.0)
+    a = _sensor_number(ds, "angular_exponent", minimum=0.0) or 0.0
     if a == 0.0:
         return None
     geo = ds.geometry
@@ -83,8 +102,8 @@ def _images_a(ds: Dataset, progress):
     dark = frames.mean(axis=0) if frames is not None else None
     # read + dark-current noise per pixel, from repeated dark frames
     sd = float(np.sqrt(np.mean(frames.var(axis=0, ddof=1)))) if frames is not None and len(frames) >= 2 else 0.0
-    sat = ds.extra.get("sensor", {}).get("saturation")
-    gain = float(ds.extra.get("sensor", {}).get("shot_noise_gain") or 0.0)
+    sat = _sensor_number(ds, "saturation", positive=True)
+    gain = _sensor_number(ds, "shot_noise_gain", minimum=0.0) or 0.0
     for n, e in enumerate(ds.images):
         img = ds.read(e).astype(np.float64)
         stats = {"saturated": int(np.count_nonzero(img >= sat)) if sat else 0}

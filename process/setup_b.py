@@ -32,9 +32,33 @@ __all__ = ["SetupBCalibration"]
 
 def _read(ds: Dataset, name: str) -> np.ndarray:
     path = ds.root / name
+    if ds.root.resolve() not in path.resolve().parents:
+        raise FormatError(f"{ds.root / 'dataset.json'}: calibration file {name!r} points outside "
+                          "the dataset folder")
     if not path.is_file():
         raise FormatError(f"{path}: calibration shot listed in the manifest is missing")
-    return io.read_image(path)
+    img = io.read_image(path)
+    if img.dtype.kind == "f":
+        io.check_finite(img, str(path))
+    return img
+
+
+def _block(ds: Dataset, key: str):
+    """Reader over an optional manifest block (the blocks are written by simulate-acquire or
+    a rig's own tool: every value process reads is checked, one-line FormatError)."""
+    from nearfield.schema import Reader
+    return Reader(ds.extra.get(key, {}), str(ds.root / "dataset.json"), key)
+
+
+def _opt(r, key: str, default: float, **kw) -> float:
+    """A number that may be absent or JSON null (meaning: not given)."""
+    if not r.has(key) or r.raw(key) is None:
+        return default
+    return r.number(key, **kw)
+
+
+def _file(r, key: str = "file") -> str:
+    return r.string(key)
 
 
 def _to_8bit(img: np.ndarray) -> np.ndarray:
@@ -81,53 +105,82 @@ class SetupBCalibration:
 
     @classmethod
     def from_dataset(cls, ds: Dataset) -> "SetupBCalibration":
-        cam = ds.extra.get("camera", {})
-        cal = ds.extra.get("calibration", {})
-        scr = ds.extra.get("screen", {})
+        from nearfield.modelfile import table
+        from nearfield.schema import Reader
+        cam, cal, scr = _block(ds, "camera"), _block(ds, "calibration"), _block(ds, "screen")
         where = ds.root / "dataset.json"
-        if "registration" not in cal:
+        if not cal.has("registration"):
             raise FormatError(f"{where}: calibration.registration: setup B needs a registration view of "
                               "markers on the screen")
-        if "albedo" not in scr:
+        if not scr.has("albedo"):
             raise FormatError(f"{where}: screen.albedo: setup B needs the screen's albedo")
+        albedo = scr.number("albedo", positive=True, maximum=1.0)
         info = {}
         response = None
-        if "response" in cam:
+        if cam.has("response") and cam.raw("response") is not None:
             from nearfield.acquire.camera import SensorResponse
-            r = cam["response"]
-            response = SensorResponse(int(r["bit_depth"]), r["curve"], float(r.get("gamma", 2.2)),
-                                      float(r.get("full_well", 1.0)), float(r.get("black_level", 0.0))
-                                      ).response_table()
+            from nearfield.errors import ConfigError
+            r = table(cam, "response")
+            try:
+                response = SensorResponse(r.integer("bit_depth"), r.string("curve"), _opt(r, "gamma", 2.2),
+                                          _opt(r, "full_well", 1.0), _opt(r, "black_level", 0.0)
+                                          ).response_table()
+            except ConfigError as e:   # the datasheet's own checks, reported against the manifest
+                raise FormatError(f"{where}: camera.response: {e}") from None
         darks = {}
-        for d in cal.get("dark", []):
-            darks.setdefault(float(d["exposure"]), []).append(_read(ds, d["file"]))
+        for n, d in enumerate(cal.list("dark", [])):
+            dr = Reader(d, str(where), f"calibration.dark[{n}]")
+            darks.setdefault(dr.number("exposure", positive=True), []).append(_read(ds, _file(dr)))
         K = dist = None
-        if "charuco" in cal:
-            views = [_to_8bit(_read(ds, f)) for f in cal["charuco"]["files"]]
-            K, dist, rms = intrinsics_from_charuco(views, cal["charuco"]["board"],
-                                                   source=str(ds.root / "calibration/charuco"))
+        if cal.has("charuco"):
+            ch = table(cal, "charuco")
+            files = ch.list("files")
+            if not all(isinstance(f, str) for f in files):
+                ch.fail("files", "expected a list of file names")
+            board = ch.raw("board")
+            views = [_to_8bit(_read(ds, f)) for f in files]
+            try:
+                K, dist, rms = intrinsics_from_charuco(views, board, source=str(ds.root / "calibration/charuco"))
+            except (KeyError, TypeError, ValueError) as e:
+                raise FormatError(f"{where}: calibration.charuco.board: unusable board description "
+                                  f"({type(e).__name__}: {e})") from None
             info["reprojection_rms_px"] = float(rms)
             info["intrinsics"] = {"K": K.tolist(), "dist": list(map(float, dist))}
-        reg = cal["registration"]
-        img = _to_8bit(_read(ds, reg["file"]))
-        markers = {int(k): np.asarray(v, np.float64) for k, v in reg["markers"].items()}
-        H, hrms = _homography(img, markers, reg.get("dictionary", "DICT_4X4_50"), K, dist,
-                              str(ds.root / reg["file"]))
+        reg = table(cal, "registration")
+        reg_file = _file(reg)
+        img = _to_8bit(_read(ds, reg_file))
+        mk = reg.raw("markers")
+        markers = {}
+        if not isinstance(mk, dict) or not mk:
+            reg.fail("markers", "expected {id: [[x, y] × 4 corners on M]}")
+        for k, v in mk.items():
+            try:
+                corner = np.asarray(v, np.float64)
+                ident = int(k)
+            except (TypeError, ValueError):
+                reg.fail("markers", f"marker {k!r}: expected an integer id and 4 [x, y] corners")
+            if corner.shape != (4, 2) or not np.all(np.isfinite(corner)):
+                reg.fail("markers", f"marker {k!r}: expected 4 finite [x, y] corners, got shape {corner.shape}")
+            markers[ident] = corner
+        H, hrms = _homography(img, markers, reg.string("dictionary", "DICT_4X4_50"), K, dist,
+                              str(ds.root / reg_file))
         info["homography_rms_px"] = float(hrms)
-        gain = float(cam.get("radiance_gain", 1.0))
-        if "flat" in cal:
-            f = cal["flat"]
-            flat = _read(ds, f["file"]).astype(np.float64)
-            gain = flat_field(flat, float(f["exposure"]), float(f["radiance"]), smooth_degree=8,
-                              source=str(ds.root / f["file"]))
+        gain = _opt(cam, "radiance_gain", 1.0, positive=True)
+        if cal.has("flat"):
+            f = table(cal, "flat")
+            flat_file = _file(f)
+            flat = _read(ds, flat_file).astype(np.float64)
+            gain = flat_field(flat, f.number("exposure", positive=True), f.number("radiance", positive=True),
+                              smooth_degree=8, source=str(ds.root / flat_file))
             info["flat_field"] = "polynomial degree 8 fit of the flat shot"
         px = ds.geometry.pixels
-        shape = (int(cam.get("height", img.shape[0])), int(cam.get("width", img.shape[1])))
+        shape = (cam.integer("height", img.shape[0], minimum=1), cam.integer("width", img.shape[1], minimum=1))
+        info["_shot_noise_gain"] = _opt(cam, "shot_noise_gain", 0.0, minimum=0.0)
         rs = CellResampler(H, K if K is not None else np.eye(3), dist if dist is not None else np.zeros(5),
                            cells_of(px), shape, supersample=4, source=str(ds.root))
         cov = rs.coverage
         info["cells_fully_seen"] = float(np.mean(cov >= 1.0))
-        return cls(ds, response, darks, gain, K, dist, H, rs, float(scr["albedo"]), info)
+        return cls(ds, response, darks, gain, K, dist, H, rs, albedo, info)
 
     def _read_noise(self) -> float:
         """σ of the linear signal from repeated dark frames (0 without two of one exposure)."""
@@ -151,7 +204,7 @@ class SetupBCalibration:
         """Variance of the measured rate per pixel from a shot + read noise model, using the
         longest well-exposed bracket t* (conservative: the merge averages several):
         var = rate/(g·t*) + σ_read²/t*², g = camera.shot_noise_gain (0: no shot term)."""
-        g = float(self.ds.extra.get("camera", {}).get("shot_noise_gain") or 0.0)
+        g = float(self.info.get("_shot_noise_gain", 0.0))
         v = self._read_noise() ** 2 / t_best ** 2
         if g > 0:
             v = v + np.maximum(rate, 0.0) / (g * t_best)
