@@ -31,7 +31,7 @@ from .basis import basis_names
 from .dual import DUAL_KINDS
 from .errors import FormatError
 from .geometry import TwoPlaneGeometry
-from .modelfile import parse_geometry
+from .modelfile import parse_geometry, table
 from .schema import Reader
 
 __all__ = ["Dataset", "ImageEntry", "load_dataset", "write_manifest", "DATASET_FORMAT",
@@ -138,8 +138,8 @@ def load_dataset(path) -> Dataset:
     channels = r.list("channels")
     if not channels or not all(isinstance(c, str) for c in channels):
         r.fail("channels", "expected a non-empty list of channel names")
-    geo = parse_geometry(r.raw("geometry"), str(manifest))
-    fr = r.sub("filter")
+    geo = parse_geometry(table(r, "geometry").data, str(manifest))
+    fr = table(r, "filter")
     filt = {"basis": fr.string("basis", choices=basis_names()),
             "dual_kind": fr.string("dual_kind", choices=DUAL_KINDS),
             "tolerance": fr.number("tolerance", positive=True),

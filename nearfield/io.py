@@ -186,11 +186,16 @@ def write_image(path, pixels: np.ndarray, *, dtype: str | None = None,
     with atomic_path(path) as tmp:
         out = oiio.ImageOutput.create(str(tmp))
         if out is None or not out.open(str(tmp), spec):
-            raise FormatError(f"{path}: cannot open for writing ({oiio.geterror()})")
+            raise FormatError(f"{path}: cannot open for writing ({_oiio_error(oiio)})")
         ok = out.write_image(pixels)
         out.close()
         if not ok:
-            raise FormatError(f"{path}: write failed ({oiio.geterror()})")
+            raise FormatError(f"{path}: write failed ({_oiio_error(oiio)})")
+
+
+#: Largest image read (values): 2²⁹ (2 GiB of float32), far above any image of this project;
+#: a corrupt header claiming more is refused before allocating it.
+MAX_IMAGE_VALUES = 1 << 29
 
 
 def read_image(path, *, dtype=None) -> np.ndarray:
@@ -201,13 +206,17 @@ def read_image(path, *, dtype=None) -> np.ndarray:
         raise FormatError(f"{path}: file not found")
     inp = oiio.ImageInput.open(str(path))
     if inp is None:
-        raise FormatError(f"{path}: unreadable image ({_first_line(oiio.geterror(), 'unknown format')})")
+        raise FormatError(f"{path}: unreadable image ({_first_line(_oiio_error(oiio), 'unknown format')})")
     try:
         spec = inp.spec()
+        n = int(spec.width) * int(spec.height) * int(spec.nchannels)
+        if spec.width < 1 or spec.height < 1 or spec.nchannels < 1 or n > MAX_IMAGE_VALUES:
+            raise FormatError(f"{path}: corrupt header (image of {spec.width}×{spec.height}×"
+                              f"{spec.nchannels} values)")
         fmt = oiio.UNKNOWN if dtype is None else {np.float32: oiio.FLOAT, np.uint16: oiio.UINT16,
                                                   np.uint8: oiio.UINT8, np.float16: oiio.HALF}[dtype]
         data = inp.read_image(fmt)
-        err = oiio.geterror()
+        err = _oiio_error(oiio)
     finally:
         inp.close()
     if data is None or (hasattr(data, "size") and data.size != spec.width * spec.height * spec.nchannels):
@@ -220,14 +229,25 @@ def _first_line(text: str, default: str) -> str:
     return lines[0] if lines else default
 
 
+def _oiio_error(oiio) -> str:
+    """OpenImageIO's pending error text; a corrupt file can put undecodable bytes in it
+    (the name of a damaged attribute), which the binding raises as UnicodeDecodeError."""
+    try:
+        return oiio.geterror()
+    except UnicodeDecodeError as e:
+        return e.object.decode("utf-8", "replace") if isinstance(e.object, bytes) else "undecodable error text"
+
+
 def read_image_metadata(path) -> dict[str, str]:
     oiio = _oiio()
     inp = oiio.ImageInput.open(str(path))
     if inp is None:
-        raise FormatError(f"{path}: unreadable image ({_first_line(oiio.geterror(), 'unknown format')})")
+        raise FormatError(f"{path}: unreadable image ({_first_line(_oiio_error(oiio), 'unknown format')})")
     try:
         spec = inp.spec()
         return {a.name: spec.getattribute(a.name) for a in spec.extra_attribs}
+    except UnicodeDecodeError:
+        raise FormatError(f"{path}: corrupt header (an attribute is not valid UTF-8)") from None
     finally:
         inp.close()
 

@@ -176,13 +176,22 @@ def save_model(model: LightFieldModel, path, *, storage: str = "float32") -> Pat
     return path
 
 
+def table(r: Reader, key: str) -> Reader:
+    """``r.sub(key)`` for a required object: JSON null or any non-object is a one-line
+    error naming the key (``Reader.sub`` returns None for null)."""
+    v = r.raw(key)
+    if not isinstance(v, dict):
+        r.fail(key, f"expected an object, got {'null' if v is None else type(v).__name__}")
+    return r.sub(key)
+
+
 def _parse_geometry(r: Reader) -> TwoPlaneGeometry:
-    gr = r.sub("grid")
+    gr = table(r, "grid")
     grid = Grid(gr.integer("n_u", minimum=1), gr.integer("n_v", minimum=1),
                 gr.number("h_u", positive=True), gr.number("h_v", positive=True),
                 gr.number("u0"), gr.number("v0"))
     gr.done()
-    pr = r.sub("pixels")
+    pr = table(r, "pixels")
     pixels = PixelMapping(pr.integer("n_s", minimum=1), pr.integer("n_t", minimum=1),
                           pr.number("pitch_s", positive=True), pr.number("pitch_t", positive=True),
                           pr.array("origins", (grid.n_u, grid.n_v, 2)))
@@ -216,16 +225,16 @@ def load_model(path) -> LightFieldModel:
     channels = r.list("channels")
     if not channels or not all(isinstance(c, str) for c in channels):
         r.fail("channels", "expected a non-empty list of channel names")
-    units = r.sub("units")
+    units = table(r, "units")
     units.string("radiance")
     units.string("length", choices=("m",))
     units.done()
-    geo = _parse_geometry(r.sub("geometry"))
+    geo = _parse_geometry(table(r, "geometry"))
     pose = r.array("pose", (4, 4))
     storage = r.string("storage", choices=("float32", "half"))
     scale = r.number("storage_scale", positive=True)
     if r.has("storage_loss"):
-        loss = r.sub("storage_loss")
+        loss = table(r, "storage_loss")
         for key in ("zero_fraction", "subnormal_fraction"):
             loss.number(key, minimum=0.0, maximum=1.0)
         for key in ("max_relative_error", "max_error_relative_to_peak", "scale"):
