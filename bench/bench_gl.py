@@ -5,7 +5,9 @@ room_detailed.toml, 7696 triangles), with the seed's approximation (lookup=centr
 exact K-sample mode; plus the ms/frame of every option at the small size (the accuracy of
 each is measured by tests/test_render_gl.py against Mitsuba).
 
-Every timed frame re-renders the shadow maps (``invalidate_shadows``), i.e. the light
+The one-pass renderer fills its depth texture array with one draw per layer (the default;
+"layered" = one instanced draw writing gl_Layer is timed too). Every timed frame re-renders
+the shadow maps (``invalidate_shadows``), i.e. the light
 moves every frame; wall clock after ``ctx.finish()`` (GPU timer queries under-report on
 llvmpipe); medians over the frames after one warm-up frame (shader compilation).
 Models are synthetic, of the stated sizes (64² cells per measure, a projector-like
@@ -18,6 +20,7 @@ from __future__ import annotations
 import argparse
 import statistics
 import sys
+from functools import partial
 from pathlib import Path
 
 import numpy as np
@@ -86,6 +89,9 @@ def main(argv=None) -> int:
                 "onepass samples K=16": (GLRenderer, GLOptions(lookup="samples", samples=16)),
                 "onepass seed options": (GLRenderer, GLOptions(lookup="centre", filtering="nearest",
                                                               storage="srgbe", shadows="hard")),
+                "onepass seed options, layered shadow draw": (
+                    partial(GLRenderer, shadow_draws="layered"),
+                    GLOptions(lookup="centre", filtering="nearest", storage="srgbe", shadows="hard")),
                 "seed multi-pass baseline": (SeedBaselineRenderer, GLOptions())}
         rend = {label: cls(ctx, scene, [model], options=opts) for label, (cls, opts) in runs.items()}
         timed = time_frames(rend, frames)
@@ -94,7 +100,7 @@ def main(argv=None) -> int:
             t = timed[label]
             t["fps"] = 1000.0 / t["total_ms"]
             res[label] = t
-            print(f"{name:42s} {label:26s} shadow {t['shadow_ms']:8.1f} ms  lighting {t['lighting_ms']:8.1f} ms  "
+            print(f"{name:42s} {label:41s} shadow {t['shadow_ms']:8.1f} ms  lighting {t['lighting_ms']:8.1f} ms  "
                   f"total {t['total_ms']:8.1f} ms  ({t['fps']:.2f} fps)", flush=True)
         base = res["seed multi-pass baseline"]["total_ms"]
         res["speedup_onepass_seed_options"] = base / res["onepass seed options"]["total_ms"]

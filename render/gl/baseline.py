@@ -35,7 +35,7 @@ class SeedBaselineRenderer(GLRenderer):
     MEASURES_PER_PASS = 3
 
     def __init__(self, ctx, scene, models, poses=None, options: GLOptions = GLOptions()):
-        super().__init__(ctx, scene, models, poses, replace(options, **SEED_OPTIONS))
+        super().__init__(ctx, scene, models, poses, replace(options, **SEED_OPTIONS), shadow_draws="per_layer")
 
     def set_options(self, options: GLOptions) -> None:
         super().set_options(replace(options, **SEED_OPTIONS))

@@ -28,6 +28,7 @@ GL_TEXTURE0 = 0x84C0
 GL_TEXTURE_2D_ARRAY = 0x8C1A
 GL_DEPTH_COMPONENT = 0x1902
 GL_DEPTH_COMPONENT32F = 0x8CAC
+GL_DEPTH_COMPONENT24 = 0x81A6
 GL_FLOAT = 0x1406
 GL_UNSIGNED_BYTE = 0x1401
 GL_RGBA = 0x1908
@@ -128,21 +129,24 @@ class RawGL:
         self.DeleteFramebuffers = load("glDeleteFramebuffers", v, i, ctypes.POINTER(u))
         self.BindFramebuffer = load("glBindFramebuffer", v, u, u)
         self.FramebufferTexture = load("glFramebufferTexture", v, u, u, u, i)
+        self.FramebufferTextureLayer = load("glFramebufferTextureLayer", v, u, u, u, i, i)
         self.CheckFramebufferStatus = load("glCheckFramebufferStatus", u, u)
         self.DrawBuffer = load("glDrawBuffer", v, u)
         self.ReadBuffer = load("glReadBuffer", v, u)
         self.PixelStorei = load("glPixelStorei", v, u, i)
         self.GetIntegerv = load("glGetIntegerv", v, u, ctypes.POINTER(i))
 
-    def depth_array(self, size: int, layers: int, *, compare: bool = True, linear: bool = True) -> int:
+    def depth_array(self, size: int, layers: int, *, compare: bool = True, linear: bool = True,
+                    bits: int = 32) -> int:
         """A ``size``² × ``layers`` GL_DEPTH_COMPONENT32F texture array (linear or nearest
         filtering; depth comparison ≤ when ``compare``); returns its GL name."""
         name = ctypes.c_uint(0)
+        fmt = GL_DEPTH_COMPONENT32F if bits == 32 else GL_DEPTH_COMPONENT24
         self.GenTextures(1, ctypes.byref(name))
         t = GL_TEXTURE_2D_ARRAY
         self.ActiveTexture(GL_TEXTURE0)
         self.BindTexture(t, name.value)
-        self.TexImage3D(t, 0, GL_DEPTH_COMPONENT32F, size, size, layers, 0, GL_DEPTH_COMPONENT, GL_FLOAT, None)
+        self.TexImage3D(t, 0, fmt, size, size, layers, 0, GL_DEPTH_COMPONENT, GL_FLOAT, None)
         f = GL_LINEAR if linear else GL_NEAREST
         for k, val in ((GL_TEXTURE_MIN_FILTER, f), (GL_TEXTURE_MAG_FILTER, f),
                        (GL_TEXTURE_WRAP_S, GL_CLAMP_TO_EDGE), (GL_TEXTURE_WRAP_T, GL_CLAMP_TO_EDGE)):
@@ -168,6 +172,23 @@ class RawGL:
         self.BindFramebuffer(GL_FRAMEBUFFER, prev.value)
         if status != GL_FRAMEBUFFER_COMPLETE:
             raise ConfigError(f"layered shadow framebuffer incomplete (status 0x{status:x})")
+        return fbo.value
+
+    def layer_framebuffer(self, texture: int, layer: int) -> int:
+        """A framebuffer whose depth attachment is layer ``layer`` of ``texture`` (one draw
+        per layer; what moderngl cannot attach)."""
+        fbo = ctypes.c_uint(0)
+        prev = ctypes.c_int(0)
+        self.GetIntegerv(0x8CA6, ctypes.byref(prev))   # GL_DRAW_FRAMEBUFFER_BINDING
+        self.GenFramebuffers(1, ctypes.byref(fbo))
+        self.BindFramebuffer(GL_FRAMEBUFFER, fbo.value)
+        self.FramebufferTextureLayer(GL_FRAMEBUFFER, GL_DEPTH_ATTACHMENT, texture, 0, layer)
+        self.DrawBuffer(GL_NONE)
+        self.ReadBuffer(GL_NONE)
+        status = self.CheckFramebufferStatus(GL_FRAMEBUFFER)
+        self.BindFramebuffer(GL_FRAMEBUFFER, prev.value)
+        if status != GL_FRAMEBUFFER_COMPLETE:
+            raise ConfigError(f"shadow layer framebuffer incomplete (status 0x{status:x})")
         return fbo.value
 
     def bind_array(self, unit: int, texture: int) -> None:

@@ -22,7 +22,7 @@ import numpy as np
 from nearfield.errors import ConfigError
 from nearfield.render.scene import MATERIAL_TYPES, SPHERE_SEGMENTS, Scene, SceneObject
 
-__all__ = ["Batch", "plastic_rows", "object_triangles", "scene_batches", "VERTEX_FORMAT", "VERTEX_FLOATS",
+__all__ = ["Batch", "plastic_rows", "with_black", "object_triangles", "scene_batches", "VERTEX_FORMAT", "VERTEX_FLOATS",
            "rectangle", "cube", "uv_sphere"]
 
 #: per vertex: position (3), normal (3), reflectance (3), (alpha, specular, ior, table row) (4);
@@ -157,12 +157,27 @@ def scene_batches(scene: Scene, extra: list[tuple[np.ndarray, np.ndarray]] = ())
         m = obj.material
         row = rows.index((m.alpha, m.ior)) if m.type == "roughplastic" else -1
         parts[m.type].append((_vertices(P, N, m.reflectance, (m.alpha, m.specular, m.ior, row)), True))
-    for P, N in extra:
-        parts["diffuse"].append((_vertices(P, N, (0.0, 0.0, 0.0), (0.1, 0.0, 1.5, -1)), False))
     out = {}
     for m, items in parts.items():
         if items:
             v = np.concatenate([a for a, _ in items])
             c = np.concatenate([np.full(len(a), flag) for a, flag in items])
             out[m] = Batch(m, v, c)
+    return with_black(out, extra)
+
+
+def with_black(batches: dict[str, Batch], extra) -> dict[str, Batch]:
+    """``batches`` plus the (positions, normals) triangle sets of ``extra`` drawn black in
+    the diffuse batch, casting no shadow (the scene's meshes are not reloaded)."""
+    out = dict(batches)
+    add = [_vertices(P, N, (0.0, 0.0, 0.0), (0.1, 0.0, 1.5, -1)) for P, N in extra]
+    if not add:
+        return out
+    add = np.concatenate(add)
+    if "diffuse" in out:
+        b = out["diffuse"]
+        out["diffuse"] = Batch("diffuse", np.concatenate([b.vertices, add]),
+                               np.concatenate([b.casts, np.zeros(len(add), bool)]))
+    else:
+        out["diffuse"] = Batch("diffuse", add, np.zeros(len(add), bool))
     return out

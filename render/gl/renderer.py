@@ -32,7 +32,7 @@ from nearfield.model import LightFieldModel
 from nearfield.render.scene import Camera, Scene
 
 from .context import RawGL
-from .meshes import VERTEX_FORMAT, plastic_rows, scene_batches
+from .meshes import VERTEX_FORMAT, plastic_rows, scene_batches, with_black
 
 __all__ = ["GLOptions", "OPTION_CHOICES", "FrameTimings", "GLRenderer", "camera_matrices",
            "basis_nodes", "shader_source", "rough_plastic_table", "rough_reflectance"]
@@ -48,6 +48,13 @@ OPTION_CHOICES: dict[str, tuple] = {
     "supersample": (1, 2, 3, 4, 6, 8),
 }
 
+#: shadow-pass strategies into the one depth texture array: "per_layer" (one draw per layer,
+#: no state change but the attached layer; faster on llvmpipe, bench/bench_gl.py) or
+#: "layered" (one instanced draw, gl_Layer from the vertex or geometry shader)
+SHADOW_DRAWS = ("per_layer", "layered")
+#: shadow map depth format: 24-bit normalised linear depth (steps of 6e-8 of the scene depth,
+#: ~0.3 µm at 5 m), the format moderngl's own depth textures (the baseline's) use
+DEPTH_BITS = 24
 #: most bytes the per-sample shadow maps may take (their size shrinks to fit)
 PER_SAMPLE_BYTES = 512 * 2 ** 20
 
@@ -274,8 +281,14 @@ class GLRenderer:
 
     #: texture units: 0 measures, 1 shadow array, 2 shadow matrices, 3-5 baseline maps
     def __init__(self, ctx, scene: Scene, models: Sequence[LightFieldModel],
-                 poses: Sequence[np.ndarray] | None = None, options: GLOptions = GLOptions()):
+                 poses: Sequence[np.ndarray] | None = None, options: GLOptions = GLOptions(), *,
+                 shadow_draws: str = "per_layer"):
         from nearfield.render.emitter import model_to_world
+        if shadow_draws not in SHADOW_DRAWS:
+            raise ConfigError(f"shadow_draws must be one of {', '.join(SHADOW_DRAWS)}, got {shadow_draws!r}")
+        #: how the shadow pass fills the depth array: one draw per layer
+        #: (glFramebufferTextureLayer) or one instanced draw into the layered attachment
+        self.shadow_draws = shadow_draws
         self._model_to_world = model_to_world
         self.ctx = ctx
         self.gl = RawGL(ctx)
@@ -410,6 +423,9 @@ class GLRenderer:
                 self.gl.delete_texture(obj)
             elif key in ("shadow_fbo",):
                 self.gl.delete_framebuffer(obj)
+            elif key == "shadow_layer_fbos":
+                for f in obj:
+                    self.gl.delete_framebuffer(f)
             elif isinstance(obj, list):
                 for o in obj:
                     o.release()
@@ -451,7 +467,9 @@ class GLRenderer:
             tri = pw[[[0, 1, 2], [0, 2, 3]]]
             nrm = np.broadcast_to(W[:3, 2], tri.shape).copy()
             quads.append((tri, nrm))
-        self._batches = scene_batches(self.scene, quads)
+        if getattr(self, "_object_batches", None) is None:
+            self._object_batches = scene_batches(self.scene)     # meshes read once
+        self._batches = with_black(self._object_batches, quads)
         ctx = self.ctx
         old = getattr(self, "_scene_vbos", {})
         for b in old.values():
@@ -565,7 +583,12 @@ class GLRenderer:
 
     def _alloc_shadows(self):
         o = self._options
-        v = self._res.pop("shadow_mfbo", None)
+        for key in ("shadow_mfbo", "shadow_layer_mfbos"):
+            v = self._res.pop(key, None)
+            for f in (v if isinstance(v, list) else [v] if v is not None else []):
+                f.release()
+        for fbo in self._res.pop("shadow_layer_fbos", []):
+            self.gl.delete_framebuffer(fbo)
         for key, rel in (("shadow_fbo", self.gl.delete_framebuffer), ("shadow_tex", self.gl.delete_texture)):
             v = self._res.pop(key, None)
             if v is not None:
@@ -582,12 +605,17 @@ class GLRenderer:
         if o.shadows == "none":
             return
         tex = self.gl.depth_array(self._shadow_size, self._shadow_layers,
-                                  linear=o.shadows != "hard")
+                                  linear=o.shadows != "hard", bits=DEPTH_BITS)
         self._res["shadow_tex"] = tex
-        self._res["shadow_fbo"] = self.gl.layered_depth_framebuffer(tex)
-        # moderngl wrapper of the raw framebuffer, so moderngl's own state tracking
-        # (use / clear / viewport) applies to it
-        self._res["shadow_mfbo"] = self.ctx.detect_framebuffer(self._res["shadow_fbo"])
+        # moderngl wrappers of the raw framebuffers, so that moderngl's own state tracking
+        # (use / clear / viewport) applies to them
+        if self.shadow_draws == "layered":
+            self._res["shadow_fbo"] = self.gl.layered_depth_framebuffer(tex)
+            self._res["shadow_mfbo"] = self.ctx.detect_framebuffer(self._res["shadow_fbo"])
+        else:
+            fbos = [self.gl.layer_framebuffer(tex, k) for k in range(self._shadow_layers)]
+            self._res["shadow_layer_fbos"] = fbos
+            self._res["shadow_layer_mfbos"] = [self.ctx.detect_framebuffer(f) for f in fbos]
 
     def _setup_shadow_matrices(self):
         """P·V per shadow layer (world → clip of a frustum from the light position looking
@@ -642,7 +670,7 @@ class GLRenderer:
     def _compile(self):
         ctx = self.ctx
         for key in ("vaos", "depth_vaos", "progs", "depth_prog", "shadow_vao", "shadow_prog",
-                    "resolve_vao", "resolve_prog"):
+                    "shadow_vao1", "shadow_prog1", "resolve_vao", "resolve_prog"):
             v = self._res.pop(key, None)
             if isinstance(v, dict):
                 for x in v.values():
@@ -667,6 +695,10 @@ class GLRenderer:
                              fragment_shader=_compose("shadow_fs.glsl", {}))
         self._res["shadow_prog"] = sp
         self._res["shadow_vao"] = ctx.vertex_array(sp, [(self._res_geo["caster_vbo"], "3f", "in_pos")])
+        sp1 = ctx.program(vertex_shader=_compose("shadow_vs.glsl", {}),
+                          fragment_shader=_compose("shadow_fs.glsl", {}))
+        self._res["shadow_prog1"] = sp1
+        self._res["shadow_vao1"] = ctx.vertex_array(sp1, [(self._res_geo["caster_vbo"], "3f", "in_pos")])
         rp = ctx.program(vertex_shader=_compose("resolve_vs.glsl", {}),
                          fragment_shader=_compose("resolve_fs.glsl", {"SUPERSAMPLE": str(o.supersample)}))
         self._res["resolve_prog"] = rp
@@ -759,18 +791,29 @@ class GLRenderer:
     def _shadow_pass(self):
         import moderngl
         ctx = self.ctx
-        fbo = self._res["shadow_mfbo"]
-        fbo.use()
         s = self._shadow_size
-        ctx.viewport = (0, 0, s, s)
         ctx.enable(moderngl.DEPTH_TEST)
         ctx.disable(moderngl.BLEND | moderngl.CULL_FACE)
         ctx.depth_func = "<"
-        fbo.clear(depth=1.0)   # a layered attachment: clears every layer
-        prog = self._res["shadow_prog"]
-        self._set(prog, "shadow_far", float(self._shadow_far))
         self._res["shadow_mats"].use(2)
-        self._res["shadow_vao"].render(moderngl.TRIANGLES, instances=self._shadow_layers)
+        if self.shadow_draws == "layered":
+            fbo = self._res["shadow_mfbo"]
+            fbo.use()
+            ctx.viewport = (0, 0, s, s)
+            fbo.clear(depth=1.0)   # a layered attachment: clears every layer
+            prog = self._res["shadow_prog"]
+            self._set(prog, "shadow_far", float(self._shadow_far))
+            self._res["shadow_vao"].render(moderngl.TRIANGLES, instances=self._shadow_layers)
+            return
+        prog = self._res["shadow_prog1"]
+        self._set(prog, "shadow_far", float(self._shadow_far))
+        vao = self._res["shadow_vao1"]
+        for k, fbo in enumerate(self._res["shadow_layer_mfbos"]):
+            fbo.use()
+            ctx.viewport = (0, 0, s, s)
+            fbo.clear(depth=1.0)
+            prog["layer"].value = k
+            vao.render(moderngl.TRIANGLES)
 
     def _bind_lighting_textures(self):
         if "plastic_tables" in self._res_geo:

@@ -93,11 +93,12 @@ vec3 lookup_bilinear(int layer, vec2 q, float lod) {
 #endif
 }
 
-// Box average of width w (texels, ≤ 1) of box cells around p, as one bilinear fetch:
-// the nearest cell boundary b gets the weight t = clamp((p − b)/w + ½, 0, 1) for cell b.
-vec2 stratum_coord(vec2 p, vec2 w) {
-    vec2 b = floor(p + 0.5);
-    vec2 t = clamp((p - b) / max(min(w, vec2(1.0)), vec2(1e-6)) + 0.5, 0.0, 1.0);
+// Box average of width w (texels, ≤ 1) of box cells around p, as one bilinear fetch (per
+// axis): the nearest cell boundary b gets the weight t = clamp((p − b)/w + ½, 0, 1) for
+// cell b, which a linear fetch at b − ½ + t applies.
+float stratum_coord(float p, float w) {
+    float b = floor(p + 0.5);
+    float t = clamp((p - b) / max(min(w, 1.0), 1e-6) + 0.5, 0.0, 1.0);
     return b - 0.5 + t;
 }
 
@@ -235,23 +236,46 @@ void main() {
             if (vis <= 0.0) continue;
 #endif
             float gexact = d * d / (dz * dz * dz);
+            float oma = 1.0 - alpha;
+            float nz = -n.z * dz;                        // n_z·(z_s − x_z)
+            // y = c_ij + h·(ξ_a, ξ_b): every per-axis quantity is computed once per axis
+            float qv[KA], ndv[KA], dv2[KA], yv[KA];
+            for (int b = 0; b < KA; ++b) {
+                vec4 nb = nodes[m * KA + b];
+                yv[b] = cc.y + hv * nb.x;
+                float dvb = yv[b] - x.y;
+                ndv[b] = n.y * dvb;
+                dv2[b] = dvb * dvb + dz * dz;
+                float pv = (oma * yv[b] + alpha * x.y - px.y) * px.w;
+#ifdef FILTER_LINEAR
+                qv[b] = stratum_coord(pv, nb.y * hv * abs(oma) * px.w);
+#else
+                qv[b] = pv;
+#endif
+            }
             for (int a = 0; a < KA; ++a) {
                 vec4 na = nodes[m * KA + a];
-                for (int b = 0; b < KA; ++b) {
-                    vec4 nb = nodes[m * KA + b];
-                    vec2 y = cc + vec2(hu * na.x, hv * nb.x);
-                    vec3 dv = vec3(y, zs) - x;
-                    float ndot = dot(n, dv);
-                    if (ndot <= 0.0) continue;
-                    vec2 p = ((1.0 - alpha) * y + alpha * x.xy - px.xy) * px.zw;
+                float yu = cc.x + hu * na.x;
+                float du = yu - x.x;
+                float ndu = n.x * du + nz;
+                float du2 = du * du;
+                float pu = (oma * yu + alpha * x.x - px.x) * px.z;
 #ifdef FILTER_LINEAR
-                    vec2 w = vec2(na.y * hu, nb.y * hv) * abs(1.0 - alpha) * px.zw;
-                    vec3 Lv = lookup_bilinear(L, stratum_coord(p, w), 0.0);
+                float qu = stratum_coord(pu, na.y * hu * abs(oma) * px.z);
 #else
-                    vec3 Lv = lookup_nearest(L, p, 0);
+                float qu = pu;
 #endif
-                    float r2 = dot(dv, dv);
-                    float geo = mix(gexact, dz / (r2 * r2), kind) * ndot * (na.z * nb.z * hu * hv);
+                float wa = na.z * hu * hv;
+                for (int b = 0; b < KA; ++b) {
+                    float ndot = ndu + ndv[b];
+                    if (ndot <= 0.0) continue;
+#ifdef FILTER_LINEAR
+                    vec3 Lv = lookup_bilinear(L, vec2(qu, qv[b]), 0.0);
+#else
+                    vec3 Lv = lookup_nearest(L, vec2(qu, qv[b]), 0);
+#endif
+                    float r2 = du2 + dv2[b];
+                    float geo = mix(gexact, dz / (r2 * r2), kind) * ndot * (wa * nodes[m * KA + b].z);
 #ifdef SHADOW_PER_SAMPLE
                     float vs = visibility(int(model_shadow[m].y) + (L - int(first)) * KA * KA + a * KA + b, xs, 0);
 #else
@@ -260,7 +284,8 @@ void main() {
 #ifdef MATERIAL_DIFFUSE
                     acc += Lv * (geo * vs);
 #else
-                    acc += Lv * brdf(n, normalize(dv), wo) * (geo * vs);
+                    vec3 dvec = vec3(du, yv[b] - x.y, -dz);
+                    acc += Lv * brdf(n, dvec * inversesqrt(r2), wo) * (geo * vs);
 #endif
                 }
             }
