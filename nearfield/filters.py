@@ -162,11 +162,14 @@ class SplitFilter:
         """Print raster with pixel side ``pixel`` (units of h), exact pixel averages."""
         if not (pixel > 0 and np.isfinite(pixel)):
             raise ConfigError(f"print pixel size must be positive, got {pixel!r}")
+        # size the raster before allocating it
+        n = [2 * np.ceil(max(-a, b) / pixel - 0.5) + 1
+             for a, b in (self.dual_u.extent(self.i), self.dual_v.extent(self.j))]
+        if n[0] * n[1] > 2.5e8:
+            raise ConfigError(f"print raster of {n[0]:.4g}×{n[1]:.4g} pixels is too large; "
+                              "lower the print resolution")
         cx, xlo, xhi, ax = self._pixel_averages(self.dual_u, self.i, pixel)
         cy, ylo, yhi, ay = self._pixel_averages(self.dual_v, self.j, pixel)
-        if len(cx) * len(cy) > 2.5e8:
-            raise ConfigError(f"print raster of {len(cx)}×{len(cy)} pixels is too large; "
-                              "lower the print resolution")
         D = np.outer(ay, ax)
         sp = float(D.max()) if D.max() > 0 else 1.0
         sn = float(-D.min()) if D.min() < 0 else 0.0

@@ -31,6 +31,9 @@ __all__ = ["FilterSetSpec", "write_filter_set", "load_filter_set", "parse_length
 
 FILTERSET_FORMAT = "nearfield-filters"
 FILTERSET_VERSION = 1
+#: Most grid positions per axis a filter set is made for (a finite-grid dual solves an n×n
+#: system per axis and writes one slide pair per position).
+MAX_GRID = 1000
 _UNITS = {"m": 1.0, "cm": 1e-2, "mm": 1e-3, "um": 1e-6, "in": 0.0254}
 
 
@@ -78,6 +81,14 @@ class FilterSetSpec:
             raise ConfigError(f"dpi must be positive, got {self.dpi!r}")
         if not (self.spacing > 0 and np.isfinite(self.spacing)):
             raise ConfigError(f"spacing must be positive, got {self.spacing!r}")
+        if not (np.isfinite(self.regularization) and self.regularization >= 0):
+            raise ConfigError(f"regularization must be a finite number ≥ 0, got {self.regularization!r}")
+        n_u, n_v = self.grid
+        if max(n_u, n_v) > MAX_GRID:
+            raise ConfigError(f"grid {n_u}×{n_v}: at most {MAX_GRID} positions per axis")
+        if self.pixel >= self.spacing:
+            raise ConfigError(f"print pixel {self.pixel * 1e3:.4g} mm (dpi {self.dpi:g}) is not smaller "
+                              f"than the spacing {self.spacing * 1e3:.4g} mm: raise the dpi")
 
     @property
     def pixel(self) -> float:
