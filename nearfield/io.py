@@ -117,6 +117,12 @@ def read_json(path) -> dict:
 
 def loads_checked(text: str, source: str) -> dict:
     """Parse a JSON object; a NaN/Infinity anywhere is an error naming its key path."""
+    if not isinstance(text, str):   # e.g. an EXR attribute of another type
+        raise FormatError(f"{source}: expected JSON text, got a value of type {type(text).__name__}")
+    try:
+        text.encode("utf-8")        # undecodable bytes reach us as lone surrogates
+    except UnicodeEncodeError:
+        raise FormatError(f"{source}: corrupt text (not valid UTF-8)") from None
     try:
         obj = json.loads(text, parse_constant=float)
     except (json.JSONDecodeError, ValueError) as e:
@@ -246,8 +252,8 @@ def read_image_metadata(path) -> dict[str, str]:
     try:
         spec = inp.spec()
         return {a.name: spec.getattribute(a.name) for a in spec.extra_attribs}
-    except UnicodeDecodeError:
-        raise FormatError(f"{path}: corrupt header (an attribute is not valid UTF-8)") from None
+    except (UnicodeDecodeError, TypeError):   # a damaged attribute name or value
+        raise FormatError(f"{path}: corrupt header (an attribute name or value is unreadable)") from None
     finally:
         inp.close()
 
