@@ -1276,7 +1276,7 @@ POINT_COLUMNS = ["source", "axis", "value", "id", "setup", "grid", "measures", "
                  "render_spp", "render_integrator", "acquisition_s", "truth_s", "processing_s",
                  "evaluation_s", "render_s", "total_s", "plane_error_mean", "plane_error_max",
                  "si_vs_exact_max", "room_rel_l2", "room_noise_floor", "gl_ms_per_frame",
-                 "model_bytes", "reused_dataset", "reused_model", "pareto"]
+                 "model_bytes", "shared_dataset", "shared_model", "pareto"]
 PLANE_COLUMNS = ["source", "id", "axis", "value", "z", "rel_l2", "si_rel_l2", "si_vs_exact", "truth_noise"]
 
 
@@ -1487,6 +1487,13 @@ def write_report(study: StudyConfig, records: list[dict], out, *, runner: StudyR
     out = Path(out)
     failed = [r for r in records if r.get("failed")]
     records = [r for r in records if not r.get("failed")]
+    # a point shares a dataset / model when an earlier point (in study order) made it
+    seen_d, seen_m = set(), set()
+    for r in records:
+        r["shared_dataset"] = r["dataset_key"] in seen_d
+        r["shared_model"] = r["model_key"] in seen_m
+        seen_d.add(r["dataset_key"])
+        seen_m.add(r["model_key"])
     files = []
     fronts = {}
     by_src: dict[str, list] = {}
@@ -1587,6 +1594,7 @@ def _markdown(study, records, by_src, fronts, plots, truths, gl_reason, command,
     if gl_reason:
         L += [f"**GPU renderer:** not run — {gl_reason}. GL points and the GL claims are skipped; "
               "rerunning the same command once it is available adds them (finished points are kept).", ""]
+    L += _headlines(by_src, fronts)
     # claims
     L += ["## The seed's claims", ""]
     L += _claim_si(records)
@@ -1617,7 +1625,7 @@ def _markdown(study, records, by_src, fronts, plots, truths, gl_reason, command,
                     room += f", {r['gl_ms_per_frame']:.1f} ms/frame"
                 L.append(f"| {a} | {v} | {r['grid']} | {_sec(r['acquisition_s'])}"
                          f"{'*' if r.get('acquisition_time_estimated') else ''}"
-                         f"{' (reused)' if r.get('reused_dataset') and a != 'base' else ''} | "
+                         f"{' (shared)' if r.get('shared_dataset') else ''} | "
                          f"{_sec(r['processing_s'])} | {_sec(r['render_s'])} | {_sec(r['total_s'])} | "
                          f"{_pct(r['plane_error_mean'])} | {_pct(r.get('si_vs_exact_max'))} | {room} | "
                          f"{'●' if r['id'] in front else ''} |")
@@ -1655,6 +1663,29 @@ def _markdown(study, records, by_src, fronts, plots, truths, gl_reason, command,
           "study config). " + ("* acquisition time scaled from a resumed simulation." if any(
               r.get("acquisition_time_estimated") for r in records) else ""), ""]
     return "\n".join(L)
+
+
+def _headlines(by_src, fronts) -> list[str]:
+    """Per source: the base point, the most accurate point, the Pareto front (truth planes)."""
+    L = ["## Headlines", "",
+         "Mean relative L2 error on the truth planes and total time (acquisition + processing + render):", ""]
+    for s, recs in by_src.items():
+        ok = [r for r in recs if r.get("plane_error_mean") is not None]
+        base = next((r for r in ok if ["base", "base"] in r["memberships"]), None)
+        if not ok or base is None:
+            continue
+        best = min(ok, key=lambda r: (r["plane_error_mean"], r["total_s"]))
+        front = [r for r in ok if r["id"] in fronts.get(s, set())]
+        front.sort(key=lambda r: r["total_s"])
+        room = [r for r in ok if r.get("room_rel_l2") is not None and r["render"]["backend"] == "mitsuba"]
+        L.append(f"- **{s}**: base {_pct(base['plane_error_mean'], 1)} in {_sec(base['total_s'])} s; most accurate "
+                 f"{_short(best)} {_pct(best['plane_error_mean'], 1)} in {_sec(best['total_s'])} s; Pareto front "
+                 + " → ".join(f"{_short(r)} ({_pct(r['plane_error_mean'], 1)}, {_sec(r['total_s'])} s)" for r in front)
+                 + (f"; room render (Mitsuba) {_pct(min(r['room_rel_l2'] for r in room), 1)}…"
+                    f"{_pct(max(r['room_rel_l2'] for r in room), 1)}" if room else "; no room truth render")
+                 + ".")
+    L.append("")
+    return L
 
 
 def _claim_si(records) -> list[str]:
