@@ -439,9 +439,9 @@ def test_nearly_cancelling_split_pairs_are_recovered_through_process(tmp_path, e
 
 
 def test_float32_coefficients_are_accumulated_in_float64():
-    """A float32 model whose coefficients cancel in their sum: flux, far field, radiance
-    and irradiance must accumulate in float64 (a float32 running sum loses the residual
-    entirely: 1e8 + 1 − 1e8 = 0 in float32)."""
+    """A float32 model whose coefficients cancel in their sum: flux and irradiance must
+    accumulate in float64 (a float32 running sum loses the residual entirely: the float32
+    spacing at 1e8 is 8, so 1e8 + 1 − 1e8 = 0)."""
     m = random_model("B", seed=1, dtype=np.float32)
     c = np.zeros_like(m.coefficients)
     c[0, 0, 0, 0, 0] = np.float32(1e8)
@@ -451,6 +451,11 @@ def test_float32_coefficients_are_accumulated_in_float64():
     g, px = m.geometry.grid, m.geometry.pixels
     assert m.flux()[0] == pytest.approx(1.0 * g.cell_area * px.cell_area, rel=1e-7)
     assert m.measurements().dtype == np.float64
+    # on M, inside cell (0, 0) (setup B: the same cell for every image), E = h²·Σ_ij L_ij,00:
+    # three terms of size ≤ 1e8·h², so float64 leaves ≤ 4ε·1e8·h² ≈ 1e-7·h² of the residual h²
+    sc, tc = px.cell_centres(0, 0)
+    E = m.irradiance([sc[0], tc[0], m.geometry.z_s + m.geometry.d], [0.0, 0.0, -1.0])
+    assert E[0] == pytest.approx(g.cell_area, rel=1e-6)
 
 
 # =========================================================================================
