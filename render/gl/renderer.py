@@ -77,7 +77,8 @@ class GLOptions:
     """K nodes per support for ``lookup="samples"`` (a perfect square, √K per axis)."""
     shadows: str = "pcf"
     """``none``; ``hard`` (one shadow map at c_ij per measure, one depth test);
-    ``pcf`` (the same maps, 3×3 bilinear percentage-closer filter); ``per_sample``
+    ``pcf`` (the same maps, percentage-closer filter: 4 bilinear compares at ±½ texel =
+    a 3×3-texel tent); ``per_sample``
     (``samples`` only: one shadow map per node, sizes shrink to fit 512 MiB)."""
     storage: str = "float32"
     """Measure texture format: ``float32``, ``float16``, ``srgbe`` (8-bit RGBA signed RGBE,

@@ -18,8 +18,9 @@
 // image is ≤ 1 texel; FILTER_NEAREST takes χ at the node (midpoint rule).
 // LOOKUP_CENTRE (the seed): measure ij is a point light at c_ij with radiance
 // L^a(cell of s(c_ij)) toward x and ∫φ_ij = h_u·h_v:  E = h_u h_v L^a cosθ_y cosθ_x / r².
-// LOOKUP_FOOTPRINT: the same point light with L^a averaged over the support's image on M
-// (mip level of width w_φ·h·|1−α|, w_φ = √(12·Var φ) the box of the same variance).
+// LOOKUP_FOOTPRINT: the same point light with L^a averaged over the support's image on M,
+// a box of width w_φ·h·|1−α| (w_φ = √(12·Var φ), the box with φ's variance; 1.22 for the
+// bell): exact box average while it is ≤ 1 texel, trilinear mip level log2(width) beyond.
 // Signed coefficients are summed as they are (no clamping before the sum).
 
 in vec3 v_pos;
@@ -123,11 +124,12 @@ float visibility(int k, vec3 xw, int slot) {
     return slot == 0 ? texture(shadow_b0, p) : (slot == 1 ? texture(shadow_b1, p) : texture(shadow_b2, p));
 #else
 #ifdef SHADOW_PCF
-    float v = 0.0;
-    for (int j = -1; j <= 1; ++j)
-        for (int i = -1; i <= 1; ++i)
-            v += texture(shadow_tex, vec4(uv + vec2(i, j) / shadow_size, float(k), ref));
-    return v / 9.0;
+    // four bilinear depth-compare taps at ±½ texel: a 3×3-texel tent, weights (1,2,1)⊗(1,2,1)/16
+    float h = 0.5 / shadow_size;
+    return 0.25 * (texture(shadow_tex, vec4(uv + vec2(-h, -h), float(k), ref))
+                 + texture(shadow_tex, vec4(uv + vec2(h, -h), float(k), ref))
+                 + texture(shadow_tex, vec4(uv + vec2(-h, h), float(k), ref))
+                 + texture(shadow_tex, vec4(uv + vec2(h, h), float(k), ref)));
 #else
     return texture(shadow_tex, vec4(uv, float(k), ref));
 #endif
@@ -294,10 +296,13 @@ void main() {
             if (ndot <= 0.0) continue;
             vec2 p = (cc + alpha * (x.xy - cc) - px.xy) * px.zw;     // s(c_ij) in texels
 #ifdef LOOKUP_FOOTPRINT
-            float wt = model_info[m].w * abs(1.0 - alpha) * max(hu * px.z, hv * px.w);
+            vec2 wf = model_info[m].w * abs(1.0 - alpha) * vec2(hu * px.z, hv * px.w);   // texels
+            float wt = max(wf.x, wf.y);
             float lod = max(log2(max(wt, 1e-6)), 0.0);
 #ifdef FILTER_LINEAR
-            vec3 Lv = lookup_bilinear(L, p, lod);
+            // footprint ≤ 1 texel: its exact box average (stratum_coord); wider: trilinear mip
+            vec3 Lv = wt <= 1.0 ? lookup_bilinear(L, vec2(stratum_coord(p.x, wf.x), stratum_coord(p.y, wf.y)), 0.0)
+                                : lookup_bilinear(L, p, lod);
 #else
             vec3 Lv = lookup_nearest(L, p, int(floor(lod + 0.5)));
 #endif
