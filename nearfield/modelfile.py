@@ -100,7 +100,7 @@ def _quantise(c: np.ndarray, storage: str, what: str):
     raise ConfigError(f"storage must be 'float32' or 'half', got {storage!r}")
 
 
-def storage_loss(coefficients, storage: str = "half", channels=None) -> dict:
+def storage_loss(coefficients, storage: str = "half", channels=None, source: str = "model") -> dict:
     """What storing ``coefficients`` (…, C) as ``storage`` loses (see the module docstring).
 
     Returns ``zero_fraction`` and ``subnormal_fraction`` (of the non-zero coefficients),
@@ -109,7 +109,7 @@ def storage_loss(coefficients, storage: str = "half", channels=None) -> dict:
     ``scale`` and, under ``_unfit``, the channels whose peak is not representable in the
     normal range (half storage only: these make :func:`save_model` refuse)."""
     c = np.asarray(coefficients, dtype=np.float64)
-    data, scale = _quantise(c, storage, "storage_loss")
+    data, scale = _quantise(c, storage, source)
     tiny = FLOAT16_MIN_NORMAL if storage == "half" else float(np.finfo(np.float32).tiny)
     back = data.astype(np.float64) / scale
     nz = c != 0
@@ -156,10 +156,7 @@ def save_model(model: LightFieldModel, path, *, storage: str = "float32") -> Pat
     io.check_finite(c, f"{path}: coefficients")
     if storage not in ("float32", "half"):
         raise ConfigError(f"storage must be 'float32' or 'half', got {storage!r}")
-    try:
-        loss = storage_loss(c, storage, model.channels)
-    except FormatError as e:
-        raise FormatError(str(e).replace("storage_loss", str(path), 1)) from None
+    loss = storage_loss(c, storage, model.channels, source=str(path))
     if loss["_unfit"]:
         parts = "; ".join(
             f"channel {u['channel']!r} (peak {u['peak']:.3g}): {u['zero_fraction']:.1%} of its non-zero "

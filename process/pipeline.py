@@ -291,8 +291,7 @@ def process_dataset(path, out_model=None, *, shift_invariant: bool = False, stor
     rep = _report(ds, E, stats, cal, noise)
     rep["model_kind"] = model.kind
     out = Path(out_model) if out_model else ds.root / "model.exr"
-    save_model(model, out, storage=storage)
-    loss = storage_loss(model.coefficients, storage, model.channels)
+    loss = storage_loss(model.coefficients, storage, model.channels, source=str(out))
     rep["storage"] = {k: v for k, v in loss.items() if not k.startswith("_")}
     if loss["zero_fraction"] or loss["subnormal_fraction"]:
         rep["warnings"].append(
@@ -300,6 +299,8 @@ def process_dataset(path, out_model=None, *, shift_invariant: bool = False, stor
             f"and {loss['subnormal_fraction']:.3%} as subnormals (relative error up to "
             f"{loss['max_relative_error']:.3g}; at most {loss['max_error_relative_to_peak']:.3g} of "
             "the channel's peak)")
+    io.dumps(rep)      # the report must serialise (finite numbers) before anything is written
+    save_model(model, out, storage=storage)
     rpath = out.with_name(out.stem + ".report.json")
     io.write_json(rpath, rep)
     return ProcessResult(model, out, rep, rpath, time.perf_counter() - t0, nbytes)
