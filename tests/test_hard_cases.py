@@ -772,3 +772,41 @@ def test_border_energy_warning_gives_the_fraction_of_a_known_construction(tmp_pa
     rep = build(tmp_path / "b", 0.01)
     assert rep["border_energy_fraction"] == pytest.approx(0.12 / 4.12, rel=1e-6)
     assert not any("border" in w for w in rep["warnings"])
+
+
+@pytest.mark.xfail(strict=True, reason=(
+    "render/gl/renderer.py uploads float16 measure textures as a plain cast (rgba[..., :3] = imgs "
+    "with dtype float16): coefficients above 65504 become Inf and the frame is non-finite, "
+    "small ones flush; a power-of-two scale per texture (undone in the shader), as the model "
+    "file does, would fix it. Reported to the GPU renderer's owner."))
+def test_gpu_float16_storage_scales_instead_of_overflowing(tmp_path):
+    from dataclasses import replace
+    from pathlib import Path
+    from nearfield.process.pipeline import process_dataset
+    try:
+        from nearfield.render.gl.context import create_context
+        ctx = create_context(require=450)
+    except Exception as e:          # no GL 4.5 here: nothing to check
+        pytest.skip(f"no OpenGL 4.5 context: {e}")
+    from nearfield.render.gl.renderer import GLOptions, GLRenderer
+    from nearfield.render.scene import load_scene
+    root = Path(__file__).resolve().parents[1]
+    import shutil
+    shutil.copytree(root / "datasets_synthetic" / "lambertian_disk_A", tmp_path / "ds")
+    m = process_dataset(tmp_path / "ds", tmp_path / "m.exr").model
+    m = replace(m, coefficients=m.coefficients * 1e6)          # peak ~1e8 ≫ 65504
+    scene = load_scene(root / "configs" / "scenes" / "room.toml")
+    imgs = {}
+    try:
+        for st in ("float32", "float16"):
+            r = GLRenderer(ctx, scene, [m], options=GLOptions(lookup="centre", storage=st, shadows="none"))
+            try:
+                r.render()
+                imgs[st] = r.image().astype(np.float64)
+            finally:
+                r.release()
+    finally:
+        ctx.release()
+    assert np.all(np.isfinite(imgs["float16"]))
+    # float16 keeps 2⁻¹¹ per texel; the frame is a positive sum of texels: same bound
+    assert np.linalg.norm(imgs["float16"] - imgs["float32"]) <= 4 * HALF_REL * np.linalg.norm(imgs["float32"])
