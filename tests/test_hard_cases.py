@@ -730,12 +730,6 @@ def test_alias_table_never_picks_zero_energy_measures():
         alias_table([1.0, np.nan])
 
 
-@pytest.mark.xfail(strict=True, raises=(AssertionError, RuntimeWarning), reason=(
-    "render/emitter.alias_table normalises by n/Σw: when Σw overflows (Σw = inf) every q is 0, "
-    "and when Σw is subnormal n/Σw = inf makes q = inf/NaN; either way the leftover loop "
-    "gives every slot, zero-energy ones included, prob = 1 (uniform); the subnormal case also "
-    "warns (overflow in n/Σw). Reported to the "
-    "emitter's owner; normalising by the largest weight first would fix it."))
 @pytest.mark.parametrize("w", [[1.7e308, 1.7e308, 0.0], [5e-324, 0.0, 0.0]])
 def test_alias_table_extreme_totals_keep_zero_measures_out(w):
     from nearfield.render.emitter import alias_table
