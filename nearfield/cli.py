@@ -277,9 +277,10 @@ def render(model, scene_path, backend, integrator, spp, max_depth, seed, variant
     else:
         img = render_model(model, scene, progress=_progress_bar("render", unit="pass"), **kw)
         how = f"mitsuba {integrator}, {spp} spp, max depth {max_depth}, seed {seed}"
+    if truth is not None:   # before the first write: a broken truth dataset leaves nothing behind
+        ref = render_truth(truth, scene, progress=_progress_bar("render truth", unit="pass"), **kw)
     files = write_render(img, output)
     if truth is not None:
-        ref = render_truth(truth, scene, progress=_progress_bar("render truth", unit="pass"), **kw)
         files += write_render(ref, output.with_name(f"{output.stem}_truth.exr"))
     seconds = time.perf_counter() - t0
     lum = img @ np.array([0.2126, 0.7152, 0.0722])

@@ -517,6 +517,8 @@ class GLRenderer:
         # kinds of what is uploaded: 0 exact (E), 1 shift-invariant (L^a)
         self._kinds = [0.0 if (exact_samples and m.kind == "exact") else 1.0 for m in self.models]
         mips = o.lookup == "footprint"
+        #: texture value × tex_scale = coefficient (float16 only ≠ 1)
+        self._tex_scale = 1.0
         W, H = self._tex_size
         n = imgs.shape[0]
         old = self._res.pop("meas", None)
@@ -537,8 +539,14 @@ class GLRenderer:
         else:
             dt = "f4" if o.storage == "float32" else "f2"
             npdt = np.float32 if o.storage == "float32" else np.float16
+            if o.storage == "float16":
+                # a power-of-two scale (exact, undone in the shader) maps the largest |value|
+                # to [2^13, 2^14): no overflow above 65504, values down to 2^-28 of the peak
+                # stay normal (float16's 2^-14 … 2^15 range)
+                peak = float(np.abs(imgs).max())
+                self._tex_scale = 2.0 ** (int(np.floor(np.log2(peak))) - 13) if peak > 0 else 1.0
             rgba = np.zeros(imgs.shape[:3] + (4,), npdt)
-            rgba[..., :3] = imgs
+            rgba[..., :3] = imgs / self._tex_scale
             tex = ctx.texture_array((W, H, n), 4, rgba.tobytes(), dtype=dt)
             if mips:
                 tex.build_mipmaps()
@@ -782,6 +790,7 @@ class GLRenderer:
         self._set(prog, "shadow_far", float(self._shadow_far))
         self._set(prog, "shadow_size", float(self._shadow_size))
         self._set(prog, "tex_size", tuple(float(x) for x in self._tex_size))
+        self._set(prog, "tex_scale", float(self._tex_scale))
 
     def _clip_range(self):
         cam = np.asarray(self._camera.position, np.float64)

@@ -40,6 +40,7 @@ uniform vec4 nodes[N_MODELS * KA];              // (ξ, Δξ, weight, -) in unit
 uniform float shadow_far;                       // [m], linear depth scale of the shadow maps
 uniform float shadow_size;                      // texels per side
 uniform vec2 tex_size;                          // measure texture layer size (texels)
+uniform float tex_scale;                        // texel value × tex_scale = coefficient (2^k)
 
 layout(binding = 0) uniform sampler2DArray meas;        // coefficients, one layer per measure
 layout(binding = 2) uniform sampler2D shadow_mats;      // P·V per shadow layer (4 texels each)
@@ -65,7 +66,7 @@ vec3 fetch(int layer, ivec2 q, int lod) {
 #ifdef STORAGE_SRGBE
     return srgbe_decode(texelFetch(meas, ivec3(q, layer), lod));
 #else
-    return texelFetch(meas, ivec3(q, layer), lod).rgb;
+    return texelFetch(meas, ivec3(q, layer), lod).rgb * tex_scale;
 #endif
 }
 
@@ -90,7 +91,7 @@ vec3 lookup_bilinear(int layer, vec2 q, float lod) {
     }
     return mix(acc[0], acc[1], lod - float(l0));
 #else
-    return textureLod(meas, vec3(q / tex_size, float(layer)), lod).rgb;
+    return textureLod(meas, vec3(q / tex_size, float(layer)), lod).rgb * tex_scale;
 #endif
 }
 
