@@ -537,11 +537,6 @@ def test_evaluate_truth_block_with_a_value_replaced(good, data):
                             absent=[d / "e.exr"])
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "nearfield render --truth DATASET renders and writes the model image (IMG.exr, IMG.png) "
-    "before it reads the truth dataset's config.toml, so a broken truth dataset leaves half the "
-    "output behind; the render command (another helper's part of cli.py) should load the truth "
-    "source before the first write. Reported."))
 def test_render_with_a_broken_truth_dataset_writes_nothing(good, tmp_path):
     ds = _copy("lambertian_disk_A", tmp_path)
     (ds / "config.toml").write_text("x")

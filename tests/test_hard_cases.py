@@ -768,11 +768,6 @@ def test_border_energy_warning_gives_the_fraction_of_a_known_construction(tmp_pa
     assert not any("border" in w for w in rep["warnings"])
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "render/gl/renderer.py uploads float16 measure textures as a plain cast (rgba[..., :3] = imgs "
-    "with dtype float16): coefficients above 65504 become Inf and the frame is non-finite, "
-    "small ones flush; a power-of-two scale per texture (undone in the shader), as the model "
-    "file does, would fix it. Reported to the GPU renderer's owner."))
 def test_gpu_float16_storage_scales_instead_of_overflowing(tmp_path):
     from dataclasses import replace
     from pathlib import Path
