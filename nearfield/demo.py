@@ -5,7 +5,9 @@ At this stage of the project: the printable filter set for the seed's bell basis
 setup-A acquisition of the seed's slide projector (a small size, :data:`DEMO_SIZE`) with a
 preview sheet of its images and truth planes, the model processed from it, and its
 irradiance at the 3 m focus plane against the truth, and a Mitsuba render of the room
-scene lit by the model beside the same room lit by the original source.
+scene lit by the model beside the same room lit by the original source; then the GPU
+renderer's frame of the room (direct light, exact K-sample mode) beside Mitsuba's
+direct-only render of the same model.
 """
 from __future__ import annotations
 
@@ -100,6 +102,37 @@ def simulate_preset(name: str, out: Path, overrides=()) -> Path:
     return res.folder
 
 
+def gl_room(model, scene, out: Path, spp: int = 256) -> float:
+    """The GPU renderer's frame of ``scene`` (default options: K-sample exact model, PCF
+    shadows) against Mitsuba's direct-light render (max depth 2) of the same model."""
+    import time
+
+    from .render.gl.context import create_context
+    from .render.gl.renderer import GLOptions, GLRenderer
+    from .render.mitsuba_render import compare, render_model, write_render
+    opts = GLOptions(supersample=4)
+    ctx = create_context()
+    r = GLRenderer(ctx, scene, [model], options=opts)
+    try:
+        t0 = time.perf_counter()
+        r.render()
+        first = time.perf_counter() - t0
+        img = r.image().astype(np.float64)
+        renderer = ctx.info["GL_RENDERER"]
+    finally:
+        r.release()
+        ctx.release()
+    direct = render_model(model, scene, spp=spp, max_depth=2, seed=3)
+    write_render(img, out / "room_gl.exr")
+    write_render(direct, out / "room_direct.exr")
+    rel, _ = compare(img, direct)
+    print(f"GPU render        {out / 'room_gl.png'} ({renderer}, lookup={opts.lookup}, K={opts.samples}, "
+          f"shadows={opts.shadows}, supersample {opts.supersample}; first frame {first:.2f} s incl. compile)")
+    print(f"relative L2       {rel:.2%} GPU vs Mitsuba direct light ({out / 'room_direct.png'}, {spp} spp, "
+          "max depth 2)")
+    return rel
+
+
 def main(argv=None) -> int:
     from .cli import _filter_summary
     from .filterset import FilterSetSpec, write_filter_set
@@ -137,6 +170,7 @@ def main(argv=None) -> int:
     print(f"room renders      {out / 'room_model.png'} (model), {out / 'room_truth.png'} (true source), "
           f"160×120, 64 spp, path")
     print(f"relative L2       {rel:.2%} model vs source render (includes both renders' Monte Carlo noise)")
+    gl_room(res.model, scene, out)
     print(f"demo output in    {out.resolve()}")
     return 0
 
