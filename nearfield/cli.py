@@ -504,7 +504,22 @@ def _describe_model(path: Path) -> str:
         f"cells on M        {p.n_s}×{p.n_t}, pitch {p.pitch_s * 1e6:g}×{p.pitch_t * 1e6:g} µm, d = {m.geometry.d:g} m",
         f"coefficients      {c.dtype}, range [{c.min():.4g}, {c.max():.4g}], {100 * neg:.2f} % negative",
         f"flux              {', '.join(f'{x:.6g}' for x in flux)} W",
+        _describe_storage(path),
     ])
+
+
+def _describe_storage(path: Path) -> str:
+    """The file's storage format and what it lost (the header's ``storage_loss``)."""
+    from .io import loads_checked, read_image_metadata
+    from .modelfile import ATTRIBUTE
+    head = loads_checked(read_image_metadata(path)[ATTRIBUTE], f"{path}: model header")
+    line = f"storage           {head['storage']}, scale {head['storage_scale']:.6g}"
+    loss = head.get("storage_loss")
+    if loss:
+        line += (f"; {100 * loss['zero_fraction']:.3g} % of non-zero coefficients stored as 0, "
+                 f"{100 * loss['subnormal_fraction']:.3g} % subnormal, max relative error "
+                 f"{loss['max_relative_error']:.3g}")
+    return line
 
 
 def _describe_dataset(path: Path) -> str:

@@ -85,6 +85,23 @@ def test_info_on_a_model(tmp_path):
     save_model(m, tmp_path / "m.exr")
     code, text, _ = run("info", tmp_path / "m.exr")
     assert code == 0 and "exact" in text and "flux" in text
+    assert "storage           float32, scale 1;" in text
+
+
+def test_info_shows_what_half_storage_lost(tmp_path):
+    """One coefficient 2^-40 below the peak: with the scale that keeps the peak in float16
+    it lands below the smallest subnormal (2^-24) and is stored as 0; info says so."""
+    m = random_model("A", channels=("Y",), dtype=np.float32)
+    c = m.coefficients.astype(np.float64).copy()
+    c.flat[0] = np.max(np.abs(c)) * 2.0 ** -40
+    from dataclasses import replace
+    save_model(replace(m, coefficients=c), tmp_path / "h.exr", storage="half")
+    code, text, _ = run("info", tmp_path / "h.exr")
+    line = next(l for l in text.splitlines() if l.startswith("storage"))
+    assert code == 0 and line.startswith("storage           half, scale ")
+    frac = 1 / np.count_nonzero(c)
+    assert f"{100 * frac:.3g} % of non-zero coefficients stored as 0" in line, line
+    assert "max relative error 1;" in line or line.endswith("max relative error 1"), line
 
 
 @pytest.mark.parametrize("content", [b"", b"\x00garbage" * 50, b"v/1\x01" + np.random.default_rng(0).bytes(300)])
