@@ -435,7 +435,8 @@ def study(config, output, work, report_only, list_points, strict):
             click.echo(f"{p.id}  {p.source.name:16s} " + ", ".join(f"{a}={v}" for a, v in p.memberships))
         click.echo(f"{len(runner.points)} points")
         return
-    command = "nearfield " + " ".join(shlex.quote(a) for a in sys.argv[1:])
+    # the command that makes (and resumes) this study; --report-only only re-renders it
+    command = "nearfield " + " ".join(shlex.quote(a) for a in sys.argv[1:] if a != "--report-only")
     if report_only:
         runner = StudyRunner(st, output, work=work)
         recs = [r for p in runner.points if (r := runner.journal.get("points", p.id)) is not None]

@@ -1016,14 +1016,20 @@ class StudyRunner:
             self._scenes[key] = load_scene(path).with_camera(width=width, height=height)
         return self._scenes[key]
 
+    def truth_key(self, point: Point, choice: RenderChoice) -> str:
+        """Key of the truth render a point's room render is compared with: one per (source,
+        scene, size, reference integrator and depth, spp, seed)."""
+        room = self.study.room
+        integrator, depth = choice.reference()
+        return _hash([self.config(point).source.to_dict(), room.scene, room.width, room.height,
+                      integrator, depth, room.truth_spp, room.seed])
+
     def truth_render(self, akey: str, point: Point, choice: RenderChoice) -> tuple[dict, np.ndarray | None]:
         """The room lit by the true source, once per (source, scene, reference setting)."""
         from .render.mitsuba_render import render_truth
         room = self.study.room
-        cfg = self.config(point)
         integrator, depth = choice.reference()
-        key = _hash([cfg.source.to_dict(), room.scene, room.width, room.height, integrator, depth,
-                     room.truth_spp, room.seed])
+        key = self.truth_key(point, choice)
         path = self.work / "truth" / f"{key}.exr"
         rec = self.journal.get("truths", key)
         if rec is not None and (rec.get("error") or path.is_file()):
@@ -1351,7 +1357,7 @@ def _plain_log(ax, which="both"):
     fmt = FuncFormatter(lambda v, _: f"{v:g}")
     axes = {"x": [ax.xaxis], "y": [ax.yaxis], "both": [ax.xaxis, ax.yaxis]}[which]
     for a in axes:
-        a.set_major_locator(LogLocator(base=10, subs=(1.0, 2.0, 5.0)))
+        a.set_major_locator(LogLocator(base=10, subs=(1.0, 1.5, 2.0, 3.0, 5.0, 7.0)))
         a.set_major_formatter(fmt)
         a.set_minor_formatter(FuncFormatter(lambda v, _: ""))
 
@@ -1515,7 +1521,13 @@ def write_report(study: StudyConfig, records: list[dict], out, *, runner: StudyR
         Path(tmp).write_text(f"# resolved study config of {study.path} (paths relative to this folder)\n"
                              + tomli_w.dumps(_toml_clean(resolved)), encoding="utf-8")
     files.append(out / "study.toml")
-    truths = runner.journal.data["truths"] if runner is not None else {}
+    truths = {}
+    if runner is not None:           # the truth renders this study uses, by source
+        for p in runner.points:
+            k = runner.truth_key(p, p.choice.render)
+            t = runner.journal.get("truths", k)
+            if t is not None and k not in truths:
+                truths[k] = {"source": p.source.name, **t}
     gl_reason = None
     if runner is not None and runner.backends.get("gl") is not None:
         gl_reason = runner.backends["gl"].available()
@@ -1650,13 +1662,14 @@ def _markdown(study, records, by_src, fronts, plots, truths, gl_reason, command,
             L += [f"### {ax.name} ({ax.kind})", "", f"![{ax.name}]({plots[('axis', ax.name)].name})", ""]
     if truths:
         L += ["## Truth renders (room lit by the true source)", "",
-              "| integrator / depth | spp | seconds | noise (relative L2) | note |", "|---|---|---|---|---|"]
+              "| source | integrator / depth | spp | seconds | noise (relative L2) | note |",
+              "|---|---|---|---|---|---|"]
         for t in truths.values():
             if "error" in t:
-                L.append(f"| – | – | – | – | {t['error']} |")
+                L.append(f"| {t.get('source', '–')} | – | – | – | – | {t['error']} |")
             else:
-                L.append(f"| {t['integrator']} / {t['max_depth']} | {t['spp']} | {_sec(t['seconds'])} | "
-                         f"{_pct(t['noise'])} | |")
+                L.append(f"| {t.get('source', '–')} | {t['integrator']} / {t['max_depth']} | {t['spp']} | "
+                         f"{_sec(t['seconds'])} | {_pct(t['noise'])} | |")
         L.append("")
     L += ["Raw figures: `points.csv` (one row per point), `planes.csv` (one row per point and plane), "
           "`results.json` (everything, incl. the overrides of every point), `study.toml` (the resolved "
