@@ -9,7 +9,7 @@ from pathlib import Path
 import pytest
 
 from nearfield import study as S
-from nearfield.errors import ConfigError
+from nearfield.errors import ConfigError, NearfieldError
 
 ROOT = Path(__file__).resolve().parents[1]
 PRESET = ROOT / "configs" / "slide_projector_A.ci.toml"
@@ -340,11 +340,14 @@ class _FakeGL(S.RenderBackend):
         self.reason, self.calls = reason, 0
 
     def available(self):
-        return self.reason
+        return None if self.reason == "crash" else self.reason
 
     def render(self, model, scene, choice, seed):
         import numpy as np
+        from nearfield.errors import BackendError
         self.calls += 1
+        if self.reason == "crash":
+            raise BackendError("GPU renderer failed: test")
         c = scene.camera
         return np.zeros((c.height, c.width, 3)), 0.0025
 
@@ -363,6 +366,15 @@ def test_pluggable_render_backend_and_unavailable_gl(tmp_path):
     assert absent.calls == 0
     md = (out / "report.md").read_text()
     assert "not available (test)" in md
+    # a renderer that fails: the point is reported as failed, the study goes on
+    crash = _FakeGL("crash")
+    recs = S.run_study(st, out, backends={"mitsuba": S.MitsubaBackend(), "gl": crash})["points"]
+    assert crash.calls == 1
+    bad = [r for r in recs if r.get("failed")]
+    assert len(bad) == 1 and bad[0]["failed"] == "GPU renderer failed: test" and not bad[0]["final"]
+    assert "1 point(s) failed" in (out / "report.md").read_text()
+    with pytest.raises(NearfieldError, match="GPU renderer failed: test"):
+        S.run_study(st, out, backends={"mitsuba": S.MitsubaBackend(), "gl": _FakeGL("crash")}, strict=True)
     # the renderer arrives: only the GL point is redone, against the direct-light truth the
     # base point (path, max_depth 2) already rendered
     fake = _FakeGL()
