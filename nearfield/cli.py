@@ -213,6 +213,9 @@ def evaluate(model, distance, size, resolution, truth, normal, output):
 
 
 # -- render ----------------------------------------------------------------------------
+#: sub-pixels per side of `render --backend gl` unless --option supersample=N says otherwise
+RENDER_SUPERSAMPLE = 4
+
 
 @main.command(context_settings=CONTEXT)
 @click.argument("model", type=click.Path(dir_okay=False, path_type=Path))
@@ -234,7 +237,8 @@ def evaluate(model, distance, size, resolution, truth, normal, output):
 @click.option("--option", "gl_options", multiple=True, metavar="KEY=VALUE",
               help="GPU renderer option (--backend gl; repeatable): lookup=centre|footprint|samples, "
                    "filtering=linear|nearest, samples=K, shadows=none|hard|pcf|per_sample, "
-                   "storage=float32|float16|srgbe, shadow_size=N, supersample=N.")
+                   "storage=float32|float16|srgbe, shadow_size=N, supersample=N "
+                   "(default 4 here; the viewer's is 1).")
 @click.option("--gl-renderer", "gl_renderer", default="onepass", show_default=True,
               type=click.Choice(["onepass", "baseline"]),
               help="--backend gl: the one-pass renderer or the seed's multi-pass baseline.")
@@ -253,7 +257,9 @@ def render(model, scene_path, backend, integrator, spp, max_depth, seed, variant
     opts = None
     if backend == "gl":
         from nearfield.render.gl.renderer import GLOptions
-        opts = GLOptions.parse(gl_options)
+        # an offline frame is judged against Mitsuba's box-filtered pixels: 4×4 sub-pixels by
+        # default (1 aliases edges: ~17 % on a 24×18 test image), still overridable
+        opts = GLOptions.parse(gl_options, base=GLOptions(supersample=RENDER_SUPERSAMPLE))
     elif gl_options:
         raise ConfigError("--option sets the GPU renderer; add --backend gl")
     if truth is not None and compare_path is not None:
