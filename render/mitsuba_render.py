@@ -14,6 +14,14 @@ synthetic source it was measured from (DESIGN §8).
   ``reflector_flashlight``: its own mirror, bulb and glass are placed in the room, the
   whole scene in the source frame in millimetres, rendered with ``ptracer``
   (:func:`render_truth`).
+  ``recorded_only=True`` keeps only the source's rays that the acquisition records
+  (:class:`_RecordedKernel`: from the support of some basis function φ_ij on S to a cell
+  of image ij on M — where a model can be non-zero). The room lit by that restricted
+  source is what a perfect model of the dataset would give, so
+  ``compare(render_model, render_truth(recorded_only=True))`` is the model's own error and
+  ``compare(render_truth(recorded_only=True), render_truth())`` the light the acquisition
+  never saw (the LED cluster's ci preset: 29 % of its room image, 43 % of its flux, outside
+  the ±34° its screen records).
 * **ptracer without Russian roulette** (``rr_depth = max_depth``). Mitsuba 3.9's particle
   tracer decides survival with q = min(max(throughput)·η², 0.95), where the throughput
   starts at the emitter's sample weight (for a light-field model, the source's flux in W,
@@ -142,10 +150,79 @@ class _PosedKernel:
         return self.inner.intensity(self._v(w))
 
 
-def _truth_lights(mi, source, pose: np.ndarray) -> dict:
+class _RecordedKernel:
+    """A source kernel (source frame) whose radiance is kept only on the rays that an
+    acquisition of ``geometry`` records: a ray leaving the source at p in direction ω
+    (ω_z > 0) counts iff, for some position ij, it crosses S (z = z_s) inside the support of
+    φ_ij (centre c_ij ± ``support``·h per axis, ``support`` in units of h) and M
+    (z = z_s + d) inside the cells of image ij. Setup B (every image on the same cells):
+    one S box (grid extent ± support) times one M box; setup A: one pair of boxes per
+    position (unrolled; a few hundred at most). Rays with ω_z ≤ 0 give 0."""
+
+    def __init__(self, mi, kernel, geometry, support: float):
+        self.mi, self.inner = mi, kernel
+        for name in ("src", "patches", "pmf"):
+            if hasattr(kernel, name):
+                setattr(self, name, getattr(kernel, name))
+        g, px = geometry.grid, geometry.pixels
+        self.z_s, self.z_m = float(geometry.z_s), float(geometry.z_s + geometry.d)
+        ext_s, ext_t = px.n_s * px.pitch_s, px.n_t * px.pitch_t
+        boxes = []
+        for i in range(g.n_u):
+            for j in range(g.n_v):
+                u, v = (float(x) for x in g.centre(i, j))
+                s0, t0 = (float(x) for x in px.origins[i, j])
+                boxes.append(((u - support * g.h_u, u + support * g.h_u),
+                              (v - support * g.h_v, v + support * g.h_v),
+                              (s0, s0 + ext_s), (t0, t0 + ext_t)))
+        if np.all(px.origins == px.origins[0, 0]):      # setup B: the union is a product
+            b = np.array(boxes)
+            boxes = [((b[:, 0, 0].min(), b[:, 0, 1].max()), (b[:, 1, 0].min(), b[:, 1, 1].max()),
+                      boxes[0][2], boxes[0][3])]
+        self.boxes = boxes
+
+    def recorded(self, p, w):
+        """Mask (Dr.Jit Bool) of the rays (p, w) (source frame) the acquisition records."""
+        import drjit as dr
+        mi = self.mi
+        fwd = w.z > 0
+        wz = dr.select(fwd, w.z, 1.0)
+        a, b = (self.z_s - p.z) / wz, (self.z_m - p.z) / wz
+        yu, yv = dr.fma(a, w.x, p.x), dr.fma(a, w.y, p.y)
+        xs, xt = dr.fma(b, w.x, p.x), dr.fma(b, w.y, p.y)
+        ok = mi.Bool(False)
+        for (u0, u1), (v0, v1), (s0, s1), (t0, t1) in self.boxes:
+            ok |= ((yu >= u0) & (yu <= u1) & (yv >= v0) & (yv <= v1)
+                   & (xs >= s0) & (xs <= s1) & (xt >= t0) & (xt <= t1))
+        return fwd & ok
+
+    def emitted(self, p, index, w, sampler=None, active=True):
+        import drjit as dr
+        return dr.select(self.recorded(p, w), self.inner.emitted(p, index, w, sampler, active), 0.0)
+
+    def intensity(self, w):
+        import drjit as dr
+        mi = self.mi
+        p = mi.Point3f(*(float(x) for x in self.src.position))
+        return dr.select(self.recorded(p, w), self.inner.intensity(w), 0.0)
+
+
+def _recorded_kernel(mi, kernel, dataset_dir) -> _RecordedKernel:
+    from nearfield.basis import get_basis
+    from nearfield.dataset import load_dataset
+    ds = load_dataset(dataset_dir)
+    return _RecordedKernel(mi, kernel, ds.geometry, get_basis(ds.filter["basis"]).support)
+
+
+def _truth_lights(mi, source, pose: np.ndarray, recorded_in=None) -> dict:
+    """Scene-dict entries of ``source`` at ``pose``; ``recorded_in``: a dataset folder whose
+    recorded rays alone are kept (:class:`_RecordedKernel`)."""
     from nearfield.acquire import volpath as V
     T = mi.ScalarTransform4f
-    kernel = _PosedKernel(mi, source.kernel(mi), pose)
+    inner = source.kernel(mi)
+    if recorded_in is not None:
+        inner = _recorded_kernel(mi, inner, recorded_in)
+    kernel = _PosedKernel(mi, inner, pose)
     if source.delta:
         return {"nearfield_truth": V._load_with_kernel(mi, kernel, {"type": "nearfield_point_source",
                                                                      "units_per_metre": 1.0})}
@@ -193,10 +270,12 @@ def _flashlight_dict(mi, scene: Scene, params, integrator: str, max_depth: int, 
 
 def render_truth(dataset_dir, scene, *, integrator: str = "path", spp: int = 64,
                  max_depth: int = 8, seed: int = 0, variant: str | None = None,
-                 progress=None) -> np.ndarray:
+                 progress=None, recorded_only: bool = False) -> np.ndarray:
     """Render ``scene`` lit by the original synthetic source of ``dataset_dir`` (from its
     saved ``config.toml``) at the scene's light pose; same arguments as
-    :func:`render_model`.
+    :func:`render_model`. ``recorded_only``: keep only the source's rays that the
+    dataset's acquisition records (module docstring; not for ``reflector_flashlight``,
+    whose light leaves a traced reflector, not the kernel).
 
     ``reflector_flashlight``: its own geometry is placed in the room (see
     :func:`_flashlight_dict`) and rendered with ``ptracer`` whatever ``integrator`` says
@@ -215,13 +294,16 @@ def render_truth(dataset_dir, scene, *, integrator: str = "path", spp: int = 64,
     cfg = load_config(cfg_path)
     mi = import_mitsuba(variant)
     if cfg.source.type_name == "reflector_flashlight":
+        if recorded_only:
+            raise ConfigError(f"{dataset_dir}: recorded_only is not available for a "
+                              "reflector_flashlight (its truth is traced through its reflector)")
         params = cfg.source.params
         depth = int(max_depth) + params.designed_depth - 1
 
         def lights(n):
             return _flashlight_dict(mi, scene, params, "ptracer", depth, n)
         return _render(mi, scene, lights, "ptracer", spp, depth, seed, progress)
-    lights = _truth_lights(mi, cfg.source, scene.light)
+    lights = _truth_lights(mi, cfg.source, scene.light, dataset_dir if recorded_only else None)
     return _render(mi, scene, lights, integrator, spp, max_depth, seed, progress)
 
 

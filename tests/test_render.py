@@ -246,6 +246,80 @@ def test_truth_render_matches_model_render(projector, small_scene):
     assert np.corrcoef(img.ravel(), truth.ravel())[0, 1] > 0.98
 
 
+def test_recorded_kernel_keeps_exactly_the_recorded_rays():
+    """The mask of render_truth(recorded_only=True), on hand-made rays: S at z = 0, M at
+    z = 1, 2×1 positions (h = 0.1, centres u = ∓0.05), support ±0.1·1 (bell). Setup B (one
+    screen |s|, |t| ≤ 0.5): S box u ∈ [−0.15, 0.15], |v| ≤ 0.1. Setup A (a 0.2-wide sensor
+    centred under each position): a ray through position 0's support that lands under
+    position 1's sensor only is not recorded."""
+    import drjit as dr
+    from nearfield.geometry import Grid, PixelMapping, TwoPlaneGeometry
+
+    class Unit:                                   # radiance 1 everywhere
+        def emitted(self, p, index, w, sampler=None, active=True):
+            return mi.Color3f(1.0)
+
+    grid = Grid.centred(2, 1, 0.1)
+    # (origin on S, point on M) of each ray; expected for B and for A
+    rays = [((0.0, 0.0), (0.0, 0.0), True, True),        # on axis
+            ((0.14, 0.0), (0.14, 0.0), True, True),      # inside position 1's support (≤ 0.15)
+            ((0.16, 0.0), (0.16, 0.0), False, False),    # past every support on S
+            ((0.0, 0.11), (0.0, 0.11), False, False),    # past the support in v
+            ((0.0, 0.0), (0.49, 0.0), True, False),      # B: on the screen; A: under no sensor
+            ((0.0, 0.0), (0.51, 0.0), False, False),     # past the screen
+            ((-0.12, 0.0), (0.1, 0.0), True, False)]     # A: only position 0 covers u = −0.12,
+    #                                                      but M = 0.1 lies under sensor 1 only
+    p0 = mi.Point3f([r[0][0] for r in rays], [r[0][1] for r in rays], 0.0)
+    q = mi.Point3f([r[1][0] for r in rays], [r[1][1] for r in rays], 1.0)
+    w = dr.normalize(q - p0)
+    p = p0 - 0.01 * w                             # the source sits a little before S
+    for k, (px, col) in enumerate(((PixelMapping.fixed(grid, 10, 10, 0.1), 2),
+                                   (PixelMapping.moving(grid, 2, 2, 0.1), 3))):
+        kern = R._RecordedKernel(mi, Unit(), TwoPlaneGeometry(0.0, 1.0, grid, px), 1.0)
+        assert len(kern.boxes) == (1 if k == 0 else 2)
+        got = np.asarray(kern.emitted(p, mi.UInt32(0), w).x) > 0.5
+        assert got.tolist() == [r[col] for r in rays], ("B", "A")[k]
+        back = kern.emitted(p, mi.UInt32(0), -w).x   # rays leaving backwards: never recorded
+        assert not np.any(np.asarray(back))
+
+
+@pytest.fixture(scope="module")
+def led(tmp_path_factory):
+    """(dataset copy, processed model file) of datasets_synthetic/led_cluster_B."""
+    from nearfield.process.pipeline import process_dataset
+    ds = tmp_path_factory.mktemp("render") / "led_cluster_B"
+    shutil.copytree(DATASETS / "led_cluster_B", ds)
+    return ds, process_dataset(ds).model_path
+
+
+def test_led_room_error_is_the_unrecorded_light(led, projector, small_scene):
+    """The LED cluster's room error (~31 % in the study) is light its acquisition never
+    saw: the 40 cm screen at 30 cm records ±34°, its cos⁴ lobes and the recessed
+    Lambertian LED send 43 % of the flux beyond (numpy Monte Carlo of the source, 2e6 rays
+    per LED). Against the truth restricted to the recorded rays the model render is within
+    its noise (measured 8.2 % at 256 spp; one 256-spp render alone is ~4–7 % noise; bound
+    15 %), against the full truth ~31 % off, and the restricted truth holds 0.75 of the
+    room's light (sum; 0.746 measured, ±0.02 for the noise of 256 spp over 768 pixels).
+    The slide projector (setup A, per-position sensor boxes) loses nothing to the
+    restriction. A pose mismatch between render_model and render_truth would show as a
+    large model-vs-restricted error."""
+    ds, model = led
+    kw = dict(spp=256, seed=0)
+    full = R.render_truth(ds, small_scene, **kw)
+    rec = R.render_truth(ds, small_scene, recorded_only=True, **kw)
+    img = R.render_model(model, small_scene, **kw)
+    assert R.compare(img, rec)[0] < 0.15
+    assert R.compare(img, full)[0] > 0.22
+    assert R.compare(rec, full)[0] > 0.22
+    assert abs(rec.sum() / full.sum() - 0.746) < 0.02
+    pds, _ = projector
+    p_full = R.render_truth(pds, small_scene, spp=16, seed=0)
+    p_rec = R.render_truth(pds, small_scene, spp=16, seed=0, recorded_only=True)
+    assert abs(p_rec.sum() / p_full.sum() - 1.0) < 1e-3
+    with pytest.raises(ConfigError, match="recorded_only"):
+        R.render_truth(DATASETS / "flashlight_A", small_scene, spp=1, recorded_only=True)
+
+
 def test_truth_point_source_and_missing_config(small_scene, tmp_path):
     # the dataset carries its IES file (inputs/), so it renders from the folder alone
     img = R.render_truth(DATASETS / "goniometric_A", small_scene, spp=4, seed=0, max_depth=2)
@@ -271,8 +345,11 @@ def test_flashlight_truth_matches_its_model(small_scene, tmp_path):
     rel, _ = R.compare(img, truth)
     assert rel < 0.20, rel
     assert abs(img.mean() / truth.mean() - 1.0) < 0.06, (img.mean(), truth.mean())
-    # the default integrator (path) is replaced by ptracer for this source: same image
-    np.testing.assert_array_equal(R.render_truth(ds, small_scene, spp=64, seed=0), truth)
+    # the default integrator (path) is replaced by ptracer for this source: same image, up
+    # to the order of ptracer's float32 atomic splats into the film, which follows the
+    # threads (seen: 45 % of the pixels differing by ~1e-7 relative in 1 of 3 runs)
+    np.testing.assert_allclose(R.render_truth(ds, small_scene, spp=64, seed=0), truth,
+                               rtol=1e-5, atol=1e-6 * truth.max())
 
 
 def test_argument_checks_and_compare(projector, small_scene):
