@@ -372,7 +372,7 @@ def view(models, scene_path, options, renderer_kind, exposure, window_size, rend
     from nearfield.modelfile import load_model
     from nearfield.render.gl.orbit import load_camera_path
     from nearfield.render.gl.renderer import GLOptions
-    from nearfield.render.gl.viewer import Viewer, has_display
+    from nearfield.render.gl.viewer import Viewer, has_display, start_gui_import
     from nearfield.render.scene import load_scene
 
     if frames is not None and frames < 1:
@@ -388,6 +388,8 @@ def view(models, scene_path, options, renderer_kind, exposure, window_size, rend
     headless = headless or not has_display()
     if headless and frames is None:
         raise ConfigError("view: headless (no DISPLAY or --headless) needs --frames N")
+    if not headless:
+        start_gui_import()       # the panel's modules load while the model and scene do
     # the seed's interactive approximation first (fast on llvmpipe) unless the options ask
     # for the K-sample model; the panel switches it
     given = {o.partition("=")[0].strip(): o.partition("=")[2].strip() for o in options}

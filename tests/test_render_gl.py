@@ -444,3 +444,60 @@ def test_cli_render_gl_writes_exr_and_png(ctx, projector, tmp_path, beam):
     assert bad.exit_code == 2
     lines = [ln for ln in bad.output.strip().splitlines() if ln]
     assert len(lines) == 1 and "storage" in lines[0] and "int8" in lines[0]
+
+
+def test_rough_plastic_table_disk_cache(tmp_path, monkeypatch):
+    """The start-up cache of the roughplastic tables (``$NEARFIELD_CACHE_DIR``): the first
+    call computes and stores exactly the computed float32 table, a later process (the
+    in-memory level cleared) reads the file back instead of integrating, an unreadable
+    file is recomputed and rewritten, and an empty variable disables the disk level."""
+    from nearfield.render.gl import renderer as R
+    monkeypatch.setattr(R, "_PLASTIC_TABLES", {})
+    monkeypatch.setenv("NEARFIELD_CACHE_DIR", str(tmp_path / "cache"))
+    direct = R._rough_plastic_table_uncached(0.3, 1.5)
+    first = R.rough_plastic_table(0.3, 1.5)
+    assert first.dtype == np.float32 and np.array_equal(first, direct)
+    files = list((tmp_path / "cache").glob("rough_plastic_*.npy"))
+    assert len(files) == 1 and np.array_equal(np.load(files[0]), direct)
+    first[:] = 0                                   # callers get copies
+    assert np.array_equal(R.rough_plastic_table(0.3, 1.5), direct)
+    # a later process: served from the file (a marker table proves it was read)
+    marker = np.linspace(0.5, 0.9, 65).astype(np.float32)
+    np.save(files[0], marker)
+    R._PLASTIC_TABLES.clear()
+    assert np.array_equal(R.rough_plastic_table(0.3, 1.5), marker)
+    # a damaged file: recomputed and rewritten
+    files[0].write_bytes(b"not a table")
+    R._PLASTIC_TABLES.clear()
+    assert np.array_equal(R.rough_plastic_table(0.3, 1.5), direct)
+    assert np.array_equal(np.load(files[0]), direct)
+    # other (alpha, ior): another file; disabled: nothing written
+    R.rough_plastic_table(0.3, 1.25)
+    assert len(list((tmp_path / "cache").glob("*.npy"))) == 2
+    monkeypatch.setenv("NEARFIELD_CACHE_DIR", "")
+    assert R.plastic_cache_dir() is None
+    R._PLASTIC_TABLES.clear()
+    assert np.array_equal(R.rough_plastic_table(0.3, 1.5), direct)
+    assert len(list((tmp_path / "cache").glob("*.npy"))) == 2
+
+
+@pytest.mark.parametrize("draws", ["per_layer", "layered"])
+def test_only_the_shadow_program_drawn_with_is_compiled(ctx, projector, beam, draws):
+    """Start-up time: a renderer compiles the shadow program of its own shadow pass only
+    (none without shadows), and renders with it."""
+    from nearfield.render.gl.renderer import GLOptions, GLRenderer
+    small = replace(beam, camera=replace(beam.camera, width=16, height=12))
+    r = GLRenderer(ctx, small, [projector[1]], options=GLOptions(lookup="centre", shadow_size=256),
+                   shadow_draws=draws)
+    try:
+        own, other = ("shadow_prog1", "shadow_prog") if draws == "per_layer" else ("shadow_prog", "shadow_prog1")
+        assert own in r._res and other not in r._res
+        r.render()
+        assert r.shadow_passes == 1 and np.isfinite(r.image()).all() and r.image().max() > 0
+        r.set_options(GLOptions(lookup="centre", shadows="none"))
+        assert own not in r._res and other not in r._res
+        r.render()
+        r.set_options(GLOptions(lookup="centre", shadow_size=256))
+        assert own in r._res
+    finally:
+        r.release()

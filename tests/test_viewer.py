@@ -575,3 +575,50 @@ def test_cli_unreachable_display_is_one_line(projector_model, monkeypatch):
     code, out = _run(projector_model, "--frames", "1")
     lines = [line for line in out.splitlines() if line.strip()]
     assert code != 0 and len(lines) == 1 and lines[0].startswith("error: no window"), out
+
+
+# --------------------------------------------------------------------------------------
+# start-up work (issue 6: opens in ≤ 3 s on a 2-core machine)
+# --------------------------------------------------------------------------------------
+
+_STARTUP_PROBE = r"""
+import json, os, subprocess, sys
+spawned = []
+_popen = subprocess.Popen.__init__
+def record(self, args, *a, **k):
+    spawned.append(args if isinstance(args, str) else [str(x) for x in args])
+    return _popen(self, args, *a, **k)
+subprocess.Popen.__init__ = record
+from nearfield.cli import main
+try:
+    main(sys.argv[1:], standalone_mode=False)
+finally:
+    headless = {"glfw": "glfw" in sys.modules, "imgui": "imgui_bundle" in sys.modules}
+    from nearfield.render.gl.context import import_glfw
+    g = import_glfw()
+    print("PROBE " + json.dumps({"headless": headless, "library": g._glfw._name,
+                                 "env": os.environ.get("PYGLFW_LIBRARY"),
+                                 "python_children": [c for c in spawned if sys.executable in c]}))
+"""
+
+
+def test_headless_start_imports_no_window_or_gui_modules_and_glfw_spawns_nothing(
+        egl, projector_model, tmp_path):
+    """A headless run loads neither glfw nor Dear ImGui; importing glfw through
+    ``import_glfw`` loads the wheel's libglfw directly (pyGLFW's version probe runs a
+    Python subprocess per library it finds otherwise)."""
+    import sys
+
+    from nearfield.render.gl.context import _bundled_glfw
+    env = {k: v for k, v in os.environ.items() if k != "PYGLFW_LIBRARY"}
+    env.pop("DISPLAY", None)
+    res = subprocess.run([sys.executable, "-c", _STARTUP_PROBE, "view", str(projector_model), "--headless",
+                          "--frames", "1", "--window-size", "32", "24", "--option", "shadow_size=256"],
+                         capture_output=True, text=True, env=env, timeout=300)
+    assert res.returncode == 0, res.stderr[-2000:]
+    probe = json.loads(res.stdout.split("PROBE ", 1)[1])
+    assert probe["headless"] == {"glfw": False, "imgui": False}
+    bundled = _bundled_glfw()
+    if bundled is not None:
+        assert probe["env"] == bundled and os.path.samefile(probe["library"], bundled)
+        assert probe["python_children"] == []

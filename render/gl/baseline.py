@@ -33,6 +33,7 @@ class SeedBaselineRenderer(GLRenderer):
     """Same API as :class:`GLRenderer`; see the module docstring for the pass structure."""
 
     MEASURES_PER_PASS = 3
+    _uses_onepass_shadows = False     # its shadow pass draws with b_shadow_prog
 
     def __init__(self, ctx, scene, models, poses=None, options: GLOptions = GLOptions()):
         super().__init__(ctx, scene, models, poses, replace(options, **SEED_OPTIONS), shadow_draws="per_layer")

@@ -18,11 +18,13 @@ from __future__ import annotations
 
 import ctypes
 import ctypes.util
+import functools
 import os
+import sys
 
 from nearfield.errors import ConfigError
 
-__all__ = ["create_context", "RawGL", "GL_TEXTURE_2D_ARRAY"]
+__all__ = ["create_context", "RawGL", "GL_TEXTURE_2D_ARRAY", "import_glfw"]
 
 GL_TEXTURE0 = 0x84C0
 GL_TEXTURE_2D_ARRAY = 0x8C1A
@@ -77,11 +79,66 @@ def create_context(*, headless: bool | None = None, require: int = 450):
                       f"({'; '.join(errors)}); on a machine without a GPU install Mesa's EGL (libegl-mesa0)")
 
 
+def import_glfw():
+    """The ``glfw`` module (pyGLFW), imported without its start-up probe.
+
+    Unless ``PYGLFW_LIBRARY`` names a library, pyGLFW globs the library directories and
+    runs one Python *subprocess* per libglfw it finds to read its version (~0.1 s of CPU
+    each, more on a loaded machine). Where the wheel bundles libglfw (``glfw/x11``, or
+    ``glfw/wayland`` in a Wayland session or with ``PYGLFW_LIBRARY_VARIANT=wayland``, the
+    variant pyGLFW itself prefers) and no system libglfw is installed, this points
+    ``PYGLFW_LIBRARY`` at that file first, which pyGLFW loads directly; a
+    ``PYGLFW_LIBRARY`` already set, or a system libglfw, is left to pyGLFW."""
+    mod = sys.modules.get("glfw")
+    if mod is not None:
+        return mod
+    if not os.environ.get("PYGLFW_LIBRARY") and sys.platform.startswith("linux"):
+        lib = _bundled_glfw()
+        if lib is not None:
+            os.environ["PYGLFW_LIBRARY"] = lib
+    import glfw
+    return glfw
+
+
+def _bundled_glfw() -> str | None:
+    """The wheel's libglfw.so for pyGLFW's preferred variant, None when absent or when a
+    system libglfw exists (pyGLFW would then choose by version)."""
+    import glob
+    import importlib.util
+    spec = importlib.util.find_spec("glfw")
+    if spec is None or not spec.submodule_search_locations:
+        return None
+    package = list(spec.submodule_search_locations)[0]
+    variant = os.environ.get("PYGLFW_LIBRARY_VARIANT", "").lower()
+    if variant not in ("x11", "wayland"):
+        variant = "wayland" if os.environ.get("XDG_SESSION_TYPE") == "wayland" else "x11"
+    path = os.path.join(package, variant, "libglfw.so")
+    if not os.path.isfile(path):
+        return None
+    dirs = ["/usr/lib64", "/usr/local/lib64", "/usr/lib", "/usr/local/lib", "/usr/lib/x86_64-linux-gnu",
+            "/usr/lib/aarch64-linux-gnu", os.path.join(sys.prefix, "lib"),
+            *os.environ.get("LD_LIBRARY_PATH", "").split(":")]
+    if any(glob.glob(os.path.join(d, "libglfw*.so*")) for d in dirs if d):
+        return None
+    return path
+
+
+@functools.lru_cache(maxsize=None)
+def _library(name: str, soname: str):
+    """ctypes handle of a shared library: its usual soname first (dlopen, no subprocess),
+    else ``ctypes.util.find_library`` (which runs ldconfig / the compiler); None if absent."""
+    for candidate in (soname, None):
+        try:
+            return ctypes.CDLL(candidate or ctypes.util.find_library(name) or soname)
+        except OSError:
+            continue
+    return None
+
+
 def _egl_current() -> bool:
     """Whether an EGL context is current on this thread (then EGL resolves GL names)."""
-    try:
-        lib = ctypes.CDLL(ctypes.util.find_library("EGL") or "libEGL.so.1")
-    except OSError:
+    lib = _library("EGL", "libEGL.so.1")
+    if lib is None:
         return False
     f = lib.eglGetCurrentContext
     f.restype = ctypes.c_void_p
@@ -93,13 +150,11 @@ def _proc_loader():
     when an EGL context is current (headless, or a glfw window on the EGL API), else
     glXGetProcAddressARB."""
     if _egl_current():
-        lib = ctypes.CDLL(ctypes.util.find_library("EGL") or "libEGL.so.1")
-        get = lib.eglGetProcAddress
+        get = _library("EGL", "libEGL.so.1").eglGetProcAddress
     else:
-        try:
-            lib = ctypes.CDLL(ctypes.util.find_library("GL") or "libGL.so.1")
-        except OSError as e:
-            raise ConfigError(f"cannot load libGL for the current GL context ({e})") from None
+        lib = _library("GL", "libGL.so.1")
+        if lib is None:
+            raise ConfigError("cannot load libGL (libGL.so.1) for the current GL context")
         get = lib.glXGetProcAddressARB
     get.restype = ctypes.c_void_p
     get.argtypes = [ctypes.c_char_p]

@@ -25,6 +25,8 @@ from pathlib import Path
 
 import numpy as np
 
+from .context import import_glfw
+
 __all__ = ["ImguiAdapter", "glfw_key_map"]
 
 SHADERS = Path(__file__).resolve().parent / "shaders"
@@ -33,7 +35,7 @@ SHADERS = Path(__file__).resolve().parent / "shaders"
 def glfw_key_map() -> dict[int, object]:
     """glfw key code → ``imgui.Key`` for the keys a GUI panel needs (navigation, editing,
     letters, digits, modifiers)."""
-    import glfw
+    glfw = import_glfw()
     from imgui_bundle import imgui
     K = imgui.Key
     m = {glfw.KEY_TAB: K.tab, glfw.KEY_LEFT: K.left_arrow, glfw.KEY_RIGHT: K.right_arrow,
@@ -116,7 +118,7 @@ class ImguiAdapter:
         io = self._current()
         if self._key_map is None:
             self._key_map = glfw_key_map()
-        import glfw
+        glfw = import_glfw()
         io.add_key_event(imgui.Key.mod_ctrl, bool(mods & glfw.MOD_CONTROL))
         io.add_key_event(imgui.Key.mod_shift, bool(mods & glfw.MOD_SHIFT))
         io.add_key_event(imgui.Key.mod_alt, bool(mods & glfw.MOD_ALT))

@@ -229,7 +229,71 @@ def rough_reflectance(mu, alpha: float, eta: float, n: int = 256) -> np.ndarray:
 def rough_plastic_table(alpha: float, ior: float) -> np.ndarray:
     """(65,) float32: Mitsuba 3 roughplastic's external transmittance t(μ_i) = 1 − R(μ_i, η)
     at μ_i = max(i/63, 1e-6), i < 64, then its internal reflectance
-    R_int = 2·mean_i(R(μ_i, 1/η)·μ_i); η = ior / 1.000277 (air outside)."""
+    R_int = 2·mean_i(R(μ_i, 1/η)·μ_i); η = ior / 1.000277 (air outside).
+
+    The integration costs ~0.15 s of CPU (2 × 64 × 16 384 GGX evaluations), so the table is
+    kept per process and on disk (:func:`plastic_cache_dir`; one ``.npy`` per (α, ior),
+    keyed by the exact float values and by the bytecode of the functions that compute
+    it, so a change to the maths is never served a stale table). The cached bytes are the
+    computed ones: the result does not depend on the cache."""
+    return _plastic_table_cached(float(alpha), float(ior)).copy()
+
+
+def plastic_cache_dir():
+    """Folder of the on-disk cache of :func:`rough_plastic_table`: ``$NEARFIELD_CACHE_DIR``
+    (empty: no disk cache), else ``$XDG_CACHE_HOME/nearfield``, else ``~/.cache/nearfield``;
+    None when disabled."""
+    import os
+    from pathlib import Path
+    env = os.environ.get("NEARFIELD_CACHE_DIR")
+    if env is not None:
+        return Path(env) if env.strip() else None
+    base = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
+    return Path(base) / "nearfield"
+
+
+def _plastic_code_key() -> str:
+    import hashlib
+    import marshal
+    h = hashlib.sha256(np.__version__.encode())
+    for f in (_fresnel, rough_reflectance, _rough_plastic_table_uncached):
+        c = f.__code__
+        h.update(marshal.dumps((c.co_code, c.co_consts, c.co_names)))
+    return h.hexdigest()[:16]
+
+
+_PLASTIC_TABLES: dict[tuple[float, float], np.ndarray] = {}
+
+
+def _plastic_table_cached(alpha: float, ior: float) -> np.ndarray:
+    key = (alpha, ior)
+    if key in _PLASTIC_TABLES:
+        return _PLASTIC_TABLES[key]
+    folder = plastic_cache_dir()
+    path = None
+    if folder is not None:
+        path = folder / f"rough_plastic_{alpha.hex()}_{ior.hex()}_{_plastic_code_key()}.npy"
+        try:
+            tab = np.load(path, allow_pickle=False)
+            if tab.dtype == np.float32 and tab.shape == (65,) and np.isfinite(tab).all():
+                _PLASTIC_TABLES[key] = tab
+                return tab
+        except (OSError, ValueError, EOFError):
+            pass                  # absent or unreadable: compute (and rewrite) it
+    tab = _rough_plastic_table_uncached(alpha, ior)
+    _PLASTIC_TABLES[key] = tab
+    if path is not None:
+        try:
+            from nearfield.io import atomic_path
+            with atomic_path(path) as tmp:
+                with open(tmp, "wb") as f:
+                    np.save(f, tab, allow_pickle=False)
+        except OSError:
+            pass                  # a read-only or full cache only costs the next start time
+    return tab
+
+
+def _rough_plastic_table_uncached(alpha: float, ior: float) -> np.ndarray:
     eta = ior / 1.000277
     mu = np.maximum(np.arange(64) / 63.0, 1e-6)
     t = 1 - rough_reflectance(mu, alpha, eta)
@@ -279,6 +343,10 @@ class GLRenderer:
     ``poses``: 4×4 rigid transforms per model (default ``scene.light`` for each); the
     model frame → world is ``pose @ model.pose`` (:func:`nearfield.render.emitter.model_to_world`).
     """
+
+    #: whether the shadow pass draws with this class's shadow programs (the seed baseline
+    #: has its own)
+    _uses_onepass_shadows = True
 
     #: texture units: 0 measures, 1 shadow array, 2 shadow matrices, 3-5 baseline maps
     def __init__(self, ctx, scene: Scene, models: Sequence[LightFieldModel],
@@ -695,19 +763,25 @@ class GLRenderer:
         self._res["depth_prog"] = ctx.program(vertex_shader=_compose("scene_vs.glsl", {}),
                                               fragment_shader=_compose("depth_fs.glsl", {}))
         self._make_vaos()
-        if "GL_ARB_shader_viewport_layer_array" in ctx.extensions:   # no geometry shader
-            sp = ctx.program(vertex_shader=_compose("shadow_vs.glsl", {"LAYERED": "1", "VS_LAYER": "1"}),
-                             fragment_shader=_compose("shadow_fs.glsl", {}))
-        else:
-            sp = ctx.program(vertex_shader=_compose("shadow_vs.glsl", {"LAYERED": "1"}),
-                             geometry_shader=_compose("shadow_gs.glsl", {}),
-                             fragment_shader=_compose("shadow_fs.glsl", {}))
-        self._res["shadow_prog"] = sp
-        self._res["shadow_vao"] = ctx.vertex_array(sp, [(self._res_geo["caster_vbo"], "3f", "in_pos")])
-        sp1 = ctx.program(vertex_shader=_compose("shadow_vs.glsl", {}),
-                          fragment_shader=_compose("shadow_fs.glsl", {}))
-        self._res["shadow_prog1"] = sp1
-        self._res["shadow_vao1"] = ctx.vertex_array(sp1, [(self._res_geo["caster_vbo"], "3f", "in_pos")])
+        # only the shadow program this renderer's shadow pass draws with (start-up time:
+        # every program costs a compile, on llvmpipe a slow one)
+        if o.shadows == "none":
+            pass
+        elif self.shadow_draws == "layered":
+            if "GL_ARB_shader_viewport_layer_array" in ctx.extensions:   # no geometry shader
+                sp = ctx.program(vertex_shader=_compose("shadow_vs.glsl", {"LAYERED": "1", "VS_LAYER": "1"}),
+                                 fragment_shader=_compose("shadow_fs.glsl", {}))
+            else:
+                sp = ctx.program(vertex_shader=_compose("shadow_vs.glsl", {"LAYERED": "1"}),
+                                 geometry_shader=_compose("shadow_gs.glsl", {}),
+                                 fragment_shader=_compose("shadow_fs.glsl", {}))
+            self._res["shadow_prog"] = sp
+            self._res["shadow_vao"] = ctx.vertex_array(sp, [(self._res_geo["caster_vbo"], "3f", "in_pos")])
+        elif self._uses_onepass_shadows:
+            sp1 = ctx.program(vertex_shader=_compose("shadow_vs.glsl", {}),
+                              fragment_shader=_compose("shadow_fs.glsl", {}))
+            self._res["shadow_prog1"] = sp1
+            self._res["shadow_vao1"] = ctx.vertex_array(sp1, [(self._res_geo["caster_vbo"], "3f", "in_pos")])
         rp = ctx.program(vertex_shader=_compose("resolve_vs.glsl", {}),
                          fragment_shader=_compose("resolve_fs.glsl", {"SUPERSAMPLE": str(o.supersample)}))
         self._res["resolve_prog"] = rp

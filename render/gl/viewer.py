@@ -29,10 +29,11 @@ import numpy as np
 
 from nearfield.errors import BackendError, ConfigError
 
+from .context import import_glfw
 from .orbit import CameraPath, MouseControls, OrbitCamera, move_light
 
 __all__ = ["Viewer", "ViewResult", "signed_colormap", "tonemap", "auto_exposure",
-           "open_window", "has_display", "process_age", "NEGATIVE_RGB", "NEUTRAL_RGB",
+           "open_window", "has_display", "process_age", "start_gui_import", "NEGATIVE_RGB", "NEUTRAL_RGB",
            "POSITIVE_RGB", "LIGHT_STEP", "LIGHT_TURN"]
 
 SHADERS = Path(__file__).resolve().parent / "shaders"
@@ -101,6 +102,31 @@ def process_age() -> float | None:
         return None
 
 
+def start_gui_import() -> None:
+    """Import the GUI's modules (Dear ImGui: ``imgui_bundle``, ~0.1–0.2 s of CPU, mostly
+    loading its native library) on a background thread, so that the import overlaps the
+    start-up work that releases the GIL (glfw's window and context creation, the shadow-map
+    allocation: ctypes calls). Idempotent; a failed import is left to the later
+    ``import`` on the main thread, which then raises as usual (Python's import lock makes
+    the two imports one)."""
+    import sys
+    import threading
+    global _GUI_IMPORT
+    if _GUI_IMPORT is not None or "imgui_bundle" in sys.modules:
+        return
+
+    def work():
+        try:
+            import imgui_bundle.imgui  # noqa: F401
+        except Exception:        # reported by the main thread's own import
+            pass
+    _GUI_IMPORT = threading.Thread(target=work, name="nearfield-gui-import", daemon=True)
+    _GUI_IMPORT.start()
+
+
+_GUI_IMPORT = None
+
+
 def has_display() -> bool:
     """Whether a window system is reachable (X11 ``DISPLAY`` or ``WAYLAND_DISPLAY``)."""
     return bool(os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY"))
@@ -117,7 +143,7 @@ def open_window(width: int, height: int, title: str = "nearfield view", visible:
     (it coexists with EGL headless contexts in the same process, which a GLX context
     does not on Mesa), else through the native API (GLX). :class:`BackendError` when no
     window can be made."""
-    import glfw
+    glfw = import_glfw()
     import moderngl
     ok, why = _quiet_glfw(glfw.init)
     if not ok:
@@ -169,7 +195,7 @@ def _quiet_glfw(fn, *args):
     — errors do not escape as GLFWError warnings or exceptions."""
     import warnings
 
-    import glfw
+    glfw = import_glfw()
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always", glfw.GLFWError)
         try:
@@ -279,6 +305,8 @@ class Viewer:
         #: window's default: the GUI stays responsive on a slow GL)
         self.continuous = self.headless
         self._dirty = True
+        if self.gui_enabled:
+            start_gui_import()
         self._open_gl()
 
     # -- GL setup ------------------------------------------------------------------
@@ -317,7 +345,7 @@ class Viewer:
                 self.gui = ImguiAdapter(self.ctx, self._window_size(), self._fb_scale())
         except BaseException:
             if self.window is not None:
-                import glfw
+                glfw = import_glfw()
                 glfw.destroy_window(self.window)
                 glfw.terminate()
                 self.window = None
@@ -341,14 +369,14 @@ class Viewer:
     def _framebuffer_size(self) -> tuple[int, int]:
         if self.window is None:
             return self.size
-        import glfw
+        glfw = import_glfw()
         w, h = glfw.get_framebuffer_size(self.window)
         return max(int(w), 1), max(int(h), 1)
 
     def _window_size(self) -> tuple[int, int]:
         if self.window is None:
             return self.size
-        import glfw
+        glfw = import_glfw()
         return tuple(int(x) for x in glfw.get_window_size(self.window))
 
     def _fb_scale(self) -> tuple[float, float]:
@@ -389,7 +417,7 @@ class Viewer:
     # -- input (glfw signatures without the window; the tests call these directly) --
 
     def _install_callbacks(self) -> None:
-        import glfw
+        glfw = import_glfw()
         w = self.window
         glfw.set_mouse_button_callback(w, lambda _w, b, a, m: self.on_mouse_button(b, a, m))
         glfw.set_cursor_pos_callback(w, lambda _w, x, y: self.on_cursor(x, y))
@@ -401,7 +429,7 @@ class Viewer:
         return self.gui is not None and self.show_gui and self.gui.want_capture_mouse
 
     def on_mouse_button(self, button: int, action: int, mods: int = 0) -> None:
-        import glfw
+        glfw = import_glfw()
         pressed = action == glfw.PRESS
         if self.gui is not None:
             self.gui.mouse_button(button, pressed)
@@ -426,7 +454,7 @@ class Viewer:
             self.gui.char(codepoint)
 
     def on_key(self, key: int, action: int, mods: int = 0) -> None:
-        import glfw
+        glfw = import_glfw()
         if self.gui is not None:
             self.gui.key(key, action != glfw.RELEASE, mods)
         if action == glfw.RELEASE:
@@ -521,7 +549,7 @@ class Viewer:
             self.exposure = auto_exposure(self.renderer.image())
         self._display()
         if self.window is not None:
-            import glfw
+            glfw = import_glfw()
             self.ctx.screen.use()
             self.ctx.viewport = (0, 0, *self._fb_size)
             self._target_tex.use(0)
@@ -740,7 +768,7 @@ class Viewer:
             raise ConfigError("view --headless needs --frames N")
         if frames is not None:           # a scripted run measures every frame
             self.continuous = True
-        import glfw
+        glfw = import_glfw() if self.window is not None else None    # headless: no glfw at all
         first = None
         since = "process start" if process_age() is not None else "viewer start"
         sums = np.zeros(3)
@@ -795,7 +823,7 @@ class Viewer:
                   self._target, self._target_tex):
             o.release()
         if self.window is not None:
-            import glfw
+            glfw = import_glfw()
             glfw.destroy_window(self.window)
             glfw.terminate()
             self.window = None
