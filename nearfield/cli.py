@@ -232,6 +232,10 @@ RENDER_SUPERSAMPLE = 4
 @click.option("--truth", type=click.Path(file_okay=False, path_type=Path), default=None,
               help="Also render the scene lit by this dataset's original source (IMG_truth.exr) "
                    "and compare the model render with it.")
+@click.option("--recorded-only", is_flag=True,
+              help="With --truth: keep only the source's rays that the dataset's acquisition records "
+                   "(from a filter support on S to a recorded cell on M), separating the model's own "
+                   "error from light the rig never saw.")
 @click.option("--compare", "compare_path", type=click.Path(dir_okay=False, path_type=Path), default=None,
               help="Compare with this reference EXR: relative L2 error (last line), IMG_error.exr.")
 @click.option("--option", "gl_options", multiple=True, metavar="KEY=VALUE",
@@ -245,7 +249,7 @@ RENDER_SUPERSAMPLE = 4
 @click.option("-o", "--output", required=True, type=click.Path(dir_okay=False, path_type=Path),
               help="Image (.exr; a tone-mapped .png preview is written beside it).")
 def render(model, scene_path, backend, integrator, spp, max_depth, seed, variant, truth,
-           compare_path, gl_options, gl_renderer, output):
+           recorded_only, compare_path, gl_options, gl_renderer, output):
     """Render a scene lit by a light-field model (EXR + PNG preview).
 
     --backend mitsuba: global illumination (--integrator, --spp, --max-depth). --backend gl:
@@ -262,6 +266,8 @@ def render(model, scene_path, backend, integrator, spp, max_depth, seed, variant
         opts = GLOptions.parse(gl_options, base=GLOptions(supersample=RENDER_SUPERSAMPLE))
     elif gl_options:
         raise ConfigError("--option sets the GPU renderer; add --backend gl")
+    if recorded_only and truth is None:
+        raise ConfigError("--recorded-only restricts the --truth render; add --truth DATASET")
     if truth is not None and compare_path is not None:
         raise ConfigError("--truth and --compare both name a reference; give one")
     if output.suffix.lower() != ".exr":
@@ -284,7 +290,8 @@ def render(model, scene_path, backend, integrator, spp, max_depth, seed, variant
         img = render_model(model, scene, progress=_progress_bar("render", unit="pass"), **kw)
         how = f"mitsuba {integrator}, {spp} spp, max depth {max_depth}, seed {seed}"
     if truth is not None:   # before the first write: a broken truth dataset leaves nothing behind
-        ref = render_truth(truth, scene, progress=_progress_bar("render truth", unit="pass"), **kw)
+        ref = render_truth(truth, scene, progress=_progress_bar("render truth", unit="pass"),
+                           recorded_only=recorded_only, **kw)
     files = write_render(img, output)
     if truth is not None:
         files += write_render(ref, output.with_name(f"{output.stem}_truth.exr"))

@@ -401,6 +401,9 @@ def test_cli_render_errors(projector, small_scene, tmp_path):
                    "--option", "bogus=1", "-o", str(tmp_path / "x.exr")])
     assert r.exit_code == 2 and "bogus" in r.output, r.output
     assert len(r.output.strip().splitlines()) == 1
+    r = run(main, ["render", str(model), "--scene", str(small_scene), "--recorded-only",
+                   "-o", str(tmp_path / "x.exr")])
+    assert r.exit_code == 2 and "add --truth DATASET" in r.output, r.output
     bad = _write(tmp_path, BASE + "[[objects]]\ntype = 'cube'\nfoo = 1\n")
     r = run(main, ["render", str(model), "--scene", str(bad), "-o", str(tmp_path / "x.exr")])
     assert r.exit_code == 2 and "objects[0].foo: unknown key" in r.output
