@@ -24,7 +24,10 @@ covers the source — of the source's config: :func:`grid_spacing`), ``resolutio
 spp, integrator, max_depth, gl options).
 
 Per point: simulated acquisition time (the images; the truth planes are timed apart),
-processing time (incl. the storage codec), render time of the room scene, the relative L2
+processing time (incl. the storage codec), render time of the room scene (each wall clock,
+and beside it the process CPU time of the same span — every thread plus child processes,
+:func:`cpu_seconds` — which a shared machine's other load does not inflate; a journal from
+before CPU times were recorded still loads, its CPU figures blank), the relative L2
 error ‖E_model − E_true‖/‖E_true‖ on every evaluation plane, the error of the
 shift-invariant model against the exact one on the same planes (the seed's "≤ 8 %"), and the
 relative L2 error of the room rendered with the model against the room rendered with the
@@ -760,6 +763,9 @@ class RenderBackend(abc.ABC):
     float64, seconds per image)."""
 
     name = "?"
+    #: process CPU seconds (all threads, :func:`cpu_seconds`) of the span the last
+    #: :meth:`render` timed, per image; None when the back end does not measure it
+    last_cpu_s: float | None = None
 
     @abc.abstractmethod
     def available(self) -> str | None:
@@ -785,16 +791,19 @@ class MitsubaBackend(RenderBackend):
         from .render.mitsuba_render import render_model
         render_model(model, scene, integrator=choice.integrator, spp=1, max_depth=choice.max_depth,
                      seed=seed)
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), cpu_seconds()
         img = render_model(model, scene, integrator=choice.integrator, spp=choice.spp,
                            max_depth=choice.max_depth, seed=seed)
+        self.last_cpu_s = cpu_seconds() - c0
         return img, time.perf_counter() - t0
 
 
 class GLBackend(RenderBackend):
     """The GPU renderer (:mod:`nearfield.render.gl.renderer`): ``GLRenderer(ctx, scene,
     [model], options=GLOptions(**choice.gl))``; the time is the median wall-clock frame
-    time (``FrameTimings.total_ms``) over ``frames`` frames after ``warmup`` frames."""
+    time (``FrameTimings.total_ms``) over ``frames`` frames after ``warmup`` frames, the CPU
+    time (:attr:`last_cpu_s`) the mean over those frames (a software GL's rasteriser
+    threads are the process's own)."""
 
     name = "gl"
 
@@ -834,7 +843,9 @@ class GLBackend(RenderBackend):
             try:
                 for _ in range(self.warmup):
                     r.render()
+                c0 = cpu_seconds()
                 ms = [float(r.render().total_ms) for _ in range(self.frames)]
+                self.last_cpu_s = (cpu_seconds() - c0) / max(self.frames, 1)
                 img = np.asarray(r.image(), np.float64)[..., :3]
                 mv = []
                 if moving:
@@ -851,8 +862,18 @@ class GLBackend(RenderBackend):
         return img, ms, mv
 
     def render(self, model, scene, choice, seed):
+        self.last_cpu_s = None
         img, ms, _ = self.frame_times(model, scene, dict(choice.gl))
         return img, statistics.median(ms) / 1000.0
+
+
+def cpu_seconds() -> float:
+    """CPU seconds used so far by this process (every thread: Dr.Jit's and a software GL's
+    workers included) and by its waited-for child processes (user + system). Differences
+    of it beside the wall clock show how much a step computed, whatever else the shared
+    machine was doing."""
+    t = os.times()
+    return time.process_time() + t.children_user + t.children_system
 
 
 # ======================================================================================
@@ -884,12 +905,14 @@ class _Journal:
         io.write_json(self.path, self.data)
 
 
-def _images_done_time(marks, n_images):
-    """Seconds from start to the last acquisition image (before the truth planes)."""
-    for done, total, t in marks:
-        if done >= n_images:
-            return t
-    return marks[-1][2] if marks else 0.0
+def _images_done_time(marks, n_images, cpu: bool = False):
+    """Seconds from start to the last acquisition image (before the truth planes): wall
+    clock, or CPU (``cpu``) — marks are (done, total, wall s, CPU s)."""
+    k = 3 if cpu else 2
+    for m in marks:
+        if m[0] >= n_images:
+            return m[k]
+    return marks[-1][k] if marks else 0.0
 
 
 class StudyRunner:
@@ -957,22 +980,25 @@ class StudyRunner:
             return key, {**rec, "reused": True}
         self.progress(f"{point.source.name}: simulate-acquire {key}")
         marks = []
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), cpu_seconds()
 
         def prog(done, total):
-            marks.append((done, total, time.perf_counter() - t0))
+            marks.append((done, total, time.perf_counter() - t0, cpu_seconds() - c0))
         res = simulate(cfg, folder, resume=folder.exists(), progress=prog)
         self.calls["simulate"] += 1
-        total_s = time.perf_counter() - t0
+        total_s, total_cpu = time.perf_counter() - t0, cpu_seconds() - c0
         n_planes = len(cfg.evaluation.planes)
         n_tasks = marks[-1][1] if marks else 0
         n_img = n_tasks - n_planes
         img_s = _images_done_time(marks, n_img)
+        img_cpu = _images_done_time(marks, n_img, cpu=True)
         estimated = res.skipped > 0 and res.computed > 0
         if estimated:   # resumed: scale the images' time to the whole set
             img_s *= n_img / max(1, min(n_img, res.computed))
+            img_cpu *= n_img / max(1, min(n_img, res.computed))
         rec = {"folder": str(folder), "overrides": over, "acquisition_s": img_s,
-               "truth_s": max(0.0, total_s - img_s), "images": n_img, "samples": res.samples,
+               "truth_s": max(0.0, total_s - img_s), "acquisition_cpu_s": img_cpu,
+               "truth_cpu_s": max(0.0, total_cpu - img_cpu), "images": n_img, "samples": res.samples,
                "estimator": res.plan.estimator, "time_estimated": estimated}
         self.journal.put("acquisitions", key, rec)
         return key, {**rec, "reused": False}
@@ -988,7 +1014,7 @@ class StudyRunner:
             return mkey, {**rec, "reused": True}
         folder = self.work / "datasets" / akey
         self.progress(f"{point.source.name}: process {c.model}/{c.storage}")
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), cpu_seconds()
         storage = {"float32": "float32", "float16": "half", "srgbe": "float32"}[c.storage]
         res = process_dataset(folder, path, shift_invariant=(c.model == "shift_invariant"),
                     storage=storage)
@@ -997,12 +1023,13 @@ class StudyRunner:
         if c.storage == "srgbe":
             model, codec = _srgbe_roundtrip(load_model(path))
             save_model(model, path, storage="float32")
-        proc_s = time.perf_counter() - t0
+        proc_s, proc_cpu = time.perf_counter() - t0, cpu_seconds() - c0
         model = load_model(path)              # what is stored is what is judged
         self.progress(f"{point.source.name}: evaluate {c.model}/{c.storage}")
         t1 = time.perf_counter()
         planes = _evaluate(model, folder)
-        rec = {"file": str(path), "processing_s": proc_s, "evaluation_s": time.perf_counter() - t1,
+        rec = {"file": str(path), "processing_s": proc_s, "processing_cpu_s": proc_cpu,
+               "evaluation_s": time.perf_counter() - t1,
                "planes": planes, "kind": model.kind, "storage": c.storage, "codec": codec,
                "flux_W": res.report.get("flux_W"), "border_energy_fraction": res.report.get("border_energy_fraction"),
                "bytes": path.stat().st_size}
@@ -1073,9 +1100,10 @@ class StudyRunner:
         model = load_model(self.journal.get("models", mkey)["file"])
         self.progress(f"{point.source.name}: render {ch.backend} {ch.integrator if ch.backend == 'mitsuba' else ''}")
         scene = self.scene(room.scene, room.width, room.height)
+        be.last_cpu_s = None
         img, seconds = be.render(model, scene, ch, room.seed)
         self.calls["render"] += 1
-        out = {"render_s": seconds, "final": True}
+        out = {"render_s": seconds, "render_cpu_s": getattr(be, "last_cpu_s", None), "final": True}
         if ch.backend == "gl":
             out["gl_ms_per_frame"] = 1000.0 * seconds
         if truth is None:
@@ -1216,6 +1244,10 @@ def _point_record(point, cfg, akey, arec, mkey, mrec, rrec, glrec) -> dict:
     errs = [p["rel_l2"] for p in planes]
     acq, proc = arec["acquisition_s"], mrec["processing_s"]
     rend = rrec.get("render_s")
+    # CPU seconds (None where a journal from before they were recorded has none)
+    acq_cpu, proc_cpu, rend_cpu = arec.get("acquisition_cpu_s"), mrec.get("processing_cpu_s"), rrec.get("render_cpu_s")
+    total_cpu = (None if acq_cpu is None or proc_cpu is None or (rend is not None and rend_cpu is None)
+                 else acq_cpu + proc_cpu + (rend_cpu or 0.0))
     rec = {
         "id": point.id, "source": point.source.name, "memberships": [list(m) for m in point.memberships],
         "label": point.label,
@@ -1230,6 +1262,8 @@ def _point_record(point, cfg, akey, arec, mkey, mrec, rrec, glrec) -> dict:
         "acquisition_s": acq, "truth_s": arec.get("truth_s"), "processing_s": proc,
         "evaluation_s": mrec.get("evaluation_s"), "render_s": rend,
         "total_s": acq + proc + (rend or 0.0),
+        "acquisition_cpu_s": acq_cpu, "processing_cpu_s": proc_cpu, "render_cpu_s": rend_cpu,
+        "total_cpu_s": total_cpu,
         "planes": planes, "plane_error_mean": float(np.mean(errs)) if errs else None,
         "plane_error_max": float(np.max(errs)) if errs else None,
         "si_vs_exact_max": max((p["si_vs_exact"] for p in planes if "si_vs_exact" in p), default=None),
@@ -1280,7 +1314,8 @@ def pareto_front(points, time_key="total_s", error_key="plane_error_mean") -> li
 POINT_COLUMNS = ["source", "axis", "value", "id", "setup", "grid", "measures", "h_mm", "basis",
                  "dual_kind", "resolution", "spp", "effects", "model", "storage", "render_backend",
                  "render_spp", "render_integrator", "acquisition_s", "truth_s", "processing_s",
-                 "evaluation_s", "render_s", "total_s", "plane_error_mean", "plane_error_max",
+                 "evaluation_s", "render_s", "total_s", "acquisition_cpu_s", "processing_cpu_s",
+                 "render_cpu_s", "total_cpu_s", "plane_error_mean", "plane_error_max",
                  "si_vs_exact_max", "room_rel_l2", "room_noise_floor", "gl_ms_per_frame",
                  "model_bytes", "shared_dataset", "shared_model", "pareto"]
 PLANE_COLUMNS = ["source", "id", "axis", "value", "z", "rel_l2", "si_rel_l2", "si_vs_exact", "truth_noise"]
@@ -1589,7 +1624,9 @@ def _markdown(study, records, by_src, fronts, plots, truths, gl_reason, command,
           "planes are timed apart and not counted), *proc* processing (incl. the storage codec), "
           "*render* the room render (Mitsuba: wall clock of one image incl. scene load, after an untimed "
           "1-spp render that compiles the kernels; GL: median frame time); *total* = acq + proc + render. Times are wall-clock seconds on a "
-          "shared 2-core machine (noisy; use them as ratios and trends). *planes* is the mean "
+          "shared 2-core machine (noisy; use them as ratios and trends); *CPU s* is the process CPU time "
+          "(all threads, + child processes) of the same acq + proc + render spans (GL: mean per frame), "
+          "which the machine's other load does not inflate (– where not recorded). *planes* is the mean "
           "relative L2 error ‖E_model − E_true‖₂/‖E_true‖₂ over the evaluation planes (all points "
           "of a source use the same planes, pinned to its base configuration); *SI vs exact* the "
           "largest deviation of the shift-invariant model from the exact one over those planes; "
@@ -1626,8 +1663,8 @@ def _markdown(study, records, by_src, fronts, plots, truths, gl_reason, command,
         if ("pareto", s) in plots:
             L += [f"![Pareto {s}]({plots[('pareto', s)].name})", ""]
         front = fronts.get(s, set())
-        L += ["| axis | value | grid | acq s | proc s | render s | total s | planes | SI vs exact | room (noise floor) | Pareto |",
-              "|---|---|---|---|---|---|---|---|---|---|---|"]
+        L += ["| axis | value | grid | acq s | proc s | render s | total s | CPU s | planes | SI vs exact | room (noise floor) | Pareto |",
+              "|---|---|---|---|---|---|---|---|---|---|---|---|"]
         for r in recs:
             for a, v in (r["memberships"] if r["memberships"] else [("?", "?")]):
                 room = _pct(r.get("room_rel_l2"), 1)
@@ -1639,7 +1676,7 @@ def _markdown(study, records, by_src, fronts, plots, truths, gl_reason, command,
                          f"{'*' if r.get('acquisition_time_estimated') else ''}"
                          f"{' (shared)' if r.get('shared_dataset') else ''} | "
                          f"{_sec(r['processing_s'])} | {_sec(r['render_s'])} | {_sec(r['total_s'])} | "
-                         f"{_pct(r['plane_error_mean'])} | {_pct(r.get('si_vs_exact_max'))} | {room} | "
+                         f"{_sec(r.get('total_cpu_s'))} | {_pct(r['plane_error_mean'])} | {_pct(r.get('si_vs_exact_max'))} | {room} | "
                          f"{'●' if r['id'] in front else ''} |")
                 break
         L.append("")

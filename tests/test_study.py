@@ -279,12 +279,18 @@ def test_tiny_study_resume_and_report(tmp_path, monkeypatch):
     base = next(r for r in recs if ["base", "base"] in r["memberships"])
     assert srgbe["reused_dataset"] and srgbe["dataset_key"] == base["dataset_key"]
     assert srgbe["acquisition_s"] == base["acquisition_s"]
+    assert srgbe["acquisition_cpu_s"] == base["acquisition_cpu_s"]
     # sRGBE: each coefficient within half a quantisation step 2^e/510 ≤ (2/255)·max|RGB|
     assert 0 < srgbe["codec"]["coefficient_rel_l2"] < 2 / 255
     for r in recs:
         assert [p["z"] for p in r["planes"]] == [0.11, 3.0]
         assert all(p["rel_l2"] > 0 for p in r["planes"])
         assert r["total_s"] == pytest.approx(r["acquisition_s"] + r["processing_s"] + r["render_s"])
+        # process CPU time beside the wall clock, for the same spans
+        for k in ("acquisition_cpu_s", "processing_cpu_s", "render_cpu_s"):
+            assert isinstance(r[k], float) and r[k] > 0, k
+        assert r["total_cpu_s"] == pytest.approx(r["acquisition_cpu_s"] + r["processing_cpu_s"]
+                                                 + r["render_cpu_s"])
         assert r["room_rel_l2"] is not None and r["room_rel_l2"] > 0
         if r["model"] == "exact":
             assert all("si_vs_exact" in p for p in r["planes"])
@@ -304,7 +310,10 @@ def test_tiny_study_resume_and_report(tmp_path, monkeypatch):
     for row in rows:
         r = by_id[row["id"]]
         assert float(row["plane_error_mean"]) == pytest.approx(r["plane_error_mean"], rel=1e-5)
+        assert float(row["total_cpu_s"]) == pytest.approx(r["total_cpu_s"], rel=1e-5)
         assert row["grid"] == r["grid"]
+    results = json.loads((out / "results.json").read_text())
+    assert "render_cpu_s" in json.dumps(results)
     front = S.pareto_front(recs)
     assert {row["id"] for row in rows if row["pareto"] == "True"} == {recs[k]["id"] for k in front}
     with open(out / "planes.csv", newline="") as f:
@@ -314,9 +323,39 @@ def test_tiny_study_resume_and_report(tmp_path, monkeypatch):
     for claim in ("Shift-invariant error bound", "20× more polygons", "Grid size vs frame rate"):
         assert claim in md
     assert "| grid | 4x4 | 4x4 |" in md
+    assert "| total s | CPU s |" in md
     # the resolved study beside the report loads from there and expands to the same points
     again = S.load_study(out / "study.toml")
     assert [p.id for p in S.expand(again)] == [p.id for p in S.expand(st)]
+
+    # a journal from before CPU times were recorded: still loads, nothing is recomputed,
+    # and the CPU figures are blank (CSV) / – (report)
+    jpath = out / S.JOURNAL
+    journal = json.loads(jpath.read_text())
+    for section in ("acquisitions", "models", "points"):
+        for rec in journal[section].values():
+            for k in [k for k in rec if k.endswith("_cpu_s")]:
+                del rec[k]
+    jpath.write_text(json.dumps(journal))
+    res = S.run_study(st, out, command="nearfield study tiny.toml -o out")
+    assert counts == {"simulate": 2, "process": 3}
+    assert all(r.get("total_cpu_s") is None for r in res["points"])
+    with open(out / "points.csv", newline="") as f:
+        rows = list(csv.DictReader(f))
+    assert rows and all(row["total_cpu_s"] == "" and row["render_cpu_s"] == "" for row in rows)
+    md = (out / "report.md").read_text()
+    line = next(ln for ln in md.splitlines() if ln.startswith("| grid | 4x4 |"))
+    cells = [c.strip() for c in line.split("|")]
+    assert cells[8] == "–" and cells[7] != "–"          # CPU s blank, total s kept
+
+
+def test_images_done_time_wall_and_cpu():
+    """Acquisition marks (done, total, wall s, CPU s): the time at the last image, before
+    the truth planes; the last mark when the images never all finished."""
+    marks = [(1, 5, 0.5, 0.9), (2, 5, 1.0, 1.7), (3, 5, 1.6, 2.2), (4, 5, 2.0, 2.5), (5, 5, 2.4, 2.8)]
+    assert S._images_done_time(marks, 3) == 1.6 and S._images_done_time(marks, 3, cpu=True) == 2.2
+    assert S._images_done_time(marks[:2], 3) == 1.0 and S._images_done_time(marks[:2], 3, cpu=True) == 1.7
+    assert S._images_done_time([], 3) == 0.0 and S._images_done_time([], 3, cpu=True) == 0.0
 
 
 def test_cli_study_list(tmp_path):
