@@ -103,7 +103,6 @@ def import_glfw():
 def _bundled_glfw() -> str | None:
     """The wheel's libglfw.so for pyGLFW's preferred variant, None when absent or when a
     system libglfw exists (pyGLFW would then choose by version)."""
-    import glob
     import importlib.util
     spec = importlib.util.find_spec("glfw")
     if spec is None or not spec.submodule_search_locations:
@@ -118,8 +117,13 @@ def _bundled_glfw() -> str | None:
     dirs = ["/usr/lib64", "/usr/local/lib64", "/usr/lib", "/usr/local/lib", "/usr/lib/x86_64-linux-gnu",
             "/usr/lib/aarch64-linux-gnu", os.path.join(sys.prefix, "lib"),
             *os.environ.get("LD_LIBRARY_PATH", "").split(":")]
-    if any(glob.glob(os.path.join(d, "libglfw*.so*")) for d in dirs if d):
-        return None
+    for d in dirs:
+        try:
+            names = os.listdir(d) if d else ()
+        except OSError:
+            continue
+        if any(n.startswith(("libglfw", "glfw")) and ".so" in n for n in names):
+            return None
     return path
 
 
