@@ -622,3 +622,19 @@ def test_headless_start_imports_no_window_or_gui_modules_and_glfw_spawns_nothing
     if bundled is not None:
         assert probe["env"] == bundled and os.path.samefile(probe["library"], bundled)
         assert probe["python_children"] == []
+
+
+def test_exit_while_the_gui_modules_import_is_clean():
+    """The background ImGui import is joined at exit: an error right after it started (a
+    missing model) exits with the error's status, not a crash in the native module's
+    initialisation (SIGSEGV / abort)."""
+    import sys
+    # the exit lands in the native initialisation for delays of a few 10 ms here (a daemon
+    # thread crashed 4 in 6 such exits); several delays cover a faster or slower machine
+    code = ("import sys, time; from nearfield.render.gl.viewer import start_gui_import; "
+            "start_gui_import(); time.sleep(float(sys.argv[1])); print('error: early', file=sys.stderr); "
+            "sys.exit(2)")
+    for delay in (0.0, 0.01, 0.02, 0.03, 0.05, 0.08):
+        res = subprocess.run([sys.executable, "-c", code, str(delay)], capture_output=True, text=True,
+                             timeout=120)
+        assert res.returncode == 2 and res.stderr.strip() == "error: early", (delay, res.stderr[-500:])

@@ -120,7 +120,9 @@ def start_gui_import() -> None:
             import imgui_bundle.imgui  # noqa: F401
         except Exception:        # reported by the main thread's own import
             pass
-    _GUI_IMPORT = threading.Thread(target=work, name="nearfield-gui-import", daemon=True)
+    # not a daemon: the interpreter joins it before finalising (exiting during the native
+    # module's initialisation — an early error — would crash the process)
+    _GUI_IMPORT = threading.Thread(target=work, name="nearfield-gui-import", daemon=False)
     _GUI_IMPORT.start()
 
 
