@@ -179,7 +179,7 @@ def _ldconfig_candidates(timeout_s: float = 5.0) -> list[Path]:
     return found
 
 
-def _candidate_paths() -> list[Path]:
+def _candidate_paths(*, ldconfig: bool = True) -> list[Path]:
     dirs: list[Path] = [Path(d) for d in _SEARCH_DIRS]
     for pattern in _SEARCH_GLOBS:
         dirs.extend(Path(p) for p in sorted(glob.glob(pattern)))
@@ -194,7 +194,8 @@ def _candidate_paths() -> list[Path]:
                 out.extend(sorted(d.glob("libLLVM*.so*")))
         except OSError:
             continue
-    out.extend(_ldconfig_candidates())
+    if ldconfig:
+        out.extend(_ldconfig_candidates())
     return out
 
 
@@ -211,9 +212,17 @@ def find_libllvm(min_version: int = MIN_LLVM_VERSION) -> Path | None:
     env = os.environ.get(ENV_LIBLLVM)
     if env and Path(env).is_file():
         return Path(env)
+    # the library folders first; `ldconfig -p` (a subprocess, ~10 ms at every import) only
+    # when they hold nothing suitable
+    return _best_libllvm(_candidate_paths(ldconfig=False), min_version) or \
+        _best_libllvm(_ldconfig_candidates(), min_version)
+
+
+def _best_libllvm(candidates, min_version: int) -> Path | None:
+    """The highest-version libLLVM ≥ ``min_version`` among ``candidates`` (resolved), or None."""
     best: tuple[tuple[int, ...], Path] | None = None
     seen: set[Path] = set()
-    for cand in _candidate_paths():
+    for cand in candidates:
         version = _version_of(cand)
         if version is None or version[0] < min_version:
             continue

@@ -77,9 +77,22 @@ def test_find_libllvm_picks_the_highest(tmp_path: Path, monkeypatch: pytest.Monk
     link = tmp_path / "libLLVM-19.so"
     link.symlink_to("libLLVM.so.19.1")
     (tmp_path / "libLLVM.so.21.1").write_bytes(b"not an ELF file")  # ignored: not loadable
-    monkeypatch.setattr(backend, "_candidate_paths", lambda: [*files, link, tmp_path / "libLLVM.so.21.1"])
+    monkeypatch.setattr(backend, "_candidate_paths",
+                        lambda **kw: [*files, link, tmp_path / "libLLVM.so.21.1"])
+    asked = []
+    monkeypatch.setattr(backend, "_ldconfig_candidates", lambda: asked.append(1) or [])
     assert backend.find_libllvm() == (tmp_path / "libLLVM.so.19.1").resolve()
+    assert not asked                      # the folders had one: no ldconfig subprocess
     assert backend.find_libllvm(min_version=20) is None
+    assert asked == [1]                   # nothing suitable in the folders: ldconfig asked
+
+
+def test_find_libllvm_falls_back_to_ldconfig(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    lib = _fake_elf(tmp_path / "libLLVM.so.18.1")
+    monkeypatch.delenv(backend.ENV_LIBLLVM, raising=False)
+    monkeypatch.setattr(backend, "_candidate_paths", lambda **kw: [])
+    monkeypatch.setattr(backend, "_ldconfig_candidates", lambda: [lib])
+    assert backend.find_libllvm() == lib.resolve()
 
 
 def test_find_libllvm_keeps_existing_env(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
