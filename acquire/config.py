@@ -185,6 +185,7 @@ class SimulationConfig:
     truth_noise: float = 0.003
     truth_spp: int = 256
     truth_max_spp: int = 65536
+    window: str = "tile"
 
 
 @dataclass(frozen=True)
@@ -227,6 +228,8 @@ class AcquisitionConfig:
                     v = {"t_min": v.t_min, "t_max": v.t_max, "levels": v.levels}
                 elif isinstance(v, tuple):
                     v = list(v)
+                if obj is self.simulation and f.name == "window" and v == "tile":
+                    continue        # the default is left out: datasets made before it stay byte-identical
                 out[f.name] = v
             return out
         g = self.grid
@@ -460,7 +463,7 @@ def _effects(r: Reader) -> EffectsConfig:
 
 
 def _simulation(r: Reader) -> SimulationConfig:
-    from .estimator import SAMPLERS, check_sample_count
+    from .estimator import SAMPLERS, WINDOW_SAMPLING, check_sample_count
     spp = r.integer("spp", 64)
     if spp < 1:
         r.fail("spp", f"must be ≥ 1, got {spp}")
@@ -474,7 +477,8 @@ def _simulation(r: Reader) -> SimulationConfig:
                          r.string("estimator", "auto", choices=("auto", "direct", "volpath")),
                          r.number("truth_noise", 0.003, positive=True),
                          r.integer("truth_spp", 256, minimum=1),
-                         r.integer("truth_max_spp", 65536, minimum=1))
+                         r.integer("truth_max_spp", 65536, minimum=1),
+                         r.string("window", "tile", choices=WINDOW_SAMPLING))
     r.done()
     return s
 

@@ -29,12 +29,17 @@ import numpy as np
 
 from nearfield.errors import ConfigError
 
-from .transmittance import FilterTransmittance, WindowDensity, shadow_mask
+from .transmittance import FilterTransmittance, ProductWindow, WindowDensity, shadow_mask
 
 __all__ = ["CellGrid", "CellQuads", "IrradianceEstimate", "cell_irradiance", "SAMPLERS",
-           "DEFAULT_CHUNK_LANES"]
+           "WINDOW_SAMPLING", "window_box", "DEFAULT_CHUNK_LANES"]
 
 SAMPLERS = ("multijitter", "ldsampler", "independent")
+#: How the filter-window strategy draws y on S: "tile" ∝ |t| inside the conservative shadow
+#: of an 8×8 receiver tile (the default); "rect" the same density restricted, per receiver
+#: point, to the rectangle on S that can carry light to that point (bounding box of the
+#: patches' footprints, ∩ the slide's pre-image for the projector) — see :func:`window_box`.
+WINDOW_SAMPLING = ("tile", "rect")
 DEFAULT_CHUNK_LANES = 1 << 22
 
 
@@ -180,6 +185,58 @@ def _make_sampler(mi, kind: str, spp: int):
     return s
 
 
+def window_box(mi, source_kernel, z_receiver: float, z_s: float, pad: float = 1e-6):
+    """box_of(x) → (u_lo, u_hi, v_lo, v_hi, disk) [m] on S outside which no light of the
+    source reaches receiver point x (plane z_receiver) through S; disk = (c_u, c_v, R), the
+    exact footprint when the source is one flat disk (else None).
+
+    Each emitting patch (disk of centre c, normal n, radius r) lies in the ball of radius r
+    around c, with p_z within c_z ± r·sin(tilt); its crossings y = (1 − s)p + s·x,
+    s = (z_S − p_z)/(z_x − p_z), lie in the disks of centre (1 − s)c + s·x and radius
+    (1 − s)r, whose union over the s range has the bounding box of its two end disks (every
+    extent is linear in s). For the slide projector (aperture at z = 0), light leaves only
+    towards slide points q = κx + (1 − κ)p, κ = D/z_x, inside the W × H slide, i.e.
+    y ∈ s·x + (1 − s)(q − κx)/(1 − κ) with s = z_S/z_x: a second rectangle, intersected.
+    ``pad`` [m] widens the box against float32 round-off (a larger box stays exact)."""
+    import drjit as dr
+    ends = []
+    for centre, normal, radius, _pmf in source_kernel.patches:
+        c = np.asarray(centre, float)
+        sin_t = float(np.hypot(normal[0], normal[1]) / max(np.linalg.norm(normal), 1e-300))
+        for z in sorted({c[2] - radius * sin_t, c[2] + radius * sin_t}):
+            s = float(np.clip((z_s - z) / max(z_receiver - z, 1e-12), 0.0, 1.0))
+            ends.append((s, float((1 - s) * c[0]), float((1 - s) * c[1]), float((1 - s) * radius)))
+    src = getattr(source_kernel, "src", None)
+    slide = None
+    if all(hasattr(src, a) for a in ("focus_distance", "image_width", "image_height", "aperture_radius")):
+        kappa = src.focus_distance / z_receiver
+        s = z_s / z_receiver
+        if abs(1.0 - kappa) > 1e-6 and 0.0 <= s < 1.0:
+            g = (1.0 - s) / (1.0 - kappa)           # y = (s − gκ)·x + g·q
+            slide = (s - g * kappa, g, 0.5 * src.image_width, 0.5 * src.image_height)
+
+    def box_of(x):
+        lo_u = lo_v = hi_u = hi_v = None
+        for s, cx, cy, r in ends:
+            a_u, b_u = cx + s * x.x - r, cx + s * x.x + r
+            a_v, b_v = cy + s * x.y - r, cy + s * x.y + r
+            lo_u = a_u if lo_u is None else dr.minimum(lo_u, a_u)
+            hi_u = b_u if hi_u is None else dr.maximum(hi_u, b_u)
+            lo_v = a_v if lo_v is None else dr.minimum(lo_v, a_v)
+            hi_v = b_v if hi_v is None else dr.maximum(hi_v, b_v)
+        if slide is not None:
+            a, g, hw, hh = slide
+            gw, gh = abs(g) * hw, abs(g) * hh
+            lo_u, hi_u = dr.maximum(lo_u, a * x.x - gw), dr.minimum(hi_u, a * x.x + gw)
+            lo_v, hi_v = dr.maximum(lo_v, a * x.y - gh), dr.minimum(hi_v, a * x.y + gh)
+        disk = None
+        if len(ends) == 1:              # one flat disk: its footprint is exactly a disk
+            s, cx, cy, r = ends[0]
+            disk = (cx + s * x.x, cy + s * x.y, r + pad)
+        return lo_u - pad, hi_u + pad, lo_v - pad, hi_v + pad, disk
+    return box_of
+
+
 def _chunk_seed(seed: int, chunk: int) -> int:
     # splitmix-style mixing keeps chunk seeds decorrelated and deterministic
     x = (int(seed) * 0x9E3779B97F4A7C15 + chunk * 0xBF58476D1CE4E5B9 + 1) & 0xFFFFFFFFFFFFFFFF
@@ -189,7 +246,7 @@ def _chunk_seed(seed: int, chunk: int) -> int:
 
 def cell_irradiance(mi, source_kernel, receiver, transmittance: FilterTransmittance, z_s: float, *,
                     spp: int, seed: int, delta: bool = False, response_exponent: float = 0.0,
-                    sampler: str = "multijitter", mis: bool = True,
+                    sampler: str = "multijitter", mis: bool = True, window: str = "tile",
                     chunk_lanes: int = DEFAULT_CHUNK_LANES) -> IrradianceEstimate:
     """Cell-averaged irradiance on ``receiver`` (see module docstring).
 
@@ -200,6 +257,11 @@ def cell_irradiance(mi, source_kernel, receiver, transmittance: FilterTransmitta
     samples where the filter is zero over most of the aperture; window sampling alone
     wastes them where the window is much larger than the aperture; MIS keeps the better
     of the two everywhere. Ignored for the open plate and point sources.
+    window: :data:`WINDOW_SAMPLING` — "rect" restricts the second strategy's density to
+    each receiver point's own footprint rectangle (exact restriction of the tabulated
+    density, :func:`~.tabulated.rect_kernel`): no sample is spent where that point cannot
+    receive light (the aperture footprint's bounding box is ~π/4 full; for the projector
+    the slide's edge cuts it in the beam's penumbra). Same expectation, other noise.
     """
     import drjit as dr
     if isinstance(spp, bool) or int(spp) != spp or int(spp) < 1:
@@ -211,7 +273,13 @@ def cell_irradiance(mi, source_kernel, receiver, transmittance: FilterTransmitta
     if mis and not delta and transmittance.sign != "open":
         density = WindowDensity.build(transmittance, shadow_mask(
             source_kernel.patches, receiver.z, z_s), receiver.box())
+    if window not in WINDOW_SAMPLING:
+        raise ConfigError(f"simulation.window must be one of {', '.join(WINDOW_SAMPLING)}, got {window!r}")
     dens = density.kernel(mi) if density is not None else None
+    if density is not None and window == "rect":
+        product = ProductWindow.build(transmittance)
+        if product is not None:
+            dens = product.kernel(mi, window_box(mi, source_kernel, receiver.z, z_s))
     guide = getattr(source_kernel, "guide", None)
     if guide is not None and not guide.useful(receiver.z):
         guide = None

@@ -81,6 +81,14 @@ def make_plan(cfg: AcquisitionConfig) -> Plan:
                            "Dr.Jit kernel, MIS of emitter sampling and filter-window sampling"
                            + (" and slide sampling" if src.type_name == "slide_projector" else "")
                            + f", {sim.sampler} sampler")
+            if sim.window == "rect" and not fx.print_model:
+                reasons.append("simulation.window = \"rect\": the window strategy samples the exact separable "
+                               "|t| inside each receiver point's own footprint on S (aperture chord ∩ slide "
+                               "pre-image), so no sample lands where that point receives no light; same "
+                               "expectation as \"tile\", ≈ 3× less time at equal noise on slide_projector_A")
+            elif sim.window == "rect":
+                reasons.append("simulation.window = \"rect\" has no effect on a printed (rasterised) filter, "
+                               "which is not separable: the tile density is used")
     if src.delta:
         transport = "point"
     elif src.analytic:

@@ -31,7 +31,7 @@ from nearfield.filters import PrintModel, SplitFilter
 
 from .tabulated import Tabulated2D
 
-__all__ = ["PiecewiseTable", "FilterTransmittance", "WindowDensity", "piecewise_table",
+__all__ = ["PiecewiseTable", "FilterTransmittance", "WindowDensity", "ProductWindow", "piecewise_table",
            "shadow_mask", "FILTER_SIGNS"]
 
 FILTER_SIGNS = ("positive", "negative", "signed", "open")
@@ -300,6 +300,206 @@ class WindowDensity:
             return mi.UInt32(j) * n_x + mi.UInt32(i)
 
         return (lambda x, xi: tsample(tile(x), xi)), (lambda x, u, v: tpdf(tile(x), u, v))
+
+
+
+#: Sign patterns (u factor, v factor) whose product makes each split part of D = φ̃_i(u)·φ̃_j(v):
+#: t⁺ lives where the factors agree in sign, t⁻ where they differ, |D| everywhere.
+_SIGN_PARTS = {"positive": ((0, 0), (1, 1)), "negative": ((0, 1), (1, 0)),
+               "signed": ((0, 0), (1, 1), (0, 1), (1, 0))}
+
+
+@dataclass(frozen=True)
+class ProductWindow:
+    """Density on S ∝ |t(y)| restricted, per receiver point, to a rectangle (the part of S
+    that can light that point, :func:`~.estimator.window_box`) — product sampling of
+    filter × aperture footprint, an alternative second strategy of the direct estimator.
+
+    The dual factorises, D(u, v) = φ̃_i(u)·φ̃_j(v), so each split part is a sum of
+    separable terms: t⁺·scale = φ̃_i⁺φ̃_j⁺ + φ̃_i⁻φ̃_j⁻, t⁻·scale = φ̃_i⁺φ̃_j⁻ + φ̃_i⁻φ̃_j⁺
+    (φ⁺ = max(φ, 0), φ⁻ = max(−φ, 0)). Each 1D factor is tabulated as a float64 CDF of its
+    cell integrals on a fine lattice (``sub`` cells per polynomial interval, Gauss–Legendre
+    integrals of the exact piecewise polynomial), so the restriction to [a, b] is
+    F(b) − F(a): the sampler picks a term with probability ∝ its restricted mass
+    M_c = ΔF_u,c·ΔF_v,c, then u and v by bisection of the restricted 1D CDFs; the remainders
+    place the point, keeping the stratification of ξ. The reported pdf,
+    Σ_c f_u,c(u)·f_v,c(v) / Σ_c M_c, is built from the same float64 numbers the sampler
+    inverts (realised up to float64 round-off). It follows t to the lattice resolution
+    (~0.1 mm at h = 1 cm), so within the rectangle ∩ footprint the weight is ≈ constant.
+    Printed rasters are not separable: :meth:`build` returns None for them (and for the
+    open plate)."""
+
+    cdf: np.ndarray                    # (4, n + 1) float64: u⁺, u⁻, v⁺, v⁻ (padded to one n)
+    n: tuple[int, int]                 # cells along u, v
+    origin: tuple[float, float]        # lattice start on S [m]
+    cell: tuple[float, float]          # lattice cell [m]
+    parts: tuple                       # sign terms, see _SIGN_PARTS
+    norm: float                        # 1/scale: t = norm·Σ terms
+
+    @classmethod
+    def build(cls, filt: "FilterTransmittance", sub: int = 64, order: int = 6) -> "ProductWindow | None":
+        if filt.sign == "open" or filt.raster is not None or filt.table_u is None:
+            return None
+        gx, gw = np.polynomial.legendre.leggauss(order)
+        gx, gw = 0.5 * (gx + 1.0), 0.5 * gw
+        rows, ns, origin, cell = [], [], [], []
+        for table, c, h in ((filt.table_u, filt.centre[0], filt.h[0]), (filt.table_v, filt.centre[1], filt.h[1])):
+            n = len(table.coeffs) * sub
+            w = table.step / sub                                  # units of h
+            lo = table.x0 + w * np.arange(n)
+            vals = table.value(lo[:, None] + w * gx[None, :])     # (n, order)
+            for part in (np.maximum(vals, 0.0), np.maximum(-vals, 0.0)):
+                f = (part * gw).sum(axis=1)                       # cell integral / cell width
+                rows.append(np.concatenate([[0.0], np.cumsum(f)]))
+            ns.append(n)
+            origin.append(c + table.x0 * h)
+            cell.append(w * h)
+        m = max(ns) + 1
+        cdf = np.stack([np.pad(r, (0, m - len(r)), mode="edge") for r in rows])
+        return cls(cdf, (ns[0], ns[1]), (origin[0], origin[1]), (cell[0], cell[1]),
+                   _SIGN_PARTS[filt.sign], 1.0 / filt.scale)
+
+    def pdf_numpy(self, u, v, box) -> np.ndarray:
+        """Reference density [1/m²] at (u, v) for the rectangle box = (u0, u1, v0, v1)."""
+        u, v = np.asarray(u, np.float64), np.asarray(v, np.float64)
+
+        def F(k, x, axis):
+            n = self.n[axis]
+            f = np.clip((x - self.origin[axis]) / self.cell[axis], 0.0, n)
+            return np.interp(f, np.arange(n + 1), self.cdf[k, :n + 1])
+
+        def dens(k, x, axis):
+            n = self.n[axis]
+            f = (x - self.origin[axis]) / self.cell[axis]
+            i = np.clip(np.floor(f).astype(np.int64), 0, n - 1)
+            ok = (f >= 0) & (f < n)
+            return np.where(ok, self.cdf[k, i + 1] - self.cdf[k, i], 0.0)
+        total, num = 0.0, 0.0
+        for pu, pv in self.parts:
+            total = total + (F(pu, box[1], 0) - F(pu, box[0], 0)) * (F(2 + pv, box[3], 1) - F(2 + pv, box[2], 1))
+            num = num + dens(pu, u, 0) * dens(2 + pv, v, 1)
+        inside = (u >= box[0]) & (u < box[1]) & (v >= box[2]) & (v < box[3])
+        with np.errstate(divide="ignore", invalid="ignore"):
+            out = np.where(inside & (total > 0), num / total, 0.0)
+        return out / (self.cell[0] * self.cell[1])
+
+    def kernel(self, mi, box_of):
+        """(sample(x, ξ) → (u, v, pdf), pdf(x, u, v)) for Dr.Jit arrays; x: receiver point,
+        ``box_of(x)`` → (u_lo, u_hi, v_lo, v_hi, disk) [m], disk = (c_u, c_v, R) or None.
+
+        With a disk (the footprint of one flat aperture) v is drawn inside the disk's chord
+        at the drawn u (∩ [v_lo, v_hi]): no sample lands in the box's corners outside the
+        disk. Term c is chosen with probability M_c/ΣM from the box masses, u ∝ f_u,c on
+        [u_lo, u_hi], v ∝ f_v,c on the chord, so
+        pdf = Σ_c f_u,c(u)·ΔF_v,c(box)·f_v,c(v) / (ΣM·ΔF_v,c(chord(u))) (terms with an
+        empty chord are 0: a sub-density, which the balance heuristic accepts)."""
+        import drjit as dr
+        F64 = mi.Float64
+        m = self.cdf.shape[1]
+        flat = F64(np.ascontiguousarray(self.cdf).ravel())
+        op = lambda v: dr.opaque(mi.Float, v)  # noqa: E731
+        org = (op(self.origin[0]), op(self.origin[1]))
+        cel = (op(self.cell[0]), op(self.cell[1]))
+        icel = (op(1.0 / self.cell[0]), op(1.0 / self.cell[1]))
+        inv_area = op(1.0 / (self.cell[0] * self.cell[1]))
+        parts = self.parts
+        n_u, n_v = self.n
+        steps = [int(np.ceil(np.log2(max(n, 2)))) + 1 for n in self.n]
+        cache = {}
+
+        def frac(x, axis):
+            return dr.clip((x - org[axis]) * icel[axis], 0.0, float(self.n[axis]))
+
+        def F(k, f, axis):          # CDF k at fractional lattice coordinate f ∈ [0, n]
+            i = mi.UInt32(dr.minimum(dr.floor(f), self.n[axis] - 1))
+            a = dr.gather(F64, flat, k * m + i)
+            return a + F64(f - mi.Float(i)) * (dr.gather(F64, flat, k * m + i + 1) - a)
+
+        def cell_mass(k, i):
+            return dr.gather(F64, flat, k * m + i + 1) - dr.gather(F64, flat, k * m + i)
+
+        def prepare(x):
+            """Per receiver point: box, disk, 1D restricted masses, term masses (shared by
+            the sample and the pdf of the other strategies' samples at the same x)."""
+            if cache.get("x") is x:
+                return cache["state"]
+            u0, u1, v0, v1, disk = box_of(x)
+            f = (frac(u0, 0), frac(u1, 0), frac(v0, 1), frac(v1, 1))
+            du = {k: (F(k, f[0], 0), F(k, f[1], 0)) for k in (0, 1)}
+            dv = {k: F(2 + k, f[3], 1) - F(2 + k, f[2], 1) for k in (0, 1)}
+            ms = [(du[pu][1] - du[pu][0]) * dv[pv] for pu, pv in parts]
+            total = ms[0]
+            for q in ms[1:]:
+                total = total + q
+            state = (f, disk, du, dv, ms, total)
+            cache.update(x=x, state=state)
+            return state
+
+        def chord(u, f, disk):
+            """Fractional v range at u: [v0, v1] ∩ the disk's chord."""
+            if disk is None:
+                return f[2], f[3]
+            cu, cv, R = disk
+            d = u - cu
+            half = dr.sqrt(dr.maximum(R * R - d * d, 0.0))
+            return dr.maximum(frac(cv - half, 1), f[2]), dr.minimum(frac(cv + half, 1), f[3])
+
+        def invert(k, lo, hi, flo, fhi, xi, axis):
+            target = lo + F64(xi) * (hi - lo)
+            a, b = mi.UInt32(dr.floor(flo)), mi.UInt32(dr.minimum(dr.ceil(fhi), self.n[axis]))
+            for _ in range(steps[axis]):           # largest i in [a, b) with F[i] ≤ target
+                mid = (a + b) >> 1
+                go = dr.gather(F64, flat, k * m + mid) <= target
+                a, b = dr.select(go, mid, a), dr.select(go, b, mid)
+            i = dr.minimum(a, self.n[axis] - 1)
+            fa = dr.gather(F64, flat, k * m + i)
+            r = mi.Float(dr.clip((target - fa) / dr.maximum(cell_mass(k, i), 1e-300), 0.0, 1.0))
+            return dr.clip(mi.Float(i) + r, flo, fhi)
+
+        def density(u, fu, fv, state):
+            f, disk, du, dv, ms, total = state
+            c0, c1 = chord(u, f, disk)
+            iu = mi.UInt32(dr.clip(dr.floor(fu), 0, n_u - 1))
+            iv = mi.UInt32(dr.clip(dr.floor(fv), 0, n_v - 1))
+            num = F64(0.0)
+            for pu, pv in parts:
+                dc = F(2 + pv, c1, 1) - F(2 + pv, c0, 1)
+                term = cell_mass(pu, iu) * dv[pv] * cell_mass(2 + pv, iv)
+                num = num + dr.select(dc > 0, term / dr.select(dc > 0, dc, 1.0), 0.0)
+            ok = (total > 0) & (fu >= f[0]) & (fu < f[1]) & (fv >= c0) & (fv < c1)
+            return dr.select(ok, mi.Float(num / dr.select(ok, total, 1.0)) * inv_area, 0.0)
+
+        def sample(x, xi):
+            state = prepare(x)
+            f, disk, du, dv, ms, total = state
+            # pick a sign term with ξ.x, rescale ξ.x inside the chosen term's interval
+            xr = F64(xi.x) * total
+            pu_sel, pv_sel = mi.UInt32(parts[0][0]), mi.UInt32(parts[0][1])
+            lo_acc, w_sel, acc = F64(0.0), ms[0], F64(0.0)
+            for c, (pu, pv) in enumerate(parts):
+                if c:
+                    pick = xr >= acc
+                    pu_sel = dr.select(pick, pu, pu_sel)
+                    pv_sel = dr.select(pick, pv, pv_sel)
+                    lo_acc = dr.select(pick, acc, lo_acc)
+                    w_sel = dr.select(pick, ms[c], w_sel)
+                acc = acc + ms[c]
+            xu = mi.Float(dr.clip((xr - lo_acc) / dr.maximum(w_sel, 1e-300), 0.0, 0.99999994))
+            ulo = dr.select(pu_sel == 0, du[0][0], du[1][0])
+            uhi = dr.select(pu_sel == 0, du[0][1], du[1][1])
+            fu = invert(pu_sel, ulo, uhi, f[0], f[1], xu, 0)
+            u = org[0] + fu * cel[0]
+            c0, c1 = chord(u, f, disk)
+            k_v = 2 + pv_sel
+            vlo, vhi = F(k_v, c0, 1), F(k_v, c1, 1)
+            fv = invert(k_v, vlo, vhi, c0, dr.maximum(c1, c0), xi.y, 1)
+            v = org[1] + fv * cel[1]
+            return u, v, density(u, fu, fv, state)
+
+        def pdf(x, u, v):
+            return density(u, (u - org[0]) * icel[0], (v - org[1]) * icel[1], prepare(x))
+
+        return sample, pdf
 
 
 def shadow_mask(patches, z_receiver: float, z_s: float, samples: int = 9):

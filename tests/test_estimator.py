@@ -415,3 +415,129 @@ def test_printed_filter_projector_high_spp(mi, bell, sign):
     est = cell_irradiance(mi, src.kernel(mi), g, ft, Z_S, spp=16384, seed=77)
     assert_within(est, q, qerr)
     assert np.all(est.stderr <= 0.01 * np.abs(q).max())
+
+
+# --------------------------------------------------------------------------------------
+# window = "rect": product sampling of |t| inside each receiver point's footprint on S
+# --------------------------------------------------------------------------------------
+
+@pytest.mark.parametrize("z,guided", [(0.9, False), (0.1, True)])
+@pytest.mark.parametrize("sign", ["positive", "negative", "signed"])
+def test_rect_window_projector_matches_quadrature(mi, bell, sign, z, guided):
+    """The rect window strategy (aperture chord ∩ slide pre-image) against the quadrature,
+    with the slide's edge inside the grid at 0.9 m (cells beyond ±0.24 m see only part of
+    the slide) and the guide joining the MIS at 0.1 m."""
+    src = SlideProjector(lamp_nonuniformity=0.3, radiance=(1.0, 0.8, 1.2))
+    k = src.kernel(mi)
+    ft = _ft(bell, sign)
+    half = 0.3 if z > 0.5 else 0.05
+    g = CellGrid((-half, -half), (0.4 * half, 0.4 * half), (5, 5), z, jitter=False)
+    q, qerr = quad_with_error([((0, 0, 0), (0, 0, 1), src.aperture_radius)], src.radiance_np, ft.value,
+                              g.centres().reshape(-1, 3), Z_S, 64, 128)
+    assert np.abs(q).max() > 0
+    est = cell_irradiance(mi, k, g, ft, Z_S, spp=484, seed=13, window="rect")
+    assert_within(est, q, qerr)
+
+
+def test_rect_window_tilted_leds_and_disk(mi, bell):
+    """Several tilted patches (box only, no disk) and one flat Lambertian disk (chord)."""
+    ft = _ft(bell, "positive")
+    g = CellGrid((-0.05, -0.05), (0.02, 0.02), (5, 5), 0.1, jitter=False)
+    x = g.centres().reshape(-1, 3)
+    for e in LEDCluster().leds[:2]:
+        est = cell_irradiance(mi, LEDCluster((e,)).kernel(mi), g, ft, Z_S, spp=256, seed=40, window="rect")
+        q, qerr = quad_with_error([(e.position, e.axis, e.radius)], led_radiance(e), ft.value, x, Z_S, 16, 32)
+        assert_within(est, q, qerr)
+    whole = cell_irradiance(mi, LEDCluster().kernel(mi), g, ft, Z_S, spp=256, seed=41, window="rect")
+    tile = cell_irradiance(mi, LEDCluster().kernel(mi), g, ft, Z_S, spp=256, seed=42)
+    tol = 5 * np.sqrt(whole.stderr ** 2 + tile.stderr ** 2) + ROUND * np.abs(tile.mean).max()
+    assert np.all(np.abs(whole.mean - tile.mean) <= tol)
+    src = LambertianDisk(radius=0.02, radiance=RGB)
+    q, qerr = quad_with_error([((0, 0, 0), (0, 0, 1), 0.02)], lambertian(RGB), ft.value, x, Z_S, 48, 96)
+    assert_within(cell_irradiance(mi, src.kernel(mi), g, ft, Z_S, spp=256, seed=43, window="rect"), q, qerr)
+
+
+@pytest.mark.parametrize("sign", ["positive", "negative"])
+def test_rect_window_unbiased_against_tile_two_seeds(mi, bell, sign):
+    """Setup-A geometry of configs/slide_projector_A.toml (sensor at 0.9 m, h = 1 cm), 12×12
+    jittered 1.75 mm pixels spread over the beam and its penumbra: rect and tile estimates
+    from two seeds each agree within their error bars (z-scores of the pairwise differences
+    per cell and summed over the cells; the reported stderr is conservative for multijitter,
+    so |z| ≤ 5 and mean z² ≤ 2 hold for an unbiased pair), and rect has the smaller error
+    bars. A pdf off by 3 % in the rect strategy fails the summed z (checked by hand)."""
+    k = SlideProjector().kernel(mi)
+    ft = _ft(bell, sign, centre=(0.02, -0.01))
+    g = CellGrid((-0.27, -0.27), (0.045, 0.045), (12, 12), 0.9)
+    runs = {w: [cell_irradiance(mi, k, g, ft, Z_S, spp=1024, seed=s, window=w) for s in (101, 102)]
+            for w in ("tile", "rect")}
+    m = np.mean([r.mean for rs in runs.values() for r in rs], axis=0)
+    keep = m.mean(axis=1) >= 0.05 * m.mean(axis=1).max()
+    assert keep.sum() >= 20
+    zs, totals = [], []
+    for a in runs["rect"]:
+        for b in runs["tile"]:
+            d, v = (a.mean - b.mean)[keep], (a.stderr ** 2 + b.stderr ** 2)[keep]
+            zs.append(d / np.sqrt(v + 1e-300))
+            # aggregated over the cells, relative (a bias of a fraction of a per cent shows)
+            totals.append(np.sum(d / m[keep]) / np.sqrt(np.sum(v / m[keep] ** 2)))
+    zs = np.concatenate(zs)
+    assert np.abs(zs).max() <= 5.0 and np.mean(zs ** 2) <= 2.0, (np.abs(zs).max(), np.mean(zs ** 2))
+    assert np.all(np.abs(totals) <= 5.0), totals
+    err = lambda rs: np.mean([(r.stderr[keep] ** 2).sum() for r in rs])  # noqa: E731
+    assert err(runs["rect"]) < err(runs["tile"])
+
+
+def test_product_window_pdf_is_normalised_and_consistent(mi, bell):
+    """ProductWindow: the density of the Dr.Jit sampler equals its pdf function at the drawn
+    points, matches the numpy reference, and integrates to 1 over the box (no disk)."""
+    import drjit as dr
+
+    from nearfield.acquire.transmittance import ProductWindow
+    for sign in ("positive", "negative", "signed"):
+        ft = _ft(bell, sign)
+        pw = ProductWindow.build(ft)
+        box = (-0.012, 0.021, -0.03, 0.005)
+        sample, pdf = pw.kernel(mi, lambda x: (*(mi.Float(b) for b in box), None))
+        n = 4096
+        rng = np.random.default_rng(3)
+        xi = mi.Point2f(*(mi.Float(rng.random(n).astype(np.float32)) for _ in range(2)))
+        x = mi.Point3f(dr.zeros(mi.Float, n), 0.0, 0.1)
+        u, v, p = sample(x, xi)
+        u, v, p = (np.asarray(a, np.float64) for a in (u, v, p))
+        assert np.all((u >= box[0] - 1e-7) & (u <= box[1] + 1e-7) & (v >= box[2] - 1e-7) & (v <= box[3] + 1e-7))
+        p2 = np.asarray(pdf(x, mi.Float(u.astype(np.float32)), mi.Float(v.astype(np.float32))), np.float64)
+        ok = p2 > 0
+        assert ok.mean() > 0.99
+        np.testing.assert_allclose(p[ok], p2[ok], rtol=1e-4)
+        # float32 lattice indices (Dr.Jit) and float64 ones (numpy) may differ for points
+        # within round-off of a cell edge: those few take the neighbour cell's value
+        ref = pw.pdf_numpy(u.astype(np.float32), v.astype(np.float32), box)
+        assert np.mean(np.abs(p2 - ref) <= 1e-4 * np.abs(ref)) > 0.995
+        # ∫ pdf over the box by the midpoint rule on a grid 3× finer than the lattice
+        nu = int(round((box[1] - box[0]) / pw.cell[0])) * 3
+        nv = int(round((box[3] - box[2]) / pw.cell[1])) * 3
+        U, V = np.meshgrid(box[0] + (np.arange(nu) + 0.5) * (box[1] - box[0]) / nu,
+                           box[2] + (np.arange(nv) + 0.5) * (box[3] - box[2]) / nv)
+        integral = pw.pdf_numpy(U, V, box).mean() * (box[1] - box[0]) * (box[3] - box[2])
+        assert abs(integral - 1.0) < 2e-3
+        # and samples are ∝ |t| inside the box: the weight t/pdf is constant to the lattice
+        w = ft.value(u, v) / p
+        assert np.std(w[w > 0]) / np.mean(w[w > 0]) < 0.05
+
+
+def test_rect_window_bad_value_and_config(mi, bell):
+    k, g, ft = _small_case(mi, bell)
+    with pytest.raises(ConfigError, match="simulation.window"):
+        cell_irradiance(mi, k, g, ft, Z_S, spp=16, seed=1, window="disk")
+    from pathlib import Path
+
+    from nearfield.acquire.config import load_config
+    from nearfield.acquire.planner import make_plan
+    cfg_path = Path(__file__).resolve().parents[1] / "configs" / "slide_projector_A.toml"
+    base = load_config(cfg_path)
+    assert base.simulation.window == "tile" and "window" not in base.to_dict()["simulation"]
+    rect = load_config(cfg_path, ['simulation.window="rect"'])
+    assert rect.simulation.window == "rect" and rect.to_dict()["simulation"]["window"] == "rect"
+    assert any('window = "rect"' in r for r in make_plan(rect).reasons)
+    with pytest.raises(ConfigError, match="window"):
+        load_config(cfg_path, ['simulation.window="disk"'])
