@@ -257,11 +257,15 @@ def cell_irradiance(mi, source_kernel, receiver, transmittance: FilterTransmitta
     samples where the filter is zero over most of the aperture; window sampling alone
     wastes them where the window is much larger than the aperture; MIS keeps the better
     of the two everywhere. Ignored for the open plate and point sources.
-    window: :data:`WINDOW_SAMPLING` — "rect" restricts the second strategy's density to
-    each receiver point's own footprint rectangle (exact restriction of the tabulated
-    density, :func:`~.tabulated.rect_kernel`): no sample is spent where that point cannot
-    receive light (the aperture footprint's bounding box is ~π/4 full; for the projector
-    the slide's edge cuts it in the beam's penumbra). Same expectation, other noise.
+    window: :data:`WINDOW_SAMPLING` — "rect" replaces the second strategy's tile density by
+    :class:`~.transmittance.ProductWindow`: ∝ the exact separable |t| inside each receiver
+    point's own footprint on S (:func:`window_box`: the aperture disk's chord, ∩ the slide's
+    pre-image for the projector), so no sample lands where that point receives no light
+    (the beam's penumbra, where the slide's edge cuts the footprint, held 72 % of the squared
+    error of the centre image; at corner positions the tile density put 50–85 % of its mass
+    outside the footprint). Its support covers the integrand's, so emitter sampling is
+    dropped (one strategy, plus the slide guide where useful). Printed rasters are not
+    separable: they keep the tile density. Same expectation, less noise per second.
     """
     import drjit as dr
     if isinstance(spp, bool) or int(spp) != spp or int(spp) < 1:
@@ -276,10 +280,13 @@ def cell_irradiance(mi, source_kernel, receiver, transmittance: FilterTransmitta
     if window not in WINDOW_SAMPLING:
         raise ConfigError(f"simulation.window must be one of {', '.join(WINDOW_SAMPLING)}, got {window!r}")
     dens = density.kernel(mi) if density is not None else None
+    use_emitter = True
     if density is not None and window == "rect":
         product = ProductWindow.build(transmittance)
         if product is not None:
             dens = product.kernel(mi, window_box(mi, source_kernel, receiver.z, z_s))
+            # its support is all of {t ≠ 0} ∩ the footprint: emitter sampling adds nothing
+            use_emitter = False
     guide = getattr(source_kernel, "guide", None)
     if guide is not None and not guide.useful(receiver.z):
         guide = None
@@ -302,7 +309,7 @@ def cell_irradiance(mi, source_kernel, receiver, transmittance: FilterTransmitta
         if delta:
             f = _sample_delta(mi, dr, source_kernel, x, t_of, zs, response)
         else:
-            f = _sample_area(mi, dr, source_kernel, smp, x, t_of, zs, response, dens, guide)
+            f = _sample_area(mi, dr, source_kernel, smp, x, t_of, zs, response, dens, guide, use_emitter)
         # evaluated mode: a reduction kernel with a fixed order (the symbolic mode's atomic
         # scatter-adds would make the same seed give different last bits)
         lanes = [f[k] for k in range(3)] + [f[k] * f[k] for k in range(3)]
@@ -328,7 +335,7 @@ def _direction(dr, x, p):
     return d * dr.rsqrt(r2), r2
 
 
-def _sample_area(mi, dr, k, smp, x, t_of, zs, response, dens, guide):
+def _sample_area(mi, dr, k, smp, x, t_of, zs, response, dens, guide, use_emitter=True):
     """Balance-heuristic MIS over up to three strategies, one sample each, all densities
     expressed in the area measure of S at the crossing y (dA_p cosθ_p / r_p² = dA_y
     cosθ_y / r_y², the same solid angle seen from x):
@@ -336,6 +343,9 @@ def _sample_area(mi, dr, k, smp, x, t_of, zs, response, dens, guide):
     1. p uniform on the emitting patches (pdf pmf_k / A_k);
     2. y on S ∝ |filter| inside the source's shadow (:class:`WindowDensity`);
     3. p from the source's own guide, if it has one (the projector samples its slide).
+
+    Without ``use_emitter`` (window = "rect": the second strategy's density is positive on
+    the integrand's whole support) strategy 1 is left out of the samples and of Σ pdf_i.
 
     Each sample contributes F(y) / Σ_i pdf_i(y) with F = L·t·cosθ_y·cosθ_x / r_y²."""
     strategies = 1 + (dens is not None) + (guide is not None)
@@ -355,7 +365,7 @@ def _sample_area(mi, dr, k, smp, x, t_of, zs, response, dens, guide):
 
     def others(p, w, idx_pmf_area, rp2, cos_p, u, v, ry2):
         """Σ of all strategies' pdfs (S measure) for the path through p and y = (u, v)."""
-        total = to_s(idx_pmf_area, cos_p, rp2, w.z, ry2)
+        total = to_s(idx_pmf_area, cos_p, rp2, w.z, ry2) if use_emitter else mi.Float(0.0)
         if dens is not None:
             total += dens[1](x, u, v)
         if guide is not None:
@@ -374,8 +384,11 @@ def _sample_area(mi, dr, k, smp, x, t_of, zs, response, dens, guide):
         return dr.select(ok, L * (F / dr.maximum(others(p, w, pdf1_a, rp2, cos_p, u, v, ry2), 1e-30)), 0.0)
 
     # strategy 1
-    p, n, inv_pdf, idx = k.sample_emission(smp)
-    est = from_point(p, n, idx, 1.0 / inv_pdf, True)
+    if use_emitter:
+        p, n, inv_pdf, idx = k.sample_emission(smp)
+        est = from_point(p, n, idx, 1.0 / inv_pdf, True)
+    else:
+        est = mi.Color3f(0.0)
     # strategy 3
     if guide is not None:
         pg, okg = guide.sample(x, smp)

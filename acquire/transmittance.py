@@ -303,6 +303,34 @@ class WindowDensity:
 
 
 
+def _part_integrals(coeffs: np.ndarray, sub: int) -> tuple[np.ndarray, np.ndarray]:
+    """Exact ∫ max(±φ, 0) over each of ``sub`` equal cells of every polynomial interval of a
+    :class:`PiecewiseTable` (coefficients in τ ∈ [0, 1)), divided by the cell width in τ:
+    the real roots inside the interval and the cell edges split it into pieces of one sign,
+    each integrated by its antiderivative. A cell gets positive mass exactly when the part
+    is non-zero on a set of positive length there — the density built from it covers the
+    part's support (no point where t ≠ 0 is left out)."""
+    n, k1 = coeffs.shape
+    edges = np.arange(sub + 1) / sub
+    pos, neg = np.zeros((n, sub)), np.zeros((n, sub))
+    P = np.polynomial.polynomial
+    for m in range(n):
+        c = np.asarray(coeffs[m], np.float64)
+        if not np.any(c):
+            continue
+        r = P.polyroots(np.trim_zeros(c, "b")) if np.count_nonzero(c[1:]) else np.array([])
+        r = np.real(r[np.abs(np.imag(r)) <= 1e-12 * np.maximum(1.0, np.abs(r))])
+        pts = np.unique(np.concatenate([edges, r[(r > 0.0) & (r < 1.0)]]))
+        a, b = pts[:-1], pts[1:]
+        anti = P.polyint(c)
+        piece = P.polyval(b, anti) - P.polyval(a, anti)
+        sign = P.polyval(0.5 * (a + b), c)
+        which = np.minimum((0.5 * (a + b) * sub).astype(np.int64), sub - 1)
+        np.add.at(pos[m], which, np.where(sign > 0, np.abs(piece), 0.0))
+        np.add.at(neg[m], which, np.where(sign < 0, np.abs(piece), 0.0))
+    return pos.ravel() * sub, neg.ravel() * sub
+
+
 #: Sign patterns (u factor, v factor) whose product makes each split part of D = φ̃_i(u)·φ̃_j(v):
 #: t⁺ lives where the factors agree in sign, t⁻ where they differ, |D| everywhere.
 _SIGN_PARTS = {"positive": ((0, 0), (1, 1)), "negative": ((0, 1), (1, 0)),
@@ -318,8 +346,8 @@ class ProductWindow:
     The dual factorises, D(u, v) = φ̃_i(u)·φ̃_j(v), so each split part is a sum of
     separable terms: t⁺·scale = φ̃_i⁺φ̃_j⁺ + φ̃_i⁻φ̃_j⁻, t⁻·scale = φ̃_i⁺φ̃_j⁻ + φ̃_i⁻φ̃_j⁺
     (φ⁺ = max(φ, 0), φ⁻ = max(−φ, 0)). Each 1D factor is tabulated as a float64 CDF of its
-    cell integrals on a fine lattice (``sub`` cells per polynomial interval, Gauss–Legendre
-    integrals of the exact piecewise polynomial), so the restriction to [a, b] is
+    cell integrals on a fine lattice (``sub`` cells per polynomial interval, exact integrals
+    of the piecewise polynomial's parts, :func:`_part_integrals`), so the restriction to [a, b] is
     F(b) − F(a): the sampler picks a term with probability ∝ its restricted mass
     M_c = ΔF_u,c·ΔF_v,c, then u and v by bisection of the restricted 1D CDFs; the remainders
     place the point, keeping the stratification of ξ. The reported pdf,
@@ -337,23 +365,17 @@ class ProductWindow:
     norm: float                        # 1/scale: t = norm·Σ terms
 
     @classmethod
-    def build(cls, filt: "FilterTransmittance", sub: int = 64, order: int = 6) -> "ProductWindow | None":
+    def build(cls, filt: "FilterTransmittance", sub: int = 64) -> "ProductWindow | None":
         if filt.sign == "open" or filt.raster is not None or filt.table_u is None:
             return None
-        gx, gw = np.polynomial.legendre.leggauss(order)
-        gx, gw = 0.5 * (gx + 1.0), 0.5 * gw
         rows, ns, origin, cell = [], [], [], []
         for table, c, h in ((filt.table_u, filt.centre[0], filt.h[0]), (filt.table_v, filt.centre[1], filt.h[1])):
-            n = len(table.coeffs) * sub
-            w = table.step / sub                                  # units of h
-            lo = table.x0 + w * np.arange(n)
-            vals = table.value(lo[:, None] + w * gx[None, :])     # (n, order)
-            for part in (np.maximum(vals, 0.0), np.maximum(-vals, 0.0)):
-                f = (part * gw).sum(axis=1)                       # cell integral / cell width
+            pos, neg = _part_integrals(table.coeffs, sub)
+            for f in (pos, neg):
                 rows.append(np.concatenate([[0.0], np.cumsum(f)]))
-            ns.append(n)
+            ns.append(len(pos))
             origin.append(c + table.x0 * h)
-            cell.append(w * h)
+            cell.append(table.step / sub * h)
         m = max(ns) + 1
         cdf = np.stack([np.pad(r, (0, m - len(r)), mode="edge") for r in rows])
         return cls(cdf, (ns[0], ns[1]), (origin[0], origin[1]), (cell[0], cell[1]),

@@ -1,0 +1,109 @@
+"""bench/estimator: equal-noise speed-up of simulation.window = "rect" over the default
+"tile" window strategy of the direct estimator (issue 3), on a reduced slide-projector run.
+
+Reduced run: configs/slide_projector_A.toml (9×7 split, 300×300 sensor at 0.9 m), but only
+the four probe images bench_simulate.py uses — centre ±, (1, 1)+ and (n_u−2, n_v−2)− — at
+spp 16, 64, 256. Noise per image is the DESIGN §10 per-pixel relative RMS over pixels ≥ 5 %
+of the maximum, estimated from two seeds without a reference: E[(a − b)²]/2 is the
+variance of one estimate, so rms((a − b)/√2 / ((a + b)/2)). The RMS over the four images is
+fitted as a·spp^(−b) per strategy, the spp each needs for 1 % follows, times the measured
+seconds per image per spp (second run of each pair, compiled kernels) give the predicted
+time of the whole 126-image acquisition; the ratio printed is time_tile / time_rect at
+equal noise. Both run in the same process, interleaved per image (the machine is shared:
+ratios, not absolute times, are the result). Nothing is asserted.
+
+    .venv/bin/python bench/bench_estimator.py [--spp 16,64,256] [-o bench/results/estimator.json]
+"""
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from figures import write_figures  # noqa: E402
+
+WINDOWS = ("tile", "rect")
+
+
+def two_seed_noise(a: np.ndarray, b: np.ndarray, floor: float = 0.05) -> float:
+    """Per-pixel relative RMS noise of one estimate from two independent ones (N, 3)."""
+    m = 0.5 * (a + b).mean(axis=-1)
+    d = (a - b).mean(axis=-1)
+    keep = m >= floor * m.max()
+    return float(np.sqrt(np.mean(d[keep] ** 2 / 2.0 / m[keep] ** 2)))
+
+
+def measure(spps=(16, 64, 256), target=0.01) -> dict:
+    import nearfield  # noqa: F401  (configures libLLVM)
+    from nearfield.acquire.config import load_config
+    from nearfield.acquire.estimator import cell_irradiance
+    from nearfield.acquire.simulate import Acquisition
+
+    cfg = load_config(ROOT / "configs" / "slide_projector_A.toml")
+    acq = Acquisition(cfg)
+    g = cfg.grid
+    probes = [((g.n_u - 1) // 2, (g.n_v - 1) // 2, "positive"), ((g.n_u - 1) // 2, (g.n_v - 1) // 2, "negative"),
+              (1, 1, "positive"), (g.n_u - 2, g.n_v - 2, "negative")]
+    noise = {w: {s: [] for s in spps} for w in WINDOWS}
+    secs = {w: 0.0 for w in WINDOWS}
+    for (i, j, sign) in probes:
+        rec, t = acq.sensor_receiver(i, j), acq.transmittance(i, j, sign)
+
+        def run(w, spp, seed):
+            t0 = time.perf_counter()
+            est = cell_irradiance(acq.mi, acq.kernel, rec, t, cfg.setup.z_s, spp=spp, seed=seed,
+                                  sampler=cfg.simulation.sampler, window=w)
+            return est.mean, time.perf_counter() - t0
+        for w in WINDOWS:
+            run(w, 16, 7)                          # compile outside the timings
+        for spp in spps:
+            for w in WINDOWS:
+                a, _ = run(w, spp, 1000 + spp)
+                b, dt = run(w, spp, 2000 + spp)
+                noise[w][spp].append(two_seed_noise(a, b))
+                secs[w] += dt / spp
+    out = {"config": "configs/slide_projector_A.toml", "probes": [list(p) for p in probes],
+           "images_full_run": g.n_u * g.n_v * 2, "pixels": cfg.sensor.n_s * cfg.sensor.n_t,
+           "cpu_count": os.cpu_count(), "spp": list(spps), "target_noise": target}
+    for w in WINDOWS:
+        per_image = {s: noise[w][s] for s in spps}
+        rms = [float(np.sqrt(np.mean(np.square(noise[w][s])))) for s in spps]
+        b, loga = np.polyfit(np.log(spps), np.log(rms), 1)
+        a, b = float(np.exp(loga)), float(-b)
+        spp_1 = (a / target) ** (1 / b)
+        per_spp = secs[w] / len(probes) / len(spps)
+        out[w] = {"rel_rms_noise": rms, "per_probe_noise": {str(s): v for s, v in per_image.items()},
+                  "fit": {"a": a, "b": b}, "spp_for_target": spp_1,
+                  "seconds_per_image_per_spp": per_spp,
+                  "predicted_seconds_full_acquisition": per_spp * spp_1 * out["images_full_run"]}
+    out["equal_noise_speedup_rect_over_tile"] = (out["tile"]["predicted_seconds_full_acquisition"] /
+                                                 out["rect"]["predicted_seconds_full_acquisition"])
+    return out
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--spp", default="16,64,256", help="comma-separated sample counts (multijitter-valid)")
+    ap.add_argument("-o", "--output", default=str(ROOT / "bench" / "results" / "estimator.json"))
+    args = ap.parse_args(argv)
+    res = measure(tuple(int(s) for s in args.spp.split(",")))
+    print(f"slide projector A, {len(res['probes'])} probe images × {res['pixels']} px "
+          f"(prediction for all {res['images_full_run']} images at 1 % per-pixel relative RMS noise)")
+    for w in WINDOWS:
+        d = res[w]
+        print(f"    window={w:4s} noise {', '.join(f'{e:.4f}' for e in d['rel_rms_noise'])} at spp {res['spp']}; "
+              f"fit {d['fit']['a']:.3g}·spp^-{d['fit']['b']:.2f}; 1 % needs ≈ {d['spp_for_target']:.0f} spp, "
+              f"{d['seconds_per_image_per_spp'] * 1e3:.2f} ms/image/spp → {d['predicted_seconds_full_acquisition']:.0f} s")
+    print(f"    equal-noise speed-up rect / tile: {res['equal_noise_speedup_rect_over_tile']:.1f}×")
+    write_figures(args.output, res)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
