@@ -175,7 +175,13 @@ class SimulationConfig:
     files); variant: Mitsuba variant or "auto"; sampler: multijitter | ldsampler |
     independent; estimator: "auto" (the planner decides), "direct" or "volpath";
     truth_noise: relative RMS noise target of the truth irradiance; truth_spp: its first
-    sample count (raised ×4 until the target is met, up to truth_max_spp)."""
+    sample count (raised ×4 until the target is met, up to truth_max_spp);
+    window: how the direct estimator's filter-window strategy draws points on S — "tile"
+    (default: ∝ |t| inside the source's shadow on an 8×8 receiver tile, MIS with emitter
+    sampling) or "rect" (∝ the exact separable |t| inside each receiver point's own
+    footprint on S — the aperture disk's chord, ∩ the slide's pre-image for the projector —
+    alone; same expectation, ≈ 5× less time at equal noise on slide_projector_A,
+    bench/bench_estimator.py; printed filters keep "tile")."""
 
     spp: int = 64
     seed: int = 1

@@ -411,10 +411,15 @@ class ProductWindow:
 
         With a disk (the footprint of one flat aperture) v is drawn inside the disk's chord
         at the drawn u (∩ [v_lo, v_hi]): no sample lands in the box's corners outside the
-        disk. Term c is chosen with probability M_c/ΣM from the box masses, u ∝ f_u,c on
-        [u_lo, u_hi], v ∝ f_v,c on the chord, so
-        pdf = Σ_c f_u,c(u)·ΔF_v,c(box)·f_v,c(v) / (ΣM·ΔF_v,c(chord(u))) (terms with an
-        empty chord are 0: a sub-density, which the balance heuristic accepts)."""
+        disk. The u marginal then needs the chord's v mass g_c(u) = ΔF_v,c(chord(u)): [u_lo,
+        u_hi] is cut into K = 8 slices, each weighted by ĝ_c,k = g_c(slice midpoint) +
+        δ·ΔF_v,c(box) (δ = 0.05 keeps every slice where the box has v mass, so the support is
+        that of the box × chord); term c and slice k are drawn ∝ ΔF_u,c,k·ĝ_c,k, u ∝ f_u,c in
+        the slice, v ∝ f_v,c on chord(u):
+        pdf = Σ_c f_u,c(u)·ĝ_c,k(u)·f_v,c(v) / (Σ M·g_c(u)), terms with an empty chord 0
+        (a sub-density, which the balance heuristic accepts). Without the slices the corner
+        images (filter centre near the footprint's edge) were 3× noisier.
+        """
         import drjit as dr
         F64 = mi.Float64
         m = self.cdf.shape[1]
@@ -428,6 +433,7 @@ class ProductWindow:
         n_u, n_v = self.n
         steps = [int(np.ceil(np.log2(max(n, 2)))) + 1 for n in self.n]
         cache = {}
+        K, DELTA = 8, 0.05
 
         def frac(x, axis):
             return dr.clip((x - org[axis]) * icel[axis], 0.0, float(self.n[axis]))
@@ -440,23 +446,6 @@ class ProductWindow:
         def cell_mass(k, i):
             return dr.gather(F64, flat, k * m + i + 1) - dr.gather(F64, flat, k * m + i)
 
-        def prepare(x):
-            """Per receiver point: box, disk, 1D restricted masses, term masses (shared by
-            the sample and the pdf of the other strategies' samples at the same x)."""
-            if cache.get("x") is x:
-                return cache["state"]
-            u0, u1, v0, v1, disk = box_of(x)
-            f = (frac(u0, 0), frac(u1, 0), frac(v0, 1), frac(v1, 1))
-            du = {k: (F(k, f[0], 0), F(k, f[1], 0)) for k in (0, 1)}
-            dv = {k: F(2 + k, f[3], 1) - F(2 + k, f[2], 1) for k in (0, 1)}
-            ms = [(du[pu][1] - du[pu][0]) * dv[pv] for pu, pv in parts]
-            total = ms[0]
-            for q in ms[1:]:
-                total = total + q
-            state = (f, disk, du, dv, ms, total)
-            cache.update(x=x, state=state)
-            return state
-
         def chord(u, f, disk):
             """Fractional v range at u: [v0, v1] ∩ the disk's chord."""
             if disk is None:
@@ -465,6 +454,36 @@ class ProductWindow:
             d = u - cu
             half = dr.sqrt(dr.maximum(R * R - d * d, 0.0))
             return dr.maximum(frac(cv - half, 1), f[2]), dr.minimum(frac(cv + half, 1), f[3])
+
+        def prepare(x):
+            """Per receiver point (shared by the sample and the pdf at the same x): the box,
+            the disk, per u table its CDF at the K + 1 knots of [u_lo, u_hi], per v table the
+            weights ĝ_k = ΔF_v(chord(u_k)) + δ·ΔF_v(box) of the K u-slices (u_k the slice
+            midpoint), and the term masses M_c = Σ_k ΔF_u,c,k·ĝ_c,k."""
+            if cache.get("x") is x:
+                return cache["state"]
+            u0, u1, v0, v1, disk = box_of(x)
+            f = (frac(u0, 0), frac(u1, 0), frac(v0, 1), frac(v1, 1))
+            knots = [f[0] + (f[1] - f[0]) * (kk / K) for kk in range(K + 1)]
+            fu = {k: [F(k, q, 0) for q in knots] for k in (0, 1)}
+            if disk is None:
+                gh = {k: [F(2 + k, f[3], 1) - F(2 + k, f[2], 1)] * K for k in (0, 1)}
+            else:
+                gh = {}
+                for k in (0, 1):
+                    box_mass = F(2 + k, f[3], 1) - F(2 + k, f[2], 1)
+                    gh[k] = []
+                    for kk in range(K):
+                        um = org[0] + 0.5 * (knots[kk] + knots[kk + 1]) * cel[0]
+                        c0, c1 = chord(um, f, disk)
+                        g = dr.select(c1 > c0, F(2 + k, dr.maximum(c1, c0), 1) - F(2 + k, c0, 1), 0.0)
+                        gh[k].append(g + DELTA * box_mass)
+            slices = [[(fu[pu][kk + 1] - fu[pu][kk]) * gh[pv][kk] for kk in range(K)] for pu, pv in parts]
+            ms = [sum(sl[1:], sl[0]) for sl in slices]
+            total = sum(ms[1:], ms[0])
+            state = (f, disk, knots, fu, gh, slices, ms, total)
+            cache.update(x=x, state=state)
+            return state
 
         def invert(k, lo, hi, flo, fhi, xi, axis):
             target = lo + F64(xi) * (hi - lo)
@@ -478,42 +497,63 @@ class ProductWindow:
             r = mi.Float(dr.clip((target - fa) / dr.maximum(cell_mass(k, i), 1e-300), 0.0, 1.0))
             return dr.clip(mi.Float(i) + r, flo, fhi)
 
+        def slice_of(fu, f):
+            w = dr.maximum(f[1] - f[0], 1e-30)
+            return mi.UInt32(dr.clip(dr.floor((fu - f[0]) / w * K), 0, K - 1))
+
+        def pick(values, sel):
+            out = values[0]
+            for kk in range(1, len(values)):
+                out = dr.select(sel == kk, values[kk], out)
+            return out
+
         def density(u, fu, fv, state):
-            f, disk, du, dv, ms, total = state
+            f, disk, knots, fuk, gh, slices, ms, total = state
             c0, c1 = chord(u, f, disk)
             iu = mi.UInt32(dr.clip(dr.floor(fu), 0, n_u - 1))
             iv = mi.UInt32(dr.clip(dr.floor(fv), 0, n_v - 1))
+            ks = slice_of(fu, f)
             num = F64(0.0)
             for pu, pv in parts:
-                dc = F(2 + pv, c1, 1) - F(2 + pv, c0, 1)
-                term = cell_mass(pu, iu) * dv[pv] * cell_mass(2 + pv, iv)
+                dc = F(2 + pv, c1, 1) - F(2 + pv, dr.minimum(c0, c1), 1)
+                term = cell_mass(pu, iu) * pick(gh[pv], ks) * cell_mass(2 + pv, iv)
                 num = num + dr.select(dc > 0, term / dr.select(dc > 0, dc, 1.0), 0.0)
             ok = (total > 0) & (fu >= f[0]) & (fu < f[1]) & (fv >= c0) & (fv < c1)
             return dr.select(ok, mi.Float(num / dr.select(ok, total, 1.0)) * inv_area, 0.0)
 
+        def choose(xr, weights):
+            """Index with cumulative weight ≤ xr < next (xr ∈ [0, Σw)), its weight and start."""
+            sel, lo_acc, w_sel, acc = mi.UInt32(0), F64(0.0), weights[0], F64(0.0)
+            for c, wc in enumerate(weights):
+                if c:
+                    hit = (xr >= acc) & (wc > 0)
+                    sel = dr.select(hit, c, sel)
+                    lo_acc = dr.select(hit, acc, lo_acc)
+                    w_sel = dr.select(hit, wc, w_sel)
+                acc = acc + wc
+            return sel, lo_acc, w_sel
+
         def sample(x, xi):
             state = prepare(x)
-            f, disk, du, dv, ms, total = state
-            # pick a sign term with ξ.x, rescale ξ.x inside the chosen term's interval
+            f, disk, knots, fuk, gh, slices, ms, total = state
+            # a sign term, then a u-slice, with ξ.x (rescaled in float64), then u and v
             xr = F64(xi.x) * total
-            pu_sel, pv_sel = mi.UInt32(parts[0][0]), mi.UInt32(parts[0][1])
-            lo_acc, w_sel, acc = F64(0.0), ms[0], F64(0.0)
-            for c, (pu, pv) in enumerate(parts):
-                if c:
-                    pick = xr >= acc
-                    pu_sel = dr.select(pick, pu, pu_sel)
-                    pv_sel = dr.select(pick, pv, pv_sel)
-                    lo_acc = dr.select(pick, acc, lo_acc)
-                    w_sel = dr.select(pick, ms[c], w_sel)
-                acc = acc + ms[c]
-            xu = mi.Float(dr.clip((xr - lo_acc) / dr.maximum(w_sel, 1e-300), 0.0, 0.99999994))
-            ulo = dr.select(pu_sel == 0, du[0][0], du[1][0])
-            uhi = dr.select(pu_sel == 0, du[0][1], du[1][1])
-            fu = invert(pu_sel, ulo, uhi, f[0], f[1], xu, 0)
+            c_sel, lo, w = choose(xr, ms)
+            xr = xr - lo
+            sl = [pick([slices[c][kk] for c in range(len(parts))], c_sel) for kk in range(K)]
+            k_sel, lo2, w2 = choose(xr, sl)
+            xu = mi.Float(dr.clip((xr - lo2) / dr.maximum(w2, 1e-300), 0.0, 0.99999994))
+            pu_sel = pick([mi.UInt32(pu) for pu, _ in parts], c_sel)
+            pv_sel = pick([mi.UInt32(pv) for _, pv in parts], c_sel)
+            f_lo = pick(knots[:-1], k_sel)
+            f_hi = pick(knots[1:], k_sel)
+            ulo = dr.select(pu_sel == 0, pick(fuk[0][:-1], k_sel), pick(fuk[1][:-1], k_sel))
+            uhi = dr.select(pu_sel == 0, pick(fuk[0][1:], k_sel), pick(fuk[1][1:], k_sel))
+            fu = invert(pu_sel, ulo, uhi, f_lo, f_hi, xu, 0)
             u = org[0] + fu * cel[0]
             c0, c1 = chord(u, f, disk)
             k_v = 2 + pv_sel
-            vlo, vhi = F(k_v, c0, 1), F(k_v, c1, 1)
+            vlo, vhi = F(k_v, c0, 1), F(k_v, dr.maximum(c1, c0), 1)
             fv = invert(k_v, vlo, vhi, c0, dr.maximum(c1, c0), xi.y, 1)
             v = org[1] + fv * cel[1]
             return u, v, density(u, fu, fv, state)
