@@ -541,3 +541,23 @@ def test_rect_window_bad_value_and_config(mi, bell):
     assert any('window = "rect"' in r for r in make_plan(rect).reasons)
     with pytest.raises(ConfigError, match="window"):
         load_config(cfg_path, ['simulation.window="disk"'])
+
+
+def test_rect_window_printed_filter_falls_back_and_screen_quads(mi, bell):
+    """A printed raster is not separable: rect keeps the tile density (identical bits); on
+    quadrilateral screen cells (setup B) rect agrees with tile within the error bars."""
+    src = SlideProjector()
+    k = src.kernel(mi)
+    printed = FilterTransmittance.for_position(bell, "positive", (0.004, -0.003), (0.01, 0.01), print_pixel=0.05)
+    g = CellGrid((-0.12, -0.12), (0.06, 0.06), (4, 4), 0.9)
+    a = cell_irradiance(mi, k, g, printed, Z_S, spp=64, seed=5)
+    b = cell_irradiance(mi, k, g, printed, Z_S, spp=64, seed=5, window="rect")
+    np.testing.assert_array_equal(a.mean, b.mean)
+    ft = _ft(bell, "negative")
+    c = g.centres()[..., :2].reshape(-1, 2)
+    corners = np.stack([c + [-0.03, -0.02], c + [0.025, -0.03], c + [0.03, 0.03], c + [-0.02, 0.025]], axis=1)
+    quads = CellQuads(corners, 0.9)
+    t = cell_irradiance(mi, k, quads, ft, Z_S, spp=1024, seed=6)
+    r = cell_irradiance(mi, k, quads, ft, Z_S, spp=1024, seed=7, window="rect")
+    assert np.all(np.abs(t.mean - r.mean) <= 5 * np.sqrt(t.stderr ** 2 + r.stderr ** 2) + ROUND * t.mean.max())
+    assert (r.stderr ** 2).sum() < (t.stderr ** 2).sum()
