@@ -36,9 +36,9 @@ __all__ = ["CellGrid", "CellQuads", "IrradianceEstimate", "cell_irradiance", "SA
 
 SAMPLERS = ("multijitter", "ldsampler", "independent")
 #: How the filter-window strategy draws y on S: "tile" ∝ |t| inside the conservative shadow
-#: of an 8×8 receiver tile (the default); "rect" the same density restricted, per receiver
-#: point, to the rectangle on S that can carry light to that point (bounding box of the
-#: patches' footprints, ∩ the slide's pre-image for the projector) — see :func:`window_box`.
+#: of an 8×8 receiver tile, in MIS with emitter sampling (the default); "rect" ∝ the exact
+#: separable |t| inside each receiver point's own footprint on S (:func:`window_box`,
+#: :class:`~.transmittance.ProductWindow`), alone.
 WINDOW_SAMPLING = ("tile", "rect")
 DEFAULT_CHUNK_LANES = 1 << 22
 
@@ -274,19 +274,21 @@ def cell_irradiance(mi, source_kernel, receiver, transmittance: FilterTransmitta
     point_of = receiver.kernel(mi)
     t_of = transmittance.kernel(mi)
     density = None
-    if mis and not delta and transmittance.sign != "open":
-        density = WindowDensity.build(transmittance, shadow_mask(
-            source_kernel.patches, receiver.z, z_s), receiver.box())
     if window not in WINDOW_SAMPLING:
         raise ConfigError(f"simulation.window must be one of {', '.join(WINDOW_SAMPLING)}, got {window!r}")
+    product = None
+    if mis and not delta and transmittance.sign != "open":
+        if window == "rect":
+            product = ProductWindow.build(transmittance)
+        if product is None:
+            density = WindowDensity.build(transmittance, shadow_mask(
+                source_kernel.patches, receiver.z, z_s), receiver.box())
     dens = density.kernel(mi) if density is not None else None
     use_emitter = True
-    if density is not None and window == "rect":
-        product = ProductWindow.build(transmittance)
-        if product is not None:
-            dens = product.kernel(mi, window_box(mi, source_kernel, receiver.z, z_s))
-            # its support is all of {t ≠ 0} ∩ the footprint: emitter sampling adds nothing
-            use_emitter = False
+    if product is not None:
+        dens = product.kernel(mi, window_box(mi, source_kernel, receiver.z, z_s))
+        # its support is all of {t ≠ 0} ∩ the footprint: emitter sampling adds nothing
+        use_emitter = False
     guide = getattr(source_kernel, "guide", None)
     if guide is not None and not guide.useful(receiver.z):
         guide = None
