@@ -180,7 +180,7 @@ class SimulationConfig:
     (default: ∝ |t| inside the source's shadow on an 8×8 receiver tile, MIS with emitter
     sampling) or "rect" (∝ the exact separable |t| inside each receiver point's own
     footprint on S — the aperture disk's chord, ∩ the slide's pre-image for the projector —
-    alone; same expectation, ≈ 5× less time at equal noise on slide_projector_A,
+    alone; same expectation, ≈ 7× less time at equal noise on slide_projector_A,
     bench/bench_estimator.py; printed filters keep "tile")."""
 
     spp: int = 64

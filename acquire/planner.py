@@ -85,7 +85,7 @@ def make_plan(cfg: AcquisitionConfig) -> Plan:
                 reasons.append("simulation.window = \"rect\": the window strategy samples the exact separable "
                                "|t| inside each receiver point's own footprint on S (aperture chord ∩ slide "
                                "pre-image), so no sample lands where that point receives no light; same "
-                               "expectation as \"tile\", ≈ 5× less time at equal noise on slide_projector_A")
+                               "expectation as \"tile\", ≈ 7× less time at equal noise on slide_projector_A")
             elif sim.window == "rect":
                 reasons.append("simulation.window = \"rect\" has no effect on a printed (rasterised) filter, "
                                "which is not separable: the tile density is used")

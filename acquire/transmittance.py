@@ -469,15 +469,12 @@ class ProductWindow:
             if disk is None:
                 gh = {k: [F(2 + k, f[3], 1) - F(2 + k, f[2], 1)] * K for k in (0, 1)}
             else:
+                chords = [chord(org[0] + 0.5 * (knots[kk] + knots[kk + 1]) * cel[0], f, disk) for kk in range(K)]
                 gh = {}
                 for k in (0, 1):
                     box_mass = F(2 + k, f[3], 1) - F(2 + k, f[2], 1)
-                    gh[k] = []
-                    for kk in range(K):
-                        um = org[0] + 0.5 * (knots[kk] + knots[kk + 1]) * cel[0]
-                        c0, c1 = chord(um, f, disk)
-                        g = dr.select(c1 > c0, F(2 + k, dr.maximum(c1, c0), 1) - F(2 + k, c0, 1), 0.0)
-                        gh[k].append(g + DELTA * box_mass)
+                    gh[k] = [dr.select(c1 > c0, F(2 + k, dr.maximum(c1, c0), 1) - F(2 + k, c0, 1), 0.0)
+                             + DELTA * box_mass for c0, c1 in chords]
             slices = [[(fu[pu][kk + 1] - fu[pu][kk]) * gh[pv][kk] for kk in range(K)] for pu, pv in parts]
             ms = [sum(sl[1:], sl[0]) for sl in slices]
             total = sum(ms[1:], ms[0])
