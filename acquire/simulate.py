@@ -162,7 +162,8 @@ class Acquisition:
                                                cfg.effects.sensor_angular_response) else 0.0
         return cell_irradiance(self.mi, self.kernel, receiver, transmittance, cfg.setup.z_s,
                                spp=spp or cfg.simulation.spp, seed=seed, delta=cfg.source.delta,
-                               response_exponent=resp, sampler=cfg.simulation.sampler)
+                               response_exponent=resp, sampler=cfg.simulation.sampler,
+                               window=cfg.simulation.window)
 
     def sensor_receiver(self, i: int, j: int) -> CellGrid:
         px = self.geometry.pixels

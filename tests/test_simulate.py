@@ -107,6 +107,36 @@ def test_setup_a_lambertian_disk_matches_independent_quadrature(disk_run):
     assert np.sqrt(np.mean(z ** 2)) < 1.5
 
 
+def test_rect_window_reaches_the_estimator_and_matches_the_quadrature(disk_run, tmp_path):
+    """simulation.window = "rect" (exact separable |t| inside each pixel's footprint) through
+    the whole simulate: a different estimate of the same integral — its images differ from
+    the default's bit for bit yet agree with the independent quadrature within their noise —
+    and the resolved config records the choice."""
+    cfg_tile, folder_tile, _ = disk_run
+    cfg = config({"simulation": {"window": "rect"}})
+    folder = tmp_path / "rect"
+    simulate(cfg, folder)
+    assert 'window = "rect"' in (folder / "config.toml").read_text()
+    acq = Acquisition(cfg)
+    ds, ds_tile = nearfield.load_dataset(folder), nearfield.load_dataset(folder_tile)
+    from nearfield.acquire.simulate import image_seed
+    z2 = []
+    for (i, j, sign) in [(1, 1, "positive"), (1, 1, "negative"), (0, 2, "positive")]:
+        e = ds.entry(i, j, sign)
+        img = ds.read(e).astype(np.float64) / e.exposures[0]
+        assert not np.array_equal(img, ds_tile.read(ds_tile.entry(i, j, sign)).astype(np.float64)
+                                  / e.exposures[0])
+        est = acq.irradiance(acq.sensor_receiver(i, j), acq.transmittance(i, j, sign),
+                             image_seed(cfg.simulation.seed, i, j, sign))
+        px = acq.geometry.pixels
+        ref = quadrature_image(cfg, acq, i, j, sign)
+        se = est.stderr.reshape(px.n_t, px.n_s, 3)
+        lit = ref > 0.05 * ref.max()
+        z2.append((img - ref)[lit] / np.maximum(se[lit], 1e-300))
+    z = np.concatenate(z2)
+    assert np.abs(z).max() < 6.0 and np.sqrt(np.mean(z ** 2)) < 1.5
+
+
 def test_split_images_combine_to_the_signed_filter(disk_run):
     """E = (max⁺E⁺ − max⁻E⁻)/h² from the dataset's split images equals simulating the signed
     dual directly (a test-only path: no slide can print it). Noise is measured, not assumed:
