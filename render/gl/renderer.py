@@ -705,6 +705,7 @@ class GLRenderer:
             zc = (self._bbox @ Winv[:3, :3].T + Winv[:3, 3])[:, 2]
             far = max(far, float(zc.max()))
         self._shadow_far = max(far * 1.02, 1e-3)
+        self._static_uniforms = None      # rebuilt on the next frame (_common_uniforms)
         self._texel_angle = []
         per_model = {}
         for (mi, i, j, pu, pv, pad) in self._lights:
@@ -835,6 +836,15 @@ class GLRenderer:
         VP, cam = camera_matrices(c, *self._clip_range(), aspect_size=(c.width * ss, c.height * ss))
         self._set(prog, "view_proj", VP.T.astype(np.float32).copy())
         self._set(prog, "cam_pos", tuple(float(x) for x in cam))
+        if self._static_uniforms is None:
+            self._static_uniforms = self._model_uniforms()
+        for name, value in self._static_uniforms.items():
+            self._set(prog, name, value)
+
+    def _model_uniforms(self) -> dict:
+        """The camera-independent lighting uniforms (model frames, layer rectangles, basis
+        nodes, shadow constants), built once per :meth:`_setup_shadow_matrices` (options
+        or light pose change) instead of per frame and material."""
         W2M, geo, info, shadow = [], [], [], []
         px, cc, nodes = [], [], []
         ka = self._options.nodes_per_axis
@@ -854,17 +864,14 @@ class GLRenderer:
                     u, v = g.grid.centre(i, j)
                     cc.append([u, v, mi, 0.0])
             nodes.append(basis_nodes(m.basis, ka))
-        self._set(prog, "world_to_model", np.array(W2M))
-        self._set(prog, "model_geo", np.array(geo))
-        self._set(prog, "model_info", np.array(info))
-        self._set(prog, "model_shadow", np.array(shadow))
-        self._set(prog, "layer_px", np.array(px))
-        self._set(prog, "layer_c", np.array(cc))
-        self._set(prog, "nodes", np.concatenate(nodes))
-        self._set(prog, "shadow_far", float(self._shadow_far))
-        self._set(prog, "shadow_size", float(self._shadow_size))
-        self._set(prog, "tex_size", tuple(float(x) for x in self._tex_size))
-        self._set(prog, "tex_scale", float(self._tex_scale))
+        f32 = lambda a: np.ascontiguousarray(a, np.float32)   # what _set uploads
+        return {"world_to_model": f32(W2M), "model_geo": f32(geo),
+                "model_info": f32(info), "model_shadow": f32(shadow),
+                "layer_px": f32(px), "layer_c": f32(cc),
+                "nodes": f32(np.concatenate(nodes)), "shadow_far": float(self._shadow_far),
+                "shadow_size": float(self._shadow_size),
+                "tex_size": tuple(float(x) for x in self._tex_size),
+                "tex_scale": float(self._tex_scale)}
 
     def _clip_range(self):
         cam = np.asarray(self._camera.position, np.float64)
