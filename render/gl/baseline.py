@@ -116,21 +116,11 @@ class SeedBaselineRenderer(GLRenderer):
     def _lighting_pass(self):
         import moderngl
         ctx = self.ctx
-        if self._res_vaos_dirty:
-            self._make_vaos()
-        fbo = self._res["hires_fbo"]
-        fbo.use()
-        ctx.viewport = (0, 0) + fbo.size
-        ctx.disable(moderngl.BLEND | moderngl.CULL_FACE)
-        ctx.enable(moderngl.DEPTH_TEST)
-        ctx.depth_func = "<"
-        fbo.clear(0.0, 0.0, 0.0, 0.0, depth=1.0)
-        # depth pre-pass: additive passes must only touch the visible surface
-        self._depth_prepass(fbo)
+        # depth pre-pass first: additive passes must only touch the visible surface
+        fbo = self._begin_lighting()
         ctx.enable(moderngl.BLEND)
         ctx.blend_func = moderngl.ONE, moderngl.ONE
         ctx.blend_equation = moderngl.FUNC_ADD
-        self._bind_lighting_textures()
         texs = self._res["b_shadow_texs"]
         n = self.MEASURES_PER_PASS
         for vao in self._res["b_vaos"].values():
@@ -144,9 +134,7 @@ class SeedBaselineRenderer(GLRenderer):
                 self._set(prog, "pass_count", min(n, self.n_layers - first))
                 vao.render(moderngl.TRIANGLES)
         ctx.disable(moderngl.BLEND)
-        fbo.depth_mask = True
-        ctx.depth_func = "<"
-        self._res["sampler"].clear(0)
+        self._end_lighting(fbo)
 
     def release(self) -> None:
         for key in ("b_shadow_fbos", "b_shadow_texs"):

@@ -915,7 +915,9 @@ class GLRenderer:
         if "shadow_tex" in self._res:
             self.gl.bind_array(1, self._res["shadow_tex"])
 
-    def _lighting_pass(self):
+    def _begin_lighting(self):
+        """Clear the supersampled frame buffer, depth pre-pass, bind the lighting
+        textures; returns the frame buffer (depth test ≤ without writes from here on)."""
         import moderngl
         ctx = self.ctx
         if self._res_vaos_dirty:
@@ -929,12 +931,20 @@ class GLRenderer:
         fbo.clear(0.0, 0.0, 0.0, 0.0, depth=1.0)
         self._depth_prepass(fbo)
         self._bind_lighting_textures()
+        return fbo
+
+    def _end_lighting(self, fbo):
+        fbo.depth_mask = True
+        self.ctx.depth_func = "<"
+        self._res["sampler"].clear(0)
+
+    def _lighting_pass(self):
+        import moderngl
+        fbo = self._begin_lighting()
         for mat, vao in self._res["vaos"].items():
             self._common_uniforms(vao.program)
             vao.render(moderngl.TRIANGLES)
-        fbo.depth_mask = True
-        ctx.depth_func = "<"
-        self._res["sampler"].clear(0)
+        self._end_lighting(fbo)
 
     def _depth_prepass(self, fbo):
         """Depth only (colour masked), then depth test ≤ without writes: the expensive
