@@ -197,8 +197,11 @@ def window_box(mi, source_kernel, z_receiver: float, z_s: float, pad: float = 1e
     extent is linear in s). For the slide projector (aperture at z = 0), light leaves only
     towards slide points q = κx + (1 − κ)p, κ = D/z_x, inside the W × H slide, i.e.
     y ∈ s·x + (1 − s)(q − κx)/(1 − κ) with s = z_S/z_x: a second rectangle, intersected.
-    ``pad`` [m] widens the box against float32 round-off (a larger box stays exact)."""
+    ``pad`` [m] widens the box against float32 round-off (a larger box stays exact).
+    The numbers depend on the receiver plane: they enter as opaque values, so one kernel
+    serves every plane (DESIGN §11)."""
     import drjit as dr
+    op = lambda v: dr.opaque(mi.Float, v)  # noqa: E731
     ends = []
     for centre, normal, radius, _pmf in source_kernel.patches:
         c = np.asarray(centre, float)
@@ -206,6 +209,9 @@ def window_box(mi, source_kernel, z_receiver: float, z_s: float, pad: float = 1e
         for z in sorted({c[2] - radius * sin_t, c[2] + radius * sin_t}):
             s = float(np.clip((z_s - z) / max(z_receiver - z, 1e-12), 0.0, 1.0))
             ends.append((s, float((1 - s) * c[0]), float((1 - s) * c[1]), float((1 - s) * radius)))
+    # one flat disk: its footprint is exactly a disk (radius padded in float64, as the box)
+    disk_r = op(ends[0][3] + pad) if len(ends) == 1 else None
+    ends = [tuple(map(op, e)) for e in ends]
     src = getattr(source_kernel, "src", None)
     slide = None
     if all(hasattr(src, a) for a in ("focus_distance", "image_width", "image_height", "aperture_radius")):
@@ -213,7 +219,9 @@ def window_box(mi, source_kernel, z_receiver: float, z_s: float, pad: float = 1e
         s = z_s / z_receiver
         if abs(1.0 - kappa) > 1e-6 and 0.0 <= s < 1.0:
             g = (1.0 - s) / (1.0 - kappa)           # y = (s − gκ)·x + g·q
-            slide = (s - g * kappa, g, 0.5 * src.image_width, 0.5 * src.image_height)
+            slide = tuple(map(op, (s - g * kappa, abs(g) * (0.5 * src.image_width),
+                                   abs(g) * (0.5 * src.image_height))))
+    pad = op(pad)
 
     def box_of(x):
         lo_u = lo_v = hi_u = hi_v = None
@@ -225,14 +233,13 @@ def window_box(mi, source_kernel, z_receiver: float, z_s: float, pad: float = 1e
             lo_v = a_v if lo_v is None else dr.minimum(lo_v, a_v)
             hi_v = b_v if hi_v is None else dr.maximum(hi_v, b_v)
         if slide is not None:
-            a, g, hw, hh = slide
-            gw, gh = abs(g) * hw, abs(g) * hh
+            a, gw, gh = slide
             lo_u, hi_u = dr.maximum(lo_u, a * x.x - gw), dr.minimum(hi_u, a * x.x + gw)
             lo_v, hi_v = dr.maximum(lo_v, a * x.y - gh), dr.minimum(hi_v, a * x.y + gh)
         disk = None
-        if len(ends) == 1:              # one flat disk: its footprint is exactly a disk
-            s, cx, cy, r = ends[0]
-            disk = (cx + s * x.x, cy + s * x.y, r + pad)
+        if disk_r is not None:
+            s, cx, cy, _r = ends[0]
+            disk = (cx + s * x.x, cy + s * x.y, disk_r)
         return lo_u - pad, hi_u + pad, lo_v - pad, hi_v + pad, disk
     return box_of
 
