@@ -219,35 +219,32 @@ class RawGL:
     def layered_depth_framebuffer(self, texture: int) -> int:
         """A framebuffer whose depth attachment is every layer of ``texture`` (layered
         rendering: the geometry shader's ``gl_Layer`` picks the layer); no colour."""
-        fbo = ctypes.c_uint(0)
-        prev = ctypes.c_int(0)
-        self.GetIntegerv(0x8CA6, ctypes.byref(prev))   # GL_DRAW_FRAMEBUFFER_BINDING
-        self.GenFramebuffers(1, ctypes.byref(fbo))
-        self.BindFramebuffer(GL_FRAMEBUFFER, fbo.value)
-        self.FramebufferTexture(GL_FRAMEBUFFER, GL_DEPTH_ATTACHMENT, texture, 0)
-        self.DrawBuffer(GL_NONE)
-        self.ReadBuffer(GL_NONE)
-        status = self.CheckFramebufferStatus(GL_FRAMEBUFFER)
-        self.BindFramebuffer(GL_FRAMEBUFFER, prev.value)
-        if status != GL_FRAMEBUFFER_COMPLETE:
-            raise ConfigError(f"layered shadow framebuffer incomplete (status 0x{status:x})")
-        return fbo.value
+        return self._depth_only_framebuffer(
+            lambda: self.FramebufferTexture(GL_FRAMEBUFFER, GL_DEPTH_ATTACHMENT, texture, 0),
+            "layered shadow framebuffer")
 
     def layer_framebuffer(self, texture: int, layer: int) -> int:
         """A framebuffer whose depth attachment is layer ``layer`` of ``texture`` (one draw
         per layer; what moderngl cannot attach)."""
+        return self._depth_only_framebuffer(
+            lambda: self.FramebufferTextureLayer(GL_FRAMEBUFFER, GL_DEPTH_ATTACHMENT, texture, 0, layer),
+            "shadow layer framebuffer")
+
+    def _depth_only_framebuffer(self, attach, what: str) -> int:
+        """A new framebuffer, ``attach()`` run while it is bound, no colour buffers; the
+        previous draw framebuffer binding is restored. ConfigError if incomplete."""
         fbo = ctypes.c_uint(0)
         prev = ctypes.c_int(0)
         self.GetIntegerv(0x8CA6, ctypes.byref(prev))   # GL_DRAW_FRAMEBUFFER_BINDING
         self.GenFramebuffers(1, ctypes.byref(fbo))
         self.BindFramebuffer(GL_FRAMEBUFFER, fbo.value)
-        self.FramebufferTextureLayer(GL_FRAMEBUFFER, GL_DEPTH_ATTACHMENT, texture, 0, layer)
+        attach()
         self.DrawBuffer(GL_NONE)
         self.ReadBuffer(GL_NONE)
         status = self.CheckFramebufferStatus(GL_FRAMEBUFFER)
         self.BindFramebuffer(GL_FRAMEBUFFER, prev.value)
         if status != GL_FRAMEBUFFER_COMPLETE:
-            raise ConfigError(f"shadow layer framebuffer incomplete (status 0x{status:x})")
+            raise ConfigError(f"{what} incomplete (status 0x{status:x})")
         return fbo.value
 
     def bind_array(self, unit: int, texture: int) -> None:
