@@ -56,6 +56,14 @@ __all__ = ["LightFieldModel", "MODEL_KINDS"]
 MODEL_KINDS = ("exact", "shift_invariant")
 
 
+def _require_finite(where: str, **arrays) -> None:
+    """ConfigError naming the method and the argument if any array holds NaN or Inf."""
+    for name, a in arrays.items():
+        if not np.all(np.isfinite(a)):
+            raise ConfigError(f"{where}: {np.count_nonzero(~np.isfinite(a))} non-finite "
+                              f"value(s) in {name}")
+
+
 @dataclass(frozen=True)
 class LightFieldModel:
     """A 4D light-field model of a source.
@@ -139,10 +147,7 @@ class LightFieldModel:
         geo = self.geometry
         g, px = geo.grid, geo.pixels
         u, v, s, t = (np.asarray(a, dtype=np.float64) for a in np.broadcast_arrays(u, v, s, t))
-        for name, a in zip("uvst", (u, v, s, t)):
-            if not np.all(np.isfinite(a)):
-                raise ConfigError(f"radiance_uvst: {np.count_nonzero(~np.isfinite(a))} non-finite "
-                                  f"value(s) in {name}")
+        _require_finite("radiance_uvst", u=u, v=v, s=s, t=t)
         xu = (u - g.u0) / g.h_u
         xv = (v - g.v0) / g.h_v
         out = np.zeros(u.shape + (self.n_channels,))
@@ -175,10 +180,7 @@ class LightFieldModel:
         o = np.asarray(origins, dtype=np.float64)
         w = np.asarray(directions, dtype=np.float64)
         o, w = np.broadcast_arrays(o, w)
-        for name, a in (("origins", o), ("directions", w)):
-            if not np.all(np.isfinite(a)):
-                raise ConfigError(f"radiance: {np.count_nonzero(~np.isfinite(a))} non-finite "
-                                  f"value(s) in {name}")
+        _require_finite("radiance", origins=o, directions=w)
         geo = self.geometry
         fwd = w[..., 2] > 0
         wz = np.where(fwd, w[..., 2], 1.0)
@@ -225,10 +227,7 @@ class LightFieldModel:
         pts = np.asarray(points, dtype=np.float64)
         nrm = np.asarray(normals, dtype=np.float64)
         pts, nrm = np.broadcast_arrays(pts, nrm)
-        for name, a in (("points", pts), ("normals", nrm)):
-            if not np.all(np.isfinite(a)):
-                raise ConfigError(f"irradiance: {np.count_nonzero(~np.isfinite(a))} non-finite "
-                                  f"value(s) in {name}")
+        _require_finite("irradiance", points=pts, normals=nrm)
         shape = pts.shape[:-1]
         pts = pts.reshape(-1, 3)
         nrm = nrm.reshape(-1, 3)
@@ -316,9 +315,7 @@ class LightFieldModel:
         ω_z ≤ 0, or of zero length give 0. Inside, the exact model's factor d²/cos³θ is
         finite. Never Inf/NaN; non-finite directions raise :class:`ConfigError`."""
         w = np.asarray(directions, dtype=np.float64)
-        if not np.all(np.isfinite(w)):
-            raise ConfigError(f"far_field: {np.count_nonzero(~np.isfinite(w))} non-finite "
-                              "value(s) in directions")
+        _require_finite("far_field", directions=w)
         shape = w.shape[:-1]
         w = w.reshape(-1, 3)
         # normalise without overflow or division by zero (scale by the largest component)
