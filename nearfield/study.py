@@ -729,11 +729,10 @@ def resolve_acquisition(point: Point, pinned: list[str] | None = None):
         over += grid_overrides(grid, basis, *n, support_base=sb, where=f"{path}: grid")
     cfg = load_config(path, over)
     if point.choice.resolution:
-        cfg2 = cfg
-        over += resolution_overrides(cfg2, point.choice.resolution)
+        over += resolution_overrides(cfg, point.choice.resolution)
     if point.choice.spp:
         from .acquire.estimator import valid_sample_count
-        sim = load_config(path, over).simulation
+        sim = cfg.simulation                     # the resolution overrides leave [simulation] as is
         over.append(f"simulation.spp={valid_sample_count(sim.sampler, _count(point.choice.spp, sim.spp, 1))}")
     over += list(pinned or ())
     return load_config(path, over), over
