@@ -99,19 +99,12 @@ class SeedBaselineRenderer(GLRenderer):
     def _shadow_pass(self):
         import moderngl
         ctx = self.ctx
-        s = self._shadow_size
-        prog = self._res["b_shadow_prog"]
-        self._set(prog, "shadow_far", float(self._shadow_far))
         self._res["shadow_mats"].use(2)
         ctx.enable(moderngl.DEPTH_TEST)
         ctx.disable(moderngl.BLEND | moderngl.CULL_FACE)
         ctx.depth_func = "<"
-        for k, fbo in enumerate(self._res["b_shadow_fbos"]):
-            fbo.use()
-            ctx.viewport = (0, 0, s, s)
-            fbo.clear(depth=1.0)
-            prog["layer"].value = k
-            self._res["b_shadow_vao"].render(moderngl.TRIANGLES)
+        self._draw_shadow_layers(self._res["b_shadow_prog"], self._res["b_shadow_vao"],
+                                 self._res["b_shadow_fbos"])
 
     def _lighting_pass(self):
         import moderngl

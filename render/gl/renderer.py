@@ -896,12 +896,17 @@ class GLRenderer:
             self._set(prog, "shadow_far", float(self._shadow_far))
             self._res["shadow_vao"].render(moderngl.TRIANGLES, instances=self._shadow_layers)
             return
-        prog = self._res["shadow_prog1"]
+        self._draw_shadow_layers(self._res["shadow_prog1"], self._res["shadow_vao1"],
+                                 self._res["shadow_layer_mfbos"])
+
+    def _draw_shadow_layers(self, prog, vao, fbos):
+        """One draw of the casters per shadow layer k into ``fbos[k]`` (uniform ``layer``)."""
+        import moderngl
+        s = self._shadow_size
         self._set(prog, "shadow_far", float(self._shadow_far))
-        vao = self._res["shadow_vao1"]
-        for k, fbo in enumerate(self._res["shadow_layer_mfbos"]):
+        for k, fbo in enumerate(fbos):
             fbo.use()
-            ctx.viewport = (0, 0, s, s)
+            self.ctx.viewport = (0, 0, s, s)
             fbo.clear(depth=1.0)
             prog["layer"].value = k
             vao.render(moderngl.TRIANGLES)
