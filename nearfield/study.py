@@ -1220,7 +1220,7 @@ def _evaluate(model, folder: Path) -> list[dict]:
     """Relative L2 error on every truth plane of the dataset at ``folder``; for an exact
     model also the shift-invariant model's error and its deviation from the exact one."""
     from .dataset import load_dataset
-    from .process.evaluate import evaluate_plane, relative_l2
+    from .process.evaluate import evaluate_like, evaluate_plane, relative_l2
     ds = load_dataset(folder)
     si = model.to_shift_invariant() if model.kind == "exact" else None
     out = []
@@ -1228,7 +1228,7 @@ def _evaluate(model, folder: Path) -> list[dict]:
         ev = evaluate_plane(model, p["z"], truth=folder)
         rec = {"z": p["z"], "rel_l2": ev.rel_l2, "truth_noise": ev.truth_noise}
         if si is not None:
-            ev2 = evaluate_plane(si, p["z"], truth=folder)
+            ev2 = evaluate_like(si, ev)     # the truth plane ev read, not read again
             rec["si_rel_l2"] = ev2.rel_l2
             rec["si_vs_exact"] = relative_l2(ev2.irradiance, ev.irradiance)
         out.append(rec)

@@ -17,7 +17,7 @@ from nearfield.dataset import load_dataset
 from nearfield.errors import ConfigError, FormatError
 from nearfield.model import LightFieldModel
 
-__all__ = ["PlaneEvaluation", "evaluate_plane", "evaluate_tilted", "plane_frame", "truth_plane",
+__all__ = ["PlaneEvaluation", "evaluate_plane", "evaluate_like", "evaluate_tilted", "plane_frame", "truth_plane",
            "relative_l2", "write_evaluation"]
 
 
@@ -155,6 +155,18 @@ def evaluate_plane(model: LightFieldModel, distance: float, *, size: float | Non
             raise FormatError(f"truth plane at z = {z:g} has {tr.shape}, the model gives {E.shape}")
         ev.rel_l2 = relative_l2(E, tr)
     return ev
+
+
+def evaluate_like(model: LightFieldModel, ev: PlaneEvaluation) -> PlaneEvaluation:
+    """``model`` on the cells of ``ev`` (same plane, grid, truth and truth noise, its error
+    against that truth): a second model judged on a truth plane already read, without
+    reading the dataset again."""
+    shape = (ev.irradiance.shape[1], ev.irradiance.shape[0])   # _grid_points' (n_x, n_y)
+    E = model.irradiance(_grid_points(ev.origin, ev.pitch, shape, ev.z), np.array([0.0, 0.0, -1.0]))
+    out = PlaneEvaluation(ev.z, ev.origin, ev.pitch, E, ev.truth, ev.truth_noise)
+    if ev.truth is not None:
+        out.rel_l2 = relative_l2(E, ev.truth)
+    return out
 
 
 def _png(path: Path, img: np.ndarray, scale: float) -> None:
