@@ -143,12 +143,14 @@ def storage_loss(coefficients, storage: str = "half", channels=None, source: str
             "_unfit": unfit, "_data": data}
 
 
-def save_model(model: LightFieldModel, path, *, storage: str = "float32") -> Path:
+def save_model(model: LightFieldModel, path, *, storage: str = "float32", loss: dict | None = None) -> Path:
     """Write ``model`` to ``path`` (an .exr) atomically.
 
     ``storage='half'`` refuses (:class:`NumericalError`, nothing written) a model with a
     channel that one float16 scale cannot hold, and records the underflow of individual
-    coefficients in the header (``storage_loss``); see the module docstring."""
+    coefficients in the header (``storage_loss``); see the module docstring. ``loss``: the
+    :func:`storage_loss` of ``model.coefficients`` for this ``storage``, when the caller
+    already computed it (it is not computed again)."""
     path = Path(path)
     if path.suffix.lower() != ".exr":
         raise ConfigError(f"{path}: model files are OpenEXR; use the .exr extension")
@@ -156,7 +158,8 @@ def save_model(model: LightFieldModel, path, *, storage: str = "float32") -> Pat
     io.check_finite(c, f"{path}: coefficients")
     if storage not in ("float32", "half"):
         raise ConfigError(f"storage must be 'float32' or 'half', got {storage!r}")
-    loss = storage_loss(c, storage, model.channels, source=str(path))
+    if loss is None or loss.get("storage") != storage or loss["_data"].shape != c.shape:
+        loss = storage_loss(c, storage, model.channels, source=str(path))
     if loss["_unfit"]:
         parts = "; ".join(
             f"channel {u['channel']!r} (peak {u['peak']:.3g}): {u['zero_fraction']:.1%} of its non-zero "

@@ -300,7 +300,7 @@ def process_dataset(path, out_model=None, *, shift_invariant: bool = False, stor
             f"{loss['max_relative_error']:.3g}; at most {loss['max_error_relative_to_peak']:.3g} of "
             "the channel's peak)")
     io.dumps(rep)      # the report must serialise (finite numbers) before anything is written
-    save_model(model, out, storage=storage)
+    save_model(model, out, storage=storage, loss=loss)
     rpath = out.with_name(out.stem + ".report.json")
     io.write_json(rpath, rep)
     return ProcessResult(model, out, rep, rpath, time.perf_counter() - t0, nbytes)
