@@ -75,11 +75,8 @@ def _dark_frames(ds: Dataset) -> np.ndarray | None:
 
 def _sensor_number(ds: Dataset, key: str, **kw) -> float | None:
     """sensor.<key> of the manifest: None when absent or null, else a checked number."""
-    from nearfield.schema import Reader
-    r = Reader(ds.extra.get("sensor", {}), str(ds.root / "dataset.json"), "sensor")
-    if not r.has(key) or r.raw(key) is None:
-        return None
-    return r.number(key, **kw)
+    from .setup_b import _block, _opt      # the same manifest-block rules as setup B's
+    return _opt(_block(ds, "sensor"), key, None, **kw)
 
 
 def _angular_correction(ds: Dataset, i: int, j: int) -> np.ndarray | None:
