@@ -17,7 +17,25 @@
     calibration  {…}  optional: dark, flat, charuco, registration shots (read by process)
     sensor, camera, screen, truth, config   optional objects
 
-File names are relative to the folder and must stay inside it.
+File names are relative to the folder and must stay inside it, and no file may be named by two
+entries (images, brackets or calibration shots; compared after path normalisation): a second
+entry would count one photograph twice.
+
+Setup A pixel data. Float images (EXR) hold the radiometric exposure in J/m² (irradiance ×
+exposure, ``sensor.units``). Integer images (uint8/uint16 counts of a raw sensor) are accepted
+only with a declared conversion in the ``sensor`` block:
+
+    sensor.scale        J/m² per count (> 0); required for integer pixels, refused for float ones
+    sensor.black_level  counts of zero exposure (default 0), subtracted before scaling
+    sensor.saturation   the clipping level, in counts for integer pixels (J/m² for float ones);
+                        pixels at the type's maximum (255, 65535) are counted as saturated too
+
+so that exposure = (counts − black_level) · scale [J/m²]. Setup B images are the camera's own
+codes (PNG/TIFF brackets through ``camera.response``) or float EXR.
+
+File metadata. A position image may carry the attributes ``nearfield:position`` = "I,J" and
+``nearfield:sign`` = "positive" | "negative" | "signed" (the simulator writes them); when present
+they must agree with the manifest entry naming the file (:meth:`Dataset.read` checks them).
 """
 from __future__ import annotations
 
@@ -35,13 +53,15 @@ from .modelfile import parse_geometry, table
 from .schema import Reader
 
 __all__ = ["Dataset", "ImageEntry", "load_dataset", "write_manifest", "DATASET_FORMAT",
-           "DATASET_VERSION", "SIGNS"]
+           "DATASET_VERSION", "SIGNS", "POSITION_TAG", "SIGN_TAG"]
 
 DATASET_FORMAT = "nearfield-dataset"
 DATASET_VERSION = 1
 MANIFEST = "dataset.json"
 SIGNS = ("positive", "negative", "signed")
 OPTIONAL_BLOCKS = ("calibration", "sensor", "camera", "screen", "truth", "config")
+POSITION_TAG = "nearfield:position"     # file attribute "I,J": the grid index the image was taken at
+SIGN_TAG = "nearfield:sign"             # file attribute: which split filter ("positive", …)
 
 
 @dataclass(frozen=True)
@@ -86,7 +106,32 @@ class Dataset:
             raise FormatError(f"{path}: {img.shape[2]} channels, manifest says {len(self.channels)}")
         if img.dtype.kind == "f":
             io.check_finite(img, str(path))
+        self.check_tags(entry, path)
         return img
+
+    def check_tags(self, entry: ImageEntry, path: Path) -> None:
+        """Refuse a file whose ``nearfield:position`` / ``nearfield:sign`` attributes name
+        another position or sign than the manifest entry (a mislabelled or misplaced file).
+        Only the header is opened; files without the attributes pass."""
+        meta = io.read_image_metadata(path)
+        pos, sign = meta.get(POSITION_TAG), meta.get(SIGN_TAG)
+        if pos is None and sign is None:
+            return
+        got_ij = entry.index
+        if pos is not None:
+            try:
+                got_ij = tuple(int(x) for x in str(pos).split(","))
+            except ValueError:
+                got_ij = ()
+            if len(got_ij) != 2:
+                raise FormatError(f"{path}: file attribute {POSITION_TAG} = {pos!r} is not \"I,J\"")
+        got_sign = entry.sign if sign is None else str(sign)
+        if got_sign not in SIGNS:
+            raise FormatError(f"{path}: file attribute {SIGN_TAG} = {sign!r} is not one of {', '.join(SIGNS)}")
+        if got_ij != entry.index or got_sign != entry.sign:
+            raise FormatError(
+                f"{path}: the manifest lists it as (i, j, sign) = ({entry.index[0]}, {entry.index[1]}, "
+                f"{entry.sign}) but the file's metadata says ({got_ij[0]}, {got_ij[1]}, {got_sign})")
 
     @property
     def truth(self) -> dict | None:
@@ -158,6 +203,7 @@ def load_dataset(path) -> Dataset:
             extra[key] = v
     r.done()
     _check_coverage(images, geo, filt["split"], manifest)
+    _check_distinct_files(images, extra.get("calibration", {}), root, manifest)
     return Dataset(root, setup, tuple(channels), geo, filt, images, extra)
 
 
@@ -177,6 +223,36 @@ def _check_coverage(images, geo, split: bool, manifest) -> None:
                                   f"but no {'negative' if have[0] == 'positive' else 'positive'} one")
             if not have:
                 raise FormatError(f"{manifest}: images: no image for position [{i}, {j}]")
+
+
+def _calibration_files(obj, where: str):
+    """(entry label, file name) for every ``file`` / ``files`` value in the calibration block."""
+    if isinstance(obj, dict):
+        for k, v in obj.items():
+            if k == "file" and isinstance(v, str):
+                yield f"{where}.file", v
+            elif k == "files" and isinstance(v, list):
+                yield from ((f"{where}.files[{n}]", f) for n, f in enumerate(v) if isinstance(f, str))
+            else:
+                yield from _calibration_files(v, f"{where}.{k}")
+    elif isinstance(obj, list):
+        for n, v in enumerate(obj):
+            yield from _calibration_files(v, f"{where}[{n}]")
+
+
+def _check_distinct_files(images, calibration, root: Path, manifest) -> None:
+    """No file named by two entries (after resolving ``.``, ``..``, symlinks)."""
+    named = [(f"images[{n}]" + (f".brackets[{b}]" if e.bracketed else ""), f)
+             for n, e in enumerate(images) for b, f in enumerate(e.files)]
+    named += list(_calibration_files(calibration, "calibration"))
+    seen = {}
+    for label, name in named:
+        key = (root / name).resolve()
+        if key in seen:
+            first, first_name = seen[key]
+            raise FormatError(f"{manifest}: {first} ({first_name!r}) and {label} ({name!r}) name the same "
+                              f"file {key.relative_to(root.resolve()) if root.resolve() in key.parents else key}")
+        seen[key] = (label, name)
 
 
 def write_manifest(folder, manifest: dict) -> Path:
