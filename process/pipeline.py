@@ -15,6 +15,7 @@ the dataset's ``truth`` or ``config`` blocks.
 """
 from __future__ import annotations
 
+import hashlib
 import json
 import time
 from dataclasses import dataclass, field
@@ -31,7 +32,23 @@ from nearfield.model import LightFieldModel
 from nearfield.modelfile import save_model, storage_loss
 
 __all__ = ["process_dataset", "ProcessResult", "calibrated_images", "coefficients_from_images",
-           "report_summary"]
+           "report_summary", "pair_consistency", "read_report", "report_status", "report_path"]
+
+#: Smallest calibrated irradiance a split image's peak may have: float32's smallest normal
+#: number. A peak below it stores as 0 or as a subnormal in the float32 model (an exposure of
+#: 1e308 s, subnormal pixels): such an image carries no measurement.
+MIN_PEAK = float(np.finfo(np.float32).tiny)
+#: Pair-consistency thresholds (see :func:`pair_consistency`). On the seven committed datasets
+#: the relative residual ‖n − n̂‖/‖n‖ is 0.04–0.07 (led_cluster_B, a source reaching past the
+#: grid: 0.22) and no single swap lowers it by more than 10 %; one swapped pair at a bright
+#: position gives 0.2–0.96, which un-swapping that position brings back to ≤ 0.07.
+SWAP_RESIDUAL = 0.15          # residual above which a single swapped pair is looked for
+SWAP_GAIN = 0.5               # … and reported when un-swapping it at least halves the residual
+INCONSISTENT_RESIDUAL = 0.5   # residual reported even without a single-position explanation
+#: The whole-dataset ratio Σ max⁻E⁻ / Σ max⁺E⁺ is reported when outside the range a
+#: non-negative source inside the grid can give (point sources, the extreme case) by more
+#: than this factor either way.
+RATIO_MARGIN = 1.25
 
 
 @dataclass
@@ -67,7 +84,7 @@ def _dark_frames(ds: Dataset) -> np.ndarray | None:
         img = io.read_image(path)
         if img.dtype.kind == "f":
             io.check_finite(img, str(path))
-        frames.append(img.astype(np.float64))
+        frames.append(_exposure_a(ds, img, path))
     if any(f.shape != frames[0].shape for f in frames):
         raise FormatError(f"{where}: calibration.dark: the dark frames differ in size")
     return np.stack(frames)
@@ -77,6 +94,34 @@ def _sensor_number(ds: Dataset, key: str, **kw) -> float | None:
     """sensor.<key> of the manifest: None when absent or null, else a checked number."""
     from .setup_b import _block, _opt      # the same manifest-block rules as setup B's
     return _opt(_block(ds, "sensor"), key, None, **kw)
+
+
+def _exposure_a(ds: Dataset, img: np.ndarray, path) -> np.ndarray:
+    """Setup A pixels → radiometric exposure [J/m²], float64. Float pixels are that already;
+    integer counts need the manifest's sensor.scale [J/m² per count] (and sensor.black_level
+    [counts]): exposure = (counts − black_level)·scale. See :mod:`nearfield.dataset`."""
+    scale = _sensor_number(ds, "scale", positive=True)
+    if img.dtype.kind in "ui":
+        if scale is None:
+            units = (ds.extra.get("sensor") or {}).get("units", "J/m^2")
+            raise FormatError(f"{path}: {img.dtype} pixel data, but the manifest describes float radiometric "
+                              f"data (sensor.units {units!r}) and gives no sensor.scale (J/m² per count)")
+        black = _sensor_number(ds, "black_level", minimum=0.0) or 0.0
+        return (img.astype(np.float64) - black) * scale
+    if scale is not None:
+        raise FormatError(f"{path}: {img.dtype} pixel data, but the manifest gives sensor.scale = {scale:g} "
+                          "J/m² per count, which is for integer counts")
+    return img.astype(np.float64)
+
+
+def _saturated_a(ds: Dataset, img: np.ndarray) -> int:
+    """Pixels at or above sensor.saturation (counts for integer data, J/m² for float), and,
+    for integer data, every pixel at the type's maximum (the ADC clipped it)."""
+    sat = _sensor_number(ds, "saturation", positive=True)
+    hit = img >= sat if sat else np.zeros(img.shape, bool)
+    if img.dtype.kind in "ui":
+        hit |= img == np.iinfo(img.dtype).max
+    return int(np.count_nonzero(hit))
 
 
 def _angular_correction(ds: Dataset, i: int, j: int) -> np.ndarray | None:
@@ -99,11 +144,11 @@ def _images_a(ds: Dataset, progress):
     dark = frames.mean(axis=0) if frames is not None else None
     # read + dark-current noise per pixel, from repeated dark frames
     sd = float(np.sqrt(np.mean(frames.var(axis=0, ddof=1)))) if frames is not None and len(frames) >= 2 else 0.0
-    sat = _sensor_number(ds, "saturation", positive=True)
     gain = _sensor_number(ds, "shot_noise_gain", minimum=0.0) or 0.0
     for n, e in enumerate(ds.images):
-        img = ds.read(e).astype(np.float64)
-        stats = {"saturated": int(np.count_nonzero(img >= sat)) if sat else 0}
+        raw = ds.read(e)
+        stats = {"saturated": _saturated_a(ds, raw)}
+        img = _exposure_a(ds, raw, ds.root / e.files[0])
         if dark is not None:
             if dark.shape != img.shape:
                 raise FormatError(f"{ds.root / e.files[0]}: {img.shape} pixels but the dark frame has {dark.shape}")
@@ -268,9 +313,13 @@ def process_dataset(path, out_model=None, *, shift_invariant: bool = False, stor
     t0 = time.perf_counter()
     ds = load_dataset(path)
     images, stats, nbytes, variances = {}, [], 0, {}
+    digests: dict[str, list] = {}
     for key, E, st in calibrated_images(ds, progress):
         if not np.all(np.isfinite(E)):
             raise NumericalError(f"{ds.root}: image {key} has non-finite calibrated values")
+        if key[2] != "signed":
+            _check_signal(ds, key, E)
+        digests.setdefault(hashlib.sha256(np.ascontiguousarray(E).tobytes()).hexdigest(), []).append(key)
         images[key] = E
         if "variance" in st:
             variances[key] = st.pop("variance")
@@ -286,6 +335,11 @@ def process_dataset(path, out_model=None, *, shift_invariant: bool = False, stor
     noise = _noise_from_variances(ds, E, variances) if variances else dict(NO_NOISE_MODEL)
     cal = {k: v for k, v in calibrated_images.last_calibration.items() if not k.startswith("_")}
     rep = _report(ds, E, stats, cal, noise)
+    rep["warnings"] += _identical_warnings(ds, digests)
+    if ds.filter["split"]:
+        cons = pair_consistency(ds, images)
+        rep["pair_consistency"] = {k: v for k, v in cons.items() if k != "warnings"}
+        rep["warnings"] += cons["warnings"]
     rep["model_kind"] = model.kind
     out = Path(out_model) if out_model else ds.root / "model.exr"
     loss = storage_loss(model.coefficients, storage, model.channels, source=str(out))
@@ -296,11 +350,184 @@ def process_dataset(path, out_model=None, *, shift_invariant: bool = False, stor
             f"and {loss['subnormal_fraction']:.3%} as subnormals (relative error up to "
             f"{loss['max_relative_error']:.3g}; at most {loss['max_error_relative_to_peak']:.3g} of "
             "the channel's peak)")
+    if not np.any(loss["_data"]):
+        raise NumericalError(f"{out}: every coefficient of the model would be stored as 0 "
+                             f"(peak |L| = {float(np.max(np.abs(model.coefficients))):.3g}); nothing written")
     io.dumps(rep)      # the report must serialise (finite numbers) before anything is written
     save_model(model, out, storage=storage, loss=loss)
-    rpath = out.with_name(out.stem + ".report.json")
+    # the report names the model file it describes by content, so that a report left from an
+    # earlier run (a kill between the two writes) is recognised as stale (read_report)
+    rep["model_file"] = out.name
+    rep["model_sha256"] = _sha256(out)
+    rpath = report_path(out)
     io.write_json(rpath, rep)
     return ProcessResult(model, out, rep, rpath, time.perf_counter() - t0, nbytes)
+
+
+# --------------------------------------------------------------------------------------
+# garbage checks
+# --------------------------------------------------------------------------------------
+
+def _check_signal(ds: Dataset, key, E: np.ndarray) -> None:
+    """A split image is a photograph through a non-negative filter of a non-negative source:
+    its calibrated irradiance must have a positive peak that float32 can hold (≥ MIN_PEAK)."""
+    e = ds.entry(*key)
+    where = ds.root / e.files[0]
+    peak = float(E.max()) if E.size else 0.0
+    if not peak > 0:
+        raise FormatError(f"{where}: {key[2]} image of position ({key[0]}, {key[1]}) holds no positive "
+                          f"value after calibration (max {peak:.3g}): a photograph through a split filter "
+                          "cannot be all zero or negative")
+    if peak < MIN_PEAK:
+        raise FormatError(f"{where}: {key[2]} image of position ({key[0]}, {key[1]}) peaks at {peak:.3g} W/m² "
+                          f"after calibration (exposure {e.exposures[0]:g} s), below float32's smallest "
+                          f"normal number {MIN_PEAK:.3g}: its values underflow to zero")
+
+
+def _identical_warnings(ds: Dataset, digests: dict) -> list[str]:
+    """Two photographs of a lit source through different filters are never equal pixel for pixel."""
+    groups = [keys for keys in digests.values() if len(keys) > 1]
+    if not groups:
+        return []
+    n = len(ds.images)
+    if len(groups) == 1 and len(groups[0]) == n:
+        return [f"all {n} images are identical after calibration (the same file copied to every entry?)"]
+    names = ["; ".join(ds.entry(*k).files[0] for k in g) for g in groups[:3]]
+    more = f" and {len(groups) - 3} more groups" if len(groups) > 3 else ""
+    return [f"{sum(map(len, groups))} images are identical after calibration in {len(groups)} groups "
+            f"({' | '.join(names)}{more}): the same photograph listed twice?"]
+
+
+def _split_matrices(ds: Dataset, n: int, samples_per_h: int = 400):
+    """1D (n, n) matrices P[i, k] = ⟨max(φ̃_i, 0), φ_k⟩ and N[i, k] = ⟨max(−φ̃_i, 0), φ_k⟩ of
+    the dataset's dual (unit grid, midpoint rule on samples_per_h points per h: ~1e-5)."""
+    from nearfield.basis import get_basis
+    from nearfield.dual import make_dual
+    b = get_basis(ds.filter["basis"])
+    d = make_dual(b, ds.filter["dual_kind"], n, tolerance=ds.filter["tolerance"])
+    ext = d.support + b.support
+    m = int((2 * ext + n - 1) * samples_per_h)
+    x = -ext + (np.arange(m) + 0.5) * ((2 * ext + n - 1) / m)
+    dx = (2 * ext + n - 1) / m
+    phi = np.stack([b.value(x - k) for k in range(n)])               # (n, m)
+    f = np.stack([d.value(x - i, i if d.kind == "finite_grid" else 0) for i in range(n)])
+    P = (np.maximum(f, 0.0) @ phi.T) * dx
+    N = (np.maximum(-f, 0.0) @ phi.T) * dx
+    return P, N, x, f
+
+
+def pair_consistency(ds: Dataset, images: dict) -> dict:
+    """Do the negative images fit the positive ones? Per position ij, p_ij = max⁺ΣE⁺ and
+    n_ij = max⁻ΣE⁻ (summed over cells and channels) are the non-negative source seen through
+    the positive and negative parts of φ̃_ij; s = p − n are its coefficients (biorthogonality),
+    so μ ≈ Σ s_kl φ_kl and the negative energies follow from the positive ones:
+    n̂_ij = Σ_kl s_kl (P_ik N_jl + N_ik P_jl), the 2D negative part of φ̃_i(u)φ̃_j(v) being
+    φ̃_i⁺φ̃_j⁻ + φ̃_i⁻φ̃_j⁺ (:func:`_split_matrices`). A swapped pair at ij maps (p, n) to
+    (n·max⁺/max⁻, p·max⁻/max⁺) and breaks n ≈ n̂; a position whose un-swapping cuts the relative
+    residual ‖n − n̂‖/‖n‖ by SWAP_GAIN is reported. Also the whole-dataset ratio Σn/Σp against
+    the range [min, max] over u, v in the grid (≥ one h inside its outer positions) of the
+    point-source ratio
+    (P(u)N(v) + N(u)P(v))/(P(u)P(v) + N(u)N(v)), P(u) = Σ_i max(φ̃_i(u), 0), N likewise:
+    every non-negative source inside the grid gives a ratio in that range."""
+    g = ds.geometry.grid
+    sc = np.asarray(ds.filter["scales"], np.float64)
+    p = np.zeros((g.n_u, g.n_v))
+    n = np.zeros_like(p)
+    for i in range(g.n_u):
+        for j in range(g.n_v):
+            p[i, j] = sc[i, j, 0] * float(np.sum(images[(i, j, "positive")]))
+            n[i, j] = sc[i, j, 1] * float(np.sum(images[(i, j, "negative")]))
+    Pu, Nu, xu, fu = _split_matrices(ds, g.n_u)
+    Pv, Nv, xv, fv = (Pu, Nu, xu, fu) if g.n_v == g.n_u else _split_matrices(ds, g.n_v)
+
+    def residual(p, n):
+        s = p - n
+        nh = Pu @ s @ Nv.T + Nu @ s @ Pv.T
+        return float(np.linalg.norm(n - nh) / max(np.linalg.norm(n), 1e-300))
+
+    def band(x, f, m):
+        # points at least one h inside the outer positions (a source nearer the grid's edge is
+        # reported by the border-energy warning); the whole grid when it has < 3 positions
+        inside = (x >= 1) & (x <= m - 2) if m >= 3 else (x >= 0) & (x <= m - 1)
+        return np.maximum(f, 0).sum(0)[inside], np.maximum(-f, 0).sum(0)[inside]
+
+    PU, NU = band(xu, fu, g.n_u)
+    PV, NV = band(xv, fv, g.n_v)
+    R = (PU[:, None] * NV[None] + NU[:, None] * PV[None]) / (PU[:, None] * PV[None] + NU[:, None] * NV[None])
+    lo, hi = float(R.min()), float(R.max())
+    ratio = float(n.sum() / p.sum()) if p.sum() > 0 else float("inf")
+    r0 = residual(p, n)
+    warnings, suspects = [], []
+    if r0 > SWAP_RESIDUAL:
+        f = sc[..., 1] / sc[..., 0]
+        for i in range(g.n_u):
+            for j in range(g.n_v):
+                p2, n2 = p.copy(), n.copy()
+                p2[i, j], n2[i, j] = n[i, j] / f[i, j], p[i, j] * f[i, j]
+                r = residual(p2, n2)
+                if r < SWAP_GAIN * r0:
+                    suspects.append(([i, j], r))
+    for (i, j), r in sorted(suspects, key=lambda t: t[1])[:3]:
+        e = ds.entry(i, j, "positive")
+        warnings.append(f"position ({i}, {j}) looks like a swapped positive/negative pair ({e.files[0]}): its "
+                        f"negative image does not fit the positive images (residual {r0:.2f} of the negative "
+                        f"energy, {r:.2f} with the pair swapped)")
+    if not suspects and r0 > INCONSISTENT_RESIDUAL:
+        warnings.append(f"the negative images do not fit the positive ones: they differ from what the positive "
+                        f"images predict by {r0:.0%} of their energy (mislabelled images?)")
+    if not lo / RATIO_MARGIN <= ratio <= hi * RATIO_MARGIN:
+        warnings.append(f"the scaled negative images carry {ratio:.3g} × the energy of the positive ones; a "
+                        f"source inside the grid gives {lo:.3g}…{hi:.3g} through these filters "
+                        "(swapped or mislabelled signs?)")
+    return {"negative_to_positive": ratio, "expected_range": [lo, hi], "residual": r0,
+            "suspected_swaps": [s[0] for s in suspects], "warnings": warnings}
+
+
+# --------------------------------------------------------------------------------------
+# model ↔ report
+# --------------------------------------------------------------------------------------
+
+def _sha256(path) -> str:
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for block in iter(lambda: f.read(1 << 20), b""):
+            h.update(block)
+    return h.hexdigest()
+
+
+def report_path(model_path) -> Path:
+    """Where ``process`` writes the report of a model file: ``<stem>.report.json`` beside it."""
+    model_path = Path(model_path)
+    return model_path.with_name(model_path.stem + ".report.json")
+
+
+def report_status(model_path) -> tuple[dict | None, str]:
+    """(report, status) of the report beside ``model_path``: the report only when its
+    ``model_sha256`` is the model file's content hash; status is "ok" or one line saying
+    why there is none (absent, unreadable, written for another model file)."""
+    model_path = Path(model_path)
+    rpath = report_path(model_path)
+    if not rpath.is_file():
+        return None, f"{rpath}: no report beside the model"
+    try:
+        rep = io.read_json(rpath)
+    except FormatError as e:
+        return None, f"{e}"
+    want = rep.get("model_sha256")
+    if not isinstance(want, str):
+        return None, f"{rpath}: the report records no model_sha256, so it cannot be matched to {model_path.name}"
+    if not model_path.is_file():
+        return None, f"{model_path}: model file not found"
+    if _sha256(model_path) != want:
+        return None, (f"{rpath}: stale report: it was written for another {model_path.name} (model_sha256 "
+                      "differs from the file's); rerun process")
+    return rep, "ok"
+
+
+def read_report(model_path) -> dict | None:
+    """The report of ``model_path`` when it belongs to that very file, else None
+    (see :func:`report_status` for the reason)."""
+    return report_status(model_path)[0]
 
 
 def _jsonable(x):
