@@ -58,6 +58,10 @@ _UNDIST_TOL = 1e-12
 _UNDIST_MAXITER = 60
 # rays with |cos| to a plane's normal below this count as parallel to it
 _PARALLEL = 1e-12
+#: widest field of view a camera may have [degrees] (a scene camera's limit too) and the
+#: longest focal length [px] (beyond it rays differ by less than float32 resolves)
+FOV_MAX = 179.0
+FOCAL_MAX_PX = 1e12
 # samples per chunk when rendering (bounds the memory of the temporaries)
 _CHUNK = 1 << 20
 
@@ -233,12 +237,20 @@ class CameraModel:
                 if r.has(k):
                     r.fail(k, "give either fx/fy or fov, not both")
             fov = r.number("fov", positive=True)
-            if not fov < 180:
-                r.fail("fov", f"must be < 180 degrees, got {fov!r}")
+            if not fov <= FOV_MAX:
+                r.fail("fov", f"must be ≤ {FOV_MAX:g} degrees, got {fov!r}")
             fx = fy = 0.5 * width / math.tan(math.radians(fov) / 2)
         else:
             fx = r.number("fx", positive=True)
             fy = r.number("fy", fx, positive=True)
+            for key, f, n in (("fx", fx, width), ("fy", fy, height)):
+                # the field of view the focal length gives: < 179° (as scene cameras), and
+                # at least a pixel's worth of float32 resolution (f ≤ 1e12 px)
+                fov_k = 2 * math.degrees(math.atan(0.5 * n / f))
+                if not fov_k <= FOV_MAX or f > FOCAL_MAX_PX:
+                    r.fail(key, f"{f:g} px gives a {fov_k:.4g}° field of view over {n} pixels; "
+                                f"expected {0.5 * n / math.tan(math.radians(FOV_MAX / 2)):.4g} … "
+                                f"{FOCAL_MAX_PX:g} px (fov ≤ {FOV_MAX:g}°)")
         cx = r.number("cx", (width - 1) / 2)
         cy = r.number("cy", (height - 1) / 2)
         dist = r.array("distortion", (None,), default=[0.0] * 5)

@@ -25,7 +25,9 @@ from nearfield.basis import basis_names, get_basis
 from nearfield.dual import DUAL_KINDS
 from nearfield.errors import ConfigError
 from nearfield.filters import PrintModel
-from nearfield.geometry import Grid
+from nearfield.geometry import LENGTH_RANGE as _LENGTH_RANGE, Grid, check_length
+from nearfield.limits import IMAGE_BYTES_PER_PIXEL, check_memory
+from nearfield.model import RENDER_MAX
 from nearfield.schema import Reader
 
 from .camera import CameraModel, SensorResponse
@@ -344,27 +346,82 @@ def parse_config(data: dict, source: str = "<config>", base_dir: Path | None = N
     return cfg
 
 
-#: Lengths the simulation can represent [m]: it runs in float32 (Dr.Jit), where 1/length,
-#: length² and coordinate differences must stay finite and resolved; 1 nm … 1000 km covers
-#: every rig (and keeps products of two lengths inside float32's 1e±38).
-LENGTH_RANGE = (1e-9, 1e6)
+#: Lengths the simulation can represent [m]: the shared float32 rule of the core
+#: (:data:`nearfield.geometry.LENGTH_RANGE`, 1 nm … 1000 km).
+LENGTH_RANGE = _LENGTH_RANGE
 #: Largest radiance a source may have [W m⁻² sr⁻¹]: ~1e8 above the Sun's (2e7). The Monte
 #: Carlo estimator accumulates float32 second moments (max 3.4e38), so per-sample values
 #: must stay well below 1e19; 1e15 leaves 1e4 for sample weights.
 RADIANCE_MAX = 1e15
+#: Largest recorded signal (irradiance × exposure [J m⁻²], or camera signal) of one pixel:
+#: the images are float32 and the renderers add their own factors on top
+#: (:data:`nearfield.model.RENDER_MAX`, 3.4e32).
+SIGNAL_MAX = RENDER_MAX
+#: Largest mean electron count of the Poisson shot noise (numpy draws up to ~9e18).
+ELECTRONS_MAX = 1e18
+#: Source parameters that are lengths [m]: sizes (1 nm … 1000 km) and coordinates (|x| ≤ 1000 km).
+SOURCE_SIZES = ("radius", "aperture_radius", "focus_distance", "image_width", "focal_length",
+                "opening_radius", "emitter_radius", "glass_thickness")
+SOURCE_COORDINATES = ("z", "position", "emitter_offset")
+
+
+def source_lengths(obj, key=""):
+    """(key, value, signed) of every length in a source table (numbers only; other types
+    are the source's own Reader's to refuse, with its message)."""
+    if isinstance(obj, dict):
+        for k, v in obj.items():
+            yield from source_lengths(v, k)
+    elif isinstance(obj, (list, tuple)) and key in SOURCE_COORDINATES:
+        for v in obj:
+            yield from source_lengths(v, key)
+    elif isinstance(obj, (list, tuple)):
+        for v in obj:
+            if isinstance(v, dict):
+                yield from source_lengths(v, key)
+    elif (key in SOURCE_SIZES or key in SOURCE_COORDINATES) and isinstance(obj, (int, float)) \
+            and not isinstance(obj, bool):
+        yield key, float(obj), key in SOURCE_COORDINATES
+
+
+def _peak_radiance(src) -> float:
+    """Largest radiance the source emits [W m⁻² sr⁻¹] (0 for a point source)."""
+    def walk(obj, key=""):
+        if isinstance(obj, dict):
+            for k, v in obj.items():
+                yield from walk(v, k)
+        elif isinstance(obj, (list, tuple)):
+            for v in obj:
+                yield from walk(v, key)
+        elif key in ("radiance", "emitter_radiance") and isinstance(obj, (int, float)) \
+                and not isinstance(obj, bool):
+            yield float(obj)
+    peak = max(walk(src.to_dict()), default=0.0)
+    img = getattr(src, "image", None)
+    if isinstance(img, np.ndarray) and img.size:
+        peak *= max(float(np.max(img)), 0.0)
+    return peak
+
+
+def _peak_irradiance(cfg: "AcquisitionConfig") -> float:
+    """An upper bound of the irradiance the source gives on M [W m⁻²]: π·L_peak for
+    radiance sources (a hemisphere of the peak radiance), I_max/r² for a point source at
+    distance r ≥ z_M − z from M."""
+    src = cfg.source
+    if src.delta:
+        prof = getattr(src, "profile", None)
+        if prof is None:
+            return 0.0
+        i_max = float(np.max(prof.table(37, 73))) * float(src.scale) * max(src.color)
+        r = max(cfg.z_m - src.bounds().z_max, 1e-9)
+        return i_max / (r * r)
+    return math.pi * _peak_radiance(src)
 
 
 def _check_ranges(cfg: AcquisitionConfig) -> None:
     """Refuse, by key and value, numbers that are valid TOML but that the float32
-    simulation cannot represent (they used to end in a ZeroDivisionError or NaN images)."""
-    lo, hi = LENGTH_RANGE
-
+    simulation cannot represent (a ZeroDivisionError, NaN or Inf images otherwise)."""
     def length(key, v, signed=False):
-        a = abs(float(v))
-        if a > hi or (not signed and a < lo):
-            what = f"|{key}| ≤ {hi:g} m" if signed else f"{lo:g} m ≤ {key} ≤ {hi:g} m"
-            raise ConfigError(f"{cfg.path}: {key}: {float(v)!r} m is outside the range the "
-                              f"simulation represents ({what})")
+        check_length(f"{cfg.path}: {key}", v, signed=signed, what="the simulation")
 
     st, g = cfg.setup, cfg.grid
     length("setup.z_s", st.z_s, signed=True)
@@ -378,25 +435,77 @@ def _check_ranges(cfg: AcquisitionConfig) -> None:
             length(f"{name}.pitch", part.pitch)
             length(f"{name}.pitch_t", part.pitch_t)
             length(f"{name}.pitch", max(part.n_s * part.pitch, part.n_t * part.pitch_t))
+    if cfg.screen is not None:
+        sc = cfg.screen
+        length("screen.centre", max(abs(sc.centre[0]), abs(sc.centre[1])), signed=True)
+        for k, hs in zip("xy", sc.half_size):
+            length(f"screen.half_size ({k})", hs)
+    if cfg.camera is not None:
+        length("camera.position", float(np.max(np.abs(cfg.camera.model.position))), signed=True)
+    for key, v, signed in source_lengths(cfg.source.to_dict()):
+        length(f"source.{key}", v, signed=signed)
     b = cfg.source.bounds()
     length("source (extent)", max(abs(b.cx), abs(b.cy)) + b.radius, signed=True)
     length("source (z)", max(abs(b.z_min), abs(b.z_max)), signed=True)
     for z in cfg.evaluation.planes:
         length("evaluation.planes", z, signed=True)
+    for z in cfg.evaluation.half_width:
+        length("evaluation.half_width", z)
 
-    def radiances(obj, key=""):
-        if isinstance(obj, dict):
-            for k, v in obj.items():
-                yield from radiances(v, k)
-        elif isinstance(obj, (list, tuple)):
-            for v in obj:
-                yield from radiances(v, key)
-        elif key == "radiance" and isinstance(obj, (int, float)) and not isinstance(obj, bool):
-            yield float(obj)
-    peak = max(radiances(cfg.source.to_dict()), default=0.0)
+    peak = _peak_radiance(cfg.source)
     if peak > RADIANCE_MAX:
         raise ConfigError(f"{cfg.path}: source.radiance: {peak:g} W m⁻² sr⁻¹ exceeds {RADIANCE_MAX:g} "
                           "(the simulation's float32 second moments would overflow; the Sun is ~2e7)")
+    _check_signal(cfg)
+    _check_sizes(cfg)
+
+
+def _check_signal(cfg: AcquisitionConfig) -> None:
+    """The largest value an image can record — exposure × the largest irradiance the source
+    gives (or the camera's gain × screen radiance × exposure) — stays inside float32 with
+    the renderers' headroom (:data:`SIGNAL_MAX`), and its shot noise inside what numpy draws."""
+    with np.errstate(over="ignore"):
+        e_max = _peak_irradiance(cfg)
+        noise = cfg.effects.sensor_noise
+        if cfg.sensor is not None:
+            s = cfg.sensor
+            for key, sig in (("exposure", (e_max + s.dark_current) * s.exposure),):
+                if not sig <= SIGNAL_MAX:
+                    raise ConfigError(f"{cfg.path}: sensor.{key} = {getattr(s, key):g} s: the brightest pixel "
+                                      f"would record {sig:.3g} J/m² (irradiance up to {e_max:.3g} W/m²), "
+                                      f"beyond the {SIGNAL_MAX:.3g} a float32 image can carry")
+            if noise and not sig * s.shot_noise_gain <= ELECTRONS_MAX:
+                raise ConfigError(f"{cfg.path}: sensor.shot_noise_gain = {s.shot_noise_gain:g}: "
+                                  f"{sig * s.shot_noise_gain:.3g} electrons in the brightest pixel, beyond "
+                                  f"the {ELECTRONS_MAX:g} the shot-noise draw can take")
+        if cfg.camera is not None:
+            c, sc = cfg.camera, cfg.screen
+            l_screen = max(sc.albedo * e_max / math.pi, c.flat_radiance)
+            sig = c.radiance_gain * l_screen * max(c.exposures)
+            if not sig <= SIGNAL_MAX:
+                raise ConfigError(f"{cfg.path}: camera.exposures / radiance_gain: the brightest pixel would "
+                                  f"record {sig:.3g} (gain {c.radiance_gain:g} × screen radiance "
+                                  f"{l_screen:.3g} × {max(c.exposures):g} s), beyond the {SIGNAL_MAX:.3g} "
+                                  "a float32 image can carry")
+            if noise and not sig * c.response.shot_noise_gain <= ELECTRONS_MAX:
+                raise ConfigError(f"{cfg.path}: camera.response.shot_noise_gain = {c.response.shot_noise_gain:g}: "
+                                  f"{sig * c.response.shot_noise_gain:.3g} electrons in the brightest pixel, "
+                                  f"beyond the {ELECTRONS_MAX:g} the shot-noise draw can take")
+
+
+def _check_sizes(cfg: AcquisitionConfig) -> None:
+    """The images the simulation allocates fit in memory (:func:`nearfield.limits.check_memory`)."""
+    per = IMAGE_BYTES_PER_PIXEL
+    for name, part in (("sensor", cfg.sensor), ("screen", cfg.screen)):
+        if part is not None:
+            check_memory(f"{cfg.path}: {name}.n_s × {name}.n_t = {part.n_s} × {part.n_t} pixels",
+                         float(part.n_s) * part.n_t * per)
+    if cfg.camera is not None:
+        m = cfg.camera.model
+        check_memory(f"{cfg.path}: camera.width × camera.height = {m.width} × {m.height} pixels",
+                     float(m.width) * m.height * per)
+    n = cfg.evaluation.cells
+    check_memory(f"{cfg.path}: evaluation.cells = {n} ({n}² truth points per plane)", float(n) * n * per)
 
 
 def _setup(r: Reader) -> SetupConfig:
@@ -470,21 +579,22 @@ def _effects(r: Reader) -> EffectsConfig:
 
 def _simulation(r: Reader) -> SimulationConfig:
     from .estimator import SAMPLERS, WINDOW_SAMPLING, check_sample_count
+    # every key through the Reader's type checks first; the sampler's rules on the counts after
     spp = r.integer("spp", 64)
     if spp < 1:
         r.fail("spp", f"must be ≥ 1, got {spp}")
     sampler = r.string("sampler", "multijitter", choices=SAMPLERS)
-    for key in ("spp", "truth_spp"):
-        try:
-            check_sample_count(sampler, spp if key == "spp" else r.data.get(key, 256))
-        except ConfigError as e:
-            r.fail(key, str(e).split(": ", 1)[-1].replace(f"simulation.{key} ", "", 1))
     s = SimulationConfig(spp, r.integer("seed", 1, minimum=0), r.string("variant", "auto"), sampler,
                          r.string("estimator", "auto", choices=("auto", "direct", "volpath")),
                          r.number("truth_noise", 0.003, positive=True),
                          r.integer("truth_spp", 256, minimum=1),
                          r.integer("truth_max_spp", 65536, minimum=1),
                          r.string("window", "tile", choices=WINDOW_SAMPLING))
+    for key in ("spp", "truth_spp"):
+        try:
+            check_sample_count(sampler, getattr(s, key))
+        except ConfigError as e:
+            r.fail(key, str(e).split(": ", 1)[-1].replace(f"simulation.{key} ", "", 1))
     r.done()
     return s
 
@@ -516,6 +626,8 @@ def _screen(r: Reader) -> ScreenConfig:
                      r.number("roughness", 0.2, positive=True, maximum=1.0),
                      r.number("plate_albedo", 0.05, minimum=0.0, maximum=1.0))
     r.done()
+    if s.half_size != (0.0, 0.0) and not min(s.half_size) > 0:
+        r.fail("half_size", f"must be > 0 on both axes (or [0, 0]: 1.5 × the cell grid), got {list(s.half_size)}")
     if s.half_size == (0.0, 0.0):
         s = dataclasses.replace(s, half_size=(0.75 * s.n_s * s.pitch, 0.75 * s.n_t * s.pitch_t))
     return s

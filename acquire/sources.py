@@ -27,6 +27,7 @@ from typing import ClassVar
 import numpy as np
 
 from nearfield.errors import ConfigError
+from nearfield.geometry import check_length
 from nearfield.schema import Reader
 
 __all__ = ["Source", "SOURCES", "make_source", "source_names", "SlideProjector",
@@ -75,7 +76,9 @@ def _rgb(r: Reader, key: str, default) -> tuple[float, float, float]:
     v = r.raw(key, default)
     if isinstance(v, (int, float)) and not isinstance(v, bool):
         v = [float(v)] * 3
-    a = np.asarray(v, dtype=float) if isinstance(v, list) else None
+    a = None
+    if isinstance(v, list) and all(isinstance(x, (int, float)) and not isinstance(x, bool) for x in v):
+        a = np.asarray(v, dtype=float)
     if a is None or a.shape != (3,) or not np.all(np.isfinite(a)) or np.any(a < 0):
         r.fail(key, f"expected a non-negative number or [r, g, b], got {v!r}")
     return tuple(float(x) for x in a)
@@ -625,7 +628,13 @@ class ReflectorFlashlight(Source):
 
     @classmethod
     def from_config(cls, r, base_dir):
+        from .config import source_lengths
         from .flashlight import FlashlightParams
+        # the reflector's shape is computed from these lengths as the parameters are built
+        # (R², R²/4f): refuse the ones a float32 kernel cannot represent first
+        for key, v, signed in source_lengths({k: r.data[k] for k in r.data if k != "type"}):
+            check_length(f"{r.source}: {r.path}.{key}", v, signed=signed, error=r.error,
+                         what="the simulation")
         return cls(FlashlightParams.from_config(r))
 
     def to_dict(self):

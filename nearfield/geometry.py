@@ -17,7 +17,72 @@ import numpy as np
 
 from .errors import ConfigError
 
-__all__ = ["Grid", "PixelMapping", "TwoPlaneGeometry", "geometric_term"]
+__all__ = ["Grid", "PixelMapping", "TwoPlaneGeometry", "geometric_term", "LENGTH_RANGE",
+           "FLOAT32_MAX", "length_problem", "check_length", "check_float32_lengths"]
+
+#: Largest finite float32.
+FLOAT32_MAX = float(np.finfo(np.float32).max)
+#: Lengths a float32 kernel (the Dr.Jit simulation, the Mitsuba emitter, the GL shaders)
+#: represents [m]: 1/length, length², length⁴/length² (the exact model's 1/G = R⁴/d²) and
+#: coordinate differences must stay finite, normal and resolved. 1 nm … 1000 km covers
+#: every rig and keeps a product of two lengths inside float32's 1e±38.
+LENGTH_RANGE = (1e-9, 1e6)
+
+
+def length_problem(value, *, signed: bool = False) -> str | None:
+    """Why ``value`` [m] is not a length a float32 kernel represents (see
+    :data:`LENGTH_RANGE`), or None. ``signed``: a coordinate (|value| ≤ the upper bound,
+    0 allowed) rather than a positive size (lower ≤ value ≤ upper)."""
+    lo, hi = LENGTH_RANGE
+    try:
+        v = float(value)
+    except (TypeError, ValueError, OverflowError):
+        return f"expected a number, got {value!r}"
+    if not np.isfinite(v):
+        return f"expected a finite number, got {v!r}"
+    if signed:
+        return None if abs(v) <= hi else f"|value| ≤ {hi:g} m"
+    return None if lo <= v <= hi else f"{lo:g} m ≤ value ≤ {hi:g} m"
+
+
+def check_length(where: str, value, *, signed: bool = False, error=ConfigError,
+                 what: str = "a float32 renderer") -> float:
+    """``value`` as a float if it is a representable length (:func:`length_problem`), else
+    ``error("<where> = <value>: outside the range <what> can represent (<range>)")``."""
+    why = length_problem(value, signed=signed)
+    if why is None:
+        return float(value)
+    if why.startswith("expected"):
+        raise error(f"{where}: {why}")
+    name = where.rsplit(": ", 1)[-1].rsplit(".", 1)[-1].split(" ")[0] or "value"
+    why = why.replace("value", name)
+    raise error(f"{where} = {float(value):g}: outside the range {what} can represent ({why})")
+
+
+def check_float32_lengths(geo: "TwoPlaneGeometry", source: str, *, error=ConfigError,
+                          what: str = "a float32 renderer") -> None:
+    """Every length of ``geo`` (planes, spacing, pitches, pixel origins and the extents
+    they span) inside :data:`LENGTH_RANGE`; the error names ``source`` and the key."""
+    g, p = geo.grid, geo.pixels
+
+    def chk(key, v, signed=False):
+        check_length(f"{source}: geometry.{key}", v, signed=signed, error=error, what=what)
+    chk("z_s", geo.z_s, signed=True)
+    chk("d", geo.d)
+    chk("z_s + d", geo.z_s + geo.d, signed=True)
+    for key in ("h_u", "h_v"):
+        chk(f"grid.{key}", getattr(g, key))
+    for key in ("u0", "v0"):
+        chk(f"grid.{key}", getattr(g, key), signed=True)
+    chk("grid (extent)", max(abs(g.u0 + (g.n_u - 1) * g.h_u), abs(g.v0 + (g.n_v - 1) * g.h_v)), signed=True)
+    for key in ("pitch_s", "pitch_t"):
+        chk(f"pixels.{key}", getattr(p, key))
+    o = p.origins
+    if o.size:
+        chk("pixels.origins", float(np.max(np.abs(o))), signed=True)
+        far = max(float(np.max(np.abs(o[..., 0] + p.n_s * p.pitch_s))),
+                  float(np.max(np.abs(o[..., 1] + p.n_t * p.pitch_t))))
+        chk("pixels (extent)", far, signed=True)
 
 
 def geometric_term(u, v, s, t, d: float) -> np.ndarray:

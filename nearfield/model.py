@@ -49,11 +49,80 @@ import numpy as np
 
 from .basis import Basis, get_basis
 from .errors import ConfigError
-from .geometry import TwoPlaneGeometry
+from .geometry import FLOAT32_MAX, TwoPlaneGeometry, check_float32_lengths, check_length
 
-__all__ = ["LightFieldModel", "MODEL_KINDS"]
+__all__ = ["LightFieldModel", "MODEL_KINDS", "RENDER_HEADROOM", "RENDER_MAX", "check_float32_model"]
 
 MODEL_KINDS = ("exact", "shift_invariant")
+
+#: Factor of float32's range left to the renderers' own arithmetic on top of the model's
+#: radiance and flux: Monte Carlo weights (L̂·cosθ/(r²·pdf), the alias table's Σa/a_n),
+#: BSDF values, the sums over measures, samples and passes — each a few decades at most.
+RENDER_HEADROOM = 1e6
+#: Largest radiance [W m⁻² sr⁻¹] and flux-like sum [W] a float32 renderer is given
+#: (float32's 3.4e38 / :data:`RENDER_HEADROOM` ≈ 3.4e32; the Sun's radiance is 2e7).
+RENDER_MAX = FLOAT32_MAX / RENDER_HEADROOM
+
+
+def _max_inverse_g(geo: TwoPlaneGeometry, support: float) -> float:
+    """Largest 1/G = R⁴/d² over the rays a model describes: from the support of φ_ij on S
+    (c_ij ± support·h) to the far corner of image ij's cells on M (float64; finite for
+    lengths in LENGTH_RANGE: R² ≤ ~1e13 m², d ≥ 1e-9 m)."""
+    g, p = geo.grid, geo.pixels
+    c = g.centres()
+    o = p.origins
+    ds = np.maximum(np.abs(o[..., 0] + p.n_s * p.pitch_s - (c[..., 0] - support * g.h_u)),
+                    np.abs(c[..., 0] + support * g.h_u - o[..., 0]))
+    dt = np.maximum(np.abs(o[..., 1] + p.n_t * p.pitch_t - (c[..., 1] - support * g.h_v)),
+                    np.abs(c[..., 1] + support * g.h_v - o[..., 1]))
+    r2 = geo.d * geo.d + ds * ds + dt * dt
+    return float(np.max((r2 / geo.d) ** 2))
+
+
+def check_float32_model(model: "LightFieldModel", source: str = "model", *, error=ConfigError) -> None:
+    """Refuse (``error`` naming ``source`` and the key) a model whose numbers a float32
+    renderer (the Mitsuba emitter, the GL shaders) cannot carry:
+
+    * every length of the geometry and the pose's translation in
+      :data:`nearfield.geometry.LENGTH_RANGE` (1 nm … 1000 km);
+    * exact model: the largest 1/G = R⁴/d² over the described rays (support of φ_ij on S
+      to image ij's cells on M) ≤ :data:`RENDER_MAX` — the emitter and the shaders multiply
+      every coefficient by it in float32;
+    * peak radiance: max|L|·(max 1/G for the exact model, 1 for the shift-invariant one)
+      ≤ :data:`RENDER_MAX` (L̂ = Σ L φ χ/G with Σφ = 1, so no reconstructed radiance exceeds it);
+    * flux-like sum: Σ_ijkl,c |E_ijkl,c|·h_u h_v·A_kl ≤ :data:`RENDER_MAX` (the particle
+      emitter's alias-table total, the weight every particle carries up to its sign; for
+      the shift-invariant model E = Lᵃ·G ≤ Lᵃ/d² is used).
+
+    The float64 library methods (radiance, irradiance, flux) need none of this; the check
+    is for the renderers and for model files (:func:`nearfield.modelfile.load_model`)."""
+    geo = model.geometry
+    check_float32_lengths(geo, source, error=error)
+    t = np.asarray(model.pose, np.float64)[:3, 3]
+    check_length(f"{source}: pose (translation)", float(np.max(np.abs(t))) if np.all(np.isfinite(t)) else np.inf,
+                 signed=True, error=error)
+    c = np.asarray(model.coefficients)
+    if not c.size:
+        return
+    with np.errstate(over="ignore", invalid="ignore"):
+        peak = float(np.max(np.abs(c)))
+        total = float(np.sum(np.abs(c), dtype=np.float64))
+    if not (np.isfinite(peak) and np.isfinite(total)):
+        raise error(f"{source}: coefficients: non-finite values")
+    inv_g = _max_inverse_g(geo, model.basis.support) if model.kind == "exact" else 1.0
+    if inv_g > RENDER_MAX:
+        raise error(f"{source}: geometry: the exact model's 1/G = R⁴/d² reaches {inv_g:.3g} "
+                    f"(d = {geo.d:g} m), beyond the {RENDER_MAX:.3g} a float32 renderer can carry")
+    rad = peak * inv_g
+    if rad > RENDER_MAX:
+        raise error(f"{source}: coefficients: max |L| = {peak:.4g} gives radiance up to {rad:.4g} "
+                    f"W m⁻² sr⁻¹ (× max 1/G = {inv_g:.4g}), beyond the {RENDER_MAX:.3g} a float32 "
+                    f"renderer can carry (float32 max / {RENDER_HEADROOM:g} headroom)")
+    scale = geo.grid.cell_area * geo.pixels.cell_area / (1.0 if model.kind == "exact" else geo.d ** 2)
+    flux = total * scale
+    if flux > RENDER_MAX:
+        raise error(f"{source}: coefficients: Σ|E|·h²·A = {flux:.4g} W, beyond the {RENDER_MAX:.3g} a "
+                    f"float32 renderer can carry (float32 max / {RENDER_HEADROOM:g} headroom)")
 
 
 def _require_finite(where: str, **arrays) -> None:

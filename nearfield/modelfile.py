@@ -45,7 +45,7 @@ from . import io
 from .basis import get_basis, basis_names
 from .errors import FormatError, ConfigError, NumericalError
 from .geometry import Grid, PixelMapping, TwoPlaneGeometry
-from .model import MODEL_KINDS, LightFieldModel
+from .model import MODEL_KINDS, LightFieldModel, check_float32_model
 from .schema import Reader
 
 __all__ = ["save_model", "load_model", "storage_loss", "MODEL_FORMAT", "MODEL_VERSION"]
@@ -55,6 +55,8 @@ MODEL_VERSION = 1
 ATTRIBUTE = "nearfield:model"
 FLOAT16_MAX = 65504.0
 FLOAT16_MIN_NORMAL = 2.0 ** -14
+#: storage scales save_model writes (powers of two, exponent clipped to ±1000)
+HALF_SCALE_RANGE = (2.0 ** -1000, 2.0 ** 1000)
 
 
 def _header(model: LightFieldModel, storage: str, scale: float, loss: dict) -> dict:
@@ -207,7 +209,12 @@ def parse_geometry(data: dict, source: str) -> TwoPlaneGeometry:
 
 
 def load_model(path) -> LightFieldModel:
-    """Read and validate a model file; any problem is a one-line :class:`FormatError`."""
+    """Read and validate a model file; any problem is a one-line :class:`FormatError`.
+
+    Besides the schema, the numbers must be ones a float32 renderer can carry
+    (:func:`nearfield.model.check_float32_model`: lengths in 1 nm … 1000 km, radiance and
+    flux ≤ 3.4e32), so that ``render`` and ``view`` never get a model they would turn
+    into NaN/Inf or black images; the message names the file and the key."""
     path = Path(path)
     pixels = io.read_image(path)
     meta = io.read_image_metadata(path)
@@ -233,6 +240,9 @@ def load_model(path) -> LightFieldModel:
     pose = r.array("pose", (4, 4))
     storage = r.string("storage", choices=("float32", "half"))
     scale = r.number("storage_scale", positive=True)
+    if not HALF_SCALE_RANGE[0] <= scale <= HALF_SCALE_RANGE[1]:
+        r.fail("storage_scale", f"{scale:g} is outside [2^-1000, 2^1000], the scales save_model writes "
+                                "(dividing by it would leave float64's range)")
     if r.has("storage_loss"):
         loss = table(r, "storage_loss")
         for key in ("zero_fraction", "subnormal_fraction"):
@@ -256,4 +266,6 @@ def load_model(path) -> LightFieldModel:
         data = data.astype(np.float64) / scale
     else:
         data = np.ascontiguousarray(data.astype(np.float32, copy=False))
-    return LightFieldModel(geo, basis, data, kind, tuple(channels), pose, metadata)
+    model = LightFieldModel(geo, basis, data, kind, tuple(channels), pose, metadata)
+    check_float32_model(model, str(path), error=FormatError)
+    return model
