@@ -14,10 +14,12 @@ same seed gives byte-identical files whatever was resumed.
 """
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import hashlib
 import json
 import math
+import os
 import shutil
 import time
 from dataclasses import dataclass
@@ -39,9 +41,12 @@ from .estimator import CellGrid, CellQuads, IrradianceEstimate, cell_irradiance,
 from .planner import Plan, make_plan
 from .transmittance import FilterTransmittance
 
-__all__ = ["simulate", "SimulationResult", "Acquisition", "JOURNAL", "image_seed"]
+__all__ = ["simulate", "SimulationResult", "Acquisition", "JOURNAL", "LOCK", "image_seed", "position_tags",
+           "POSITION_TAG", "SIGN_TAG"]
 
 JOURNAL = ".simulate-journal.json"
+#: exclusive lock of a folder while a run writes into it (flock: released when the process ends)
+LOCK = ".simulate.lock"
 #: print pixel (units of h) of the mask volpath renders when no print_model is asked for
 VOLPATH_PRINT_PIXEL = 1.0 / 64
 CONFIG_FILE = "config.toml"
@@ -65,7 +70,9 @@ class SimulationResult:
 
 
 class _Journal:
-    """Finished files and the config they were made with (atomic rewrite on every update)."""
+    """Finished files with their size and SHA-256 content hash, and the config they were
+    made with (atomic rewrite on every update). A file whose bytes no longer match its
+    record (zeroed, bit-flipped, truncated) is not finished."""
 
     def __init__(self, folder: Path, config_hash: str, resume: bool):
         self.path = folder / JOURNAL
@@ -78,18 +85,31 @@ class _Journal:
             if data.get("config_hash") != config_hash:
                 raise ConfigError(f"{folder}: --resume: the config differs from the interrupted run's "
                                   f"({folder / CONFIG_FILE}); use the same config or another folder")
-            self.done = data.get("done", {})
+            done = data.get("done", {})
+            if not isinstance(done, dict) or not all(isinstance(v, dict) for v in done.values()):
+                raise ConfigError(f"{self.path}: damaged journal ('done' must map file names to records)")
+            self.done = done
         self.config_hash = config_hash
+
+    def start(self) -> None:
+        """Write the journal before anything else of this run, so that an interrupted start
+        leaves a folder that ``--resume`` continues."""
+        self._write()
 
     def finished(self, folder: Path, name: str) -> bool:
         rec = self.done.get(name)
         if rec is None:
             return False
         f = folder / name
-        return f.is_file() and f.stat().st_size == rec.get("size")
+        if not (f.is_file() and f.stat().st_size == rec.get("size")):
+            return False
+        return rec.get("sha256") == io.sha256_file(f)
 
-    def record(self, name: str, size: int, info: dict | None = None) -> None:
-        self.done[name] = {"size": size, **(info or {})}
+    def record(self, name: str, path: Path, info: dict | None = None) -> None:
+        self.done[name] = {"size": path.stat().st_size, "sha256": io.sha256_file(path), **(info or {})}
+        self._write()
+
+    def _write(self) -> None:
         io.write_json(self.path, {"config_hash": self.config_hash, "done": self.done})
 
     def info(self, name: str) -> dict:
@@ -187,21 +207,32 @@ class Acquisition:
         return cam.vignetting_map()
 
 
+#: File metadata naming the filter position and sign an image was taken at, so that
+#: ``process`` can check a dataset's file naming against the images themselves.
+POSITION_TAG = "nearfield:position"
+SIGN_TAG = "nearfield:sign"
+
+
+def position_tags(i: int, j: int, sign: str) -> dict[str, str]:
+    return {POSITION_TAG: f"{i},{j}", SIGN_TAG: sign}
+
+
 def _write_exr(folder: Path, name: str, pixels: np.ndarray, journal: _Journal, info=None,
-               half: bool = False) -> None:
+               half: bool = False, tags: dict | None = None) -> None:
     """float32 EXR (sensor data, truth) or half (a camera's HDR output: 11-bit mantissa,
     far below the simulation noise)."""
     path = folder / name
     path.parent.mkdir(parents=True, exist_ok=True)
-    io.write_image(path, np.asarray(pixels, np.float32), dtype="half" if half else None)
-    journal.record(name, path.stat().st_size, info)
+    io.write_image(path, np.asarray(pixels, np.float32), dtype="half" if half else None, attributes=tags)
+    journal.record(name, path, info)
 
 
-def _write_ldr(folder: Path, name: str, codes: np.ndarray, journal: _Journal, info=None) -> None:
+def _write_ldr(folder: Path, name: str, codes: np.ndarray, journal: _Journal, info=None,
+               tags: dict | None = None) -> None:
     path = folder / name
     path.parent.mkdir(parents=True, exist_ok=True)
-    io.write_image(path, codes)
-    journal.record(name, path.stat().st_size, info)
+    io.write_image(path, codes, attributes=tags)
+    journal.record(name, path, info)
 
 
 INPUT_KEYS = ("ies", "slide", "texture")
@@ -226,9 +257,19 @@ def _with_local_inputs(cfg: AcquisitionConfig) -> tuple[dict, list[tuple[Path, s
     return resolved, copies
 
 
+#: What a run writes before its first image. A folder holding nothing else (and no journal
+#: yet, or stale temporaries of ours) is a start that was interrupted: it may start again.
+STARTUP_FILES = (LOCK, JOURNAL, CONFIG_FILE, "inputs")
+
+
 def simulate(cfg: AcquisitionConfig, out_dir, *, resume: bool = False,
              progress: Callable[[int, int], None] | None = None) -> SimulationResult:
-    """Run the acquisition described by ``cfg`` into ``out_dir`` (see module docstring)."""
+    """Run the acquisition described by ``cfg`` into ``out_dir`` (see module docstring).
+
+    Everything that can refuse the config (sources, duals, geometry, the manifest's
+    contents) is checked before the first write; a run that fails before finishing any
+    image removes what it created; one killed at any moment leaves a folder that
+    ``resume=True`` continues. Two runs cannot write into one folder at once."""
     t0 = time.perf_counter()
     folder = Path(out_dir)
     resolved, inputs = _with_local_inputs(cfg)
@@ -244,20 +285,60 @@ def simulate(cfg: AcquisitionConfig, out_dir, *, resume: bool = False,
         if old != text:
             raise ConfigError(f"{folder}: --resume: the finished dataset was made with a different config")
         return SimulationResult(folder, make_plan(cfg), 0, 0, 0, time.perf_counter() - t0, {})
-    if folder.exists() and any(folder.iterdir()) and not (folder / JOURNAL).exists():
-        raise ConfigError(f"{folder}: output folder exists and is not empty; choose another -o")
+    for src, _ in inputs:
+        if not src.is_file():
+            raise ConfigError(f"{cfg.path}: source input file not found: {src}")
+    acq, runner, tasks = _prepare(cfg, folder, chash, resume)
+    created = not folder.exists()
     folder.mkdir(parents=True, exist_ok=True)
-    journal = _Journal(folder, chash, resume)
-    for src, dst in inputs:          # the files the config names travel with the dataset
-        with io.atomic_path(folder / dst) as tmp:
-            shutil.copyfile(src, tmp)
-    with io.atomic_path(folder / CONFIG_FILE) as tmp:
-        Path(tmp).write_text(text, encoding="utf-8")
+    with _folder_lock(folder):
+        io.remove_stale_temporaries(folder)
+        _check_startable(folder)
+        journal = _Journal(folder, chash, resume)   # re-read under the lock
+        runner.journal = journal
+        fresh = not journal.path.exists()
+        stats = {"computed": 0, "skipped": 0, "samples": 0, "noise": []}
+        try:
+            journal.start()
+            for src, dst in inputs:          # the files the config names travel with the dataset
+                with io.atomic_path(folder / dst) as tmp:
+                    shutil.copyfile(src, tmp)
+            with io.atomic_path(folder / CONFIG_FILE) as tmp:
+                Path(tmp).write_text(text, encoding="utf-8")
+            _run_tasks(tasks, folder, journal, stats, progress)
+            manifest = _manifest(acq, runner, journal, resolved)
+            write_manifest(folder, manifest)
+        except BaseException:
+            if fresh and stats["computed"] == 0:
+                _remove_created(folder, created)
+            raise
+        journal.path.unlink(missing_ok=True)
+    noise = {"images_mean_relative": float(np.mean(stats["noise"])) if stats["noise"] else None}
+    return SimulationResult(folder, acq.plan, stats["computed"], stats["skipped"], stats["samples"],
+                            time.perf_counter() - t0, noise)
+
+
+def _prepare(cfg: AcquisitionConfig, folder: Path, chash: str, resume: bool):
+    """The acquisition, its runner and task list, and a dry run of the manifest: whatever
+    of the config only these can refuse is refused before anything is written."""
     acq = Acquisition(cfg)
+    journal = _Journal(folder, chash, resume)
     runner = _SetupA(acq, folder, journal) if cfg.setup.kind == "A" else _SetupB(acq, folder, journal)
-    tasks = runner.tasks() + _truth_tasks(acq, folder, journal)
+    tasks = runner.tasks() + _truth_tasks(acq, folder, runner)
+    io.dumps(_manifest(acq, runner, journal, cfg.to_dict()))
+    return acq, runner, tasks
+
+
+def _manifest(acq: Acquisition, runner, journal: _Journal, resolved: dict) -> dict:
+    manifest = runner.manifest()
+    manifest["truth"] = _truth_block(acq, journal)
+    manifest["truth"]["source"] = resolved["source"]      # input files as copied into the dataset
+    manifest["config"] = resolved
+    return manifest
+
+
+def _run_tasks(tasks, folder: Path, journal: _Journal, stats: dict, progress) -> None:
     total = len(tasks)
-    stats = {"computed": 0, "skipped": 0, "samples": 0, "noise": []}
     for n, (name, fn) in enumerate(tasks):
         if journal.finished(folder, name):
             stats["skipped"] += 1
@@ -269,15 +350,53 @@ def simulate(cfg: AcquisitionConfig, out_dir, *, resume: bool = False,
                 stats["noise"].append(noise)
         if progress is not None:
             progress(n + 1, total)
-    manifest = runner.manifest()
-    manifest["truth"] = _truth_block(acq, journal)
-    manifest["truth"]["source"] = resolved["source"]      # input files as copied into the dataset
-    manifest["config"] = resolved
-    write_manifest(folder, manifest)
-    journal.path.unlink(missing_ok=True)
-    noise = {"images_mean_relative": float(np.mean(stats["noise"])) if stats["noise"] else None}
-    return SimulationResult(folder, acq.plan, stats["computed"], stats["skipped"], stats["samples"],
-                            time.perf_counter() - t0, noise)
+
+
+@contextlib.contextmanager
+def _folder_lock(folder: Path):
+    """Hold an exclusive lock on ``folder`` (``flock`` on :data:`LOCK`, released by the
+    kernel when the process ends, so a killed run leaves no lock behind)."""
+    import fcntl
+    path = folder / LOCK
+    fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o666)
+    try:
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            raise ConfigError(f"{folder}: another simulate-acquire run is writing into this folder; "
+                              "wait for it to finish or choose another -o") from None
+        try:
+            yield
+        finally:
+            with contextlib.suppress(OSError):
+                path.unlink()
+    finally:
+        os.close(fd)
+
+
+def _check_startable(folder: Path) -> None:
+    """A folder can take a run when it is empty, holds an interrupted run (its journal), or
+    holds only the start-up files of a run killed before its journal was written."""
+    if (folder / JOURNAL).exists():
+        return
+    others = [p.name for p in folder.iterdir() if p.name not in STARTUP_FILES]
+    if others:
+        raise ConfigError(f"{folder}: output folder exists and is not empty ({sorted(others)[0]} …); "
+                          "choose another -o")
+
+
+def _remove_created(folder: Path, created: bool) -> None:
+    """Undo a run that failed before finishing anything: the folder if it made it, else
+    the start-up files it wrote."""
+    if created:
+        shutil.rmtree(folder, ignore_errors=True)
+        return
+    for name in STARTUP_FILES:
+        p = folder / name
+        if p.is_dir() and not p.is_symlink():
+            shutil.rmtree(p, ignore_errors=True)
+        elif name != LOCK:
+            p.unlink(missing_ok=True)
 
 
 # --------------------------------------------------------------------------------------
@@ -334,7 +453,7 @@ class _SetupA(_Runner):
         E = est.mean.reshape(px.n_t, px.n_s, 3)
         noise = est.relative_noise()
         _write_exr(self.folder, self._name(i, j, sign), self._record(E, (i, j, sign)), self.journal,
-                   {"noise": noise})
+                   {"noise": noise}, tags=position_tags(i, j, sign))
         return est.samples, noise
 
     def _dark(self, n):
@@ -479,10 +598,11 @@ class _SetupB(_Runner):
         names = self._names(i, j, sign)
         for n, (name, exp) in enumerate(zip(names, self.exposures)):
             pix = self._expose(rate, exp, (i, j, sign, n))
+            tags = position_tags(i, j, sign)
             if self.cfg.effects.exposure_brackets:
-                _write_ldr(self.folder, name, pix, self.journal)
+                _write_ldr(self.folder, name, pix, self.journal, tags=tags)
             else:
-                _write_exr(self.folder, name, pix, self.journal, half=True)
+                _write_exr(self.folder, name, pix, self.journal, half=True, tags=tags)
         return samples, noise
 
     def _dark(self, e, n):
@@ -604,8 +724,8 @@ def _truth_grid(acq: Acquisition, n: int) -> CellGrid:
     return CellGrid((cx - hw, cy - hw), (pitch, pitch), (cells, cells), z, jitter=False)
 
 
-def _truth_tasks(acq: Acquisition, folder: Path, journal: _Journal):
-    return [(f"truth/plane_{n}.exr", lambda n=n: _truth_plane(acq, folder, journal, n))
+def _truth_tasks(acq: Acquisition, folder: Path, runner):
+    return [(f"truth/plane_{n}.exr", lambda n=n: _truth_plane(acq, folder, runner.journal, n))
             for n in range(len(acq.cfg.evaluation.planes))]
 
 

@@ -119,7 +119,7 @@ def _model_variant(good, folder: Path, how: str, rng=None) -> Path:
     elif how == "nan":
         p = pix.copy()
         p[p.shape[0] // 2, 3, 1] = np.nan
-        io.write_image(out, p, attributes=hdr, channel_names=["R", "G", "B"])
+        io.write_image(out, p, attributes=hdr, channel_names=["R", "G", "B"], allow_non_finite=True)
     elif how == "shape":
         io.write_image(out, pix[:, :-3].copy(), attributes=hdr, channel_names=["R", "G", "B"])
     elif how == "channels":
@@ -259,7 +259,7 @@ def test_process_non_finite_pixel(row, col, ch, value, which):
         f = sorted((ds / "images").glob("*.exr"))[which]
         img = io.read_image(f)
         img[row, col, ch] = value
-        io.write_image(f, img)
+        io.write_image(f, img, allow_non_finite=True)
         assert f.name in _process_fails(ds, d)
 
 
@@ -377,7 +377,7 @@ def test_process_setup_b_with_a_broken_bracket_or_calibration_shot(tmp_path, tar
     elif how == "nan":
         img = io.read_image(f)
         img[2, 3, 0] = np.nan
-        io.write_image(f, img)
+        io.write_image(f, img, allow_non_finite=True)
     elif how == "blank":
         img = io.read_image(f)
         io.write_image(f, np.zeros_like(img))
@@ -398,7 +398,7 @@ def test_evaluate_with_a_broken_truth_dataset(good, tmp_path):
         elif how == "nan":
             img = np.ones((16, 16, 3), np.float32)
             img[1, 1, 1] = np.nan
-            io.write_image(plane, img)
+            io.write_image(plane, img, allow_non_finite=True)
         else:
             io.write_image(plane, np.ones((5, 3, 3), np.float32))
         fails_cleanly(["evaluate", good["model"], "-z", str(zs[1] if zs else 0.105), "--truth", ds,

@@ -237,7 +237,7 @@ def test_path_escaping_folder(ds_root):
 def test_nan_in_image_on_read(ds_root):
     img = _image(0, 1, "positive")
     img[2, 1] = np.nan
-    nio.write_image(ds_root / "img_0_1_positive.exr", img)
+    nio.write_image(ds_root / "img_0_1_positive.exr", img, allow_non_finite=True)
     ds = load_dataset(ds_root)  # the manifest is fine; pixels are checked on read
     with pytest.raises(FormatError) as info:
         ds.read(ds.entry(0, 1, "positive"))

@@ -201,7 +201,7 @@ def _rewrite(path: Path, mutate=None, *, header: str | None = None, pixels=None)
         mutate(doc)
     text = header if header is not None else json.dumps(doc)
     img = nio.read_image(path) if pixels is None else pixels
-    nio.write_image(path, img, attributes={ATTRIBUTE: text})
+    nio.write_image(path, img, attributes={ATTRIBUTE: text}, allow_non_finite=True)
 
 
 def _load_error(path: Path) -> str:

@@ -87,7 +87,7 @@ def _broken(tmp_path, how):
     elif how == "nan":
         img = io.read_image(f)
         img[3, 4, 1] = np.nan
-        io.write_image(f, img)
+        io.write_image(f, img, allow_non_finite=True)
     elif how == "size":
         io.write_image(f, np.zeros((5, 7, 3), np.float32))
     return ds, f.name
