@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import math
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -358,7 +359,7 @@ def process_dataset(path, out_model=None, *, shift_invariant: bool = False, stor
     # the report names the model file it describes by content, so that a report left from an
     # earlier run (a kill between the two writes) is recognised as stale (read_report)
     rep["model_file"] = out.name
-    rep["model_sha256"] = _sha256(out)
+    rep["model_sha256"] = io.sha256_file(out)
     rpath = report_path(out)
     io.write_json(rpath, rep)
     return ProcessResult(model, out, rep, rpath, time.perf_counter() - t0, nbytes)
@@ -447,15 +448,18 @@ def pair_consistency(ds: Dataset, images: dict) -> dict:
 
     def band(x, f, m):
         # points at least one h inside the outer positions (a source nearer the grid's edge is
-        # reported by the border-energy warning); the whole grid when it has < 3 positions
-        inside = (x >= 1) & (x <= m - 2) if m >= 3 else (x >= 0) & (x <= m - 1)
+        # reported by the border-energy warning); the positions' own cells when it has < 3
+        inside = (x >= 1) & (x <= m - 2) if m >= 3 else (x >= -0.5) & (x <= m - 0.5)
         return np.maximum(f, 0).sum(0)[inside], np.maximum(-f, 0).sum(0)[inside]
 
     PU, NU = band(xu, fu, g.n_u)
     PV, NV = band(xv, fv, g.n_v)
     R = (PU[:, None] * NV[None] + NU[:, None] * PV[None]) / (PU[:, None] * PV[None] + NU[:, None] * NV[None])
-    lo, hi = float(R.min()), float(R.max())
-    ratio = float(n.sum() / p.sum()) if p.sum() > 0 else float("inf")
+    lo, hi = (float(R.min()), float(R.max())) if R.size and np.all(np.isfinite(R)) else (None, None)
+    with np.errstate(all="ignore"):
+        ratio = float(n.sum() / p.sum())
+    if not (math.isfinite(ratio) and p.sum() > 0):
+        ratio = None                                    # no positive energy: nothing to compare
     r0 = residual(p, n)
     warnings, suspects = [], []
     if r0 > SWAP_RESIDUAL:
@@ -475,25 +479,17 @@ def pair_consistency(ds: Dataset, images: dict) -> dict:
     if not suspects and r0 > INCONSISTENT_RESIDUAL:
         warnings.append(f"the negative images do not fit the positive ones: they differ from what the positive "
                         f"images predict by {r0:.0%} of their energy (mislabelled images?)")
-    if not lo / RATIO_MARGIN <= ratio <= hi * RATIO_MARGIN:
+    if None not in (lo, ratio) and not lo / RATIO_MARGIN <= ratio <= hi * RATIO_MARGIN:
         warnings.append(f"the scaled negative images carry {ratio:.3g} × the energy of the positive ones; a "
                         f"source inside the grid gives {lo:.3g}…{hi:.3g} through these filters "
                         "(swapped or mislabelled signs?)")
-    return {"negative_to_positive": ratio, "expected_range": [lo, hi], "residual": r0,
+    return {"negative_to_positive": ratio, "expected_range": None if lo is None else [lo, hi], "residual": r0,
             "suspected_swaps": [s[0] for s in suspects], "warnings": warnings}
 
 
 # --------------------------------------------------------------------------------------
 # model ↔ report
 # --------------------------------------------------------------------------------------
-
-def _sha256(path) -> str:
-    h = hashlib.sha256()
-    with open(path, "rb") as f:
-        for block in iter(lambda: f.read(1 << 20), b""):
-            h.update(block)
-    return h.hexdigest()
-
 
 def report_path(model_path) -> Path:
     """Where ``process`` writes the report of a model file: ``<stem>.report.json`` beside it."""
@@ -518,7 +514,7 @@ def report_status(model_path) -> tuple[dict | None, str]:
         return None, f"{rpath}: the report records no model_sha256, so it cannot be matched to {model_path.name}"
     if not model_path.is_file():
         return None, f"{model_path}: model file not found"
-    if _sha256(model_path) != want:
+    if io.sha256_file(model_path) != want:
         return None, (f"{rpath}: stale report: it was written for another {model_path.name} (model_sha256 "
                       "differs from the file's); rerun process")
     return rep, "ok"

@@ -21,7 +21,7 @@ from nearfield import io, srgbe
 from nearfield.basis import Basis, get_basis
 from nearfield.dataset import write_manifest
 from nearfield.dual import finite_grid_dual, gram_symbol_bounds, shift_invariant_dual
-from nearfield.errors import ConfigError, NumericalError
+from nearfield.errors import ConfigError, NearfieldError, NumericalError
 from nearfield.filters import split_filter
 from nearfield.geometry import Grid, PixelMapping, TwoPlaneGeometry, geometric_term
 from nearfield.model import LightFieldModel
@@ -622,20 +622,22 @@ def test_wide_range_model_through_srgbe(wide_range_dataset, tmp_path):
 # 5. degenerate models
 # =========================================================================================
 
-def test_all_zero_images_process_to_an_all_zero_model(tmp_path):
+def test_all_zero_images_are_refused_and_a_zero_model_stays_finite(tmp_path):
+    """A photograph through a split filter cannot be all zero: process refuses it (nothing
+    written). A zero model built directly still saves, loads and evaluates to exact zeros."""
     geo = _geometry_a()
     g, px = geo.grid, geo.pixels
     zero = np.zeros((px.n_t, px.n_s, 3), np.float32)
     imgs = {(i, j, s): zero for i in range(g.n_u) for j in range(g.n_v) for s in ("positive", "negative")}
     _write_dataset(tmp_path / "ds", geo, imgs, channels=("R", "G", "B"))
     from nearfield.process.pipeline import process_dataset
+    with pytest.raises(NearfieldError, match="no positive value"):
+        process_dataset(tmp_path / "ds", tmp_path / "m.exr")
+    assert not (tmp_path / "m.exr").exists()
+    c = np.zeros((g.n_u, g.n_v, px.n_t, px.n_s, 3))
     for storage in ("float32", "half"):
         out = tmp_path / f"m_{storage}.exr"
-        res = process_dataset(tmp_path / "ds", out, storage=storage)
-        rep = json.loads(out.with_name(out.stem + ".report.json").read_text())   # no NaN in it
-        assert rep["flux_W"] == [0.0, 0.0, 0.0] and rep["border_energy_fraction"] == 0.0
-        assert rep["negative_coefficients"] == {"fraction": 0.0, "magnitude_relative": 0.0}
-        assert rep["warnings"] == [] and rep["storage"]["zero_fraction"] == 0.0
+        save_model(LightFieldModel(geo, "bell", c, "exact", ("R", "G", "B")), out, storage=storage)
         m = load_model(out)
         assert np.all(m.coefficients == 0)
         assert json.loads(io.read_image_metadata(out)[ATTRIBUTE])["storage_scale"] == 1.0
