@@ -15,6 +15,7 @@ import numpy as np
 from nearfield import io
 from nearfield.dataset import load_dataset
 from nearfield.errors import ConfigError, FormatError
+from nearfield.geometry import check_length
 from nearfield.model import LightFieldModel
 
 __all__ = ["PlaneEvaluation", "evaluate_plane", "evaluate_like", "evaluate_tilted", "plane_frame", "truth_plane",
@@ -84,6 +85,16 @@ def truth_plane(dataset, z: float, tol: float = 1e-6):
     raise ConfigError(f"{ds.root}: no truth plane at z = {z:g} m (it has z = {have})")
 
 
+#: bytes per evaluated cell: its point and normal (float64 xyz), the irradiance (float64 RGB),
+#: the meshgrid and stacking temporaries, the float32 and PNG copies written
+CELL_BYTES = 160
+
+
+def _check_cells(where: str, n_x: int, n_y: int) -> None:
+    from nearfield.limits import check_memory
+    check_memory(f"{where}: {n_x}×{n_y} cells", float(n_x) * n_y * CELL_BYTES)
+
+
 def _grid_points(origin, pitch, shape, z):
     xs = origin[0] + np.arange(shape[0]) * pitch[0]
     ys = origin[1] + np.arange(shape[1]) * pitch[1]
@@ -117,6 +128,9 @@ def evaluate_tilted(model: LightFieldModel, centre, normal, *, size: float, reso
         raise ConfigError(f"--centre {centre!r}: expected x, y, z")
     if not size > 0 or resolution < 1:
         raise ConfigError(f"--size must be > 0 and --resolution ≥ 1, got {size}, {resolution}")
+    _check_cells(f"--resolution {resolution}", resolution, resolution)
+    check_length("--size", size, what="the evaluation")
+    check_length("--distance", float(np.max(np.abs(c))), signed=True, what="the evaluation")
     t = (np.arange(resolution) + 0.5) / resolution * size - 0.5 * size
     A, B = np.meshgrid(t, t)
     pts = c + A[..., None] * a + B[..., None] * b
@@ -129,6 +143,7 @@ def evaluate_plane(model: LightFieldModel, distance: float, *, size: float | Non
     """Model irradiance on the plane z = ``distance`` facing the source (and the error against
     ``truth``, a dataset folder with a truth plane at that z)."""
     z = float(distance)
+    check_length("--distance", z, signed=True, what="the evaluation")
     if not np.isfinite(z) or z <= model.geometry.z_s:
         raise ConfigError(f"--distance {distance!r}: the plane must lie beyond S (z_s = {model.geometry.z_s} m)")
     tr = noise = None
@@ -139,11 +154,13 @@ def evaluate_plane(model: LightFieldModel, distance: float, *, size: float | Non
     else:
         if resolution < 1:
             raise ConfigError(f"--resolution must be ≥ 1, got {resolution}")
+        _check_cells(f"--resolution {resolution}", resolution, resolution)
         if size is None:
             g = model.geometry.grid
             size = 2 * max(abs(g.u0), abs(g.v0)) + 2 * (z - model.geometry.z_s)   # a ±45° field
         if not size > 0:
             raise ConfigError(f"--size must be > 0, got {size}")
+        check_length("--size", size, what="the evaluation")
         pitch = (size / resolution, size / resolution)
         origin = (centre[0] - 0.5 * size + 0.5 * pitch[0], centre[1] - 0.5 * size + 0.5 * pitch[1])
         shape = (resolution, resolution)

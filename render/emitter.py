@@ -74,10 +74,10 @@ from pathlib import Path
 
 import numpy as np
 
-from nearfield.errors import ConfigError
-from nearfield.model import LightFieldModel
+from nearfield.errors import ConfigError, NearfieldError
+from nearfield.model import LightFieldModel, check_float32_model
 
-__all__ = ["register", "emitter_dict", "support_rectangle", "model_to_world",
+__all__ = ["register", "emitter_dict", "load_scene_dict", "support_rectangle", "model_to_world",
            "alias_table", "PLUGIN_NAME"]
 
 PLUGIN_NAME = "nearfield_lightfield"
@@ -204,8 +204,40 @@ def register(mi=None):
         if variant not in _CLASSES:
             _CLASSES[variant] = _define(mi)
             cls = _CLASSES[variant]
-            mi.register_emitter(PLUGIN_NAME, lambda props: cls(props))
+            mi.register_emitter(PLUGIN_NAME, lambda props: _instantiate(cls, props))
         return _CLASSES[variant]
+
+
+_PLUGIN_ERRORS: list = []
+
+
+def _instantiate(cls, props):
+    """``cls(props)``, remembering a library error for :func:`load_scene_dict`: Mitsuba's
+    parser turns any exception of a plugin constructor into a RuntimeError whose text
+    holds the whole Python traceback."""
+    try:
+        return cls(props)
+    except NearfieldError as e:
+        with _lock:
+            _PLUGIN_ERRORS.append(e)
+        raise
+
+
+def load_scene_dict(mi, scene_dict: dict):
+    """``mi.load_dict(scene_dict)``; a :class:`NearfieldError` raised while the
+    ``nearfield_lightfield`` plugin was built is re-raised as itself (one line), not as
+    Mitsuba's RuntimeError with a traceback inside."""
+    with _lock:
+        _PLUGIN_ERRORS.clear()
+    try:
+        return mi.load_dict(scene_dict)
+    except RuntimeError:
+        with _lock:
+            err = _PLUGIN_ERRORS.pop() if _PLUGIN_ERRORS else None
+            _PLUGIN_ERRORS.clear()
+        if err is not None:
+            raise err from None
+        raise
 
 
 def emitter_dict(model_or_path, to_world=None, *, sampling_weight: float = 1.0,
@@ -220,6 +252,7 @@ def emitter_dict(model_or_path, to_world=None, *, sampling_weight: float = 1.0,
     register(mi)
     if isinstance(model_or_path, LightFieldModel):
         model = model_or_path
+        check_float32_model(model, "nearfield_lightfield model")   # load_model checks files
         key = f"nearfield-model:{next(_KEYS)}"
         with _lock:
             _MODELS[key] = model
@@ -404,6 +437,7 @@ def _define(mi):
             lo_u = Int(dr.floor(xu - self.support))
             lo_v = Int(dr.floor(xv - self.support))
             acc = [Float(0.0) for _ in range(self.n_c)]
+            hit = mi.Bool(False)
             for ou in range(self.nb):
                 iu = lo_u + ou
                 wu = self.phi(xu - Float(iu))
@@ -421,11 +455,14 @@ def _define(mi):
                     base = ((ij * self.n_t + l) * self.n_s + k) * self.n_c
                     vals = self._gather_coef(base, ok)
                     ww = dr.select(ok, wu * wv, 0.0)
+                    hit |= ok
                     for c in range(self.n_c):
                         acc[c] = dr.fma(ww, vals[c], acc[c])
             if self.exact:
                 r2 = (self._d * self._d + du * du + dv * dv) / self._d
-                inv_g = r2 * r2   # R⁴/d²
+                # R⁴/d²; rays that meet no cell (grazing: du² may be inf in float32) keep 0,
+                # not 0·inf = NaN
+                inv_g = dr.select(hit, r2 * r2, 0.0)
                 acc = [a * inv_g for a in acc]
             out = mi.Color3f(*(acc[c] for c in self.cmap))
             return dr.select(fwd, out, 0.0)

@@ -33,7 +33,8 @@ synthetic source it was measured from (DESIGN §8).
   of ``path`` / ``volpath`` starts from importance 1 and is scale-free, so it is kept.
   ``max_depth`` bounds the cost of the particle paths instead.
 * :func:`compare` — relative L2 error and signed error image.
-* :func:`write_render` — EXR (float32, atomic) plus a tone-mapped sRGB PNG preview.
+* :func:`write_render` — EXR (float32, atomic) plus a tone-mapped sRGB PNG preview; a
+  non-finite image is refused (:func:`check_image`) before either is written.
 
 Images are (H, W, 3) float64 radiance [W m⁻² sr⁻¹ in the model's units], row 0 at the top.
 ``spp`` samples per pixel are rendered in passes of at most :data:`PASS_SPP` (progress is
@@ -46,11 +47,12 @@ from types import SimpleNamespace
 
 import numpy as np
 
-from nearfield.errors import ConfigError
+from nearfield.errors import ConfigError, NumericalError
+from nearfield.geometry import FLOAT32_MAX
 
 from .scene import Scene, load_scene
 
-__all__ = ["render_model", "render_truth", "compare", "write_render", "tonemap_srgb",
+__all__ = ["render_model", "render_truth", "compare", "write_render", "check_image", "tonemap_srgb",
            "INTEGRATORS", "PASS_SPP"]
 
 INTEGRATORS = ("path", "volpath", "ptracer")
@@ -82,11 +84,17 @@ def _scene_dict(mi, scene: Scene, lights: dict, integrator, max_depth, spp) -> d
 def _render(mi, scene: Scene, lights, integrator, spp, max_depth, seed, progress) -> np.ndarray:
     """``lights``: name → scene-dict entry, or a callable (spp of one pass) → scene dict."""
     from nearfield.acquire.volpath import _pass_seed
+    from nearfield.limits import check_memory
+    c = scene.camera
+    # Mitsuba's film (RGBA + weight, float32), its output tensor, the float64 sum and copy
+    check_memory(f"{scene.path}: camera.width × camera.height = {c.width} × {c.height} pixels",
+                 float(c.width) * c.height * (20 + 16 + 24 + 24))
     n_pass = -(-int(spp) // PASS_SPP)
     passes = [spp // n_pass + (k < spp % n_pass) for k in range(n_pass)]
     d = lights(passes[0]) if callable(lights) else _scene_dict(mi, scene, lights, integrator,
                                                                max_depth, passes[0])
-    loaded = mi.load_dict(d)
+    from .emitter import load_scene_dict
+    loaded = load_scene_dict(mi, d)
     c = scene.camera
     total = np.zeros((c.height, c.width, 3))
     if progress:
@@ -330,6 +338,17 @@ def tonemap_srgb(img, *, percentile: float = 99.0) -> np.ndarray:
     return np.round(s * 255.0).astype(np.uint8)
 
 
+def check_image(img, path) -> None:
+    """:class:`NumericalError` naming ``path`` unless every value of ``img`` is finite and
+    inside float32's range (what the EXR stores): a NaN/Inf render is never written."""
+    a = np.asarray(img)
+    with np.errstate(invalid="ignore", over="ignore"):
+        bad = ~np.isfinite(a) | (np.abs(a) > FLOAT32_MAX)
+    if np.any(bad):
+        raise NumericalError(f"{path}: the rendered image has {int(np.count_nonzero(bad))} of {a.size} "
+                             "values NaN, Inf or beyond float32's range; nothing written")
+
+
 def write_render(img, path) -> list[Path]:
     """Write ``img`` as float32 EXR at ``path`` and its :func:`tonemap_srgb` preview
     beside it (same name, ``.png``), both atomically; returns both paths."""
@@ -337,6 +356,7 @@ def write_render(img, path) -> list[Path]:
     path = Path(path)
     if path.suffix.lower() != ".exr":
         raise ConfigError(f"{path}: the render is written as OpenEXR; name it *.exr")
+    check_image(img, path)
     write_image(path, np.asarray(img, np.float32), channel_names=("R", "G", "B"))
     png = path.with_suffix(".png")
     write_image(png, tonemap_srgb(img))

@@ -24,7 +24,8 @@ import sys
 
 from nearfield.errors import ConfigError
 
-__all__ = ["create_context", "RawGL", "GL_TEXTURE_2D_ARRAY", "import_glfw"]
+__all__ = ["create_context", "RawGL", "GL_TEXTURE_2D_ARRAY", "import_glfw", "gl_size_limit",
+           "check_framebuffer_size"]
 
 GL_TEXTURE0 = 0x84C0
 GL_TEXTURE_2D_ARRAY = 0x8C1A
@@ -77,6 +78,32 @@ def create_context(*, headless: bool | None = None, require: int = 450):
         return ctx
     raise ConfigError(f"no OpenGL {require // 100}.{require % 100 // 10} context "
                       f"({'; '.join(errors)}); on a machine without a GPU install Mesa's EGL (libegl-mesa0)")
+
+
+def gl_size_limit(ctx) -> int:
+    """Largest side [px] of a colour texture, depth renderbuffer and viewport of ``ctx``:
+    min(GL_MAX_TEXTURE_SIZE, GL_MAX_RENDERBUFFER_SIZE, GL_MAX_VIEWPORT_DIMS)."""
+    info = ctx.info
+    sizes = [info.get("GL_MAX_TEXTURE_SIZE"), info.get("GL_MAX_RENDERBUFFER_SIZE")]
+    vp = info.get("GL_MAX_VIEWPORT_DIMS")
+    sizes += list(vp) if isinstance(vp, (tuple, list)) else [vp]
+    known = [int(x) for x in sizes if isinstance(x, (int, float)) and x > 0]
+    return min(known) if known else 16384
+
+
+def check_framebuffer_size(ctx, size, what: str, *, bytes_per_pixel: float = 0.0) -> None:
+    """One-line ConfigError naming ``what`` when a ``size`` = (width, height) framebuffer
+    exceeds the context's GL limits (:func:`gl_size_limit`) or, with ``bytes_per_pixel``,
+    the memory :func:`nearfield.limits.check_memory` allows."""
+    w, h = (int(x) for x in size)
+    limit = gl_size_limit(ctx)
+    if w > limit or h > limit:
+        raise ConfigError(f"{what}: {w}×{h} pixels exceed this OpenGL's limit of {limit} per side "
+                          f"({ctx.info.get('GL_RENDERER', 'GL')}: GL_MAX_TEXTURE_SIZE / "
+                          "GL_MAX_RENDERBUFFER_SIZE / GL_MAX_VIEWPORT_DIMS)")
+    if bytes_per_pixel:
+        from nearfield.limits import check_memory
+        check_memory(f"{what}: {w}×{h} pixels", float(w) * h * bytes_per_pixel)
 
 
 def import_glfw():

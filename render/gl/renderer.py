@@ -31,7 +31,7 @@ from nearfield.errors import ConfigError
 from nearfield.model import LightFieldModel
 from nearfield.render.scene import Camera, Scene
 
-from .context import RawGL
+from .context import RawGL, check_framebuffer_size
 from .meshes import VERTEX_FORMAT, plastic_rows, scene_batches, with_black
 
 __all__ = ["GLOptions", "OPTION_CHOICES", "FrameTimings", "GLRenderer", "camera_matrices",
@@ -352,6 +352,7 @@ class GLRenderer:
     def __init__(self, ctx, scene: Scene, models: Sequence[LightFieldModel],
                  poses: Sequence[np.ndarray] | None = None, options: GLOptions = GLOptions(), *,
                  shadow_draws: str = "per_layer"):
+        from nearfield.model import check_float32_model
         from nearfield.render.emitter import model_to_world
         if shadow_draws not in SHADOW_DRAWS:
             raise ConfigError(f"shadow_draws must be one of {', '.join(SHADOW_DRAWS)}, got {shadow_draws!r}")
@@ -368,6 +369,7 @@ class GLRenderer:
         for k, m in enumerate(self.models):
             if m.n_channels not in (1, 3):
                 raise ConfigError(f"model {k}: {m.n_channels} channels; the renderer takes 1 (Y) or 3 (RGB)")
+            check_float32_model(m, f"GL renderer: model {k}")
         poses = [scene.light] * len(self.models) if poses is None else list(poses)
         if len(poses) != len(self.models):
             raise ConfigError(f"{len(poses)} poses for {len(self.models)} models")
@@ -812,13 +814,26 @@ class GLRenderer:
                 v.release()
         ctx = self.ctx
         hi = (c.width * ss, c.height * ss)
-        self._res["hires"] = ctx.texture(hi, 4, dtype="f4")
-        self._res["hires"].filter = (self._nearest(), self._nearest())
-        self._res["depth"] = ctx.depth_renderbuffer(hi)
-        self._res["hires_fbo"] = ctx.framebuffer([self._res["hires"]], self._res["depth"])
-        self._res["color"] = ctx.texture((c.width, c.height), 4, dtype="f4")
-        self._res["color"].filter = (self._nearest(), self._nearest())
-        self._res["color_fbo"] = ctx.framebuffer([self._res["color"]])
+        # RGBA32F + depth32 per sub-pixel, RGBA32F + its float64 RGB read-back per pixel
+        check_framebuffer_size(ctx, hi, f"camera {c.width}×{c.height} × supersample {ss}",
+                               bytes_per_pixel=20 + (16 + 24) / (ss * ss))
+        try:
+            self._res["hires"] = ctx.texture(hi, 4, dtype="f4")
+            self._res["hires"].filter = (self._nearest(), self._nearest())
+            self._res["depth"] = ctx.depth_renderbuffer(hi)
+            self._res["hires_fbo"] = ctx.framebuffer([self._res["hires"]], self._res["depth"])
+            self._res["color"] = ctx.texture((c.width, c.height), 4, dtype="f4")
+            self._res["color"].filter = (self._nearest(), self._nearest())
+            self._res["color_fbo"] = ctx.framebuffer([self._res["color"]])
+        except Exception as e:      # moderngl.Error: the driver could not allocate it
+            for k in ("hires_fbo", "hires", "depth", "color_fbo", "color"):
+                v = self._res.pop(k, None)
+                if v is not None:
+                    v.release()
+            self._fb_size = None
+            first = str(e).strip().splitlines()[0] if str(e).strip() else type(e).__name__
+            raise ConfigError(f"camera {c.width}×{c.height} × supersample {ss}: the OpenGL driver cannot "
+                              f"allocate a {hi[0]}×{hi[1]} RGBA32F frame ({first}); use a smaller size") from None
         self._fb_size = key
 
     # -- uniforms ------------------------------------------------------------------------

@@ -336,10 +336,14 @@ class Viewer:
         self._blit_prog["u_radiance"].value = 0
         self._blit_vao = self.ctx.vertex_array(self._blit_prog, [])
         self._fb_size = self._framebuffer_size()
-        self._make_target()
         self._moderngl = moderngl
         self.gui = None
         try:
+            # 8-bit target + the renderer's RGBA32F frame, depth and read-back per pixel
+            from .context import check_framebuffer_size
+            check_framebuffer_size(self.ctx, self.render_size, "view --window-size",
+                                   bytes_per_pixel=64)
+            self._make_target()
             self.renderer = self._make_renderer()
             self.options = self.renderer.options
             if self.gui_enabled:
@@ -351,6 +355,8 @@ class Viewer:
                 glfw.destroy_window(self.window)
                 glfw.terminate()
                 self.window = None
+            else:
+                self.ctx.release()
             raise
 
     def _make_renderer(self):
@@ -743,11 +749,14 @@ class Viewer:
         path = Path(path)
         if path.suffix.lower() != ".png":
             raise ConfigError(f"{path}: screenshots are PNG; name it *.png")
+        from nearfield.render.mitsuba_render import check_image
+        exr = path.with_suffix(".exr")
+        radiance = self.renderer.image()
+        check_image(radiance, exr)          # a NaN/Inf frame is refused before either file
         self._shots += 1
         png = self._displayed_png_pixels()
         io.write_image(path, png)
-        exr = path.with_suffix(".exr")
-        io.write_image(exr, np.asarray(self.renderer.image(), np.float32), channel_names=("R", "G", "B"))
+        io.write_image(exr, np.asarray(radiance, np.float32), channel_names=("R", "G", "B"))
         self.files += [path, exr]
         self._report(f"screenshot        {path}, {exr}")
         return [path, exr]
