@@ -10,7 +10,23 @@ Public API (DESIGN §9)::
 """
 from __future__ import annotations
 
-from . import backend as _backend
+import sys as _sys
+
+if _sys.argv and _sys.argv[0].replace("\\", "/").rsplit("/", 1)[-1] == "nearfield":
+    # the console script: Ctrl-C while the modules load is the CLI's one line and exit 130
+    # (nearfield.cli hands SIGINT back to Python's KeyboardInterrupt once it runs)
+    import os as _os
+    import signal as _signal
+
+    def _interrupted_at_start_up(signum, frame):
+        _os.write(2, b"error: interrupted\n")
+        _os._exit(130)
+    try:
+        _signal.signal(_signal.SIGINT, _interrupted_at_start_up)
+    except ValueError:       # not the main thread
+        pass
+
+from . import backend as _backend  # noqa: E402
 
 # Dr.Jit must see a working libLLVM (≥ 16) before anyone imports it: do it first.
 _backend.configure_llvm()

@@ -417,6 +417,11 @@ def import_mitsuba(variant: str | None = None, *, spectral: bool = False):
             try:
                 mi.set_variant(chosen)
             except Exception as exc:  # noqa: BLE001 - Mitsuba raises plain exceptions
+                cause = exc
+                while cause is not None:          # Ctrl-C while the variant's modules load
+                    if isinstance(cause, KeyboardInterrupt):
+                        raise KeyboardInterrupt from exc
+                    cause = cause.__cause__ or cause.__context__
                 msg = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
                 raise BackendError(f"cannot set Mitsuba variant {chosen!r}: {msg}") from exc
         _register_plugins(mi)

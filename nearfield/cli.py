@@ -4,11 +4,17 @@ Every library error (:class:`nearfield.errors.NearfieldError`) becomes
 ``error: <message>`` on stderr with exit status 2; so does an operating-system error
 (an output path under a file, a read-only or full disk: ``error: <path>: <reason>``).
 The message is always one line. Nothing is half-written because the library writes
-through temporary names. Anything else is a bug and keeps its traceback.
+through temporary names. Ctrl-C (at any point after start-up, also while Mitsuba or
+Dr.Jit load and wrap it in their own exceptions) is ``error: interrupted`` and exit
+status 130. Warnings raised during a command are shown when it ends; when it fails,
+numpy's arithmetic RuntimeWarnings are dropped (the error line says what went wrong).
+Anything else is a bug and keeps its traceback.
 """
 from __future__ import annotations
 
+import re
 import sys
+import warnings
 from pathlib import Path
 
 import click
@@ -17,24 +23,122 @@ import numpy as np
 from .errors import ConfigError, NearfieldError
 
 CONTEXT = {"help_option_names": ["-h", "--help"], "max_content_width": 100}
+#: exit status of a command stopped by Ctrl-C (128 + SIGINT, as shells report it)
+EXIT_INTERRUPTED = 130
 
 
 def _one_line(text: str) -> str:
     return " ".join(part.strip() for part in str(text).splitlines() if part.strip())
 
 
+def _interrupt_in_chain(e: BaseException) -> bool:
+    """Whether ``e`` is, or was caused by, a KeyboardInterrupt (native libraries re-raise
+    it as SystemError, ImportError or RuntimeError with it as cause or in their text)."""
+    seen = set()
+    while e is not None and id(e) not in seen:
+        seen.add(id(e))
+        if isinstance(e, KeyboardInterrupt) or "KeyboardInterrupt" in str(e):
+            return True
+        e = e.__cause__ or e.__context__
+    return False
+
+
+#: a library error inside the text of Mitsuba's plugin-construction RuntimeError
+_WRAPPED = re.compile(r"^(?:[\w.]+\.)?(ConfigError|FormatError|NumericalError|BackendError|CodecError): (.+)$")
+
+
+def _wrapped_library_error(e: BaseException) -> str | None:
+    """The one-line message of a NearfieldError that Mitsuba wrapped in a RuntimeError
+    holding the plugin's whole traceback (the text's last ``XxxError: message`` line)."""
+    if not isinstance(e, RuntimeError):
+        return None
+    for line in reversed(str(e).splitlines()):
+        m = _WRAPPED.match(line.strip())
+        if m:
+            return m.group(2)
+    return None
+
+
+def _interrupted():
+    """``error: interrupted``, exit 130. The stack has unwound (temporary files are gone);
+    in a real process the interpreter is left at once: a Ctrl-C that landed inside Dr.Jit's
+    or Mitsuba's initialisation can make their finalisation abort the process (SIGABRT,
+    "PyThreadState_Get: … GIL is released") instead of exiting with 130."""
+    click.echo("error: interrupted", err=True)
+    if sys.stderr is sys.__stderr__:
+        import os
+        for f in (sys.stdout, sys.stderr):
+            try:
+                f.flush()
+            except (OSError, ValueError):
+                pass
+        os._exit(EXIT_INTERRUPTED)
+    sys.exit(EXIT_INTERRUPTED)
+
+
+def _python_sigint() -> None:
+    """Ctrl-C raises KeyboardInterrupt again (the package's start-up handler exits at once;
+    from here on the commands clean up their temporary files and say ``interrupted``)."""
+    import signal
+    import threading
+    if threading.current_thread() is threading.main_thread():
+        if getattr(signal.getsignal(signal.SIGINT), "__name__", "") == "_interrupted_at_start_up":
+            signal.signal(signal.SIGINT, signal.default_int_handler)
+
+
 class _Group(click.Group):
+    def main(self, *args, **kwargs):
+        _python_sigint()
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("default")
+            failed = True
+            try:
+                out = super().main(*args, **kwargs)
+                failed = False
+                return out
+            except SystemExit as e:
+                failed = e.code not in (0, None)
+                raise
+            except KeyboardInterrupt:
+                _interrupted()
+            finally:
+                for w in caught:
+                    if failed and issubclass(w.category, RuntimeWarning):
+                        continue
+                    click.echo(warnings.formatwarning(w.message, w.category, w.filename, w.lineno).rstrip(),
+                               err=True)
+
+    def make_context(self, *args, **kwargs):
+        try:
+            return super().make_context(*args, **kwargs)
+        except KeyboardInterrupt:
+            _interrupted()
+
     def invoke(self, ctx):
         try:
             return super().invoke(ctx)
+        except KeyboardInterrupt:
+            _interrupted()
         except NearfieldError as e:
+            if _interrupt_in_chain(e):
+                _interrupted()
             click.echo(f"error: {_one_line(e)}", err=True)
             sys.exit(2)
-        except (MemoryError, KeyboardInterrupt):
+        except MemoryError:
             raise
         except OSError as e:
+            if _interrupt_in_chain(e):
+                _interrupted()
             where = f"{e.filename}: " if e.filename else ""
             click.echo(f"error: {where}{_one_line(e.strerror or e)}", err=True)
+            sys.exit(2)
+        except Exception as e:
+            if _interrupt_in_chain(e):
+                _interrupted()
+            msg = _wrapped_library_error(e)
+            if msg is None:
+                raise
+            click.echo(f"error: {_one_line(msg)}", err=True)
             sys.exit(2)
 
 
@@ -292,6 +396,10 @@ def render(model, scene_path, backend, integrator, spp, max_depth, seed, variant
     if truth is not None:   # before the first write: a broken truth dataset leaves nothing behind
         ref = render_truth(truth, scene, progress=_progress_bar("render truth", unit="pass"),
                            recorded_only=recorded_only, **kw)
+    from nearfield.render.mitsuba_render import check_image
+    check_image(img, output)            # a NaN/Inf image, render or truth, writes nothing
+    if truth is not None:
+        check_image(ref, output.with_name(f"{output.stem}_truth.exr"))
     files = write_render(img, output)
     if truth is not None:
         files += write_render(ref, output.with_name(f"{output.stem}_truth.exr"))
@@ -388,8 +496,9 @@ def view(models, scene_path, options, renderer_kind, exposure, window_size, rend
         raise ConfigError(f"--window-size {window_size[0]} {window_size[1]}: must be positive")
     if screenshot is not None and screenshot.suffix.lower() != ".png":
         raise ConfigError(f"--screenshot {screenshot}: screenshots are PNG; name it *.png")
-    if exposure is not None and not np.isfinite(exposure):
-        raise ConfigError(f"--exposure {exposure}: must be finite")
+    if exposure is not None and not -126 <= exposure <= 127:
+        raise ConfigError(f"--exposure {exposure}: must lie in [-126, 127] stops (2^exposure is a "
+                          "float32 scale in the display shader)")
     if render_scale is not None and not 0 < render_scale <= 1:
         raise ConfigError(f"--render-scale {render_scale}: must lie in (0, 1]")
     headless = headless or not has_display()

@@ -35,8 +35,8 @@ def _lines(text: str) -> list[str]:
 
 
 def _one_error(run, *needles):
-    """exit 2 and a single ``error:`` line holding every needle."""
-    lines = _lines(run.output)
+    """exit 2 and a single ``error:`` line on stderr holding every needle."""
+    lines = _lines(run.stderr)
     assert run.exit_code == 2, run.output
     assert len(lines) == 1 and lines[0].startswith("error: "), run.output
     for n in needles:
@@ -212,3 +212,194 @@ def test_good_configs_still_load():
     for c in (DISK_A, DISK_B_RESOLVED, FLASH_A, CONFIGS / "slide_projector_B.ci.toml",
               CONFIGS / "goniometric_A.ci.toml", CONFIGS / "led_cluster_B.ci.toml"):
         load_config(c)
+
+
+# --------------------------------------------------------------------------------------
+# rendered images are finite before they are written; Mitsuba's wrapped plugin errors
+# --------------------------------------------------------------------------------------
+
+def test_write_render_refuses_non_finite_images(tmp_path):
+    from nearfield.errors import NumericalError
+    from nearfield.render.mitsuba_render import write_render
+    img = np.zeros((3, 4, 3))
+    img[1, 2, 0] = np.nan
+    out = tmp_path / "x.exr"
+    with pytest.raises(NumericalError, match="x.exr"):
+        write_render(img, out)
+    img[1, 2, 0] = 1e39                  # finite in float64, Inf in the float32 EXR
+    with pytest.raises(NumericalError):
+        write_render(img, out)
+    assert not out.exists() and not out.with_suffix(".png").exists()
+
+
+def test_cli_render_nan_image_is_one_line_and_writes_nothing(good_model, small_scene, tmp_path, monkeypatch):
+    import nearfield.render.mitsuba_render as R
+    monkeypatch.setattr(R, "render_model", lambda *a, **k: np.full((6, 8, 3), np.nan))
+    out = tmp_path / "img.exr"
+    run = CliRunner().invoke(main, ["render", str(good_model), "--scene", str(small_scene), "-o", str(out)])
+    _one_error(run, "img.exr", "NaN")
+    assert not out.exists() and not out.with_suffix(".png").exists()
+
+
+def test_plugin_errors_reach_the_user_unwrapped(bad_models, tmp_path):
+    """A NearfieldError raised in the emitter's constructor inside mi.load_dict is re-raised
+    as itself by load_scene_dict; the CLI maps Mitsuba's wrapped text too."""
+    from nearfield.backend import import_mitsuba
+    from nearfield.errors import FormatError
+    from nearfield.render.emitter import load_scene_dict, register
+    mi = import_mitsuba(None)
+    register(mi)
+    d = {"type": "scene", "lamp": {"type": "rectangle", "emitter": {
+        "type": "nearfield_lightfield", "model": str(bad_models["d_big"])}}}
+    with pytest.raises(FormatError, match="geometry.d = 1e"):
+        load_scene_dict(mi, d)
+    with pytest.raises(RuntimeError) as e:
+        mi.load_dict(d)
+    from nearfield.cli import _wrapped_library_error
+    assert _wrapped_library_error(e.value).startswith(str(bad_models["d_big"]))
+
+
+def test_cli_maps_a_wrapped_plugin_error(good_model, small_scene, tmp_path, monkeypatch):
+    import nearfield.render.mitsuba_render as R
+
+    def wrapped(*a, **k):
+        raise RuntimeError('[parser.cpp:1718] At dictionary node "x.emitter": failed to instantiate '
+                           'plugin: Traceback (most recent call last):\n  File "e.py", line 1, in f\n'
+                           "FormatError: m.exr: geometry.d = 1e+300: outside the range")
+    monkeypatch.setattr(R, "render_model", wrapped)
+    run = CliRunner().invoke(main, ["render", str(good_model), "--scene", str(small_scene),
+                                    "-o", str(tmp_path / "i.exr")])
+    assert _one_error(run) == "error: m.exr: geometry.d = 1e+300: outside the range"
+
+
+# --------------------------------------------------------------------------------------
+# sizes: memory estimated (and GL limits queried) before allocating
+# --------------------------------------------------------------------------------------
+
+def test_evaluate_resolution_and_extent_are_bounded(good_model, tmp_path):
+    out = tmp_path / "e.exr"
+    base = ["evaluate", str(good_model), "-o", str(out)]
+    _one_error(CliRunner().invoke(main, base + ["-z", "1", "--resolution", "100000"]),
+               "--resolution 100000", "memory")
+    _one_error(CliRunner().invoke(main, base + ["-z", "1.7e308"]), "--distance")
+    _one_error(CliRunner().invoke(main, base + ["-z", "1", "--size", "1.7e308"]), "--size")
+    assert not out.exists()
+
+
+@pytest.fixture(scope="module")
+def huge_scene(tmp_path_factory):
+    p = tmp_path_factory.mktemp("scene") / "huge.toml"
+    p.write_text(f'extends = "{(SCENES / "room.toml").as_posix()}"\n[camera]\nwidth = 60000\nheight = 60000\n')
+    return p
+
+
+def test_render_mitsuba_huge_camera_is_refused_before_rendering(good_model, huge_scene, tmp_path):
+    out = tmp_path / "h.exr"
+    run = CliRunner().invoke(main, ["render", str(good_model), "--scene", str(huge_scene), "-o", str(out)])
+    _one_error(run, "huge.toml", "60000 × 60000", "memory")
+    assert not out.exists()
+
+
+@pytest.fixture(scope="module")
+def egl():
+    from nearfield.render.gl.context import create_context
+    try:
+        c = create_context(headless=True, require=450)
+    except Exception as e:     # no EGL OpenGL 4.5 here
+        pytest.skip(f"no EGL OpenGL 4.5: {e}")
+    yield c
+    c.release()
+
+
+def test_gl_huge_sizes_name_the_gl_limit(egl, good_model, huge_scene, tmp_path):
+    from nearfield.render.gl.context import gl_size_limit
+    limit = gl_size_limit(egl)
+    assert limit >= 1024
+    out = tmp_path / "g.exr"
+    run = CliRunner().invoke(main, ["render", str(good_model), "--scene", str(huge_scene), "--backend", "gl",
+                                    "-o", str(out)])
+    _one_error(run, "60000×60000", f"limit of {limit}")
+    run = CliRunner().invoke(main, ["view", str(good_model), "--headless", "--frames", "1",
+                                    "--window-size", "60000", "60000"])
+    _one_error(run, "--window-size", "60000×60000", f"limit of {limit}")
+    assert not out.exists()
+
+
+def test_view_screenshot_of_a_nan_frame_writes_nothing(egl, good_model, tmp_path, monkeypatch):
+    from nearfield.render.gl.renderer import GLRenderer
+    monkeypatch.setattr(GLRenderer, "image", lambda self: np.full((6, 8, 3), np.nan))
+    shot = tmp_path / "s.png"
+    run = CliRunner().invoke(main, ["view", str(good_model), "--headless", "--frames", "1", "--window-size",
+                                    "8", "6", "--exposure", "0", "--screenshot", str(shot)])
+    _one_error(run, "s.exr", "NaN")
+    assert not shot.exists() and not shot.with_suffix(".exr").exists()
+
+
+def test_gl_render_refuses_out_of_range_models(egl, bad_models, small_scene, tmp_path):
+    out = tmp_path / "g.exr"
+    for name in ("h_big", "origins_big", "coefficients_big"):
+        run = CliRunner().invoke(main, ["render", str(bad_models[name]), "--scene", str(small_scene),
+                                        "--backend", "gl", "-o", str(out)])
+        _one_error(run, bad_models[name].name)
+        run = CliRunner().invoke(main, ["view", str(bad_models[name]), "--headless", "--frames", "1"])
+        _one_error(run, bad_models[name].name)
+    assert not out.exists()
+
+
+# --------------------------------------------------------------------------------------
+# CLI: Ctrl-C and numpy warnings on the error path
+# --------------------------------------------------------------------------------------
+
+def test_numpy_warnings_do_not_break_the_one_line_error(monkeypatch, tmp_path):
+    import nearfield.acquire.config as C
+    from nearfield.errors import ConfigError
+    real = C.load_config
+
+    def overflowing(*a, **k):
+        np.float32(3e38) * np.float32(10)             # RuntimeWarning: overflow
+        np.log(np.zeros(1))                           # RuntimeWarning: divide by zero
+        raise ConfigError("cfg.toml: sensor.exposure = 1e+308 s: beyond float32")
+    monkeypatch.setattr(C, "load_config", overflowing)
+    run = CliRunner().invoke(main, ["simulate-acquire", str(DISK_A), "--explain"])
+    assert _one_error(run) == "error: cfg.toml: sensor.exposure = 1e+308 s: beyond float32"
+    # a successful command still shows its warnings
+    monkeypatch.setattr(C, "load_config", lambda *a, **k: (np.float32(3e38) * np.float32(10), real(*a, **k))[1])
+    ok = CliRunner().invoke(main, ["simulate-acquire", str(DISK_A), "--explain"])
+    assert ok.exit_code == 0 and "RuntimeWarning" in ok.output
+
+
+def test_interrupt_inside_a_native_import_is_130(monkeypatch, tmp_path):
+    """Ctrl-C while Mitsuba's variant loads reaches us as SystemError/ImportError/BackendError
+    with the KeyboardInterrupt as cause: still 'interrupted', exit 130."""
+    import nearfield.acquire.config as C
+    from nearfield.errors import BackendError
+
+    def interrupted(*a, **k):
+        try:
+            try:
+                raise KeyboardInterrupt
+            except KeyboardInterrupt as ki:
+                raise SystemError("<built-in function __import__> returned a result with an exception set") from ki
+        except SystemError as se:
+            raise BackendError("cannot set Mitsuba variant 'llvm_ad_rgb': <built-in …>") from se
+    monkeypatch.setattr(C, "load_config", interrupted)
+    run = CliRunner().invoke(main, ["simulate-acquire", str(DISK_A), "--explain"])
+    assert run.exit_code == 130 and _lines(run.stderr) == ["error: interrupted"]
+    monkeypatch.setattr(C, "load_config", lambda *a, **k: (_ for _ in ()).throw(KeyboardInterrupt()))
+    run = CliRunner().invoke(main, ["simulate-acquire", str(DISK_A), "--explain"])
+    assert run.exit_code == 130 and _lines(run.stderr) == ["error: interrupted"]
+
+
+@pytest.mark.parametrize("delay", [0.3, 0.6, 1.0, 2.0, 3.5])
+def test_ctrl_c_is_one_line_and_exit_130(delay, tmp_path):
+    """SIGINT to a real simulate-acquire at start-up (imports), while Mitsuba sets its
+    variant and while it simulates: 'error: interrupted', exit 130, nothing else."""
+    out = tmp_path / "ds"
+    p = subprocess.Popen([str(NEARFIELD), "simulate-acquire", str(DISK_A), "-o", str(out)],
+                         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                         env={**os.environ, "TQDM_DISABLE": "1"})
+    time.sleep(delay)
+    p.send_signal(signal.SIGINT)
+    _, err = p.communicate(timeout=120)
+    assert p.returncode == 130, err
+    assert _lines(err) == ["error: interrupted"], err
