@@ -390,7 +390,7 @@ def test_interrupt_inside_a_native_import_is_130(monkeypatch, tmp_path):
     assert run.exit_code == 130 and _lines(run.stderr) == ["error: interrupted"]
 
 
-@pytest.mark.parametrize("delay", [0.3, 0.6, 1.0, 2.0, 3.5])
+@pytest.mark.parametrize("delay", [0.5, 0.8, 1.2, 2.0, 3.5])
 def test_ctrl_c_is_one_line_and_exit_130(delay, tmp_path):
     """SIGINT to a real simulate-acquire at start-up (imports), while Mitsuba sets its
     variant and while it simulates: 'error: interrupted', exit 130, nothing else."""
