@@ -3,6 +3,8 @@ and one-line errors for bad configs (issue 3)."""
 from __future__ import annotations
 
 import copy
+import json
+import shutil
 import math
 from pathlib import Path
 
@@ -373,12 +375,42 @@ def test_committed_datasets_load_and_match_their_presets(name):
     assert len(ds.truth["planes"]) == len(cfg.evaluation.planes)
 
 
+def _compare_module():
+    import importlib.util
+    spec = importlib.util.spec_from_file_location("nf_compare", COMMITTED / "compare.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
 @pytest.mark.slow
-def test_regenerating_a_committed_dataset_is_byte_exact(tmp_path):
+def test_regenerating_a_committed_dataset_agrees_within_the_stated_tolerance(tmp_path):
+    """Byte-exact on the machine that made it; another CPU's vector width may change the
+    last bits of float32 sums, which compare.py allows (1e-5 of each image's peak)."""
     from nearfield.acquire.config import load_config
     name = "slide_projector_A"
     simulate(load_config(COMMITTED.parent / "configs" / f"{name}.ci.toml"), tmp_path / name)
-    files = sorted(p.relative_to(COMMITTED / name) for p in (COMMITTED / name).rglob("*") if p.is_file())
-    assert files
-    for f in files:
-        assert (COMMITTED / name / f).read_bytes() == (tmp_path / name / f).read_bytes(), f
+    assert _compare_module().compare(COMMITTED / name, tmp_path / name) == []
+
+
+def test_dataset_comparison_allows_last_bit_differences_only(tmp_path):
+    cmp = _compare_module()
+    a, b = tmp_path / "a", tmp_path / "b"
+    shutil.copytree(COMMITTED / "lambertian_disk_A", a)
+    shutil.copytree(a, b)
+    assert cmp.compare(a, b) == []
+    f = sorted((b / "images").glob("*.exr"))[3]
+    img = io.read_image(f).astype(np.float64)
+    meta = io.read_image_metadata(f)
+    tags = {k: v for k, v in meta.items() if k.startswith("nearfield:")}
+    peak = np.abs(img).max()
+    img[2, 2, 0] += 2e-6 * peak                                 # a few float32 ulps of the peak
+    io.write_image(f, img.astype(np.float32), attributes=tags)
+    assert cmp.compare(a, b) == []
+    img[2, 2, 0] += 5e-5 * peak
+    io.write_image(f, img.astype(np.float32), attributes=tags)
+    assert [d.split(":")[0] for d in cmp.compare(a, b)] == [str(f.relative_to(b))]
+    doc = json.loads((b / "dataset.json").read_text())
+    doc["geometry"]["d"] *= 1 + 1e-4
+    (b / "dataset.json").write_text(json.dumps(doc))
+    assert any(d.startswith("dataset.json: geometry.d") for d in cmp.compare(a, b))
