@@ -630,7 +630,19 @@ def _describe_model(path: Path) -> str:
         f"coefficients      {c.dtype}, range [{c.min():.4g}, {c.max():.4g}], {100 * neg:.2f} % negative",
         f"flux              {', '.join(f'{x:.6g}' for x in flux)} W",
         _describe_storage(path),
+        _describe_report(path),
     ])
+
+
+def _describe_report(path: Path) -> str:
+    """The processing report beside the model, only when it was written for this very file
+    (its recorded model_sha256); a stale or missing one says why."""
+    from .process.pipeline import report_path, report_status
+    rep, status = report_status(path)
+    if rep is None:
+        return f"report            none usable: {status}"
+    warn = len(rep.get("warnings", []))
+    return f"report            {report_path(path).name} (matches this model file; {warn} warning(s))"
 
 
 def _describe_storage(path: Path) -> str:

@@ -403,3 +403,15 @@ def test_simulated_images_carry_their_position_and_sign(reference):
         meta = io.read_image_metadata(reference / e["file"])
         assert meta["nearfield:position"] == f"{e['index'][0]},{e['index'][1]}"
         assert meta["nearfield:sign"] == e["sign"]
+
+
+def test_info_pairs_a_model_only_with_its_own_report(tmp_path, good):
+    m = tmp_path / "m.exr"
+    for extra in ((), ("--shift-invariant",)):
+        r = CliRunner().invoke(main, ["process", str(good["dataset"]), "-o", str(m), *extra])
+        assert r.exit_code == 0, r.output
+    out = CliRunner().invoke(main, ["info", str(m)]).output
+    assert "m.report.json (matches this model file" in out
+    shutil.copy(good["model"], m)                   # a kill between a model and its report
+    out = CliRunner().invoke(main, ["info", str(m)]).output
+    assert "none usable" in out and "stale report" in out
