@@ -327,6 +327,9 @@ def process_dataset(path, out_model=None, *, shift_invariant: bool = False, stor
         stats.append(st)
     for e in ds.images:
         nbytes += sum((ds.root / f).stat().st_size for f in e.files)
+    if not any(E.size and float(E.max()) > 0 for E in images.values()):
+        raise FormatError(f"{ds.root}: no image holds a positive value after calibration: the dataset "
+                          "recorded no light")
     E = coefficients_from_images(ds, images)
     meta = {"dataset": str(ds.root), "setup": ds.setup, "dual_kind": ds.filter["dual_kind"],
             "tolerance": ds.filter.get("tolerance"), "basis": ds.filter["basis"]}
@@ -370,15 +373,19 @@ def process_dataset(path, out_model=None, *, shift_invariant: bool = False, stor
 # --------------------------------------------------------------------------------------
 
 def _check_signal(ds: Dataset, key, E: np.ndarray) -> None:
-    """A split image is a photograph through a non-negative filter of a non-negative source:
-    its calibrated irradiance must have a positive peak that float32 can hold (≥ MIN_PEAK)."""
+    """A split image is a photograph through a non-negative filter of a non-negative source.
+    It may be all zero (that part of the filter saw no light: a small source, a border
+    position; a dataset of nothing but zeros is refused as an all-zero model), but not
+    negative everywhere, and a positive peak must be one float32 can hold (≥ MIN_PEAK)."""
     e = ds.entry(*key)
     where = ds.root / e.files[0]
     peak = float(E.max()) if E.size else 0.0
+    if peak == 0.0 and (not E.size or float(E.min()) == 0.0):
+        return
     if not peak > 0:
         raise FormatError(f"{where}: {key[2]} image of position ({key[0]}, {key[1]}) holds no positive "
                           f"value after calibration (max {peak:.3g}): a photograph through a split filter "
-                          "cannot be all zero or negative")
+                          "cannot be negative everywhere")
     if peak < MIN_PEAK:
         raise FormatError(f"{where}: {key[2]} image of position ({key[0]}, {key[1]}) peaks at {peak:.3g} W/m² "
                           f"after calibration (exposure {e.exposures[0]:g} s), below float32's smallest "

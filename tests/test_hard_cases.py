@@ -631,7 +631,7 @@ def test_all_zero_images_are_refused_and_a_zero_model_stays_finite(tmp_path):
     imgs = {(i, j, s): zero for i in range(g.n_u) for j in range(g.n_v) for s in ("positive", "negative")}
     _write_dataset(tmp_path / "ds", geo, imgs, channels=("R", "G", "B"))
     from nearfield.process.pipeline import process_dataset
-    with pytest.raises(NearfieldError, match="no positive value"):
+    with pytest.raises(NearfieldError, match="no image holds a positive value"):
         process_dataset(tmp_path / "ds", tmp_path / "m.exr")
     assert not (tmp_path / "m.exr").exists()
     c = np.zeros((g.n_u, g.n_v, px.n_t, px.n_s, 3))

@@ -21,10 +21,20 @@ COMMITTED = ROOT / "datasets_synthetic"
 NAME = "images/pos_02_02_positive.exr"
 
 
-def _copy(tmp_path, name="lambertian_disk_A") -> Path:
+def _copy(tmp_path, name="lambertian_disk_A", *, tags: bool = True) -> Path:
+    """A committed dataset; ``tags=False`` strips the simulator's position/sign tags, as a
+    real rig's photographs have none (mislabelled files are then only a warning)."""
     ds = tmp_path / "ds"
     shutil.copytree(COMMITTED / name, ds)
+    if not tags:
+        for e in _manifest(ds)["images"]:
+            for f in [e["file"]] if "file" in e else [b["file"] for b in e["brackets"]]:
+                io.write_image(ds / f, io.read_image(ds / f))
     return ds
+
+
+def _tags(f: Path) -> dict:
+    return {k: v for k, v in io.read_image_metadata(f).items() if k.startswith("nearfield:")}
 
 
 def _manifest(ds: Path) -> dict:
@@ -144,7 +154,17 @@ def test_a_calibration_shot_naming_an_image_file_is_refused(tmp_path):
 
 # -- refused: split images that hold no measurement ----------------------------------------
 
-@pytest.mark.parametrize("how", ["negative", "zero", "denormal", "exposure"])
+def test_a_split_image_that_saw_no_light_is_kept(tmp_path):
+    """An all-zero image is a filter part that no light reached (small source, border
+    position): legitimate, unlike one negative everywhere."""
+    ds = _copy(tmp_path)
+    m = _manifest(ds)
+    f = ds / m["images"][12]["file"]
+    io.write_image(f, np.zeros_like(io.read_image(f)), attributes=_tags(f))
+    assert process_dataset(ds).model_path.is_file()
+
+
+@pytest.mark.parametrize("how", ["negative", "denormal", "exposure"])
 def test_split_image_without_positive_signal_is_refused(tmp_path, how):
     ds = _copy(tmp_path)
     m = _manifest(ds)
@@ -203,7 +223,7 @@ def test_ldr_bracket_tags_are_checked(tmp_path):
 def test_a_swapped_pair_is_reported(tmp_path):
     """The centre pair of the disk swapped (32 % error against the truth): its negative image
     no longer fits the positive images (residual 0.66 of the negative energy, 0.05 unswapped)."""
-    ds = _copy(tmp_path)
+    ds = _copy(tmp_path, tags=False)
     m = _manifest(ds)
     for e in m["images"]:
         if e["index"] == [2, 2]:
@@ -217,7 +237,7 @@ def test_a_swapped_pair_is_reported(tmp_path):
 
 
 def test_every_pair_swapped_is_reported(tmp_path):
-    ds = _copy(tmp_path)
+    ds = _copy(tmp_path, tags=False)
     m = _manifest(ds)
     for e in m["images"]:
         e["sign"] = {"positive": "negative", "negative": "positive"}[e["sign"]]
@@ -236,7 +256,7 @@ def test_committed_datasets_raise_no_consistency_warning(tmp_path):
 
 
 def test_identical_images_are_reported(tmp_path):
-    ds = _copy(tmp_path)
+    ds = _copy(tmp_path, tags=False)
     m = _manifest(ds)
     src = ds / m["images"][12]["file"]
     for e in m["images"]:
@@ -247,7 +267,7 @@ def test_identical_images_are_reported(tmp_path):
 
 
 def test_two_identical_images_are_reported(tmp_path):
-    ds = _copy(tmp_path)
+    ds = _copy(tmp_path, tags=False)
     m = _manifest(ds)
     shutil.copyfile(ds / m["images"][4]["file"], ds / m["images"][7]["file"])
     rep = process_dataset(ds).report
@@ -270,3 +290,14 @@ def test_a_report_left_from_another_model_is_detected(tmp_path):
     assert rep2 is None and "stale" in why and "m.report.json" in why
     out.unlink()
     assert read_report(out) is None
+
+
+def test_a_swapped_pair_of_tagged_files_is_refused(tmp_path):
+    """With the simulator's tags, a swap is not a suspicion but a contradiction."""
+    ds = _copy(tmp_path)
+    m = _manifest(ds)
+    for e in m["images"]:
+        if e["index"] == [2, 2]:
+            e["sign"] = {"positive": "negative", "negative": "positive"}[e["sign"]]
+    _save_manifest(ds, m)
+    _refused(ds, "(2, 2, negative)", "(2, 2, positive)")
