@@ -4,7 +4,7 @@
 #   make test      fast test suite (pyproject addopts exclude `slow` tests)
 #   make test-all  every test, slow ones included
 #   make bench     run each bench/bench_*.py (they print ratios)
-#   make demo      python -m nearfield.demo
+#   make demo      python -m nearfield.app.demo
 #   make clean     remove build/test leftovers (keeps .venv; `make distclean` removes it too)
 
 PYTHON ?= python3
@@ -44,7 +44,7 @@ bench: setup
 	[ "$$found" = 1 ] || echo "no benchmarks in bench/ yet (bench/bench_*.py)"
 
 demo: setup
-	$(VPY) -m nearfield.demo
+	$(VPY) -m nearfield.app.demo
 
 clean:
 	rm -rf build dist *.egg-info .pytest_cache .hypothesis

@@ -33,7 +33,7 @@ def main(argv=None) -> int:
     import nearfield  # noqa: F401
     from nearfield.acquire.config import load_config
     from nearfield.acquire.simulate import simulate
-    from nearfield.demo import DEMO_SIZE
+    from nearfield.app.demo import DEMO_SIZE
     from nearfield.process.pipeline import process_dataset
     from nearfield.render.mitsuba_render import compare, render_model, render_truth
     from nearfield.render.scene import load_scene

@@ -14,7 +14,7 @@ import sys as _sys
 
 if _sys.argv and _sys.argv[0].replace("\\", "/").rsplit("/", 1)[-1] == "nearfield":
     # the console script: Ctrl-C while the modules load is the CLI's one line and exit 130
-    # (nearfield.cli hands SIGINT back to Python's KeyboardInterrupt once it runs)
+    # (nearfield.app.cli hands SIGINT back to Python's KeyboardInterrupt once it runs)
     import os as _os
     import signal as _signal
 

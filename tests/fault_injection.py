@@ -57,7 +57,7 @@ def replace(src, dst, *a, **k):
             f.write(os.fspath(dst) + "\n")
 os.replace = replace
 sys.argv = ["nearfield"] + sys.argv[3:]
-from nearfield.cli import main
+from nearfield.app.cli import main
 main()
 """
 
@@ -122,7 +122,7 @@ def kill_simulate_at(out: Path, when: str, n: int, reference: Path) -> KillResul
     killed = r.returncode == -signal.SIGKILL
     problems = [] if killed else [f"not killed (exit {r.returncode}): {r.stderr.strip()[-300:]}"]
     problems += _visible_images_complete(out)
-    res = subprocess.run([sys.executable, "-m", "nearfield.cli", *map(str, simulate_args(out)), "--resume"],
+    res = subprocess.run([sys.executable, "-m", "nearfield.app.cli", *map(str, simulate_args(out)), "--resume"],
                          capture_output=True, text=True, cwd=ROOT, timeout=600)
     if res.returncode != 0:
         problems.append(f"--resume failed: {res.stderr.strip()}")
@@ -141,7 +141,7 @@ def kill_process_at(work: Path, dataset: Path, when: str, n: int) -> KillResult:
     different model) is killed at rename ``n``. The pair left must be consistent."""
     from nearfield.process.pipeline import read_report
     model = work / "m.exr"
-    subprocess.run([sys.executable, "-m", "nearfield.cli", "process", str(dataset), "-o", str(model)],
+    subprocess.run([sys.executable, "-m", "nearfield.app.cli", "process", str(dataset), "-o", str(model)],
                    check=True, capture_output=True, cwd=ROOT, timeout=600)
     first = model.read_bytes()
     r = run_killed(["process", dataset, "-o", model, "--shift-invariant"], when, n)
@@ -157,7 +157,7 @@ def kill_process_at(work: Path, dataset: Path, when: str, n: int) -> KillResult:
         problems.append("a new model is paired with the old report")
     if report is not None and report.get("model_sha256") != io.sha256_file(model):
         problems.append("read_report returned a report of another model")
-    again = subprocess.run([sys.executable, "-m", "nearfield.cli", "process", str(dataset), "-o", str(model)],
+    again = subprocess.run([sys.executable, "-m", "nearfield.app.cli", "process", str(dataset), "-o", str(model)],
                            capture_output=True, text=True, cwd=ROOT, timeout=600)
     if again.returncode != 0:
         problems.append(f"the next run failed: {again.stderr.strip()}")
@@ -187,7 +187,7 @@ def main() -> int:
     with tempfile.TemporaryDirectory(prefix="nf_faults_") as d:
         work = Path(d)
         ref = work / "reference"
-        subprocess.run([sys.executable, "-m", "nearfield.cli", *map(str, simulate_args(ref))],
+        subprocess.run([sys.executable, "-m", "nearfield.app.cli", *map(str, simulate_args(ref))],
                        check=True, capture_output=True, cwd=ROOT)
         ds = work / "dataset"
         shutil.copytree(ROOT / "datasets_synthetic" / "lambertian_disk_A", ds)

@@ -10,7 +10,7 @@ import pytest
 from click.testing import CliRunner
 
 from nearfield import io
-from nearfield.cli import main
+from nearfield.app.cli import main
 from nearfield.modelfile import save_model
 
 from conftest import random_model
@@ -126,7 +126,7 @@ def test_info_system_reports_backends():
 
 
 def test_console_script_help_runs():
-    r = subprocess.run([sys.executable, "-m", "nearfield.cli", "--help"], capture_output=True, text=True)
+    r = subprocess.run([sys.executable, "-m", "nearfield.app.cli", "--help"], capture_output=True, text=True)
     assert r.returncode == 0 and "filters" in r.stdout and "info" in r.stdout
 
 

@@ -25,7 +25,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from nearfield import io
-from nearfield.cli import main
+from nearfield.app.cli import main
 from nearfield.modelfile import ATTRIBUTE
 
 ROOT = Path(__file__).resolve().parents[1]

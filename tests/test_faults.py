@@ -24,7 +24,7 @@ import pytest
 from click.testing import CliRunner
 
 from nearfield import io
-from nearfield.cli import main
+from nearfield.app.cli import main
 from nearfield.errors import FormatError
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -311,7 +311,7 @@ def test_a_failure_before_the_first_image_removes_what_the_run_created(tmp_path,
 
 def test_two_runs_on_one_folder_the_second_is_refused(tmp_path):
     out = tmp_path / "ds"
-    first = subprocess.Popen([sys.executable, "-m", "nearfield.cli", *map(str, _tiny_simulate_args(out))],
+    first = subprocess.Popen([sys.executable, "-m", "nearfield.app.cli", *map(str, _tiny_simulate_args(out))],
                              stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=ROOT)
     try:
         deadline = time.time() + 120

@@ -528,7 +528,7 @@ def test_half_storage_refuses_channels_one_scale_cannot_hold(wide_range_dataset,
     assert "relative error up to 1" in msg and "float32" in msg
     assert not out.exists() and not (tmp_path / "m16.report.json").exists()
     from click.testing import CliRunner
-    from nearfield.cli import main
+    from nearfield.app.cli import main
     r = CliRunner().invoke(main, ["process", str(wide_range_dataset), "--half", "-o", str(out)])
     assert r.exit_code == 2 and r.stderr.count("\n") == 1 and "'G'" in r.stderr and not out.exists()
     # the bright channel alone fits: scaled by a power of two, not clipped (1e12 ≫ 65504)

@@ -17,7 +17,7 @@ import pytest
 from click.testing import CliRunner
 
 from nearfield import io
-from nearfield.cli import main
+from nearfield.app.cli import main
 from nearfield.modelfile import ATTRIBUTE, save_model
 
 sys.path.insert(0, str(Path(__file__).parent))
@@ -255,7 +255,7 @@ def test_plugin_errors_reach_the_user_unwrapped(bad_models, tmp_path):
         load_scene_dict(mi, d)
     with pytest.raises(RuntimeError) as e:
         mi.load_dict(d)
-    from nearfield.cli import _wrapped_library_error
+    from nearfield.app.cli import _wrapped_library_error
     assert _wrapped_library_error(e.value).startswith(str(bad_models["d_big"]))
 
 

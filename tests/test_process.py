@@ -12,7 +12,7 @@ import nearfield
 from nearfield import io
 from nearfield.acquire.config import load_config
 from nearfield.acquire.simulate import simulate
-from nearfield.cli import main
+from nearfield.app.cli import main
 from nearfield.process.evaluate import evaluate_plane
 from nearfield.process.pipeline import process_dataset
 

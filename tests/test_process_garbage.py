@@ -10,7 +10,7 @@ import pytest
 from click.testing import CliRunner
 
 from nearfield import io
-from nearfield.cli import main
+from nearfield.app.cli import main
 from nearfield.dataset import load_dataset
 from nearfield.errors import FormatError
 from nearfield.modelfile import save_model

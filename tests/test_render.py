@@ -10,7 +10,7 @@ import pytest
 from click.testing import CliRunner
 
 from nearfield.backend import import_mitsuba
-from nearfield.cli import main
+from nearfield.app.cli import main
 from nearfield.errors import ConfigError
 from nearfield.io import read_image
 from nearfield.render import mitsuba_render as R

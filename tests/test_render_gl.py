@@ -422,7 +422,7 @@ def test_bad_options_give_one_line_errors():
 
 
 def test_cli_render_gl_writes_exr_and_png(ctx, projector, tmp_path, beam):
-    from nearfield.cli import main
+    from nearfield.app.cli import main
     from nearfield.io import read_image, write_image
     scene = tmp_path / "s.toml"
     scene.write_text(f'extends = "{(SCENES / "room.toml").as_posix()}"\n[camera]\nwidth = 24\nheight = 18\n')

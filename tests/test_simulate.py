@@ -17,7 +17,7 @@ from nearfield import io
 from nearfield.acquire.config import parse_config
 from nearfield.acquire.simulate import JOURNAL, Acquisition, simulate
 from nearfield.acquire.transmittance import FilterTransmittance
-from nearfield.cli import main
+from nearfield.app.cli import main
 from nearfield.filters import SplitFilter
 
 DISK_A = {

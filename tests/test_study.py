@@ -361,7 +361,7 @@ def test_images_done_time_wall_and_cpu():
 def test_cli_study_list(tmp_path):
     from click.testing import CliRunner
 
-    from nearfield.cli import main
+    from nearfield.app.cli import main
     p = write(tmp_path, TINY)
     res = CliRunner().invoke(main, ["study", str(p), "-o", str(tmp_path / "o"), "--list"])
     assert res.exit_code == 0, res.output

@@ -514,7 +514,7 @@ def test_window_takes_scripted_input_and_matches_the_headless_frame(xvfb, egl, p
 # --------------------------------------------------------------------------------------
 
 def _run(*args):
-    from nearfield.cli import main
+    from nearfield.app.cli import main
     r = CliRunner().invoke(main, ["view", *[str(a) for a in args]])
     return r.exit_code, r.output
 
@@ -589,7 +589,7 @@ def record(self, args, *a, **k):
     spawned.append(args if isinstance(args, str) else [str(x) for x in args])
     return _popen(self, args, *a, **k)
 subprocess.Popen.__init__ = record
-from nearfield.cli import main
+from nearfield.app.cli import main
 try:
     main(sys.argv[1:], standalone_mode=False)
 finally:

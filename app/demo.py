@@ -23,9 +23,9 @@ def plot_bases(path: Path, tolerance: float = 1e-4) -> Path:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from . import io
-    from .basis import BASES
-    from .dual import shift_invariant_dual
+    from nearfield import io
+    from nearfield.basis import BASES
+    from nearfield.dual import shift_invariant_dual
 
     names = ["box", "tent", "bell", "cubic"]
     fig, axes = plt.subplots(2, 2, figsize=(10, 7), constrained_layout=True)
@@ -55,8 +55,8 @@ def preview_dataset(folder: Path, path: Path, positions=3) -> Path:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from . import io
-    from .dataset import load_dataset
+    from nearfield import io
+    from nearfield.dataset import load_dataset
 
     ds = load_dataset(folder)
     g = ds.geometry.grid
@@ -90,9 +90,9 @@ DEMO_SIZE = ["grid.n_u=7", "grid.n_v=7", "sensor.n_s=96", "sensor.n_t=96", "sens
 
 def simulate_preset(name: str, out: Path, overrides=()) -> Path:
     """Run ``configs/<name>.toml`` into ``out`` (a finished run is kept: resume is a no-op)."""
-    from .acquire.config import load_config
-    from .acquire.simulate import simulate
-    from .errors import ConfigError
+    from nearfield.acquire.config import load_config
+    from nearfield.acquire.simulate import simulate
+    from nearfield.errors import ConfigError
 
     path = PRESETS / f"{name}.toml"
     if not path.is_file():
@@ -107,9 +107,9 @@ def gl_room(model, scene, out: Path, spp: int = 256) -> float:
     shadows) against Mitsuba's direct-light render (max depth 2) of the same model."""
     import time
 
-    from .render.gl.context import create_context
-    from .render.gl.renderer import GLOptions, GLRenderer
-    from .render.mitsuba_render import compare, render_model, write_render
+    from nearfield.render.gl.context import create_context
+    from nearfield.render.gl.renderer import GLOptions, GLRenderer
+    from nearfield.render.mitsuba_render import compare, render_model, write_render
     opts = GLOptions(supersample=4)
     ctx = create_context()
     r = GLRenderer(ctx, scene, [model], options=opts)
@@ -134,14 +134,14 @@ def gl_room(model, scene, out: Path, spp: int = 256) -> float:
 
 
 def main(argv=None) -> int:
-    from .cli import _filter_summary
-    from .filterset import FilterSetSpec, write_filter_set
+    from .cli import filter_summary
+    from nearfield.filterset import FilterSetSpec, write_filter_set
 
     out = Path(argv[0] if argv else "demo_out")
     spec = FilterSetSpec(basis="bell", dual_kind="shift_invariant", spacing=0.01, grid=(9, 7), dpi=1200)
     doc = write_filter_set(spec, out / "filters")
     plot = plot_bases(out / "bases_and_duals.png")
-    print(_filter_summary(doc, out / "filters"))
+    print(filter_summary(doc, out / "filters"))
     print(f"plot              {plot}")
     ds = simulate_preset("slide_projector_A", out / "slide_projector_A", DEMO_SIZE)
     sheet = preview_dataset(ds, out / "slide_projector_A.png")
@@ -149,8 +149,8 @@ def main(argv=None) -> int:
     print(describe(ds))
     print(f"preview           {sheet}")
     # process the images into a model and judge it at the projector's focus plane (3 m)
-    from .process.evaluate import evaluate_plane, write_evaluation
-    from .process.pipeline import process_dataset, report_summary
+    from nearfield.process.evaluate import evaluate_plane, write_evaluation
+    from nearfield.process.pipeline import process_dataset, report_summary
     res = process_dataset(ds, out / "slide_projector_A_model.exr")
     print(f"model             {res.model_path}")
     print(report_summary(res.report))
@@ -159,8 +159,8 @@ def main(argv=None) -> int:
     print(f"evaluation        {files[1]} (model), {files[-1]} (|error|)")
     print(f"relative L2 error {ev.rel_l2:.2%} at the 3 m focus plane (7×7 grid, 96² pixels: the demo size)")
     # global illumination: the room lit by the processed model, beside the room lit by the source
-    from .render.mitsuba_render import compare, render_model, render_truth, write_render
-    from .render.scene import load_scene
+    from nearfield.render.mitsuba_render import compare, render_model, render_truth, write_render
+    from nearfield.render.scene import load_scene
     scene = load_scene(PRESETS / "scenes" / "room.toml").with_camera(width=160, height=120)
     img = render_model(res.model, scene, spp=64, seed=1)
     ref = render_truth(ds, scene, spp=64, seed=2)

@@ -20,7 +20,7 @@ from pathlib import Path
 import click
 import numpy as np
 
-from .errors import ConfigError, NearfieldError
+from nearfield.errors import ConfigError, NearfieldError
 
 CONTEXT = {"help_option_names": ["-h", "--help"], "max_content_width": 100}
 #: exit status of a command stopped by Ctrl-C (128 + SIGINT, as shells report it)
@@ -181,9 +181,9 @@ def _progress_bar(label: str, unit: str = "pos"):
 def filters(basis, dual_kind, spacing, grid, dpi, tolerance, regularization, print_levels,
             print_range, output):
     """Write printable split-filter slides (16-bit PNG), a true-size page and filters.json."""
-    from .basis import get_basis
-    from .filters import PrintModel
-    from .filterset import FilterSetSpec, parse_grid, parse_length, write_filter_set
+    from nearfield.basis import get_basis
+    from nearfield.filters import PrintModel
+    from nearfield.filterset import FilterSetSpec, parse_grid, parse_length, write_filter_set
 
     get_basis(basis)
     pm = None
@@ -198,10 +198,10 @@ def filters(basis, dual_kind, spacing, grid, dpi, tolerance, regularization, pri
     spec = FilterSetSpec(basis, dual_kind, parse_length(spacing), parse_grid(grid), dpi, tolerance,
                          regularization, pm)
     doc = write_filter_set(spec, output, progress=_progress_bar("filters"))
-    click.echo(_filter_summary(doc, Path(output)))
+    click.echo(filter_summary(doc, Path(output)))
 
 
-def _filter_summary(doc: dict, where: Path) -> str:
+def filter_summary(doc: dict, where: Path) -> str:
     sp, sn = doc["scale_positive"], doc["scale_negative"]
     if isinstance(sp, list):
         sp = f"{np.min(sp):.6g}…{np.max(sp):.6g}"
@@ -551,7 +551,7 @@ def study(config, output, work, report_only, list_points, strict):
     equal acquisitions share one dataset."""
     import shlex
 
-    from .study import StudyRunner, load_study, run_study, write_report
+    from nearfield.study import StudyRunner, load_study, run_study, write_report
     st = load_study(config)
     if list_points:
         runner = StudyRunner(st, output, work=work)
@@ -585,10 +585,10 @@ def study(config, output, work, report_only, list_points, strict):
 def info(path, system, variant):
     """Summarise a dataset, a model or a filter set (or the system with --system)."""
     if system:
-        from .backend import format_system_info, system_info
+        from nearfield.backend import format_system_info, system_info
         si = system_info(variant=variant)
         if si.get("variant_error"):
-            from .errors import BackendError
+            from nearfield.errors import BackendError
             raise BackendError(si["variant_error"])
         click.echo(format_system_info(si))
         if path is None:
@@ -600,22 +600,22 @@ def info(path, system, variant):
 
 def describe(path: Path) -> str:
     """Human summary of whatever ``path`` is."""
-    from .errors import FormatError
+    from nearfield.errors import FormatError
     if not path.exists():
         raise FormatError(f"{path}: no such file or folder")
     if (path / "dataset.json").is_file() or path.name == "dataset.json":
         return _describe_dataset(path)
     if (path / "filters.json").is_file() or path.name == "filters.json":
-        from .filterset import load_filter_set
+        from nearfield.filterset import load_filter_set
         doc = load_filter_set(path)
-        return _filter_summary(doc, path if path.is_dir() else path.parent)
+        return filter_summary(doc, path if path.is_dir() else path.parent)
     if path.suffix.lower() == ".exr":
         return _describe_model(path)
     raise FormatError(f"{path}: not a dataset folder, model (.exr) or filter set")
 
 
 def _describe_model(path: Path) -> str:
-    from .modelfile import load_model
+    from nearfield.modelfile import load_model
     m = load_model(path)
     g, p = m.geometry.grid, m.geometry.pixels
     c = m.coefficients
@@ -637,7 +637,7 @@ def _describe_model(path: Path) -> str:
 def _describe_report(path: Path) -> str:
     """The processing report beside the model, only when it was written for this very file
     (its recorded model_sha256); a stale or missing one says why."""
-    from .process.pipeline import report_path, report_status
+    from nearfield.process.pipeline import report_path, report_status
     rep, status = report_status(path)
     if rep is None:
         return f"report            none usable: {status}"
@@ -647,8 +647,8 @@ def _describe_report(path: Path) -> str:
 
 def _describe_storage(path: Path) -> str:
     """The file's storage format and what it lost (the header's ``storage_loss``)."""
-    from .io import loads_checked, read_image_metadata
-    from .modelfile import ATTRIBUTE
+    from nearfield.io import loads_checked, read_image_metadata
+    from nearfield.modelfile import ATTRIBUTE
     head = loads_checked(read_image_metadata(path)[ATTRIBUTE], f"{path}: model header")
     line = f"storage           {head['storage']}, scale {head['storage_scale']:.6g}"
     loss = head.get("storage_loss")
@@ -660,7 +660,7 @@ def _describe_storage(path: Path) -> str:
 
 
 def _describe_dataset(path: Path) -> str:
-    from .dataset import load_dataset
+    from nearfield.dataset import load_dataset
     ds = load_dataset(path)
     g, p = ds.geometry.grid, ds.geometry.pixels
     n_br = sum(len(e.files) for e in ds.images)
