@@ -551,7 +551,7 @@ def study(config, output, work, report_only, list_points, strict):
     equal acquisitions share one dataset."""
     import shlex
 
-    from nearfield.study import StudyRunner, load_study, run_study, write_report
+    from .study import StudyRunner, load_study, run_study, write_report
     st = load_study(config)
     if list_points:
         runner = StudyRunner(st, output, work=work)

@@ -8,7 +8,7 @@ from pathlib import Path
 
 import pytest
 
-from nearfield import study as S
+from nearfield.app import study as S
 from nearfield.errors import ConfigError, NearfieldError
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -353,9 +353,9 @@ def test_images_done_time_wall_and_cpu():
     """Acquisition marks (done, total, wall s, CPU s): the time at the last image, before
     the truth planes; the last mark when the images never all finished."""
     marks = [(1, 5, 0.5, 0.9), (2, 5, 1.0, 1.7), (3, 5, 1.6, 2.2), (4, 5, 2.0, 2.5), (5, 5, 2.4, 2.8)]
-    assert S._images_done_time(marks, 3) == 1.6 and S._images_done_time(marks, 3, cpu=True) == 2.2
-    assert S._images_done_time(marks[:2], 3) == 1.0 and S._images_done_time(marks[:2], 3, cpu=True) == 1.7
-    assert S._images_done_time([], 3) == 0.0 and S._images_done_time([], 3, cpu=True) == 0.0
+    assert S.images_done_time(marks, 3) == 1.6 and S.images_done_time(marks, 3, cpu=True) == 2.2
+    assert S.images_done_time(marks[:2], 3) == 1.0 and S.images_done_time(marks[:2], 3, cpu=True) == 1.7
+    assert S.images_done_time([], 3) == 0.0 and S.images_done_time([], 3, cpu=True) == 0.0
 
 
 def test_cli_study_list(tmp_path):

@@ -1,0 +1,426 @@
+"""Running a study: the journal of finished steps, :class:`StudyRunner` (acquire → process →
+evaluate → render per point, with caching and resume) and :func:`run_study`."""
+from __future__ import annotations
+
+import dataclasses
+import math
+import statistics
+import time
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+
+from nearfield import io, srgbe
+from nearfield.acquire import simulate as sim
+from nearfield.dataset import load_dataset
+from nearfield.errors import BackendError, ConfigError, NearfieldError
+from nearfield.modelfile import load_model, save_model
+from nearfield.process import pipeline
+from nearfield.process.evaluate import evaluate_like, evaluate_plane, relative_l2
+from nearfield.render.mitsuba_render import compare, render_truth
+from nearfield.render.scene import load_scene
+
+from .backends import GLBackend, MitsubaBackend, cpu_seconds
+from .config import JOURNAL, JOURNAL_VERSION, RenderChoice, StudyConfig, load_study
+from .points import Point, acquisition_key, content_hash, expand, pinned_evaluation, resolve_acquisition
+from .report import write_report
+
+
+class _Journal:
+    """``DIR/journal.json``: finished acquisitions, models, truth renders, GL timings and
+    points, each keyed by a content hash; rewritten atomically after every step."""
+
+    SECTIONS = ("acquisitions", "models", "truths", "gl", "points")
+
+    def __init__(self, path: Path):
+        self.path = path
+        self.data = {"version": JOURNAL_VERSION, **{k: {} for k in self.SECTIONS}}
+        if path.exists():
+            d = io.read_json(path)
+            if d.get("version") != JOURNAL_VERSION:
+                raise ConfigError(f"{path}: journal version {d.get('version')!r}, this nearfield "
+                                  f"writes {JOURNAL_VERSION}; use another output folder")
+            for k in self.SECTIONS:
+                self.data[k] = d.get(k, {})
+
+    def get(self, section: str, key: str):
+        return self.data[section].get(key)
+
+    def put(self, section: str, key: str, rec: dict) -> None:
+        self.data[section][key] = rec
+        io.write_json(self.path, self.data)
+
+
+def images_done_time(marks, n_images, cpu: bool = False):
+    """Seconds from start to the last acquisition image (before the truth planes): wall
+    clock, or CPU (``cpu``) — marks are (done, total, wall s, CPU s)."""
+    k = 3 if cpu else 2
+    for m in marks:
+        if m[0] >= n_images:
+            return m[k]
+    return marks[-1][k] if marks else 0.0
+
+
+class StudyRunner:
+    """Runs the points of a study into ``out``. ``backends``: {name: RenderBackend}
+    (default Mitsuba and GL); ``work``: cache folder for datasets, models and truth
+    renders (default ``out/work``); ``progress(message)`` is called before each step."""
+
+    def __init__(self, study: StudyConfig, out, *, work=None, backends=None,
+                 progress: Callable[[str], None] | None = None, strict: bool = False):
+        self.study = study
+        self.strict = strict
+        self.out = Path(out)
+        self.work = Path(work) if work else self.out / "work"
+        self.backends = backends if backends is not None else {
+            "mitsuba": MitsubaBackend(), "gl": GLBackend(study.gl.frames, study.gl.warmup)}
+        self.progress = progress or (lambda msg: None)
+        self.points = expand(study)
+        self.journal = _Journal(self.out / JOURNAL)
+        self._pinned: dict[str, list[str]] = {}
+        self._configs: dict[str, tuple] = {}
+        self._scenes: dict[tuple, object] = {}
+        self.calls = {"simulate": 0, "process": 0, "render": 0, "truth": 0}
+        self._resolve_all()
+
+    # -- configs --------------------------------------------------------------------
+    def _resolve_all(self):
+        """Resolve (and so validate) every point's acquisition config before running
+        anything: a bad axis value fails the study at once, naming the point."""
+        for p in self.points:
+            if p.source.name not in self._pinned:
+                base = Point(p.source, self.study.base, [("base", "base")])
+                cfg, _ = resolve_acquisition(base)
+                self._pinned[p.source.name] = pinned_evaluation(cfg)
+            try:
+                cfg, over = resolve_acquisition(p, self._pinned[p.source.name])
+            except ConfigError as e:
+                where = ", ".join(f"{a}={v}" for a, v in p.memberships)
+                raise ConfigError(f"{self.study.path}: source {p.source.name!r}, point {where}: {e}") from None
+            self._configs[p.id] = (cfg, over)
+        # points whose resolved acquisition, model and rendering agree are one point
+        merged: dict[str, Point] = {}
+        configs = {}
+        for p in self.points:
+            cfg, over = self._configs[p.id]
+            key = content_hash([p.source.name, acquisition_key(cfg), p.choice.model, p.choice.storage,
+                         p.choice.render.to_dict()])
+            if key in merged:
+                merged[key].memberships += [m for m in p.memberships if m not in merged[key].memberships]
+            else:
+                merged[key] = Point(p.source, p.choice, list(p.memberships), key)
+                configs[key] = (cfg, over)
+        self.points, self._configs = list(merged.values()), configs
+
+    def config(self, point: Point):
+        return self._configs[point.id][0]
+
+    # -- steps ----------------------------------------------------------------------
+    def acquire(self, point: Point) -> tuple[str, dict]:
+        cfg, over = self._configs[point.id]
+        key = acquisition_key(cfg)
+        folder = self.work / "datasets" / key
+        rec = self.journal.get("acquisitions", key)
+        if rec is not None and (folder / "dataset.json").is_file():
+            return key, {**rec, "reused": True}
+        self.progress(f"{point.source.name}: simulate-acquire {key}")
+        marks = []
+        t0, c0 = time.perf_counter(), cpu_seconds()
+
+        def prog(done, total):
+            marks.append((done, total, time.perf_counter() - t0, cpu_seconds() - c0))
+        res = sim.simulate(cfg, folder, resume=folder.exists(), progress=prog)
+        self.calls["simulate"] += 1
+        total_s, total_cpu = time.perf_counter() - t0, cpu_seconds() - c0
+        n_planes = len(cfg.evaluation.planes)
+        n_tasks = marks[-1][1] if marks else 0
+        n_img = n_tasks - n_planes
+        img_s = images_done_time(marks, n_img)
+        img_cpu = images_done_time(marks, n_img, cpu=True)
+        estimated = res.skipped > 0 and res.computed > 0
+        if estimated:   # resumed: scale the images' time to the whole set
+            img_s *= n_img / max(1, min(n_img, res.computed))
+            img_cpu *= n_img / max(1, min(n_img, res.computed))
+        rec = {"folder": str(folder), "overrides": over, "acquisition_s": img_s,
+               "truth_s": max(0.0, total_s - img_s), "acquisition_cpu_s": img_cpu,
+               "truth_cpu_s": max(0.0, total_cpu - img_cpu), "images": n_img, "samples": res.samples,
+               "estimator": res.plan.estimator, "time_estimated": estimated}
+        self.journal.put("acquisitions", key, rec)
+        return key, {**rec, "reused": False}
+
+    def make_model(self, akey: str, point: Point) -> tuple[str, dict]:
+        c = point.choice
+        mkey = content_hash([akey, c.model, c.storage])
+        path = self.work / "models" / f"{mkey}.exr"
+        rec = self.journal.get("models", mkey)
+        if rec is not None and path.is_file():
+            return mkey, {**rec, "reused": True}
+        folder = self.work / "datasets" / akey
+        self.progress(f"{point.source.name}: process {c.model}/{c.storage}")
+        t0, c0 = time.perf_counter(), cpu_seconds()
+        storage = {"float32": "float32", "float16": "half", "srgbe": "float32"}[c.storage]
+        res = pipeline.process_dataset(folder, path, shift_invariant=(c.model == "shift_invariant"),
+                    storage=storage)
+        self.calls["process"] += 1
+        codec = {}
+        if c.storage == "srgbe":
+            model, codec = _srgbe_roundtrip(load_model(path))
+            save_model(model, path, storage="float32")
+        proc_s, proc_cpu = time.perf_counter() - t0, cpu_seconds() - c0
+        model = load_model(path)              # what is stored is what is judged
+        self.progress(f"{point.source.name}: evaluate {c.model}/{c.storage}")
+        t1 = time.perf_counter()
+        planes = _evaluate(model, folder)
+        rec = {"file": str(path), "processing_s": proc_s, "processing_cpu_s": proc_cpu,
+               "evaluation_s": time.perf_counter() - t1,
+               "planes": planes, "kind": model.kind, "storage": c.storage, "codec": codec,
+               "flux_W": res.report.get("flux_W"), "border_energy_fraction": res.report.get("border_energy_fraction"),
+               "bytes": path.stat().st_size}
+        self.journal.put("models", mkey, rec)
+        return mkey, {**rec, "reused": False}
+
+    def scene(self, path: str, width: int, height: int):
+        key = (path, width, height)
+        if key not in self._scenes:
+            self._scenes[key] = load_scene(path).with_camera(width=width, height=height)
+        return self._scenes[key]
+
+    def truth_key(self, point: Point, choice: RenderChoice) -> str:
+        """Key of the truth render a point's room render is compared with: one per (source,
+        scene, size, reference integrator and depth, spp, seed)."""
+        room = self.study.room
+        integrator, depth = choice.reference()
+        return content_hash([self.config(point).source.to_dict(), room.scene, room.width, room.height,
+                      integrator, depth, room.truth_spp, room.seed])
+
+    def truth_render(self, akey: str, point: Point, choice: RenderChoice) -> tuple[dict, np.ndarray | None]:
+        """The room lit by the true source, once per (source, scene, reference setting)."""
+        room = self.study.room
+        integrator, depth = choice.reference()
+        key = self.truth_key(point, choice)
+        path = self.work / "truth" / f"{key}.exr"
+        rec = self.journal.get("truths", key)
+        if rec is not None and (rec.get("error") or path.is_file()):
+            return rec, (io.read_image(path).astype(np.float64)[..., :3] if path.is_file() else None)
+        self.progress(f"{point.source.name}: truth render ({integrator}, depth {depth})")
+        scene = self.scene(room.scene, room.width, room.height)
+        folder = self.work / "datasets" / akey
+        t0 = time.perf_counter()
+        try:
+            a = render_truth(folder, scene, integrator=integrator, spp=room.truth_spp,
+                             max_depth=depth, seed=room.seed + 1)
+            b = render_truth(folder, scene, integrator=integrator, spp=room.truth_spp,
+                             max_depth=depth, seed=room.seed + 2)
+        except ConfigError as e:
+            rec = {"error": str(e)}
+            self.journal.put("truths", key, rec)
+            return rec, None
+        self.calls["truth"] += 1
+        mean = 0.5 * (a + b)
+        n = float(np.linalg.norm(mean))
+        noise = float(np.linalg.norm(a - b) / (2 * n)) if n > 0 else None
+        io.write_image(path, mean.astype(np.float32), channel_names=("R", "G", "B"))
+        rec = {"file": str(path), "seconds": time.perf_counter() - t0, "spp": 2 * room.truth_spp,
+               "noise": noise, "integrator": integrator, "max_depth": depth}
+        self.journal.put("truths", key, rec)
+        return rec, mean
+
+    def render_point(self, akey: str, mkey: str, point: Point) -> dict:
+        """Room render of the point's model and its error against the truth render."""
+        room = self.study.room
+        ch = point.choice.render
+        if not room.enabled:
+            return {"render_note": "room renders disabled (room.enabled = false)", "final": True}
+        be = self.backends.get(ch.backend)
+        reason = "no such back end" if be is None else be.available()
+        if reason:
+            return {"render_note": f"{ch.backend}: {reason}", "final": False}
+        trec, truth = self.truth_render(akey, point, ch)
+        model = load_model(self.journal.get("models", mkey)["file"])
+        self.progress(f"{point.source.name}: render {ch.backend} {ch.integrator if ch.backend == 'mitsuba' else ''}")
+        scene = self.scene(room.scene, room.width, room.height)
+        be.last_cpu_s = None
+        img, seconds = be.render(model, scene, ch, room.seed)
+        self.calls["render"] += 1
+        out = {"render_s": seconds, "render_cpu_s": getattr(be, "last_cpu_s", None), "final": True}
+        if ch.backend == "gl":
+            out["gl_ms_per_frame"] = 1000.0 * seconds
+        if truth is None:
+            out["render_note"] = f"no truth render: {trec.get('error')}"
+            return out
+        rel, _ = compare(img, truth)
+        tn = trec.get("noise")
+        out["room_rel_l2"] = rel
+        out["room_truth_noise"] = tn
+        if tn is not None and ch.backend == "mitsuba":
+            # the model render's own noise, assuming the truth's per-sample variance
+            own = tn * math.sqrt(trec["spp"] / ch.spp)
+            out["room_noise_floor"] = math.sqrt(tn * tn + own * own)
+        elif tn is not None:
+            out["room_noise_floor"] = tn      # a GL image has no Monte Carlo noise of its own
+        return out
+
+    def gl_timings(self, point: Point, mkey: str) -> dict:
+        """GL ms/frame of the point's model in the first GL scene (and, for the base
+        point, every GL scene) with default options; {} when GL is unavailable."""
+        gl = self.study.gl
+        be = self.backends.get("gl")
+        if not gl.timing or be is None or be.available():
+            return {}
+        is_base = ("base", "base") in point.memberships
+        if not is_base and not any(a in gl.axes for a, _ in point.memberships):
+            return {}
+        if point.choice.render.backend == "gl":
+            return {}                 # a GL point is timed by its own render
+        scenes = gl.scenes if is_base else gl.scenes[:1]
+        out = {}
+        for s in scenes:
+            key = content_hash([mkey, s, gl.width, gl.height, gl.frames, gl.warmup])
+            rec = self.journal.get("gl", key)
+            if rec is None:
+                self.progress(f"{point.source.name}: GL timing {Path(s).name}")
+                scene = self.scene(s, gl.width, gl.height)
+                try:
+                    _, ms, mv = be.frame_times(load_model(self.journal.get("models", mkey)["file"]), scene, {},
+                                               moving=True)
+                except BackendError:
+                    return {}         # not recorded: a rerun tries again (the point still counts)
+                rec = {"scene": s, "triangles": scene.triangle_count(), "ms": ms, "moving_ms": mv,
+                       "median_ms": statistics.median(ms), "moving_median_ms": statistics.median(mv),
+                       "size": [gl.width, gl.height]}
+                self.journal.put("gl", key, rec)
+            out[Path(s).stem] = rec
+        return out
+
+    def run_point(self, point: Point) -> dict:
+        done = self.journal.get("points", point.id)
+        if done is not None and done.get("final"):
+            return done
+        cfg = self.config(point)
+        try:
+            akey, arec = self.acquire(point)
+            mkey, mrec = self.make_model(akey, point)
+            rrec = self.render_point(akey, mkey, point)
+            glrec = self.gl_timings(point, mkey)
+        except NearfieldError as e:
+            if self.strict:
+                raise
+            # one failing point does not stop the study: it is reported (and retried on rerun)
+            rec = {"id": point.id, "source": point.source.name,
+                   "memberships": [list(m) for m in point.memberships], "failed": str(e), "final": False}
+            self.journal.put("points", point.id, rec)
+            return rec
+        rec = _point_record(point, cfg, akey, arec, mkey, mrec, rrec, glrec)
+        # GL timings missing because GL is absent do not keep a point open: a rerun after
+        # the renderer lands adds them (see run); a GL *render* choice does (final False)
+        rec["final"] = bool(rrec.get("final"))
+        self.journal.put("points", point.id, rec)
+        return rec
+
+    def run(self) -> list[dict]:
+        records = []
+        gl = self.backends.get("gl")
+        gl_ok = gl is not None and not gl.available()
+        for n, p in enumerate(self.points):
+            self.progress(f"[{n + 1}/{len(self.points)}] {p.source.name}: "
+                          + ", ".join(f"{a}={v}" for a, v in p.memberships))
+            rec = self.journal.get("points", p.id)
+            if rec is not None and rec.get("final") and gl_ok and self.study.gl.timing:
+                # finished before the GPU renderer was there, or with other GL settings: the
+                # timings of the current settings (journaled, so cheap when already done)
+                g = self.gl_timings(p, rec["model_key"])
+                if g != (rec.get("gl") or {}):
+                    rec = {**rec, "gl": g}
+                    self.journal.put("points", p.id, rec)
+            records.append(self.run_point(p))
+        return records
+
+
+def _srgbe_roundtrip(model):
+    """The model with its coefficients encoded to signed sRGBE (8-bit RGBA) and decoded
+    (what a GPU renderer storing sRGBE textures sees); and the codec's figures."""
+    c = np.asarray(model.coefficients, np.float64)
+    C = c.shape[-1]
+    x = c if C == 3 else np.concatenate([c, np.zeros(c.shape[:-1] + (3 - C,))], axis=-1) if C < 3 else None
+    if x is None:
+        raise ConfigError(f"sRGBE storage holds at most 3 channels; the model has {C}")
+    t0 = time.perf_counter()
+    codes = srgbe.encode(x)
+    dec = srgbe.decode(codes, np.float64)[..., :C]
+    seconds = time.perf_counter() - t0
+    n = float(np.linalg.norm(c))
+    return (dataclasses.replace(model, coefficients=dec.astype(np.float32)),
+            {"seconds": seconds, "bytes": int(codes.nbytes),
+             "coefficient_rel_l2": float(np.linalg.norm(dec - c) / n) if n > 0 else 0.0})
+
+
+def _evaluate(model, folder: Path) -> list[dict]:
+    """Relative L2 error on every truth plane of the dataset at ``folder``; for an exact
+    model also the shift-invariant model's error and its deviation from the exact one."""
+    ds = load_dataset(folder)
+    si = model.to_shift_invariant() if model.kind == "exact" else None
+    out = []
+    for p in ds.truth.get("planes", []):
+        ev = evaluate_plane(model, p["z"], truth=folder)
+        rec = {"z": p["z"], "rel_l2": ev.rel_l2, "truth_noise": ev.truth_noise}
+        if si is not None:
+            ev2 = evaluate_like(si, ev)     # the truth plane ev read, not read again
+            rec["si_rel_l2"] = ev2.rel_l2
+            rec["si_vs_exact"] = relative_l2(ev2.irradiance, ev.irradiance)
+        out.append(rec)
+    return out
+
+
+def _point_record(point, cfg, akey, arec, mkey, mrec, rrec, glrec) -> dict:
+    g = cfg.grid
+    res = (cfg.sensor.n_s, cfg.sensor.n_t) if cfg.sensor is not None else (cfg.screen.n_s, cfg.screen.n_t)
+    ch = point.choice
+    planes = mrec["planes"]
+    errs = [p["rel_l2"] for p in planes]
+    acq, proc = arec["acquisition_s"], mrec["processing_s"]
+    rend = rrec.get("render_s")
+    # CPU seconds (None where a journal from before they were recorded has none)
+    acq_cpu, proc_cpu, rend_cpu = arec.get("acquisition_cpu_s"), mrec.get("processing_cpu_s"), rrec.get("render_cpu_s")
+    total_cpu = (None if acq_cpu is None or proc_cpu is None or (rend is not None and rend_cpu is None)
+                 else acq_cpu + proc_cpu + (rend_cpu or 0.0))
+    rec = {
+        "id": point.id, "source": point.source.name, "memberships": [list(m) for m in point.memberships],
+        "label": point.label,
+        "config": str(ch.config or point.source.config), "overrides": arec["overrides"],
+        "setup": cfg.setup.kind, "grid": f"{g.n_u}x{g.n_v}", "measures": g.n_u * g.n_v,
+        "h_mm": 1e3 * g.h_u, "basis": cfg.filter.basis, "dual_kind": cfg.filter.dual_kind,
+        "resolution": f"{res[0]}x{res[1]}", "spp": cfg.simulation.spp,
+        "effects": cfg.effects.enabled(), "model": ch.model, "storage": ch.storage,
+        "render": ch.render.to_dict(),
+        "dataset_key": akey, "model_key": mkey,
+        "reused_dataset": arec.get("reused", False), "reused_model": mrec.get("reused", False),
+        "acquisition_s": acq, "truth_s": arec.get("truth_s"), "processing_s": proc,
+        "evaluation_s": mrec.get("evaluation_s"), "render_s": rend,
+        "total_s": acq + proc + (rend or 0.0),
+        "acquisition_cpu_s": acq_cpu, "processing_cpu_s": proc_cpu, "render_cpu_s": rend_cpu,
+        "total_cpu_s": total_cpu,
+        "planes": planes, "plane_error_mean": float(np.mean(errs)) if errs else None,
+        "plane_error_max": float(np.max(errs)) if errs else None,
+        "si_vs_exact_max": max((p["si_vs_exact"] for p in planes if "si_vs_exact" in p), default=None),
+        "room_rel_l2": rrec.get("room_rel_l2"), "room_truth_noise": rrec.get("room_truth_noise"),
+        "room_noise_floor": rrec.get("room_noise_floor"), "render_note": rrec.get("render_note"),
+        "gl_ms_per_frame": rrec.get("gl_ms_per_frame"), "gl": glrec,
+        "codec": mrec.get("codec") or {}, "model_bytes": mrec.get("bytes"),
+        "border_energy_fraction": mrec.get("border_energy_fraction"),
+        "acquisition_time_estimated": arec.get("time_estimated", False),
+    }
+    return rec
+
+
+def run_study(study: StudyConfig | str | Path, out, *, work=None, backends=None,
+              progress: Callable[[str], None] | None = None, report: bool = True,
+              command: str | None = None, strict: bool = False) -> dict:
+    """Run (or resume) a study into ``out`` and write its report; returns
+    {"points": records, "files": [written files], "runner": StudyRunner}."""
+    if not isinstance(study, StudyConfig):
+        study = load_study(study)
+    runner = StudyRunner(study, out, work=work, backends=backends, progress=progress, strict=strict)
+    records = runner.run()
+    files = write_report(study, records, out, runner=runner, command=command) if report else []
+    return {"points": records, "files": files, "runner": runner}
