@@ -8,19 +8,45 @@ through temporary names. Ctrl-C (at any point after start-up, also while Mitsuba
 Dr.Jit load and wrap it in their own exceptions) is ``error: interrupted`` and exit
 status 130. Warnings raised during a command are shown when it ends; when it fails,
 numpy's arithmetic RuntimeWarnings are dropped (the error line says what went wrong).
-Anything else is a bug and keeps its traceback.
+An optional stack that is not installed (Mitsuba, Dr.Jit: the ``sim`` extra; moderngl, glfw,
+imgui, trimesh: ``view``) is one line naming the verb and the extra. Anything else is a bug and keeps its traceback.
 """
 from __future__ import annotations
 
+import dataclasses
+import os
 import re
+import shlex
+import signal
 import sys
+import threading
+import time
 import warnings
 from pathlib import Path
 
 import click
 import numpy as np
+from tqdm import tqdm
 
-from nearfield.errors import ConfigError, NearfieldError
+from nearfield.backend import format_system_info, system_info
+from nearfield.basis import get_basis
+from nearfield.dataset import load_dataset
+from nearfield.errors import BackendError, ConfigError, FormatError, NearfieldError
+from nearfield.filters import PrintModel
+from nearfield.filterset import (FilterSetSpec, load_filter_set, parse_grid, parse_length,
+                                 write_filter_set)
+from nearfield.io import loads_checked, read_image, read_image_metadata, write_image
+from nearfield.modelfile import ATTRIBUTE, STORAGES, load_model, storage_name
+from nearfield.process.evaluate import evaluate_plane, evaluate_tilted, write_evaluation
+from nearfield.process.pipeline import process_dataset, report_path, report_status, report_summary
+from nearfield.render.backends import RenderOptions, backend_names, create_backend
+from nearfield.render.gl.orbit import load_camera_path
+from nearfield.render.gl.renderer import GLOptions
+from nearfield.render.gl.viewer import Viewer, has_display, start_gui_import
+from nearfield.render.mitsuba_render import check_image, compare, render_truth, write_render
+from nearfield.render.scene import load_scene
+
+from .presets import default_scene
 
 CONTEXT = {"help_option_names": ["-h", "--help"], "max_content_width": 100}
 #: exit status of a command stopped by Ctrl-C (128 + SIGINT, as shells report it)
@@ -66,7 +92,6 @@ def _interrupted():
     "PyThreadState_Get: … GIL is released") instead of exiting with 130."""
     click.echo("error: interrupted", err=True)
     if sys.stderr is sys.__stderr__:
-        import os
         for f in (sys.stdout, sys.stderr):
             try:
                 f.flush()
@@ -79,11 +104,29 @@ def _interrupted():
 def _python_sigint() -> None:
     """Ctrl-C raises KeyboardInterrupt again (the package's start-up handler exits at once;
     from here on the commands clean up their temporary files and say ``interrupted``)."""
-    import signal
-    import threading
     if threading.current_thread() is threading.main_thread():
         if getattr(signal.getsignal(signal.SIGINT), "__name__", "") == "_interrupted_at_start_up":
             signal.signal(signal.SIGINT, signal.default_int_handler)
+
+
+#: the extra that installs each optional stack (pyproject's [project.optional-dependencies])
+EXTRA_OF = {"mitsuba": "sim", "drjit": "sim", "moderngl": "view", "glfw": "view", "imgui_bundle": "view",
+            "trimesh": "view"}
+
+
+def _missing_extra(e: BaseException, verb: str | None) -> str | None:
+    """The one line for an optional stack that is not installed (``e`` or its cause a
+    ModuleNotFoundError of one of :data:`EXTRA_OF`), naming the verb and the extra."""
+    seen = set()
+    while e is not None and id(e) not in seen:
+        seen.add(id(e))
+        if isinstance(e, ModuleNotFoundError) and (e.name or "").split(".")[0] in EXTRA_OF:
+            top = e.name.split(".")[0]
+            extra = EXTRA_OF[top]
+            return (f"nearfield {verb or 'this command'} needs the '{extra}' extra (pip install 'nearfield[{extra}]'): "
+                    f"No module named {top!r}")
+        e = e.__cause__ or e.__context__
+    return None
 
 
 class _Group(click.Group):
@@ -122,7 +165,7 @@ class _Group(click.Group):
         except NearfieldError as e:
             if _interrupt_in_chain(e):
                 _interrupted()
-            click.echo(f"error: {_one_line(e)}", err=True)
+            click.echo(f"error: {_one_line(_missing_extra(e, ctx.invoked_subcommand) or e)}", err=True)
             sys.exit(2)
         except MemoryError:
             raise
@@ -135,7 +178,7 @@ class _Group(click.Group):
         except Exception as e:
             if _interrupt_in_chain(e):
                 _interrupted()
-            msg = _wrapped_library_error(e)
+            msg = _missing_extra(e, ctx.invoked_subcommand) or _wrapped_library_error(e)
             if msg is None:
                 raise
             click.echo(f"error: {_one_line(msg)}", err=True)
@@ -151,7 +194,6 @@ def main():
 # -- filters -------------------------------------------------------------------------
 
 def _progress_bar(label: str, unit: str = "pos"):
-    from tqdm import tqdm
     bar = {}
 
     def update(done, total):
@@ -181,10 +223,6 @@ def _progress_bar(label: str, unit: str = "pos"):
 def filters(basis, dual_kind, spacing, grid, dpi, tolerance, regularization, print_levels,
             print_range, output):
     """Write printable split-filter slides (16-bit PNG), a true-size page and filters.json."""
-    from nearfield.basis import get_basis
-    from nearfield.filters import PrintModel
-    from nearfield.filterset import FilterSetSpec, parse_grid, parse_length, write_filter_set
-
     get_basis(basis)
     pm = None
     if print_levels or print_range:
@@ -267,12 +305,12 @@ def simulate_acquire(config, output, overrides, seed, resume, explain):
 @click.option("-o", "--output", type=click.Path(dir_okay=False, path_type=Path), default=None,
               help="Model file (.exr; default: DATASET/model.exr). The report goes beside it.")
 @click.option("--shift-invariant", is_flag=True, help="Store the shift-invariant coefficients (seed's model).")
-@click.option("--half", is_flag=True, help="Store coefficients as float16 (scaled), not float32.")
-def process(dataset, output, shift_invariant, half):
+@click.option("--storage", default="float32", show_default=True, type=click.Choice(STORAGES),
+              help="Coefficient storage: float32 (exact) or float16 (one power-of-two scale per file).")
+def process(dataset, output, shift_invariant, storage):
     """Calibrated images of a dataset → signed light-field coefficients (a model file)."""
-    from nearfield.process.pipeline import process_dataset, report_summary
     res = process_dataset(dataset, output, shift_invariant=shift_invariant,
-                          storage="half" if half else "float32", progress=_progress_bar("process", unit="image"))
+                          storage=storage, progress=_progress_bar("process", unit="image"))
     click.echo(f"model             {res.model_path} ({res.model.kind})\n"
                f"report            {res.report_path}\n" + report_summary(res.report) +
                f"\ntime              {res.seconds:.1f} s")
@@ -291,8 +329,6 @@ def process(dataset, output, shift_invariant, half):
               help="Irradiance EXR (a PNG is written beside it).")
 def evaluate(model, distance, size, resolution, truth, normal, output):
     """Irradiance of a model on a plane; with --truth, the relative L2 error (last line)."""
-    from nearfield.modelfile import load_model
-    from nearfield.process.evaluate import evaluate_plane, evaluate_tilted, write_evaluation
     m = load_model(model)
     if normal is not None:
         if truth is not None:
@@ -325,7 +361,7 @@ RENDER_SUPERSAMPLE = 4
 @click.argument("model", type=click.Path(dir_okay=False, path_type=Path))
 @click.option("--scene", "scene_path", required=True, type=click.Path(dir_okay=False, path_type=Path),
               help="Scene file (TOML: [camera], [light], [[objects]]).")
-@click.option("--backend", default="mitsuba", show_default=True, type=click.Choice(["mitsuba", "gl"]),
+@click.option("--backend", default="mitsuba", show_default=True, type=click.Choice(list(backend_names())),
               help="Renderer.")
 @click.option("--integrator", default="path", show_default=True,
               type=click.Choice(["path", "volpath", "ptracer"]), help="Mitsuba integrator.")
@@ -359,12 +395,8 @@ def render(model, scene_path, backend, integrator, spp, max_depth, seed, variant
     --backend mitsuba: global illumination (--integrator, --spp, --max-depth). --backend gl:
     direct lighting on the GPU (EGL headless without a display), deterministic; its
     approximations are set with --option (compare with Mitsuba at --max-depth 2)."""
-    import time
-
-    from nearfield.render.scene import load_scene
     opts = None
     if backend == "gl":
-        from nearfield.render.gl.renderer import GLOptions
         # an offline frame is judged against Mitsuba's box-filtered pixels: 4×4 sub-pixels by
         # default (1 aliases edges: ~17 % on a 24×18 test image), still overridable
         opts = GLOptions.parse(gl_options, base=GLOptions(supersample=RENDER_SUPERSAMPLE))
@@ -376,8 +408,6 @@ def render(model, scene_path, backend, integrator, spp, max_depth, seed, variant
         raise ConfigError("--truth and --compare both name a reference; give one")
     if output.suffix.lower() != ".exr":
         raise ConfigError(f"{output}: the render is written as OpenEXR; name it *.exr")
-    from nearfield.io import read_image
-    from nearfield.render.mitsuba_render import compare, render_model, render_truth, write_render
     scene = load_scene(scene_path)
     ref = None
     if compare_path is not None:
@@ -388,15 +418,11 @@ def render(model, scene_path, backend, integrator, spp, max_depth, seed, variant
                               f"camera renders {c.width}×{c.height}")
     kw = dict(integrator=integrator, spp=spp, max_depth=max_depth, seed=seed, variant=variant)
     t0 = time.perf_counter()
-    if opts is not None:
-        img, how = _render_gl(model, scene, opts, gl_renderer)
-    else:
-        img = render_model(model, scene, progress=_progress_bar("render", unit="pass"), **kw)
-        how = f"mitsuba {integrator}, {spp} spp, max depth {max_depth}, seed {seed}"
+    img, how = _render(backend, model, scene, RenderOptions(spp, integrator, max_depth, opts or (), variant),
+                       seed, gl_renderer)
     if truth is not None:   # before the first write: a broken truth dataset leaves nothing behind
         ref = render_truth(truth, scene, progress=_progress_bar("render truth", unit="pass"),
                            recorded_only=recorded_only, **kw)
-    from nearfield.render.mitsuba_render import check_image
     check_image(img, output)            # a NaN/Inf image, render or truth, writes nothing
     if truth is not None:
         check_image(ref, output.with_name(f"{output.stem}_truth.exr"))
@@ -413,41 +439,28 @@ def render(model, scene_path, backend, integrator, spp, max_depth, seed, variant
     if ref is not None:
         rel, err = compare(img, ref)
         err_path = output.with_name(f"{output.stem}_error.exr")
-        from nearfield.io import write_image
         write_image(err_path, err.astype(np.float32), channel_names=("R", "G", "B"))
         click.echo(f"error image       {err_path}")
         click.echo(f"relative L2 error {rel:.4%}")
 
 
-def _render_gl(model_path, scene, opts, which: str):
-    """One GPU frame of ``scene`` lit by the model file: (image, description)."""
-    from nearfield.modelfile import load_model
-    from nearfield.render.gl.context import create_context
-    if which == "baseline":
-        from nearfield.render.gl.baseline import SeedBaselineRenderer as cls
-    else:
-        from nearfield.render.gl.renderer import GLRenderer as cls
-    m = load_model(model_path)
-    ctx = create_context()
-    r = cls(ctx, scene, [m], options=opts)
+def _render(name: str, model_path, scene, options, seed: int, gl_renderer: str):
+    """One image of ``scene`` lit by the model file through the back end ``name``:
+    (image, description). GL: the first frame, shader compilation included."""
+    settings = {"warmup": False, "progress": _progress_bar("render", unit="pass")} if name == "mitsuba" else \
+        {"frames": 1, "warmup": 0, "renderer": gl_renderer, "headless": None}
+    be = create_backend(name, **settings)
     try:
-        t = r.render()
-        img = r.image().astype(np.float64)
-        o = r.options
-        desc = (f"gl {which} ({ctx.info['GL_RENDERER']}), lookup={o.lookup}, filtering={o.filtering}, "
-                f"samples={o.samples}, shadows={o.shadows}, storage={o.storage}, "
-                f"shadow_size={o.shadow_size}, supersample={o.supersample}; first frame "
-                f"{t.total_ms:.0f} ms (shadow {t.shadow_ms:.0f}, lighting {t.lighting_ms:.0f}, incl. compile)")
+        img, _ = be.render(model_path, scene, options, seed)
     finally:
-        r.release()
-        ctx.release()
-    return img, desc
+        be.release()
+    return img, be.last_description
 
 
 # -- view ----------------------------------------------------------------------------
 
 def _default_scene() -> Path:
-    here = Path(__file__).resolve().parents[1] / "configs" / "scenes" / "room.toml"
+    here = default_scene()
     if not here.is_file():
         raise ConfigError("view: no default scene (configs/scenes/room.toml) here; give --scene")
     return here
@@ -484,11 +497,6 @@ def view(models, scene_path, options, renderer_kind, exposure, window_size, rend
     PageDown move the selected light (shift + arrows turn it), 1–9 select it; R / L reset
     camera / lights; P or F12 writes a screenshot; H hides the panel; Esc quits.
     """
-    from nearfield.modelfile import load_model
-    from nearfield.render.gl.orbit import load_camera_path
-    from nearfield.render.gl.renderer import GLOptions
-    from nearfield.render.gl.viewer import Viewer, has_display, start_gui_import
-    from nearfield.render.scene import load_scene
 
     if frames is not None and frames < 1:
         raise ConfigError(f"--frames {frames}: must be ≥ 1")
@@ -517,7 +525,6 @@ def view(models, scene_path, options, renderer_kind, exposure, window_size, rend
     viewer = Viewer(loaded, scene, options=opts, size=window_size, headless=headless, exposure=exposure,
                     camera_path=path, renderer=renderer_kind, screenshot=screenshot,
                     render_scale=render_scale, report=lambda line: click.echo(line))
-    import dataclasses
     click.echo("options           " + ", ".join(f"{k}={v}" for k, v in dataclasses.asdict(viewer.options).items()))
     try:
         res = viewer.run(frames)
@@ -549,8 +556,6 @@ def study(config, output, work, report_only, list_points, strict):
 
     Rerunning the same command resumes: finished points (DIR/journal.json) are skipped,
     equal acquisitions share one dataset."""
-    import shlex
-
     from .study import StudyRunner, load_study, run_study, write_report
     st = load_study(config)
     if list_points:
@@ -585,10 +590,8 @@ def study(config, output, work, report_only, list_points, strict):
 def info(path, system, variant):
     """Summarise a dataset, a model or a filter set (or the system with --system)."""
     if system:
-        from nearfield.backend import format_system_info, system_info
         si = system_info(variant=variant)
         if si.get("variant_error"):
-            from nearfield.errors import BackendError
             raise BackendError(si["variant_error"])
         click.echo(format_system_info(si))
         if path is None:
@@ -600,13 +603,11 @@ def info(path, system, variant):
 
 def describe(path: Path) -> str:
     """Human summary of whatever ``path`` is."""
-    from nearfield.errors import FormatError
     if not path.exists():
         raise FormatError(f"{path}: no such file or folder")
     if (path / "dataset.json").is_file() or path.name == "dataset.json":
         return _describe_dataset(path)
     if (path / "filters.json").is_file() or path.name == "filters.json":
-        from nearfield.filterset import load_filter_set
         doc = load_filter_set(path)
         return filter_summary(doc, path if path.is_dir() else path.parent)
     if path.suffix.lower() == ".exr":
@@ -615,7 +616,6 @@ def describe(path: Path) -> str:
 
 
 def _describe_model(path: Path) -> str:
-    from nearfield.modelfile import load_model
     m = load_model(path)
     g, p = m.geometry.grid, m.geometry.pixels
     c = m.coefficients
@@ -637,7 +637,6 @@ def _describe_model(path: Path) -> str:
 def _describe_report(path: Path) -> str:
     """The processing report beside the model, only when it was written for this very file
     (its recorded model_sha256); a stale or missing one says why."""
-    from nearfield.process.pipeline import report_path, report_status
     rep, status = report_status(path)
     if rep is None:
         return f"report            none usable: {status}"
@@ -647,10 +646,8 @@ def _describe_report(path: Path) -> str:
 
 def _describe_storage(path: Path) -> str:
     """The file's storage format and what it lost (the header's ``storage_loss``)."""
-    from nearfield.io import loads_checked, read_image_metadata
-    from nearfield.modelfile import ATTRIBUTE
     head = loads_checked(read_image_metadata(path)[ATTRIBUTE], f"{path}: model header")
-    line = f"storage           {head['storage']}, scale {head['storage_scale']:.6g}"
+    line = f"storage           {storage_name(head['storage'])}, scale {head['storage_scale']:.6g}"
     loss = head.get("storage_loss")
     if loss:
         line += (f"; {100 * loss['zero_fraction']:.3g} % of non-zero coefficients stored as 0, "
@@ -660,7 +657,6 @@ def _describe_storage(path: Path) -> str:
 
 
 def _describe_dataset(path: Path) -> str:
-    from nearfield.dataset import load_dataset
     ds = load_dataset(path)
     g, p = ds.geometry.grid, ds.geometry.pixels
     n_br = sum(len(e.files) for e in ds.images)

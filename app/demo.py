@@ -16,6 +16,24 @@ from pathlib import Path
 
 import numpy as np
 
+from nearfield import io
+from nearfield.acquire.config import load_config
+from nearfield.acquire.simulate import simulate
+from nearfield.basis import BASES
+from nearfield.dataset import load_dataset
+from nearfield.dual import shift_invariant_dual
+from nearfield.errors import ConfigError
+from nearfield.filterset import FilterSetSpec, write_filter_set
+from nearfield.process.evaluate import evaluate_plane, write_evaluation
+from nearfield.process.pipeline import process_dataset, report_summary
+from nearfield.render.backends import RenderOptions, create_backend
+from nearfield.render.gl.renderer import GLOptions
+from nearfield.render.mitsuba_render import compare, render_truth, write_render
+from nearfield.render.scene import load_scene
+
+from .cli import describe, filter_summary
+from .presets import presets_dir
+
 
 def plot_bases(path: Path, tolerance: float = 1e-4) -> Path:
     """One panel per basis: φ and its shift-invariant dual φ̃ (x in units of h)."""
@@ -23,9 +41,6 @@ def plot_bases(path: Path, tolerance: float = 1e-4) -> Path:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from nearfield import io
-    from nearfield.basis import BASES
-    from nearfield.dual import shift_invariant_dual
 
     names = ["box", "tent", "bell", "cubic"]
     fig, axes = plt.subplots(2, 2, figsize=(10, 7), constrained_layout=True)
@@ -46,7 +61,7 @@ def plot_bases(path: Path, tolerance: float = 1e-4) -> Path:
     return path
 
 
-PRESETS = Path(__file__).resolve().parents[1] / "configs"
+PRESETS = presets_dir()
 
 
 def preview_dataset(folder: Path, path: Path, positions=3) -> Path:
@@ -55,8 +70,6 @@ def preview_dataset(folder: Path, path: Path, positions=3) -> Path:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from nearfield import io
-    from nearfield.dataset import load_dataset
 
     ds = load_dataset(folder)
     g = ds.geometry.grid
@@ -90,13 +103,9 @@ DEMO_SIZE = ["grid.n_u=7", "grid.n_v=7", "sensor.n_s=96", "sensor.n_t=96", "sens
 
 def simulate_preset(name: str, out: Path, overrides=()) -> Path:
     """Run ``configs/<name>.toml`` into ``out`` (a finished run is kept: resume is a no-op)."""
-    from nearfield.acquire.config import load_config
-    from nearfield.acquire.simulate import simulate
-    from nearfield.errors import ConfigError
-
     path = PRESETS / f"{name}.toml"
     if not path.is_file():
-        raise ConfigError(f"{path}: preset not found (the demo runs from a source checkout)")
+        raise ConfigError(f"{path}: preset not found")
     cfg = load_config(path, list(overrides))
     res = simulate(cfg, out, resume=out.exists())
     return res.folder
@@ -105,24 +114,15 @@ def simulate_preset(name: str, out: Path, overrides=()) -> Path:
 def gl_room(model, scene, out: Path, spp: int = 256) -> float:
     """The GPU renderer's frame of ``scene`` (default options: K-sample exact model, PCF
     shadows) against Mitsuba's direct-light render (max depth 2) of the same model."""
-    import time
-
-    from nearfield.render.gl.context import create_context
-    from nearfield.render.gl.renderer import GLOptions, GLRenderer
-    from nearfield.render.mitsuba_render import compare, render_model, write_render
     opts = GLOptions(supersample=4)
-    ctx = create_context()
-    r = GLRenderer(ctx, scene, [model], options=opts)
+    gl = create_backend("gl", frames=1, warmup=0, headless=None)
     try:
-        t0 = time.perf_counter()
-        r.render()
-        first = time.perf_counter() - t0
-        img = r.image().astype(np.float64)
-        renderer = ctx.info["GL_RENDERER"]
+        img, first = gl.render(model, scene, RenderOptions(gl=opts), seed=0)
+        renderer = gl.last_info["gl_renderer"]
     finally:
-        r.release()
-        ctx.release()
-    direct = render_model(model, scene, spp=spp, max_depth=2, seed=3)
+        gl.release()
+    mitsuba = create_backend("mitsuba", warmup=False)
+    direct, _ = mitsuba.render(model, scene, RenderOptions(spp=spp, max_depth=2), 3)
     write_render(img, out / "room_gl.exr")
     write_render(direct, out / "room_direct.exr")
     rel, _ = compare(img, direct)
@@ -134,9 +134,6 @@ def gl_room(model, scene, out: Path, spp: int = 256) -> float:
 
 
 def main(argv=None) -> int:
-    from .cli import filter_summary
-    from nearfield.filterset import FilterSetSpec, write_filter_set
-
     out = Path(argv[0] if argv else "demo_out")
     spec = FilterSetSpec(basis="bell", dual_kind="shift_invariant", spacing=0.01, grid=(9, 7), dpi=1200)
     doc = write_filter_set(spec, out / "filters")
@@ -145,12 +142,9 @@ def main(argv=None) -> int:
     print(f"plot              {plot}")
     ds = simulate_preset("slide_projector_A", out / "slide_projector_A", DEMO_SIZE)
     sheet = preview_dataset(ds, out / "slide_projector_A.png")
-    from .cli import describe
     print(describe(ds))
     print(f"preview           {sheet}")
     # process the images into a model and judge it at the projector's focus plane (3 m)
-    from nearfield.process.evaluate import evaluate_plane, write_evaluation
-    from nearfield.process.pipeline import process_dataset, report_summary
     res = process_dataset(ds, out / "slide_projector_A_model.exr")
     print(f"model             {res.model_path}")
     print(report_summary(res.report))
@@ -159,10 +153,8 @@ def main(argv=None) -> int:
     print(f"evaluation        {files[1]} (model), {files[-1]} (|error|)")
     print(f"relative L2 error {ev.rel_l2:.2%} at the 3 m focus plane (7×7 grid, 96² pixels: the demo size)")
     # global illumination: the room lit by the processed model, beside the room lit by the source
-    from nearfield.render.mitsuba_render import compare, render_model, render_truth, write_render
-    from nearfield.render.scene import load_scene
     scene = load_scene(PRESETS / "scenes" / "room.toml").with_camera(width=160, height=120)
-    img = render_model(res.model, scene, spp=64, seed=1)
+    img, _ = create_backend("mitsuba", warmup=False).render(res.model, scene, RenderOptions(spp=64), 1)
     ref = render_truth(ds, scene, spp=64, seed=2)
     write_render(img, out / "room_model.exr")
     write_render(ref, out / "room_truth.exr")

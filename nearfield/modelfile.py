@@ -5,10 +5,11 @@ Layout: a mosaic of the n_u × n_v measure images; tile (i, j) occupies rows
 column k ↔ s-index k. Channels are the model's (R, G, B or Y). The metadata is a
 JSON string in the header attribute ``nearfield:model`` (schema below, version 1).
 
-Storage: ``float32`` (lossless ZIP, bit-exact round trip) or ``half`` (float16).
-For half storage, values are multiplied by a power of two ``storage_scale`` chosen
-so the largest magnitude fits below float16's 65504 (never clipped silently); the
-reader divides it back out.
+Storage: ``float32`` (lossless ZIP, bit-exact round trip) or ``float16``.
+For float16 storage, values are multiplied by a power of two ``storage_scale``
+(:func:`float16_scale`, the rule the GPU renderer's float16 textures use too) chosen so
+the largest magnitude fits below float16's 65504 (never clipped silently); the reader
+divides it back out. The reader also takes ``half`` for ``float16`` in a header.
 
 Precision of the storage (what is checked, what is reported)
 ------------------------------------------------------------
@@ -16,7 +17,7 @@ Precision of the storage (what is checked, what is reported)
   relative error ≤ 2⁻²⁴ of itself (not of the split parts E± it came from), for
   |L| ≥ 2⁻¹²⁶ ≈ 1.2e-38; below that float32 subnormals keep an absolute error ≤ 2⁻¹⁵⁰.
   Values beyond float32's range (≥ 2¹²⁸ ≈ 3.4e38) are a :class:`FormatError`.
-* half: one power-of-two scale s per file puts the largest |L| in [2¹⁴, 2¹⁵] (overflow is
+* float16: one power-of-two scale s per file puts the largest |L| in [2¹⁴, 2¹⁵] (overflow is
   impossible, and nothing is clipped). Coefficients with |L|·s ≥ 2⁻¹⁴ (≥ 2⁻²⁸ ≈ 3.7e-9
   of the peak) keep float16's relative error 2⁻¹¹; smaller ones become subnormals or 0
   (absolute error ≤ 2⁻²⁵/s ≤ 2⁻³⁹ of the peak). One scale covers about 9 decades at full
@@ -48,7 +49,8 @@ from .geometry import Grid, PixelMapping, TwoPlaneGeometry
 from .model import MODEL_KINDS, LightFieldModel, check_float32_model
 from .schema import Reader
 
-__all__ = ["save_model", "load_model", "storage_loss", "MODEL_FORMAT", "MODEL_VERSION"]
+__all__ = ["save_model", "load_model", "storage_loss", "float16_scale", "STORAGES", "MODEL_FORMAT",
+           "MODEL_VERSION"]
 
 MODEL_FORMAT = "nearfield-model"
 MODEL_VERSION = 1
@@ -56,7 +58,11 @@ ATTRIBUTE = "nearfield:model"
 FLOAT16_MAX = 65504.0
 FLOAT16_MIN_NORMAL = 2.0 ** -14
 #: storage scales save_model writes (powers of two, exponent clipped to ±1000)
-HALF_SCALE_RANGE = (2.0 ** -1000, 2.0 ** 1000)
+FLOAT16_SCALE_RANGE = (2.0 ** -1000, 2.0 ** 1000)
+#: how a model file stores its coefficients
+STORAGES = ("float32", "float16")
+#: header spellings read as one of :data:`STORAGES`
+STORAGE_ALIASES = {"half": "float16"}
 
 
 def _header(model: LightFieldModel, storage: str, scale: float, loss: dict) -> dict:
@@ -76,7 +82,11 @@ def _header(model: LightFieldModel, storage: str, scale: float, loss: dict) -> d
     }
 
 
-def _half_scale(c: np.ndarray) -> float:
+def float16_scale(values) -> float:
+    """The power of two s that float16 storage multiplies ``values`` by: the largest |value|·s
+    in (16376, 32752] (half of 65504: headroom for rounding; 1 for all zeros), exponent
+    clipped to ±1000. Model files (:func:`save_model`) and the GPU renderer's float16 textures use it."""
+    c = np.asarray(values)
     peak = float(np.max(np.abs(c))) if c.size else 0.0
     if peak == 0.0:
         return 1.0
@@ -95,24 +105,29 @@ def _quantise(c: np.ndarray, storage: str, what: str):
             raise FormatError(f"{what}: coefficients overflow float32 "
                               f"(max |L| = {float(np.max(np.abs(c))):.4g} ≥ 3.4e38)")
         return data, 1.0
-    if storage == "half":
-        scale = _half_scale(c)
+    if storage == "float16":
+        scale = float16_scale(c)
         with np.errstate(under="ignore"):
             return (c * scale).astype(np.float16), scale
-    raise ConfigError(f"storage must be 'float32' or 'half', got {storage!r}")
+    raise ConfigError(f"storage must be 'float32' or 'float16', got {storage!r}")
 
 
-def storage_loss(coefficients, storage: str = "half", channels=None, source: str = "model") -> dict:
+def storage_name(value: str) -> str:
+    """The :data:`STORAGES` name of a header's ``storage`` value."""
+    return STORAGE_ALIASES.get(value, value)
+
+
+def storage_loss(coefficients, storage: str = "float16", channels=None, source: str = "model") -> dict:
     """What storing ``coefficients`` (…, C) as ``storage`` loses (see the module docstring).
 
     Returns ``zero_fraction`` and ``subnormal_fraction`` (of the non-zero coefficients),
     ``max_relative_error`` (over non-zero coefficients, |stored − L|/|L|),
     ``max_error_relative_to_peak`` (max over channels of max|stored − L|/max|L_channel|),
     ``scale`` and, under ``_unfit``, the channels whose peak is not representable in the
-    normal range (half storage only: these make :func:`save_model` refuse)."""
+    normal range (float16 storage only: these make :func:`save_model` refuse)."""
     c = np.asarray(coefficients, dtype=np.float64)
     data, scale = _quantise(c, storage, source)
-    tiny = FLOAT16_MIN_NORMAL if storage == "half" else float(np.finfo(np.float32).tiny)
+    tiny = FLOAT16_MIN_NORMAL if storage == "float16" else float(np.finfo(np.float32).tiny)
     back = data.astype(np.float64) / scale
     nz = c != 0
     n_nz = int(np.count_nonzero(nz))
@@ -131,7 +146,7 @@ def storage_loss(coefficients, storage: str = "half", channels=None, source: str
             per_peak.append(0.0)
             continue
         per_peak.append(float(np.max(err[..., k])) / peak)
-        if storage == "half" and peak * scale < FLOAT16_MIN_NORMAL:
+        if storage == "float16" and peak * scale < FLOAT16_MIN_NORMAL:
             nzk = ck != 0
             unfit.append({"channel": names[k], "peak": peak,
                           "zero_fraction": float(np.count_nonzero(zero[..., k]) / np.count_nonzero(nzk)),
@@ -148,7 +163,7 @@ def storage_loss(coefficients, storage: str = "half", channels=None, source: str
 def save_model(model: LightFieldModel, path, *, storage: str = "float32", loss: dict | None = None) -> Path:
     """Write ``model`` to ``path`` (an .exr) atomically.
 
-    ``storage='half'`` refuses (:class:`NumericalError`, nothing written) a model with a
+    ``storage='float16'`` refuses (:class:`NumericalError`, nothing written) a model with a
     channel that one float16 scale cannot hold, and records the underflow of individual
     coefficients in the header (``storage_loss``); see the module docstring. ``loss``: the
     :func:`storage_loss` of ``model.coefficients`` for this ``storage``, when the caller
@@ -158,8 +173,8 @@ def save_model(model: LightFieldModel, path, *, storage: str = "float32", loss: 
         raise ConfigError(f"{path}: model files are OpenEXR; use the .exr extension")
     c = model.coefficients
     io.check_finite(c, f"{path}: coefficients")
-    if storage not in ("float32", "half"):
-        raise ConfigError(f"storage must be 'float32' or 'half', got {storage!r}")
+    if storage not in STORAGES:
+        raise ConfigError(f"storage must be 'float32' or 'float16', got {storage!r}")
     if loss is None or loss.get("storage") != storage or loss["_data"].shape != c.shape:
         loss = storage_loss(c, storage, model.channels, source=str(path))
     if loss["_unfit"]:
@@ -238,9 +253,9 @@ def load_model(path) -> LightFieldModel:
     units.done()
     geo = _parse_geometry(table(r, "geometry"))
     pose = r.array("pose", (4, 4))
-    storage = r.string("storage", choices=("float32", "half"))
+    storage = storage_name(r.string("storage", choices=STORAGES + tuple(STORAGE_ALIASES)))
     scale = r.number("storage_scale", positive=True)
-    if not HALF_SCALE_RANGE[0] <= scale <= HALF_SCALE_RANGE[1]:
+    if not FLOAT16_SCALE_RANGE[0] <= scale <= FLOAT16_SCALE_RANGE[1]:
         r.fail("storage_scale", f"{scale:g} is outside [2^-1000, 2^1000], the scales save_model writes "
                                 "(dividing by it would leave float64's range)")
     if r.has("storage_loss"):
@@ -249,7 +264,7 @@ def load_model(path) -> LightFieldModel:
             loss.number(key, minimum=0.0, maximum=1.0)
         for key in ("max_relative_error", "max_error_relative_to_peak", "scale"):
             loss.number(key, minimum=0.0)
-        loss.string("storage", choices=("float32", "half"))
+        loss.string("storage", choices=STORAGES + tuple(STORAGE_ALIASES))
         loss.done()
     metadata = r.raw("metadata")
     if not isinstance(metadata, dict):
@@ -262,7 +277,7 @@ def load_model(path) -> LightFieldModel:
                           f"header says {want[1]}×{want[0]}×{want[2]}")
     io.check_finite(pixels, f"{path}: pixels")
     data = pixels.reshape(g.n_v, p.n_t, g.n_u, p.n_s, len(channels)).transpose(2, 0, 1, 3, 4)
-    if storage == "half":
+    if storage == "float16":
         data = data.astype(np.float64) / scale
     else:
         data = np.ascontiguousarray(data.astype(np.float32, copy=False))

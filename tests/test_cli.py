@@ -95,10 +95,10 @@ def test_info_shows_what_half_storage_lost(tmp_path):
     c = m.coefficients.astype(np.float64).copy()
     c.flat[0] = np.max(np.abs(c)) * 2.0 ** -40
     from dataclasses import replace
-    save_model(replace(m, coefficients=c), tmp_path / "h.exr", storage="half")
+    save_model(replace(m, coefficients=c), tmp_path / "h.exr", storage="float16")
     code, text, _ = run("info", tmp_path / "h.exr")
     line = next(l for l in text.splitlines() if l.startswith("storage"))
-    assert code == 0 and line.startswith("storage           half, scale ")
+    assert code == 0 and line.startswith("storage           float16, scale ")
     frac = 1 / np.count_nonzero(c)
     assert f"{100 * frac:.3g} % of non-zero coefficients stored as 0" in line, line
     assert "max relative error 1;" in line or line.endswith("max relative error 1"), line

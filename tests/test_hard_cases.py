@@ -520,7 +520,7 @@ def test_half_storage_refuses_channels_one_scale_cannot_hold(wide_range_dataset,
     from nearfield.process.pipeline import process_dataset
     out = tmp_path / "m16.exr"
     with pytest.raises(NumericalError) as info:
-        process_dataset(wide_range_dataset, out, storage="half")
+        process_dataset(wide_range_dataset, out, storage="float16")
     msg = str(info.value)
     # the 1e-10 channel is 1e-20 of the peak (float16 holds ~2⁻²⁹ with one scale), the
     # 1-radiance channel 1e-10: both are named, with their fraction lost and the error
@@ -529,14 +529,14 @@ def test_half_storage_refuses_channels_one_scale_cannot_hold(wide_range_dataset,
     assert not out.exists() and not (tmp_path / "m16.report.json").exists()
     from click.testing import CliRunner
     from nearfield.app.cli import main
-    r = CliRunner().invoke(main, ["process", str(wide_range_dataset), "--half", "-o", str(out)])
+    r = CliRunner().invoke(main, ["process", str(wide_range_dataset), "--storage", "float16", "-o", str(out)])
     assert r.exit_code == 2 and r.stderr.count("\n") == 1 and "'G'" in r.stderr and not out.exists()
     # the bright channel alone fits: scaled by a power of two, not clipped (1e12 ≫ 65504)
     from nearfield.dataset import load_dataset
     m = process_dataset(wide_range_dataset, tmp_path / "m32.exr").model
     from dataclasses import replace
     r = replace(m, coefficients=m.coefficients[..., :1], channels=("R",))
-    back = load_model(save_model(r, tmp_path / "r16.exr", storage="half")).coefficients
+    back = load_model(save_model(r, tmp_path / "r16.exr", storage="float16")).coefficients
     c = r.coefficients
     assert np.abs(c).max() > 1e11
     assert np.all(np.abs(back - c) <= HALF_REL * np.abs(c))
@@ -561,7 +561,7 @@ def test_half_storage_reports_coefficients_that_underflow(tmp_path):
     a = vals * s
     n_zero = np.count_nonzero(a < 2.0 ** -25)
     n_sub = np.count_nonzero((a > 2.0 ** -25) & (a < 2.0 ** -14))
-    back = load_model(save_model(m, tmp_path / "h.exr", storage="half")).coefficients
+    back = load_model(save_model(m, tmp_path / "h.exr", storage="float16")).coefficients
     loss = json.loads(io.read_image_metadata(tmp_path / "h.exr")[ATTRIBUTE])["storage_loss"]
     assert loss["zero_fraction"] == pytest.approx(n_zero / 63, abs=0)
     assert loss["subnormal_fraction"] == pytest.approx(n_sub / 63, abs=0)
@@ -635,7 +635,7 @@ def test_all_zero_images_are_refused_and_a_zero_model_stays_finite(tmp_path):
         process_dataset(tmp_path / "ds", tmp_path / "m.exr")
     assert not (tmp_path / "m.exr").exists()
     c = np.zeros((g.n_u, g.n_v, px.n_t, px.n_s, 3))
-    for storage in ("float32", "half"):
+    for storage in ("float32", "float16"):
         out = tmp_path / f"m_{storage}.exr"
         save_model(LightFieldModel(geo, "bell", c, "exact", ("R", "G", "B")), out, storage=storage)
         m = load_model(out)

@@ -12,7 +12,7 @@ import nearfield.io as nio
 from nearfield.errors import ConfigError, FormatError
 from nearfield.geometry import Grid, PixelMapping, TwoPlaneGeometry
 from nearfield.model import LightFieldModel
-from nearfield.modelfile import ATTRIBUTE, MODEL_VERSION, load_model, save_model
+from nearfield.modelfile import ATTRIBUTE, MODEL_VERSION, float16_scale, load_model, save_model
 
 HALF_REL = 2.0 ** -11  # float16 round-to-nearest: relative error ≤ 2⁻¹¹ for normal numbers
 
@@ -79,7 +79,7 @@ def test_other_basis_round_trips(tmp_path):
 
 def test_half_round_trip(tmp_path):
     m = _model(("R", "G", "B"), dtype=np.float64)
-    back = load_model(save_model(m, tmp_path / "half.exr", storage="half"))
+    back = load_model(save_model(m, tmp_path / "half.exr", storage="float16"))
     c = m.coefficients
     # small values are kept in float16's normal range by the power-of-two scale, so the
     # per-element relative error is float16's 2⁻¹¹ (plus a subnormal floor that the
@@ -87,11 +87,32 @@ def test_half_round_trip(tmp_path):
     big = np.abs(c) > 1e-4 * np.abs(c).max()
     assert np.all(np.abs(back.coefficients - c)[big] <= HALF_REL * np.abs(c)[big])
     header = json.loads(nio.read_image_metadata(tmp_path / "half.exr")[ATTRIBUTE])
-    assert header["storage"] == "half"
+    assert header["storage"] == "float16"
     # everywhere: relative 2⁻¹¹ or half a float16 subnormal step (2⁻²⁵) undone by the scale
     floor = 2.0 ** -25 / header["storage_scale"]
     assert np.all(np.abs(back.coefficients - c) <= HALF_REL * np.abs(c) + floor)
     _same_geometry(back.geometry, m.geometry)
+
+
+def test_float16_is_the_one_storage_name(tmp_path):
+    """save_model takes float32 | float16; a header saying ``half`` reads as float16."""
+    m = _model(("Y",), dtype=np.float64)
+    with pytest.raises(ConfigError, match="'float32' or 'float16'"):
+        save_model(m, tmp_path / "x.exr", storage="half")
+    path = save_model(m, tmp_path / "f16.exr", storage="float16")
+    head = json.loads(nio.read_image_metadata(path)[ATTRIBUTE])
+    head["storage"] = head["storage_loss"]["storage"] = "half"
+    nio.write_image(tmp_path / "h.exr", nio.read_image(path), attributes={ATTRIBUTE: json.dumps(head)},
+                    channel_names=head["channels"])
+    assert np.array_equal(load_model(tmp_path / "h.exr").coefficients, load_model(path).coefficients)
+
+
+@pytest.mark.parametrize("peak", [1e-30, 3.0e-5, 1.0, 16376.0, 16377.0, 65504.0, 2e6, 1e30])
+def test_float16_scale_keeps_the_peak_below_65504_with_headroom(peak):
+    s = float16_scale(np.array([[0.5 * peak, -peak]]))
+    assert s == 2.0 ** round(np.log2(s))
+    assert 16376.0 < peak * s <= 32752.0
+    assert float16_scale(np.zeros(3)) == 1.0
 
 
 def test_half_beyond_float16_range_is_scaled_not_clipped(tmp_path):
@@ -99,7 +120,7 @@ def test_half_beyond_float16_range_is_scaled_not_clipped(tmp_path):
     vals = 1e6 * (1 + rng.random((3, 2, 4, 5, 1)))  # up to 2e6 ≫ 65504
     vals[0, 0, 0, 0, 0] = -1.5e6
     m = _model(("Y",), values=vals, dtype=np.float64)
-    back = load_model(save_model(m, tmp_path / "big.exr", storage="half"))
+    back = load_model(save_model(m, tmp_path / "big.exr", storage="float16"))
     assert np.all(np.isfinite(back.coefficients))
     rel = np.abs(back.coefficients / m.coefficients - 1)
     assert rel.max() < 1e-3

@@ -45,7 +45,7 @@ dataset; equal (dataset, model kind, storage) reuse the model. ``DIR/journal.jso
 renders and points; rerunning the same command skips them, and an interrupted simulation
 resumes image by image (simulate-acquire's own journal).
 
-Rendering back ends are pluggable (:class:`RenderBackend`): ``mitsuba`` (always) and
+Rendering back ends are pluggable (:class:`nearfield.render.backends.RenderBackend`): ``mitsuba`` (always) and
 ``gl`` (the GPU renderer, when :mod:`nearfield.render.gl.renderer` is importable; GL points
 are skipped with the reason in the report otherwise, and redone by a later rerun).
 
@@ -54,7 +54,8 @@ Output: ``report.md`` (tables, the seed's claims, plots as PNG), ``points.csv``,
 """
 from __future__ import annotations
 
-from .backends import GLBackend, MitsubaBackend, RenderBackend, cpu_seconds
+from nearfield.render.backends import GLBackend, MitsubaBackend, RenderBackend, cpu_seconds
+
 from .config import (BACKENDS, JOURNAL, MODEL_CHOICES, SI_BOUND, STORAGES, Axis, AxisValue, Choice,
                      GLConfig, Product, RenderChoice, RoomConfig, SourceSpec, StudyConfig, load_study,
                      parse_study)

@@ -10,18 +10,21 @@ from pathlib import Path
 
 from nearfield import io
 from nearfield.errors import ConfigError
+from nearfield.render.backends import RenderOptions, backend_names
 from nearfield.render.mitsuba_render import INTEGRATORS
 from nearfield.schema import Reader
+
+from ..presets import presets_dir
 
 
 STORAGES = ("float32", "float16", "srgbe")
 MODEL_CHOICES = ("exact", "shift_invariant")
-BACKENDS = ("mitsuba", "gl")
+BACKENDS = backend_names()
 #: the seed's claim: the constant-geometric-term model stays within 8 % of the exact one
 SI_BOUND = 0.08
 JOURNAL = "journal.json"
-#: the presets folder of a source checkout (default scenes)
-PRESETS = Path(__file__).resolve().parents[2] / "configs"
+#: the presets folder (default scenes)
+PRESETS = presets_dir()
 JOURNAL_VERSION = 1
 
 
@@ -38,17 +41,14 @@ class SourceSpec:
 
 
 @dataclass(frozen=True)
-class RenderChoice:
-    """How a point renders the room scene.
-    backend: "mitsuba" (global illumination) or "gl" (the GPU renderer).
-    spp: Mitsuba samples per pixel. integrator: path | volpath | ptracer. max_depth: longest
-    Mitsuba path (2 = direct light only). gl: GLOptions fields as sorted (key, value) pairs
-    (lookup, footprint, samples, shadows, storage … as the GPU renderer defines them)."""
+class RenderChoice(RenderOptions):
+    """How a point renders the room scene: the :class:`RenderOptions` of the back end
+    ``backend`` ("mitsuba": global illumination, "gl": the GPU renderer). spp: Mitsuba
+    samples per pixel. integrator: path | volpath | ptracer. max_depth: longest Mitsuba path
+    (2 = direct light only). gl: GLOptions fields as sorted (key, value) pairs (lookup,
+    footprint, samples, shadows, storage … as the GPU renderer defines them)."""
 
     backend: str = "mitsuba"
-    spp: int = 16
-    integrator: str = "path"
-    max_depth: int = 8
     gl: tuple = ()
 
     def to_dict(self) -> dict:

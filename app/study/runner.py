@@ -18,10 +18,10 @@ from nearfield.errors import BackendError, ConfigError, NearfieldError
 from nearfield.modelfile import load_model, save_model
 from nearfield.process import pipeline
 from nearfield.process.evaluate import evaluate_like, evaluate_plane, relative_l2
+from nearfield.render.backends import create_backend, cpu_seconds
 from nearfield.render.mitsuba_render import compare, render_truth
 from nearfield.render.scene import load_scene
 
-from .backends import GLBackend, MitsubaBackend, cpu_seconds
 from .config import JOURNAL, JOURNAL_VERSION, RenderChoice, StudyConfig, load_study
 from .points import Point, acquisition_key, content_hash, expand, pinned_evaluation, resolve_acquisition
 from .report import write_report
@@ -74,7 +74,8 @@ class StudyRunner:
         self.out = Path(out)
         self.work = Path(work) if work else self.out / "work"
         self.backends = backends if backends is not None else {
-            "mitsuba": MitsubaBackend(), "gl": GLBackend(study.gl.frames, study.gl.warmup)}
+            "mitsuba": create_backend("mitsuba"),
+            "gl": create_backend("gl", frames=study.gl.frames, warmup=study.gl.warmup)}
         self.progress = progress or (lambda msg: None)
         self.points = expand(study)
         self.journal = _Journal(self.out / JOURNAL)
@@ -159,7 +160,7 @@ class StudyRunner:
         folder = self.work / "datasets" / akey
         self.progress(f"{point.source.name}: process {c.model}/{c.storage}")
         t0, c0 = time.perf_counter(), cpu_seconds()
-        storage = {"float32": "float32", "float16": "half", "srgbe": "float32"}[c.storage]
+        storage = "float32" if c.storage == "srgbe" else c.storage    # sRGBE: coded below
         res = pipeline.process_dataset(folder, path, shift_invariant=(c.model == "shift_invariant"),
                     storage=storage)
         self.calls["process"] += 1

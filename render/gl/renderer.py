@@ -29,7 +29,9 @@ import numpy as np
 
 from nearfield.errors import ConfigError
 from nearfield.model import LightFieldModel
+from nearfield.modelfile import float16_scale
 from nearfield.render.scene import Camera, Scene
+from nearfield.srgbe import encode
 
 from .context import RawGL, check_framebuffer_size
 from .meshes import VERTEX_FORMAT, plastic_rows, scene_batches, with_black
@@ -596,7 +598,6 @@ class GLRenderer:
             old.release()
         ctx = self.ctx
         if o.storage == "srgbe":
-            from nearfield.srgbe import encode
             tex = ctx.texture_array((W, H, n), 4, encode(imgs, overflow="clip").tobytes(), dtype="f1")
             if mips:
                 tex.build_mipmaps()      # allocates the levels; their contents are written below
@@ -610,11 +611,9 @@ class GLRenderer:
             dt = "f4" if o.storage == "float32" else "f2"
             npdt = np.float32 if o.storage == "float32" else np.float16
             if o.storage == "float16":
-                # a power-of-two scale (exact, undone in the shader) maps the largest |value|
-                # to [2^13, 2^14): no overflow above 65504, values down to 2^-28 of the peak
-                # stay normal (float16's 2^-14 … 2^15 range)
-                peak = float(np.abs(imgs).max())
-                self._tex_scale = 2.0 ** (int(np.floor(np.log2(peak))) - 13) if peak > 0 else 1.0
+                # the model file's float16 rule: a power-of-two scale (exact, undone in the
+                # shader) keeps the largest |value| below 65504 and small ones normal
+                self._tex_scale = 1.0 / float16_scale(imgs)
             rgba = np.zeros(imgs.shape[:3] + (4,), npdt)
             rgba[..., :3] = imgs / self._tex_scale
             tex = ctx.texture_array((W, H, n), 4, rgba.tobytes(), dtype=dt)
