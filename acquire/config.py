@@ -20,22 +20,23 @@ from pathlib import Path
 
 import numpy as np
 
-from nearfield import io
 from nearfield.basis import basis_names, get_basis
+from nearfield.camera import CameraModel, SensorResponse, read_noise_fields
 from nearfield.dual import DUAL_KINDS
 from nearfield.errors import ConfigError
+from nearfield.extends import read_extending
 from nearfield.filters import PrintModel
 from nearfield.geometry import LENGTH_RANGE as _LENGTH_RANGE, Grid, check_length
 from nearfield.limits import IMAGE_BYTES_PER_PIXEL, check_memory
 from nearfield.model import RENDER_MAX
 from nearfield.schema import Reader
 
-from .camera import CameraModel, SensorResponse
 from .sources import Source, make_source
 
 __all__ = ["AcquisitionConfig", "SetupConfig", "FilterConfig", "SensorConfig", "ScreenConfig",
            "CameraConfig", "EffectsConfig", "SimulationConfig", "EvaluationConfig",
-           "load_config", "parse_config", "apply_overrides", "EFFECTS", "UNSUPPORTED_EFFECTS"]
+           "load_config", "read_config", "parse_config", "apply_overrides", "grid_from_table",
+           "read_grid", "EFFECTS", "UNSUPPORTED_EFFECTS"]
 
 #: Effects a config may ask for (DESIGN §7) and what each one simulates.
 EFFECTS = {
@@ -92,8 +93,9 @@ class FilterConfig:
 class SensorConfig:
     """Setup A bare sensor. n_s × n_t pixels of pitch × pitch_t [m], centred at c_ij + offset;
     exposure [s]; angular_exponent a of the cos^a θ response (``sensor_angular_response``);
-    full_well: saturation [J m⁻²] (0 = none); shot_noise_gain [electrons per J m⁻²],
-    read_noise [J m⁻²], dark_current [W m⁻²] (``sensor_noise``); dark_frames to record."""
+    full_well: saturation [J m⁻²] (0 = none); the noise model of
+    :data:`nearfield.camera.NOISE_FIELDS` in these units (``sensor_noise``): shot_noise_gain
+    [electrons per J m⁻²], read_noise [J m⁻²], dark_current [W m⁻²]; dark_frames to record."""
 
     n_s: int = 300
     n_t: int = 300
@@ -243,7 +245,7 @@ class AcquisitionConfig:
         g = self.grid
         d = {"source": self.source.to_dict(), "setup": dc(self.setup),
              "grid": {"n_u": g.n_u, "n_v": g.n_v, "h": g.h_u, "h_v": g.h_v,
-                      "centre": [g.u0 + 0.5 * (g.n_u - 1) * g.h_u, g.v0 + 0.5 * (g.n_v - 1) * g.h_v]},
+                      "centre": list(g.middle)},
              "filter": dc(self.filter), "effects": dc(self.effects),
              "simulation": dc(self.simulation), "evaluation": dc(self.evaluation)}
         d["filter"]["print"] = d["filter"].pop("print_model")
@@ -262,27 +264,10 @@ class AcquisitionConfig:
 
 # -- loading ----------------------------------------------------------------------------
 
-def _deep_merge(base: dict, over: dict) -> dict:
-    out = copy.deepcopy(base)
-    for k, v in over.items():
-        if isinstance(v, dict) and isinstance(out.get(k), dict):
-            out[k] = _deep_merge(out[k], v)
-        else:
-            out[k] = copy.deepcopy(v)
-    return out
-
-
-def _read_toml(path: Path, seen=()) -> dict:
-    data = io.read_toml(path, "config")
-    base = data.pop("extends", None)
-    if base is None:
-        return data
-    if not isinstance(base, str):
-        raise ConfigError(f"{path}: extends: expected a file name, got {base!r}")
-    bpath = (path.parent / base).resolve()
-    if bpath in seen:
-        raise ConfigError(f"{path}: extends: {base!r} includes itself")
-    return _deep_merge(_read_toml(bpath, seen + (path.resolve(),)), data)
+def read_config(path, overrides=()) -> dict:
+    """The raw table of a config file: merged over the files it ``extends`` (tables merge
+    at every depth), then the ``--set`` ``overrides`` applied; not validated."""
+    return apply_overrides(read_extending(Path(path), "config"), overrides)
 
 
 def apply_overrides(data: dict, overrides, source: str = "--set") -> dict:
@@ -313,8 +298,7 @@ def apply_overrides(data: dict, overrides, source: str = "--set") -> dict:
 def load_config(path, overrides=()) -> AcquisitionConfig:
     """Read, merge (``extends``), override (``--set``) and validate a config file."""
     path = Path(path)
-    data = apply_overrides(_read_toml(path), overrides)
-    return parse_config(data, str(path), path.parent)
+    return parse_config(read_config(path, overrides), str(path), path.parent)
 
 
 def parse_config(data: dict, source: str = "<config>", base_dir: Path | None = None) -> AcquisitionConfig:
@@ -322,7 +306,7 @@ def parse_config(data: dict, source: str = "<config>", base_dir: Path | None = N
     base_dir = Path(base_dir or ".")
     src = make_source(r.sub("source"), base_dir)
     setup = _setup(r.sub("setup"))
-    grid = _grid(r.sub("grid"))
+    grid = read_grid(r.sub("grid"))
     filt = _filter(r.sub("filter", {}))
     effects = _effects(r.sub("effects", {}))
     sim = _simulation(r.sub("simulation", {}))
@@ -339,6 +323,10 @@ def parse_config(data: dict, source: str = "<config>", base_dir: Path | None = N
             r.fail("sensor", "setup B records with [camera]; [sensor] is for setup A")
     evaluation = _evaluation(r.sub("evaluation", {}), setup, src)
     r.done()
+    if effects.print_model and grid.h_v != grid.h_u:
+        # the print raster has square dots of 1/print_dpi in units of one spacing h
+        raise ConfigError(f"{source}: grid.h_v: the print_model effect needs grid.h_v = grid.h, "
+                          f"got h_v = {grid.h_v!r}, h = {grid.h_u!r}")
     cfg = AcquisitionConfig(src, setup, grid, filt, sensor, screen, camera, effects, sim,
                             evaluation, source, str(base_dir))
     _check_ranges(cfg)
@@ -428,8 +416,7 @@ def _check_ranges(cfg: AcquisitionConfig) -> None:
     length("setup.d", st.d)
     length("grid.h", g.h_u)
     length("grid.h_v", g.h_v)
-    length("grid.centre", max(abs(g.u0), abs(g.u0 + (g.n_u - 1) * g.h_u),
-                              abs(g.v0), abs(g.v0 + (g.n_v - 1) * g.h_v)), signed=True)
+    length("grid.centre", max(abs(g.u0), abs(g.span_u[1]), abs(g.v0), abs(g.span_v[1])), signed=True)
     for name, part in (("sensor", cfg.sensor), ("screen", cfg.screen)):
         if part is not None:
             length(f"{name}.pitch", part.pitch)
@@ -521,7 +508,14 @@ def _setup(r: Reader) -> SetupConfig:
     return SetupConfig(kind, z_s, float(d))
 
 
-def _grid(r: Reader) -> Grid:
+def grid_from_table(table: dict, source: str = "<config>") -> Grid:
+    """The :class:`Grid` of a config's ``[grid]`` table (n_u, n_v, h; h_v default h; centre
+    default [0, 0]); one-line ConfigError naming ``source`` and the key otherwise."""
+    return read_grid(Reader(table, source, "grid", ConfigError))
+
+
+def read_grid(r: Reader) -> Grid:
+    """The :class:`Grid` of the ``[grid]`` table ``r`` reads (see :func:`grid_from_table`)."""
     n_u = r.integer("n_u", minimum=1)
     n_v = r.integer("n_v", minimum=1)
     h = r.number("h", positive=True)
@@ -607,10 +601,7 @@ def _sensor(r: Reader) -> SensorConfig:
                      r.number("exposure", 1.0, positive=True),
                      r.number("angular_exponent", 0.0, minimum=0.0),
                      r.number("full_well", 0.0, minimum=0.0),
-                     r.number("shot_noise_gain", 0.0, minimum=0.0),
-                     r.number("read_noise", 0.0, minimum=0.0),
-                     r.number("dark_current", 0.0, minimum=0.0),
-                     r.integer("dark_frames", 4, minimum=0))
+                     dark_frames=r.integer("dark_frames", 4, minimum=0), **read_noise_fields(r))
     r.done()
     return s
 
@@ -687,8 +678,9 @@ def receiver_box(cfg: AcquisitionConfig):
     if cfg.sensor is not None:
         s = cfg.sensor
         hx, hy = 0.5 * s.n_s * s.pitch, 0.5 * s.n_t * s.pitch_t
-        return ((g.u0 + s.offset[0] - hx, g.u0 + (g.n_u - 1) * g.h_u + s.offset[0] + hx),
-                (g.v0 + s.offset[1] - hy, g.v0 + (g.n_v - 1) * g.h_v + s.offset[1] + hy))
+        (u_lo, u_hi), (v_lo, v_hi) = g.span_u, g.span_v
+        return ((u_lo + s.offset[0] - hx, u_hi + s.offset[0] + hx),
+                (v_lo + s.offset[1] - hy, v_hi + s.offset[1] + hy))
     return cfg.screen.extent
 
 
@@ -726,8 +718,7 @@ def covered_box(cfg: AcquisitionConfig, z: float, samples: int = 4001):
     bm = (zm - zp) / (z - zp)
     sup = get_basis(cfg.filter.basis).support
     out = []
-    for axis, (c, lo_s, hi_s, h) in enumerate(((b.cx, g.u0, g.u0 + (g.n_u - 1) * g.h_u, g.h_u),
-                                               (b.cy, g.v0, g.v0 + (g.n_v - 1) * g.h_v, g.h_v))):
+    for axis, (c, (lo_s, hi_s), h) in enumerate(((b.cx, g.span_u, g.h_u), (b.cy, g.span_v, g.h_v))):
         if cfg.sensor is not None:
             half = 0.5 * (cfg.sensor.n_s * cfg.sensor.pitch if axis == 0 else cfg.sensor.n_t * cfg.sensor.pitch_t)
             off = cfg.sensor.offset[axis]
@@ -768,8 +759,7 @@ def _check_geometry(cfg: AcquisitionConfig) -> None:
                           f"z = {b.z_max}); the filter plane must lie in front of the source")
     support = get_basis(cfg.filter.basis).support
     (a0, a1), (c0, c1) = light_on_s(cfg)
-    cover_u = (g.u0 - support * g.h_u, g.u0 + (g.n_u - 1 + support) * g.h_u)
-    cover_v = (g.v0 - support * g.h_v, g.v0 + (g.n_v - 1 + support) * g.h_v)
+    cover_u, cover_v = g.support_box(support)
     for name, (lo, hi), (clo, chi) in (("n_u", (a0, a1), cover_u), ("n_v", (c0, c1), cover_v)):
         axis = "u" if name == "n_u" else "v"
         if lo < clo - 1e-12 or hi > chi + 1e-12:

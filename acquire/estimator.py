@@ -28,6 +28,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from nearfield.errors import ConfigError
+from nearfield.seeds import chunk_seed
 
 from .transmittance import FilterTransmittance, ProductWindow, WindowDensity, shadow_mask
 
@@ -244,13 +245,6 @@ def window_box(mi, source_kernel, z_receiver: float, z_s: float, pad: float = 1e
     return box_of
 
 
-def _chunk_seed(seed: int, chunk: int) -> int:
-    # splitmix-style mixing keeps chunk seeds decorrelated and deterministic
-    x = (int(seed) * 0x9E3779B97F4A7C15 + chunk * 0xBF58476D1CE4E5B9 + 1) & 0xFFFFFFFFFFFFFFFF
-    x ^= x >> 31
-    return int(x & 0x7FFFFFFF)
-
-
 def cell_irradiance(mi, source_kernel, receiver, transmittance: FilterTransmittance, z_s: float, *,
                     spp: int, seed: int, delta: bool = False, response_exponent: float = 0.0,
                     sampler: str = "multijitter", mis: bool = True, window: str = "tile",
@@ -312,7 +306,7 @@ def cell_irradiance(mi, source_kernel, receiver, transmittance: FilterTransmitta
     sq = np.empty((n, 3))
     for c, start in enumerate(range(0, n, per)):
         m = min(per, n - start)
-        smp.seed(_chunk_seed(seed, c), m * spp)
+        smp.seed(chunk_seed(seed, c), m * spp)
         cell = dr.arange(mi.UInt32, m * spp) // spp + start
         x = point_of(cell, smp.next_2d())
         if delta:

@@ -17,7 +17,6 @@ from __future__ import annotations
 import contextlib
 import dataclasses
 import hashlib
-import json
 import math
 import os
 import shutil
@@ -29,20 +28,26 @@ from typing import Callable
 import numpy as np
 
 from nearfield import io
+from nearfield.backend import import_mitsuba
+from nearfield.camera import SensorResponse, charuco_board, noise_fields, registration_markers
 from nearfield.dataset import write_manifest
 from nearfield.dual import make_dual
 from nearfield.errors import ConfigError
 from nearfield.filters import SplitFilter
 from nearfield.geometry import PixelMapping, TwoPlaneGeometry
+from nearfield.journal import Journal, file_intact, file_record
 from nearfield.metrics import half_difference_noise
+from nearfield.seeds import image_seed
 
+from .camera import charuco_views, render_plane_texture
 from .config import AcquisitionConfig, covered_box, receiver_box
 from .estimator import CellGrid, CellQuads, IrradianceEstimate, cell_irradiance, valid_sample_count
 from .planner import Plan, make_plan
 from .transmittance import FilterTransmittance
+from .volpath import render_setup_b, setup_b_scene
 
-__all__ = ["simulate", "SimulationResult", "Acquisition", "JOURNAL", "LOCK", "image_seed", "position_tags",
-           "POSITION_TAG", "SIGN_TAG"]
+__all__ = ["simulate", "SimulationResult", "Acquisition", "JOURNAL", "LOCK", "position_tags",
+           "truth_frame", "truth_half_width", "POSITION_TAG", "SIGN_TAG"]
 
 JOURNAL = ".simulate-journal.json"
 #: exclusive lock of a folder while a run writes into it (flock: released when the process ends)
@@ -50,12 +55,6 @@ LOCK = ".simulate.lock"
 #: print pixel (units of h) of the mask volpath renders when no print_model is asked for
 VOLPATH_PRINT_PIXEL = 1.0 / 64
 CONFIG_FILE = "config.toml"
-
-
-def image_seed(seed: int, *key) -> int:
-    """Deterministic 31-bit seed for one image / shot."""
-    h = hashlib.sha256(json.dumps([int(seed), *key]).encode()).digest()
-    return int.from_bytes(h[:4], "little") & 0x7FFFFFFF
 
 
 @dataclass
@@ -75,42 +74,34 @@ class _Journal:
     record (zeroed, bit-flipped, truncated) is not finished."""
 
     def __init__(self, folder: Path, config_hash: str, resume: bool):
-        self.path = folder / JOURNAL
-        self.done: dict[str, dict] = {}
-        if self.path.exists():
+        self.journal = Journal(folder / JOURNAL, {"config_hash": config_hash, "done": {}})
+        self.path = self.journal.path
+        if self.journal.exists():
             if not resume:
                 raise ConfigError(f"{folder}: an interrupted simulation is here; pass --resume to continue "
                                   "it, or choose another output folder")
-            data = io.read_json(self.path)
+            data = self.journal.load()
             if data.get("config_hash") != config_hash:
                 raise ConfigError(f"{folder}: --resume: the config differs from the interrupted run's "
                                   f"({folder / CONFIG_FILE}); use the same config or another folder")
             done = data.get("done", {})
             if not isinstance(done, dict) or not all(isinstance(v, dict) for v in done.values()):
                 raise ConfigError(f"{self.path}: damaged journal ('done' must map file names to records)")
-            self.done = done
+            self.journal.data["done"] = done
+        self.done: dict[str, dict] = self.journal.data["done"]
         self.config_hash = config_hash
 
     def start(self) -> None:
         """Write the journal before anything else of this run, so that an interrupted start
         leaves a folder that ``--resume`` continues."""
-        self._write()
+        self.journal.save()
 
     def finished(self, folder: Path, name: str) -> bool:
-        rec = self.done.get(name)
-        if rec is None:
-            return False
-        f = folder / name
-        if not (f.is_file() and f.stat().st_size == rec.get("size")):
-            return False
-        return rec.get("sha256") == io.sha256_file(f)
+        return file_intact(folder / name, self.done.get(name))
 
     def record(self, name: str, path: Path, info: dict | None = None) -> None:
-        self.done[name] = {"size": path.stat().st_size, "sha256": io.sha256_file(path), **(info or {})}
-        self._write()
-
-    def _write(self) -> None:
-        io.write_json(self.path, {"config_hash": self.config_hash, "done": self.done})
+        self.done[name] = file_record(path, info)
+        self.journal.save()
 
     def info(self, name: str) -> dict:
         return self.done.get(name, {})
@@ -120,7 +111,6 @@ class Acquisition:
     """One configured simulation: geometry, duals, source kernel and the per-image steps."""
 
     def __init__(self, cfg: AcquisitionConfig):
-        from nearfield.backend import import_mitsuba
         self.cfg = cfg
         self.plan = make_plan(cfg)
         variant = None if cfg.simulation.variant == "auto" else cfg.simulation.variant
@@ -419,10 +409,9 @@ class _SetupA(_Runner):
         self.acq, self.folder, self.journal = acq, folder, journal
         self.cfg = acq.cfg
         s = self.cfg.sensor
-        from .camera import SensorResponse
         # the sensor model; full_well 0 means "never saturates"
         self.response = SensorResponse(16, "linear", 2.2, s.full_well if s.full_well > 0 else 1e300, 0.0,
-                                       s.read_noise, s.shot_noise_gain, s.dark_current)
+                                       **noise_fields(s))
 
     def _name(self, i, j, sign):
         return f"images/pos_{i:02d}_{j:02d}_{sign}.exr"
@@ -559,7 +548,6 @@ class _SetupB(_Runner):
         """Screen radiance as the camera sees it, by Mitsuba volpath on the full scene (stray
         light, glossy screen). The plate needs a printed mask: without the print_model effect
         the filter is rasterised at VOLPATH_PRINT_PIXEL (the error of that is the print's)."""
-        from .volpath import render_setup_b, setup_b_scene
         acq, cfg = self.acq, self.cfg
         t = acq.transmittance(i, j, sign)
         if t.raster is None:
@@ -631,7 +619,6 @@ class _SetupB(_Runner):
         _write_ldr(self.folder, name, resp.encode(sig)[..., None], self.journal)
 
     def _charuco(self, n):
-        from .camera import charuco_board, charuco_views
         board, tex, extent = charuco_board()
         rng = np.random.default_rng(image_seed(self.cfg.simulation.seed, "charuco_pose", n))
         (img, _pose), = charuco_views(self.cam, tex, extent, 1, rng)
@@ -639,14 +626,12 @@ class _SetupB(_Runner):
         return 0, None
 
     def _registration(self):
-        from .camera import render_plane_texture
         tex, extent, _ = self._markers()
         img = render_plane_texture(self.cam, self.cfg.z_m, tex, extent, supersample=3, background=0.0)
         self._ldr_shot("calibration/registration.png", img, ("registration",))
         return 0, None
 
     def _markers(self):
-        from .camera import registration_markers
         # markers just around the M cells (what processing resamples, so what the camera must
         # see), within the physical screen; large (20 % of the short side) so small cameras see them
         px = self.acq.geometry.pixels
@@ -701,27 +686,36 @@ class _SetupB(_Runner):
 # truth: irradiance straight from the source on the evaluation planes
 # --------------------------------------------------------------------------------------
 
-def _truth_grid(acq: Acquisition, n: int) -> CellGrid:
-    cfg = acq.cfg
+def truth_frame(cfg: AcquisitionConfig, n: int) -> tuple[float, float, float]:
+    """(centre x, centre y, half-width) [m] of truth plane ``n``: the config's
+    ``evaluation.half_width`` about the source's axis, else the region the acquisition records
+    completely (where a model can be judged, :func:`covered_box`) within the beam (the
+    source's footprint at ±max_angle, at most ±60° for hemispheres)."""
     z = cfg.evaluation.planes[n]
-    cells = cfg.evaluation.cells
     b = cfg.source.bounds()
     dz = z - b.z_min
-    beam = b.radius + dz * math.tan(min(b.max_angle, math.radians(60.0)))   # hemispheres: ±60°
+    beam = b.radius + dz * math.tan(min(b.max_angle, math.radians(60.0)))
     cx, cy = b.cx, b.cy
     if cfg.evaluation.half_width:
-        hw = cfg.evaluation.half_width[n]
-    else:
-        # the region the acquisition records completely (where a model can be judged), within the beam
-        box = covered_box(cfg, z)
-        if box is None:
-            hw = beam
-        else:
-            (x0, x1), (y0, y1) = box
-            cx, cy = 0.5 * (x0 + x1), 0.5 * (y0 + y1)
-            hw = min(beam, 0.5 * (x1 - x0), 0.5 * (y1 - y0))
+        return cx, cy, cfg.evaluation.half_width[n]
+    box = covered_box(cfg, z)
+    if box is None:
+        return cx, cy, beam
+    (x0, x1), (y0, y1) = box
+    return 0.5 * (x0 + x1), 0.5 * (y0 + y1), min(beam, 0.5 * (x1 - x0), 0.5 * (y1 - y0))
+
+
+def truth_half_width(cfg: AcquisitionConfig, n: int) -> float:
+    """Half-width [m] of truth plane ``n`` of ``cfg`` (see :func:`truth_frame`)."""
+    return truth_frame(cfg, n)[2]
+
+
+def _truth_grid(acq: Acquisition, n: int) -> CellGrid:
+    cfg = acq.cfg
+    cells = cfg.evaluation.cells
+    cx, cy, hw = truth_frame(cfg, n)
     pitch = 2 * hw / cells
-    return CellGrid((cx - hw, cy - hw), (pitch, pitch), (cells, cells), z, jitter=False)
+    return CellGrid((cx - hw, cy - hw), (pitch, pitch), (cells, cells), cfg.evaluation.planes[n], jitter=False)
 
 
 def _truth_tasks(acq: Acquisition, folder: Path, runner):

@@ -32,7 +32,7 @@ from nearfield.schema import Reader
 
 __all__ = ["Source", "SOURCES", "make_source", "source_names", "SlideProjector",
            "LambertianDisk", "LEDCluster", "Goniometric", "ReflectorFlashlight",
-           "test_pattern", "EmissionBounds"]
+           "resolution_chart", "EmissionBounds"]
 
 SOURCES: dict[str, type["Source"]] = {}
 
@@ -54,9 +54,10 @@ def make_source(r: Reader, base_dir: Path | None = None) -> "Source":
     return src
 
 
-def test_pattern(width: int = 96, height: int = 64) -> np.ndarray:
-    """The embedded default slide (H, W, 3) in [0, 1]: colour quadrants, a checker band,
-    a bright ring and a dark cross — sharp edges in both axes, so focus and parallax show."""
+def resolution_chart(width: int = 96, height: int = 64) -> np.ndarray:
+    """The embedded default slide (H, W, 3) in [0, 1], named ``"test_pattern"`` in configs:
+    colour quadrants, a checker band, a bright ring and a dark cross — sharp edges in both
+    axes, so focus and parallax show."""
     y, x = np.mgrid[0:height, 0:width]
     u = (x + 0.5) / width * 2 - 1
     v = 1 - (y + 0.5) / height * 2
@@ -85,10 +86,11 @@ def _rgb(r: Reader, key: str, default) -> tuple[float, float, float]:
 
 
 def _image(r: Reader, key: str, base_dir: Path, default: str) -> tuple[str, np.ndarray]:
-    """An RGB texture: ``"test_pattern"``, ``"none"`` (white) or an image file path."""
+    """An RGB texture: ``"test_pattern"`` (:func:`resolution_chart`), ``"none"`` (white) or
+    an image file path."""
     name = r.string(key, default)
     if name == "test_pattern":
-        return name, test_pattern()
+        return name, resolution_chart()
     if name == "none":
         return name, np.ones((1, 1, 3))
     path = (base_dir / name) if not Path(name).is_absolute() else Path(name)
@@ -197,7 +199,7 @@ class SlideProjector(Source):
     radiance: tuple = (1.0, 1.0, 1.0)
     lamp_nonuniformity: float = 0.0
     slide: str = "test_pattern"
-    image: np.ndarray = field(default_factory=test_pattern, repr=False, compare=False)
+    image: np.ndarray = field(default_factory=resolution_chart, repr=False, compare=False)
 
     @classmethod
     def from_config(cls, r, base_dir):

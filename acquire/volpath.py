@@ -40,7 +40,7 @@ Scene contents (all in the source frame; see "Units" for the length unit inside 
   source and the camera), ``diffuse`` of reflectance ``albedo`` or any BSDF dict
   (``screen_bsdf``, e.g. a non-Lambertian screen). Mitsuba's ``diffuse`` is one-sided: its
   front is the side the normal points to.
-* **Camera.** ``perspective`` with the pinhole of :class:`~nearfield.acquire.camera.CameraModel`:
+* **Camera.** ``perspective`` with the pinhole of :class:`~nearfield.camera.CameraModel`:
   horizontal fov 2·atan(W / 2f_x), principal point through ``principal_point_offset_x/y`` =
   ½ − (c_x + ½)/W, ½ − (c_y + ½)/H (OpenCV puts pixel centres at integers, Mitsuba at
   half-integers of film samples), pose ``look_at(position, look_at, up)``. Mitsuba's
@@ -80,15 +80,16 @@ import threading
 
 import numpy as np
 
+from nearfield.camera import CameraModel, check_extent
 from nearfield.errors import ConfigError
+from nearfield.mitsuba_emitter import black_bsdf, register_emitter
+from nearfield.seeds import pass_seed
 
-from .camera import CameraModel
-from .camera import _extent as _camera_extent
 from .estimator import SAMPLERS, CellQuads, cell_irradiance
 from .transmittance import FilterTransmittance
 
-__all__ = ["source_emitter_plugin", "setup_b_scene", "render_setup_b", "planned_setup_b",
-           "plate_opacity", "INTEGRATORS", "RENDER_SAMPLERS", "DEFAULT_MAX_LANES"]
+__all__ = ["source_emitter_plugin", "source_emitter", "load_with_kernel", "rigid_frame", "setup_b_scene",
+           "render_setup_b", "planned_setup_b", "plate_opacity", "INTEGRATORS", "RENDER_SAMPLERS", "DEFAULT_MAX_LANES"]
 
 #: integrators :func:`setup_b_scene` accepts (``path`` only to demonstrate DESIGN §11)
 INTEGRATORS = ("volpath", "path", "ptracer")
@@ -99,7 +100,6 @@ RENDER_SAMPLERS = ("independent", "multijitter", "stratified", "ldsampler", "ort
 DEFAULT_MAX_LANES = 1 << 28
 
 _lock = threading.Lock()
-_PLUGINS: dict[str, tuple[type, type]] = {}   # variant → (surface emitter, point emitter)
 _KERNELS: dict[str, object] = {}              # kernel handed to a plugin under construction
 _KEYS = itertools.count()
 
@@ -112,7 +112,7 @@ def source_emitter_plugin(mi):
     """Register (once per Mitsuba variant) and return the Python emitter class
     ``"nearfield_source"``: one emitting disk patch of a source kernel.
 
-    Properties: ``kernel`` (key of a kernel handed over by :func:`_source_emitter`),
+    Properties: ``kernel`` (key of a kernel handed over by :func:`source_emitter`),
     ``patch`` (patch index, passed to ``kernel.emitted``), ``radius`` [m], ``to_world``
     (the patch's *rigid* frame in scene units: its origin is the disk centre, its z axis
     the normal), ``units_per_metre`` (scene length unit) and Mitsuba's ``sampling_weight``.
@@ -141,13 +141,8 @@ def _point_emitter_plugin(mi):
 
 
 def _plugins(mi):
-    variant = mi.variant()
-    with _lock:
-        if variant not in _PLUGINS:
-            _PLUGINS[variant] = _define_plugins(mi)
-            mi.register_emitter("nearfield_source", lambda props: _PLUGINS[variant][0](props))
-            mi.register_emitter("nearfield_point_source", lambda props: _PLUGINS[variant][1](props))
-        return _PLUGINS[variant]
+    return (register_emitter(mi, "nearfield_source", _define_source_emitter),
+            register_emitter(mi, "nearfield_point_source", _define_point_emitter))
 
 
 def _take_kernel(props):
@@ -159,13 +154,13 @@ def _take_kernel(props):
                           "(build emitters through nearfield.acquire.volpath)") from None
 
 
-def _define_plugins(mi):
+def _define_source_emitter(mi, Base):
     import drjit as dr
-    # the variant's wavelength type (Color0f in RGB variants: no wavelengths to sample)
-    Wavelength = type(dr.zeros(mi.SurfaceInteraction3f).wavelengths)
 
-    class SourceEmitter(mi.Emitter):
+    class SourceEmitter(Base):
         """One disk patch of a source kernel (see :func:`source_emitter_plugin`)."""
+
+        LABEL = "NearfieldSourceEmitter"
 
         def __init__(self, props):
             super().__init__(props)
@@ -208,19 +203,10 @@ def _define_plugins(mi):
 
         def sample_direction(self, it, sample, active=True):
             p = self._point(sample)
-            n = self._vec(2)
-            v = p - it.p
-            dist2 = dr.squared_norm(v)
-            dist = dr.sqrt(dist2)
-            d = v / dr.maximum(dist, 1e-30)
-            cos = -dr.dot(d, n)
-            ok = active & (cos > 0) & (dist > 0)
-            ds = dr.zeros(mi.DirectionSample3f)
-            ds.p, ds.n, ds.uv, ds.time, ds.d, ds.dist = p, n, sample, it.time, d, dist
-            ds.delta = mi.Bool(False)
+            ds, dist2, cos = self.direction_to(it, p, self._vec(2), sample)
+            ok = active & (cos > 0) & (ds.dist > 0)
             ds.pdf = dr.select(ok, dist2 / dr.maximum(cos, 1e-30) * self._inv_area, 0.0)
-            ds.emitter = mi.EmitterPtr(self)
-            L = self._radiance(p, -d, ok)
+            L = self._radiance(p, -ds.d, ok)
             return ds, dr.select(ok, L / dr.maximum(ds.pdf, 1e-30), 0.0)
 
         def pdf_direction(self, it, ds, active=True):
@@ -233,10 +219,8 @@ def _define_plugins(mi):
             return self._radiance(ds.p, -ds.d, ok)
 
         def sample_position(self, time, sample, active=True):
-            ps = dr.zeros(mi.PositionSample3f)
-            ps.p, ps.n, ps.uv, ps.time = self._point(sample), self._vec(2), sample, time
-            ps.delta = mi.Bool(False)
-            ps.pdf = mi.Float(self._inv_area)
+            ps = self.position_sample(time, self._point(sample), self._vec(2), sample,
+                                      mi.Float(self._inv_area))
             return ps, dr.select(active, mi.Float(self._area), 0.0)
 
         def pdf_position(self, ps, active=True):
@@ -247,38 +231,33 @@ def _define_plugins(mi):
             local = mi.warp.square_to_cosine_hemisphere(sample3)
             w = self._vec(0) * local.x + self._vec(1) * local.y + self._vec(2) * local.z
             L = self._radiance(p, w, active & (local.z > 0))
-            # leave the patch's own surface, as SurfaceInteraction.spawn_ray does
-            o = p + self._vec(2) * ((1.0 + dr.max(dr.abs(p))) * mi.math.RayEpsilon)
-            ray = mi.Ray3f(o, w, time, dr.zeros(Wavelength))
-            return ray, L * (math.pi * self.area)
+            return self.spawn_ray(p, self._vec(2), w, time), L * (math.pi * self.area)
 
         def sample_wavelengths(self, si, sample, active=True):
             # the particle tracer hands over the world direction toward the sensor in si.wi
             w = dr.normalize(si.wi)
             ok = active & (dr.dot(w, self._vec(2)) > 0)
-            return dr.zeros(Wavelength), self._radiance(si.p, w, ok)
-
-        def pdf_wavelengths(self, wavelengths, active=True):
-            return dr.zeros(mi.Color3f)
+            return self.no_wavelengths(), self._radiance(si.p, w, ok)
 
         def bbox(self):
             c = self.frame_np[:3, 3]
             r = self.radius_np
             return mi.ScalarBoundingBox3f(mi.ScalarPoint3f(*(c - r)), mi.ScalarPoint3f(*(c + r)))
 
-        def traverse(self, callback):
-            pass
+        def describe(self):
+            return {"patch": self.patch, "centre": self.frame_np[:3, 3].tolist(),
+                    "normal": self.frame_np[:3, 2].tolist(), "radius": self.radius_np}
 
-        def parameters_changed(self, keys):
-            pass
+    return SourceEmitter
 
-        def to_string(self):
-            c = self.frame_np[:3, 3]
-            return (f"NearfieldSourceEmitter[patch={self.patch}, centre={c.tolist()}, "
-                    f"normal={self.frame_np[:3, 2].tolist()}, radius={self.radius_np}]")
 
-    class PointEmitter(mi.Emitter):
+def _define_point_emitter(mi, Base):
+    import drjit as dr
+
+    class PointEmitter(Base):
         """A point source kernel (``position``, ``intensity``) as a delta-position emitter."""
+
+        LABEL = "NearfieldPointEmitter"
 
         def __init__(self, props):
             super().__init__(props)
@@ -317,10 +296,7 @@ def _define_plugins(mi):
             return self._I(-ds.d, active) / dr.maximum(ds.dist * ds.dist, 1e-30)
 
         def sample_position(self, time, sample, active=True):
-            ps = dr.zeros(mi.PositionSample3f)
-            ps.p, ps.time, ps.uv = mi.Point3f(*self._p), time, sample
-            ps.pdf = mi.Float(1.0)
-            ps.delta = mi.Bool(True)
+            ps = self.position_sample(time, mi.Point3f(*self._p), None, sample, mi.Float(1.0), delta=True)
             return ps, dr.select(active, mi.Float(1.0), 0.0)
 
         def pdf_position(self, ps, active=True):
@@ -328,31 +304,21 @@ def _define_plugins(mi):
 
         def sample_ray(self, time, sample1, sample2, sample3, active=True):
             w = mi.warp.square_to_uniform_sphere(sample3)
-            ray = mi.Ray3f(mi.Point3f(*self._p), w, time, dr.zeros(Wavelength))
-            return ray, self._I(w, active) * (4.0 * math.pi)
+            return self.point_ray(mi.Point3f(*self._p), w, time), self._I(w, active) * (4.0 * math.pi)
 
         def sample_wavelengths(self, si, sample, active=True):
-            return dr.zeros(Wavelength), self._I(dr.normalize(si.wi), active)
-
-        def pdf_wavelengths(self, wavelengths, active=True):
-            return dr.zeros(mi.Color3f)
+            return self.no_wavelengths(), self._I(dr.normalize(si.wi), active)
 
         def bbox(self):
             return mi.ScalarBoundingBox3f(mi.ScalarPoint3f(*self.pos_np))
 
-        def traverse(self, callback):
-            pass
+        def describe(self):
+            return {"position": self.pos_np.tolist()}
 
-        def parameters_changed(self, keys):
-            pass
-
-        def to_string(self):
-            return f"NearfieldPointEmitter[position={self.pos_np.tolist()}]"
-
-    return SourceEmitter, PointEmitter
+    return PointEmitter
 
 
-def _load_with_kernel(mi, kernel, props: dict):
+def load_with_kernel(mi, kernel, props: dict):
     """Instantiate an emitter plugin that needs ``kernel`` (handed over by key)."""
     _plugins(mi)
     key = f"nearfield-kernel-{next(_KEYS)}"
@@ -365,10 +331,13 @@ def _load_with_kernel(mi, kernel, props: dict):
             _KERNELS.pop(key, None)
 
 
-def _source_emitter(mi, kernel, patch: int, centre, normal, radius: float, pmf: float, unit: float):
+def source_emitter(mi, kernel, patch: int, centre, normal, radius: float, pmf: float, unit: float):
+    """The ``"nearfield_source"`` emitter of ``kernel``'s patch ``patch`` (disk at ``centre``
+    [m], facing ``normal``, of ``radius`` [m]; ``sampling_weight`` = ``pmf``), in a scene
+    whose length unit is ``unit`` per metre."""
     T = mi.ScalarTransform4f
-    frame = T(_rigid_frame(centre, normal, unit))
-    return _load_with_kernel(mi, kernel, {"type": "nearfield_source", "patch": int(patch),
+    frame = T(rigid_frame(centre, normal, unit))
+    return load_with_kernel(mi, kernel, {"type": "nearfield_source", "patch": int(patch),
                                           "radius": float(radius), "to_world": frame,
                                           "units_per_metre": float(unit),
                                           "sampling_weight": float(pmf)})
@@ -391,7 +360,8 @@ def _rotation_z_to(normal) -> np.ndarray:
     return np.eye(3) + s * K + (1 - c) * (K @ K)
 
 
-def _rigid_frame(centre, normal, unit: float) -> np.ndarray:
+def rigid_frame(centre, normal, unit: float) -> np.ndarray:
+    """4×4 rigid frame at ``centre`` [m] (scaled to scene units) whose z axis is ``normal``."""
     M = np.eye(4)
     M[:3, :3] = _rotation_z_to(normal)
     M[:3, 3] = np.asarray(centre, np.float64) * unit
@@ -456,7 +426,7 @@ def _check_transmittance(t) -> FilterTransmittance:
 
 
 def _extent(name, extent):
-    x0, x1, y0, y1 = _camera_extent(extent, name)
+    x0, x1, y0, y1 = check_extent(extent, name)
     return (x0, x1), (y0, y1)
 
 
@@ -472,10 +442,6 @@ def _half_sizes(v):
 # --------------------------------------------------------------------------------------
 # the scene
 # --------------------------------------------------------------------------------------
-
-def _black():
-    return {"type": "diffuse", "reflectance": {"type": "rgb", "value": [0.0, 0.0, 0.0]}}
-
 
 def _rgb(values):
     return {"type": "rgb", "value": list(values)}
@@ -588,17 +554,17 @@ def setup_b_scene(mi, source, transmittance, *, z_s, plate_half_size, z_m, scree
             scene[f"flashlight_{k}"] = shape
     elif source.delta:
         unit = 1.0
-        scene["source"] = _load_with_kernel(mi, source.kernel(mi), {"type": "nearfield_point_source",
+        scene["source"] = load_with_kernel(mi, source.kernel(mi), {"type": "nearfield_point_source",
                                                                    "units_per_metre": unit})
     else:
         unit = 1.0
         kernel = source.kernel(mi)
         for k, (centre, normal, radius, pmf) in enumerate(kernel.patches):
-            M = _rigid_frame(centre, normal, unit)
+            M = rigid_frame(centre, normal, unit)
             scene[f"source_{k}"] = {
-                "type": "disk", "bsdf": _black(),
+                "type": "disk", "bsdf": black_bsdf(),
                 "to_world": T(M) @ T().scale([radius * unit, radius * unit, 1.0]),
-                "emitter": _source_emitter(mi, kernel, k, centre, normal, radius, pmf, unit)}
+                "emitter": source_emitter(mi, kernel, k, centre, normal, radius, pmf, unit)}
     if t.sign != "open":
         scene["plate"] = _plate(mi, t, z_s, half, plate_rgb, unit)
     bsdf = screen_bsdf if screen_bsdf is not None else {"type": "diffuse", "reflectance": _rgb(screen_rgb)}
@@ -609,14 +575,6 @@ def setup_b_scene(mi, source, transmittance, *, z_s, plate_half_size, z_m, scree
     scene["sensor"] = _sensor(mi, camera, spp, sampler, unit)
     scene["integrator"] = {"type": integrator, "max_depth": int(max_depth)}
     return mi.load_dict(scene)
-
-
-def _pass_seed(seed: int, k: int) -> int:
-    x = (int(seed) * 0x9E3779B97F4A7C15 + k * 0xD1B54A32D192ED03 + 0x632BE59BD9B4E019) & 0xFFFFFFFFFFFFFFFF
-    x ^= x >> 29
-    x = (x * 0xBF58476D1CE4E5B9) & 0xFFFFFFFFFFFFFFFF
-    x ^= x >> 32
-    return int(x & 0x7FFFFFFF)
 
 
 def render_setup_b(mi, scene, spp, seed, *, max_lanes: int = DEFAULT_MAX_LANES) -> np.ndarray:
@@ -635,7 +593,7 @@ def render_setup_b(mi, scene, spp, seed, *, max_lanes: int = DEFAULT_MAX_LANES) 
     passes = [spp // n_pass + (k < spp % n_pass) for k in range(n_pass)]   # near-equal passes
     total = np.zeros((H, W, 3))
     for k, n in enumerate(passes):
-        s = int(seed) if len(passes) == 1 else _pass_seed(seed, k)
+        s = int(seed) if len(passes) == 1 else pass_seed(seed, k)
         img = np.asarray(mi.render(scene, spp=int(n), seed=s), dtype=np.float64)
         total += img[..., :3] * n
     return total / spp

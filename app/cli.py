@@ -43,10 +43,11 @@ from nearfield.render.backends import RenderOptions, backend_names, create_backe
 from nearfield.render.gl.orbit import load_camera_path
 from nearfield.render.gl.renderer import GLOptions
 from nearfield.render.gl.viewer import Viewer, has_display, start_gui_import
-from nearfield.render.mitsuba_render import check_image, compare, render_truth, write_render
+from nearfield.render.mitsuba_render import check_image, compare, write_render
 from nearfield.render.scene import load_scene
 
 from .presets import default_scene
+from .truth_render import render_truth
 
 CONTEXT = {"help_option_names": ["-h", "--help"], "max_content_width": 100}
 #: exit status of a command stopped by Ctrl-C (128 + SIGINT, as shells report it)

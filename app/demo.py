@@ -28,11 +28,12 @@ from nearfield.process.evaluate import evaluate_plane, write_evaluation
 from nearfield.process.pipeline import process_dataset, report_summary
 from nearfield.render.backends import RenderOptions, create_backend
 from nearfield.render.gl.renderer import GLOptions
-from nearfield.render.mitsuba_render import compare, render_truth, write_render
+from nearfield.render.mitsuba_render import compare, write_render
 from nearfield.render.scene import load_scene
 
 from .cli import describe, filter_summary
 from .presets import presets_dir
+from .truth_render import render_truth
 
 
 def plot_bases(path: Path, tolerance: float = 1e-4) -> Path:

@@ -35,7 +35,8 @@ def main(argv=None) -> int:
     from nearfield.acquire.simulate import simulate
     from nearfield.app.demo import DEMO_SIZE
     from nearfield.process.pipeline import process_dataset
-    from nearfield.render.mitsuba_render import compare, render_model, render_truth
+    from nearfield.app.truth_render import render_truth
+    from nearfield.render.mitsuba_render import compare, render_model
     from nearfield.render.scene import load_scene
 
     tmp = tempfile.TemporaryDirectory()

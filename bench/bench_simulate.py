@@ -50,7 +50,8 @@ def fit_power(spps, errs):
 def part_a(full: bool) -> dict:
     from nearfield.acquire.config import load_config
     from nearfield.acquire.estimator import cell_irradiance
-    from nearfield.acquire.simulate import Acquisition, image_seed
+    from nearfield.acquire.simulate import Acquisition
+    from nearfield.seeds import image_seed
 
     cfg = load_config(ROOT / "configs" / "slide_projector_A.toml")
     acq = Acquisition(cfg)

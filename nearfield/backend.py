@@ -59,6 +59,7 @@ __all__ = [
     "llvm_available",
     "select_variant",
     "import_mitsuba",
+    "on_variant",
     "gl_renderer_info",
     "system_info",
     "format_system_info",
@@ -394,6 +395,8 @@ def select_variant(requested: str | None = None, *, spectral: bool = False) -> s
 
 
 _mi_lock = threading.RLock()
+#: callables run with the module after import_mitsuba sets a variant (:func:`on_variant`)
+_variant_hooks: list[Callable[[Any], None]] = []
 
 
 def import_mitsuba(variant: str | None = None, *, spectral: bool = False):
@@ -424,17 +427,21 @@ def import_mitsuba(variant: str | None = None, *, spectral: bool = False):
                     cause = cause.__cause__ or cause.__context__
                 msg = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
                 raise BackendError(f"cannot set Mitsuba variant {chosen!r}: {msg}") from exc
-        _register_plugins(mi)
+        for hook in list(_variant_hooks):
+            hook(mi)
         return mi
 
 
-def _register_plugins(mi) -> None:
-    """nearfield's Mitsuba plugins (the light-field emitter ``nearfield_lightfield``), for
-    the variant just set, so scene dicts and XML can name them without further calls."""
-    if not (mi.variant() or "").startswith(("llvm_", "cuda_")) or not mi.variant().endswith("_rgb"):
-        return            # the Python plugins are written for the JIT RGB variants
-    from nearfield.render.emitter import register
-    register(mi)
+def on_variant(hook: Callable[[Any], None]) -> None:
+    """Call ``hook(mi)`` after every variant :func:`import_mitsuba` sets, and at once when
+    a variant is set already: how a stage registers its Mitsuba plugins (the render stage's
+    light-field emitter) without the core knowing them. A hook is kept once."""
+    with _mi_lock:
+        if hook not in _variant_hooks:
+            _variant_hooks.append(hook)
+        mi = sys.modules.get("mitsuba")
+        if mi is not None and mi.variant() is not None:
+            hook(mi)
 
 
 # --------------------------------------------------------------------------- #

@@ -74,7 +74,7 @@ def check_float32_lengths(geo: "TwoPlaneGeometry", source: str, *, error=ConfigE
         chk(f"grid.{key}", getattr(g, key))
     for key in ("u0", "v0"):
         chk(f"grid.{key}", getattr(g, key), signed=True)
-    chk("grid (extent)", max(abs(g.u0 + (g.n_u - 1) * g.h_u), abs(g.v0 + (g.n_v - 1) * g.h_v)), signed=True)
+    chk("grid (extent)", max(abs(g.span_u[1]), abs(g.span_v[1])), signed=True)
     for key in ("pitch_s", "pitch_t"):
         chk(f"pixels.{key}", getattr(p, key))
     o = p.origins
@@ -139,6 +139,32 @@ class Grid:
 
     def centre(self, i, j) -> tuple[np.ndarray, np.ndarray]:
         return self.u0 + np.asarray(i) * self.h_u, self.v0 + np.asarray(j) * self.h_v
+
+    @property
+    def span_u(self) -> tuple[float, float]:
+        """(first, last) centre along u [m]: u0 and u0 + (n_u − 1)·h_u."""
+        return self.u0, self.u0 + (self.n_u - 1) * self.h_u
+
+    @property
+    def span_v(self) -> tuple[float, float]:
+        """(first, last) centre along v [m]: v0 and v0 + (n_v − 1)·h_v."""
+        return self.v0, self.v0 + (self.n_v - 1) * self.h_v
+
+    @property
+    def middle(self) -> tuple[float, float]:
+        """(u, v) of the middle of the grid [m] (what a config's ``grid.centre`` names)."""
+        return self.u0 + 0.5 * (self.n_u - 1) * self.h_u, self.v0 + 0.5 * (self.n_v - 1) * self.h_v
+
+    def support_box(self, support: float, i: int | None = None, j: int | None = None):
+        """((u_lo, u_hi), (v_lo, v_hi)) [m] covered by basis functions of half-width
+        ``support`` (units of h): of φ_ij alone when (i, j) is given, else of the whole grid
+        (the first centre − support·h to the last + support·h)."""
+        if i is not None:
+            u, v = (float(x) for x in self.centre(i, j))
+            return ((u - support * self.h_u, u + support * self.h_u),
+                    (v - support * self.h_v, v + support * self.h_v))
+        return ((self.u0 - support * self.h_u, self.u0 + (self.n_u - 1 + support) * self.h_u),
+                (self.v0 - support * self.h_v, self.v0 + (self.n_v - 1 + support) * self.h_v))
 
     def centres(self) -> np.ndarray:
         """(n_u, n_v, 2) array of c_ij."""

@@ -11,14 +11,14 @@ screen into screen radiance in known screen coordinates.
   Malik through ``cv2.createCalibrateDebevec``), for cameras whose curve is unknown. The
   table is known only **up to scale** (normalised to 1 at the middle code).
 * :func:`intrinsics_from_charuco` — K and the distortion from ChArUco shots (wraps
-  :func:`nearfield.acquire.camera.calibrate_intrinsics`).
+  :func:`nearfield.process.targets.calibrate_intrinsics`).
 * :func:`screen_homography` — screen plane (s, t) [m] → undistorted pixel coordinates, from
   the ArUco registration markers whose corner positions on the screen the manifest gives.
 * :func:`flat_field` — per-pixel gain (signal per second per unit screen radiance), i.e.
   vignetting × the camera's absolute gain, so that L_screen = rate / gain.
 * :func:`undistort_pixels` — distorted → undistorted (pinhole) pixel coordinates.
 
-Conventions are those of :mod:`nearfield.acquire.camera`: pixel coordinates (u, v) =
+Conventions are those of :mod:`nearfield.camera`: pixel coordinates (u, v) =
 (column, row) with the centre of pixel (r, c) at (c, r); OpenCV intrinsics K and distortion
 (k1, k2, p1, p2[, k3, …]). Images are (H, W, C) arrays (a 2D array is one channel).
 Everything is float64. Nothing here prints; bad input raises
@@ -34,8 +34,10 @@ from collections.abc import Mapping, Sequence
 import cv2
 import numpy as np
 
-from nearfield.acquire.camera import calibrate_intrinsics, charuco_board, detect_markers
+from nearfield.camera import charuco_board
 from nearfield.errors import ConfigError, FormatError, NumericalError
+
+from .targets import calibrate_intrinsics, detect_markers
 
 __all__ = ["MergeResult", "merge_brackets", "WEIGHTINGS", "exposure_rate", "hat_weights", "calibrate_response",
            "intrinsics_from_charuco", "screen_homography", "undistort_pixels", "flat_field",
@@ -459,7 +461,7 @@ def intrinsics_from_charuco(images, board_params: Mapping, *, fix_k3: bool = Tru
     Set it False for wide-angle lenses shot with many views that fill the frame.
 
     Returns (K (3, 3), dist (5,) = k1, k2, p1, p2, k3, rms reprojection error [px]); see
-    :func:`nearfield.acquire.camera.calibrate_intrinsics`, which does the work. Raises
+    :func:`nearfield.process.targets.calibrate_intrinsics`, which does the work. Raises
     FormatError for a bad board or mismatched images, NumericalError when the board is found
     in too few images."""
     board = _board(board_params, source)
@@ -521,7 +523,7 @@ def screen_homography(image, markers: Mapping, dictionary: str = "DICT_4X4_50", 
 
     markers: {id: (4, 2) corners (s, t) [m] on the screen plane, in ArUco corner order}
     (the manifest's calibration.registration.markers; string ids are fine). The markers are
-    detected (:func:`nearfield.acquire.camera.detect_markers`, sub-pixel corners); with K
+    detected (:func:`nearfield.process.targets.detect_markers`, sub-pixel corners); with K
     (and dist) the detected corners are undistorted (:func:`undistort_pixels`) and H maps
     (s, t, 1) to **undistorted** pixel coordinates of that K; without K it maps to raw pixel
     coordinates (right only for a distortion-free lens). H is fitted to all corners of the

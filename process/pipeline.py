@@ -26,13 +26,19 @@ from typing import Callable
 import numpy as np
 
 from nearfield import io
+from nearfield.basis import get_basis
 from nearfield.dataset import Dataset, load_dataset
+from nearfield.dual import make_dual
 from nearfield.errors import FormatError, NumericalError
 from nearfield.filters import SplitFilter
 from nearfield.model import LightFieldModel
 from nearfield.modelfile import save_model, storage_loss
+from nearfield.schema import Reader
 
-__all__ = ["process_dataset", "ProcessResult", "calibrated_images", "coefficients_from_images",
+from .setup_b import SetupBCalibration, manifest_block, optional_number
+
+__all__ = ["process_dataset", "ProcessResult", "calibrated_images", "CalibratedImages",
+           "coefficients_from_images",
            "report_summary", "pair_consistency", "read_report", "report_status", "report_path"]
 
 #: Smallest calibrated irradiance a split image's peak may have: float32's smallest normal
@@ -69,7 +75,6 @@ class ProcessResult:
 
 def _dark_frames(ds: Dataset) -> np.ndarray | None:
     """(K, H, W, C) float64 stack of the dark frames the manifest lists, read once."""
-    from nearfield.schema import Reader
     where = str(ds.root / "dataset.json")
     darks = Reader(ds.extra.get("calibration", {}), where, "calibration").list("dark", [])
     if not darks:
@@ -93,8 +98,7 @@ def _dark_frames(ds: Dataset) -> np.ndarray | None:
 
 def _sensor_number(ds: Dataset, key: str, **kw) -> float | None:
     """sensor.<key> of the manifest: None when absent or null, else a checked number."""
-    from .setup_b import _block, _opt      # the same manifest-block rules as setup B's
-    return _opt(_block(ds, "sensor"), key, None, **kw)
+    return optional_number(manifest_block(ds, "sensor"), key, None, **kw)   # setup B's rules
 
 
 def _exposure_a(ds: Dataset, img: np.ndarray, path) -> np.ndarray:
@@ -173,27 +177,33 @@ def _images_a(ds: Dataset, progress):
 # setup B
 # --------------------------------------------------------------------------------------
 
-def _images_b(ds: Dataset, progress):
-    from .setup_b import SetupBCalibration
-    cal = SetupBCalibration.from_dataset(ds)
-    for n, e in enumerate(ds.images):
-        E, stats = cal.irradiance(e)
-        if progress:
-            progress(n + 1, len(ds.images))
-        yield (e.index[0], e.index[1], e.sign), E, stats
-    calibrated_images.last_calibration = cal.summary()
+class CalibratedImages:
+    """The calibrated images of a dataset: iterating gives (i, j, sign), irradiance on the
+    M cells, stats for every image; once iterated, :attr:`calibration` holds the summary
+    of the camera calibration (setup B; empty for setup A)."""
+
+    def __init__(self, ds: Dataset, progress=None):
+        self.ds, self.progress = ds, progress
+        self.calibration: dict = {}
+
+    def __iter__(self):
+        ds, progress = self.ds, self.progress
+        if ds.setup == "A":
+            yield from _images_a(ds, progress)
+            return
+        cal = SetupBCalibration.from_dataset(ds)
+        for n, e in enumerate(ds.images):
+            E, stats = cal.irradiance(e)
+            if progress:
+                progress(n + 1, len(ds.images))
+            yield (e.index[0], e.index[1], e.sign), E, stats
+        self.calibration = cal.summary()
 
 
-def calibrated_images(ds: Dataset, progress=None):
-    """Calibrated irradiance on the M cells for every image of ``ds`` (generator)."""
-    calibrated_images.last_calibration = {}
-    if ds.setup == "A":
-        yield from _images_a(ds, progress)
-    else:
-        yield from _images_b(ds, progress)
-
-
-calibrated_images.last_calibration = {}
+def calibrated_images(ds: Dataset, progress=None) -> CalibratedImages:
+    """Calibrated irradiance on the M cells for every image of ``ds`` (see
+    :class:`CalibratedImages`)."""
+    return CalibratedImages(ds, progress)
 
 
 # --------------------------------------------------------------------------------------
@@ -315,7 +325,8 @@ def process_dataset(path, out_model=None, *, shift_invariant: bool = False, stor
     ds = load_dataset(path)
     images, stats, nbytes, variances = {}, [], 0, {}
     digests: dict[str, list] = {}
-    for key, E, st in calibrated_images(ds, progress):
+    calibrated = calibrated_images(ds, progress)
+    for key, E, st in calibrated:
         if not np.all(np.isfinite(E)):
             raise NumericalError(f"{ds.root}: image {key} has non-finite calibrated values")
         if key[2] != "signed":
@@ -337,7 +348,7 @@ def process_dataset(path, out_model=None, *, shift_invariant: bool = False, stor
     if shift_invariant:
         model = model.to_shift_invariant()
     noise = _noise_from_variances(ds, E, variances) if variances else dict(NO_NOISE_MODEL)
-    cal = {k: v for k, v in calibrated_images.last_calibration.items() if not k.startswith("_")}
+    cal = {k: v for k, v in calibrated.calibration.items() if not k.startswith("_")}
     rep = _report(ds, E, stats, cal, noise)
     rep["warnings"] += _identical_warnings(ds, digests)
     if ds.filter["split"]:
@@ -409,8 +420,6 @@ def _identical_warnings(ds: Dataset, digests: dict) -> list[str]:
 def _split_matrices(ds: Dataset, n: int, samples_per_h: int = 400):
     """1D (n, n) matrices P[i, k] = ⟨max(φ̃_i, 0), φ_k⟩ and N[i, k] = ⟨max(−φ̃_i, 0), φ_k⟩ of
     the dataset's dual (unit grid, midpoint rule on samples_per_h points per h: ~1e-5)."""
-    from nearfield.basis import get_basis
-    from nearfield.dual import make_dual
     b = get_basis(ds.filter["basis"])
     d = make_dual(b, ds.filter["dual_kind"], n, tolerance=ds.filter["tolerance"])
     ext = d.support + b.support

@@ -8,7 +8,7 @@ centre: every cell is sampled at supersample² stratified points of the screen p
 mapped to the camera image (homography to undistorted pixels, then OpenCV's distortion model
 forward), the image is looked up bilinearly there, and the samples are averaged.
 
-Pixel conventions are :mod:`nearfield.acquire.camera`'s: (u, v) = (column, row), the
+Pixel conventions are :mod:`nearfield.camera`'s: (u, v) = (column, row), the
 centre of pixel (r, c) at (c, r), the pixel covering [c − ½, c + ½] × [r − ½, r + ½].
 
 Output arrays are (n_t, n_s, C): **row l ↔ t_l increasing (row 0 = smallest t), column

@@ -20,14 +20,17 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from nearfield import io
+from nearfield.camera import SensorResponse
 from nearfield.dataset import Dataset, ImageEntry
-from nearfield.errors import FormatError
+from nearfield.errors import ConfigError, FormatError, NumericalError
+from nearfield.modelfile import table
+from nearfield.schema import Reader
 
 from .calibration import (exposure_rate, flat_field, intrinsics_from_charuco, merge_brackets,
                           screen_homography)
 from .resample import CellResampler, cells_of
 
-__all__ = ["SetupBCalibration"]
+__all__ = ["SetupBCalibration", "manifest_block", "optional_number"]
 
 
 def _read(ds: Dataset, name: str) -> np.ndarray:
@@ -43,14 +46,13 @@ def _read(ds: Dataset, name: str) -> np.ndarray:
     return img
 
 
-def _block(ds: Dataset, key: str):
+def manifest_block(ds: Dataset, key: str):
     """Reader over an optional manifest block (the blocks are written by simulate-acquire or
     a rig's own tool: every value process reads is checked, one-line FormatError)."""
-    from nearfield.schema import Reader
     return Reader(ds.extra.get(key, {}), str(ds.root / "dataset.json"), key)
 
 
-def _opt(r, key: str, default: float, **kw) -> float:
+def optional_number(r, key: str, default: float, **kw) -> float:
     """A number that may be absent or JSON null (meaning: not given)."""
     if not r.has(key) or r.raw(key) is None:
         return default
@@ -76,7 +78,6 @@ def _to_8bit(img: np.ndarray) -> np.ndarray:
 def _homography(img, markers, dictionary, K, dist, source):
     """screen → pixel homography; small markers (a low-resolution camera) are retried on the
     image upsampled ×2 (pixel centres: x_up = 2x + ½), then mapped back."""
-    from nearfield.errors import NumericalError
     try:
         return screen_homography(img, markers, dictionary, K, dist, source=source)
     except NumericalError:
@@ -105,9 +106,7 @@ class SetupBCalibration:
 
     @classmethod
     def from_dataset(cls, ds: Dataset) -> "SetupBCalibration":
-        from nearfield.modelfile import table
-        from nearfield.schema import Reader
-        cam, cal, scr = _block(ds, "camera"), _block(ds, "calibration"), _block(ds, "screen")
+        cam, cal, scr = manifest_block(ds, "camera"), manifest_block(ds, "calibration"), manifest_block(ds, "screen")
         where = ds.root / "dataset.json"
         if not cal.has("registration"):
             raise FormatError(f"{where}: calibration.registration: setup B needs a registration view of "
@@ -118,12 +117,10 @@ class SetupBCalibration:
         info = {}
         response = None
         if cam.has("response") and cam.raw("response") is not None:
-            from nearfield.acquire.camera import SensorResponse
-            from nearfield.errors import ConfigError
             r = table(cam, "response")
             try:
-                response = SensorResponse(r.integer("bit_depth"), r.string("curve"), _opt(r, "gamma", 2.2),
-                                          _opt(r, "full_well", 1.0), _opt(r, "black_level", 0.0)
+                response = SensorResponse(r.integer("bit_depth"), r.string("curve"), optional_number(r, "gamma", 2.2),
+                                          optional_number(r, "full_well", 1.0), optional_number(r, "black_level", 0.0)
                                           ).response_table()
             except ConfigError as e:   # the datasheet's own checks, reported against the manifest
                 raise FormatError(f"{where}: camera.response: {e}") from None
@@ -165,7 +162,7 @@ class SetupBCalibration:
         H, hrms = _homography(img, markers, reg.string("dictionary", "DICT_4X4_50"), K, dist,
                               str(ds.root / reg_file))
         info["homography_rms_px"] = float(hrms)
-        gain = _opt(cam, "radiance_gain", 1.0, positive=True)
+        gain = optional_number(cam, "radiance_gain", 1.0, positive=True)
         if cal.has("flat"):
             f = table(cal, "flat")
             flat_file = _file(f)
@@ -175,7 +172,7 @@ class SetupBCalibration:
             info["flat_field"] = "polynomial degree 8 fit of the flat shot"
         px = ds.geometry.pixels
         shape = (cam.integer("height", img.shape[0], minimum=1), cam.integer("width", img.shape[1], minimum=1))
-        info["_shot_noise_gain"] = _opt(cam, "shot_noise_gain", 0.0, minimum=0.0)
+        info["_shot_noise_gain"] = optional_number(cam, "shot_noise_gain", 0.0, minimum=0.0)
         rs = CellResampler(H, K if K is not None else np.eye(3), dist if dist is not None else np.zeros(5),
                            cells_of(px), shape, supersample=4, source=str(ds.root))
         cov = rs.coverage

@@ -74,10 +74,13 @@ from pathlib import Path
 
 import numpy as np
 
-from nearfield.errors import ConfigError, NearfieldError
+from nearfield.backend import import_mitsuba
+from nearfield.errors import ConfigError
+from nearfield.mitsuba_emitter import register_emitter
 from nearfield.model import LightFieldModel, check_float32_model
+from nearfield.modelfile import load_model
 
-__all__ = ["register", "emitter_dict", "load_scene_dict", "support_rectangle", "model_to_world",
+__all__ = ["register", "register_if_supported", "emitter_dict", "support_rectangle", "model_to_world",
            "alias_table", "PLUGIN_NAME"]
 
 PLUGIN_NAME = "nearfield_lightfield"
@@ -88,7 +91,6 @@ _TABLE = 1025
 _NEWTON = 8
 
 _lock = threading.Lock()
-_CLASSES: dict[str, type] = {}
 _MODELS: dict[str, LightFieldModel] = {}
 _KEYS = itertools.count()
 
@@ -137,10 +139,7 @@ def alias_table(weights) -> tuple[np.ndarray, np.ndarray, float]:
 
 def support_rectangle(model: LightFieldModel) -> tuple[float, float, float, float]:
     """(centre_u, centre_v, half_u, half_v) of the basis support on S [m]."""
-    g = model.geometry.grid
-    b = model.basis.support
-    lo_u, hi_u = g.u0 - b * g.h_u, g.u0 + (g.n_u - 1 + b) * g.h_u
-    lo_v, hi_v = g.v0 - b * g.h_v, g.v0 + (g.n_v - 1 + b) * g.h_v
+    (lo_u, hi_u), (lo_v, hi_v) = model.geometry.grid.support_box(model.basis.support)
     return 0.5 * (lo_u + hi_u), 0.5 * (lo_v + hi_v), 0.5 * (hi_u - lo_u), 0.5 * (hi_v - lo_v)
 
 
@@ -177,14 +176,12 @@ def _resolve_model(spec) -> LightFieldModel:
     with _lock:
         if key in _MODELS:
             return _MODELS[key]
-    from nearfield.modelfile import load_model
     return load_model(Path(key))
 
 
 def _mitsuba(mi):
     if mi is not None:
         return mi
-    from nearfield.backend import import_mitsuba
     return import_mitsuba(None)
 
 
@@ -197,47 +194,17 @@ def register(mi=None):
     variant) and return its class. Properties: ``model`` (a model-file path, or a key
     that :func:`emitter_dict` registered for an in-memory model), ``to_world`` (rigid,
     model frame → world), ``sample_reuse`` (bool, default true; false is an ablation of
-    the particle sampling) and Mitsuba's ``sampling_weight``."""
-    mi = _mitsuba(mi)
-    variant = mi.variant()
-    with _lock:
-        if variant not in _CLASSES:
-            _CLASSES[variant] = _define(mi)
-            cls = _CLASSES[variant]
-            mi.register_emitter(PLUGIN_NAME, lambda props: _instantiate(cls, props))
-        return _CLASSES[variant]
+    the particle sampling) and Mitsuba's ``sampling_weight``. Importing
+    :mod:`nearfield.render` registers it for the variant :func:`import_mitsuba` sets."""
+    return register_emitter(_mitsuba(mi), PLUGIN_NAME, _define)
 
 
-_PLUGIN_ERRORS: list = []
-
-
-def _instantiate(cls, props):
-    """``cls(props)``, remembering a library error for :func:`load_scene_dict`: Mitsuba's
-    parser turns any exception of a plugin constructor into a RuntimeError whose text
-    holds the whole Python traceback."""
-    try:
-        return cls(props)
-    except NearfieldError as e:
-        with _lock:
-            _PLUGIN_ERRORS.append(e)
-        raise
-
-
-def load_scene_dict(mi, scene_dict: dict):
-    """``mi.load_dict(scene_dict)``; a :class:`NearfieldError` raised while the
-    ``nearfield_lightfield`` plugin was built is re-raised as itself (one line), not as
-    Mitsuba's RuntimeError with a traceback inside."""
-    with _lock:
-        _PLUGIN_ERRORS.clear()
-    try:
-        return mi.load_dict(scene_dict)
-    except RuntimeError:
-        with _lock:
-            err = _PLUGIN_ERRORS.pop() if _PLUGIN_ERRORS else None
-            _PLUGIN_ERRORS.clear()
-        if err is not None:
-            raise err from None
-        raise
+def register_if_supported(mi) -> None:
+    """:func:`register` for ``mi``'s variant if the plugin runs there (the JIT RGB variants
+    its Dr.Jit code is written for); other variants are left alone."""
+    variant = mi.variant() or ""
+    if variant.startswith(("llvm_", "cuda_")) and variant.endswith("_rgb"):
+        register(mi)
 
 
 def emitter_dict(model_or_path, to_world=None, *, sampling_weight: float = 1.0,
@@ -285,9 +252,8 @@ def _colour_map(model: LightFieldModel) -> list[int]:
 # the plugin
 # --------------------------------------------------------------------------------------
 
-def _define(mi):
+def _define(mi, Base):
     import drjit as dr
-    Wavelength = type(dr.zeros(mi.SurfaceInteraction3f).wavelengths)
     Float, Int = mi.Float, mi.Int32
 
     def op(x):
@@ -299,8 +265,10 @@ def _define(mi):
             out = out * x + float(c)
         return out
 
-    class LightFieldEmitter(mi.Emitter):
+    class LightFieldEmitter(Base):
         """A light-field model on its S rectangle (see :mod:`nearfield.render.emitter`)."""
+
+        LABEL = "NearfieldLightFieldEmitter"
 
         def __init__(self, props):
             super().__init__(props)
@@ -525,20 +493,10 @@ def _define(mi):
             v = cv_sel + self._hv * self.inverse_cdf(sample.y)
             y = mi.Point3f(u, v, self._zs)
             pA = self._area_pdf(probs, y)
-            p = self._to_world_p(u, v)
-            n = self._axis(2)
-            vec = p - it.p
-            dist2 = dr.squared_norm(vec)
-            dist = dr.sqrt(dist2)
-            d = vec / dr.maximum(dist, 1e-30)
-            cos = -dr.dot(d, n)
-            ok = active & (cos > 0) & (dist > 0) & (pA > 0)
-            ds = dr.zeros(mi.DirectionSample3f)
-            ds.p, ds.n, ds.uv, ds.time, ds.d, ds.dist = p, n, mi.Point2f(u, v), it.time, d, dist
-            ds.delta = mi.Bool(False)
+            ds, dist2, cos = self.direction_to(it, self._to_world_p(u, v), self._axis(2), mi.Point2f(u, v))
+            ok = active & (cos > 0) & (ds.dist > 0) & (pA > 0)
             ds.pdf = dr.select(ok, pA * dist2 / dr.maximum(cos, 1e-30), 0.0)
-            ds.emitter = mi.EmitterPtr(self)
-            L = self._radiance_local(y, self._to_local_v(-d), ok)
+            L = self._radiance_local(y, self._to_local_v(-ds.d), ok)
             return ds, dr.select(ok, L / dr.maximum(ds.pdf, 1e-30), 0.0)
 
         def pdf_direction(self, it, ds, active=True):
@@ -561,10 +519,8 @@ def _define(mi):
             cu, cv, hu, hv = self._rect
             u = cu + (2.0 * sample.x - 1.0) * hu
             v = cv + (2.0 * sample.y - 1.0) * hv
-            ps = dr.zeros(mi.PositionSample3f)
-            ps.p, ps.n, ps.uv, ps.time = self._to_world_p(u, v), self._axis(2), sample, time
-            ps.delta = mi.Bool(False)
-            ps.pdf = dr.rcp(mi.Float(self._area))
+            ps = self.position_sample(time, self._to_world_p(u, v), self._axis(2), sample,
+                                      dr.rcp(mi.Float(self._area)))
             return ps, dr.select(active, mi.Float(self._area), 0.0)
 
         def pdf_position(self, ps, active=True):
@@ -626,19 +582,13 @@ def _define(mi):
         def sample_ray(self, time, sample1, sample2, sample3, active=True):
             u, v, s, t, w = self.sample_ray_local(sample1, sample2, sample3)
             d = dr.normalize(self._to_world_v(mi.Vector3f(s - u, t - v, self._d)))
-            p = self._to_world_p(u, v)
-            # leave the rectangle's own surface, as SurfaceInteraction.spawn_ray does
-            o = p + self._axis(2) * ((1.0 + dr.max(dr.abs(p))) * mi.math.RayEpsilon)
-            ray = mi.Ray3f(o, d, time, dr.zeros(Wavelength))
+            ray = self.spawn_ray(self._to_world_p(u, v), self._axis(2), d, time)
             weight = mi.Color3f(*(w[c] for c in self.cmap))
             return ray, dr.select(active, weight, 0.0)
 
         def sample_wavelengths(self, si, sample, active=True):
             # the particle tracer passes the world direction toward the sensor in si.wi
-            return dr.zeros(Wavelength), self._radiance_world(si.p, dr.normalize(si.wi), active)
-
-        def pdf_wavelengths(self, wavelengths, active=True):
-            return dr.zeros(mi.Color3f)
+            return self.no_wavelengths(), self._radiance_world(si.p, dr.normalize(si.wi), active)
 
         def bbox(self):
             cu, cv, hu, hv = self.rect_np
@@ -648,16 +598,10 @@ def _define(mi):
             return mi.ScalarBoundingBox3f(mi.ScalarPoint3f(*w.min(axis=0)),
                                           mi.ScalarPoint3f(*w.max(axis=0)))
 
-        def traverse(self, callback):
-            pass
-
-        def parameters_changed(self, keys):
-            pass
-
-        def to_string(self):
+        def describe(self):
             g = self.model.geometry
-            return (f"NearfieldLightFieldEmitter[kind={self.model.kind}, basis={self.model.basis.name}, "
-                    f"grid={g.grid.n_u}x{g.grid.n_v}, cells={g.pixels.n_s}x{g.pixels.n_t}, "
-                    f"channels={self.n_c}]")
+            return {"kind": self.model.kind, "basis": self.model.basis.name,
+                    "grid": f"{g.grid.n_u}x{g.grid.n_v}", "cells": f"{g.pixels.n_s}x{g.pixels.n_t}",
+                    "channels": self.n_c}
 
     return LightFieldEmitter

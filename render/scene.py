@@ -48,8 +48,8 @@ from pathlib import Path
 
 import numpy as np
 
-from nearfield import io
 from nearfield.errors import ConfigError
+from nearfield.extends import read_extending
 from nearfield.schema import Reader
 
 __all__ = ["Camera", "Material", "SceneObject", "Scene", "load_scene", "parse_scene",
@@ -234,23 +234,20 @@ def mesh_triangle_count(path) -> int:
 # parsing
 # --------------------------------------------------------------------------------------
 
-def _read_toml(path: Path, seen=()) -> dict:
-    data = io.read_toml(path, "scene")
-    base = data.pop("extends", None)
+def _resolve_meshes(data: dict, path: Path) -> None:
+    """Mesh files resolve relative to the file that names them."""
     objs = data.get("objects", [])
-    if isinstance(objs, list):   # mesh files resolve relative to the file that names them
+    if isinstance(objs, list):
         for o in objs:
             if isinstance(o, dict) and isinstance(o.get("file"), str):
                 o["file"] = str((path.parent / o["file"]).resolve())
-    if base is None:
-        return data
-    if not isinstance(base, str):
-        raise ConfigError(f"{path}: extends: expected a file name, got {base!r}")
-    bpath = (path.parent / base).resolve()
-    if bpath in seen:
-        raise ConfigError(f"{path}: extends: {base!r} includes itself")
-    out = copy.deepcopy(_read_toml(bpath, seen + (path.resolve(),)))
-    for k, v in data.items():
+
+
+def _merge_scene(base: dict, over: dict) -> dict:
+    """A scene over the one it extends: its objects are added to the base's, its tables
+    update the base's key by key, anything else replaces."""
+    out = copy.deepcopy(base)
+    for k, v in over.items():
         if k == "objects" and isinstance(v, list) and isinstance(out.get(k), list):
             out[k] = out[k] + v
         elif isinstance(v, dict) and isinstance(out.get(k), dict):
@@ -263,7 +260,8 @@ def _read_toml(path: Path, seen=()) -> dict:
 def load_scene(path) -> Scene:
     """Read and validate a scene file (see the module docstring)."""
     path = Path(path)
-    return parse_scene(_read_toml(path), str(path), path.parent)
+    return parse_scene(read_extending(path, "scene", merge=_merge_scene, prepare=_resolve_meshes),
+                       str(path), path.parent)
 
 
 def parse_scene(data: dict, source: str = "<scene>", base_dir: Path | None = None) -> Scene:

@@ -12,8 +12,8 @@ import pytest
 import tomli_w
 
 import nearfield  # noqa: F401
-from nearfield.acquire.config import (EFFECTS, UNSUPPORTED_EFFECTS, _read_toml, apply_overrides,
-                                      load_config, parse_config)
+from nearfield.acquire.config import (EFFECTS, UNSUPPORTED_EFFECTS, apply_overrides,
+                                      load_config, parse_config, read_config)
 from nearfield.acquire.planner import explain, make_plan
 from nearfield.errors import ConfigError
 
@@ -24,7 +24,7 @@ PRESET_CI = CONFIGS / "slide_projector_A.ci.toml"
 
 def base_data() -> dict:
     """The merged preset as plain data (a fresh copy each time)."""
-    return _read_toml(PRESET_CI)
+    return read_config(PRESET_CI)
 
 
 def parse(data, source="test.toml"):

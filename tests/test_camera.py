@@ -1,6 +1,7 @@
-"""Simulated camera of setup B (acquire/camera.py): projection and its exact inverse,
-pixel footprints on the screen plane, homography, area-filtered rendering, vignetting,
-sensor response and noise, ChArUco intrinsics and screen registration markers."""
+"""The camera of setup B (nearfield/camera.py; rendering: acquire/camera.py; detection:
+process/targets.py): projection and its exact inverse, pixel footprints on the screen plane,
+homography, area-filtered rendering, vignetting, sensor response and noise, ChArUco
+intrinsics and screen registration markers."""
 from __future__ import annotations
 
 import json
@@ -10,11 +11,11 @@ import cv2
 import numpy as np
 import pytest
 
-from nearfield.acquire.camera import (CURVES, CameraModel, SensorResponse, calibrate_intrinsics,
-                                      charuco_board, charuco_corners_local, charuco_views,
-                                      detect_charuco, detect_markers, registration_markers,
-                                      render_plane_texture)
+from nearfield.acquire.camera import charuco_views, render_plane_texture
+from nearfield.camera import (CURVES, CameraModel, SensorResponse, charuco_board, charuco_corners_local,
+                              registration_markers)
 from nearfield.errors import ConfigError, NumericalError
+from nearfield.process.targets import calibrate_intrinsics, detect_charuco, detect_markers
 from nearfield.schema import config_reader
 
 Z_M = 0.9                                        # screen plane [m]

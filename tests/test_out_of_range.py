@@ -246,7 +246,8 @@ def test_plugin_errors_reach_the_user_unwrapped(bad_models, tmp_path):
     as itself by load_scene_dict; the CLI maps Mitsuba's wrapped text too."""
     from nearfield.backend import import_mitsuba
     from nearfield.errors import FormatError
-    from nearfield.render.emitter import load_scene_dict, register
+    from nearfield.mitsuba_emitter import load_scene_dict
+    from nearfield.render.emitter import register
     mi = import_mitsuba(None)
     register(mi)
     d = {"type": "scene", "lamp": {"type": "rectangle", "emitter": {

@@ -1,15 +1,16 @@
 """Camera calibration for setup B (process/calibration.py): HDR merge of LDR brackets (hat
 weights, dark subtraction, saturation), response calibration (Debevec through OpenCV),
 intrinsics from ChArUco shots, the screen homography from registration markers, the flat
-field — each against a simulated camera whose truth is known (acquire/camera.py)."""
+field — each against a simulated camera whose truth is known (nearfield/camera.py,
+acquire/camera.py)."""
 from __future__ import annotations
 
 import cv2
 import numpy as np
 import pytest
 
-from nearfield.acquire.camera import (CameraModel, SensorResponse, charuco_board, charuco_views,
-                                      registration_markers, render_plane_texture)
+from nearfield.acquire.camera import charuco_views, render_plane_texture
+from nearfield.camera import CameraModel, SensorResponse, charuco_board, registration_markers
 from nearfield.errors import FormatError, NumericalError
 from nearfield.process.calibration import (MergeResult, calibrate_response, exposure_rate,
                                            flat_field, hat_weights, intrinsics_from_charuco,

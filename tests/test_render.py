@@ -1,5 +1,5 @@
-"""Scene files (render/scene.py), Mitsuba renders of models and of their original sources
-(render/mitsuba_render.py) and the ``nearfield render`` verb."""
+"""Scene files (render/scene.py), Mitsuba renders of models (render/mitsuba_render.py) and of
+their original sources (app/truth_render.py, acquire/truth.py) and the ``nearfield render`` verb."""
 from __future__ import annotations
 
 import shutil
@@ -9,8 +9,10 @@ import numpy as np
 import pytest
 from click.testing import CliRunner
 
-from nearfield.backend import import_mitsuba
+from nearfield.acquire.truth import RecordedKernel
 from nearfield.app.cli import main
+from nearfield.app.truth_render import render_truth
+from nearfield.backend import import_mitsuba
 from nearfield.errors import ConfigError
 from nearfield.io import read_image
 from nearfield.render import mitsuba_render as R
@@ -237,7 +239,7 @@ def test_truth_render_matches_model_render(projector, small_scene):
     after dividing by √2, so the coarse ci model's own error is below the noise); bound 15 %."""
     ds, model = projector
     kw = dict(spp=64, seed=0)
-    truth = R.render_truth(ds, small_scene, **kw)
+    truth = render_truth(ds, small_scene, **kw)
     img = R.render_model(model, small_scene, **kw)
     assert truth.mean() > 0 and img.mean() > 0
     rel, err = R.compare(img, truth)
@@ -275,7 +277,7 @@ def test_recorded_kernel_keeps_exactly_the_recorded_rays():
     p = p0 - 0.01 * w                             # the source sits a little before S
     for k, (px, col) in enumerate(((PixelMapping.fixed(grid, 10, 10, 0.1), 2),
                                    (PixelMapping.moving(grid, 2, 2, 0.1), 3))):
-        kern = R._RecordedKernel(mi, Unit(), TwoPlaneGeometry(0.0, 1.0, grid, px), 1.0)
+        kern = RecordedKernel(mi, Unit(), TwoPlaneGeometry(0.0, 1.0, grid, px), 1.0)
         assert len(kern.boxes) == (1 if k == 0 else 2)
         got = np.asarray(kern.emitted(p, mi.UInt32(0), w).x) > 0.5
         assert got.tolist() == [r[col] for r in rays], ("B", "A")[k]
@@ -305,27 +307,27 @@ def test_led_room_error_is_the_unrecorded_light(led, projector, small_scene):
     large model-vs-restricted error."""
     ds, model = led
     kw = dict(spp=256, seed=0)
-    full = R.render_truth(ds, small_scene, **kw)
-    rec = R.render_truth(ds, small_scene, recorded_only=True, **kw)
+    full = render_truth(ds, small_scene, **kw)
+    rec = render_truth(ds, small_scene, recorded_only=True, **kw)
     img = R.render_model(model, small_scene, **kw)
     assert R.compare(img, rec)[0] < 0.15
     assert R.compare(img, full)[0] > 0.22
     assert R.compare(rec, full)[0] > 0.22
     assert abs(rec.sum() / full.sum() - 0.746) < 0.02
     pds, _ = projector
-    p_full = R.render_truth(pds, small_scene, spp=16, seed=0)
-    p_rec = R.render_truth(pds, small_scene, spp=16, seed=0, recorded_only=True)
+    p_full = render_truth(pds, small_scene, spp=16, seed=0)
+    p_rec = render_truth(pds, small_scene, spp=16, seed=0, recorded_only=True)
     assert abs(p_rec.sum() / p_full.sum() - 1.0) < 1e-3
     with pytest.raises(ConfigError, match="recorded_only"):
-        R.render_truth(DATASETS / "flashlight_A", small_scene, spp=1, recorded_only=True)
+        render_truth(DATASETS / "flashlight_A", small_scene, spp=1, recorded_only=True)
 
 
 def test_truth_point_source_and_missing_config(small_scene, tmp_path):
     # the dataset carries its IES file (inputs/), so it renders from the folder alone
-    img = R.render_truth(DATASETS / "goniometric_A", small_scene, spp=4, seed=0, max_depth=2)
+    img = render_truth(DATASETS / "goniometric_A", small_scene, spp=4, seed=0, max_depth=2)
     assert np.all(np.isfinite(img)) and img.max() > 0
     with pytest.raises(ConfigError, match="no config.toml"):
-        R.render_truth(small_scene.parent, small_scene, spp=4)
+        render_truth(small_scene.parent, small_scene, spp=4)
 
 
 def test_flashlight_truth_matches_its_model(small_scene, tmp_path):
@@ -339,7 +341,7 @@ def test_flashlight_truth_matches_its_model(small_scene, tmp_path):
     shutil.copytree(DATASETS / "flashlight_A", ds)
     model = process_dataset(ds).model_path
     kw = dict(integrator="ptracer", spp=64, seed=0)
-    truth = R.render_truth(ds, small_scene, **kw)
+    truth = render_truth(ds, small_scene, **kw)
     img = R.render_model(model, small_scene, **kw)
     assert np.all(np.isfinite(truth)) and truth.min() >= 0 and truth.mean() > 0
     rel, _ = R.compare(img, truth)
@@ -348,7 +350,7 @@ def test_flashlight_truth_matches_its_model(small_scene, tmp_path):
     # the default integrator (path) is replaced by ptracer for this source: same image, up
     # to the order of ptracer's float32 atomic splats into the film, which follows the
     # threads (seen: 45 % of the pixels differing by ~1e-7 relative in 1 of 3 runs)
-    np.testing.assert_allclose(R.render_truth(ds, small_scene, spp=64, seed=0), truth,
+    np.testing.assert_allclose(render_truth(ds, small_scene, spp=64, seed=0), truth,
                                rtol=1e-5, atol=1e-6 * truth.max())
 
 

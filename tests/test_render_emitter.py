@@ -342,6 +342,26 @@ def test_plugin_is_registered_by_import_mitsuba(tmp_path):
     assert shape.emitter() is not None and nearfield.load_model(path).coefficients.shape == m.coefficients.shape
 
 
+@pytest.mark.parametrize("render_first", [True, False])
+def test_importing_the_render_stage_registers_the_plugin(tmp_path, render_first):
+    """The core knows no plugin: importing nearfield.render registers it, whether the
+    variant is set before or after (a fresh interpreter, so nothing else registered it)."""
+    import subprocess
+    import sys
+    from nearfield.modelfile import save_model
+    path = save_model(random_model("B", channels=("R", "G", "B")), tmp_path / "m.exr")
+    steps = ["import nearfield.render", "mi = import_mitsuba(None)"]
+    code = "\n".join(["from nearfield.backend import import_mitsuba",
+                      *(steps if render_first else steps[::-1]),
+                      "from nearfield.render.emitter import PLUGIN_NAME",
+                      f"shape = mi.load_dict({{'type': 'rectangle', 'emitter': {{'type': PLUGIN_NAME, "
+                      f"'model': {str(path)!r}}}}})",
+                      "print(type(shape.emitter()).__name__)"])
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
+    assert out.returncode == 0, out.stderr[-2000:]
+    assert out.stdout.strip() == "LightFieldEmitter"
+
+
 def _ld_fraction_below(em, model, kind, spp, groups, seed, fresh_independent=False):
     """Estimate of the flux emitted from u < a (a inside the grid) from ``groups``
     sequences of ``spp`` particles, as Mitsuba's ptracer draws them (sample1, sample2,

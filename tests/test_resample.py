@@ -1,6 +1,6 @@
 """Area-correct resampling of the screen into M cells (process/resample.py), against camera
-images rendered from known screen textures (acquire/camera.py): cell means of a smooth
-texture to O(pixel²), exactness for linear images, the point-sampling error it avoids on a
+images rendered from known screen textures (acquire/camera.py): cell means of a smooth texture
+to O(pixel²), exactness for linear images, the point-sampling error it avoids on a
 sharp texture, coverage at the image border, the lens model's fold, row order."""
 from __future__ import annotations
 
@@ -9,7 +9,8 @@ import math
 import numpy as np
 import pytest
 
-from nearfield.acquire.camera import CameraModel, render_plane_texture
+from nearfield.acquire.camera import render_plane_texture
+from nearfield.camera import CameraModel
 from nearfield.errors import ConfigError, FormatError, NumericalError
 from nearfield.geometry import Grid, PixelMapping
 from nearfield.process.resample import cells_of, resample_to_cells, screen_to_pixels

@@ -88,7 +88,7 @@ def test_setup_a_lambertian_disk_matches_independent_quadrature(disk_run):
     cfg, folder, _ = disk_run
     acq = Acquisition(cfg)
     ds = nearfield.load_dataset(folder)
-    from nearfield.acquire.simulate import image_seed
+    from nearfield.seeds import image_seed
     z2 = []
     for (i, j, sign) in [(1, 1, "positive"), (1, 1, "negative"), (0, 2, "positive")]:
         img = ds.read(ds.entry(i, j, sign)).astype(np.float64) / ds.entry(i, j, sign).exposures[0]
@@ -121,7 +121,7 @@ def test_rect_window_reaches_the_estimator_and_matches_the_quadrature(disk_run, 
     assert 'window = "rect"' in (folder / "config.toml").read_text()
     acq = Acquisition(cfg)
     ds, ds_tile = nearfield.load_dataset(folder), nearfield.load_dataset(folder_tile)
-    from nearfield.acquire.simulate import image_seed
+    from nearfield.seeds import image_seed
     z2 = []
     for (i, j, sign) in [(1, 1, "positive"), (1, 1, "negative"), (0, 2, "positive")]:
         e = ds.entry(i, j, sign)

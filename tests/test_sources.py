@@ -15,7 +15,7 @@ from nearfield.acquire.ies import read_ies
 from nearfield.acquire.sources import LED, SOURCES, Goniometric, LambertianDisk, LEDCluster  # noqa: I001
 from nearfield.acquire.sources import (
                                        ReflectorFlashlight, SlideProjector, make_source, source_names)
-from nearfield.acquire.sources import test_pattern as slide_pattern
+from nearfield.acquire.sources import resolution_chart as slide_pattern
 from nearfield.acquire.transmittance import FilterTransmittance
 from nearfield.backend import import_mitsuba
 from nearfield.errors import ConfigError

@@ -27,11 +27,11 @@ import pytest
 
 import nearfield  # noqa: F401  (configures libLLVM before Dr.Jit loads)
 from nearfield.acquire import volpath as vp
-from nearfield.acquire.camera import CameraModel
 from nearfield.acquire.ies import read_ies
 from nearfield.acquire.sources import Goniometric, LambertianDisk, LEDCluster, SlideProjector
 from nearfield.acquire.transmittance import FilterTransmittance
 from nearfield.backend import import_mitsuba
+from nearfield.camera import CameraModel
 from nearfield.dual import shift_invariant_dual
 from nearfield.errors import ConfigError
 from nearfield.filters import split_filter

@@ -11,7 +11,7 @@ from pathlib import Path
 
 import tomli_w
 
-from nearfield.acquire.config import _read_toml, apply_overrides, covered_box, load_config
+from nearfield.acquire.config import covered_box, load_config, read_config
 from nearfield.acquire.estimator import valid_sample_count
 from nearfield.basis import basis_names, get_basis
 from nearfield.errors import ConfigError
@@ -184,7 +184,7 @@ def resolve_acquisition(point: Point, pinned: list[str] | None = None):
     sb = get_basis(preset.filter.basis).support
     # the grid and basis the overrides ask for, before validation (a smaller support may not
     # cover the source until the grid is re-spaced)
-    raw = apply_overrides(_read_toml(Path(path)), over)
+    raw = read_config(path, over)
     basis = raw.get("filter", {}).get("basis", preset.filter.basis)
     if basis not in basis_names():
         basis = preset.filter.basis              # load_config below names the bad value

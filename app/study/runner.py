@@ -19,9 +19,10 @@ from nearfield.modelfile import load_model, save_model
 from nearfield.process import pipeline
 from nearfield.process.evaluate import evaluate_like, evaluate_plane, relative_l2
 from nearfield.render.backends import create_backend, cpu_seconds
-from nearfield.render.mitsuba_render import compare, render_truth
+from nearfield.render.mitsuba_render import compare
 from nearfield.render.scene import load_scene
 
+from ..truth_render import render_truth
 from .config import JOURNAL, JOURNAL_VERSION, RenderChoice, StudyConfig, load_study
 from .points import Point, acquisition_key, content_hash, expand, pinned_evaluation, resolve_acquisition
 from .report import write_report
