@@ -1,9 +1,9 @@
-"""bench/gl (issue 6): ms/frame of the one-pass GPU renderer against the seed's multi-pass
+"""bench/gl: ms/frame of the one-pass GPU renderer against the seed's multi-pass
 algorithm (SeedBaselineRenderer) in the same process, split into shadow and lighting passes,
 for (25 measures, 512², room.toml, 496 triangles) and (63 measures, 1024×768,
 room_detailed.toml, 7696 triangles), with the seed's approximation (lookup=centre) and the
-exact K-sample mode; plus the ms/frame of every option at the small size (the accuracy of
-each is measured by tests/test_render_gl.py against Mitsuba).
+exact K-sample mode; plus the ms/frame of every option at the small size
+(tests/test_render_gl.py checks the exact mode against Mitsuba and the model's irradiance).
 
 The one-pass renderer fills its depth texture array with one draw per layer (the default;
 "layered" = one instanced draw writing gl_Layer is timed too). Every timed frame re-renders

@@ -9,7 +9,6 @@ noise σ/√2, so rel noise(mean) = ‖a − b‖ / (2‖mean‖) = ‖a − b�
 """
 from __future__ import annotations
 
-import json
 import shutil
 from dataclasses import replace
 from pathlib import Path
@@ -164,25 +163,19 @@ def test_k_samples_converge_to_mitsuba_direct_lighting(beam_table, beam_referenc
     assert errs[-1] <= errs[0] and errs[1] <= errs[0]
 
 
-def test_every_approximation_error_is_measured(beam_table, beam_reference, tmp_path):
-    """The accuracy table: rel L2 vs Mitsuba direct lighting, recorded (JSON + print), not
-    asserted away (ms/frame: bench/bench_gl.py)."""
-    ref, noise = beam_reference
-    out = {"reference": f"mitsuba path max_depth=2, 2×{REF_SPP} spp, 24×18 px", "reference_noise": noise,
-           "modes": beam_table}
-    (tmp_path / "gl_accuracy.json").write_text(json.dumps(out, indent=1))
-    print(f"\nGL accuracy vs Mitsuba direct lighting (reference noise {noise:.3%}) -> {tmp_path / 'gl_accuracy.json'}")
-    for name, row in beam_table.items():
-        print(f"  {name:45s} rel L2 {row['rel_l2']:7.3%}")
+def test_every_approximation_is_finite_and_the_seed_baseline_equals_one_pass(beam_table):
+    """Every option variant renders a finite error against the Mitsuba reference (the table
+    itself, with timings, is bench/bench_gl.py's), and the seed's multi-pass structure
+    computes the one-pass image with the seed's options: equal to float32 round-off of the
+    summed passes (1e-4 of the reference's norm)."""
     assert all(np.isfinite(r["rel_l2"]) for r in beam_table.values())
-    # the seed's multi-pass structure computes the one-pass image with the seed's options
     seed_one = beam_table["seed options (centre, nearest, srgbe, hard)"]["rel_l2"]
     assert abs(beam_table["seed multi-pass baseline"]["rel_l2"] - seed_one) <= 1e-4
 
 
-def test_glossy_materials_against_mitsuba(ctx, projector, tmp_path_factory, tmp_path):
-    """roughplastic wall and rough-metal occluder: the remaining BSDF differences (smooth-
-    Fresnel transmittances instead of Mitsuba's rough tables) are measured and recorded."""
+def test_glossy_materials_against_mitsuba(ctx, projector, tmp_path_factory):
+    """roughplastic wall and rough-metal occluder against Mitsuba: within 1 % (the rough
+    tables' quadrature) plus 3σ of the reference's noise."""
     extra = """
 [[objects]]
 name = "glossy panel"
@@ -195,8 +188,6 @@ material = { type = "roughplastic", reflectance = [0.3, 0.5, 0.7], alpha = 0.2 }
     ref, noise = _reference(projector[1], scene, 1024)
     img = _render(ctx, scene, [projector[1]], lookup="samples", samples=64, supersample=8)
     err = _rel(img, ref)
-    print(f"glossy scene: rel L2 {err:.3%} (reference noise {noise:.3%})")
-    (tmp_path / "glossy.json").write_text(json.dumps({"rel_l2": err, "reference_noise": noise}))
     # the BSDFs are Mitsuba's formulas; what differs is the roughplastic tables' quadrature
     # (< 1 % of the diffuse part) and the tessellated ball's normals (not lit here)
     assert err <= 0.01 + 3 * noise
@@ -279,18 +270,13 @@ def test_unshadowed_k_samples_equal_model_irradiance(ctx, projector, tmp_path, n
     assert errs[-1] <= max(change, 1e-5)
     if name == "signed_small":
         assert (expected < 0).any() and (imgs[64] < 0).any()     # signed: nothing clamped
-    # the point-light approximations against the same exact irradiance: recorded
-    approx = {f"{lk} {flt}": _rel(_render(ctx, scene, [model], lookup=lk, filtering=flt, shadows="none"), expected)
-              for lk in ("centre", "footprint") for flt in ("linear", "nearest")}
-    print(name, "point-light approximations vs exact irradiance:", {k: f"{v:.3%}" for k, v in approx.items()})
-    (tmp_path / "approximations.json").write_text(json.dumps({"k_samples": dict(zip(ks, errs)), **approx}))
 
 
 # -- sRGBE -----------------------------------------------------------------------------------
 
 def test_srgbe_shader_decode_equals_numpy_codec(ctx):
     from nearfield import srgbe
-    from nearfield.render.gl.renderer import _compose
+    from nearfield.render.gl.renderer import compose_shader
     rng = np.random.default_rng(0)
     x = rng.normal(size=(4000, 3)) * np.exp2(rng.integers(-120, 120, size=(4000, 1)))
     x[:8] = 0.0
@@ -307,7 +293,7 @@ def test_srgbe_shader_decode_equals_numpy_codec(ctx):
     tex = ctx.texture((W, H), 4, buf.tobytes(), dtype="f1")
     out = ctx.texture((W, H), 4, dtype="f4")
     fbo = ctx.framebuffer([out])
-    vs = _compose("resolve_vs.glsl", {})
+    vs = compose_shader("resolve_vs.glsl", {})
     fs = ("#version 450 core\n" + srgbe.GLSL_DECODE +
           "layout(binding = 0) uniform sampler2D t;\nout vec4 o;\n"
           "void main() { o = vec4(srgbe_decode(texelFetch(t, ivec2(gl_FragCoord.xy), 0)), 1.0); }\n")

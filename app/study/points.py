@@ -5,17 +5,15 @@ from __future__ import annotations
 
 import hashlib
 import json
-import math
 from dataclasses import dataclass
-from pathlib import Path
 
 import tomli_w
 
-from nearfield.acquire.config import covered_box, load_config, read_config
+from nearfield.acquire.config import grid_from_table, load_config, read_config
 from nearfield.acquire.estimator import valid_sample_count
+from nearfield.acquire.simulate import truth_half_width
 from nearfield.basis import basis_names, get_basis
 from nearfield.errors import ConfigError
-from nearfield.geometry import Grid
 
 from .config import Choice, SourceSpec, StudyConfig
 
@@ -156,21 +154,9 @@ def resolution_overrides(cfg, n) -> list[str]:
 
 
 def truth_half_widths(cfg) -> list[float]:
-    """The half-width [m] of each truth plane simulate-acquire uses for ``cfg`` (the
-    region the acquisition records completely, within the beam: acquire.simulate)."""
-    if cfg.evaluation.half_width:
-        return list(cfg.evaluation.half_width)
-    b = cfg.source.bounds()
-    out = []
-    for z in cfg.evaluation.planes:
-        beam = b.radius + (z - b.z_min) * math.tan(min(b.max_angle, math.radians(60.0)))
-        box = covered_box(cfg, z)
-        if box is None:
-            out.append(beam)
-        else:
-            (x0, x1), (y0, y1) = box
-            out.append(min(beam, 0.5 * (x1 - x0), 0.5 * (y1 - y0)))
-    return out
+    """The half-width [m] of each truth plane simulate-acquire uses for ``cfg``
+    (:func:`nearfield.acquire.simulate.truth_half_width`)."""
+    return [truth_half_width(cfg, n) for n in range(len(cfg.evaluation.planes))]
 
 
 def resolve_acquisition(point: Point, pinned: list[str] | None = None):
@@ -188,12 +174,9 @@ def resolve_acquisition(point: Point, pinned: list[str] | None = None):
     basis = raw.get("filter", {}).get("basis", preset.filter.basis)
     if basis not in basis_names():
         basis = preset.filter.basis              # load_config below names the bad value
-    rg = raw.get("grid", {})
     try:
-        grid = Grid.centred(int(rg["n_u"]), int(rg["n_v"]), float(rg["h"]),
-                            tuple(float(x) for x in rg.get("centre", (0.0, 0.0))),
-                            h_v=float(rg.get("h_v", rg["h"])))
-    except (KeyError, TypeError, ValueError):
+        grid = grid_from_table(raw.get("grid", {}), str(path))
+    except ConfigError:
         grid = preset.grid                       # load_config below names the bad value
     if point.choice.grid or get_basis(basis).support != sb:
         # a grid density, or a basis of another support than the preset's: re-space the grid

@@ -15,6 +15,7 @@ from nearfield import io, srgbe
 from nearfield.acquire import simulate as sim
 from nearfield.dataset import load_dataset
 from nearfield.errors import BackendError, ConfigError, NearfieldError
+from nearfield.journal import Journal
 from nearfield.modelfile import load_model, save_model
 from nearfield.process import pipeline
 from nearfield.process.evaluate import evaluate_like, evaluate_plane, relative_l2
@@ -28,17 +29,16 @@ from .points import Point, acquisition_key, content_hash, expand, pinned_evaluat
 from .report import write_report
 
 
-class _Journal:
+class _Journal(Journal):
     """``DIR/journal.json``: finished acquisitions, models, truth renders, GL timings and
     points, each keyed by a content hash; rewritten atomically after every step."""
 
     SECTIONS = ("acquisitions", "models", "truths", "gl", "points")
 
     def __init__(self, path: Path):
-        self.path = path
-        self.data = {"version": JOURNAL_VERSION, **{k: {} for k in self.SECTIONS}}
-        if path.exists():
-            d = io.read_json(path)
+        super().__init__(path, {"version": JOURNAL_VERSION, **{k: {} for k in self.SECTIONS}})
+        if self.exists():
+            d = self.load()
             if d.get("version") != JOURNAL_VERSION:
                 raise ConfigError(f"{path}: journal version {d.get('version')!r}, this nearfield "
                                   f"writes {JOURNAL_VERSION}; use another output folder")
@@ -50,7 +50,7 @@ class _Journal:
 
     def put(self, section: str, key: str, rec: dict) -> None:
         self.data[section][key] = rec
-        io.write_json(self.path, self.data)
+        self.save()
 
 
 def images_done_time(marks, n_images, cpu: bool = False):

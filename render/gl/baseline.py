@@ -21,7 +21,7 @@ from __future__ import annotations
 from dataclasses import replace
 
 
-from .renderer import GLOptions, GLRenderer, _compose
+from .renderer import GLOptions, GLRenderer, compose_shader
 
 __all__ = ["SeedBaselineRenderer", "SEED_OPTIONS"]
 
@@ -71,19 +71,19 @@ class SeedBaselineRenderer(GLRenderer):
             elif v is not None:
                 v.release()
         super()._compile()
-        from .renderer import _attribs
+        from .renderer import vertex_attributes
         progs = {}
         for mat in self._batches:
             d = self._lighting_defines(mat)
             d["BASELINE"] = "1"
-            progs[mat] = ctx.program(vertex_shader=_compose("scene_vs.glsl", {}),
-                                     fragment_shader=_compose("lighting_fs.glsl", d))
+            progs[mat] = ctx.program(vertex_shader=compose_shader("scene_vs.glsl", {}),
+                                     fragment_shader=compose_shader("lighting_fs.glsl", d))
         self._res["b_progs"] = progs
-        sp = ctx.program(vertex_shader=_compose("shadow_vs.glsl", {}),
-                         fragment_shader=_compose("shadow_fs.glsl", {}))
+        sp = ctx.program(vertex_shader=compose_shader("shadow_vs.glsl", {}),
+                         fragment_shader=compose_shader("shadow_fs.glsl", {}))
         self._res["b_shadow_prog"] = sp
         self._res["b_shadow_vao"] = ctx.vertex_array(sp, [(self._res_geo["caster_vbo"], "3f", "in_pos")])
-        self._b_attribs = _attribs
+        self._b_attribs = vertex_attributes
         self._make_vaos()
 
     def _make_vaos(self):

@@ -146,7 +146,7 @@ def shader_source(name: str) -> str:
     return resources.files("nearfield.render.gl").joinpath("shaders", name).read_text(encoding="utf-8")
 
 
-def _compose(name: str, defines: dict[str, str]) -> str:
+def compose_shader(name: str, defines: dict[str, str]) -> str:
     from nearfield.srgbe import GLSL_DECODE
     head = "#version 450 core\n" + "".join(f"#define {k} {v}\n" for k, v in defines.items())
     return head + shader_source(name).replace("SRGBE_DECODE", GLSL_DECODE)
@@ -326,7 +326,7 @@ def _frustum(l, r, b, t, n, f) -> np.ndarray:
     return P
 
 
-def _attribs(prog, vbo):
+def vertex_attributes(prog, vbo):
     """(vbo, format, names…) for :data:`VERTEX_FORMAT`, skipping (padding over) the
     attributes the compiler dropped from ``prog``."""
     fmt, names = [], []
@@ -759,11 +759,11 @@ class GLRenderer:
         o = self._options
         progs = {}
         for mat in self._batches:
-            progs[mat] = ctx.program(vertex_shader=_compose("scene_vs.glsl", {}),
-                                     fragment_shader=_compose("lighting_fs.glsl", self._lighting_defines(mat)))
+            progs[mat] = ctx.program(vertex_shader=compose_shader("scene_vs.glsl", {}),
+                                     fragment_shader=compose_shader("lighting_fs.glsl", self._lighting_defines(mat)))
         self._res["progs"] = progs
-        self._res["depth_prog"] = ctx.program(vertex_shader=_compose("scene_vs.glsl", {}),
-                                              fragment_shader=_compose("depth_fs.glsl", {}))
+        self._res["depth_prog"] = ctx.program(vertex_shader=compose_shader("scene_vs.glsl", {}),
+                                              fragment_shader=compose_shader("depth_fs.glsl", {}))
         self._make_vaos()
         # only the shadow program this renderer's shadow pass draws with (start-up time:
         # every program costs a compile, on llvmpipe a slow one)
@@ -771,21 +771,21 @@ class GLRenderer:
             pass
         elif self.shadow_draws == "layered":
             if "GL_ARB_shader_viewport_layer_array" in ctx.extensions:   # no geometry shader
-                sp = ctx.program(vertex_shader=_compose("shadow_vs.glsl", {"LAYERED": "1", "VS_LAYER": "1"}),
-                                 fragment_shader=_compose("shadow_fs.glsl", {}))
+                sp = ctx.program(vertex_shader=compose_shader("shadow_vs.glsl", {"LAYERED": "1", "VS_LAYER": "1"}),
+                                 fragment_shader=compose_shader("shadow_fs.glsl", {}))
             else:
-                sp = ctx.program(vertex_shader=_compose("shadow_vs.glsl", {"LAYERED": "1"}),
-                                 geometry_shader=_compose("shadow_gs.glsl", {}),
-                                 fragment_shader=_compose("shadow_fs.glsl", {}))
+                sp = ctx.program(vertex_shader=compose_shader("shadow_vs.glsl", {"LAYERED": "1"}),
+                                 geometry_shader=compose_shader("shadow_gs.glsl", {}),
+                                 fragment_shader=compose_shader("shadow_fs.glsl", {}))
             self._res["shadow_prog"] = sp
             self._res["shadow_vao"] = ctx.vertex_array(sp, [(self._res_geo["caster_vbo"], "3f", "in_pos")])
         elif self._uses_onepass_shadows:
-            sp1 = ctx.program(vertex_shader=_compose("shadow_vs.glsl", {}),
-                              fragment_shader=_compose("shadow_fs.glsl", {}))
+            sp1 = ctx.program(vertex_shader=compose_shader("shadow_vs.glsl", {}),
+                              fragment_shader=compose_shader("shadow_fs.glsl", {}))
             self._res["shadow_prog1"] = sp1
             self._res["shadow_vao1"] = ctx.vertex_array(sp1, [(self._res_geo["caster_vbo"], "3f", "in_pos")])
-        rp = ctx.program(vertex_shader=_compose("resolve_vs.glsl", {}),
-                         fragment_shader=_compose("resolve_fs.glsl", {"SUPERSAMPLE": str(o.supersample)}))
+        rp = ctx.program(vertex_shader=compose_shader("resolve_vs.glsl", {}),
+                         fragment_shader=compose_shader("resolve_fs.glsl", {"SUPERSAMPLE": str(o.supersample)}))
         self._res["resolve_prog"] = rp
         self._res["resolve_vao"] = ctx.vertex_array(rp, [])
 
@@ -794,10 +794,10 @@ class GLRenderer:
         for key in ("vaos", "depth_vaos"):
             for v in (self._res.pop(key, None) or {}).values():
                 v.release()
-        self._res["vaos"] = {mat: ctx.vertex_array(p, [_attribs(p, self._scene_vbos[mat])])
+        self._res["vaos"] = {mat: ctx.vertex_array(p, [vertex_attributes(p, self._scene_vbos[mat])])
                              for mat, p in self._res["progs"].items()}
         dp = self._res["depth_prog"]
-        self._res["depth_vaos"] = {mat: ctx.vertex_array(dp, [_attribs(dp, vbo)])
+        self._res["depth_vaos"] = {mat: ctx.vertex_array(dp, [vertex_attributes(dp, vbo)])
                                    for mat, vbo in self._scene_vbos.items()}
         self._res_vaos_dirty = False
 
