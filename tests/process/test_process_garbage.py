@@ -16,7 +16,7 @@ from nearfield.errors import FormatError
 from nearfield.modelfile import save_model
 from nearfield.process.pipeline import process_dataset, read_report, report_path, report_status
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 COMMITTED = ROOT / "datasets_synthetic"
 NAME = "images/pos_02_02_positive.exr"
 

@@ -11,7 +11,7 @@ import pytest
 from nearfield.app import study as S
 from nearfield.errors import ConfigError, NearfieldError
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 PRESET = ROOT / "configs" / "slide_projector_A.ci.toml"
 PRESET_B = ROOT / "configs" / "slide_projector_B.ci.toml"
 SCENE = ROOT / "configs" / "scenes" / "room.toml"

@@ -20,10 +20,10 @@ from nearfield import io
 from nearfield.app.cli import main
 from nearfield.modelfile import ATTRIBUTE, save_model
 
-sys.path.insert(0, str(Path(__file__).parent))
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from conftest import random_model  # noqa: E402
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 CONFIGS = ROOT / "configs"
 SCENES = CONFIGS / "scenes"
 DATASETS = ROOT / "datasets_synthetic"

@@ -20,7 +20,7 @@ from nearfield.render.scene import SPHERE_TRIANGLES, load_scene, mesh_triangle_c
 
 mi = import_mitsuba(None)
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 SCENES = ROOT / "configs" / "scenes"
 DATASETS = ROOT / "datasets_synthetic"
 

@@ -19,7 +19,7 @@ from nearfield.render.gl import orbit as O
 from nearfield.render.gl.viewer import (NEGATIVE_RGB, NEUTRAL_RGB, POSITIVE_RGB, auto_exposure,
                                         signed_colormap, srgb_oetf, tonemap)
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 SCENES = ROOT / "configs" / "scenes"
 DATASETS = ROOT / "datasets_synthetic"
 RNG = np.random.default_rng(6)

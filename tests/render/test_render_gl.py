@@ -19,7 +19,7 @@ from click.testing import CliRunner
 
 from nearfield.errors import ConfigError
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 SCENES = ROOT / "configs" / "scenes"
 DATASETS = ROOT / "datasets_synthetic"
 

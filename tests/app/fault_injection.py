@@ -10,10 +10,10 @@ just before or just after the n-th one. Afterwards:
 * process: the model file is the old one or the complete new one, and its report is either
   in step with it (it records the model's hash) or recognised as stale.
 
-    python tests/fault_injection.py            # sweep every rename of a small simulate and process run
+    python tests/app/fault_injection.py            # sweep every rename of a small simulate and process run
 
 prints, per area, the kills tried and how many were handled cleanly (exit status 1 if any
-was not). ``tests/test_faults.py`` runs a sample of these in ``make test`` and the whole
+was not). ``tests/app/test_faults.py`` runs a sample of these in ``make test`` and the whole
 sweep as a slow test.
 """
 from __future__ import annotations
@@ -28,7 +28,7 @@ import sys
 import tempfile
 from pathlib import Path
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 DISK_PRESET = ROOT / "configs" / "lambertian_disk_A.ci.toml"
 #: a 2×2-position acquisition with a 6×6 sensor and one truth plane: ~20 renames in ~10 s
 TINY_SETS = ["--set", "grid.n_u=2", "--set", "grid.n_v=2", "--set", "grid.h=0.03",

@@ -304,7 +304,7 @@ def test_setup_b_default_plan_is_projection_not_volpath(tmp_path, monkeypatch):
         raise AssertionError("the default setup-B plan must not path-trace the camera")
     monkeypatch.setattr(volpath, "render_setup_b", forbidden)
     monkeypatch.setattr(volpath, "setup_b_scene", forbidden)
-    root = Path(__file__).resolve().parents[1] / "configs"
+    root = Path(__file__).resolve().parents[2] / "configs"
     cfg = load_config(root / "slide_projector_B.ci.toml",
                       ["grid.n_u=5", "grid.n_v=5", "camera.width=32", "camera.height=24",
                        "effects.camera_distortion=true",
@@ -331,7 +331,7 @@ def test_setup_b_default_plan_is_projection_not_volpath(tmp_path, monkeypatch):
 def test_stray_light_plans_volpath():
     from nearfield.acquire.config import load_config
     from nearfield.acquire.planner import explain, make_plan
-    root = Path(__file__).resolve().parents[1] / "configs"
+    root = Path(__file__).resolve().parents[2] / "configs"
     cfg = load_config(root / "lambertian_disk_B.ci.toml", ["effects.stray_light=true"])
     plan = make_plan(cfg)
     assert plan.estimator == "volpath" and plan.camera == "path traced"
@@ -343,7 +343,7 @@ def test_stray_light_plans_volpath():
 @pytest.mark.slow
 def test_stray_light_adds_light_through_volpath(tmp_path):
     from nearfield.acquire.config import load_config
-    root = Path(__file__).resolve().parents[1] / "configs"
+    root = Path(__file__).resolve().parents[2] / "configs"
     over = ["camera.width=24", "camera.height=18", "simulation.spp=64", "simulation.truth_spp=16",
             "simulation.truth_noise=0.2", "evaluation.cells=4", "screen.plate_albedo=0.8",
             "simulation.estimator=volpath"]
@@ -355,7 +355,7 @@ def test_stray_light_adds_light_through_volpath(tmp_path):
     assert b.sum() > 1.005 * a.sum()
 
 
-COMMITTED = Path(__file__).resolve().parents[1] / "datasets_synthetic"
+COMMITTED = Path(__file__).resolve().parents[2] / "datasets_synthetic"
 
 
 @pytest.mark.parametrize("name", sorted(p.name for p in COMMITTED.iterdir() if (p / "dataset.json").is_file()))

@@ -21,7 +21,7 @@ from nearfield.backend import import_mitsuba
 from nearfield.errors import ConfigError
 from nearfield.schema import Reader
 
-CONFIGS = Path(__file__).resolve().parent.parent / "configs"
+CONFIGS = Path(__file__).resolve().parents[2] / "configs"
 IES = "ies/downlight_example.ies"
 F32 = float(np.finfo(np.float32).eps)
 

@@ -17,7 +17,7 @@ from nearfield.acquire.config import (EFFECTS, UNSUPPORTED_EFFECTS, apply_overri
 from nearfield.acquire.planner import explain, make_plan
 from nearfield.errors import ConfigError
 
-CONFIGS = Path(__file__).resolve().parent.parent / "configs"
+CONFIGS = Path(__file__).resolve().parents[2] / "configs"
 PRESET = CONFIGS / "slide_projector_A.toml"
 PRESET_CI = CONFIGS / "slide_projector_A.ci.toml"
 

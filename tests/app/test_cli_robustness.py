@@ -28,7 +28,7 @@ from nearfield import io
 from nearfield.app.cli import main
 from nearfield.modelfile import ATTRIBUTE
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 DATASETS = ROOT / "datasets_synthetic"
 CONFIGS = ROOT / "configs"
 SCENE = CONFIGS / "scenes" / "room.toml"

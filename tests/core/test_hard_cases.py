@@ -470,7 +470,7 @@ def wide_range_dataset(tmp_path_factory):
     from nearfield.acquire.config import load_config
     from nearfield.acquire.simulate import simulate
     from pathlib import Path
-    root = Path(__file__).resolve().parents[1]
+    root = Path(__file__).resolve().parents[2]
     cfg = load_config(root / "configs" / "lambertian_disk_A.ci.toml",
                       ["source.radiance=[1e10, 1e-10, 1.0]", "grid.n_u=3", "grid.n_v=3",
                        "sensor.n_s=8", "sensor.n_t=8", "simulation.spp=4",
@@ -781,7 +781,7 @@ def test_gpu_float16_storage_scales_instead_of_overflowing(tmp_path):
         pytest.skip(f"no OpenGL 4.5 context: {e}")
     from nearfield.render.gl.renderer import GLOptions, GLRenderer
     from nearfield.render.scene import load_scene
-    root = Path(__file__).resolve().parents[1]
+    root = Path(__file__).resolve().parents[2]
     import shutil
     shutil.copytree(root / "datasets_synthetic" / "lambertian_disk_A", tmp_path / "ds")
     m = process_dataset(tmp_path / "ds", tmp_path / "m.exr").model

@@ -21,7 +21,7 @@ from nearfield.render.backends import (GLBackend, MitsubaBackend, RenderOptions,
 
 from conftest import random_model
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 
 
 def test_the_registry_names_every_back_end_and_refuses_others():

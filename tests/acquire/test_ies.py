@@ -14,7 +14,7 @@ from nearfield.acquire.ies import (FEET, IESProfile, isotropic_profile, profile_
                                    read_ies, table_lookup, write_ies)
 from nearfield.errors import FormatError
 
-EXAMPLE = Path(__file__).resolve().parents[1] / "configs" / "ies" / "downlight_example.ies"
+EXAMPLE = Path(__file__).resolve().parents[2] / "configs" / "ies" / "downlight_example.ies"
 HYP = settings(max_examples=25, deadline=None,
                suppress_health_check=[HealthCheck.function_scoped_fixture])
 

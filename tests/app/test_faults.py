@@ -27,7 +27,7 @@ from nearfield import io
 from nearfield.app.cli import main
 from nearfield.errors import FormatError
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 DATASETS = ROOT / "datasets_synthetic"
 SCENE = ROOT / "configs" / "scenes" / "room.toml"
 DISK_PRESET = ROOT / "configs" / "lambertian_disk_A.ci.toml"

@@ -16,7 +16,7 @@ from nearfield.app.cli import main
 from nearfield.process.evaluate import evaluate_plane
 from nearfield.process.pipeline import process_dataset
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 COMMITTED = ROOT / "datasets_synthetic"
 
 

@@ -533,7 +533,7 @@ def test_rect_window_bad_value_and_config(mi, bell):
 
     from nearfield.acquire.config import load_config
     from nearfield.acquire.planner import make_plan
-    cfg_path = Path(__file__).resolve().parents[1] / "configs" / "slide_projector_A.toml"
+    cfg_path = Path(__file__).resolve().parents[2] / "configs" / "slide_projector_A.toml"
     base = load_config(cfg_path)
     assert base.simulation.window == "tile" and "window" not in base.to_dict()["simulation"]
     rect = load_config(cfg_path, ['simulation.window="rect"'])
