@@ -3,7 +3,7 @@ algorithm (SeedBaselineRenderer) in the same process, split into shadow and ligh
 for (25 measures, 512², room.toml, 496 triangles) and (63 measures, 1024×768,
 room_detailed.toml, 7696 triangles), with the seed's approximation (lookup=centre) and the
 exact K-sample mode; plus the ms/frame of every option at the small size
-(tests/test_render_gl.py checks the exact mode against Mitsuba and the model's irradiance).
+(tests/render/test_render_gl.py checks the exact mode against Mitsuba and the model's irradiance).
 
 The one-pass renderer fills its depth texture array with one draw per layer (the default;
 "layered" = one instanced draw writing gl_Layer is timed too). Every timed frame re-renders
@@ -113,7 +113,7 @@ def main(argv=None) -> int:
               f"baseline / one-pass centre (float32, linear, pcf) {res['speedup_onepass_centre']:.2f}×; "
               f"seed on a 2003 GPU: {SEED_FPS[0]}–{SEED_FPS[1]} fps", flush=True)
         out["configs"][name] = res
-    # ms/frame of every option at the small configuration (errors: tests/test_render_gl.py)
+    # ms/frame of every option at the small configuration (errors: tests/render/test_render_gl.py)
     modes = {"samples K=1": dict(samples=1), "samples K=4": dict(samples=4), "samples K=16": dict(samples=16),
              "samples K=64": dict(samples=64), "samples K=16 nearest": dict(samples=16, filtering="nearest"),
              "centre": dict(lookup="centre"), "centre nearest": dict(lookup="centre", filtering="nearest"),

@@ -24,7 +24,7 @@ shift-invariant model the integrand carries the extra factor G(y, s(y)) = Δz⁴
 factor: relative error O((h/subdivisions)²/r²)). Points with z ≤ z_s receive 0; points
 closer to S than 1e-9·d are evaluated at Δz = 1e-9·d (E is continuous there).
 
-Limits at grazing geometry (all finite, never Inf/NaN; tested in tests/test_hard_cases.py):
+Limits at grazing geometry (all finite, never Inf/NaN; tested in tests/core/test_hard_cases.py):
 
 * x → S from above (Δz → 0⁺), normal −z: E(x) → the exitance of the exact model at the
   foot point, Σ_ijkl L_ijkl φ_ij(x)·A_kl (every ray leaving that point reaches some

@@ -49,7 +49,7 @@ BOARD_KEYS = ("squares_x", "squares_y", "square_length", "marker_length", "dicti
 # Debevec calibration: samples handed to OpenCV (a square number: see _debevec) and the
 # smoothness weight λ of its objective. OpenCV solves the dense system by SVD, so the cost
 # grows as samples³ (≈0.2 s at 484, ≈15 s at 2000); ~500 samples stratified over the codes
-# recover an 8-bit sRGB curve to ~1 % over the mid codes (tests/test_process_calibration.py).
+# recover an 8-bit sRGB curve to ~1 % over the mid codes (tests/process/test_process_calibration.py).
 _DEBEVEC_SAMPLES = 484
 _DEBEVEC_LAMBDA = 50.0
 _MIN_SAMPLES = 64
