@@ -1,4 +1,4 @@
-"""Accuracy of acquired models (issue 4 figures): simulate → process → evaluate against the
+"""Accuracy of acquired models: simulate → process → evaluate against the
 truth on every evaluation plane, for presets at two or more grid densities, exact and
 shift-invariant models. Not a speed benchmark (it is not run by `make bench`); it writes
 bench/results/accuracy_process.json and prints a table.

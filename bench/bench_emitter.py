@@ -1,4 +1,4 @@
-"""bench/emitter (issue 5): the light-field emitter's ``sample_ray`` costs the same whatever
+"""bench/emitter: the light-field emitter's ``sample_ray`` costs the same whatever
 the model size (alias table: O(1) per particle). Rays per second for a 5×5×64² and a
 9×7×300² model (RGB, signed coefficients), timed interleaved in the same process (medians
 of 9 rounds); the ratio should be near 1 (target: within 20 %).

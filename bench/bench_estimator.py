@@ -1,5 +1,5 @@
 """bench/estimator: equal-noise speed-up of simulation.window = "rect" over the default
-"tile" window strategy of the direct estimator (issue 3), on a reduced slide-projector run.
+"tile" window strategy of the direct estimator, on a reduced slide-projector run.
 
 Reduced run: configs/slide_projector_A.toml (9×7 split, 300×300 sensor at 0.9 m), but only
 the four probe images bench_simulate.py uses — centre ±, (1, 1)+ and (n_u−2, n_v−2)− — at

@@ -1,4 +1,4 @@
-"""bench/process (issue 4): processing throughput of the full 9×7 split setup-B dataset
+"""bench/process: processing throughput of the full 9×7 split setup-B dataset
 (configs/slide_projector_B.toml: 640×480 camera, 3 LDR brackets, every camera effect on),
 in input megapixels per second, against a plain numpy read-modify-write pass over the same
 files in the same run (read each image, scale it, write it back out), and the peak memory

@@ -1,4 +1,4 @@
-"""bench/render (issue 5): the room scene lit by the slide-projector model against the same
+"""bench/render: the room scene lit by the slide-projector model against the same
 room lit by the true source (relative L2 at equal spp, and the time each takes), and NEE
 (`path`) against `ptracer` noise at equal time. Model: the projector at the demo size
 (7×7, 96² px), simulated and processed first. 160×120 pixels.

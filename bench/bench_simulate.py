@@ -1,4 +1,4 @@
-"""bench/simulate (issue 3): what a simulated acquisition costs at a given accuracy.
+"""bench/simulate: what a simulated acquisition costs at a given accuracy.
 
 (a) The 9×7, split, 300×300 slide-projector acquisition (configs/slide_projector_A.toml)
     at ≤ 1 % per-pixel relative RMS noise (DESIGN §10: against a high-spp reference, over

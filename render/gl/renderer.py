@@ -1,4 +1,4 @@
-"""One-pass moderngl renderer of scenes lit by light-field models (DESIGN §8, issue 6).
+"""One-pass moderngl renderer of scenes lit by light-field models (DESIGN §8).
 
 Each measure ij of each model is a projective-textured light at c_ij with its own shadow
 map (one layer of a GL_DEPTH_COMPONENT32F texture array, all layers filled by one

@@ -1,5 +1,5 @@
 """simulate-acquire end to end: physics of the images, split filters, determinism, resume,
-and one-line errors for bad configs (issue 3)."""
+and one-line errors for bad configs."""
 from __future__ import annotations
 
 import copy

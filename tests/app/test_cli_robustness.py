@@ -1,4 +1,4 @@
-"""Every CLI verb given truncated files, NaN pixels, wrong shapes and random bytes (issue 7):
+"""Every CLI verb given truncated files, NaN pixels, wrong shapes and random bytes:
 one line ``error: …`` on stderr (no traceback), exit status 2, and nothing written (the
 output file or folder is absent, the input folder unchanged).
 

@@ -1,4 +1,4 @@
-"""Hard cases that stay numerically stable (issue 7): ill-conditioned duals, E⁺ ≈ E⁻
+"""Hard cases that stay numerically stable: ill-conditioned duals, E⁺ ≈ E⁻
 cancellation, dynamic range 1e-10 … 1e10, grazing geometry, degenerate models.
 
 Tolerances come from the arithmetic: float64 unit roundoff u = 2⁻⁵³ (EPS = 2u), float32
@@ -137,7 +137,7 @@ def test_regularised_dual_reports_the_tikhonov_error_it_has():
 def test_shift_invariant_dual_refuses_an_unreachable_tolerance_quickly():
     # condition 4e5 < 1e8, so the Gram check passes, but the dual decays so slowly that no
     # truncation ≤ 400 reaches 1e-4: a lower bound on the error is reported, from one
-    # solve (the old scan took ~20 s here), naming the condition number.
+    # solve (not a scan over truncations, ~20 s here), naming the condition number.
     basis = _box_of_width(2 - 1e-5)
     with pytest.raises(NumericalError, match=r"cannot reach tolerance 0\.0001.*condition 4e\+05") as info:
         shift_invariant_dual(basis, 1e-4)

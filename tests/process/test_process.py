@@ -1,4 +1,4 @@
-"""process + evaluate on simulated datasets (issue 4, setup A part)."""
+"""process + evaluate on simulated datasets (setup A)."""
 from __future__ import annotations
 
 import shutil
@@ -37,7 +37,7 @@ def test_lambertian_disk_model_matches_truth_where_the_window_sees(disk):
     cfg, folder, res = disk
     for z in (0.105, 1.0):
         ev = evaluate_plane(res.model, z, truth=folder)
-        # 2 % (issue 4) on the region the acquisition records completely (the truth planes)
+        # 2 % on the region the acquisition records completely (the truth planes)
         assert ev.rel_l2 < 0.02, (z, ev.rel_l2)
 
 

@@ -1,4 +1,4 @@
-"""GPU renderer (render/gl, issue 6): accuracy against Mitsuba's direct lighting and against
+"""GPU renderer (render/gl): accuracy against Mitsuba's direct lighting and against
 the model's exact irradiance, the sRGBE shader codec, determinism, options, the CLI.
 
 Images are tiny (24×18, 32×24) so the whole file stays fast on llvmpipe. The Mitsuba reference

@@ -578,7 +578,7 @@ def test_cli_unreachable_display_is_one_line(projector_model, monkeypatch):
 
 
 # --------------------------------------------------------------------------------------
-# start-up work (issue 6: opens in ≤ 3 s on a 2-core machine)
+# start-up work (the viewer opens in ≤ 3 s on a 2-core machine)
 # --------------------------------------------------------------------------------------
 
 _STARTUP_PROBE = r"""
