@@ -1,8 +1,13 @@
-"""Shared fixtures: small light-field models with signed coefficients (setups A and B)."""
+"""Shared fixtures: small light-field models with signed coefficients (setups A and B), and
+a model that ``process`` made from the committed lambertian_disk_A dataset."""
 from __future__ import annotations
+
+import shutil
+from pathlib import Path
 
 import numpy as np
 import pytest
+from click.testing import CliRunner
 
 from nearfield.geometry import Grid, PixelMapping, TwoPlaneGeometry
 from nearfield.model import LightFieldModel
@@ -44,3 +49,24 @@ def gauss_nodes(breaks: np.ndarray, order: int):
     nodes = 0.5 * (b - a) * x[None, :] + 0.5 * (a + b)
     weights = 0.5 * (b - a) * w[None, :]
     return nodes.ravel(), weights.ravel()
+
+
+COMMITTED = Path(__file__).resolve().parents[1] / "datasets_synthetic"
+
+
+class _Good(dict):
+    def __repr__(self):          # hypothesis prints fixtures of failing examples: keep it short
+        return f"good({self['model']})"
+
+
+@pytest.fixture(scope="module")
+def good(tmp_path_factory):
+    """A copy of the committed lambertian_disk_A (``dataset``), the model ``process`` made
+    from it (``model``) and that model's bytes (``bytes``). Tests copy before they damage."""
+    from nearfield.app.cli import main
+    base = tmp_path_factory.mktemp("good")
+    ds = base / "ds"
+    shutil.copytree(COMMITTED / "lambertian_disk_A", ds)
+    r = CliRunner().invoke(main, ["process", str(ds), "-o", str(base / "model.exr")])
+    assert r.exit_code == 0, r.output
+    return _Good(dataset=ds, model=base / "model.exr", bytes=(base / "model.exr").read_bytes())

@@ -89,20 +89,6 @@ def scratch():
 
 # -- inputs ---------------------------------------------------------------------------------
 
-class _Good(dict):
-    def __repr__(self):          # hypothesis prints fixtures of failing examples: keep it short
-        return f"good({self['model']})"
-
-
-@pytest.fixture(scope="module")
-def good(tmp_path_factory):
-    """A model made by process from the committed lambertian_disk_A, plus its bytes."""
-    base = tmp_path_factory.mktemp("good")
-    ds = base / "ds"
-    shutil.copytree(DATASETS / "lambertian_disk_A", ds)
-    r = CliRunner().invoke(main, ["process", str(ds), "-o", str(base / "model.exr")])
-    assert r.exit_code == 0, r.output
-    return _Good(dataset=ds, model=base / "model.exr", bytes=(base / "model.exr").read_bytes())
 
 
 def _model_variant(good, folder: Path, how: str, rng=None) -> Path:

@@ -89,14 +89,6 @@ def written_size(args, out: Path) -> int:
     return sum(p.stat().st_size for p in out.parent.rglob("*") if p.is_file())
 
 
-@pytest.fixture(scope="module")
-def good(tmp_path_factory):
-    base = tmp_path_factory.mktemp("good")
-    ds = base / "ds"
-    shutil.copytree(DATASETS / "lambertian_disk_A", ds)
-    r = CliRunner().invoke(main, ["process", str(ds), "-o", str(base / "model.exr")])
-    assert r.exit_code == 0, r.output
-    return {"dataset": ds, "model": base / "model.exr"}
 
 
 def test_process_on_a_full_disk_keeps_the_previous_model(good):
@@ -323,7 +315,8 @@ def test_two_runs_on_one_folder_the_second_is_refused(tmp_path):
         assert "another simulate-acquire run is writing into this folder" in r.stderr
         assert len(r.stderr.strip().splitlines()) == 1
     finally:
-        assert first.wait(timeout=300) == 0, first.communicate()
+        out, err = first.communicate(timeout=300)      # also closes the pipes
+        assert first.returncode == 0, err
 
 
 # -- kills at every rename ----------------------------------------------------------------
