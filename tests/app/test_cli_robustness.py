@@ -299,21 +299,25 @@ def _paths(obj, prefix=()):
             yield from _paths(v, prefix + (n,))
 
 
+def _replace_one_manifest_value(ds: Path, data, keep) -> None:
+    """Replace the value at one key path of ``ds``/dataset.json (drawn among the paths
+    ``keep`` accepts) by any JSON value."""
+    doc = json.loads((ds / "dataset.json").read_text())
+    path = data.draw(st.sampled_from([p for p in _paths(doc) if p and keep(p)]))
+    node = doc
+    for k in path[:-1]:
+        node = node[k]
+    node[path[-1]] = data.draw(_JSON_VALUES)
+    (ds / "dataset.json").write_text(json.dumps(doc))
+
+
 @FEW
 @given(data=st.data())
 def test_process_manifest_with_a_value_replaced(data):
     """Any one value of dataset.json replaced by any JSON value: clean error or success."""
     with scratch() as d:
         ds = _copy("lambertian_disk_A", d)
-        doc = json.loads((ds / "dataset.json").read_text())
-        paths = [p for p in _paths(doc) if p and p[0] not in ("truth", "config")]
-        path = data.draw(st.sampled_from(paths))
-        value = data.draw(_JSON_VALUES)
-        node = doc
-        for k in path[:-1]:
-            node = node[k]
-        node[path[-1]] = value
-        (ds / "dataset.json").write_text(json.dumps(doc))
+        _replace_one_manifest_value(ds, data, lambda p: p[0] not in ("truth", "config"))
         ok_or_fails_cleanly(["process", ds, "-o", d / "m.exr"], absent=[d / "m.exr"])
 
 
@@ -324,15 +328,7 @@ def test_process_setup_b_manifest_with_a_value_replaced(data):
     flat field, registration markers): any one value replaced → clean error or success."""
     with scratch() as d:
         ds = _copy("slide_projector_B", d)
-        doc = json.loads((ds / "dataset.json").read_text())
-        paths = [p for p in _paths(doc) if p and p[0] in ("camera", "screen", "calibration", "filter")]
-        path = data.draw(st.sampled_from(paths))
-        value = data.draw(_JSON_VALUES)
-        node = doc
-        for k in path[:-1]:
-            node = node[k]
-        node[path[-1]] = value
-        (ds / "dataset.json").write_text(json.dumps(doc))
+        _replace_one_manifest_value(ds, data, lambda p: p[0] in ("camera", "screen", "calibration", "filter"))
         ok_or_fails_cleanly(["process", ds, "-o", d / "m.exr"], absent=[d / "m.exr"])
 
 
