@@ -97,7 +97,7 @@ class Dataset:
     def read(self, entry: ImageEntry, bracket: int = 0) -> np.ndarray:
         """Pixels of one image file, (H, W, C), with shape and finiteness checked."""
         path = self.root / entry.files[bracket]
-        img = io.read_image(path)
+        img, tags = io.read_image_and_attributes(path, (POSITION_TAG, SIGN_TAG))
         px = self.geometry.pixels
         if self.setup == "A" and img.shape[:2] != (px.n_t, px.n_s):
             raise FormatError(f"{path}: image is {img.shape[1]}×{img.shape[0]}, manifest says "
@@ -106,15 +106,14 @@ class Dataset:
             raise FormatError(f"{path}: {img.shape[2]} channels, manifest says {len(self.channels)}")
         if img.dtype.kind == "f":
             io.check_finite(img, str(path))
-        self.check_tags(entry, path)
+        self.check_tags(entry, path, tags)
         return img
 
-    def check_tags(self, entry: ImageEntry, path: Path) -> None:
-        """Refuse a file whose ``nearfield:position`` / ``nearfield:sign`` attributes name
-        another position or sign than the manifest entry (a mislabelled or misplaced file).
-        Only the header is opened; files without the attributes pass."""
-        meta = io.read_image_metadata(path)
-        pos, sign = meta.get(POSITION_TAG), meta.get(SIGN_TAG)
+    def check_tags(self, entry: ImageEntry, path: Path, tags: dict) -> None:
+        """Refuse a file whose ``nearfield:position`` / ``nearfield:sign`` attributes (``tags``,
+        read with its pixels) name another position or sign than the manifest entry (a
+        mislabelled or misplaced file); files without the attributes pass."""
+        pos, sign = tags.get(POSITION_TAG), tags.get(SIGN_TAG)
         if pos is None and sign is None:
             return
         got_ij = entry.index

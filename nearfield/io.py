@@ -28,7 +28,7 @@ def _umask() -> int:
 
 
 __all__ = ["atomic_path", "atomic_dir", "write_json", "read_json", "write_image", "read_image",
-           "read_image_metadata", "check_finite", "check_content_type", "remove_stale_temporaries",
+           "read_image_metadata", "read_image_and_attributes", "check_finite", "check_content_type", "remove_stale_temporaries",
            "fsync_path", "sha256_file"]
 
 
@@ -396,6 +396,12 @@ MAX_IMAGE_VALUES = 1 << 29
 
 def read_image(path, *, dtype=None) -> np.ndarray:
     """Read an image as (H, W, C) in its native type (or ``dtype``); one-line errors."""
+    return read_image_and_attributes(path, (), dtype=dtype)[0]
+
+
+def read_image_and_attributes(path, names, *, dtype=None) -> tuple[np.ndarray, dict[str, str]]:
+    """:func:`read_image`, plus the header attributes ``names`` that the file has (one
+    opening of the file for both)."""
     oiio = _oiio()
     path = Path(path)
     if not path.is_file():
@@ -412,13 +418,14 @@ def read_image(path, *, dtype=None) -> np.ndarray:
                               f"{spec.nchannels} values)")
         fmt = oiio.UNKNOWN if dtype is None else {np.float32: oiio.FLOAT, np.uint16: oiio.UINT16,
                                                   np.uint8: oiio.UINT8, np.float16: oiio.HALF}[dtype]
+        attrs = _attributes(spec, path, names) if names else {}
         data = inp.read_image(fmt)
         err = _oiio_error(oiio, inp)
     finally:
         inp.close()
     if data is None or (hasattr(data, "size") and data.size != spec.width * spec.height * spec.nchannels):
         raise FormatError(f"{path}: truncated or corrupt image ({_first_line(err, 'short read')})")
-    return np.asarray(data).reshape(spec.height, spec.width, spec.nchannels)
+    return np.asarray(data).reshape(spec.height, spec.width, spec.nchannels), attrs
 
 
 #: The first bytes of each image format we read, by file extension.
@@ -480,12 +487,18 @@ def read_image_metadata(path) -> dict[str, str]:
     if inp is None:
         raise FormatError(f"{path}: unreadable image ({_first_line(_oiio_error(oiio), 'unknown format')})")
     try:
-        spec = inp.spec()
-        return {a.name: spec.getattribute(a.name) for a in spec.extra_attribs}
-    except (UnicodeDecodeError, TypeError):   # a damaged attribute name or value
-        raise FormatError(f"{path}: corrupt header (an attribute name or value is unreadable)") from None
+        return _attributes(inp.spec(), path)
     finally:
         inp.close()
+
+
+def _attributes(spec, path, names=None) -> dict[str, str]:
+    """The header's extra attributes (those in ``names`` only, when given)."""
+    try:
+        return {a.name: spec.getattribute(a.name) for a in spec.extra_attribs
+                if names is None or a.name in names}
+    except (UnicodeDecodeError, TypeError):   # a damaged attribute name or value
+        raise FormatError(f"{path}: corrupt header (an attribute name or value is unreadable)") from None
 
 
 def finite_float(value, what: str) -> float:
