@@ -321,7 +321,7 @@ def _oiio():
 
 
 def write_image(path, pixels: np.ndarray, *, dtype: str | None = None,
-                attributes: dict[str, str] | None = None, channel_names=None,
+                attributes: dict[str, str | int | float] | None = None, channel_names=None,
                 allow_non_finite: bool = False) -> None:
     """Write an (H, W[, C]) array atomically. EXR keeps float32 (or half with
     ``dtype='half'``) losslessly (ZIP); PNG/TIFF take uint8/uint16. Float pixels must be
@@ -349,7 +349,8 @@ def write_image(path, pixels: np.ndarray, *, dtype: str | None = None,
     if path.suffix.lower() not in (".tif", ".tiff"):
         spec.attribute("DateTime", "")
     for k, v in (attributes or {}).items():
-        spec.attribute(k, str(v))
+        # numbers keep their type (PNG's pHYs comes from float XResolution/YResolution)
+        spec.attribute(k, v if isinstance(v, (int, float)) and not isinstance(v, bool) else str(v))
     if not allow_non_finite and pixels.dtype.kind == "f" and not np.all(np.isfinite(pixels)):
         bad = int(np.count_nonzero(~np.isfinite(pixels)))
         raise FormatError(f"{path}: refusing to write an image with {bad} non-finite value(s) (NaN/Inf)")
