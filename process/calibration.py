@@ -34,17 +34,13 @@ from collections.abc import Mapping, Sequence
 import cv2
 import numpy as np
 
-from nearfield.camera import charuco_board
 from nearfield.errors import ConfigError, FormatError, NumericalError
 
-from .targets import calibrate_intrinsics, detect_markers
+from .targets import BOARD_KEYS, board_from_description, calibrate_intrinsics, detect_markers
 
 __all__ = ["MergeResult", "merge_brackets", "WEIGHTINGS", "exposure_rate", "hat_weights", "calibrate_response",
            "intrinsics_from_charuco", "screen_homography", "undistort_pixels", "flat_field",
            "BOARD_KEYS"]
-
-# keys of a ChArUco board description (the manifest's calibration.charuco.board)
-BOARD_KEYS = ("squares_x", "squares_y", "square_length", "marker_length", "dictionary")
 
 # Debevec calibration: samples handed to OpenCV (a square number: see _debevec) and the
 # smoothness weight λ of its objective. OpenCV solves the dense system by SVD, so the cost
@@ -435,19 +431,6 @@ def _debevec(codes: np.ndarray, t: np.ndarray, side: int, lam: float, source: st
 # intrinsics, registration, flat field
 # --------------------------------------------------------------------------------------
 
-def _board(board_params, source: str):
-    if not isinstance(board_params, Mapping):
-        raise FormatError(f"{source}: board must be a table with {', '.join(BOARD_KEYS)}")
-    extra = sorted(set(board_params) - set(BOARD_KEYS))
-    if extra:
-        raise FormatError(f"{source}: unknown board key {extra[0]!r} (expected {', '.join(BOARD_KEYS)})")
-    try:
-        board, _, _ = charuco_board(**dict(board_params))
-    except ConfigError as e:
-        raise FormatError(f"{source}: {e}") from None
-    return board
-
-
 def intrinsics_from_charuco(images, board_params: Mapping, *, fix_k3: bool = True,
                             source: str = "charuco"):
     """Camera intrinsics from ChArUco shots. board_params: {squares_x, squares_y,
@@ -464,7 +447,7 @@ def intrinsics_from_charuco(images, board_params: Mapping, *, fix_k3: bool = Tru
     :func:`nearfield.process.targets.calibrate_intrinsics`, which does the work. Raises
     FormatError for a bad board or mismatched images, NumericalError when the board is found
     in too few images."""
-    board = _board(board_params, source)
+    board = board_from_description(board_params, source)
     images = list(images) if not isinstance(images, np.ndarray) or images.ndim == 4 else [images]
     try:
         return calibrate_intrinsics(images, board, fix_k3=fix_k3)

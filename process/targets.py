@@ -9,13 +9,35 @@ fed to ``cv2.calibrateCamera``. Conventions are :mod:`nearfield.camera`'s.
 """
 from __future__ import annotations
 
+from collections.abc import Mapping
+
 import cv2
 import numpy as np
 
-from nearfield.camera import aruco_dictionary
-from nearfield.errors import ConfigError, NumericalError
+from nearfield.camera import aruco_dictionary, charuco_board
+from nearfield.errors import ConfigError, FormatError, NumericalError
 
-__all__ = ["detect_charuco", "calibrate_intrinsics", "detect_markers"]
+__all__ = ["detect_charuco", "calibrate_intrinsics", "detect_markers", "board_from_description",
+           "BOARD_KEYS"]
+
+# keys of a ChArUco board description (the manifest's calibration.charuco.board)
+BOARD_KEYS = ("squares_x", "squares_y", "square_length", "marker_length", "dictionary")
+
+
+def board_from_description(board_params, source: str):
+    """The cv2.aruco.CharucoBoard a board description (the keys of ``BOARD_KEYS``; missing keys take
+    :func:`nearfield.camera.charuco_board`'s defaults) names; FormatError starting with
+    ``source`` for anything else."""
+    if not isinstance(board_params, Mapping):
+        raise FormatError(f"{source}: board must be a table with {', '.join(BOARD_KEYS)}")
+    extra = sorted(set(board_params) - set(BOARD_KEYS))
+    if extra:
+        raise FormatError(f"{source}: unknown board key {extra[0]!r} (expected {', '.join(BOARD_KEYS)})")
+    try:
+        board, _, _ = charuco_board(**dict(board_params))
+    except ConfigError as e:
+        raise FormatError(f"{source}: {e}") from None
+    return board
 
 
 def _to_uint8(image) -> np.ndarray:
