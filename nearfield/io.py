@@ -1,4 +1,6 @@
-"""File helpers shared by every stage: atomic writes, JSON, EXR/PNG through OpenImageIO.
+"""File helpers shared by every stage: atomic writes, JSON, EXR/PNG/TIFF through OpenImageIO,
+camera RAW files through LibRaw (``rawpy``), and the camera metadata files carry
+(:func:`camera_metadata`).
 
 Nothing is ever half-written: files go to a temporary name in the target folder and
 are renamed into place (``os.replace`` is atomic on POSIX); folders are built under a
@@ -14,6 +16,7 @@ import os
 import re
 import shutil
 import tempfile
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Iterator
 
@@ -29,7 +32,8 @@ def _umask() -> int:
 
 __all__ = ["atomic_path", "atomic_dir", "write_json", "read_json", "write_image", "read_image",
            "read_image_metadata", "read_image_and_attributes", "check_finite", "check_content_type", "remove_stale_temporaries",
-           "fsync_path", "sha256_file"]
+           "fsync_path", "sha256_file", "RAW_SUFFIXES", "is_raw", "RawImage", "read_raw", "CameraMetadata",
+           "camera_metadata", "ISO_ATTRIBUTES"]
 
 
 #: Temporary names: ``.<name>.<pid>.<random>.tmp<suffix>``. The writer's process id makes a
@@ -327,7 +331,12 @@ def write_image(path, pixels: np.ndarray, *, dtype: str | None = None,
     ``dtype='half'``) losslessly (ZIP); PNG/TIFF take uint8/uint16. Float pixels must be
     finite (NaN/Inf are refused naming ``path``) unless ``allow_non_finite`` — meant for
     writing damaged test inputs. The written file is read back and compared before it
-    replaces ``path``."""
+    replaces ``path``.
+
+    ``attributes`` become header metadata: numbers keep their type, anything else is written
+    as text. The camera settings ``"ExposureTime"`` [s] and ``"Exif:ISOSpeedRatings"`` are
+    read back by :func:`camera_metadata` from TIFF, PNG and EXR files (TIFF stores the ISO as
+    Exif ISOSpeed with SensitivityType 3, see :func:`_tiff_sensitivity`)."""
     oiio = _oiio()
     path = Path(path)
     pixels = np.ascontiguousarray(pixels)
@@ -351,6 +360,8 @@ def write_image(path, pixels: np.ndarray, *, dtype: str | None = None,
     for k, v in (attributes or {}).items():
         # numbers keep their type (PNG's pHYs comes from float XResolution/YResolution)
         spec.attribute(k, v if isinstance(v, (int, float)) and not isinstance(v, bool) else str(v))
+    if path.suffix.lower() in (".tif", ".tiff"):
+        _tiff_sensitivity(spec, attributes or {})
     if not allow_non_finite and pixels.dtype.kind == "f" and not np.all(np.isfinite(pixels)):
         bad = int(np.count_nonzero(~np.isfinite(pixels)))
         raise FormatError(f"{path}: refusing to write an image with {bad} non-finite value(s) (NaN/Inf)")
@@ -363,6 +374,26 @@ def write_image(path, pixels: np.ndarray, *, dtype: str | None = None,
         err = _oiio_error(oiio, out)   # OpenImageIO reports some short writes here, not by close()
         if not ok or err or not _reads_back(tmp, pixels, out_fmt == oiio.HALF):
             _raise_write_error(path, tmp, err)
+
+
+#: Header attributes that carry the ISO sensitivity, in the order :func:`camera_metadata`
+#: trusts them: Exif 2.3's ISOSpeed (a LONG, for sensitivities past 65535) first, then the
+#: classic tag 0x8827 under both of OpenImageIO's names, then the other Exif 2.3 values.
+ISO_ATTRIBUTES = ("Exif:ISOSpeed", "Exif:ISOSpeedRatings", "Exif:PhotographicSensitivity",
+                  "Exif:RecommendedExposureIndex", "Exif:StandardOutputSensitivity")
+
+
+def _tiff_sensitivity(spec, attributes: dict) -> None:
+    """OpenImageIO's TIFF writer skips Exif tag 0x8827 (ISOSpeedRatings/PhotographicSensitivity:
+    libtiff takes it only as a counted array), so a numeric ISO given under that name is also
+    written as Exif 2.3 ISOSpeed (0x8833, a plain LONG) with SensitivityType 3 ("ISO speed"),
+    which libtiff writes and every Exif reader knows."""
+    if "Exif:ISOSpeed" in attributes:
+        return
+    iso = attributes.get("Exif:ISOSpeedRatings", attributes.get("Exif:PhotographicSensitivity"))
+    if isinstance(iso, (int, float)) and not isinstance(iso, bool) and math.isfinite(iso) and iso > 0:
+        spec.attribute("Exif:SensitivityType", 3)
+        spec.attribute("Exif:ISOSpeed", int(round(iso)))
 
 
 def _reads_back(tmp: Path, pixels: np.ndarray, half: bool) -> bool:
@@ -396,17 +427,25 @@ MAX_IMAGE_VALUES = 1 << 29
 
 
 def read_image(path, *, dtype=None) -> np.ndarray:
-    """Read an image as (H, W, C) in its native type (or ``dtype``); one-line errors."""
+    """Read an image as (H, W, C) in its native type (or ``dtype``); one-line errors.
+
+    Camera RAW files (:data:`RAW_SUFFIXES`) are decoded linearly by :func:`read_raw` and
+    returned as uint16 **sensor counts with the black level still in them** (demosaiced RGB,
+    no white balance, no gamma, no scaling): :func:`camera_metadata` reports that black level
+    and the white level, exactly as for any other integer image of a raw sensor. A float
+    ``dtype`` scales integer codes by the type's maximum, as OpenImageIO does."""
     return read_image_and_attributes(path, (), dtype=dtype)[0]
 
 
 def read_image_and_attributes(path, names, *, dtype=None) -> tuple[np.ndarray, dict[str, str]]:
     """:func:`read_image`, plus the header attributes ``names`` that the file has (one
     opening of the file for both)."""
-    oiio = _oiio()
     path = Path(path)
     if not path.is_file():
         raise FormatError(f"{path}: file not found")
+    if is_raw(path):
+        return _raw_as_image(path, names, dtype)
+    oiio = _oiio()
     check_content_type(path)
     inp = oiio.ImageInput.open(str(path))
     if inp is None:
@@ -500,6 +539,312 @@ def _attributes(spec, path, names=None) -> dict[str, str]:
                 if names is None or a.name in names}
     except (UnicodeDecodeError, TypeError):   # a damaged attribute name or value
         raise FormatError(f"{path}: corrupt header (an attribute name or value is unreadable)") from None
+
+
+# -- camera RAW through LibRaw -----------------------------------------------------
+
+#: File extensions decoded by LibRaw instead of OpenImageIO (this OpenImageIO build has no RAW
+#: plugin; its TIFF reader would take a DNG's or NEF's mosaic, or its preview, for the image).
+RAW_SUFFIXES = frozenset({
+    ".dng", ".cr2", ".cr3", ".crw", ".nef", ".nrw", ".arw", ".srf", ".sr2", ".raf", ".orf",
+    ".rw2", ".rwl", ".pef", ".srw", ".x3f", ".3fr", ".fff", ".iiq", ".mos", ".mrw", ".erf",
+    ".kdc", ".dcr", ".mef", ".raw"})
+
+
+def is_raw(path) -> bool:
+    """Whether ``path`` names a camera RAW file (by its extension, :data:`RAW_SUFFIXES`)."""
+    return Path(path).suffix.lower() in RAW_SUFFIXES
+
+
+def _rawpy():
+    import rawpy
+    return rawpy
+
+
+@dataclass(frozen=True)
+class RawImage:
+    """A camera RAW file decoded linearly (:func:`read_raw`).
+
+    pixels: float64 **sensor counts above the black level**, (H, W, 3) demosaiced (R, G, B of
+    the camera's own primaries; the two greens of an RGBG mosaic are one G) or (H, W, 1), the
+    mosaic as recorded. The black level of every site is subtracted and nothing is clipped: the
+    read noise of a dark pixel keeps its negative values, so dark frames average to zero.
+    black_level: the black level [counts] of each colour of ``color_desc``, as the file gives it.
+    white_level: the raw code at which the sensor saturates (black included, as in the file).
+    saturation: the smallest count above black at which some colour saturates,
+    ``white_level − max(black_level)``: pixels at or above it may be clipped.
+    color_desc: the colours of the mosaic, e.g. "RGBG"; pattern: the CFA's repeat cell of colour
+    indices into ``color_desc`` ((2, 2) Bayer, (6, 6) X-Trans; None for linear-RGB raws);
+    colors: (H, W) colour index of every site of the mosaic (``mosaic=True`` only, else None).
+    """
+
+    pixels: np.ndarray
+    black_level: tuple[float, ...]
+    white_level: float
+    color_desc: str
+    pattern: np.ndarray | None = None
+    colors: np.ndarray | None = None
+
+    @property
+    def saturation(self) -> float:
+        return float(self.white_level - max(self.black_level))
+
+
+#: LibRaw's processing reduced to demosaicing: no black subtraction (done on the mosaic
+#: beforehand, see :func:`_decode_raw`), no scaling to 16 bits (no_auto_scale), unit white
+#: balance, the camera's own primaries (no colour matrix), linear output (gamma 1, no auto
+#: brightness), no rotation (the sensor's raster order), and bilinear interpolation: every
+#: output value is a weighted mean of same-colour counts (weights in 1/256, truncated to
+#: the count below), so demosaicing stays linear in the counts; AHD and the other edge-directed
+#: methods choose directions from the data and are not.
+def _raw_params(rawpy):
+    return rawpy.Params(demosaic_algorithm=rawpy.DemosaicAlgorithm.LINEAR, use_camera_wb=False,
+                        use_auto_wb=False, user_wb=[1.0, 1.0, 1.0, 1.0], output_color=rawpy.ColorSpace.raw,
+                        output_bps=16, gamma=(1.0, 1.0), no_auto_bright=True, no_auto_scale=True,
+                        user_black=0, user_cblack=[0, 0, 0, 0], user_flip=0, adjust_maximum_thr=0.0,
+                        highlight_mode=rawpy.HighlightMode.Clip, half_size=False, four_color_rgb=False)
+
+
+@dataclass(frozen=True)
+class _Decoded:
+    counts: np.ndarray            # uint16 (H, W, C): sensor counts, common black ``black0`` kept
+    black0: float                 # the one black level left in ``counts``
+    black: tuple[float, ...]      # per colour, as in the file
+    white: float
+    desc: str
+    pattern: np.ndarray | None
+    colors: np.ndarray | None
+    iso: float | None
+    exposure: float | None
+
+
+def _decode_raw(path: Path, mosaic: bool) -> _Decoded:
+    """Decode a RAW file with LibRaw. The black levels of the colours can differ (per-channel
+    or per-site black of a DNG, Canon's per-channel black): each site is first lowered by its
+    colour's excess over the lowest black, in LibRaw's own buffer before demosaicing, so the
+    counts hold one common black level ``black0`` and demosaicing (linear) keeps it; a count
+    below that excess — more than black0 below its own black — cannot occur in a real file
+    and would be clipped at 0."""
+    rawpy = _rawpy()
+    try:
+        with rawpy.imread(str(path)) as r:
+            black = np.asarray(r.black_level_per_channel, dtype=np.float64)
+            white = float(r.white_level)
+            per = r.camera_white_level_per_channel
+            if per:
+                white = min(white, float(min(per)))
+            desc = r.color_desc.decode("ascii", "replace")
+            ncol = max(1, min(int(r.num_colors), 4))
+            other = r.other
+            flat = r.raw_type == rawpy.RawType.Flat
+            raw = r.raw_image
+            if flat:
+                sites = r.raw_colors
+                used = np.unique(r.raw_colors_visible)
+                black0 = float(black[used].min())
+                excess = np.maximum(black - black0, 0).astype(np.uint16)[sites]
+            else:
+                used = np.arange(min(ncol, raw.shape[2]))
+                black0 = float(black[used].min())
+                excess = np.broadcast_to(np.maximum(black - black0, 0).astype(np.uint16)[:raw.shape[2]], raw.shape)
+            if np.any(excess):
+                raw -= np.minimum(raw, excess)        # LibRaw's buffer, read by postprocess
+            pattern = None if r.raw_pattern is None else np.array(r.raw_pattern)
+            if mosaic:
+                vis = np.array(r.raw_image_visible)
+                counts = vis[:, :, None] if vis.ndim == 2 else vis[:, :, :len(used)]
+                colors = np.array(r.raw_colors_visible) if flat else None
+            else:
+                counts = np.asarray(r.postprocess(_raw_params(rawpy)))
+                colors = None
+    except rawpy.LibRawError as e:
+        text = e.args[0].decode("utf-8", "replace") if e.args and isinstance(e.args[0], bytes) else str(e)
+        raise FormatError(f"{path}: not a camera RAW file that LibRaw can decode "
+                          f"({_first_line(text, type(e).__name__)})") from None
+    except (rawpy.NotSupportedError, NotImplementedError) as e:
+        raise FormatError(f"{path}: camera RAW layout not supported ({_first_line(str(e), type(e).__name__)})") from None
+    if counts.ndim != 3 or counts.shape[0] < 1 or counts.shape[1] < 1:
+        raise FormatError(f"{path}: corrupt camera RAW file (decoded to shape {counts.shape})")
+    shutter = float(other.shutter_speed)
+    iso = float(other.iso_speed)
+    return _Decoded(counts, black0, tuple(float(b) for b in black[used]), white, desc, pattern, colors,
+                    iso if math.isfinite(iso) and iso > 0 else None,
+                    shutter if math.isfinite(shutter) and shutter > 0 else None)
+
+
+def read_raw(path, *, mosaic: bool = False) -> RawImage:
+    """Decode a camera RAW file (DNG, CR2, NEF, ARW, …: whatever LibRaw reads) linearly into
+    float64 counts above black (:class:`RawImage`): no white balance, no gamma, no brightness
+    scaling, the black level of every site subtracted, demosaiced bilinearly to the camera's
+    RGB, or with ``mosaic=True`` the mosaic itself (one channel, ``colors`` gives each site's
+    colour). A file LibRaw cannot decode is a one-line FormatError naming it."""
+    path = Path(path)
+    if not path.is_file():
+        raise FormatError(f"{path}: file not found")
+    d = _decode_raw(path, mosaic)
+    return RawImage(d.counts.astype(np.float64) - d.black0, d.black, d.white, d.desc, d.pattern, d.colors)
+
+
+def _raw_as_image(path: Path, names, dtype) -> tuple[np.ndarray, dict]:
+    """read_image_and_attributes for a RAW file: the uint16 counts (common black kept), and the
+    attributes ``names`` from its TIFF container's header where it has one (DNG, NEF, CR2, …)."""
+    counts = _decode_raw(path, False).counts
+    attrs = {}
+    if names:
+        header = _tiff_container_header(path)
+        attrs = {k: v for k, v in header.items() if k in names}
+    return _convert(counts, dtype), attrs
+
+
+def _convert(a: np.ndarray, dtype) -> np.ndarray:
+    """Integer codes in another type, as OpenImageIO converts: floats scaled by the type's
+    maximum, integers rescaled to the new type's range."""
+    if dtype is None or np.dtype(dtype) == a.dtype:
+        return a
+    want = np.dtype(dtype)
+    top = float(np.iinfo(a.dtype).max)
+    if want.kind == "f":
+        return (a.astype(np.float64) / top).astype(want)
+    if want.kind in "ui":
+        return np.rint(a.astype(np.float64) * (np.iinfo(want).max / top)).astype(want)
+    raise FormatError(f"cannot convert pixels to {want}")
+
+
+def _tiff_container_header(path: Path) -> dict:
+    """The first IFD's attributes of a TIFF-based RAW file through OpenImageIO's TIFF reader
+    (Make, Model, ExposureTime, the ISO tags of its Exif block), or {} when the file is not a
+    TIFF container (CR3, RAF, …) or the header is unreadable."""
+    try:
+        with open(path, "rb") as f:
+            head = f.read(4)
+    except OSError:
+        return {}
+    if not any(head.startswith(m) for m in _MAGIC["TIFF"]):
+        return {}
+    oiio = _oiio()
+    inp = oiio.ImageInput.open(str(path))
+    if inp is None:
+        _oiio_error(oiio)            # clear the pending error
+        return {}
+    try:
+        return _attributes(inp.spec(), path)
+    except FormatError:
+        return {}
+    finally:
+        inp.close()
+
+
+# -- camera metadata ---------------------------------------------------------------------
+
+@dataclass(frozen=True)
+class CameraMetadata:
+    """What an image file says about how it was taken (:func:`camera_metadata`).
+
+    exposure_s: exposure time [s] (None when the file does not say); iso: ISO sensitivity
+    (None when absent); gain: the radiometric gain [counts per unit signal] — no file format
+    records it, so always None here (a rig declares it); bits_per_sample: bits of each sample
+    as recorded (a 12-bit TIFF says 12; for RAW the bits of the white level, i.e. the ADC's
+    range); dtype: the numpy type name of the pixels :func:`read_image` returns ("uint8",
+    "uint16", "float16", "float32"); black_level: the code of zero signal in those pixels
+    (RAW: the sensor's black level, kept in :func:`read_image`'s counts; 0 for other files,
+    which carry no black level); white_level: the code at which the sensor saturates in those
+    pixels (integer images: the type's maximum unless the file says less, as a RAW file's white
+    level does; None for float images, which have no clipping code); make, model: the camera's
+    (None when absent)."""
+
+    exposure_s: float | None
+    iso: float | None
+    gain: float | None
+    bits_per_sample: int
+    dtype: str
+    black_level: float
+    white_level: float | None
+    make: str | None
+    model: str | None
+
+
+def _positive(value) -> float | None:
+    """A positive finite number from a header value, else None (cameras write 0 for unknown)."""
+    if isinstance(value, bool):
+        return None
+    if isinstance(value, (tuple, list)) and value:
+        value = value[0]
+    try:
+        v = float(value)
+    except (TypeError, ValueError):
+        return None
+    return v if math.isfinite(v) and v > 0 else None
+
+
+def _text(value) -> str | None:
+    if not isinstance(value, str):
+        return None
+    value = value.strip().strip("\x00").strip()
+    return value or None
+
+
+def _iso_of(attrs: dict) -> float | None:
+    for name in ISO_ATTRIBUTES:
+        v = _positive(attrs.get(name))
+        if v is not None:
+            return v
+    return None
+
+
+_NUMPY_OF_OIIO = {"uint8": "uint8", "uint16": "uint16", "uint32": "uint32", "int8": "int8",
+                  "int16": "int16", "int32": "int32", "half": "float16", "float": "float32",
+                  "double": "float64"}
+
+
+def camera_metadata(path) -> CameraMetadata:
+    """The camera settings and sensor levels an image file records (:class:`CameraMetadata`).
+
+    TIFF, PNG, JPEG, EXR and the other OpenImageIO formats: the header attributes
+    ``ExposureTime``, the ISO (:data:`ISO_ATTRIBUTES`), ``oiio:BitsPerSample``, ``Make`` and
+    ``Model``; the pixel type gives ``dtype`` and the white level. Camera RAW: LibRaw's exposure,
+    ISO, black and white levels (see :func:`read_image` for what the levels refer to), and Make /
+    Model (and an exposure or ISO LibRaw did not find) from the TIFF container's header where the
+    format has one. One-line FormatError for a missing or unreadable file."""
+    path = Path(path)
+    if not path.is_file():
+        raise FormatError(f"{path}: file not found")
+    if is_raw(path):
+        return _raw_metadata(path)
+    oiio = _oiio()
+    check_content_type(path)
+    inp = oiio.ImageInput.open(str(path))
+    if inp is None:
+        raise FormatError(f"{path}: unreadable image ({_first_line(_oiio_error(oiio), 'unknown format')})")
+    try:
+        spec = inp.spec()
+        attrs = _attributes(spec, path)
+        fmt = str(spec.format)
+    finally:
+        inp.close()
+    dtype = _NUMPY_OF_OIIO.get(fmt)
+    if dtype is None:
+        raise FormatError(f"{path}: pixel type {fmt!r} is not one this project reads")
+    nbits = np.dtype(dtype).itemsize * 8
+    bits = attrs.get("oiio:BitsPerSample")
+    bits = int(bits) if isinstance(bits, int) and 0 < bits <= nbits else nbits
+    integer = np.dtype(dtype).kind in "ui"
+    return CameraMetadata(exposure_s=_positive(attrs.get("ExposureTime")), iso=_iso_of(attrs), gain=None,
+                          bits_per_sample=bits, dtype=dtype, black_level=0.0,
+                          white_level=float(np.iinfo(dtype).max) if integer else None,
+                          make=_text(attrs.get("Make")), model=_text(attrs.get("Model")))
+
+
+def _raw_metadata(path: Path) -> CameraMetadata:
+    d = _decode_raw(path, True)
+    header = _tiff_container_header(path)
+    # the counts read_image returns hold the common black black0; the colour with the highest
+    # black saturates first, at white − (its excess over black0)
+    white = d.white - (max(d.black) - d.black0)
+    return CameraMetadata(exposure_s=d.exposure if d.exposure is not None else _positive(header.get("ExposureTime")),
+                          iso=d.iso if d.iso is not None else _iso_of(header), gain=None,
+                          bits_per_sample=max(1, int(d.white).bit_length()), dtype="uint16",
+                          black_level=d.black0, white_level=float(white),
+                          make=_text(header.get("Make")), model=_text(header.get("Model")))
 
 
 def finite_float(value, what: str) -> float:
