@@ -1,21 +1,28 @@
 """The dataset folder (DESIGN §9): what a rig (real or simulated) hands to ``process``.
 
-``dataset.json`` (schema version 1)::
+``dataset.json`` (version 1) is specified by the JSON Schema ``nearfield/schemas/
+dataset.schema.json`` (published as ``docs/schemas/``; prose, tables and examples in
+``docs/formats.md``); :func:`load_dataset` validates against it before anything else. In short::
 
     format       "nearfield-dataset"
     version      1
     setup        "A" | "B"
     channels     ["R", "G", "B"] or ["Y"]
-    geometry     {z_s, d, grid{…}, pixels{…}}   (same block as the model file; for setup A
+    geometry     {z_s, d, grid{…}, pixels{…}}   (the model file's block; for setup A
                  pixels.origins are the sensor cells of each image, for setup B the M cells
                  that processing resamples the screen into)
     filter       {basis, dual_kind, tolerance, split, scales}   scales: (n_u, n_v, 2) = max⁺, max⁻
     images       [{index: [i, j], sign: "positive"|"negative"|"signed",
                    file: "…" , exposure: seconds}            one float image, or
                   {index, sign, brackets: [{file, exposure}, …]}  LDR exposure brackets;
-                   optional pixel_to_m: 2×3 affine (setup A: must match geometry)]
-    calibration  {…}  optional: dark, flat, charuco, registration shots (read by process)
-    sensor, camera, screen, truth, config   optional objects
+                   optional pixel_to_m: 2×3 affine]
+    calibration  optional {dark, flat, charuco, registration, response}: shots read by process
+    sensor       optional, setup A: units, scale, black_level, saturation, angular_exponent, …
+    camera       optional, setup B: width, height, format, radiance_gain, shot_noise_gain, response
+    screen       optional, setup B: albedo, plane_z, half_size
+    truth, config  optional free-form objects of simulated datasets (never read by process)
+
+Unknown keys are refused, at the top level and inside every block except truth and config.
 
 File names are relative to the folder and must stay inside it, and no file may be named by two
 entries (images, brackets or calibration shots; compared after path normalisation): a second
@@ -45,12 +52,10 @@ from pathlib import Path
 import numpy as np
 
 from . import io
-from .basis import basis_names
-from .dual import DUAL_KINDS
 from .errors import FormatError
 from .geometry import TwoPlaneGeometry
-from .modelfile import parse_geometry, table
-from .schema import Reader
+from .modelfile import geometry_block
+from .validation import DATASET_SCHEMA, shaped_array, validate
 
 __all__ = ["Dataset", "ImageEntry", "load_dataset", "write_manifest", "DATASET_FORMAT",
            "DATASET_VERSION", "SIGNS", "POSITION_TAG", "SIGN_TAG"]
@@ -137,73 +142,49 @@ class Dataset:
         return self.extra.get("truth")
 
 
-def _parse_image(r: Reader, root: Path, n_u: int, n_v: int) -> ImageEntry:
-    idx = r.list("index")
-    if len(idx) != 2 or not all(isinstance(x, int) and not isinstance(x, bool) for x in idx):
-        r.fail("index", f"expected [i, j] integers, got {idx!r}")
-    if not (0 <= idx[0] < n_u and 0 <= idx[1] < n_v):
-        r.fail("index", f"{idx} outside the {n_u}×{n_v} grid")
-    sign = r.string("sign", choices=SIGNS)
-    if r.has("brackets"):
-        files, exps = [], []
-        for n, b in enumerate(r.list("brackets")):
-            br = Reader(b, r.source, f"{r.path}.brackets[{n}]")
-            files.append(br.string("file"))
-            exps.append(br.number("exposure", positive=True))
-            br.done()
-        if not files:
-            r.fail("brackets", "empty bracket list")
+def _image_entry(e: dict, n: int, root: Path, grid, manifest: Path) -> ImageEntry:
+    """One ``images`` entry that passed the schema: the index must lie inside the grid and
+    every file inside the folder, present."""
+    i, j = (int(x) for x in e["index"])
+    if not (i < grid.n_u and j < grid.n_v):
+        raise FormatError(f"{manifest}: images[{n}].index: [{i}, {j}] outside the {grid.n_u}×{grid.n_v} grid")
+    if "brackets" in e:
+        named = [(f"images[{n}].brackets[{b}].file", s["file"]) for b, s in enumerate(e["brackets"])]
+        exposures = [float(s["exposure"]) for s in e["brackets"]]
     else:
-        files, exps = [r.string("file")], [r.number("exposure", 1.0, positive=True)]
-    if r.has("pixel_to_m"):
-        r.array("pixel_to_m", (2, 3))
-    r.done()
-    for f in files:
+        named = [(f"images[{n}].file", e["file"])]
+        exposures = [float(e.get("exposure", 1.0))]
+    for key, f in named:
         p = (root / f).resolve()
         if root.resolve() not in p.parents:
-            r.fail("file", f"{f!r} points outside the dataset folder")
+            raise FormatError(f"{manifest}: {key}: {f!r} points outside the dataset folder")
         if not p.is_file():
-            raise FormatError(f"{root / f}: image file listed in {root / MANIFEST} is missing")
-    return ImageEntry((idx[0], idx[1]), sign, tuple(files), tuple(exps))
+            raise FormatError(f"{root / f}: image file listed in {manifest} is missing")
+    return ImageEntry((i, j), e["sign"], tuple(f for _, f in named), tuple(exposures))
 
 
 def load_dataset(path) -> Dataset:
-    """Read and validate ``path/dataset.json`` (or the manifest path itself)."""
+    """Read and validate ``path/dataset.json`` (or the manifest path itself): first against
+    the published schema (``nearfield/schemas/dataset.schema.json``, see
+    :mod:`nearfield.validation`), then what depends on other values or on the folder (shapes
+    n_u × n_v, indices inside the grid, files inside the folder and present, every position
+    covered once, no file named twice). Any problem is a one-line :class:`FormatError`."""
     path = Path(path)
     manifest = path if path.suffix == ".json" else path / MANIFEST
     root = manifest.parent
-    r = Reader(io.read_json(manifest), str(manifest))
-    if r.string("format") != DATASET_FORMAT:
-        r.fail("format", f"expected {DATASET_FORMAT!r}")
-    version = r.integer("version")
-    if version != DATASET_VERSION:
-        r.fail("version", f"unsupported version {version} (this nearfield reads {DATASET_VERSION})")
-    setup = r.string("setup", choices=("A", "B"))
-    channels = r.list("channels")
-    if not channels or not all(isinstance(c, str) for c in channels):
-        r.fail("channels", "expected a non-empty list of channel names")
-    geo = parse_geometry(table(r, "geometry").data, str(manifest))
-    fr = table(r, "filter")
-    filt = {"basis": fr.string("basis", choices=basis_names()),
-            "dual_kind": fr.string("dual_kind", choices=DUAL_KINDS),
-            "tolerance": fr.number("tolerance", positive=True),
-            "split": fr.boolean("split"),
-            "scales": fr.array("scales", (geo.grid.n_u, geo.grid.n_v, 2))}
-    fr.done()
-    images = tuple(_parse_image(Reader(e, str(manifest), f"images[{n}]"), root,
-                                geo.grid.n_u, geo.grid.n_v)
-                   for n, e in enumerate(r.list("images")))
-    extra = {}
-    for key in OPTIONAL_BLOCKS:
-        if r.has(key):
-            v = r.raw(key)
-            if not isinstance(v, dict):
-                r.fail(key, "expected an object")
-            extra[key] = v
-    r.done()
+    doc = io.read_json(manifest)
+    validate(doc, DATASET_SCHEMA, manifest)
+    geo = geometry_block(doc["geometry"], str(manifest))
+    g = geo.grid
+    f = doc["filter"]
+    filt = {"basis": f["basis"], "dual_kind": f["dual_kind"], "tolerance": float(f["tolerance"]),
+            "split": f["split"],
+            "scales": shaped_array(f["scales"], (g.n_u, g.n_v, 2), manifest, "filter.scales", "n_u × n_v × 2")}
+    images = tuple(_image_entry(e, n, root, g, manifest) for n, e in enumerate(doc["images"]))
+    extra = {key: doc[key] for key in OPTIONAL_BLOCKS if key in doc}
     _check_coverage(images, geo, filt["split"], manifest)
     _check_distinct_files(images, extra.get("calibration", {}), root, manifest)
-    return Dataset(root, setup, tuple(channels), geo, filt, images, extra)
+    return Dataset(root, doc["setup"], tuple(doc["channels"]), geo, filt, images, extra)
 
 
 def _check_coverage(images, geo, split: bool, manifest) -> None:

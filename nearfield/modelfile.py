@@ -3,7 +3,12 @@
 Layout: a mosaic of the n_u × n_v measure images; tile (i, j) occupies rows
 [j·n_t, (j+1)·n_t) and columns [i·n_s, (i+1)·n_s); inside a tile, row l ↔ t-index l,
 column k ↔ s-index k. Channels are the model's (R, G, B or Y). The metadata is a
-JSON string in the header attribute ``nearfield:model`` (schema below, version 1).
+JSON string in the header attribute ``nearfield:model`` (version 1), specified by the JSON
+Schema ``nearfield/schemas/model-header.schema.json`` (published as ``docs/schemas/``; prose
+in ``docs/formats.md``): format, version, kind, basis, channels, units, geometry (the block
+``dataset.json`` shares), pose, storage, storage_scale, optional storage_loss, metadata.
+:func:`load_model` validates the header against it, then checks what the schema cannot say
+(image size against the grid and cells, finite pixels, float32-renderable numbers).
 
 Storage: ``float32`` (lossless ZIP, bit-exact round trip) or ``float16``.
 For float16 storage, values are multiplied by a power of two ``storage_scale``
@@ -43,11 +48,12 @@ from pathlib import Path
 import numpy as np
 
 from . import io
-from .basis import get_basis, basis_names
+from .basis import get_basis
 from .errors import FormatError, ConfigError, NumericalError
 from .geometry import Grid, PixelMapping, TwoPlaneGeometry
-from .model import MODEL_KINDS, LightFieldModel, check_float32_model
+from .model import LightFieldModel, check_float32_model
 from .schema import Reader
+from .validation import COMMON_SCHEMA, MODEL_HEADER_SCHEMA, shaped_array, validate
 
 __all__ = ["save_model", "load_model", "storage_loss", "float16_scale", "STORAGES", "MODEL_FORMAT",
            "MODEL_VERSION"]
@@ -57,12 +63,15 @@ MODEL_VERSION = 1
 ATTRIBUTE = "nearfield:model"
 FLOAT16_MAX = 65504.0
 FLOAT16_MIN_NORMAL = 2.0 ** -14
-#: storage scales save_model writes (powers of two, exponent clipped to ±1000)
+#: storage scales save_model writes (powers of two, exponent clipped to ±1000; the header
+#: schema's storage_scale range)
 FLOAT16_SCALE_RANGE = (2.0 ** -1000, 2.0 ** 1000)
 #: how a model file stores its coefficients
 STORAGES = ("float32", "float16")
 #: header spellings read as one of :data:`STORAGES`
 STORAGE_ALIASES = {"half": "float16"}
+#: the geometry block's schema (shared by the model header and dataset.json)
+GEOMETRY_SCHEMA = f"{COMMON_SCHEMA}#/$defs/geometry"
 
 
 def _header(model: LightFieldModel, storage: str, scale: float, loss: dict) -> dict:
@@ -202,25 +211,24 @@ def table(r: Reader, key: str) -> Reader:
     return r.sub(key)
 
 
-def _parse_geometry(r: Reader) -> TwoPlaneGeometry:
-    gr = table(r, "grid")
-    grid = Grid(gr.integer("n_u", minimum=1), gr.integer("n_v", minimum=1),
-                gr.number("h_u", positive=True), gr.number("h_v", positive=True),
-                gr.number("u0"), gr.number("v0"))
-    gr.done()
-    pr = table(r, "pixels")
-    pixels = PixelMapping(pr.integer("n_s", minimum=1), pr.integer("n_t", minimum=1),
-                          pr.number("pitch_s", positive=True), pr.number("pitch_t", positive=True),
-                          pr.array("origins", (grid.n_u, grid.n_v, 2)))
-    pr.done()
-    geo = TwoPlaneGeometry(r.number("z_s"), r.number("d", positive=True), grid, pixels)
-    r.done()
-    return geo
+def geometry_block(data: dict, source: str, where: str = "geometry") -> TwoPlaneGeometry:
+    """The geometry block of a document that already passed its schema (a dataset manifest, a
+    model header): what remains to check is the shape of ``pixels.origins``, which depends on
+    the grid (:class:`FormatError` naming ``source`` and ``where``). Unvalidated data goes
+    through :func:`parse_geometry`."""
+    g, p = data["grid"], data["pixels"]
+    grid = Grid(int(g["n_u"]), int(g["n_v"]), float(g["h_u"]), float(g["h_v"]), float(g["u0"]), float(g["v0"]))
+    origins = shaped_array(p["origins"], (grid.n_u, grid.n_v, 2), source, f"{where}.pixels.origins",
+                           "n_u × n_v × 2")
+    pixels = PixelMapping(int(p["n_s"]), int(p["n_t"]), float(p["pitch_s"]), float(p["pitch_t"]), origins)
+    return TwoPlaneGeometry(float(data["z_s"]), float(data["d"]), grid, pixels)
 
 
 def parse_geometry(data: dict, source: str) -> TwoPlaneGeometry:
-    """Geometry block (shared by model and dataset files)."""
-    return _parse_geometry(Reader(data, source, "geometry"))
+    """Geometry block (shared by model and dataset files, ``common.schema.json#/$defs/geometry``):
+    validated, then built; one-line :class:`FormatError` naming ``source`` and the key."""
+    validate(data, GEOMETRY_SCHEMA, source, where="geometry")
+    return geometry_block(data, source)
 
 
 def load_model(path) -> LightFieldModel:
@@ -236,40 +244,15 @@ def load_model(path) -> LightFieldModel:
     if ATTRIBUTE not in meta:
         raise FormatError(f"{path}: not a nearfield model (no '{ATTRIBUTE}' header attribute)")
     doc = io.loads_checked(meta[ATTRIBUTE], f"{path}: header '{ATTRIBUTE}'")
-    r = Reader(doc, str(path))
-    if r.string("format") != MODEL_FORMAT:
-        r.fail("format", f"expected {MODEL_FORMAT!r}")
-    version = r.integer("version")
-    if version != MODEL_VERSION:
-        r.fail("version", f"unsupported version {version} (this nearfield reads {MODEL_VERSION})")
-    kind = r.string("kind", choices=MODEL_KINDS)
-    basis = get_basis(r.string("basis", choices=basis_names()))
-    channels = r.list("channels")
-    if not channels or not all(isinstance(c, str) for c in channels):
-        r.fail("channels", "expected a non-empty list of channel names")
-    units = table(r, "units")
-    units.string("radiance")
-    units.string("length", choices=("m",))
-    units.done()
-    geo = _parse_geometry(table(r, "geometry"))
-    pose = r.array("pose", (4, 4))
-    storage = storage_name(r.string("storage", choices=STORAGES + tuple(STORAGE_ALIASES)))
-    scale = r.number("storage_scale", positive=True)
-    if not FLOAT16_SCALE_RANGE[0] <= scale <= FLOAT16_SCALE_RANGE[1]:
-        r.fail("storage_scale", f"{scale:g} is outside [2^-1000, 2^1000], the scales save_model writes "
-                                "(dividing by it would leave float64's range)")
-    if r.has("storage_loss"):
-        loss = table(r, "storage_loss")
-        for key in ("zero_fraction", "subnormal_fraction"):
-            loss.number(key, minimum=0.0, maximum=1.0)
-        for key in ("max_relative_error", "max_error_relative_to_peak", "scale"):
-            loss.number(key, minimum=0.0)
-        loss.string("storage", choices=STORAGES + tuple(STORAGE_ALIASES))
-        loss.done()
-    metadata = r.raw("metadata")
-    if not isinstance(metadata, dict):
-        r.fail("metadata", "expected an object")
-    r.done()
+    validate(doc, MODEL_HEADER_SCHEMA, path)
+    kind = doc["kind"]
+    basis = get_basis(doc["basis"])
+    channels = tuple(doc["channels"])
+    geo = geometry_block(doc["geometry"], str(path))
+    pose = np.asarray(doc["pose"], dtype=np.float64)
+    storage = storage_name(doc["storage"])
+    scale = float(doc["storage_scale"])
+    metadata = doc["metadata"]
     g, p = geo.grid, geo.pixels
     want = (g.n_v * p.n_t, g.n_u * p.n_s, len(channels))
     if pixels.shape != want:
@@ -281,6 +264,6 @@ def load_model(path) -> LightFieldModel:
         data = data.astype(np.float64) / scale
     else:
         data = np.ascontiguousarray(data.astype(np.float32, copy=False))
-    model = LightFieldModel(geo, basis, data, kind, tuple(channels), pose, metadata)
+    model = LightFieldModel(geo, basis, data, kind, channels, pose, metadata)
     check_float32_model(model, str(path), error=FormatError)
     return model
