@@ -18,7 +18,11 @@ the 1D duals.
 Printing: :meth:`SplitFilter.raster` averages t± exactly over each printed pixel
 (square pixels of side ``pixel`` in units of h) and rescales so the raster peak is 1;
 its own scale factors and the biorthogonality error of the printed filter are reported.
-A :class:`PrintModel` (density range and quantisation levels) is an optional effect.
+A :class:`PrintModel` (density range, quantisation levels, optionally the printer's measured
+density curve) is an optional effect. With a density curve the raster is *encoded*: the file
+holds the printer codes c whose print has the transmittance t_min + (t_max − t_min)·t that
+processing expects (:meth:`PrintModel.encode`); the raster's t± are then the effective
+transmittances of that print (:meth:`PrintModel.realised`).
 """
 from __future__ import annotations
 
@@ -35,20 +39,29 @@ __all__ = ["SplitFilter", "RasterFilter", "PrintModel", "split_filter"]
 
 @dataclass(frozen=True)
 class PrintModel:
-    """What a film recorder or printer does to a requested transmittance t ∈ [0, 1].
+    """What a film recorder or printer does to the code c ∈ [0, 1] it is sent.
 
     Attributes
     ----------
     t_min: transmittance of the densest printable black (≥ 0, e.g. 10^-D_max).
     t_max: transmittance of clear film (≤ 1).
-    levels: number of distinct grey levels (≥ 2); 0 means continuous.
+    levels: number of distinct grey levels (≥ 2), equally spaced in code; 0 means continuous.
+    density_curve: the printer's measured response, ((code, optical density), …) with codes
+        strictly increasing from exactly 0 to exactly 1 and densities strictly decreasing
+        (D = −log10 T; a step wedge printed and read with a densitometer). Density is
+        interpolated linearly in code between the points. Empty: the affine response
+        T = t_min + (t_max − t_min)·c. With a curve, t_min and t_max are its end
+        transmittances 10^-D(0) and 10^-D(1) (:meth:`from_density_curve` sets them).
     """
 
     t_min: float = 0.0
     t_max: float = 1.0
     levels: int = 0
+    density_curve: tuple[tuple[float, float], ...] = ()
 
     def __post_init__(self):
+        if self.density_curve:       # first: a bad curve gives a bad range
+            self._check_curve()
         if not (0.0 <= self.t_min < self.t_max <= 1.0):
             raise ConfigError(f"print model needs 0 ≤ t_min < t_max ≤ 1, got t_min={self.t_min}, "
                               f"t_max={self.t_max}")
@@ -57,21 +70,105 @@ class PrintModel:
         if self.levels != 0 and self.levels < 2:
             raise ConfigError(f"print model levels must be 0 (continuous) or ≥ 2, got {self.levels}")
 
+    @classmethod
+    def from_density_curve(cls, codes, densities, levels: int = 0) -> "PrintModel":
+        """The print model of a measured step wedge: ``codes`` sent (0 … 1) and the optical
+        densities read from the print; t_min, t_max are the curve's end transmittances."""
+        try:
+            c = np.asarray(codes, dtype=np.float64).ravel()
+            d = np.asarray(densities, dtype=np.float64).ravel()
+        except (TypeError, ValueError):
+            raise ConfigError("density curve: codes and densities must be numbers") from None
+        if c.shape != d.shape:
+            raise ConfigError(f"density curve: {c.size} codes but {d.size} densities")
+        if c.size < 2 or not (np.all(np.isfinite(c)) and np.all(np.isfinite(d))):
+            raise ConfigError("density curve needs at least 2 finite (code, density) points")
+        return cls(float(10.0 ** -d[0]), float(10.0 ** -d[-1]), levels,
+                   tuple((float(a), float(b)) for a, b in zip(c, d)))
+
+    def _check_curve(self):
+        try:
+            pts = np.asarray(self.density_curve, dtype=np.float64)
+        except (TypeError, ValueError):
+            raise ConfigError("density curve must be (code, density) number pairs") from None
+        if pts.ndim != 2 or pts.shape[1] != 2 or pts.shape[0] < 2 or not np.all(np.isfinite(pts)):
+            raise ConfigError("density curve needs at least 2 finite (code, density) pairs")
+        c, d = pts[:, 0], pts[:, 1]
+        if c[0] != 0.0 or c[-1] != 1.0 or np.any(np.diff(c) <= 0):
+            raise ConfigError(f"density curve codes must increase strictly from 0 to 1, got "
+                              f"{c[0]:g} … {c[-1]:g}" + (" (not increasing)" if np.any(np.diff(c) <= 0) else ""))
+        if np.any(d < 0) or np.any(np.diff(d) >= 0):
+            k = int(np.argmax(np.diff(d) >= 0)) + 1 if np.any(np.diff(d) >= 0) else int(np.argmax(d < 0))
+            raise ConfigError(f"density curve densities must be ≥ 0 and decrease strictly with the "
+                              f"code (a printer whose response is not monotone cannot be inverted); "
+                              f"point {k}: code {c[k]:g}, density {d[k]:g}")
+        # the affine range must be the curve's own ends (relative 1e-12: a float64 10^-D)
+        for name, want in (("t_min", 10.0 ** -d[0]), ("t_max", 10.0 ** -d[-1])):
+            if abs(getattr(self, name) - want) > 1e-12 * want:
+                raise ConfigError(f"print model {name}={getattr(self, name)!r} is not the density "
+                                  f"curve's end transmittance {want!r} (use PrintModel.from_density_curve)")
+
+    @property
+    def _curve(self) -> tuple[np.ndarray, np.ndarray]:
+        pts = np.asarray(self.density_curve, dtype=np.float64)
+        return pts[:, 0], pts[:, 1]
+
     def quantise(self, t: np.ndarray) -> np.ndarray:
-        """Requested t rounded to the printer's grey levels (still in [0, 1])."""
+        """Requested code rounded to the printer's grey levels (still in [0, 1])."""
         t = np.clip(t, 0.0, 1.0)
         if self.levels:
             return np.round(t * (self.levels - 1)) / (self.levels - 1)
         return t
 
+    def response(self, code: np.ndarray) -> np.ndarray:
+        """Printed transmittance of an (already quantised) code in [0, 1]: the affine range,
+        or 10^-D(code) with D interpolated linearly in code on the density curve."""
+        code = np.clip(np.asarray(code, dtype=np.float64), 0.0, 1.0)
+        if not self.density_curve:
+            return self.t_min + (self.t_max - self.t_min) * code
+        c, d = self._curve
+        return 10.0 ** -np.interp(code, c, d)
+
     def apply(self, t: np.ndarray) -> np.ndarray:
-        """Physical transmittance of the print: t_min + (t_max − t_min)·q(t)."""
-        return self.t_min + (self.t_max - self.t_min) * self.quantise(t)
+        """Physical transmittance of the print of code ``t``: response(q(t)); without a
+        density curve t_min + (t_max − t_min)·q(t)."""
+        if not self.density_curve:
+            return self.t_min + (self.t_max - self.t_min) * self.quantise(t)
+        return self.response(self.quantise(t))
 
     def effective(self, t_printed: np.ndarray) -> np.ndarray:
         """Undo the affine density range (what processing recovers after subtracting
         the t_min·open-window measurement and dividing by t_max − t_min)."""
         return (np.asarray(t_printed) - self.t_min) / (self.t_max - self.t_min)
+
+    def encode(self, t: np.ndarray) -> np.ndarray:
+        """The code to send so that the print's transmittance is the wanted
+        T_w = t_min + (t_max − t_min)·t, t ∈ [0, 1] (clipped), whose effective value is t.
+
+        Without a density curve the response is that affine map, so the code is q(t). With
+        one: for a continuous printer the exact inverse of the piecewise-linear density
+        (D_w = −log10 T_w located on the curve); for a printer with levels the level whose
+        printed transmittance is nearest T_w."""
+        if not self.density_curve:
+            return self.quantise(t)
+        t = np.clip(np.asarray(t, dtype=np.float64), 0.0, 1.0)
+        want = self.t_min + (self.t_max - self.t_min) * t
+        c, d = self._curve
+        if not self.levels:
+            # densities decrease with the code: interpolate on the reversed (increasing) table
+            return np.clip(np.interp(-np.log10(want), d[::-1], c[::-1]), 0.0, 1.0)
+        codes = np.arange(self.levels) / (self.levels - 1)
+        printed = self.response(codes)              # strictly increasing with the level
+        k = np.clip(np.searchsorted(printed, want), 1, self.levels - 1)
+        lower = np.abs(want - printed[k - 1]) <= np.abs(printed[k] - want)
+        return codes[np.where(lower, k - 1, k)]
+
+    def realised(self, t: np.ndarray) -> np.ndarray:
+        """Effective transmittance (in the sense of :meth:`effective`) of the print made
+        from :meth:`encode`'s codes for the wanted t; without a density curve q(t)."""
+        if not self.density_curve:
+            return self.quantise(t)
+        return self.effective(self.apply(self.encode(t)))
 
 
 @dataclass(frozen=True)
@@ -91,6 +188,16 @@ class RasterFilter:
     x0: float
     y0: float
     biorthogonality_error: float
+    #: what the image files hold: the printer codes of ``positive`` / ``negative`` (the same
+    #: arrays when the print model has no density curve, or there is no print model)
+    code_positive: np.ndarray | None = None
+    code_negative: np.ndarray | None = None
+
+    @property
+    def codes(self) -> tuple[np.ndarray, np.ndarray]:
+        """(positive, negative) codes in [0, 1] to write to the slide images."""
+        return (self.positive if self.code_positive is None else self.code_positive,
+                self.negative if self.code_negative is None else self.code_negative)
 
     def signed(self) -> np.ndarray:
         """The printed dual D (unit grid), scale⁺·t⁺ − scale⁻·t⁻."""
@@ -158,16 +265,27 @@ class SplitFilter:
         lo, hi = centres - pixel / 2, centres + pixel / 2
         return centres, lo, hi, dual.interval_integral(lo, hi, pos) / pixel
 
-    def raster(self, pixel: float, print_model: PrintModel | None = None) -> RasterFilter:
-        """Print raster with pixel side ``pixel`` (units of h), exact pixel averages."""
+    def raster_shape(self, pixel: float) -> tuple[int, int]:
+        """(ny, nx) of :meth:`raster` for pixel side ``pixel`` (units of h), without
+        computing it: an odd count of pixels per axis, centres symmetric about the position,
+        covering the dual's extent."""
         if not (pixel > 0 and np.isfinite(pixel)):
             raise ConfigError(f"print pixel size must be positive, got {pixel!r}")
-        # size the raster before allocating it
-        n = [2 * np.ceil(max(-a, b) / pixel - 0.5) + 1
-             for a, b in (self.dual_u.extent(self.i), self.dual_v.extent(self.j))]
-        if n[0] * n[1] > 2.5e8:
-            raise ConfigError(f"print raster of {n[0]:.4g}×{n[1]:.4g} pixels is too large; "
+        nx, ny = (2 * np.ceil(max(-a, b) / pixel - 0.5) + 1
+                  for a, b in (self.dual_u.extent(self.i), self.dual_v.extent(self.j)))
+        if nx * ny > 2.5e8:
+            raise ConfigError(f"print raster of {nx:.4g}×{ny:.4g} pixels is too large; "
                               "lower the print resolution")
+        return int(ny), int(nx)
+
+    def raster(self, pixel: float, print_model: PrintModel | None = None) -> RasterFilter:
+        """Print raster with pixel side ``pixel`` (units of h), exact pixel averages.
+
+        With a print model, t± are what the print realises (:meth:`PrintModel.realised`:
+        the grey levels, and with a density curve the effective transmittance of the encoded
+        print), the codes to send are :attr:`RasterFilter.codes`, and the biorthogonality
+        error is that of the realised print."""
+        self.raster_shape(pixel)            # size the raster before allocating it
         cx, xlo, xhi, ax = self._pixel_averages(self.dual_u, self.i, pixel)
         cy, ylo, yhi, ay = self._pixel_averages(self.dual_v, self.j, pixel)
         D = np.outer(ay, ax)
@@ -175,10 +293,14 @@ class SplitFilter:
         sn = float(-D.min()) if D.min() < 0 else 0.0
         tp = np.maximum(D, 0.0) / sp
         tn = np.maximum(-D, 0.0) / sn if sn > 0 else np.zeros_like(D)
-        if print_model is not None:
+        codes = (None, None)
+        if print_model is not None and print_model.density_curve:
+            codes = (print_model.encode(tp), print_model.encode(tn))
+            tp, tn = (print_model.effective(print_model.apply(c)) for c in codes)
+        elif print_model is not None:
             tp, tn = print_model.quantise(tp), print_model.quantise(tn)
         err = self._raster_biorthogonality(sp * tp - sn * tn, xlo, xhi, ylo, yhi)
-        return RasterFilter(tp, tn, sp, sn, pixel, float(cx[0]), float(cy[0]), err)
+        return RasterFilter(tp, tn, sp, sn, pixel, float(cx[0]), float(cy[0]), err, *codes)
 
     def _raster_biorthogonality(self, D, xlo, xhi, ylo, yhi) -> float:
         """max |⟨D_printed, φ_m φ_n⟩ − δ| over all basis functions the print touches."""

@@ -270,3 +270,93 @@ def test_apply_and_effective_are_inverse():
 def test_bad_print_model(kwargs):
     with pytest.raises(ConfigError):
         PrintModel(**kwargs)
+
+
+# -- density curve ---------------------------------------------------------------------------------
+
+#: a film recorder's step wedge: D falls from 3.0 (code 0) to 0.05 (code 1) along a power law,
+#: sampled at 11 codes; in between the model interpolates D linearly in code
+CURVE_CODES = np.linspace(0.0, 1.0, 11)
+CURVE_DENSITIES = 0.05 + 2.95 * (1.0 - CURVE_CODES) ** 1.8
+
+
+def _curve_model(levels=0) -> PrintModel:
+    return PrintModel.from_density_curve(CURVE_CODES, CURVE_DENSITIES, levels)
+
+
+def test_density_curve_sets_the_range_and_interpolates_density_in_code():
+    pm = _curve_model()
+    assert pm.t_min == 10 ** -3.0 and pm.t_max == pytest.approx(10 ** -0.05, rel=1e-15)
+    # at the measured codes the response is 10^-D exactly (to the rounding of 10**x)
+    np.testing.assert_allclose(pm.response(CURVE_CODES), 10.0 ** -CURVE_DENSITIES, rtol=1e-14)
+    # half-way between two measured codes the density is the mean of theirs
+    mid = (CURVE_CODES[3] + CURVE_CODES[4]) / 2
+    assert -np.log10(pm.apply(np.array([mid])))[0] == pytest.approx(
+        (CURVE_DENSITIES[3] + CURVE_DENSITIES[4]) / 2, abs=1e-13)
+
+
+def test_encode_inverts_a_continuous_density_curve():
+    # encode solves response(c) = t_min + (t_max − t_min)·t on the piecewise-linear density:
+    # the only error is float64 rounding in log10/interp/10**x, ≤ ~1e-13 relative
+    pm = _curve_model()
+    t = np.concatenate([[0.0, 1.0], np.random.default_rng(7).random(5000)])
+    c = pm.encode(t)
+    assert c.min() >= 0.0 and c.max() <= 1.0 and np.all(np.diff(c[np.argsort(t)]) >= 0)
+    want = pm.t_min + (pm.t_max - pm.t_min) * t
+    np.testing.assert_allclose(pm.apply(c), want, rtol=1e-12, atol=0)
+    np.testing.assert_allclose(pm.realised(t), t, rtol=0, atol=1e-11)
+    assert pm.encode(np.array([0.0, 1.0])).tolist() == [0.0, 1.0]
+
+
+@pytest.mark.parametrize("levels", [2, 16, 256])
+def test_encode_with_levels_picks_the_nearest_printable_transmittance(levels):
+    pm = _curve_model(levels)
+    t = np.random.default_rng(8).random(3000)
+    c = pm.encode(t)
+    steps = c * (levels - 1)
+    np.testing.assert_allclose(steps, np.round(steps), rtol=0, atol=1e-12)   # a printer level
+    want = pm.t_min + (pm.t_max - pm.t_min) * t
+    every = pm.response(np.arange(levels) / (levels - 1))
+    best = np.min(np.abs(want[:, None] - every[None, :]), axis=1)
+    np.testing.assert_allclose(np.abs(pm.apply(c) - want), best, rtol=0, atol=1e-15)
+
+
+def test_without_a_curve_encode_is_the_grey_level_and_the_raster_is_unchanged():
+    pm = PrintModel(0.01, 0.9, 64)
+    t = np.random.default_rng(9).random(1000)
+    assert np.array_equal(pm.encode(t), pm.quantise(t))
+    assert np.array_equal(pm.realised(t), pm.quantise(t))
+    r = _bell_si().raster(0.1, pm)
+    assert np.array_equal(r.codes[0], r.positive) and np.array_equal(r.codes[1], r.negative)
+
+
+def test_raster_through_a_density_curve_holds_codes_and_realised_transmittance():
+    sf = _bell_si()
+    plain, pm = sf.raster(0.05), _curve_model(256)
+    r = sf.raster(0.05, pm)
+    for t, code, realised in ((plain.positive, r.codes[0], r.positive),
+                              (plain.negative, r.codes[1], r.negative)):
+        np.testing.assert_array_equal(code, pm.encode(t))
+        np.testing.assert_allclose(realised, pm.effective(pm.apply(code)), rtol=0, atol=1e-15)
+        # 256 levels over a 3-decade curve: the nearest level is within half its gap
+        gaps = np.diff(pm.response(np.arange(256) / 255))
+        assert np.max(np.abs(realised - t)) <= 0.5 * gaps.max() / (pm.t_max - pm.t_min) + 1e-15
+    assert r.biorthogonality_error < 1e-1
+
+
+@pytest.mark.parametrize("codes, densities, match", [
+    ([0.0, 0.5], [2.0, 0.1], "from 0 to 1"),
+    ([0.0, 0.6, 0.6, 1.0], [2.0, 1.0, 0.9, 0.1], "increase strictly"),
+    ([0.0, 0.5, 1.0], [2.0, 2.5, 0.1], "point 1: code 0.5, density 2.5"),
+    ([0.0, 1.0], [0.2, -0.1], "≥ 0"),
+    ([0.0], [1.0], "at least 2"),
+    ([0.0, 1.0], [1.0, float("nan")], "finite"),
+])
+def test_bad_density_curve(codes, densities, match):
+    with pytest.raises(ConfigError, match=match):
+        PrintModel.from_density_curve(codes, densities)
+
+
+def test_density_curve_must_agree_with_the_range():
+    with pytest.raises(ConfigError, match="t_min"):
+        PrintModel(0.0, 1.0, 0, ((0.0, 2.0), (1.0, 0.0)))
