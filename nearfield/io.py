@@ -362,6 +362,10 @@ def write_image(path, pixels: np.ndarray, *, dtype: str | None = None,
         spec.attribute(k, v if isinstance(v, (int, float)) and not isinstance(v, bool) else str(v))
     if path.suffix.lower() in (".tif", ".tiff"):
         _tiff_sensitivity(spec, attributes or {})
+        # libtiff fails on an empty Exif directory (OpenImageIO then reports "failed
+        # TIFFWriteCustomDirectory() of the Exif data"): write none when there is nothing for it
+        if not any(k.startswith("Exif:") or k in ("ExposureTime", "FNumber") for k in (attributes or {})):
+            spec.attribute("tiff:write_exif", 0)
     if not allow_non_finite and pixels.dtype.kind == "f" and not np.all(np.isfinite(pixels)):
         bad = int(np.count_nonzero(~np.isfinite(pixels)))
         raise FormatError(f"{path}: refusing to write an image with {bad} non-finite value(s) (NaN/Inf)")
