@@ -274,3 +274,76 @@ def test_unreadable_image_on_read(ds_root):
     ds = load_dataset(ds_root)
     with pytest.raises(FormatError, match="img_0_0_negative.exr"):
         ds.read(ds.entry(0, 0, "negative"))
+
+
+# -- the schema's view of the optional blocks ----------------------------------------------------
+
+def _camera_blocks(doc: dict) -> None:
+    doc["camera"] = {"width": 8, "height": 6, "radiance_gain": 10.0,
+                     "response": {"bit_depth": 8, "curve": "srgb", "gamma": None}}
+    doc["screen"] = {"albedo": 0.8, "plane_z": 0.3, "half_size": [0.1, 0.1]}
+    doc["sensor"] = {"scale": None, "black_level": 0, "saturation": None}
+    doc["calibration"] = {"flat": {"file": "flat.exr", "exposure": 1.0, "radiance": 0.05}}
+
+
+def test_documented_optional_blocks_load(ds_root):
+    doc = _manifest(ds_root)
+    _camera_blocks(doc)
+    doc["truth"] = {"anything": [1, {"goes": None}]}
+    doc["config"] = {"source": {"type": "x"}}
+    _write(ds_root, doc)
+    ds = load_dataset(ds_root)
+    assert ds.extra["camera"]["response"]["gamma"] is None and ds.extra["screen"]["albedo"] == 0.8
+    assert ds.extra["calibration"]["flat"]["radiance"] == 0.05
+    assert ds.truth == {"anything": [1, {"goes": None}]}
+
+
+@pytest.mark.parametrize("mutate,message", [
+    (lambda d: d["camera"]["response"].update(bit_depth=12), "camera.response.bit_depth: 12 is not one of 8, 16"),
+    (lambda d: d["camera"].update(colour="red"), "camera.colour: unknown key"),
+    (lambda d: d["screen"].update(albedo=1.2), "screen.albedo: 1.2 is not ≤ 1"),
+    (lambda d: d["sensor"].update(scale=-2.0), "sensor.scale: -2.0 is not > 0"),
+    (lambda d: d["calibration"]["flat"].pop("radiance"), "calibration.flat.radiance: missing required key"),
+    (lambda d: d["calibration"].update(registration={"file": "r.png", "markers": {}}),
+     "calibration.registration.markers: expected at least 1 entry, got 0"),
+    (lambda d: d.update(camera=None), "camera: expected an object, got null"),
+])
+def test_bad_optional_blocks_name_file_and_key(ds_root, mutate, message):
+    doc = _manifest(ds_root)
+    _camera_blocks(doc)
+    mutate(doc)
+    _write(ds_root, doc)
+    assert _error(ds_root) == f"{ds_root / 'dataset.json'}: {message}"
+
+
+def test_brackets_and_a_file_in_one_entry_are_refused(ds_root):
+    doc = _manifest(ds_root)
+    doc["images"][0]["brackets"] = [{"file": "img_0_0_positive.exr", "exposure": 0.01}]
+    _write(ds_root, doc)
+    _error(ds_root, ds_root / "dataset.json", "images[0].file", "not allowed in an entry with brackets")
+
+
+def test_integral_numbers_count_as_integers(ds_root):
+    """JSON has one number type: 2.0 is the integer 2 (JSON Schema's rule), read as an int."""
+    doc = _manifest(ds_root)
+    doc["geometry"]["grid"]["n_u"] = float(N_U)
+    doc["version"] = 1.0
+    doc["images"][0]["index"] = [0.0, 0.0]
+    _write(ds_root, doc)
+    ds = load_dataset(ds_root)
+    assert type(ds.geometry.grid.n_u) is int and ds.images[0].index == (0, 0)
+    assert all(type(x) is int for x in ds.images[0].index)
+
+
+@pytest.mark.parametrize("mutate,message", [
+    (lambda d: d["filter"].update(scales=np.ones((N_U, N_V + 1, 2)).tolist()),
+     f"filter.scales: expected shape {N_U}×{N_V}×2 (n_u × n_v × 2), got {N_U}×{N_V + 1}×2"),
+    (lambda d: d["geometry"]["pixels"].update(origins=[[[0, 0], [0, 0]], [[0, 0]]]),
+     f"geometry.pixels.origins: expected shape {N_U}×{N_V}×2 (n_u × n_v × 2), got rows of different lengths"),
+    (lambda d: d["images"][3].update(index=[N_U, 0]), f"images[3].index: [{N_U}, 0] outside the {N_U}×{N_V} grid"),
+])
+def test_shapes_and_indices_are_checked_against_the_grid(ds_root, mutate, message):
+    doc = _manifest(ds_root)
+    mutate(doc)
+    _write(ds_root, doc)
+    assert _error(ds_root) == f"{ds_root / 'dataset.json'}: {message}"

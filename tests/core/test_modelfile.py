@@ -13,6 +13,7 @@ from nearfield.errors import ConfigError, FormatError
 from nearfield.geometry import Grid, PixelMapping, TwoPlaneGeometry
 from nearfield.model import LightFieldModel
 from nearfield.modelfile import ATTRIBUTE, MODEL_VERSION, float16_scale, load_model, save_model
+from nearfield.validation import MODEL_HEADER_SCHEMA, first_error, load_schema
 
 HALF_REL = 2.0 ** -11  # float16 round-to-nearest: relative error ≤ 2⁻¹¹ for normal numbers
 
@@ -384,3 +385,30 @@ def test_empty_file(tmp_path):
     path = tmp_path / "empty.exr"
     path.write_bytes(b"")
     _load_error(path)
+
+
+# -- the header schema ---------------------------------------------------------------------------
+
+@pytest.mark.parametrize("storage", ["float32", "float16"])
+@pytest.mark.parametrize("kind", ["exact", "shift_invariant"])
+def test_written_headers_validate_against_the_published_schema(tmp_path, storage, kind):
+    path = save_model(_model(kind=kind, dtype=np.float64), tmp_path / "m.exr", storage=storage)
+    header = json.loads(nio.read_image_metadata(path)[ATTRIBUTE])
+    assert first_error(header, MODEL_HEADER_SCHEMA) is None
+    assert set(header) == set(load_schema(MODEL_HEADER_SCHEMA)["properties"])
+
+
+def test_ragged_origins_in_a_header_are_refused(tmp_path):
+    path = _saved(tmp_path)
+
+    def ragged(doc):
+        doc["geometry"]["pixels"]["origins"][1] = [[0.0, 0.0]]
+    _rewrite(path, ragged)
+    assert _load_error(path) == (f"{path}: geometry.pixels.origins: expected shape 3×2×2 (n_u × n_v × 2), "
+                                 "got rows of different lengths")
+
+
+def test_unknown_key_in_the_header_is_named_with_the_file(tmp_path):
+    path = _saved(tmp_path)
+    _rewrite(path, _set("W m^-2", "units", "flux"))
+    assert _load_error(path) == f"{path}: units.flux: unknown key"
