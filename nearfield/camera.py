@@ -43,9 +43,9 @@ from nearfield.errors import ConfigError, NumericalError
 from nearfield.schema import Reader
 
 __all__ = ["CameraModel", "SensorResponse", "charuco_board", "charuco_corners_local",
-           "registration_markers", "aruco_dictionary", "CURVES", "FOV_MAX", "FOCAL_MAX_PX",
-           "NOISE_FIELDS", "read_noise_fields", "noise_fields", "PARALLEL_COS", "check_number",
-           "check_integer", "check_extent", "check_rng"]
+           "registration_markers", "default_marker_size", "aruco_dictionary", "CURVES", "FOV_MAX",
+           "FOCAL_MAX_PX", "NOISE_FIELDS", "read_noise_fields", "noise_fields", "PARALLEL_COS",
+           "check_number", "check_integer", "check_extent", "check_rng"]
 
 CURVES = ("linear", "gamma", "srgb")
 
@@ -659,9 +659,15 @@ def aruco_dictionary(name: str, key="dictionary"):
 
 
 def charuco_board(squares_x: int = 7, squares_y: int = 5, square_length: float = 0.04,
-                  marker_length: float = 0.03, dictionary: str = "DICT_4X4_50", *,
-                  pixels_per_square: int = 120, margin: float | None = None):
+                  marker_length: float = 0.03, dictionary: str = "DICT_4X4_50",
+                  legacy_pattern: bool = False, *, pixels_per_square: int = 120,
+                  margin: float | None = None):
     """A ChArUco board and its printed texture.
+
+    ``legacy_pattern`` selects OpenCV's chessboard layout from before 4.6 (and calib.io's):
+    for an even ``squares_y`` the top-left square is white instead of black and the markers
+    sit in the other squares (``CharucoBoard.setLegacyPattern``); for an odd ``squares_y``
+    both layouts are the same board.
 
     Returns (board: cv2.aruco.CharucoBoard, image: (Ht, Wt) float64 texture with 1 = white,
     extent ((x0, x1), (y0, y1)) [m] centred at 0). The texture has ``pixels_per_square``
@@ -676,6 +682,8 @@ def charuco_board(squares_x: int = 7, squares_y: int = 5, square_length: float =
     m = check_number("charuco", "marker_length", marker_length, positive=True)
     if not m < L:
         raise ConfigError(f"charuco.marker_length must be < square_length ({L!r}), got {marker_length!r}")
+    if not isinstance(legacy_pattern, (bool, np.bool_)):
+        raise ConfigError(f"charuco.legacy_pattern must be true or false, got {_show(legacy_pattern)}")
     pps = check_integer("charuco", "pixels_per_square", pixels_per_square, minimum=8)
     d = aruco_dictionary(dictionary, "charuco.dictionary")
     if (sx * sy) // 2 > d.bytesList.shape[0]:
@@ -683,6 +691,7 @@ def charuco_board(squares_x: int = 7, squares_y: int = 5, square_length: float =
                           f"{sx}×{sy} board needs {(sx * sy) // 2}")
     margin = 0.5 * L if margin is None else check_number("charuco", "margin", margin, minimum=0.0)
     board = cv2.aruco.CharucoBoard((sx, sy), L, m, d)
+    board.setLegacyPattern(bool(legacy_pattern))
     img = board.generateImage((sx * pps, sy * pps), marginSize=0, borderBits=1)
     mpx = int(round(margin / L * pps))
     img = np.pad(img, mpx, constant_values=255).astype(np.float64) / 255.0
@@ -699,6 +708,14 @@ def charuco_corners_local(board) -> np.ndarray:
     pts = np.asarray(board.getChessboardCorners(), dtype=np.float64).reshape(-1, 3)
     return pts - np.array([0.5 * sx * L, 0.5 * sy * L, 0.0])
 
+
+
+def default_marker_size(screen_extent) -> float:
+    """The registration markers' default side: 15 % of the shorter side of the screen region
+    ((x0, x1), (y0, y1)) [m] — large enough for a VGA camera to decode, small enough for four
+    to sit in the corners."""
+    x0, x1, y0, y1 = check_extent(screen_extent, "screen_extent")
+    return 0.15 * min(x1 - x0, y1 - y0)
 
 
 def registration_markers(screen_extent, z: float, n: int = 4, dictionary: str = "DICT_4X4_50",
@@ -725,7 +742,7 @@ def registration_markers(screen_extent, z: float, n: int = 4, dictionary: str = 
     if n > d.bytesList.shape[0]:
         raise ConfigError(f"markers.dictionary {dictionary} has only {d.bytesList.shape[0]} markers")
     w, h = x1 - x0, y1 - y0
-    size = (0.15 * min(w, h) if marker_size is None
+    size = (default_marker_size(screen_extent) if marker_size is None
             else check_number("markers", "marker_size", marker_size, positive=True))
     inset = 0.25 * size if inset is None else check_number("markers", "inset", inset, minimum=0.0)
     if 2 * (size + inset) > min(w, h):
