@@ -34,7 +34,7 @@ from nearfield.dataset import load_dataset
 from nearfield.errors import BackendError, ConfigError, FormatError, NearfieldError
 from nearfield.filters import PrintModel
 from nearfield.filterset import (FilterSetSpec, load_filter_set, parse_grid, parse_length,
-                                 write_filter_set)
+                                 read_density_curve, write_filter_set)
 from nearfield.io import loads_checked, read_image, read_image_metadata, write_image
 from nearfield.modelfile import ATTRIBUTE, STORAGES, load_model, storage_name
 from nearfield.process.evaluate import evaluate_plane, evaluate_tilted, write_evaluation
@@ -220,13 +220,32 @@ def _progress_bar(label: str, unit: str = "pos"):
               help="Tikhonov λ for ill-conditioned bases (0 refuses them).")
 @click.option("--print-levels", default=0, type=int, help="Printer grey levels (0: continuous).")
 @click.option("--print-range", default=None, help="Printer transmittance range T_MIN:T_MAX, e.g. 0.001:0.95.")
+@click.option("--density-curve", type=click.Path(dir_okay=False, path_type=Path), default=None,
+              help="The printer's measured step wedge, lines 'code, density' (code 0…1 sent, optical "
+                   "density read): the PNGs then hold the codes to send so that the print has the "
+                   "wanted transmittance (sets the range; not with --print-range).")
+@click.option("--paper", default="A4", show_default=True,
+              type=click.Choice(["A4", "A3", "Letter", "none"], case_sensitive=False),
+              help="Pages the slides are tiled on at true size (none: one sheet as large as the set).")
+@click.option("--pdf/--no-pdf", default=True, show_default=True,
+              help="Also write every page as PDF (8-bit bitmaps at their own pixels).")
 @click.option("-o", "--output", required=True, type=click.Path(file_okay=False), help="Output folder.")
 def filters(basis, dual_kind, spacing, grid, dpi, tolerance, regularization, print_levels,
-            print_range, output):
-    """Write printable split-filter slides (16-bit PNG), a true-size page and filters.json."""
+            print_range, density_curve, paper, pdf, output):
+    """Write printable split-filter slides (16-bit linear PNG at the print dpi), true-size
+    pages (SVG and PDF) and filters.json."""
     get_basis(basis)
     pm = None
-    if print_levels or print_range:
+    if density_curve is not None:
+        if print_range:
+            raise ConfigError("--print-range and --density-curve both set the printer's transmittance "
+                              "range: give one (the curve's ends are its range)")
+        points = read_density_curve(density_curve)
+        try:
+            pm = PrintModel.from_density_curve([c for c, _ in points], [d for _, d in points], print_levels)
+        except ConfigError as e:
+            raise ConfigError(f"{density_curve}: {e}") from None
+    elif print_levels or print_range:
         lo, hi = 0.0, 1.0
         if print_range:
             try:
@@ -235,7 +254,7 @@ def filters(basis, dual_kind, spacing, grid, dpi, tolerance, regularization, pri
                 raise ConfigError(f"--print-range {print_range!r}: expected T_MIN:T_MAX") from None
         pm = PrintModel(lo, hi, print_levels)
     spec = FilterSetSpec(basis, dual_kind, parse_length(spacing), parse_grid(grid), dpi, tolerance,
-                         regularization, pm)
+                         regularization, pm, paper, pdf)
     doc = write_filter_set(spec, output, progress=_progress_bar("filters"))
     click.echo(filter_summary(doc, Path(output)))
 
@@ -260,6 +279,14 @@ def filter_summary(doc: dict, where: Path) -> str:
         f"slide size        {size[0] * 1e3:.1f} × {size[1] * 1e3:.1f} mm, {len(doc['positions'])} position(s)",
         f"page              {where / doc['page']}",
     ]
+    pages = doc.get("pages")
+    if pages:   # sets written with a paper size: their pages, the paper and the encoding
+        paper = doc["paper"]
+        sheet = (f"1 sheet of {pages[0]['size_mm'][0]:.0f} × {pages[0]['size_mm'][1]:.0f} mm"
+                 if paper["name"] == "none" else f"{len(pages)} × {paper['name']} {paper['orientation']}")
+        lines[-1] = (f"pages             {sheet}: {where / pages[0]['svg']}" + (" …" if len(pages) > 1 else "")
+                     + (", .pdf beside each" if all(p.get("pdf") for p in pages) else ""))
+        lines.append(f"images            16-bit PNG, {doc['png']['dpi']:g} dpi, {doc['encoding']}")
     return "\n".join(lines)
 
 
