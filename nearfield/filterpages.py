@@ -259,44 +259,48 @@ def _pdf(path: Path, folder: Path, layout: PageLayout, prims: list[tuple]) -> No
     """The page as a one-page PDF: vector marks and text, each bitmap embedded with its own
     pixels (8-bit grey: the PNG's 16-bit code rounded, round(v/257)) and placed at its true
     size (``interpolation="none"``: matplotlib's vector back ends then embed the array
-    unresampled, and PDF viewers show it without smoothing)."""
+    unresampled, without the flag that lets viewers smooth it)."""
     # matplotlib takes ≈ 1.5 s to import: loaded only when a page is written
+    from matplotlib import rc_context
     from matplotlib.backends.backend_pdf import FigureCanvasPdf
     from matplotlib.figure import Figure
     from matplotlib.patches import Circle, Rectangle
 
     W, H = layout.size_mm
-    fig = Figure(figsize=(W / 25.4, H / 25.4))
-    FigureCanvasPdf(fig)
-    ax = fig.add_axes((0.0, 0.0, 1.0, 1.0))
-    ax.set_axis_off()
-    ax.set_autoscale_on(False)
     lw = LINE_MM * PT_PER_MM
-    for p in prims:
-        kind = p[0]
-        if kind == "image":
-            _, f, x, y, w, h = p
-            code16 = io.read_image(folder / f)[:, :, 0].astype(np.uint32)
-            grey = ((code16 + 128) // 257).astype(np.uint8)      # = round(v·255/65535)
-            ax.imshow(np.repeat(grey[:, :, None], 3, axis=2), extent=(x, x + w, y + h, y),
-                      interpolation="none", origin="upper", aspect="auto")
-        elif kind == "line":
-            _, xa, ya, xb, yb = p
-            ax.plot([xa, xb], [ya, yb], color="black", linewidth=lw, solid_capstyle="butt")
-        elif kind == "circle":
-            _, cx, cy, r = p
-            ax.add_patch(Circle((cx, cy), r, fill=False, edgecolor="black", linewidth=lw))
-        elif kind == "bar":
-            _, x, y, w, h = p
-            ax.add_patch(Rectangle((x, y), w, h, facecolor="black", edgecolor="none"))
-        else:
-            _, x, y, text, size, anchor = p
-            ax.text(x, y, text, fontsize=size * PT_PER_MM, family="sans-serif",
-                    ha={"start": "left", "middle": "center"}[anchor], va="baseline")
-    ax.set_xlim(0.0, W)
-    ax.set_ylim(H, 0.0)
-    with io.atomic_path(path) as tmp:
-        fig.savefig(tmp, format="pdf", metadata={"Creator": "nearfield", "CreationDate": None})
+    # a user's matplotlibrc must not change the page: plain text, embedded TrueType fonts
+    # (printer drivers handle them better than Type 3), compressed streams
+    with rc_context({"text.usetex": False, "pdf.fonttype": 42, "pdf.compression": 6}):
+        fig = Figure(figsize=(W / 25.4, H / 25.4))
+        FigureCanvasPdf(fig)
+        ax = fig.add_axes((0.0, 0.0, 1.0, 1.0))
+        ax.set_axis_off()
+        ax.set_autoscale_on(False)
+        for p in prims:
+            kind = p[0]
+            if kind == "image":
+                _, f, x, y, w, h = p
+                code16 = io.read_image(folder / f)[:, :, 0].astype(np.uint32)
+                grey = ((code16 + 128) // 257).astype(np.uint8)      # = round(v·255/65535)
+                ax.imshow(np.repeat(grey[:, :, None], 3, axis=2), extent=(x, x + w, y + h, y),
+                          interpolation="none", origin="upper", aspect="auto")
+            elif kind == "line":
+                _, xa, ya, xb, yb = p
+                ax.plot([xa, xb], [ya, yb], color="black", linewidth=lw, solid_capstyle="butt")
+            elif kind == "circle":
+                _, cx, cy, r = p
+                ax.add_patch(Circle((cx, cy), r, fill=False, edgecolor="black", linewidth=lw))
+            elif kind == "bar":
+                _, x, y, w, h = p
+                ax.add_patch(Rectangle((x, y), w, h, facecolor="black", edgecolor="none"))
+            else:
+                _, x, y, text, size, anchor = p
+                ax.text(x, y, text, fontsize=size * PT_PER_MM, family="sans-serif",
+                        ha={"start": "left", "middle": "center"}[anchor], va="baseline")
+        ax.set_xlim(0.0, W)
+        ax.set_ylim(H, 0.0)
+        with io.atomic_path(path) as tmp:
+            fig.savefig(tmp, format="pdf", metadata={"Creator": "nearfield", "CreationDate": None})
 
 
 def write_pages(folder, layout: PageLayout, header: str, bar_mm: float, pdf: bool = True) -> list[dict]:
@@ -316,7 +320,7 @@ def write_pages(folder, layout: PageLayout, header: str, bar_mm: float, pdf: boo
         if pdf_name:
             _pdf(folder / pdf_name, folder, layout, prims)
         elif pdf:
-            warnings.warn(f"{folder.name}/{svgs[k - 1]}: no PDF for this page: its bitmaps have "
+            warnings.warn(f"{svgs[k - 1]}: no PDF for this page: its bitmaps have "
                           f"{pixels:.3g} pixels (more than {MAX_PDF_PIXELS:.0e}); print the SVG, or "
                           "choose a paper size (--paper A4) to split the set into pages", stacklevel=2)
         entry = {"number": k, "svg": svgs[k - 1], "pdf": pdf_name,
