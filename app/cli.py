@@ -38,6 +38,7 @@ from nearfield.filterset import (FilterSetSpec, load_filter_set, parse_grid, par
 from nearfield.io import loads_checked, read_image, read_image_metadata, write_image
 from nearfield.modelfile import ATTRIBUTE, STORAGES, load_model, storage_name
 from nearfield.process.evaluate import evaluate_plane, evaluate_tilted, write_evaluation
+from nearfield.process.ingest import init_dataset
 from nearfield.process.pipeline import process_dataset, report_path, report_status, report_summary
 from nearfield.render.backends import RenderOptions, backend_names, create_backend
 from nearfield.render.gl.orbit import load_camera_path
@@ -46,6 +47,7 @@ from nearfield.render.gl.viewer import Viewer, has_display, start_gui_import
 from nearfield.render.mitsuba_render import check_image, compare, write_render
 from nearfield.render.scene import load_scene
 
+from .cli_targets import targets as targets_command
 from .presets import default_scene
 from .truth_render import render_truth
 
@@ -301,8 +303,13 @@ def filter_summary(doc: dict, where: Path) -> str:
 @click.option("--seed", type=int, default=None, help="Base seed (same seed, same files).")
 @click.option("--resume", is_flag=True, help="Continue an interrupted run; finished images are kept.")
 @click.option("--explain", is_flag=True, help="Print the plan and why, and exit without simulating.")
-def simulate_acquire(config, output, overrides, seed, resume, explain):
-    """Simulate acquisition setup A or B for a synthetic source into a dataset folder."""
+@click.option("--as-photos", is_flag=True,
+              help="Write what a real rig leaves on disk instead of a dataset: camera files with their "
+                   "exposure metadata, rig.toml and captures.csv (no dataset.json, no truth); "
+                   "`nearfield dataset init` turns them into a dataset.")
+def simulate_acquire(config, output, overrides, seed, resume, explain, as_photos):
+    """Simulate acquisition setup A or B for a synthetic source into a dataset folder
+    (or, with --as-photos, into the photo folder a real rig would give)."""
     from nearfield.acquire.config import load_config
     from nearfield.acquire.planner import explain as explain_plan
     from nearfield.acquire.planner import make_plan
@@ -313,11 +320,16 @@ def simulate_acquire(config, output, overrides, seed, resume, explain):
     if explain:
         click.echo(explain_plan(cfg, plan))
         return
-    from nearfield.acquire.simulate import simulate
-    out = output or Path(f"{config.stem}_dataset")
-    res = simulate(cfg, out, resume=resume, progress=_progress_bar("simulate-acquire", unit="image"))
+    if as_photos:
+        from nearfield.acquire.photos import simulate_photos as run
+    else:
+        from nearfield.acquire.simulate import simulate as run
+    out = output or Path(f"{config.stem}_{'photos' if as_photos else 'dataset'}")
+    res = run(cfg, out, resume=resume, progress=_progress_bar("simulate-acquire", unit="image"))
     noise = res.noise.get("images_mean_relative")
-    click.echo(f"dataset           {res.folder}\n"
+    head = (f"photos            {out}  (rig.toml, captures.csv, photos/)\n" if as_photos else
+            f"dataset           {res.folder}\n")
+    click.echo(head +
                f"plan              {plan.estimator}" + (f", camera {plan.camera}" if plan.camera else "") + "\n"
                f"images            {res.computed} computed, {res.skipped} kept from an earlier run\n"
                f"samples           {res.samples:,} in {res.seconds:.1f} s"
@@ -670,6 +682,33 @@ def _describe_report(path: Path) -> str:
         return f"report            none usable: {status}"
     warn = len(rep.get("warnings", []))
     return f"report            {report_path(path).name} (matches this model file; {warn} warning(s))"
+
+
+# -- targets, dataset -----------------------------------------------------------------
+
+main.add_command(targets_command)
+
+
+@main.group("dataset", context_settings=CONTEXT)
+def dataset_group():
+    """Make and check dataset folders from photographs of a real rig."""
+
+
+@dataset_group.command("init", context_settings=CONTEXT)
+@click.argument("rig", type=click.Path(dir_okay=False, path_type=Path))
+@click.argument("captures", type=click.Path(dir_okay=False, path_type=Path))
+@click.option("-o", "--output", type=click.Path(file_okay=False, path_type=Path), required=True,
+              help="The dataset folder to create (must not exist, or be empty).")
+def dataset_init(rig, captures, output):
+    """A rig file (RIG, rig.toml) and a captures table (CAPTURES, captures.csv) become a
+    validated dataset folder that `nearfield process` reads. Exposure and ISO left blank in
+    the table are read from each file's metadata; a disagreement is an error."""
+    res = init_dataset(rig, captures, output)
+    click.echo(f"dataset           {res.folder}\n"
+               f"setup             {res.manifest['setup']}\n"
+               f"images            {len(res.manifest['images'])} positions × signs from {res.images} files\n"
+               f"calibration       {res.calibration_files} files"
+               + (f" ({', '.join(sorted(res.manifest.get('calibration', {})))})" if res.manifest.get("calibration") else ""))
 
 
 def _describe_storage(path: Path) -> str:
