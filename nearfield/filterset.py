@@ -262,6 +262,8 @@ def _write_step_wedge(folder: Path, spec: FilterSetSpec) -> dict:
              for t, c, T in zip(STEP_WEDGE_STEPS, code16, printed)]
     return {"file": STEP_WEDGE_FILE, "patch_mm": n * spec.pixel * 1e3, "patch_pixels": n,
             "order": "left to right", "steps": steps}
+
+
 def _write_position(folder: Path, sf: SplitFilter, r: RasterFilter, tag: str, spec) -> dict:
     names = {"positive": f"positive{tag}.png"}
     code_p, code_n = r.codes
@@ -306,8 +308,8 @@ def _document(spec: FilterSetSpec, du: DualBasis1D, entries: list[dict], layout:
                 "value": "code/65535; " + ("the linear transmittance t" if spec.encoding == ENCODING_LINEAR
                                            else "send to the printer unchanged: its print has "
                                                 "transmittance t_min + (t_max - t_min)*t")},
-        "pdf_images": "8-bit grey round(code/257) of each PNG's 16-bit code, at the PNG's own pixels "
-                      "and true size (print the PNGs where 16 bits matter)",
+        "pdf_images": ("8-bit grey round(code/257) of each PNG's 16-bit code, at the PNG's own pixels "
+                       "and true size (print the PNGs where 16 bits matter)") if spec.pdf else None,
         "step_wedge": wedge,
         "paper": {"name": spec.paper, "size_mm": list(PAPERS.get(spec.paper, layout.size_mm)),
                   "orientation": layout.orientation, "margin_mm": MARGIN_MM},
