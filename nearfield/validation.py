@@ -7,8 +7,8 @@ folder; prose in ``docs/formats.md``):
 * ``dataset.schema.json`` — a dataset folder's ``dataset.json`` (:mod:`nearfield.dataset`);
 * ``model-header.schema.json`` — the JSON header ``nearfield:model`` of a model file
   (:mod:`nearfield.modelfile`);
-* ``filters.schema.json`` — ``filters.json`` of a printable filter set
-  (:mod:`nearfield.filterset`);
+* ``filters.schema.json`` — ``filters.json`` of a printable filter set (written by
+  :mod:`nearfield.filterset`; keys it does not list are allowed there);
 * ``common.schema.json`` — definitions the others share (geometry block, basis names, …),
   referenced relatively (``"$ref": "common.schema.json#/$defs/geometry"``) so that the files
   also work together from any folder that holds all of them.
@@ -18,7 +18,7 @@ The loaders call :func:`validate` first and check in code only what a schema can
 
 Messages. The first error (the one nearest the document's top: a missing or ill-typed block
 before a bad value inside it; among equally deep ones the first the validator reports)
-becomes ONE line ``SOURCE: PATH: MESSAGE`` naming the JSON path of the bad key, e.g.
+becomes one line ``SOURCE: PATH: MESSAGE`` naming the JSON path of the bad key, e.g.
 ``DS/dataset.json: images[3].exposure: -1 is not > 0``; a missing key and an unknown key are
 named in the path (``…: setup: missing required key``, ``…: colour: unknown key``). A
 subschema may carry the annotation ``errorMessage`` (a string, or an object keyed by the
@@ -205,7 +205,7 @@ def first_error(document, schema: str) -> tuple[str, str] | None:
     nearest the top of the document, then the first in the validator's order. Results are
     remembered for the last :data:`_MEMO_SIZE` documents (keyed by their JSON text), so a
     manifest loaded again in the same process is not validated again."""
-    key = (schema, hashlib.sha256(json.dumps(document, allow_nan=False).encode()).digest())
+    key = (schema, hashlib.sha256(json.dumps(document).encode()).digest())
     if key in _memo:
         return _memo[key]
     best = None
