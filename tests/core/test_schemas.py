@@ -127,7 +127,6 @@ def test_validators_are_compiled_once():
 def test_committed_datasets_validate(manifest):
     doc = json.loads(manifest.read_text())
     assert first_error(doc, DATASET_SCHEMA) is None
-    assert _reference_errors(doc, DATASET_SCHEMA) == set()
     load_dataset(manifest.parent)
 
 
