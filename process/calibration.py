@@ -7,9 +7,11 @@ screen into screen radiance in known screen coordinates.
   that is **zero at the lowest and the highest code** (clipped codes carry no information;
   OpenCV's own triangle weights are 1 there), times t² (see :func:`merge_brackets`).
   :func:`exposure_rate` is the one-image analogue for float (linear) images.
-* :func:`calibrate_response` — the response table from the brackets themselves (Debevec &
-  Malik through ``cv2.createCalibrateDebevec``), for cameras whose curve is unknown. The
-  table is known only **up to scale** (normalised to 1 at the middle code).
+* :func:`calibrate_response` / :func:`fit_response` — the response table from the brackets
+  themselves, for cameras whose curve is unknown: Debevec & Malik or Robertson et al. through
+  OpenCV for 8-bit codes, a Debevec-style least squares on knots for 16-bit codes; with
+  :func:`response_residual`, how consistently a table explains the brackets. The table is
+  known only **up to scale** (normalised to 1 at the middle code).
 * :func:`intrinsics_from_charuco` — K and the distortion from ChArUco shots (wraps
   :func:`nearfield.process.targets.calibrate_intrinsics`).
 * :func:`screen_homography` — screen plane (s, t) [m] → undistorted pixel coordinates, from
@@ -30,6 +32,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
 
 import cv2
 import numpy as np
@@ -39,6 +42,7 @@ from nearfield.errors import ConfigError, FormatError, NumericalError
 from .targets import BOARD_KEYS, board_from_description, calibrate_intrinsics, detect_markers
 
 __all__ = ["MergeResult", "merge_brackets", "WEIGHTINGS", "exposure_rate", "hat_weights", "calibrate_response",
+           "RESPONSE_METHODS", "ResponseFit", "fit_response", "response_residual", "scale_to",
            "intrinsics_from_charuco", "screen_homography", "undistort_pixels", "flat_field",
            "BOARD_KEYS"]
 
@@ -49,6 +53,18 @@ __all__ = ["MergeResult", "merge_brackets", "WEIGHTINGS", "exposure_rate", "hat_
 _DEBEVEC_SAMPLES = 484
 _DEBEVEC_LAMBDA = 50.0
 _MIN_SAMPLES = 64
+# response calibration methods; Robertson (OpenCV, 8-bit): iterations of its fixed point and the
+# samples it gets (its cost is linear in them: 4096 samples × 200 iterations ≈ 0.1 s)
+RESPONSE_METHODS = ("debevec", "robertson")
+_ROBERTSON_SAMPLES = 4096
+_ROBERTSON_ITERATIONS = 200
+# 16-bit codes: the knot least squares (_knot_debevec): samples, smoothness weight, knots
+# (geometric and uniform in code, merged), and the pixel-channel values response_residual reads
+_KNOT_SAMPLES = 4096
+_KNOT_LAMBDA = 1e-5
+_KNOTS_GEOMETRIC = 48
+_KNOTS_UNIFORM = 48
+_RESIDUAL_VALUES = 1 << 20
 # bracket weights of merge_brackets: "hat_t2" = hat(z)·t², "hat" = hat(z) (Debevec & Malik)
 WEIGHTINGS = ("hat_t2", "hat")
 # cv2.undistortPoints: iterate to round-off (its default stops at ~1e-4 px)
@@ -270,9 +286,9 @@ def merge_brackets(images, exposures, *, response=None, dark=None, weighting: st
     top = max(int(im.max()) for im in imgs)
     if response is None:
         if imgs[0].dtype != np.uint8:
-            raise FormatError(f"{source}: {imgs[0].dtype} brackets need a response table (the "
-                              f"Debevec calibration is 8-bit only; a linear sensor's table is "
-                              f"np.arange(levels))")
+            raise FormatError(f"{source}: {imgs[0].dtype} brackets need a response table (calibrate "
+                              f"one from brackets of a static scene with calibrate_response; a "
+                              f"linear sensor's table is np.arange(levels))")
         tab = calibrate_response(imgs, t, source=source)[:, None]
         absolute = False
     else:
@@ -356,58 +372,169 @@ def _stratified(ref: np.ndarray, n: int, rng: np.random.Generator) -> np.ndarray
     return perm[order][pri][:n]
 
 
-def calibrate_response(images, exposures, *, samples: int = _DEBEVEC_SAMPLES,
-                       smoothness: float = _DEBEVEC_LAMBDA, per_channel: bool = False,
-                       seed: int = 0, source: str = "brackets") -> np.ndarray:
-    """The camera's response table (code → linear signal, **up to scale**) from 8-bit
-    exposure brackets of a static scene, by Debevec & Malik (``cv2.createCalibrateDebevec``).
+@dataclass(frozen=True)
+class ResponseFit:
+    """A response calibrated from exposure brackets (:func:`fit_response`).
 
-    OpenCV samples pixels itself, which starves rare codes, and solves its dense system by
-    SVD (cost ∝ samples³); its hat weights are 1, not 0, at codes 0 and 255, so pixels clipped
-    in some bracket bend the ends of the curve. Here the samples are chosen beforehand: only
-    pixels that are well exposed (codes 1…254) in at least two brackets, spread round robin
-    over the codes of the middle bracket, ``samples`` of them (rounded down to a square: they
-    are handed to OpenCV as a small image it reads completely). Channels share one curve
-    (their samples are pooled) unless ``per_channel``. The log curve is then made
-    non-decreasing (isotonic least squares) and normalised to 1 at code 128.
+    table: (levels,) or (levels, C) float64, code → linear signal **up to one scale**
+    (1 at the middle code, levels // 2), non-decreasing; method: "debevec" | "robertson";
+    solver: "opencv" (8-bit codes, cv2.createCalibrateDebevec / createCalibrateRobertson) or
+    "knots" (16-bit codes, :func:`_knot_debevec`); samples: the pixels (× channels when pooled)
+    the fit used; residual: :func:`response_residual` of the table on the brackets — the RMS
+    [natural-log units ≈ relative] by which one bracket's radiance ln(table[z]/t) differs from the
+    pixel's mean over its well-exposed brackets."""
 
-    Returns (256,) float64 (or (256, C) with ``per_channel``). Accuracy is limited by the
-    noise and the exposure spread: the mid codes of an sRGB curve come out to ~1 %, the
-    lowest codes (where noise and clipping dominate) worse. Raises NumericalError when fewer
-    than two distinct exposures or too few well-exposed samples are given."""
+    table: np.ndarray
+    method: str
+    solver: str
+    samples: int
+    residual: float
+
+    def to_dict(self) -> dict:
+        """JSON-friendly summary (without the table)."""
+        return {"method": self.method, "solver": self.solver, "levels": int(self.table.shape[0]),
+                "samples": int(self.samples), "residual_log_rms": float(self.residual)}
+
+
+def _levels_of(imgs, levels, source: str) -> int:
+    dtype = imgs[0].dtype
+    if dtype not in (np.uint8, np.uint16):
+        raise FormatError(f"{source}: response calibration needs 8- or 16-bit brackets, got {dtype}")
+    if levels is None:
+        return 256 if dtype == np.uint8 else 65536
+    if isinstance(levels, bool) or not isinstance(levels, (int, np.integer)):
+        raise ConfigError(f"calibrate_response: levels must be an integer, got {levels!r}")
+    if dtype == np.uint8 and levels != 256:
+        raise ConfigError(f"calibrate_response: 8-bit brackets have 256 levels, got levels={levels}")
+    if not 256 < levels <= 65536:
+        raise ConfigError(f"calibrate_response: levels of 16-bit brackets must be in 257…65536, got {levels}")
+    top = max(int(im.max()) for im in imgs)
+    if top >= levels:
+        raise FormatError(f"{source}: brackets hold code {top}, above the {levels} levels given")
+    return int(levels)
+
+
+def fit_response(images, exposures, *, method: str = "debevec", samples: int | None = None,
+                 smoothness: float | None = None, per_channel: bool = False, levels: int | None = None,
+                 seed: int = 0, source: str = "brackets") -> ResponseFit:
+    """The camera's response (code → linear signal, **up to scale**) from exposure brackets of
+    a static scene, with its residual (:class:`ResponseFit`).
+
+    images: (H, W[, C]) uint8 or uint16 code images of one scene; exposures [s] (at least two
+    distinct). method: "debevec" (Debevec & Malik 1997: least squares on the log response with
+    a smoothness prior) or "robertson" (Robertson, Borman & Stevenson 2003: the fixed point of
+    alternating irradiance / response estimates, no prior). levels: the number of codes (a
+    16-bit container of a 12- or 14-bit sensor may pass 4096 / 16384: its top code is then the
+    saturated one), default 256 for uint8 and 65536 for uint16.
+
+    Samples are chosen beforehand, not by OpenCV: only pixels well exposed (code neither 0 nor
+    the top code) in at least two brackets, spread round robin over the codes of the middle
+    bracket (rare codes are not starved), ``samples`` of them (default 484 for Debevec, 4096
+    for Robertson and for 16-bit codes). Channels share one curve (samples pooled) unless
+    ``per_channel``. The log curve is made non-decreasing (isotonic least squares) and
+    normalised to 1 at the middle code.
+
+    8-bit, Debevec: ``cv2.createCalibrateDebevec`` on the samples (smoothness λ, default 50);
+    mid codes of an 8-bit sRGB curve come out to ~1 % (see :func:`calibrate_response`).
+    8-bit, Robertson: ``cv2.createCalibrateRobertson`` (its weights are 0 at codes 0 and 255),
+    200 iterations from OpenCV's linear start. Its weak spots handled here: OpenCV indexes the
+    response as 3-channel whatever the input (a 1-channel input corrupts the heap), so samples
+    are handed over as a 3-channel image; codes no sample holds come out NaN (0/0) and are
+    filled by interpolation of the log curve, codes 0 and 255 (estimated from clipped
+    observations) likewise. Without a prior Robertson cannot resolve the constant-ratio
+    ambiguity (Grossberg & Nayar 2003: with every exposure ratio equal to k, the curve is known
+    only up to a factor periodic in ln E with period ln k), so its error depends on the bracket
+    spacing: on an 8-bit sRGB sensor ≤ 0.6 % over codes 32…224 for ratios 2.4/2.5/2.7, 3 % for
+    5 brackets one stop apart, 16 % for 4× steps (Debevec's prior: ~1 % for all three); a linear
+    sensor, OpenCV's start, is recovered exactly.
+    16-bit: OpenCV's calibrators take 8 bits only; binning 65536 codes into 256 would put up to
+    ±128 codes of error into every sample (±13 % at code 1000), so 16-bit codes are fitted by
+    :func:`_knot_debevec`, Debevec's objective with the log response piecewise linear in ln z on
+    ~90 knots (geometric and uniform in code), exact codes, hat weights, smoothness λ (default 1,
+    relative) on its second derivative in ln z. ``method="robertson"`` is 8-bit only (refused
+    for 16-bit codes in one line).
+
+    Raises ConfigError for a bad method/samples/smoothness/levels, FormatError for bad brackets
+    and NumericalError when fewer than two distinct exposures or too few well-exposed samples
+    are given."""
     imgs = _brackets(images, source)
     t = _exposures(exposures, len(imgs), source)
-    if imgs[0].dtype != np.uint8:
-        raise FormatError(f"{source}: response calibration needs 8-bit brackets, got {imgs[0].dtype}")
+    if not isinstance(method, str) or method not in RESPONSE_METHODS:
+        raise ConfigError(f"calibrate_response: method must be one of {', '.join(RESPONSE_METHODS)}; "
+                          f"got {method!r}")
+    nlev = _levels_of(imgs, levels, source)
+    eight = nlev == 256 and imgs[0].dtype == np.uint8
+    if not eight and method == "robertson":
+        raise ConfigError(f"calibrate_response: method 'robertson' takes 8-bit brackets only (OpenCV); "
+                          f"{imgs[0].dtype} brackets are calibrated with 'debevec'")
     if np.unique(t).size < 2:
         raise NumericalError(f"{source}: response calibration needs ≥ 2 distinct exposures, got {t.tolist()}")
+    default = (_DEBEVEC_SAMPLES if method == "debevec" else _ROBERTSON_SAMPLES) if eight else _KNOT_SAMPLES
+    samples = default if samples is None else samples
     if isinstance(samples, bool) or not isinstance(samples, (int, np.integer)) or samples < _MIN_SAMPLES:
         raise ConfigError(f"calibrate_response: samples must be an integer ≥ {_MIN_SAMPLES}, got {samples!r}")
-    lam = float(smoothness)
+    lam = float((_DEBEVEC_LAMBDA if eight else _KNOT_LAMBDA) if smoothness is None else smoothness)
     if not math.isfinite(lam) or lam <= 0:
         raise ConfigError(f"calibrate_response: smoothness must be > 0, got {smoothness!r}")
+    top = nlev - 1
     C = imgs[0].shape[2]
     stack = np.stack([im.reshape(-1, C) for im in imgs])           # (J, P, C)
     groups = [stack[:, :, c] for c in range(C)] if per_channel else [stack.reshape(len(imgs), -1)]
     ref = int(np.argsort(t)[len(t) // 2])
     rng = np.random.default_rng(seed)
-    tables = []
+    tables, used = [], 0
     for g, codes in enumerate(groups):
-        good = ((codes > 0) & (codes < 255)).sum(axis=0) >= 2
+        good = ((codes > 0) & (codes < top)).sum(axis=0) >= 2
         idx = np.flatnonzero(good)
         what = f" (channel {g})" if per_channel else ""
         if idx.size < _MIN_SAMPLES:
             raise NumericalError(f"{source}: only {idx.size} pixels{what} are well exposed in two "
                                  f"brackets; response calibration needs ≥ {_MIN_SAMPLES}")
-        pick = idx[_stratified(codes[ref, idx], samples, rng)]
+        key = codes[ref, idx]
+        if not eight:
+            # thousands of distinct codes: round robin over the codes themselves would take the
+            # lowest ones only, so it goes over the knot intervals of the fit instead
+            ok = key[(key > 0) & (key < top)]
+            if ok.size:
+                U = _knots(float(ok.min()), float(max(ok.max(), ok.min() + 1)))
+                key = np.searchsorted(U, np.log(np.maximum(key, 1).astype(np.float64)))
+        pick = idx[_stratified(key, samples, rng)]
         if np.unique(codes[ref, pick]).size < 8:
             raise NumericalError(f"{source}: the brackets{what} span only "
                                  f"{np.unique(codes[ref, pick]).size} codes; the response cannot be "
                                  f"calibrated from so flat a scene")
-        side = math.isqrt(pick.size)
-        pick = pick[:side * side]
-        tables.append(_debevec(codes[:, pick], t, side, lam, source))
-    return tables[0] if len(tables) == 1 else np.stack(tables, axis=1)
+        if eight:
+            side = math.isqrt(pick.size)
+            pick = pick[:side * side]
+            solve = _debevec if method == "debevec" else _robertson
+            tables.append(solve(codes[:, pick], t, side, lam, source))
+        else:
+            tables.append(_knot_debevec(codes[:, pick].astype(np.int64), t, nlev, lam, source))
+        used += pick.size
+    table = tables[0] if len(tables) == 1 else np.stack(tables, axis=1)
+    return ResponseFit(table, method, "opencv" if eight else "knots", used,
+                       response_residual(imgs, t, table, source=source))
+
+
+def calibrate_response(images, exposures, *, method: str = "debevec", samples: int | None = None,
+                       smoothness: float | None = None, per_channel: bool = False,
+                       levels: int | None = None, seed: int = 0, source: str = "brackets") -> np.ndarray:
+    """The camera's response table (code → linear signal, **up to scale**) from exposure
+    brackets of a static scene: :func:`fit_response`'s table (see there for the methods, the
+    samples and the weak spots of OpenCV's calibrators handled).
+
+    For 8-bit Debevec (the default): OpenCV samples pixels itself, which starves rare codes,
+    and solves its dense system by SVD (cost ∝ samples³); its hat weights are 1, not 0, at
+    codes 0 and 255, so pixels clipped in some bracket bend the ends of the curve. Here the
+    samples are chosen beforehand: only pixels that are well exposed (codes 1…254) in at least
+    two brackets, spread round robin over the codes of the middle bracket, ``samples`` of them
+    (rounded down to a square: they are handed to OpenCV as a small image it reads completely).
+
+    Returns (levels,) float64 (or (levels, C) with ``per_channel``), 1 at the middle code.
+    Accuracy is limited by the noise and the exposure spread: the mid codes of an sRGB curve
+    come out to ~1 %, the lowest codes (where noise and clipping dominate) worse."""
+    return fit_response(images, exposures, method=method, samples=samples, smoothness=smoothness,
+                        per_channel=per_channel, levels=levels, seed=seed, source=source).table
 
 
 def _debevec(codes: np.ndarray, t: np.ndarray, side: int, lam: float, source: str) -> np.ndarray:
@@ -425,6 +552,183 @@ def _debevec(codes: np.ndarray, t: np.ndarray, side: int, lam: float, source: st
         raise NumericalError(f"{source}: the Debevec response came out non-finite or non-positive")
     g = _isotonic(np.log(r))
     return np.exp(g - g[128])
+
+
+def _robertson(codes: np.ndarray, t: np.ndarray, side: int, lam: float, source: str) -> np.ndarray:
+    """cv2.createCalibrateRobertson on the chosen samples (``lam`` unused: no prior). The
+    samples go in as a 3-channel image (OpenCV's implementation writes the response as Vec3f
+    for any channel count) and channel 0 of the result is taken (the three are identical)."""
+    ims = [np.ascontiguousarray(np.repeat(c.reshape(side, side, 1).astype(np.uint8), 3, axis=2))
+           for c in codes]
+    cal = cv2.createCalibrateRobertson(max_iter=_ROBERTSON_ITERATIONS, threshold=0.0)
+    try:
+        r = np.asarray(cal.process(ims, np.asarray(t, np.float32)), np.float64).reshape(256, -1)[:, 0]
+    except cv2.error as e:
+        raise NumericalError(f"{source}: cv2 CalibrateRobertson failed: "
+                             f"{str(e).strip().splitlines()[-1]}") from None
+    z = np.arange(256)
+    ok = np.isfinite(r) & (r > 0) & (z > 0) & (z < 255)   # 0 and 255: estimated from clipped samples
+    if np.count_nonzero(ok) < 8:
+        raise NumericalError(f"{source}: the Robertson response came out non-finite or non-positive")
+    g = _isotonic(np.interp(z, z[ok], np.log(r[ok])))
+    return np.exp(g - g[128])
+
+
+def _knots(zlo: float, zhi: float) -> np.ndarray:
+    """ln of the knot codes in [zlo, zhi]: geometric (fine at low codes, where a log response
+    changes fastest) merged with uniform (fine at high codes: knees, shoulders); knots closer
+    than 1 % to the previous one are dropped."""
+    z = np.unique(np.concatenate([np.geomspace(zlo, zhi, _KNOTS_GEOMETRIC),
+                                  np.linspace(zlo, zhi, _KNOTS_UNIFORM)]))
+    keep = [z[0]]
+    for v in z[1:-1]:
+        if v >= keep[-1] * 1.01:
+            keep.append(v)
+    if z[-1] > keep[-1]:
+        if z[-1] < keep[-1] * 1.01 and len(keep) > 1:
+            keep[-1] = z[-1]
+        else:
+            keep.append(z[-1])
+    return np.log(np.asarray(keep))
+
+
+def _knot_debevec(codes: np.ndarray, t: np.ndarray, levels: int, lam: float, source: str) -> np.ndarray:
+    """Debevec & Malik's objective for many-level codes, on knots. The log response g(z) is
+    piecewise linear in u = ln z between knots U_k (so power laws — linear, gamma — are
+    represented exactly); unknowns are g(U_k) and the log irradiance of every sample pixel:
+
+        Σ_ij [w(z_ij)·(g(z_ij) − ln E_i − ln t_j)]² + λ·S·Σ_k g''(U_k)²·ΔU_k
+
+    with w the hat weight (0 at code 0 and at the top code), g'' the second difference in u,
+    S = Σ w² / pixels (so λ weighs the roughness against one pixel's worth of data). The ln E_i
+    are eliminated exactly (each is the weighted mean of its pixel's g − ln t), leaving a dense
+    least squares in the knots (lstsq); the knots are then made non-decreasing (isotonic), g is
+    extrapolated as a power law beyond the outer knots (the end intervals' slope in ln z), code 0
+    is zero signal, and the table is normalised to 1 at code levels // 2.
+
+    codes: (J, N) int codes of N sample pixels in J brackets."""
+    J, N = codes.shape
+    top = levels - 1
+    w = np.minimum(codes, top - codes).astype(np.float64)
+    w[(codes <= 0) | (codes >= top)] = 0.0
+    om = w * w                                                     # Debevec squares the weights
+    valid = om > 0
+    zlo, zhi = float(codes[valid].min()), float(codes[valid].max())
+    if zhi <= zlo:
+        raise NumericalError(f"{source}: the brackets hold one well-exposed code only")
+    U = _knots(zlo, zhi)
+    K = U.size
+    u = np.log(np.clip(codes, 1, None).astype(np.float64))
+    k = np.clip(np.searchsorted(U, u, side="right") - 1, 0, K - 2)
+    a = np.clip((u - U[k]) / (U[k + 1] - U[k]), 0.0, 1.0)
+    A = np.zeros((J, N, K))
+    jj, nn = np.meshgrid(np.arange(J), np.arange(N), indexing="ij")
+    A[jj, nn, k] += 1.0 - a
+    A[jj, nn, k + 1] += a
+    lnt = np.broadcast_to(np.log(t)[:, None], (J, N))
+    wsum = om.sum(axis=0)                                          # (N,)
+    ok = wsum > 0
+    Abar = np.einsum("jn,jnk->nk", om, A) / np.where(ok, wsum, 1.0)[:, None]
+    bbar = (om * lnt).sum(axis=0) / np.where(ok, wsum, 1.0)
+    sq = np.sqrt(om)
+    rows = (sq[..., None] * (A - Abar[None])).reshape(J * N, K)
+    rhs = (sq * (lnt - bbar[None])).reshape(J * N)
+    # smoothness: second derivative in u at the interior knots, non-uniform spacing
+    h = np.diff(U)
+    S = om.sum() / max(int(np.count_nonzero(ok)), 1)
+    D = np.zeros((K - 2, K))
+    for i in range(1, K - 1):
+        hl, hr = h[i - 1], h[i]
+        D[i - 1, i - 1:i + 2] = (2 / (hl * (hl + hr)), -2 / (hl * hr), 2 / (hr * (hl + hr)))
+        D[i - 1] *= math.sqrt(lam * S * (hl + hr) / 2)
+    # normal equations (K × K; an SVD of the tall system costs ~10× more), plus one row fixing
+    # the free constant (mean of the knots = 0), scaled like the data
+    MtM = rows.T @ rows + D.T @ D + np.full((K, K), S / K)
+    gk = np.linalg.solve(MtM, rows.T @ rhs)
+    if not np.all(np.isfinite(gk)):
+        raise NumericalError(f"{source}: the knot response came out non-finite")
+    gk = _isotonic(gk)
+    z = np.arange(1, levels, dtype=np.float64)
+    uz = np.log(z)
+    g = np.interp(uz, U, gk)
+    lo, hi = uz < U[0], uz > U[-1]
+    g[lo] = gk[0] + (uz[lo] - U[0]) * max((gk[1] - gk[0]) / h[0], 0.0)
+    g[hi] = gk[-1] + (uz[hi] - U[-1]) * max((gk[-1] - gk[-2]) / h[-1], 0.0)
+    mid = levels // 2
+    tab = np.concatenate([[0.0], np.exp(g - g[mid - 1])])
+    return tab
+
+
+def response_residual(images, exposures, response, *, source: str = "brackets") -> float:
+    """How consistently a response table explains exposure brackets of a static scene: for
+    every pixel (and channel) well exposed — code neither 0 nor the table's top code — in at
+    least two brackets, the log radiance each bracket gives, x_j = ln(table[z_j]/t_j), against
+    the pixel's mean x̄ (hat-weighted, w = :func:`hat_weights`), and
+
+        residual = √( Σ w_j (x_j − x̄)² / Σ w_j )      [natural-log units ≈ relative error]
+
+    over all of them (≤ 2²⁰ pixel-channel values, an even subsample of larger images). A right
+    curve leaves the quantisation and noise (for 8-bit sRGB without noise ≈ 0.5 %); a wrong one
+    (wrong gamma, a knee it does not know) leaves the brackets disagreeing, typically several %.
+    Independent of the table's scale. Raises NumericalError when no pixel is well exposed twice."""
+    imgs = _brackets(images, source)
+    t = _exposures(exposures, len(imgs), source)
+    C = imgs[0].shape[2]
+    top = max(int(im.max()) for im in imgs)
+    tab = _table(response, top + 1, C, source)
+    levels = tab.shape[0]
+    P = imgs[0].shape[0] * imgs[0].shape[1]
+    step = max(1, -(-P * C // _RESIDUAL_VALUES))
+    Z = np.stack([im.reshape(-1, C)[::step] for im in imgs]).astype(np.intp)     # (J, P', C)
+    x = np.log(np.maximum(_lookup(tab, Z.transpose(1, 0, 2)).transpose(1, 0, 2), 1e-300)) \
+        - np.log(t)[:, None, None]
+    w = hat_weights(levels)[Z]
+    w[tab[Z, 0 if tab.shape[1] == 1 else np.arange(C)] <= 0] = 0.0
+    n = (w > 0).sum(axis=0)
+    keep = n >= 2
+    if not np.any(keep):
+        raise NumericalError(f"{source}: no pixel is well exposed in two brackets; no residual")
+    wk = w[:, keep]
+    xk = x[:, keep]
+    mean = (wk * xk).sum(axis=0) / wk.sum(axis=0)
+    return float(np.sqrt((wk * (xk - mean) ** 2).sum() / wk.sum()))
+
+
+def scale_to(table, reference, images, exposures, *, source: str = "brackets") -> tuple[np.ndarray, dict]:
+    """Scale a calibrated (up-to-scale) table onto a reference table (e.g. the datasheet curve)
+    over the codes that carry the merge's weight, and say how far the two curves differ there.
+
+    Those codes are the ones the brackets hold whose hat weight is ≥ 10 % of its peak (codes
+    13…242 of 256: the ends, where clipping and quantisation rule and every calibration is
+    least sure, are left out). The scale s minimises Σ_z n_z·w_z·(ln s·table[z] −
+    ln reference[z])² over them (n_z: how often code z occurs, w_z: its hat weight). Returns
+    (s·table, {"scale": s, "codes": [first, last], "max_relative_difference",
+    "rms_relative_difference"}) where the differences are |s·table/reference − 1| over those
+    codes (RMS weighted as the fit)."""
+    imgs = _brackets(images, source)
+    _exposures(exposures, len(imgs), source)
+    C = imgs[0].shape[2]
+    top = max(int(im.max()) for im in imgs)
+    tab = _table(table, top + 1, C, source)
+    ref = _table(reference, top + 1, C, f"{source}: reference")
+    n = min(tab.shape[0], ref.shape[0])
+    counts = sum(np.bincount(im.reshape(-1), minlength=n)[:n] for im in imgs).astype(np.float64)
+    hat = hat_weights(tab.shape[0])[:n]
+    w = counts * hat
+    a, b = tab[:n], ref[:n]
+    good = (w > 0) & (hat >= 0.1 * hat.max()) & np.all(a > 0, axis=1) & np.all(b > 0, axis=1)
+    if not np.any(good):
+        raise NumericalError(f"{source}: no well-exposed code to compare the response tables on")
+    d = np.log(b[good]) - np.log(a[good])                          # (codes, 1|C)
+    ww = w[good][:, None]
+    ln_s = float((ww * d).sum() / (ww.sum() * d.shape[1]))
+    rel = np.abs(np.exp(ln_s - d) - 1.0)
+    out = np.asarray(table, dtype=np.float64) * math.exp(ln_s)      # the shape it came in
+    zs = np.flatnonzero(good)
+    return out, {"scale": math.exp(ln_s), "codes": [int(zs[0]), int(zs[-1])],
+                 "max_relative_difference": float(rel.max()),
+                 "rms_relative_difference": float(np.sqrt((ww * rel ** 2).sum() / (ww.sum() * rel.shape[1])))}
+
 
 
 # --------------------------------------------------------------------------------------

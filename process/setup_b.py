@@ -3,7 +3,17 @@
 Everything comes from what a rig records (DESIGN §6): the manifest's camera block (size,
 datasheet response curve, nominal gain), the calibration shots (dark frames per exposure,
 a flat field of known radiance, ChArUco views, a registration view of markers on the
-screen plane) and the images. Per image:
+screen plane, exposure brackets of a static scene for the response) and the images.
+
+The response (code → linear signal) of integer images comes from ``camera.response`` (the
+datasheet curve: bit depth, curve, gamma, full well, black level) or is calibrated from
+``calibration.response`` = {"method": "debevec" | "robertson", "brackets": [{"file": …,
+"exposure": s}, …]} (:func:`~.calibration.fit_response`). With both, the calibrated curve is
+used, scaled onto the datasheet curve (so the datasheet's signal units, and with them the flat
+field's and the gain's, still hold), and the report's ``calibration.response`` gives the fit's
+residual, the datasheet curve's residual on the same brackets and how far the two curves
+differ. With the brackets alone the curve is known only up to one scale (1 at the middle
+code), and so are the irradiances (``absolute`` false in the report). Per image:
 
     rate   = HDR merge of the brackets (dark-subtracted, hat·t² weights, through the response)
     L      = rate / gain          gain from the flat field (vignetting × absolute gain), else
@@ -26,7 +36,8 @@ from nearfield.errors import ConfigError, FormatError, NumericalError
 from nearfield.modelfile import table
 from nearfield.schema import Reader
 
-from .calibration import (exposure_rate, flat_field, intrinsics_from_charuco, merge_brackets,
+from .calibration import (RESPONSE_METHODS, exposure_rate, fit_response, flat_field,
+                          intrinsics_from_charuco, merge_brackets, response_residual, scale_to,
                           screen_homography)
 from .resample import CellResampler, cells_of
 
@@ -90,6 +101,39 @@ def _homography(img, markers, dictionary, K, dist, source):
         return H / H[2, 2], rms / 2.0
 
 
+def _calibrated_response(ds: Dataset, cal, datasheet: np.ndarray | None) -> tuple[np.ndarray, dict]:
+    """The response table from the manifest's ``calibration.response`` brackets, and the block
+    the report gets (method, residual, samples, levels; with a datasheet curve the scale onto it
+    and the two curves' difference). One-line FormatError naming the key or file."""
+    where = ds.root / "dataset.json"
+    r = table(cal, "response")
+    method = r.string("method", choices=RESPONSE_METHODS)
+    items = r.list("brackets")
+    if len(items) < 2:
+        r.fail("brackets", f"expected ≥ 2 exposure brackets [{{file, exposure}}, …], got {len(items)}")
+    files, exposures = [], []
+    for n, b in enumerate(items):
+        br = Reader(b, str(where), f"calibration.response.brackets[{n}]")
+        files.append(_file(br))
+        exposures.append(br.number("exposure", positive=True))
+        br.done()
+    r.done()
+    imgs = [_read(ds, f) for f in files]
+    src = f"{where}: calibration.response ({files[0]} …)"
+    try:
+        fit = fit_response(imgs, exposures, method=method, source=src)
+    except ConfigError as e:        # e.g. robertson on 16-bit brackets: a manifest value
+        raise FormatError(f"{where}: calibration.response: {e}") from None
+    block = {"source": "calibrated from exposure brackets", **fit.to_dict(), "brackets": len(files),
+             "absolute": datasheet is not None}
+    tab = fit.table
+    if datasheet is not None:
+        tab, diff = scale_to(fit.table, datasheet, imgs, exposures, source=src)
+        block["datasheet"] = {"residual_log_rms": response_residual(imgs, exposures, datasheet, source=src),
+                              **diff}
+    return tab, block
+
+
 @dataclass
 class SetupBCalibration:
     ds: Dataset
@@ -124,6 +168,8 @@ class SetupBCalibration:
                                           ).response_table()
             except ConfigError as e:   # the datasheet's own checks, reported against the manifest
                 raise FormatError(f"{where}: camera.response: {e}") from None
+        if cal.has("response"):
+            response, info["response"] = _calibrated_response(ds, cal, response)
         darks = {}
         for n, d in enumerate(cal.list("dark", [])):
             dr = Reader(d, str(where), f"calibration.dark[{n}]")
