@@ -186,6 +186,13 @@ def _with_brackets(tmp_path, block_extra=None, exposures=UNEQUAL, camera=True):
     return ds, cam
 
 
+@pytest.fixture(scope="module")
+def bracketed(tmp_path_factory):
+    """One bracketed copy of slide_projector_B for the refusal cases (each edits only its
+    manifest and puts it back)."""
+    return _with_brackets(tmp_path_factory.mktemp("bracketed"))[0]
+
+
 def test_dataset_response_block_calibrates_and_compares_with_the_datasheet(tmp_path):
     ds, cam = _with_brackets(tmp_path)
     cal = SetupBCalibration.from_dataset(load_dataset(ds))
@@ -225,11 +232,15 @@ def test_dataset_response_block_without_a_datasheet_reaches_the_report(tmp_path)
     (lambda b: [x.update(exposure=1.0) for x in b["brackets"]], NumericalError,
      r"calibration\.response \(calibration/response_0\.png …\): response calibration needs ≥ 2 distinct exposures"),
 ])
-def test_bad_response_blocks_are_one_line_errors(tmp_path, edit, exc, msg):
-    ds, _ = _with_brackets(tmp_path)
-    manifest = json.loads((ds / "dataset.json").read_text())
+def test_bad_response_blocks_are_one_line_errors(bracketed, edit, exc, msg):
+    manifest_path = bracketed / "dataset.json"
+    good = manifest_path.read_text()
+    manifest = json.loads(good)
     edit(manifest["calibration"]["response"])
-    (ds / "dataset.json").write_text(json.dumps(manifest))
-    with pytest.raises(exc, match=msg) as e:
-        SetupBCalibration.from_dataset(load_dataset(ds))
-    assert "\n" not in str(e.value)
+    manifest_path.write_text(json.dumps(manifest))
+    try:
+        with pytest.raises(exc, match=msg) as e:
+            SetupBCalibration.from_dataset(load_dataset(bracketed))
+        assert "\n" not in str(e.value)
+    finally:
+        manifest_path.write_text(good)          # the next case edits the good manifest
