@@ -15,7 +15,8 @@ import click
 
 from nearfield.errors import ConfigError
 from nearfield.filterset import parse_grid, parse_length
-from nearfield.targets import FORMATS, PAPERS, plan_targets
+from nearfield.filterpages import PAPERS
+from nearfield.filterpages import SHEET_FORMATS as FORMATS
 
 __all__ = ["targets", "parse_screen"]
 
@@ -79,6 +80,7 @@ def targets(output, board, square, marker, dictionary, legacy_pattern, screen, p
         raise click.UsageError("--screen needs --plane-z (the z of the screen plane in metres)")
     if screen is None and (plane_z is not None or marker_size is not None or marker_dictionary is not None):
         raise click.UsageError("--plane-z, --marker-size and --marker-dictionary need --screen")
+    from nearfield.targets import plan_targets   # matplotlib loads only when sheets are drawn
     sx, sy = parse_grid(board)
     desc = {"squares_x": sx, "squares_y": sy, "square_length": parse_length(square),
             "marker_length": parse_length(marker), "dictionary": dictionary, "legacy_pattern": legacy_pattern}

@@ -35,11 +35,13 @@ import numpy as np
 from . import io
 from .errors import ConfigError
 
-__all__ = ["PAPERS", "PAPER_NAMES", "MARGIN_MM", "Tile", "Placement", "PageLayout", "layout_pages",
+__all__ = ["PAPERS", "PAPER_NAMES", "SHEET_FORMATS", "MARGIN_MM", "Tile", "Placement", "PageLayout", "layout_pages",
            "write_pages", "page_file_names"]
 
 #: Paper sizes, portrait (width, height) in mm: ISO 216 A4/A3, ANSI Letter (8.5 × 11 in).
 PAPERS = {"A4": (210.0, 297.0), "A3": (297.0, 420.0), "Letter": (215.9, 279.4)}
+#: File formats of true-size sheets (filter pages, calibration targets).
+SHEET_FORMATS = ("pdf", "svg")
 #: Accepted ``paper`` values: a size above, or "none" (one sheet as large as the content).
 PAPER_NAMES = (*PAPERS, "none")
 #: Border left empty on every side [mm]: office and photo printers need 3–6 mm; 10 mm also

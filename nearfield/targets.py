@@ -61,17 +61,16 @@ from nearfield import io
 from nearfield.camera import (aruco_dictionary, charuco_board, check_extent, check_number,
                               default_marker_size, registration_markers)
 from nearfield.errors import ConfigError
+from nearfield.filterpages import PAPERS, SHEET_FORMATS
 
 __all__ = ["PAPERS", "FORMATS", "BOARD_FIELDS", "CHARUCO_FORMAT", "REGISTRATION_FORMAT",
            "MARGIN_MM", "SCALE_BAR_MM", "Sheet", "TargetSet", "board_description",
            "charuco_sheet", "charuco_document", "registration_layout", "registration_sheets",
            "registration_document", "plan_targets", "render_sheet", "save_sheet", "paper_size"]
 
-#: paper sizes (width, height) in portrait [mm]
-PAPERS = {"A4": (210.0, 297.0), "A3": (297.0, 420.0), "Letter": (215.9, 279.4)}
 #: the papers ``paper="auto"`` tries, in this order: the first that holds every sheet
 AUTO_PAPERS = ("A4", "A3")
-FORMATS = ("pdf", "svg")
+FORMATS = SHEET_FORMATS
 #: the keys of a board description, in charuco_board's order (process.targets.BOARD_KEYS)
 BOARD_FIELDS = ("squares_x", "squares_y", "square_length", "marker_length", "dictionary",
                 "legacy_pattern")
