@@ -17,7 +17,6 @@ from nearfield.acquire.sources import (
                                        ReflectorFlashlight, SlideProjector, make_source, source_names)
 from nearfield.acquire.sources import resolution_chart as slide_pattern
 from nearfield.acquire.transmittance import FilterTransmittance
-from nearfield.backend import import_mitsuba
 from nearfield.errors import ConfigError
 from nearfield.schema import Reader
 
@@ -25,10 +24,6 @@ CONFIGS = Path(__file__).resolve().parents[2] / "configs"
 IES = "ies/downlight_example.ies"
 F32 = float(np.finfo(np.float32).eps)
 
-
-@pytest.fixture(scope="session")
-def mi():
-    return import_mitsuba(None)
 
 
 def _reader(d, source="src.toml"):

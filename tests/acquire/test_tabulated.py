@@ -8,15 +8,10 @@ from scipy import stats
 
 import nearfield  # noqa: F401  (configures libLLVM before Dr.Jit loads)
 from nearfield.acquire.tabulated import Tabulated2D, cdfs
-from nearfield.backend import import_mitsuba
 
 ORIGIN, CELL = (-0.3, 0.1), (0.05, 0.02)
 P_CRIT = 1e-4
 
-
-@pytest.fixture(scope="session")
-def mi():
-    return import_mitsuba(None)
 
 
 def _weights(seed=3):

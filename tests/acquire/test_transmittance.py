@@ -11,7 +11,6 @@ from hypothesis import strategies as st
 import nearfield  # noqa: F401  (configures libLLVM before Dr.Jit loads)
 from nearfield.acquire.transmittance import (FILTER_SIGNS, FilterTransmittance, WindowDensity,
                                              _lattice_step, piecewise_table, shadow_mask)
-from nearfield.backend import import_mitsuba
 from nearfield.dual import make_dual
 from nearfield.errors import ConfigError
 from nearfield.filters import PrintModel, split_filter
@@ -19,10 +18,6 @@ from nearfield.filters import PrintModel, split_filter
 BASES = ("box", "tent", "bell", "cubic")
 F32 = float(np.finfo(np.float32).eps)
 
-
-@pytest.fixture(scope="session")
-def mi():
-    return import_mitsuba(None)
 
 
 def _f32(a):

@@ -30,7 +30,6 @@ from nearfield.acquire import volpath as vp
 from nearfield.acquire.ies import read_ies
 from nearfield.acquire.sources import Goniometric, LambertianDisk, LEDCluster, SlideProjector
 from nearfield.acquire.transmittance import FilterTransmittance
-from nearfield.backend import import_mitsuba
 from nearfield.camera import CameraModel
 from nearfield.dual import shift_invariant_dual
 from nearfield.errors import ConfigError
@@ -50,10 +49,6 @@ CAMERA = CameraModel.from_fov(48, 36, 100.0, position=(0.05, 0.03, 0.04), look_a
 NARROW = CameraModel.from_fov(32, 24, 50.0, position=(0.05, 0.03, 0.04), look_at=(0.0, 0.0, Z_M),
                               up=(0.0, 1.0, 0.0))
 
-
-@pytest.fixture(scope="module")
-def mi():
-    return import_mitsuba(None)
 
 
 @pytest.fixture(scope="module")

@@ -23,22 +23,12 @@ ROOT = Path(__file__).resolve().parents[2]
 SCENES = ROOT / "configs" / "scenes"
 DATASETS = ROOT / "datasets_synthetic"
 
-#: spp of each of the two Mitsuba reference renders (noise of their mean ≈ 0.56 %, from
-#: 0.69 % measured at 2×4096: noise ∝ 1/√spp)
+#: spp of each of the two Mitsuba reference renders: the noise of their mean, estimated from
+#: their difference (module docstring) and ∝ 1/√spp, must stay ≤ K_TOLERANCE/3 (checked),
+#: ≈ 0.56 % on this scene
 REF_SPP = 6144
 #: the K-sample mode must reach this relative L2 error at the largest K
 K_TOLERANCE = 0.02
-
-
-@pytest.fixture(scope="module")
-def ctx():
-    from nearfield.render.gl.context import create_context
-    try:
-        c = create_context(require=450)
-    except ConfigError as e:
-        pytest.skip(f"no OpenGL 4.5 context: {e}")
-    yield c
-    c.release()
 
 
 @pytest.fixture(scope="module")
@@ -136,7 +126,7 @@ VARIANTS = {
 
 
 @pytest.fixture(scope="module")
-def beam_table(ctx, projector, beam, beam_reference):
+def beam_table(gl_context, projector, beam, beam_reference):
     """rel L2 of every option variant against the Mitsuba reference (supersample 8 unless
     stated), and of the seed's multi-pass baseline."""
     from nearfield.render.gl.baseline import SeedBaselineRenderer
@@ -144,8 +134,8 @@ def beam_table(ctx, projector, beam, beam_reference):
     table = {}
     for name, opts in VARIANTS.items():
         opts = {"supersample": 8, **opts}
-        table[name] = {"rel_l2": _rel(_render(ctx, beam, [projector[1]], **opts), ref), "options": opts}
-    img = _render(ctx, beam, [projector[1]], cls=SeedBaselineRenderer, supersample=8)
+        table[name] = {"rel_l2": _rel(_render(gl_context, beam, [projector[1]], **opts), ref), "options": opts}
+    img = _render(gl_context, beam, [projector[1]], cls=SeedBaselineRenderer, supersample=8)
     table["seed multi-pass baseline"] = {"rel_l2": _rel(img, ref), "options": {"supersample": 8}}
     return table
 
@@ -173,7 +163,7 @@ def test_every_approximation_is_finite_and_the_seed_baseline_equals_one_pass(bea
     assert abs(beam_table["seed multi-pass baseline"]["rel_l2"] - seed_one) <= 1e-4
 
 
-def test_glossy_materials_against_mitsuba(ctx, projector, tmp_path_factory):
+def test_glossy_materials_against_mitsuba(gl_context, projector, tmp_path_factory):
     """roughplastic wall and rough-metal occluder against Mitsuba: within 1 % (the rough
     tables' quadrature) plus 3σ of the reference's noise."""
     extra = """
@@ -186,7 +176,7 @@ material = { type = "roughplastic", reflectance = [0.3, 0.5, 0.7], alpha = 0.2 }
 """
     scene = _beam_scene(tmp_path_factory, '{ type = "glossy", reflectance = [0.9, 0.8, 0.6], alpha = 0.3 }', extra)
     ref, noise = _reference(projector[1], scene, 1024)
-    img = _render(ctx, scene, [projector[1]], lookup="samples", samples=64, supersample=8)
+    img = _render(gl_context, scene, [projector[1]], lookup="samples", samples=64, supersample=8)
     err = _rel(img, ref)
     # the BSDFs are Mitsuba's formulas; what differs is the roughplastic tables' quadrature
     # (< 1 % of the diffuse part) and the tessellated ball's normals (not lit here)
@@ -255,14 +245,14 @@ def _plane_case(name, projector, tmp_path):
 
 
 @pytest.mark.parametrize("name", ["projector", "projector_shift_invariant", "signed_small"])
-def test_unshadowed_k_samples_equal_model_irradiance(ctx, projector, tmp_path, name):
+def test_unshadowed_k_samples_equal_model_irradiance(gl_context, projector, tmp_path, name):
     """K-sample irradiance on a plane → LightFieldModel.irradiance (exact to round-off for the
     exact model) as K grows; the error at the largest K stays within the last refinement's
     change (the quadrature error estimate)."""
     model, scene, expected = _plane_case(name, projector, tmp_path)
     assert np.abs(expected).max() > 0
     ks = (1, 4, 16, 64)
-    imgs = {k: _render(ctx, scene, [model], lookup="samples", samples=k, shadows="none") for k in ks}
+    imgs = {k: _render(gl_context, scene, [model], lookup="samples", samples=k, shadows="none") for k in ks}
     errs = [_rel(imgs[k], expected) for k in ks]
     print(name, "K-sample rel L2 vs exact irradiance:", [f"{e:.4%}" for e in errs])
     assert all(b < a for a, b in zip(errs, errs[1:])), errs
@@ -274,7 +264,7 @@ def test_unshadowed_k_samples_equal_model_irradiance(ctx, projector, tmp_path, n
 
 # -- sRGBE -----------------------------------------------------------------------------------
 
-def test_srgbe_shader_decode_equals_numpy_codec(ctx):
+def test_srgbe_shader_decode_equals_numpy_codec(gl_context):
     from nearfield import srgbe
     from nearfield.render.gl.renderer import compose_shader
     rng = np.random.default_rng(0)
@@ -290,17 +280,17 @@ def test_srgbe_shader_decode_equals_numpy_codec(ctx):
     H = -(-n // W)
     buf = np.full((H * W, 4), srgbe.CANONICAL_ZERO, np.uint8)
     buf[:n] = codes
-    tex = ctx.texture((W, H), 4, buf.tobytes(), dtype="f1")
-    out = ctx.texture((W, H), 4, dtype="f4")
-    fbo = ctx.framebuffer([out])
+    tex = gl_context.texture((W, H), 4, buf.tobytes(), dtype="f1")
+    out = gl_context.texture((W, H), 4, dtype="f4")
+    fbo = gl_context.framebuffer([out])
     vs = compose_shader("resolve_vs.glsl", {})
     fs = ("#version 450 core\n" + srgbe.GLSL_DECODE +
           "layout(binding = 0) uniform sampler2D t;\nout vec4 o;\n"
           "void main() { o = vec4(srgbe_decode(texelFetch(t, ivec2(gl_FragCoord.xy), 0)), 1.0); }\n")
-    prog = ctx.program(vertex_shader=vs, fragment_shader=fs)
-    vao = ctx.vertex_array(prog, [])
+    prog = gl_context.program(vertex_shader=vs, fragment_shader=fs)
+    vao = gl_context.vertex_array(prog, [])
     fbo.use()
-    ctx.viewport = (0, 0, W, H)
+    gl_context.viewport = (0, 0, W, H)
     tex.use(0)
     vao.render(vertices=3)
     gl = np.frombuffer(fbo.read(components=4, dtype="f4"), np.float32).reshape(H * W, 4)[:n, :3]
@@ -315,7 +305,7 @@ def test_srgbe_shader_decode_equals_numpy_codec(ctx):
 
 
 @pytest.mark.parametrize("lookup", ["samples", "centre"])
-def test_srgbe_decoded_before_filtering_within_codec_bound(ctx, projector, beam, lookup):
+def test_srgbe_decoded_before_filtering_within_codec_bound(gl_context, projector, beam, lookup):
     """|image(sRGBE) − image(float32)| ≤ image of the per-texel codec bound 2^e/510: every
     weight in the shader (filter, quadrature, geometry, visibility, BSDF) is ≥ 0, so the
     image is a positive functional of the texels. Filtering the 8-bit codes before decoding
@@ -323,11 +313,11 @@ def test_srgbe_decoded_before_filtering_within_codec_bound(ctx, projector, beam,
     from nearfield import srgbe
     model = projector[1] if lookup == "samples" else projector[1].to_shift_invariant()
     base = dict(lookup=lookup, samples=16, supersample=2)
-    f32 = _render(ctx, beam, [model], storage="float32", **base)
-    s8 = _render(ctx, beam, [model], storage="srgbe", **base)
+    f32 = _render(gl_context, beam, [model], storage="float32", **base)
+    s8 = _render(gl_context, beam, [model], storage="srgbe", **base)
     bound = srgbe.max_abs_error(model.coefficients.astype(np.float64))
     bmodel = replace(model, coefficients=np.repeat(bound[..., None], 3, axis=-1).astype(np.float32))
-    b_img = _render(ctx, beam, [bmodel], storage="float32", **base)
+    b_img = _render(gl_context, beam, [bmodel], storage="float32", **base)
     slack = 1e-5 * np.abs(f32).max()
     diff = np.abs(s8 - f32)
     assert np.all(diff <= b_img + slack), float((diff - b_img).max())
@@ -336,12 +326,12 @@ def test_srgbe_decoded_before_filtering_within_codec_bound(ctx, projector, beam,
 
 # -- renderer behaviour ------------------------------------------------------------------------
 
-def test_repeated_renders_are_bitwise_identical(ctx, projector, beam):
+def test_repeated_renders_are_bitwise_identical(gl_context, projector, beam):
     from nearfield.render.gl.renderer import GLOptions, GLRenderer
-    a = _render(ctx, beam, [projector[1]], samples=16)
-    b = _render(ctx, beam, [projector[1]], samples=16)
+    a = _render(gl_context, beam, [projector[1]], samples=16)
+    b = _render(gl_context, beam, [projector[1]], samples=16)
     assert np.array_equal(a, b)
-    r = GLRenderer(ctx, beam, [projector[1]], options=GLOptions(samples=16))
+    r = GLRenderer(gl_context, beam, [projector[1]], options=GLOptions(samples=16))
     try:
         r.render()
         c = r.image()
@@ -371,7 +361,7 @@ def test_repeated_renders_are_bitwise_identical(ctx, projector, beam):
         r.release()
 
 
-def test_two_models_add_up(ctx, projector, beam):
+def test_two_models_add_up(gl_context, projector, beam):
     """Several models in one scene: the frame is the sum of the single-model frames
     (shadows are per measure, so nothing couples the models)."""
     from nearfield.render.gl.renderer import GLOptions, GLRenderer
@@ -380,14 +370,14 @@ def test_two_models_add_up(ctx, projector, beam):
     P2[:3, 3] += [0.25, -0.1, 0.2]
     imgs = []
     for models, poses in (([m], [beam.light]), ([m], [P2]), ([m, m], [beam.light, P2])):
-        r = GLRenderer(ctx, beam, models, poses=poses, options=GLOptions(samples=4, supersample=2))
+        r = GLRenderer(gl_context, beam, models, poses=poses, options=GLOptions(samples=4, supersample=2))
         r.render()
         imgs.append(r.image().astype(np.float64))
         r.release()
     np.testing.assert_allclose(imgs[2], imgs[0] + imgs[1], rtol=1e-5, atol=1e-6 * imgs[2].max())
 
 
-def test_scene_triangles_match_scene_count(ctx, projector):
+def test_scene_triangles_match_scene_count():
     from nearfield.render.gl.meshes import scene_batches
     from nearfield.render.scene import load_scene
     for f in ("room.toml", "room_detailed.toml"):
@@ -407,7 +397,8 @@ def test_bad_options_give_one_line_errors():
     assert d["LOOKUP_FOOTPRINT"] == "1" and d["STORAGE_SRGBE"] == "1" and d["KA"] == "1"
 
 
-def test_cli_render_gl_writes_exr_and_png(ctx, projector, tmp_path, beam):
+@pytest.mark.gl
+def test_cli_render_gl_writes_exr_and_png(projector, tmp_path):
     from nearfield.app.cli import main
     from nearfield.io import read_image, write_image
     scene = tmp_path / "s.toml"
@@ -468,12 +459,12 @@ def test_rough_plastic_table_disk_cache(tmp_path, monkeypatch):
 
 
 @pytest.mark.parametrize("draws", ["per_layer", "layered"])
-def test_only_the_shadow_program_drawn_with_is_compiled(ctx, projector, beam, draws):
+def test_only_the_shadow_program_drawn_with_is_compiled(gl_context, projector, beam, draws):
     """Start-up time: a renderer compiles the shadow program of its own shadow pass only
     (none without shadows), and renders with it."""
     from nearfield.render.gl.renderer import GLOptions, GLRenderer
     small = replace(beam, camera=replace(beam.camera, width=16, height=12))
-    r = GLRenderer(ctx, small, [projector[1]], options=GLOptions(lookup="centre", shadow_size=256),
+    r = GLRenderer(gl_context, small, [projector[1]], options=GLOptions(lookup="centre", shadow_size=256),
                    shadow_draws=draws)
     try:
         own, other = ("shadow_prog1", "shadow_prog") if draws == "per_layer" else ("shadow_prog", "shadow_prog1")

@@ -221,25 +221,14 @@ def test_tonemap_and_auto_exposure():
 # GL: the imgui adapter (headless EGL, no renderer needed)
 # --------------------------------------------------------------------------------------
 
-@pytest.fixture(scope="module")
-def egl():
-    from nearfield.render.gl.context import create_context
-    try:
-        ctx = create_context(headless=True)
-    except ConfigError as e:
-        pytest.skip(f"no EGL OpenGL 4.5: {e}")
-    yield ctx
-    ctx.release()
-
-
-def test_imgui_adapter_draws_where_the_window_is(egl):
+def test_imgui_adapter_draws_where_the_window_is(gl_context):
     from imgui_bundle import imgui
 
     from nearfield.render.gl.imgui_adapter import ImguiAdapter
     W, H = 320, 240
-    fbo = egl.simple_framebuffer((W, H))
-    a = ImguiAdapter(egl, (W, H))
-    tex = egl.texture((2, 2), 4, bytes([255, 0, 0, 255] * 4))      # a pure-red user image
+    fbo = gl_context.simple_framebuffer((W, H))
+    a = ImguiAdapter(gl_context, (W, H))
+    tex = gl_context.texture((2, 2), 4, bytes([255, 0, 0, 255] * 4))      # a pure-red user image
     ref = a.register_texture(tex)
     try:
         for _ in range(3):                    # ImGui sizes windows on their first frames
@@ -306,7 +295,8 @@ def _viewer(model_path, scene, **kw):
     return Viewer([load_model(model_path)], scene, size=SIZE, **kw)
 
 
-def test_headless_frames_display_pass_and_screenshot(egl, projector_model, room, tmp_path):
+@pytest.mark.gl
+def test_headless_frames_display_pass_and_screenshot(projector_model, room, tmp_path):
     from nearfield import io
     shot = tmp_path / "shot.png"
     with _viewer(projector_model, room, headless=True, screenshot=shot) as v:
@@ -326,7 +316,8 @@ def test_headless_frames_display_pass_and_screenshot(egl, projector_model, room,
     assert lum.max() >= 200 and np.percentile(lum, 10) < 0.5 * lum.max() and lum.std() > 10
 
 
-def test_headless_camera_path_moves_the_camera(egl, projector_model, room, tmp_path):
+@pytest.mark.gl
+def test_headless_camera_path_moves_the_camera(projector_model, room, tmp_path):
     p = tmp_path / "path.json"
     c = room.camera
     p.write_text(json.dumps({"keyframes": [
@@ -342,7 +333,8 @@ def test_headless_camera_path_moves_the_camera(egl, projector_model, room, tmp_p
         assert not np.array_equal(first, v.displayed_image())
 
 
-def test_light_keys_move_the_pose_and_change_the_frame(egl, projector_model, room):
+@pytest.mark.gl
+def test_light_keys_move_the_pose_and_change_the_frame(projector_model, room):
     import glfw
 
     from nearfield.modelfile import load_model
@@ -374,7 +366,8 @@ def test_light_keys_move_the_pose_and_change_the_frame(egl, projector_model, roo
         assert v.should_close
 
 
-def test_panel_offers_every_option_and_switches_it_live(egl, projector_model, room, monkeypatch):
+@pytest.mark.gl
+def test_panel_offers_every_option_and_switches_it_live(projector_model, room, monkeypatch):
     """The panel (drawn headless over the target) has one combo per GLOptions field with
     exactly OPTION_CHOICES; picking a value in it switches the renderer; the measure
     browser shows the signed colour map of renderer.measure_image."""
@@ -460,7 +453,8 @@ def xvfb():
     proc.wait(timeout=10)
 
 
-def test_window_takes_scripted_input_and_matches_the_headless_frame(xvfb, egl, projector_model, room, tmp_path):
+@pytest.mark.gl
+def test_window_takes_scripted_input_and_matches_the_headless_frame(xvfb, projector_model, room, tmp_path):
     import glfw
 
     from nearfield import io
@@ -520,7 +514,8 @@ def _run(*args):
 
 
 @pytest.mark.parametrize("renderer", ["onepass", "baseline"])
-def test_cli_headless_run_writes_the_screenshot(egl, projector_model, tmp_path, renderer):
+@pytest.mark.gl
+def test_cli_headless_run_writes_the_screenshot(projector_model, tmp_path, renderer):
     from nearfield import io
     shot = tmp_path / "cli.png"
     code, out = _run(projector_model, "--scene", SCENES / "room.toml", "--headless", "--frames", "2",
@@ -533,7 +528,8 @@ def test_cli_headless_run_writes_the_screenshot(egl, projector_model, tmp_path, 
     assert ("lookup=centre" in out) and ("storage=srgbe" in out) == (renderer == "baseline")
 
 
-def test_cli_starts_with_the_centre_lookup_unless_asked(egl, projector_model):
+@pytest.mark.gl
+def test_cli_starts_with_the_centre_lookup_unless_asked(projector_model):
     args = ["--headless", "--frames", "1", "--window-size", "32", "24", "--option", "shadow_size=256"]
     code, out = _run(projector_model, *args)
     assert code == 0 and "lookup=centre" in out, out
@@ -602,8 +598,9 @@ finally:
 """
 
 
+@pytest.mark.gl
 def test_headless_start_imports_no_window_or_gui_modules_and_glfw_spawns_nothing(
-        egl, projector_model, tmp_path):
+        projector_model, tmp_path):
     """A headless run loads neither glfw nor Dear ImGui; importing glfw through
     ``import_glfw`` loads the wheel's libglfw directly (pyGLFW's version probe runs a
     Python subprocess per library it finds otherwise)."""
