@@ -17,7 +17,6 @@ from nearfield.acquire.estimator import CellGrid, CellQuads, IrradianceEstimate,
 from nearfield.acquire.ies import isotropic_profile
 from nearfield.acquire.sources import LED, Goniometric, LambertianDisk, LEDCluster, SlideProjector
 from nearfield.acquire.transmittance import FilterTransmittance
-from nearfield.backend import import_mitsuba
 from nearfield.dual import make_dual
 from nearfield.errors import ConfigError
 from nearfield.filters import split_filter
@@ -26,10 +25,6 @@ RGB = (1.0, 2.0, 0.5)
 Z_S = 0.02
 ROUND = 5e-6      # relative float32 round-off allowance of the kernels
 
-
-@pytest.fixture(scope="session")
-def mi():
-    return import_mitsuba(None)
 
 
 @pytest.fixture(scope="module")
@@ -243,18 +238,26 @@ def test_defocused_projector_matches_quadrature(mi, bell, sign, z, guided):
     """Slide projector (focused at 3 m) with a lamp falloff across the aperture, at 0.9 m
     (emitter and window strategies) and at 0.1 m, where the aperture seen from the receiver
     covers much of the slide and the slide-guided strategy joins the MIS."""
+    q, qerr = _projector_against_quadrature(mi, bell, sign, z, guided, 0.1 if z > 0.5 else 0.05, seed=12)
+    assert np.max(qerr) < 0.2 * np.max(np.abs(q))      # the reference is informative
+
+
+def _projector_against_quadrature(mi, bell, sign, z, guided, half, **estimate):
+    """The slide projector (focused at 3 m, lamp falloff 0.3) through the bell filter part
+    ``sign`` at the centre of 5×5 cells spanning ±``half`` on the plane z: the estimator
+    (484 spp, ``estimate`` keywords) within the tolerance of the independent quadrature.
+    ``guided``: whether the slide-guided strategy joins the MIS at z. Returns (q, qerr)."""
     src = SlideProjector(lamp_nonuniformity=0.3, radiance=(1.0, 0.8, 1.2))
     k = src.kernel(mi)
     assert k.guide.useful(z) == guided
     ft = _ft(bell, sign)
-    half = 0.1 if z > 0.5 else 0.05
     g = CellGrid((-half, -half), (0.4 * half, 0.4 * half), (5, 5), z, jitter=False)
     q, qerr = quad_with_error([((0, 0, 0), (0, 0, 1), src.aperture_radius)], src.radiance_np, ft.value,
                               g.centres().reshape(-1, 3), Z_S, 64, 128)
     assert np.abs(q).max() > 0
-    est = cell_irradiance(mi, k, g, ft, Z_S, spp=484, seed=12)
+    est = cell_irradiance(mi, k, g, ft, Z_S, spp=484, **estimate)
     assert_within(est, q, qerr)
-    assert np.max(qerr) < 0.2 * np.max(np.abs(q))      # the reference is informative
+    return q, qerr
 
 
 def test_led_cluster_is_sum_of_its_leds(mi, bell):
@@ -427,16 +430,7 @@ def test_rect_window_projector_matches_quadrature(mi, bell, sign, z, guided):
     """The rect window strategy (aperture chord ∩ slide pre-image) against the quadrature,
     with the slide's edge inside the grid at 0.9 m (cells beyond ±0.24 m see only part of
     the slide) and the guide joining the MIS at 0.1 m."""
-    src = SlideProjector(lamp_nonuniformity=0.3, radiance=(1.0, 0.8, 1.2))
-    k = src.kernel(mi)
-    ft = _ft(bell, sign)
-    half = 0.3 if z > 0.5 else 0.05
-    g = CellGrid((-half, -half), (0.4 * half, 0.4 * half), (5, 5), z, jitter=False)
-    q, qerr = quad_with_error([((0, 0, 0), (0, 0, 1), src.aperture_radius)], src.radiance_np, ft.value,
-                              g.centres().reshape(-1, 3), Z_S, 64, 128)
-    assert np.abs(q).max() > 0
-    est = cell_irradiance(mi, k, g, ft, Z_S, spp=484, seed=13, window="rect")
-    assert_within(est, q, qerr)
+    _projector_against_quadrature(mi, bell, sign, z, guided, 0.3 if z > 0.5 else 0.05, seed=13, window="rect")
 
 
 def test_rect_window_tilted_leds_and_disk(mi, bell):

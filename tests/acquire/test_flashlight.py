@@ -11,16 +11,11 @@ import pytest
 import nearfield  # noqa: F401  (configures libLLVM before Dr.Jit loads)
 from nearfield.acquire import flashlight as fl
 from nearfield.acquire.flashlight import FlashlightParams, FlashlightTracer, reflector_mesh
-from nearfield.backend import import_mitsuba
 from nearfield.errors import BackendError, ConfigError
 from nearfield.schema import config_reader
 
 MIRROR = FlashlightParams(reflector_material="none", cover_glass=False)
 
-
-@pytest.fixture(scope="module")
-def mi():
-    return import_mitsuba()
 
 
 @pytest.fixture(scope="module")
@@ -237,16 +232,25 @@ def test_direct_view_of_the_emitter_is_its_radiance(mirror):
     assert np.array_equal(L, np.tile(np.float32(p.emitter_radiance), (4, 1)))   # exactly
 
 
-def test_large_angle_rays_that_miss_emitter_and_image_are_dark(mirror):
-    p = MIRROR
-    rng = np.random.default_rng(1)
-    n = 400
-    r = p.opening_radius * np.sqrt(rng.uniform(0.05, 0.95, n))
+def _rays_through_opening(rng, n, area, polar):
+    """``n`` rays (o, d) leaving the reflector's opening (z = 0) toward +z: o uniform over
+    the annulus r² ∈ opening radius² · [area[0], area[1]], d at the polar angle that
+    ``polar(rng, n)`` gives as (sin θ, cos θ), uniform in azimuth (drawn in that order)."""
+    r = MIRROR.opening_radius * np.sqrt(rng.uniform(*area, n))
     ph = rng.uniform(0, 2 * np.pi, n)
     o = np.stack([r * np.cos(ph), r * np.sin(ph), np.zeros(n)], -1)
-    th = np.radians(rng.uniform(35, 80, n))
+    sin_t, cos_t = polar(rng, n)
     ps = rng.uniform(0, 2 * np.pi, n)
-    d = np.stack([np.sin(th) * np.cos(ps), np.sin(th) * np.sin(ps), np.cos(th)], -1)
+    return o, np.stack([sin_t * np.cos(ps), sin_t * np.sin(ps), cos_t], -1)
+
+
+def test_large_angle_rays_that_miss_emitter_and_image_are_dark(mirror):
+    p = MIRROR
+
+    def steep(rng, n):
+        th = np.radians(rng.uniform(35, 80, n))
+        return np.sin(th), np.cos(th)
+    o, d = _rays_through_opening(np.random.default_rng(1), 400, (0.05, 0.95), steep)
     hit, margin, _ = trace_exact(p, o, -d)
     keep = ~hit & (margin > 0.05 * p.emitter_radius)
     assert keep.sum() > 200
@@ -258,15 +262,12 @@ def test_agrees_with_exact_paraboloid_tracer(mirror):
     """Random rays through the opening: emitter seen (after any number of reflections)
     exactly when the exact-paraboloid tracer says so."""
     p = MIRROR
-    rng = np.random.default_rng(2)
     n = 4000
-    r = p.opening_radius * np.sqrt(rng.uniform(0, 0.98, n))
-    ph = rng.uniform(0, 2 * np.pi, n)
-    o = np.stack([r * np.cos(ph), r * np.sin(ph), np.zeros(n)], -1)
-    cos_t = rng.uniform(0.3, 1.0, n) ** 0.25          # favour near-axial directions
-    ps = rng.uniform(0, 2 * np.pi, n)
-    s = np.sqrt(1 - cos_t ** 2)
-    d = np.stack([s * np.cos(ps), s * np.sin(ps), cos_t], -1)
+
+    def near_axial(rng, n):
+        cos_t = rng.uniform(0.3, 1.0, n) ** 0.25          # favour near-axial directions
+        return np.sqrt(1 - cos_t ** 2), cos_t
+    o, d = _rays_through_opening(np.random.default_rng(2), n, (0, 0.98), near_axial)
     hit, margin, bounces = trace_exact(p, o, -d)
     keep = (margin > 0.02 * p.emitter_radius) & (bounces <= 4)
     assert keep.sum() > 0.9 * n and hit[keep].sum() > 100

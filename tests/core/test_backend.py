@@ -115,6 +115,12 @@ def test_configure_llvm_returns_the_path_in_effect() -> None:
     assert os.environ[backend.ENV_LIBLLVM] == str(first)
 
 
+def _fresh_python(code: str) -> subprocess.CompletedProcess:
+    """Run ``code`` in a fresh interpreter (nothing imported yet); fails on a non-zero exit."""
+    return subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60,
+                          check=True)
+
+
 def test_importing_backend_is_lazy() -> None:
     code = (
         "import sys, nearfield\n"
@@ -123,9 +129,7 @@ def test_importing_backend_is_lazy() -> None:
         "heavy = {'mitsuba', 'drjit', 'moderngl', 'numpy', 'cv2', 'OpenImageIO'}\n"
         "print(sorted(heavy & (set(sys.modules) - before)))\n"
     )
-    out = subprocess.run(
-        [sys.executable, "-c", code], capture_output=True, text=True, timeout=60, check=True
-    )
+    out = _fresh_python(code)
     assert out.stdout.strip() == "[]"
 
 
@@ -138,9 +142,7 @@ def test_configure_llvm_before_drjit_in_fresh_process() -> None:
         "import drjit as dr\n"
         "print(p, os.environ.get('DRJIT_LIBLLVM_PATH'), dr.detail.llvm_version()[0])\n"
     )
-    out = subprocess.run(
-        [sys.executable, "-c", code], capture_output=True, text=True, timeout=60, check=True
-    )
+    out = _fresh_python(code)
     path, env, major = out.stdout.split()
     assert path == env
     assert int(major) >= 16
@@ -233,12 +235,10 @@ def test_import_mitsuba_gives_a_working_variant() -> None:
 # --------------------------------------------------------------------------- #
 
 
+@pytest.mark.gl(require=330, egl=False)
 def test_gl_renderer_info() -> None:
     info = backend.gl_renderer_info(timeout_s=30)
-    if info is None:
-        pytest.skip("moderngl not installed")
-    if info["error"] is not None:
-        pytest.skip(f"no headless GL here: {info['error']}")
+    assert info is not None and info["error"] is None, info
     assert info["renderer"]
     assert info["version"] and info["vendor"] is not None
     assert info["version_code"] >= 330
