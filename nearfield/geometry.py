@@ -161,10 +161,21 @@ class Grid:
         (the first centre − support·h to the last + support·h)."""
         if i is not None:
             u, v = (float(x) for x in self.centre(i, j))
-            return ((u - support * self.h_u, u + support * self.h_u),
-                    (v - support * self.h_v, v + support * self.h_v))
+            return self._box_about(u, v, support)
         return ((self.u0 - support * self.h_u, self.u0 + (self.n_u - 1 + support) * self.h_u),
                 (self.v0 - support * self.h_v, self.v0 + (self.n_v - 1 + support) * self.h_v))
+
+    def support_boxes(self, support: float) -> np.ndarray:
+        """(n_u, n_v, 2, 2) array [m] whose [i, j] is :meth:`support_box` ``(support, i, j)``,
+        ((u_lo, u_hi), (v_lo, v_hi)) of φ_ij, for every position at once (same values)."""
+        c = self.centres()
+        (u_lo, u_hi), (v_lo, v_hi) = self._box_about(c[..., 0], c[..., 1], support)
+        return np.stack([np.stack([u_lo, u_hi], axis=-1), np.stack([v_lo, v_hi], axis=-1)], axis=-2)
+
+    def _box_about(self, u, v, support: float):
+        """((u − support·h_u, u + support·h_u), (v − support·h_v, v + support·h_v)): floats or arrays."""
+        return ((u - support * self.h_u, u + support * self.h_u),
+                (v - support * self.h_v, v + support * self.h_v))
 
     def centres(self) -> np.ndarray:
         """(n_u, n_v, 2) array of c_ij."""

@@ -69,12 +69,12 @@ def _max_inverse_g(geo: TwoPlaneGeometry, support: float) -> float:
     (c_ij ± support·h) to the far corner of image ij's cells on M (float64; finite for
     lengths in LENGTH_RANGE: R² ≤ ~1e13 m², d ≥ 1e-9 m)."""
     g, p = geo.grid, geo.pixels
-    c = g.centres()
+    box = g.support_boxes(support)          # [i, j] = ((u_lo, u_hi), (v_lo, v_hi)) of φ_ij
     o = p.origins
-    ds = np.maximum(np.abs(o[..., 0] + p.n_s * p.pitch_s - (c[..., 0] - support * g.h_u)),
-                    np.abs(c[..., 0] + support * g.h_u - o[..., 0]))
-    dt = np.maximum(np.abs(o[..., 1] + p.n_t * p.pitch_t - (c[..., 1] - support * g.h_v)),
-                    np.abs(c[..., 1] + support * g.h_v - o[..., 1]))
+    ds = np.maximum(np.abs(o[..., 0] + p.n_s * p.pitch_s - box[..., 0, 0]),
+                    np.abs(box[..., 0, 1] - o[..., 0]))
+    dt = np.maximum(np.abs(o[..., 1] + p.n_t * p.pitch_t - box[..., 1, 0]),
+                    np.abs(box[..., 1, 1] - o[..., 1]))
     r2 = geo.d * geo.d + ds * ds + dt * dt
     return float(np.max((r2 / geo.d) ** 2))
 
@@ -328,9 +328,8 @@ class LightFieldModel:
         for i in range(g.n_u):
             for j in range(g.n_v):
                 cu, cv = g.centre(i, j)
-                bu, bv = self.basis.support * g.h_u, self.basis.support * g.h_v
-                corners = np.array([[cu - bu, cv - bv], [cu + bu, cv - bv],
-                                    [cu - bu, cv + bv], [cu + bu, cv + bv]])
+                (u_lo, u_hi), (v_lo, v_hi) = g.support_box(self.basis.support, i, j)
+                corners = np.array([[u_lo, v_lo], [u_hi, v_lo], [u_lo, v_hi], [u_hi, v_hi]])
                 lin = A[:, None] + n[:, 0:1] * corners[None, :, 0] + n[:, 1:2] * corners[None, :, 1]
                 facing = lin.min(axis=1) >= 0
                 hidden = lin.max(axis=1) <= 0

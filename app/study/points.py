@@ -137,8 +137,7 @@ def grid_overrides(grid, basis: str, n_u: int, n_v: int, support_base: float | N
                           "grid explicitly with set = [\"grid.n_u=…\", …]")
     sup = get_basis(basis).support
     sb = sup if support_base is None else support_base
-    cu = g.u0 + 0.5 * (g.n_u - 1) * g.h_u
-    cv = g.v0 + 0.5 * (g.n_v - 1) * g.h_v
+    cu, cv = g.middle
     return [f"grid.n_u={n_u}", f"grid.n_v={n_v}", f"grid.h={_fmt(grid_spacing(g.n_u, g.h_u, n_u, sb, sup))}",
             f"grid.h_v={_fmt(grid_spacing(g.n_v, g.h_v, n_v, sb, sup))}", f"grid.centre=[{_fmt(cu)}, {_fmt(cv)}]"]
 
