@@ -29,6 +29,7 @@ from nearfield.filters import PrintModel
 from nearfield.geometry import LENGTH_RANGE as _LENGTH_RANGE, Grid, check_length
 from nearfield.limits import IMAGE_BYTES_PER_PIXEL, check_memory
 from nearfield.model import RENDER_MAX
+from nearfield.rig import read_grid
 from nearfield.schema import Reader
 
 from .sources import Source, make_source
@@ -512,17 +513,6 @@ def grid_from_table(table: dict, source: str = "<config>") -> Grid:
     """The :class:`Grid` of a config's ``[grid]`` table (n_u, n_v, h; h_v default h; centre
     default [0, 0]); one-line ConfigError naming ``source`` and the key otherwise."""
     return read_grid(Reader(table, source, "grid", ConfigError))
-
-
-def read_grid(r: Reader) -> Grid:
-    """The :class:`Grid` of the ``[grid]`` table ``r`` reads (see :func:`grid_from_table`)."""
-    n_u = r.integer("n_u", minimum=1)
-    n_v = r.integer("n_v", minimum=1)
-    h = r.number("h", positive=True)
-    h_v = r.number("h_v", h, positive=True)
-    centre = r.array("centre", (2,), [0.0, 0.0])
-    r.done()
-    return Grid.centred(n_u, n_v, h, tuple(centre), h_v=h_v)
 
 
 def _filter(r: Reader) -> FilterConfig:
