@@ -13,7 +13,7 @@ screen into screen radiance in known screen coordinates.
   :func:`response_residual`, how consistently a table explains the brackets. The table is
   known only **up to scale** (normalised to 1 at the middle code).
 * :func:`intrinsics_from_charuco` — K and the distortion from ChArUco shots (wraps
-  :func:`nearfield.process.targets.calibrate_intrinsics`).
+  :func:`nearfield.process.targets.calibrate_charuco`).
 * :func:`screen_homography` — screen plane (s, t) [m] → undistorted pixel coordinates, from
   the ArUco registration markers whose corner positions on the screen the manifest gives.
 * :func:`flat_field` — per-pixel gain (signal per second per unit screen radiance), i.e.
@@ -39,7 +39,7 @@ import numpy as np
 
 from nearfield.errors import ConfigError, FormatError, NumericalError
 
-from .targets import BOARD_KEYS, board_from_description, calibrate_intrinsics, detect_markers
+from .targets import BOARD_KEYS, board_from_description, calibrate_charuco, detect_markers
 
 __all__ = ["MergeResult", "merge_brackets", "WEIGHTINGS", "exposure_rate", "hat_weights", "calibrate_response",
            "RESPONSE_METHODS", "ResponseFit", "fit_response", "response_residual", "scale_to",
@@ -404,8 +404,10 @@ def _levels_of(imgs, levels, source: str) -> int:
         return 256 if dtype == np.uint8 else 65536
     if isinstance(levels, bool) or not isinstance(levels, (int, np.integer)):
         raise ConfigError(f"calibrate_response: levels must be an integer, got {levels!r}")
-    if dtype == np.uint8 and levels != 256:
-        raise ConfigError(f"calibrate_response: 8-bit brackets have 256 levels, got levels={levels}")
+    if dtype == np.uint8:
+        if levels != 256:
+            raise ConfigError(f"calibrate_response: 8-bit brackets have 256 levels, got levels={levels}")
+        return 256
     if not 256 < levels <= 65536:
         raise ConfigError(f"calibrate_response: levels of 16-bit brackets must be in 257…65536, got {levels}")
     top = max(int(im.max()) for im in imgs)
@@ -492,7 +494,7 @@ def fit_response(images, exposures, *, method: str = "debevec", samples: int | N
                                  f"brackets; response calibration needs ≥ {_MIN_SAMPLES}")
         key = codes[ref, idx]
         if not eight:
-            # thousands of distinct codes: round robin over the codes themselves would take the
+            # many distinct codes: round robin over the codes themselves would take the
             # lowest ones only, so it goes over the knot intervals of the fit instead
             ok = key[(key > 0) & (key < top)]
             if ok.size:
@@ -747,14 +749,15 @@ def intrinsics_from_charuco(images, board_params: Mapping, *, fix_k3: bool = Tru
     image — where the screen's registration markers are — undistort several pixels off.
     Set it False for wide-angle lenses shot with many views that fill the frame.
 
-    Returns (K (3, 3), dist (5,) = k1, k2, p1, p2, k3, rms reprojection error [px]); see
-    :func:`nearfield.process.targets.calibrate_intrinsics`, which does the work. Raises
+    Returns the :class:`~nearfield.process.targets.CharucoCalibration` (K (3, 3), dist (5,) =
+    k1, k2, p1, p2, k3, rms reprojection error [px], views used, the chessboard layout found);
+    :func:`nearfield.process.targets.calibrate_charuco` does the work. Raises
     FormatError for a bad board or mismatched images, NumericalError when the board is found
     in too few images."""
     board = board_from_description(board_params, source)
     images = list(images) if not isinstance(images, np.ndarray) or images.ndim == 4 else [images]
     try:
-        return calibrate_intrinsics(images, board, fix_k3=fix_k3)
+        return calibrate_charuco(images, board, fix_k3=fix_k3)
     except NumericalError as e:
         raise NumericalError(f"{source}: {e}") from None
     except ConfigError as e:

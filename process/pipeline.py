@@ -283,7 +283,15 @@ def report_summary(rep: dict) -> str:
         lines.append(f"noise             median σ(L) ≈ {noise['coefficient_std']:.3g} W/m⁴{rel} ({noise['source']})")
     cal = rep.get("calibration") or {}
     if "reprojection_rms_px" in cal:
-        lines.append(f"calibration       ChArUco reprojection RMS {cal['reprojection_rms_px']:.3f} px")
+        layout = ""
+        if cal.get("switched_views"):
+            layout = (f"; {cal['switched_views']} views found only with the "
+                      f"{'legacy' if cal['legacy_pattern'] else 'current'} ChArUco layout, not the board's own")
+        lines.append(f"calibration       ChArUco reprojection RMS {cal['reprojection_rms_px']:.3f} px{layout}")
+    resp = cal.get("response")
+    if resp:
+        lines.append(f"response          {resp['method']} from {resp['brackets']} brackets, residual "
+                     f"{resp['residual_log_rms']:.2%} (RMS of ln signal across brackets)")
     if "homography_rms_px" in cal:
         lines.append(f"registration      homography RMS {cal['homography_rms_px']:.3f} px")
     for w in rep["warnings"]:

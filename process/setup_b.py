@@ -183,11 +183,12 @@ class SetupBCalibration:
             board = ch.raw("board")
             views = [_to_8bit(_read(ds, f)) for f in files]
             try:
-                K, dist, rms = intrinsics_from_charuco(views, board, source=str(ds.root / "calibration/charuco"))
+                lens = intrinsics_from_charuco(views, board, source=str(ds.root / "calibration/charuco"))
             except (KeyError, TypeError, ValueError) as e:
                 raise FormatError(f"{where}: calibration.charuco.board: unusable board description "
                                   f"({type(e).__name__}: {e})") from None
-            info["reprojection_rms_px"] = float(rms)
+            K, dist = lens.K, lens.dist
+            info.update(lens.report())      # reprojection error, views used, the ChArUco layout found
             info["intrinsics"] = {"K": K.tolist(), "dist": list(map(float, dist))}
         reg = table(cal, "registration")
         reg_file = _file(reg)

@@ -22,6 +22,7 @@ from nearfield.acquire.config import load_config
 from nearfield.acquire.photos import write_photos
 from nearfield.acquire.simulate import simulate
 from nearfield.app.cli import main
+from nearfield.camera import SensorResponse
 from nearfield.errors import ConfigError
 from nearfield.modelfile import load_model
 from nearfield.process.ingest import init_dataset
@@ -33,12 +34,12 @@ CONFIGS = ROOT / "configs"
 COMMITTED = ROOT / "datasets_synthetic"
 
 # setup B at the smallest camera whose ChArUco views are found in every shot (160×120 finds
-# none of the 6), with 8-bit LDR brackets, lens distortion, vignetting and sensor noise (dark
-# frames) on
+# none of the 6), with 16-bit LDR brackets, lens distortion, vignetting and sensor noise
+# (dark frames) on
 B_SETTINGS = ["grid.n_u=3", "grid.n_v=3", "grid.h=0.02", "effects.exposure_brackets=true",
               "effects.camera_distortion=true", "effects.camera_vignetting=true", "effects.sensor_noise=true",
               "camera.charuco_views=6",
-              "camera.exposures=[0.25, 1.0, 4.0]", "camera.response.bit_depth=8", "camera.width=240",
+              "camera.exposures=[0.25, 1.0, 4.0]", "camera.response.bit_depth=16", "camera.width=240",
               "camera.height=180", "simulation.spp=16", "simulation.truth_spp=16",
               "simulation.truth_noise=0.05", "evaluation.cells=4"]
 
@@ -202,3 +203,42 @@ def test_setup_b_round_trip_matches_the_simulated_dataset(simulated_b, tmp_path)
     # shot's exposure, which travels in the EXR header's float32 expTime (2⁻²⁴ relative) and
     # scales the whole model through the flat-field gain
     assert _rel_max(b.model.coefficients, a.model.coefficients) < 2.0 ** -23
+
+
+def test_setup_b_response_calibrated_from_brackets(simulated_b, tmp_path):
+    """The camera curve calibrated from exposure brackets of a static scene (Debevec), as a
+    person without the datasheet would shoot them: a grey ramp photographed at six exposures
+    one stop apart through the camera's own 16-bit curve. The report gives the fit's
+    residual; the model stays within the calibration's own error of the datasheet-curve
+    model."""
+    ds, photos = simulated_b
+    shoot = tmp_path / "photos"
+    shutil.copytree(photos, shoot)
+    rig = read_rig(shoot / "rig.toml")
+    camera = SensorResponse(**rig.camera["response"])
+    h, w = io.read_image(shoot / "photos" / "registration.tif").shape[:2]
+    ramp = np.broadcast_to(np.geomspace(1e-3, 1.0, w)[None, :, None], (h, w, 3))
+    with open(shoot / "captures.csv", newline="") as f:
+        rows = list(csv.DictReader(f))
+    for n, t in enumerate(0.5 ** np.arange(6)):
+        name = f"photos/response_{n}.tif"
+        codes = camera.encode(np.minimum(ramp * t * camera.full_well * 4, camera.full_well))
+        io.write_image(shoot / name, codes, attributes={"ExposureTime": float(t)})
+        rows.append({"file": name, "role": "response"})
+    with open(shoot / "captures.csv", "w", newline="") as f:
+        wr = csv.DictWriter(f, fieldnames=["file", "role", "i", "j", "sign", "exposure", "gain"])
+        wr.writeheader()
+        wr.writerows(rows)
+    text = (shoot / "rig.toml").read_text().replace("[camera]\n", '[camera]\nresponse_method = "debevec"\n')
+    (shoot / "rig.toml").write_text(text)
+    init_dataset(shoot / "rig.toml", shoot / "captures.csv", tmp_path / "ds")
+    cal = process_dataset(tmp_path / "ds", tmp_path / "cal.exr")
+    ref = process_dataset(ds, tmp_path / "ref.exr")
+    resp = cal.report["calibration"]["response"]
+    assert resp["method"] == "debevec" and resp["brackets"] == 6 and resp["absolute"]
+    # noise-free 16-bit codes of a linear curve: the knot fit recovers it to ~0.2 % over the
+    # codes (tests/process/test_response.py) and to ≤ 1 % at the lowest ones, where the dark
+    # parts of the split images lie; the model, linear in the curve, moves by no more than that
+    err = float(np.linalg.norm(cal.model.coefficients - ref.model.coefficients)
+                / np.linalg.norm(ref.model.coefficients))
+    assert resp["residual_log_rms"] < 0.01 and err < 0.01, (resp, err)

@@ -295,8 +295,9 @@ def test_intrinsics_from_eight_charuco_views():
     rng = np.random.default_rng(1)
     shots = [sensor.encode(sensor.expose(0.7 * im * cam.vignetting_map(), 1.0, rng))[..., None]
              for im, _ in views]
-    K, dist, rms = intrinsics_from_charuco(shots, BOARD, source="calibration/charuco_*.png")
-    assert rms < 0.3
+    lens = intrinsics_from_charuco(shots, BOARD, source="calibration/charuco_*.png")
+    K, dist, rms = lens.K, lens.dist, lens.rms
+    assert rms < 0.3 and lens.views_used == lens.views and not lens.pattern_switched
     # measured over 6 pose seeds: fx, fy ≤ 0.3 %, principal point ≤ 4 px (0.6 % of the width)
     np.testing.assert_allclose([K[0, 0], K[1, 1]], [cam.fx, cam.fy], rtol=0.01)
     assert np.all(np.abs(K[:2, 2] - [cam.cx, cam.cy]) < 0.01 * cam.width)
