@@ -450,10 +450,7 @@ def read_image_and_attributes(path, names, *, dtype=None) -> tuple[np.ndarray, d
     if is_raw(path):
         return _raw_as_image(path, names, dtype)
     oiio = _oiio()
-    check_content_type(path)
-    inp = oiio.ImageInput.open(str(path))
-    if inp is None:
-        raise FormatError(f"{path}: unreadable image ({_first_line(_oiio_error(oiio), 'unknown format')})")
+    inp = _open_input(path)
     try:
         spec = inp.spec()
         n = int(spec.width) * int(spec.height) * int(spec.nchannels)
@@ -525,11 +522,20 @@ def _oiio_error(oiio, obj=None) -> str:
     return "\n".join(t for t in texts if t)
 
 
-def read_image_metadata(path) -> dict[str, str]:
+def _open_input(path: Path, *, check_content: bool = True):
+    """An open OpenImageIO ImageInput of ``path`` (the caller closes it); the file's content
+    must match its suffix unless ``check_content`` is false. One-line FormatError otherwise."""
     oiio = _oiio()
+    if check_content:
+        check_content_type(path)
     inp = oiio.ImageInput.open(str(path))
     if inp is None:
         raise FormatError(f"{path}: unreadable image ({_first_line(_oiio_error(oiio), 'unknown format')})")
+    return inp
+
+
+def read_image_metadata(path) -> dict[str, str]:
+    inp = _open_input(Path(path), check_content=False)
     try:
         return _attributes(inp.spec(), path)
     finally:
@@ -814,11 +820,7 @@ def camera_metadata(path) -> CameraMetadata:
         raise FormatError(f"{path}: file not found")
     if is_raw(path):
         return _raw_metadata(path)
-    oiio = _oiio()
-    check_content_type(path)
-    inp = oiio.ImageInput.open(str(path))
-    if inp is None:
-        raise FormatError(f"{path}: unreadable image ({_first_line(_oiio_error(oiio), 'unknown format')})")
+    inp = _open_input(path)
     try:
         spec = inp.spec()
         attrs = _attributes(spec, path)
