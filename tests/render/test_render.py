@@ -12,17 +12,62 @@ from click.testing import CliRunner
 from nearfield.acquire.truth import RecordedKernel
 from nearfield.app.cli import main
 from nearfield.app.truth_render import render_truth
-from nearfield.backend import import_mitsuba
 from nearfield.errors import ConfigError
 from nearfield.io import read_image
 from nearfield.render import mitsuba_render as R
 from nearfield.render.scene import SPHERE_TRIANGLES, load_scene, mesh_triangle_count
 
-mi = import_mitsuba(None)
-
 ROOT = Path(__file__).resolve().parents[2]
 SCENES = ROOT / "configs" / "scenes"
 DATASETS = ROOT / "datasets_synthetic"
+F32_EPS = float(np.finfo(np.float32).eps)
+
+#: one-sided Z-tests of the Monte Carlo checks below: a check fails by chance with
+#: probability ≤ 3e-5 (normal tail beyond 4σ)
+Z = 4.0
+#: Relative L2 error a committed ci model must reach in the room against its source's truth
+#: render, the render noise removed (:func:`_model_error`). This is a requirement on the
+#: model's own, systematic error — the price of its coarse grid and cells — not a Monte Carlo
+#: quantity, so no sample count gives it; the noise of its estimate is what the Z·s term of
+#: each check allows for.
+ROOM_TOL = 0.05
+#: the same for the reflector flashlight's 5×5×32² model, whose mirror images the 0.8 mm bulb
+#: into structure finer than its cells
+FLASHLIGHT_TOL = 0.15
+#: relative difference of the image means (model vs truth) a ci model must reach: its flux
+#: error in the room, a requirement like ROOM_TOL
+MEAN_TOL = 0.05
+
+
+def _model_error(imgs, refs) -> tuple[float, float]:
+    """(ê², s): the squared relative L2 distance ‖M − T‖²/‖T‖² between the expectations M of
+    the renders ``imgs`` and T of the renders ``refs``, the render noise removed, and its
+    standard error. Pair k (imgs[k], refs[k]) is rendered with seed k: a same-seed pair shares
+    its sample sequences, so its difference D_k = Δ + n_k is less noisy than either render.
+
+    Per pixel, with a = (D₀ + D₁)/2 and b = (D₀ − D₁)/2: the noises n₀, n₁ of the two seeds are
+    independent with equal variance σ², so E[a²] = Δ² + σ²/2 = E[b²] + Δ², and
+    q_p = Σ_channels (a² − b²) is an unbiased estimate of pixel p's Σ Δ². Pixels are
+    independent (box pixel filter: each camera sample lands in one pixel), so
+    ê² = Σ_p q_p / ‖T̄‖² has the standard error s = √(Σ_p q_p²) / ‖T̄‖² (E[q²] ≥ Var q: s is
+    conservative, more so where Δ is large). The norm of the mean reference T̄ exceeds ‖T‖ by
+    a fraction of its relative noise² (< 1 % here)."""
+    d0, d1 = (np.asarray(i, np.float64) - np.asarray(r, np.float64) for i, r in zip(imgs, refs))
+    a, b = 0.5 * (d0 + d1), 0.5 * (d0 - d1)
+    q = (a * a - b * b).sum(axis=-1)
+    t2 = float(np.sum((0.5 * (np.asarray(refs[0]) + np.asarray(refs[1]))) ** 2))
+    return float(q.sum()) / t2, float(np.sqrt(np.sum(q * q))) / t2
+
+
+def _mean_difference(imgs, refs) -> tuple[float, float]:
+    """(δ, s): the relative difference Σā/ΣT̄ of the image sums of the renders ``imgs`` and
+    ``refs`` (pairs and seeds as in :func:`_model_error`; ā = (D₀ + D₁)/2), and its standard
+    error √(Σ_p b_p²)/ΣT̄ with b_p = Σ_channels (D₀ − D₁)/2: E[b_p²] = Var(Σ_channels ā_p)
+    for independent seeds of equal variance, and pixels are independent."""
+    d0, d1 = (np.asarray(i, np.float64) - np.asarray(r, np.float64) for i, r in zip(imgs, refs))
+    total = float(np.sum(0.5 * (np.asarray(refs[0]) + np.asarray(refs[1]))))
+    b = 0.5 * (d0 - d1).sum(axis=-1)
+    return float(np.sum(0.5 * (d0 + d1))) / total, float(np.sqrt(np.sum(b * b))) / total
 
 
 @pytest.fixture(scope="module")
@@ -76,7 +121,7 @@ def test_room_scenes_load_with_their_triangle_budgets():
     assert 2.0 < far.to_world[2, 3] - L[2, 3] < 3.5
 
 
-def test_scene_dict_loads_in_mitsuba():
+def test_scene_dict_loads_in_mitsuba(mi):
     s = load_scene(SCENES / "room_detailed.toml")
     d = s.to_mitsuba(mi, {}, integrator="path", max_depth=3, spp=4)
     assert d["sensor"]["film"]["rfilter"] == {"type": "box"}
@@ -194,12 +239,13 @@ def _mean_and_sigma(render, n_pass, **kw):
 
 
 def test_path_and_ptracer_agree(projector, small_scene):
-    """Image means of path, volpath and ptracer agree within 4σ (σ from the per-pass spread,
-    16 / 8 / 4 passes of 64 spp) with interreflections (max_depth 8; measured: ptracer/path
-    0.9988 ± 0.0025 at 32 / 16 passes). With ptracer's Russian roulette on (Mitsuba's
-    default, see mitsuba_render) the particles (weight ≈ flux ≈ 1e-4 W) nearly all died past
-    depth 5 and the ratio read 0.977 (4 passes) or 1.018 (16, one firefly): a heavy tail this
-    test may miss; the negation test below catches the roulette deterministically."""
+    """Image means of path, volpath and ptracer agree within Z = 4σ with interreflections
+    (max_depth 8); σ of each mean is the standard error from the spread of its independent
+    passes (16 / 8 / 4 passes of 64 spp), and each σ is held below 1 % of its mean, so no
+    difference beyond Z·√2 ≈ 6 % can pass. ptracer runs without Russian roulette (mitsuba_render): Mitsuba's
+    roulette scales with the emitter weight, so its particles (weight ≈ flux ≈ 1e-4 W) would
+    die past rr_depth and leave a heavy-tailed, biased mean that a spread-based σ can miss;
+    the negation test below catches a roulette deterministically."""
     _, model = projector
     kw = dict(spp=64, max_depth=8)
 
@@ -208,9 +254,9 @@ def test_path_and_ptracer_agree(projector, small_scene):
     a, sa = _mean_and_sigma(lambda **k: render("path", **k), 16)
     b, sb = _mean_and_sigma(lambda **k: render("ptracer", **k), 8)
     c, sc = _mean_and_sigma(lambda **k: render("volpath", **k), 4)
-    assert sb < 0.01 * b and sa < 0.01 * a        # the test can resolve a 4 % difference
-    assert abs(a - b) < 4 * np.hypot(sa, sb), (a, sa, b, sb)
-    assert abs(a - c) < 4 * np.hypot(sa, sc), (a, sa, c, sc)
+    assert sb < 0.01 * b and sa < 0.01 * a        # the test resolves a 6 % difference
+    assert abs(a - b) < Z * np.hypot(sa, sb), (a, sa, b, sb)
+    assert abs(a - c) < Z * np.hypot(sa, sc), (a, sa, c, sc)
 
 
 def test_signed_model_renders_linearly_with_ptracer(projector, small_scene):
@@ -233,22 +279,20 @@ def test_signed_model_renders_linearly_with_ptracer(projector, small_scene):
 
 
 def test_truth_render_matches_model_render(projector, small_scene):
-    """Same scene lit by the original slide projector: with the same seed the two renders
-    share their sample sequences, so what remains is the model's error plus uncorrelated
-    noise. Measured 8 % at 64 spp (the noise of one render at 64 spp, seed vs seed, is ~8 %
-    after dividing by √2, so the coarse ci model's own error is below the noise); bound 15 %."""
+    """Same scene lit by the original slide projector, model and truth rendered with seeds 0
+    and 1 (32 spp): the model's error in the room, the render noise removed
+    (:func:`_model_error`), is within ROOM_TOL, up to Z times its standard error. A render of
+    the wrong pose, scale or slide orientation is off by far more than that noise."""
     ds, model = projector
-    kw = dict(spp=64, seed=0)
-    truth = render_truth(ds, small_scene, **kw)
-    img = R.render_model(model, small_scene, **kw)
-    assert truth.mean() > 0 and img.mean() > 0
-    rel, err = R.compare(img, truth)
-    assert rel < 0.15
-    np.testing.assert_allclose(err, img - truth)
-    assert np.corrcoef(img.ravel(), truth.ravel())[0, 1] > 0.98
+    truth = [render_truth(ds, small_scene, spp=32, seed=s) for s in (0, 1)]
+    img = [R.render_model(model, small_scene, spp=32, seed=s) for s in (0, 1)]
+    assert min(t.mean() for t in truth) > 0 and min(i.mean() for i in img) > 0
+    e2, s = _model_error(img, truth)
+    assert e2 <= ROOM_TOL ** 2 + Z * s, (e2, s)
+    np.testing.assert_allclose(R.compare(img[0], truth[0])[1], img[0] - truth[0])
 
 
-def test_recorded_kernel_keeps_exactly_the_recorded_rays():
+def test_recorded_kernel_keeps_exactly_the_recorded_rays(mi):
     """The mask of render_truth(recorded_only=True), on hand-made rays: S at z = 0, M at
     z = 1, 2×1 positions (h = 0.1, centres u = ∓0.05), support ±0.1·1 (bell). Setup B (one
     screen |s|, |t| ≤ 0.5): S box u ∈ [−0.15, 0.15], |v| ≤ 0.1. Setup A (a 0.2-wide sensor
@@ -298,26 +342,41 @@ def test_led_room_error_is_the_unrecorded_light(led, projector, small_scene):
     """The LED cluster's room error (~31 % in the study) is light its acquisition never
     saw: the 40 cm screen at 30 cm records ±34°, its cos⁴ lobes and the recessed
     Lambertian LED send 43 % of the flux beyond (numpy Monte Carlo of the source, 2e6 rays
-    per LED). Against the truth restricted to the recorded rays the model render is within
-    its noise (measured 8.2 % at 256 spp; one 256-spp render alone is ~4–7 % noise; bound
-    15 %), against the full truth ~31 % off, and the restricted truth holds 0.75 of the
-    room's light (sum; 0.746 measured, ±0.02 for the noise of 256 spp over 768 pixels).
-    The slide projector (setup A, per-position sensor boxes) loses nothing to the
-    restriction. A pose mismatch between render_model and render_truth would show as a
-    large model-vs-restricted error."""
+    per LED). Full truth, truth restricted to the recorded rays and model, each rendered
+    with seeds 0 and 1 (64 spp):
+
+    * the restricted truth follows the full truth's paths (same seed, the emission of the
+      unrecorded rays zeroed), so it is nowhere brighter, up to float32 round-off;
+    * against it the model is within ROOM_TOL (noise removed, :func:`_model_error`; a pose
+      mismatch between render_model and render_truth would break it), while the full truth
+      lies beyond ROOM_TOL from both the model and the restricted truth, by more than Z
+      standard errors.
+
+    The recorded share of the room's light (≈ 0.75 here) is not pinned: it depends on where
+    the room's walls catch the wide lobes, and nothing independent of this renderer gives
+    it; test_recorded_kernel_keeps_exactly_the_recorded_rays checks the restriction ray by
+    ray. The slide projector (setup A, per-position sensor boxes) loses nothing to it."""
     ds, model = led
-    kw = dict(spp=256, seed=0)
-    full = render_truth(ds, small_scene, **kw)
-    rec = render_truth(ds, small_scene, recorded_only=True, **kw)
-    img = R.render_model(model, small_scene, **kw)
-    assert R.compare(img, rec)[0] < 0.15
-    assert R.compare(img, full)[0] > 0.22
-    assert R.compare(rec, full)[0] > 0.22
-    assert abs(rec.sum() / full.sum() - 0.746) < 0.02
+    spp, depth = 64, 8
+    full = [render_truth(ds, small_scene, spp=spp, seed=s, max_depth=depth) for s in (0, 1)]
+    rec = [render_truth(ds, small_scene, spp=spp, seed=s, max_depth=depth, recorded_only=True)
+           for s in (0, 1)]
+    img = [R.render_model(model, small_scene, spp=spp, seed=s, max_depth=depth) for s in (0, 1)]
+    # a pixel's float32 film sum takes ≤ spp·max_depth non-negative terms: the restricted sum
+    # (the same terms, some zeroed) exceeds the full one by at most that many ε of it
+    for f, r in zip(full, rec):
+        assert np.all(r <= f * (1 + spp * depth * F32_EPS)), float(np.max(r - f))
+    e2, s = _model_error(img, rec)
+    assert e2 <= ROOM_TOL ** 2 + Z * s, ("model vs recorded", e2, s)
+    for name, imgs in (("model", img), ("recorded", rec)):
+        e2, s = _model_error(imgs, full)
+        assert e2 >= ROOM_TOL ** 2 + Z * s, (name + " vs full", e2, s)
     pds, _ = projector
-    p_full = render_truth(pds, small_scene, spp=16, seed=0)
-    p_rec = render_truth(pds, small_scene, spp=16, seed=0, recorded_only=True)
-    assert abs(p_rec.sum() / p_full.sum() - 1.0) < 1e-3
+    p_full = render_truth(pds, small_scene, spp=16, seed=0, max_depth=depth)
+    p_rec = render_truth(pds, small_scene, spp=16, seed=0, max_depth=depth, recorded_only=True)
+    assert p_full.mean() > 0
+    # the same non-negative terms in the same order, every one kept: equal up to round-off
+    np.testing.assert_allclose(p_rec, p_full, rtol=16 * depth * F32_EPS, atol=0)
     with pytest.raises(ConfigError, match="recorded_only"):
         render_truth(DATASETS / "flashlight_A", small_scene, spp=1, recorded_only=True)
 
@@ -332,26 +391,32 @@ def test_truth_point_source_and_missing_config(small_scene, tmp_path):
 
 def test_flashlight_truth_matches_its_model(small_scene, tmp_path):
     """The reflector flashlight's own mirror, bulb and glass in the room (ptracer, mm source
-    frame) against its processed 5×5×32² model (ptracer, same seed). Measured at 256 spp:
-    relative L2 12.3 % with render noise 3.1 % (model) and 1.9 % (truth), so the coarse
-    model's own error is ~12 %; image means −2.9 %. At 64 spp (noise ~7 %): bound 20 %;
-    means within 6 % (the mean's noise is < 1 %)."""
+    frame) against its processed 5×5×32² model (ptracer), seeds 0 and 1 at 32 spp: the
+    model's error in the room, noise removed (:func:`_model_error`), is within
+    FLASHLIGHT_TOL, and the image means agree within MEAN_TOL (:func:`_mean_difference`),
+    each up to Z standard errors."""
     from nearfield.process.pipeline import process_dataset
     ds = tmp_path / "flashlight_A"
     shutil.copytree(DATASETS / "flashlight_A", ds)
     model = process_dataset(ds).model_path
-    kw = dict(integrator="ptracer", spp=64, seed=0)
-    truth = render_truth(ds, small_scene, **kw)
-    img = R.render_model(model, small_scene, **kw)
-    assert np.all(np.isfinite(truth)) and truth.min() >= 0 and truth.mean() > 0
-    rel, _ = R.compare(img, truth)
-    assert rel < 0.20, rel
-    assert abs(img.mean() / truth.mean() - 1.0) < 0.06, (img.mean(), truth.mean())
-    # the default integrator (path) is replaced by ptracer for this source: same image, up
-    # to the order of ptracer's float32 atomic splats into the film, which follows the
-    # threads (seen: 45 % of the pixels differing by ~1e-7 relative in 1 of 3 runs)
-    np.testing.assert_allclose(render_truth(ds, small_scene, spp=64, seed=0), truth,
-                               rtol=1e-5, atol=1e-6 * truth.max())
+    spp, depth = 32, 8
+    kw = dict(integrator="ptracer", spp=spp, max_depth=depth)
+    truth = [render_truth(ds, small_scene, seed=s, **kw) for s in (0, 1)]
+    img = [R.render_model(model, small_scene, seed=s, **kw) for s in (0, 1)]
+    for t in truth:
+        assert np.all(np.isfinite(t)) and t.min() >= 0 and t.mean() > 0
+    e2, s = _model_error(img, truth)
+    assert e2 <= FLASHLIGHT_TOL ** 2 + Z * s, (e2, s)
+    delta, s = _mean_difference(img, truth)
+    assert abs(delta) <= MEAN_TOL + Z * s, (delta, s)
+    # the default integrator (path) is replaced by ptracer for this source: the same image,
+    # up to the order of ptracer's float32 atomic splats into the film, which follows the
+    # threads. Reordering a sum of n non-negative float32 terms changes it by a random walk
+    # of ~√n·ε of it; n ≤ every splat of the render (spp × pixels × max_depth), Z of those
+    c = load_scene(small_scene).camera
+    n = spp * c.width * c.height * depth
+    again = render_truth(ds, small_scene, spp=spp, seed=0, max_depth=depth)
+    np.testing.assert_allclose(again, truth[0], rtol=Z * np.sqrt(n) * F32_EPS, atol=0)
 
 
 def test_argument_checks_and_compare(projector, small_scene):

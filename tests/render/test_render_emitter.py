@@ -7,15 +7,13 @@ import numpy as np
 import pytest
 from scipy import stats
 
-from nearfield.backend import import_mitsuba
 from nearfield.basis import basis_names
 from nearfield.errors import ConfigError
 from nearfield.render import emitter as E
 
 from conftest import random_model
 
-mi = import_mitsuba(None)
-import drjit as dr  # noqa: E402  (after mitsuba has configured libLLVM)
+import drjit as dr  # noqa: E402  (after nearfield, through conftest, configured libLLVM)
 
 
 def _rotation(seed):
@@ -30,24 +28,24 @@ def _pose(seed=3):
     return P
 
 
-def _emitter(model, to_world=None):
+def _emitter(mi, model, to_world=None):
     scene = mi.load_dict({"type": "scene", "source": E.emitter_dict(model, to_world)})
     (em,) = scene.emitters()
     return em
 
 
-def _f(a):
+def _f(mi, a):
     return mi.Float(np.asarray(a, np.float32))
 
 
-def _p3(a):
+def _p3(mi, a):
     a = np.asarray(a, np.float32)
-    return mi.Point3f(_f(a[:, 0]), _f(a[:, 1]), _f(a[:, 2]))
+    return mi.Point3f(_f(mi, a[:, 0]), _f(mi, a[:, 1]), _f(mi, a[:, 2]))
 
 
-def _v3(a):
+def _v3(mi, a):
     a = np.asarray(a, np.float32)
-    return mi.Vector3f(_f(a[:, 0]), _f(a[:, 1]), _f(a[:, 2]))
+    return mi.Vector3f(_f(mi, a[:, 0]), _f(mi, a[:, 1]), _f(mi, a[:, 2]))
 
 
 def _world(M, a, w=1.0):
@@ -55,12 +53,12 @@ def _world(M, a, w=1.0):
     return a @ M[:3, :3].T + (M[:3, 3] if w else 0.0)
 
 
-def _eval(em, p_world, w_world):
+def _eval(mi, em, p_world, w_world):
     n = len(p_world)
     si = dr.zeros(mi.SurfaceInteraction3f, n)
-    si.p = _p3(p_world)
-    si.sh_frame = mi.Frame3f(_v3(np.tile([0.0, 0.0, 1.0], (n, 1))))
-    si.wi = si.sh_frame.to_local(_v3(w_world))
+    si.p = _p3(mi, p_world)
+    si.sh_frame = mi.Frame3f(_v3(mi, np.tile([0.0, 0.0, 1.0], (n, 1))))
+    si.wi = si.sh_frame.to_local(_v3(mi, w_world))
     return np.array(em.eval(si))           # (3, n)
 
 
@@ -77,41 +75,41 @@ def _random_rays(model, n, seed):
 
 @pytest.mark.parametrize("kind", ["exact", "shift_invariant"])
 @pytest.mark.parametrize("basis", ["bell", "box", "cubic"])
-def test_eval_matches_model_radiance(setup, kind, basis):
+def test_eval_matches_model_radiance(mi, setup, kind, basis):
     model = random_model(setup, seed=5, basis=basis, channels=("R", "G", "B"))
     if kind == "shift_invariant":
         model = model.to_shift_invariant()
     model = replace(model, pose=_pose())
     T = np.eye(4)
     T[:3, 3] = [0.0, 0.5, 0.0]
-    em = _emitter(model, T)
+    em = _emitter(mi, model, T)
     M = T @ model.pose
     o, w = _random_rays(model, 2000, seed=1)
     ref = model.radiance(o, w)                      # model frame
-    got = _eval(em, _world(M, o), _world(M, w, 0))
+    got = _eval(mi, em, _world(M, o), _world(M, w, 0))
     scale = np.abs(ref).max()
     assert scale > 0
     np.testing.assert_allclose(got.T, ref, atol=2e-5 * scale)
     # light travelling toward −z gets nothing
-    back = _eval(em, _world(M, o), _world(M, -w, 0))
+    back = _eval(mi, em, _world(M, o), _world(M, -w, 0))
     assert np.all(back == 0)
 
 
-def test_grey_model_renders_grey():
+def test_grey_model_renders_grey(mi):
     model = random_model("B", seed=2)
     o, w = _random_rays(model, 100, seed=2)
-    got = _eval(_emitter(model), o, w)
+    got = _eval(mi, _emitter(mi, model), o, w)
     np.testing.assert_array_equal(got[0], got[1])
     np.testing.assert_allclose(got[0], model.radiance(o, w)[:, 0], atol=2e-5 * np.abs(got).max())
 
 
 @pytest.mark.parametrize("basis", basis_names())
-def test_inverse_cdf_matches_basis(basis):
+def test_inverse_cdf_matches_basis(mi, basis):
     model = random_model("A", seed=0, basis=basis)
-    em = _emitter(model)
+    em = _emitter(mi, model)
     p = np.concatenate([np.linspace(0, 1, 4001), np.geomspace(1e-7, 1e-2, 50),
                         1 - np.geomspace(1e-7, 1e-2, 50)])
-    got = np.array(em.inverse_cdf(_f(p)))
+    got = np.array(em.inverse_cdf(_f(mi, p)))
     p32 = p.astype(np.float32).astype(np.float64)
     # accuracy in probability (x itself is ill-conditioned where φ → 0 at the support's ends)
     np.testing.assert_allclose(model.basis.cdf(got.astype(np.float64)), p32, atol=2e-6)
@@ -121,22 +119,22 @@ def test_inverse_cdf_matches_basis(basis):
     assert np.all(np.diff(got[inner][order]) >= 0)
 
 
-def _dir_samples(em, x, n, seed):
+def _dir_samples(mi, em, x, n, seed):
     it = dr.zeros(mi.Interaction3f, n)
     it.p = mi.Point3f(*[float(a) for a in x])
     rng = np.random.default_rng(seed)
-    smp = mi.Point2f(_f(rng.random(n)), _f(rng.random(n)))
+    smp = mi.Point2f(_f(mi, rng.random(n)), _f(mi, rng.random(n)))
     ds, wt = em.sample_direction(it, smp)
     return it, ds, np.array(wt), np.array(ds.d).T, np.array(ds.p).T
 
 
 @pytest.mark.parametrize("x", [(0.003, -0.002, 0.015), (0.03, 0.01, 0.01)])
-def test_sample_direction_chi2(setup, x):
+def test_sample_direction_chi2(mi, setup, x):
     """Sampled points on S follow pdf_direction (converted to area density)."""
     model = random_model(setup, seed=7)
-    em = _emitter(model)
+    em = _emitter(mi, model)
     n = 200_000
-    it, ds, wt, d, p = _dir_samples(em, x, n, seed=11)
+    it, ds, wt, d, p = _dir_samples(mi, em, x, n, seed=11)
     pdf = np.array(ds.pdf)
     np.testing.assert_allclose(np.array(em.pdf_direction(it, ds)), pdf, rtol=1e-5)
     cu, cv, hu, hv = E.support_rectangle(model)
@@ -152,8 +150,8 @@ def test_sample_direction_chi2(setup, x):
     vec = y - np.asarray(x)
     dist = np.linalg.norm(vec, axis=1)
     q = dr.zeros(mi.DirectionSample3f, len(y))
-    q.p, q.d, q.dist = _p3(y), _v3(vec / dist[:, None]), _f(dist)
-    q.n = _v3(np.tile([0.0, 0.0, 1.0], (len(y), 1)))
+    q.p, q.d, q.dist = _p3(mi, y), _v3(mi, vec / dist[:, None]), _f(mi, dist)
+    q.n = _v3(mi, np.tile([0.0, 0.0, 1.0], (len(y), 1)))
     itq = dr.zeros(mi.Interaction3f, len(y))
     itq.p = mi.Point3f(*[float(a) for a in x])
     pA = np.array(em.pdf_direction(itq, q)) * (-vec[:, 2] / dist) / dist ** 2
@@ -168,36 +166,36 @@ def test_sample_direction_chi2(setup, x):
 
 
 @pytest.mark.parametrize("kind", ["exact", "shift_invariant"])
-def test_sample_direction_irradiance(setup, kind):
+def test_sample_direction_irradiance(mi, setup, kind):
     model = random_model(setup, seed=3)
     if kind == "shift_invariant":
         model = model.to_shift_invariant()
-    em = _emitter(model)
+    em = _emitter(mi, model)
     pts = [(0.003, -0.002, 0.015), (0.02, 0.01, 0.03), (-0.01, 0.0, 0.005)]
     nrm = np.array([[0, 0, -1.0], [0.3, 0.1, -1], [0, 0.5, -1]])
     nrm /= np.linalg.norm(nrm, axis=1)[:, None]
     n = 200_000
     for k, (x, nv) in enumerate(zip(pts, nrm)):
-        _, _, wt, d, _ = _dir_samples(em, x, n, seed=20 + k)
+        _, _, wt, d, _ = _dir_samples(mi, em, x, n, seed=20 + k)
         f = wt[0] * np.maximum(d @ nv, 0.0)
         ref = model.irradiance(np.asarray(x), nv, subdivisions=16)[0]
         sigma = f.std() / np.sqrt(n)
         assert abs(f.mean() - ref) < 5 * sigma + 1e-5 * abs(ref), (x, f.mean(), ref, sigma)
 
 
-def _rays(em, n, seed):
+def _rays(mi, em, n, seed):
     rng = np.random.default_rng(seed)
-    r = [_f(rng.random(n)), mi.Point2f(_f(rng.random(n)), _f(rng.random(n))),
-         mi.Point2f(_f(rng.random(n)), _f(rng.random(n)))]
+    r = [_f(mi, rng.random(n)), mi.Point2f(_f(mi, rng.random(n)), _f(mi, rng.random(n))),
+         mi.Point2f(_f(mi, rng.random(n)), _f(mi, rng.random(n)))]
     ray, w = em.sample_ray(0.0, *r)
     return np.array(ray.o).T, np.array(ray.d).T, np.array(w)
 
 
-def test_sample_ray_mean_weight_is_flux(setup):
+def test_sample_ray_mean_weight_is_flux(mi, setup):
     model = random_model(setup, seed=4, channels=("R", "G", "B"))
-    em = _emitter(model)
+    em = _emitter(mi, model)
     n = 200_000
-    _, d, w = _rays(em, n, seed=1)
+    _, d, w = _rays(mi, em, n, seed=1)
     assert np.all(d[:, 2] > 0)
     flux = model.flux()
     sigma = w.std(axis=1) / np.sqrt(n)
@@ -205,15 +203,15 @@ def test_sample_ray_mean_weight_is_flux(setup):
 
 
 @pytest.mark.parametrize("kind", ["exact", "shift_invariant"])
-def test_sample_ray_irradiance_on_a_plane(setup, kind):
+def test_sample_ray_irradiance_on_a_plane(mi, setup, kind):
     model = random_model(setup, seed=6)
     if kind == "shift_invariant":
         model = model.to_shift_invariant()
     model = replace(model, pose=_pose(8))
-    em = _emitter(model)
+    em = _emitter(mi, model)
     M = model.pose
     n = 400_000
-    o, d, w = _rays(em, n, seed=2)
+    o, d, w = _rays(mi, em, n, seed=2)
     # back to the model frame, intersect z = z_p
     R, c = M[:3, :3], M[:3, 3]
     o, d = (o - c) @ R, d @ R
@@ -246,22 +244,22 @@ def test_sample_ray_irradiance_on_a_plane(setup, kind):
     assert np.abs(ref).max() > 0
 
 
-def test_zero_model_is_finite():
+def test_zero_model_is_finite(mi):
     model = random_model("A", seed=1)
     model = replace(model, coefficients=np.zeros_like(model.coefficients))
-    em = _emitter(model)
+    em = _emitter(mi, model)
     o, w = _random_rays(model, 200, seed=0)
-    assert np.all(_eval(em, o, w) == 0)
-    it, ds, wt, d, p = _dir_samples(em, (0.0, 0.0, 0.02), 1000, seed=0)
+    assert np.all(_eval(mi, em, o, w) == 0)
+    it, ds, wt, d, p = _dir_samples(mi, em, (0.0, 0.0, 0.02), 1000, seed=0)
     assert np.all(wt == 0)
     pdf = np.array(ds.pdf)
     assert np.all(np.isfinite(pdf)) and np.all(np.isfinite(p))
     assert np.all(np.isfinite(np.array(em.pdf_direction(it, ds))))
-    ro, rd, rw = _rays(em, 1000, seed=0)
+    ro, rd, rw = _rays(mi, em, 1000, seed=0)
     assert np.all(rw == 0) and np.all(np.isfinite(ro)) and np.all(np.isfinite(rd))
 
 
-def test_emitter_dict_geometry_and_file(tmp_path):
+def test_emitter_dict_geometry_and_file(mi, tmp_path):
     from nearfield.modelfile import save_model
     model = replace(random_model("B", seed=9, channels=("R", "G", "B")), pose=_pose(1))
     d = E.emitter_dict(model)
@@ -278,10 +276,10 @@ def test_emitter_dict_geometry_and_file(tmp_path):
     path = save_model(model, tmp_path / "m.exr")
     d2 = E.emitter_dict(str(path))
     assert d2["emitter"]["model"] == str(path)
-    em = _emitter(str(path))
+    em = _emitter(mi, str(path))
     o, w = _random_rays(model, 300, seed=4)
     ref = model.radiance(o, w)
-    got = _eval(em, _world(model.pose, o), _world(model.pose, w, 0))
+    got = _eval(mi, em, _world(model.pose, o), _world(model.pose, w, 0))
     np.testing.assert_allclose(got.T, ref, atol=2e-5 * np.abs(ref).max())
     with pytest.raises(ConfigError):
         E.emitter_dict(model, np.diag([2.0, 2.0, 2.0, 1.0]))
@@ -299,7 +297,7 @@ def test_alias_table():
     assert total == 0 and np.all(prob == 1)
 
 
-def test_direct_render_with_path_integrator():
+def test_direct_render_with_path_integrator(mi):
     """A camera looking straight at the source sees L̂ (path integrator, 1 spp per pixel
     centre, box filter)."""
     model = random_model("B", seed=2, channels=("R", "G", "B"))
@@ -316,7 +314,7 @@ def test_direct_render_with_path_integrator():
     sensor = scene.sensors()[0]
     rng = np.random.default_rng(0)
     n = 65536
-    ray, _ = sensor.sample_ray(0.0, 0.5, mi.Point2f(_f(rng.random(n)), _f(rng.random(n))),
+    ray, _ = sensor.sample_ray(0.0, 0.5, mi.Point2f(_f(mi, rng.random(n)), _f(mi, rng.random(n))),
                                mi.Point2f(0.5, 0.5))
     o, dd = np.array(ray.o).T, np.array(ray.d).T
     a = -o[:, 2] / dd[:, 2]
@@ -362,10 +360,11 @@ def test_importing_the_render_stage_registers_the_plugin(tmp_path, render_first)
     assert out.stdout.strip() == "LightFieldEmitter"
 
 
-def _ld_fraction_below(em, model, kind, spp, groups, seed, fresh_independent=False):
+def _ld_fraction_below(mi, em, model, kind, spp, groups, seed, fresh_independent=False):
     """Estimate of the flux emitted from u < a (a inside the grid) from ``groups``
     sequences of ``spp`` particles, as Mitsuba's ptracer draws them (sample1, sample2,
-    sample3 in that order from the sensor's sampler, one sequence per pixel)."""
+    sample3 in that order from the sensor's sampler, one sequence per pixel): (estimate,
+    standard deviation of one particle's contribution, a)."""
     g = model.geometry.grid
     a = g.u0 + 0.8 * g.h_u
     smp = mi.load_dict({"type": kind, "sample_count": spp})
@@ -373,17 +372,21 @@ def _ld_fraction_below(em, model, kind, spp, groups, seed, fresh_independent=Fal
     smp.seed(seed, groups * spp)
     s1, s2, s3 = smp.next_1d(), smp.next_2d(), smp.next_2d()
     if fresh_independent:
-        s1 = _f(np.random.default_rng(seed + 1000).random(groups * spp))
+        s1 = _f(mi, np.random.default_rng(seed + 1000).random(groups * spp))
     ray, w = em.sample_ray(0.0, s1, s2, s3)
     u = np.array(ray.o)[0]
-    return float((np.array(w)[0] * (u < a)).mean()), a
+    f = np.array(w)[0] * (u < a)
+    return float(f.mean()), float(f.std()), a
 
 
-def test_sample_ray_keeps_low_discrepancy_through_the_choice():
+def test_sample_ray_keeps_low_discrepancy_through_the_choice(mi):
     """The alias remainder placing u keeps ldsampler's stratification through the discrete
     choice: the flux from u < a (exact: Σ L·h²A·F((a − c_i)/h)) from 64 sequences of 256
-    particles has, over 16 seeds, a relative RMS error ~10× below the independent
-    sampler's (measured 0.08–0.10), and 4–10× below the same ldsampler run with u from a
+    particles, over 16 seeds. The independent sampler's relative RMS error is that of
+    N = 16384 independent particles, σ/√N with σ their spread: its square over 16 seeds is
+    σ²/N · χ²₁₆/16, inside the χ²₁₆ quantiles at 5e-5 and 1 − 5e-5. The requirement on the
+    sample reuse: ldsampler's error at least 4× below that (Monte Carlo's 1/√N against a
+    stratified sequence's faster rate), and 2.5× below the same ldsampler run with u from a
     fresh number (the next LD dimension, or an independent one). A model of 6 measures:
     the gain needs sequences much longer than the alias table (on a 72-measure model at
     256 spp it shrinks to ~0.5 and reuse ≈ fresh)."""
@@ -391,23 +394,26 @@ def test_sample_ray_keeps_low_discrepancy_through_the_choice():
     g = model.geometry.grid
     ems = {r: mi.load_dict(E.emitter_dict(model, sample_reuse=r)).emitter() for r in (True, False)}
     a = g.u0 + 0.8 * g.h_u
-    F = model.basis.cdf((a - (g.u0 + np.arange(g.n_u) * g.h_u)) / g.h_u)
+    F = model.basis.cdf((a - g.centre(np.arange(g.n_u), 0)[0]) / g.h_u)
     exact = float((model.coefficients[..., 0].sum(axis=(1, 2, 3)) * F).sum()
                   * g.cell_area * model.geometry.pixels.cell_area)
+    spp, groups, seeds = 256, 64, 16
 
     def rmse(reuse, kind, fresh=False):
-        e = np.array([_ld_fraction_below(ems[reuse], model, kind, 256, 64, s, fresh)[0]
-                      for s in range(16)])
-        return float(np.sqrt(np.mean((e / exact - 1.0) ** 2)))
-    ld, indep = rmse(True, "ldsampler"), rmse(True, "independent")
-    fresh_ld, fresh_indep = rmse(False, "ldsampler"), rmse(False, "ldsampler", fresh=True)
-    assert indep < 0.1                          # the estimator resolves the model at all
+        runs = [_ld_fraction_below(mi, ems[reuse], model, kind, spp, groups, s, fresh) for s in range(seeds)]
+        e = np.array([r[0] for r in runs])
+        return float(np.sqrt(np.mean((e / exact - 1.0) ** 2))), float(np.mean([r[1] for r in runs]))
+    (ld, _), (indep, sigma) = rmse(True, "ldsampler"), rmse(True, "independent")
+    fresh_ld, fresh_indep = rmse(False, "ldsampler")[0], rmse(False, "ldsampler", fresh=True)[0]
+    expected = (sigma / exact) ** 2 / (spp * groups)
+    lo, hi = stats.chi2.ppf([5e-5, 1 - 5e-5], seeds) / seeds
+    assert lo * expected <= indep ** 2 <= hi * expected, (indep, np.sqrt(expected))
     assert ld < 0.25 * indep, (ld, indep)
     assert ld < 0.4 * min(fresh_ld, fresh_indep), (ld, fresh_ld, fresh_indep)
 
 
 @pytest.mark.parametrize("kind", ["exact", "shift_invariant"])
-def test_integrators_agree_with_zero_energy_measures(kind):
+def test_integrators_agree_with_zero_energy_measures(mi, kind):
     """A signed RGB model with one all-zero image (a zero-energy measure) lighting a wall
     and a floor: path, volpath and ptracer (max_depth 3, so one interreflection) give
     finite images whose means agree within 5σ (σ from the spread over 4 seeds)."""
