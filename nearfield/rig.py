@@ -28,24 +28,27 @@ exposures are LDR exposure brackets. File names are relative to the table's fold
 
 Both files are read strictly: an unknown key, a missing one, a value out of range or a row
 that does not parse is a one-line :class:`~nearfield.errors.ConfigError` naming the file, the
-key or row and the value.
+key or row and the value. ``rig.toml`` is specified by the JSON Schema ``rig.schema.json``
+(:data:`nearfield.validation.RIG_SCHEMA`: every key with its unit, range and default; the
+tables of the other setup refused), which :func:`read_rig` validates the parsed TOML against
+before anything else; both formats are described in ``docs/formats.md``.
 """
 from __future__ import annotations
 
 import csv
 import io as _stdio
+import math
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
 from . import io
-from .basis import basis_names
-from .camera import CURVES, SensorResponse
-from .dual import DUAL_KINDS
+from .camera import SensorResponse
 from .errors import ConfigError
 from .geometry import Grid
 from .schema import Reader
+from .validation import RIG_SCHEMA, validate
 
 __all__ = ["RIG_FORMAT", "RIG_VERSION", "ROLES", "CAPTURE_COLUMNS", "SIGNS", "Capture", "Rig",
            "read_rig", "read_captures", "write_captures", "read_grid"]
@@ -99,106 +102,111 @@ class Rig:
         return self.z_s + self.d
 
 
-def _filter(r: Reader, folder: Path) -> dict:
-    if r.has("file"):
-        out = {"file": str(folder / r.string("file"))}
-        r.done()
-        return out
-    out = {"basis": r.string("basis", choices=basis_names()),
-           "dual_kind": r.string("dual_kind", choices=DUAL_KINDS),
-           "tolerance": r.number("tolerance", 1e-4, positive=True),
-           "regularization": r.number("regularization", 0.0, minimum=0.0),
-           "split": r.boolean("split", True)}
-    r.done()
-    return out
-
-
-def _cells(r: Reader) -> dict:
-    n_s, n_t = r.integer("n_s", minimum=1), r.integer("n_t", minimum=1)
-    pitch = r.number("pitch", positive=True)
-    return {"n_s": n_s, "n_t": n_t, "pitch": pitch, "pitch_t": r.number("pitch_t", pitch, positive=True)}
-
-
-def _sensor(r: Reader) -> dict:
-    out = _cells(r)
-    out["offset"] = tuple(r.array("offset", (2,), [0.0, 0.0]).tolist())
-    out["scale"] = r.number("scale", None, positive=True) if r.has("scale") else None
-    out["black_level"] = r.number("black_level", None, minimum=0.0) if r.has("black_level") else None
-    out["saturation"] = r.number("saturation", None, positive=True) if r.has("saturation") else None
-    out["angular_exponent"] = r.number("angular_exponent", 0.0, minimum=0.0)
-    out["shot_noise_gain"] = r.number("shot_noise_gain", 0.0, minimum=0.0)
-    r.done()
-    return out
-
-
 RESPONSE_METHODS = ("debevec", "robertson")
 
 
-def _camera(r: Reader) -> dict:
-    out = {"radiance_gain": r.number("radiance_gain", 1.0, positive=True),
-           "shot_noise_gain": r.number("shot_noise_gain", 0.0, minimum=0.0),
-           "response_method": (r.string("response_method", choices=RESPONSE_METHODS)
-                               if r.has("response_method") else None),
-           "response": None}
-    resp = r.sub("response", None)
-    if resp is not None:
-        out["response"] = {"bit_depth": resp.integer("bit_depth", minimum=1),
-                           "curve": resp.string("curve", "linear", choices=CURVES),
-                           "gamma": resp.number("gamma", 2.2, positive=True),
-                           "full_well": resp.number("full_well", 1.0, positive=True),
-                           "black_level": resp.number("black_level", 0.0, minimum=0.0)}
-        resp.done()
-        try:                 # the datasheet curve's own checks (bit depth 8 or 16, black level < 1, …)
+def _non_finite(doc, where: str = "") -> tuple[str, float] | None:
+    """(key path, value) of the first NaN or infinity in a parsed TOML document, or None:
+    TOML has ``nan`` and ``inf``, which a JSON Schema's range keywords let through."""
+    if isinstance(doc, float):
+        return None if math.isfinite(doc) else (where, doc)
+    items = (doc.items() if isinstance(doc, dict) else enumerate(doc) if isinstance(doc, list) else ())
+    for k, v in items:
+        bad = _non_finite(v, f"{where}[{k}]" if isinstance(k, int) else f"{where}.{k}" if where else k)
+        if bad is not None:
+            return bad
+    return None
+
+
+def _pair(table: dict, key: str, default) -> tuple[float, float]:
+    return tuple(float(x) for x in table.get(key, default))
+
+
+def _cells(t: dict) -> dict:
+    pitch = float(t["pitch"])
+    return {"n_s": int(t["n_s"]), "n_t": int(t["n_t"]), "pitch": pitch,
+            "pitch_t": float(t.get("pitch_t", pitch))}
+
+
+def _optional(t: dict, key: str) -> float | None:
+    return float(t[key]) if key in t else None
+
+
+def _grid(t: dict) -> Grid:
+    h = float(t["h"])
+    return Grid.centred(int(t["n_u"]), int(t["n_v"]), h, _pair(t, "centre", (0.0, 0.0)),
+                        h_v=float(t.get("h_v", h)))
+
+
+def _filter(t: dict, folder: Path) -> dict:
+    if "file" in t:
+        return {"file": str(folder / t["file"])}
+    return {"basis": t["basis"], "dual_kind": t["dual_kind"], "tolerance": float(t.get("tolerance", 1e-4)),
+            "regularization": float(t.get("regularization", 0.0)), "split": bool(t.get("split", True))}
+
+
+def _sensor(t: dict) -> dict:
+    out = _cells(t)
+    out["offset"] = _pair(t, "offset", (0.0, 0.0))
+    for key in ("scale", "black_level", "saturation"):
+        out[key] = _optional(t, key)
+    out["angular_exponent"] = float(t.get("angular_exponent", 0.0))
+    out["shot_noise_gain"] = float(t.get("shot_noise_gain", 0.0))
+    return out
+
+
+def _camera(t: dict, source: str) -> dict:
+    out = {"radiance_gain": float(t.get("radiance_gain", 1.0)),
+           "shot_noise_gain": float(t.get("shot_noise_gain", 0.0)),
+           "response_method": t.get("response_method"), "response": None}
+    if "response" in t:
+        r = t["response"]
+        out["response"] = {"bit_depth": int(r["bit_depth"]), "curve": r.get("curve", "linear"),
+                           "gamma": float(r.get("gamma", 2.2)), "full_well": float(r.get("full_well", 1.0)),
+                           "black_level": float(r.get("black_level", 0.0))}
+        try:                 # the datasheet curve's own checks, on the curve as a whole
             SensorResponse(**out["response"])
         except ConfigError as e:
-            resp.fail(None, str(e))
-    r.done()
+            raise ConfigError(f"{source}: camera.response: {e}") from None
     return out
 
 
-def _screen(r: Reader) -> dict:
-    out = _cells(r)
-    out["albedo"] = r.number("albedo", positive=True, maximum=1.0)
-    out["centre"] = tuple(r.array("centre", (2,), [0.0, 0.0]).tolist())
-    default_half = (0.75 * out["n_s"] * out["pitch"], 0.75 * out["n_t"] * out["pitch_t"])
-    out["half_size"] = tuple(r.array("half_size", (2,), list(default_half)).tolist())
-    r.done()
+def _screen(t: dict) -> dict:
+    out = _cells(t)
+    out["albedo"] = float(t["albedo"])
+    out["centre"] = _pair(t, "centre", (0.0, 0.0))
+    out["half_size"] = _pair(t, "half_size", (0.75 * out["n_s"] * out["pitch"], 0.75 * out["n_t"] * out["pitch_t"]))
     return out
 
 
-def _targets(r: Reader, folder: Path) -> dict:
-    out = {k: str(folder / r.string(k)) for k in ("charuco", "registration") if r.has(k)}
-    if r.has("flat_radiance"):
-        out["flat_radiance"] = r.number("flat_radiance", positive=True)
-    r.done()
+def _targets(t: dict, folder: Path) -> dict:
+    out = {k: str(folder / t[k]) for k in ("charuco", "registration") if k in t}
+    if "flat_radiance" in t:
+        out["flat_radiance"] = float(t["flat_radiance"])
     return out
 
 
 def read_rig(path) -> Rig:
-    """Parse and check ``rig.toml`` (see the module docstring)."""
+    """Parse and check ``rig.toml`` (see the module docstring): the parsed TOML is validated
+    against ``rig.schema.json`` first (one-line :class:`ConfigError` naming the file and the key
+    path, e.g. ``rig.toml: sensor.pitch: -1 is not > 0``), then the Rig is built from it with
+    the schema's defaults; integers may be written ``5`` or ``5.0`` (the schema's integers)."""
     path = Path(path)
-    r = Reader(io.read_toml(path, "rig"), str(path), error=ConfigError)
-    if r.string("format", RIG_FORMAT) != RIG_FORMAT:
-        r.fail("format", f"expected {RIG_FORMAT!r}")
-    if r.integer("version", RIG_VERSION) != RIG_VERSION:
-        r.fail("version", f"unsupported version (this nearfield reads {RIG_VERSION})")
-    setup = r.string("setup", choices=("A", "B"))
-    channels = tuple(r.list("channels", ["R", "G", "B"]))
-    if channels not in (("R", "G", "B"), ("Y",)):
-        r.fail("channels", f'expected ["R", "G", "B"] or ["Y"], got {list(channels)!r}')
-    z_s, d = r.number("z_s", minimum=0.0), r.number("d", positive=True)
-    grid = read_grid(r.sub("grid"))
-    filt = _filter(r.sub("filter"), path.parent)
-    own = {"A": ("sensor",), "B": ("camera", "screen", "targets")}[setup]
-    for key in ("sensor", "camera", "screen", "targets"):
-        if key not in own and r.has(key):
-            r.fail(key, f"a setup-{setup} rig has no [{key}] (setup {'B' if setup == 'A' else 'A'} has)")
-    sensor = _sensor(r.sub("sensor")) if setup == "A" else None
-    camera = _camera(r.sub("camera", {})) if setup == "B" else None
-    screen = _screen(r.sub("screen")) if setup == "B" else None
-    targets = _targets(r.sub("targets", {}), path.parent) if setup == "B" else {}
-    r.done()
-    return Rig(path, setup, channels, z_s, d, grid, filt, sensor, camera, screen, targets)
+    doc = io.read_toml(path, "rig")
+    bad = _non_finite(doc)
+    if bad is not None:
+        raise ConfigError(f"{path}: {bad[0]}: expected a finite number, got {bad[1]!r}")
+    validate(doc, RIG_SCHEMA, path, error=ConfigError)
+    setup, folder = doc["setup"], path.parent
+    channels = tuple(doc.get("channels", ("R", "G", "B")))
+    grid = _grid(doc["grid"])
+    filt = _filter(doc["filter"], folder)
+    if setup == "A":
+        return Rig(path, setup, channels, float(doc["z_s"]), float(doc["d"]), grid, filt,
+                   _sensor(doc["sensor"]), None, None, {})
+    return Rig(path, setup, channels, float(doc["z_s"]), float(doc["d"]), grid, filt, None,
+               _camera(doc.get("camera", {}), str(path)), _screen(doc["screen"]),
+               _targets(doc.get("targets", {}), folder))
 
 
 # --------------------------------------------------------------------------------------

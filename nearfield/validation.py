@@ -8,7 +8,10 @@ folder; prose in ``docs/formats.md``):
 * ``model-header.schema.json`` — the JSON header ``nearfield:model`` of a model file
   (:mod:`nearfield.modelfile`);
 * ``filters.schema.json`` — ``filters.json`` of a printable filter set (written by
-  :mod:`nearfield.filterset`; keys it does not list are allowed there);
+  :mod:`nearfield.filterset`; keys it does not list are allowed at its top level);
+* ``rig.schema.json`` — the parsed TOML of ``rig.toml``, what a person measures at a real
+  rig (:mod:`nearfield.rig`, which raises :class:`~nearfield.errors.ConfigError`: pass
+  ``error=`` to :func:`validate`);
 * ``common.schema.json`` — definitions the others share (geometry block, basis names, …),
   referenced relatively (``"$ref": "common.schema.json#/$defs/geometry"``) so that the files
   also work together from any folder that holds all of them.
@@ -25,10 +28,14 @@ subschema may carry the annotation ``errorMessage`` (a string, or an object keye
 failing keyword) to say more than the generic message; ``{value}`` in it is replaced by the
 offending value.
 
+Documents parsed from TOML may hold values JSON has no type for (dates and times): they fail
+any ``type`` the schemas name and are shown in messages in their ISO form.
+
 Each schema is read and compiled once per process (:func:`validator` is cached).
 """
 from __future__ import annotations
 
+import datetime
 import functools
 import hashlib
 import json
@@ -41,11 +48,12 @@ from jsonschema import Draft202012Validator
 from .errors import FormatError
 
 __all__ = ["validate", "first_error", "validator", "load_schema", "schema_names", "shaped_array",
-           "DATASET_SCHEMA", "MODEL_HEADER_SCHEMA", "FILTERS_SCHEMA", "COMMON_SCHEMA"]
+           "DATASET_SCHEMA", "MODEL_HEADER_SCHEMA", "FILTERS_SCHEMA", "RIG_SCHEMA", "COMMON_SCHEMA"]
 
 DATASET_SCHEMA = "dataset.schema.json"
 MODEL_HEADER_SCHEMA = "model-header.schema.json"
 FILTERS_SCHEMA = "filters.schema.json"
+RIG_SCHEMA = "rig.schema.json"
 COMMON_SCHEMA = "common.schema.json"
 _SUFFIX = ".schema.json"
 #: longest rendering of an offending value in a message (characters)
@@ -125,8 +133,18 @@ def validator(ref: str) -> Draft202012Validator:
     return Draft202012Validator(_inline({"$ref": f"{name}#{fragment}"}, name))
 
 
+def _iso(value):
+    """JSON stand-in of a TOML date, time or date-time (its ISO text) for messages."""
+    if isinstance(value, (datetime.date, datetime.time)):
+        return value.isoformat()
+    raise TypeError(f"{type(value).__name__} is not a JSON or TOML value")
+
+
 def _show(value) -> str:
-    text = json.dumps(value, ensure_ascii=False)
+    if isinstance(value, (datetime.date, datetime.time)):
+        text = value.isoformat()
+    else:
+        text = json.dumps(value, ensure_ascii=False, default=_iso)
     return text if len(text) <= _SHOW_MAX else text[:_SHOW_MAX - 1] + "…"
 
 
@@ -162,6 +180,10 @@ def _describe(error) -> tuple[list, str]:
         missing = [k for k in val if k not in inst]
         path.append(missing[0])
         message = "missing required key"
+    elif kw == "dependentRequired":
+        present = next(k for k, needs in val.items() if k in inst and any(n not in inst for n in needs))
+        path.append(next(n for n in val[present] if n not in inst))
+        message = f"missing required key (a document with {present} has it)"
     elif kw in ("additionalProperties", "unevaluatedProperties"):
         extra = _unknown_keys(error) or sorted(inst)
         path.append(extra[0])
@@ -204,8 +226,12 @@ def first_error(document, schema: str) -> tuple[str, str] | None:
     file name or a reference into one), or None when it is valid. The first error is the one
     nearest the top of the document, then the first in the validator's order. Results are
     remembered for the last :data:`_MEMO_SIZE` documents (keyed by their JSON text), so a
-    manifest loaded again in the same process is not validated again."""
-    key = (schema, hashlib.sha256(json.dumps(document).encode()).digest())
+    manifest loaded again in the same process is not validated again; a document holding values
+    JSON cannot write (a TOML date) is validated every time."""
+    try:
+        key = (schema, hashlib.sha256(json.dumps(document).encode()).digest())
+    except (TypeError, ValueError):
+        key = None
     if key in _memo:
         return _memo[key]
     best = None
@@ -215,14 +241,16 @@ def first_error(document, schema: str) -> tuple[str, str] | None:
         if best is None or rank < best[0]:
             best = (rank, path, message)
     found = None if best is None else (_path_text(best[1]), best[2])
-    _memo[key] = found
-    while len(_memo) > _MEMO_SIZE:
-        _memo.pop(next(iter(_memo)))
+    if key is not None:
+        _memo[key] = found
+        while len(_memo) > _MEMO_SIZE:
+            _memo.pop(next(iter(_memo)))
     return found
 
 
-def validate(document, schema: str, source, *, where: str = "") -> None:
-    """Raise :class:`FormatError` ``"SOURCE: PATH: MESSAGE"`` (one line) for the first error of
+def validate(document, schema: str, source, *, where: str = "", error: type[Exception] = FormatError) -> None:
+    """Raise ``error`` (:class:`FormatError` unless told: a file; ``ConfigError`` for a config
+    a person writes) ``"SOURCE: PATH: MESSAGE"`` (one line) for the first error of
     ``document`` against ``schema`` (see :func:`first_error`); ``where`` is the document's
     own path inside a larger one (e.g. ``"geometry"``), put in front of PATH."""
     found = first_error(document, schema)
@@ -231,7 +259,7 @@ def validate(document, schema: str, source, *, where: str = "") -> None:
     path, message = found
     if where:
         path = where + (path if path.startswith("[") or not path else "." + path)
-    raise FormatError(f"{source}: {path}: {message}" if path else f"{source}: {message}")
+    raise error(f"{source}: {path}: {message}" if path else f"{source}: {message}")
 
 
 def shaped_array(value, shape: tuple[int, ...], source, path: str, names: str) -> np.ndarray:
