@@ -39,7 +39,7 @@ from .dual import DEFAULT_TOLERANCE, DualBasis1D, make_dual
 from .errors import ConfigError, FormatError
 from .filterpages import MARGIN_MM, PAPER_NAMES, PAPERS, PageLayout, Tile, layout_pages, write_pages
 from .filters import PrintModel, RasterFilter, SplitFilter
-from .schema import Reader
+from .validation import FILTERS_SCHEMA, validate
 
 __all__ = ["FilterSetSpec", "write_filter_set", "load_filter_set", "parse_length", "parse_grid",
            "read_density_curve", "step_wedge_codes", "FILTERSET_FORMAT", "ENCODING_LINEAR",
@@ -331,34 +331,35 @@ def _biorthogonality_2d(du: DualBasis1D) -> float:
                      for i in range(n) for j in range(n)))
 
 
+def _listed_file(folder: Path, name: str, what: str, source: Path) -> None:
+    """A file ``filters.json`` names: inside its folder and present, else one-line FormatError."""
+    path = folder / name
+    if not path.resolve().is_relative_to(folder.resolve()):
+        raise FormatError(f"{source}: {what} {name!r} points outside the filter set's folder")
+    if not path.is_file():
+        raise FormatError(f"{path}: {what} listed in {source} is missing")
+
+
 def load_filter_set(path) -> dict:
-    """Read ``filters.json`` (folder or file) and check its essential keys."""
+    """Read ``filters.json`` (folder or file), validated against ``filters.schema.json``
+    (:data:`nearfield.validation.FILTERS_SCHEMA`; one-line FormatError naming the JSON path),
+    then check what the schema cannot: every file it names (slides, step wedge, pages) inside
+    the folder and present, ``page`` the first page's SVG."""
     path = Path(path)
     f = path / "filters.json" if path.is_dir() else path
     doc = io.read_json(f)
-    r = Reader(doc, str(f))
-    if r.string("format") != FILTERSET_FORMAT:
-        r.fail("format", f"expected {FILTERSET_FORMAT!r}")
-    if r.integer("version") != FILTERSET_VERSION:
-        r.fail("version", f"unsupported version (this nearfield reads {FILTERSET_VERSION})")
-    for key in ("basis", "dual_kind"):
-        r.string(key)
-    for key in ("support", "biorthogonality_error"):
-        r.number(key)
-    r.list("profile")
-    positions = r.list("positions")
-    for n, e in enumerate(positions):
-        for name in e.get("files", {}).values():
-            if not (f.parent / name).is_file():
-                raise FormatError(f"{f.parent / name}: filter image listed in {f} is missing")
+    validate(doc, FILTERS_SCHEMA, f)
+    folder = f.parent
+    for e in doc["positions"]:
+        for name in e["files"].values():
+            _listed_file(folder, name, "filter image", f)
+    if "step_wedge" in doc:
+        _listed_file(folder, doc["step_wedge"]["file"], "step wedge", f)
     pages = doc.get("pages", [])
-    if not isinstance(pages, list):
-        r.fail("pages", "expected a list")
-    for n, page in enumerate(pages):
-        if not isinstance(page, dict) or not isinstance(page.get("svg"), str):
-            r.fail(f"pages[{n}]", "expected an object with the page's 'svg' file")
+    for page in pages:
         for key in ("svg", "pdf"):
-            name = page.get(key)
-            if isinstance(name, str) and not (f.parent / name).is_file():
-                raise FormatError(f"{f.parent / name}: page listed in {f} is missing")
+            if page[key] is not None:
+                _listed_file(folder, page[key], "page", f)
+    if pages and doc["page"] != pages[0]["svg"]:
+        raise FormatError(f"{f}: page: {doc['page']!r} is not the first page's SVG {pages[0]['svg']!r}")
     return doc

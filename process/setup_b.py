@@ -163,9 +163,10 @@ class SetupBCalibration:
         if cam.has("response") and cam.raw("response") is not None:
             r = table(cam, "response")
             try:
-                response = SensorResponse(r.integer("bit_depth"), r.string("curve"), optional_number(r, "gamma", 2.2),
-                                          optional_number(r, "full_well", 1.0), optional_number(r, "black_level", 0.0)
-                                          ).response_table()
+                # integers as the schema validated them: 8 and 8.0 alike (JSON has one number type)
+                response = SensorResponse(int(r.number("bit_depth")), r.string("curve"),
+                                          optional_number(r, "gamma", 2.2), optional_number(r, "full_well", 1.0),
+                                          optional_number(r, "black_level", 0.0)).response_table()
             except ConfigError as e:   # the datasheet's own checks, reported against the manifest
                 raise FormatError(f"{where}: camera.response: {e}") from None
         if cal.has("response"):
@@ -218,7 +219,7 @@ class SetupBCalibration:
                               smooth_degree=8, source=str(ds.root / flat_file))
             info["flat_field"] = "polynomial degree 8 fit of the flat shot"
         px = ds.geometry.pixels
-        shape = (cam.integer("height", img.shape[0], minimum=1), cam.integer("width", img.shape[1], minimum=1))
+        shape = (int(cam.number("height", img.shape[0], minimum=1)), int(cam.number("width", img.shape[1], minimum=1)))
         info["_shot_noise_gain"] = optional_number(cam, "shot_noise_gain", 0.0, minimum=0.0)
         rs = CellResampler(H, K if K is not None else np.eye(3), dist if dist is not None else np.zeros(5),
                            cells_of(px), shape, supersample=4, source=str(ds.root))
