@@ -1,13 +1,18 @@
 """The published file schemas (nearfield/schemas = docs/schemas, nearfield.validation):
 valid schemas, every field described, enums equal to the code's, committed datasets and the
-docs' examples valid, one-line messages naming the JSON path, and the package's compiled
-validators agreeing with the published files read by a plain JSON Schema validator."""
+docs' examples valid (the rig files' TOML examples also read by read_rig, the captures example
+by read_captures), one-line messages naming the JSON path, the package's compiled validators
+agreeing with the published files read by a plain JSON Schema validator, load_filter_set
+validating against the filters schema, and setup B reading the camera's integers as the
+dataset schema accepts them (160 and 160.0 alike)."""
 from __future__ import annotations
 
 import functools
 import json
 import os
 import re
+import shutil
+import tomllib
 from pathlib import Path
 
 import numpy as np
@@ -23,17 +28,23 @@ from nearfield.camera import CURVES
 from nearfield.dataset import DATASET_FORMAT, DATASET_VERSION, OPTIONAL_BLOCKS, SIGNS, load_dataset
 from nearfield.dual import DUAL_KINDS
 from nearfield.errors import FormatError
-from nearfield.filterset import FILTERSET_FORMAT, FilterSetSpec, write_filter_set
+from nearfield.filterpages import PAPER_NAMES
+from nearfield.filterset import (ENCODING_CODES, ENCODING_LINEAR, FILTERSET_FORMAT, FilterSetSpec, load_filter_set,
+                                 write_filter_set)
 from nearfield.model import MODEL_KINDS
 from nearfield.modelfile import (ATTRIBUTE, FLOAT16_SCALE_RANGE, MODEL_FORMAT, MODEL_VERSION, STORAGE_ALIASES,
                                  STORAGES, load_model)
-from nearfield.validation import (DATASET_SCHEMA, FILTERS_SCHEMA, MODEL_HEADER_SCHEMA, first_error, load_schema,
-                                  schema_names, validate)
+from nearfield.process.setup_b import SetupBCalibration
+from nearfield.rig import ROLES, read_captures, read_rig
+from nearfield.validation import (DATASET_SCHEMA, FILTERS_SCHEMA, MODEL_HEADER_SCHEMA, RIG_SCHEMA, first_error,
+                                  load_schema, schema_names, validate)
 
 ROOT = Path(__file__).resolve().parents[2]
 COMMITTED = sorted((ROOT / "datasets_synthetic").glob("*/dataset.json"))
 DOCS = ROOT / "docs"
 EXAMPLE = re.compile(r"<!-- schema: (\S+) -->\s*```json\n(.*?)```", re.S)
+TOML_EXAMPLE = re.compile(r"<!-- schema: (\S+) -->\s*```toml\n(.*?)```", re.S)
+CSV_EXAMPLE = re.compile(r"<!-- captures example -->\s*```csv\n(.*?)```", re.S)
 ANNOTATION_ONLY = {"description", "title", "$comment", "errorMessage"}
 
 
@@ -75,14 +86,15 @@ def _described(sub, base: str) -> bool:
 # -- the schemas themselves -----------------------------------------------------------------
 
 def test_every_schema_is_a_valid_draft_2020_12_schema():
-    assert set(schema_names()) >= {"common.schema.json", DATASET_SCHEMA, MODEL_HEADER_SCHEMA, FILTERS_SCHEMA}
+    assert set(schema_names()) >= {"common.schema.json", DATASET_SCHEMA, MODEL_HEADER_SCHEMA, FILTERS_SCHEMA,
+                                   RIG_SCHEMA}
     for name in schema_names():
         doc = load_schema(name)
         assert doc["$schema"] == "https://json-schema.org/draft/2020-12/schema", name
         Draft202012Validator.check_schema(doc)
 
 
-@pytest.mark.parametrize("name", [DATASET_SCHEMA, MODEL_HEADER_SCHEMA, FILTERS_SCHEMA])
+@pytest.mark.parametrize("name", [DATASET_SCHEMA, MODEL_HEADER_SCHEMA, FILTERS_SCHEMA, RIG_SCHEMA])
 def test_every_field_has_a_description(name):
     props = list(_properties(load_schema(name), name))
     assert len(props) > 20
@@ -113,7 +125,11 @@ def test_enums_and_constants_are_the_codes():
                                                                                          MODEL_VERSION)
     scale = mh["properties"]["storage_scale"]
     assert (scale["minimum"], scale["maximum"]) == FLOAT16_SCALE_RANGE
-    assert load_schema(FILTERS_SCHEMA)["properties"]["format"]["const"] == FILTERSET_FORMAT
+    fs = load_schema(FILTERS_SCHEMA)["properties"]
+    assert fs["format"]["const"] == FILTERSET_FORMAT
+    assert tuple(fs["encoding"]["enum"]) == (ENCODING_LINEAR, ENCODING_CODES)
+    assert tuple(fs["paper"]["properties"]["name"]["enum"]) == PAPER_NAMES
+    assert tuple(fs["pages"]["items"]["properties"]["slides"]["items"]["properties"]["sign"]["enum"]) == SIGNS[:2]
 
 
 def test_validators_are_compiled_once():
@@ -202,6 +218,45 @@ def test_docs_model_example_is_a_loadable_header(tmp_path):
     m = load_model(path)
     assert m.kind == head["kind"] and m.coefficients.shape == (2, 1, 32, 32, 1)
     assert np.all(m.coefficients == 0.25 / head["storage_scale"])
+
+
+@functools.cache
+def _toml_texts() -> tuple:
+    text = (DOCS / "formats.md").read_text()
+    found = tuple(TOML_EXAMPLE.findall(text))
+    assert len(found) == text.count("```toml"), "every TOML example in formats.md names its schema"
+    return found
+
+
+def test_docs_rig_examples_validate_and_read(tmp_path):
+    """Both setups' rig files in formats.md: valid against the schema (package and plain
+    validator) and read by read_rig (the filters.json and target files they name are read by
+    dataset init, not by read_rig, so they need not exist here)."""
+    examples = _toml_texts()
+    assert [n for n, _ in examples] == [RIG_SCHEMA, RIG_SCHEMA]
+    docs = [tomllib.loads(body) for _, body in examples]
+    assert sorted(d["setup"] for d in docs) == ["A", "B"]
+    for n, ((_, body), doc) in enumerate(zip(examples, docs)):
+        assert first_error(doc, RIG_SCHEMA) is None
+        assert _reference_errors(doc, RIG_SCHEMA) == set()
+        path = tmp_path / f"rig{n}.toml"
+        path.write_text(body)
+        rig = read_rig(path)
+        assert rig.setup == doc["setup"] and (rig.grid.n_u, rig.grid.n_v) == (doc["grid"]["n_u"], doc["grid"]["n_v"])
+        assert (rig.sensor is None) == (doc["setup"] == "B")
+
+
+def test_docs_captures_example_reads(tmp_path):
+    (body,) = CSV_EXAMPLE.findall((DOCS / "formats.md").read_text())
+    path = tmp_path / "captures.csv"
+    path.write_text(body)
+    rows = read_captures(path)
+    assert [r.row for r in rows] == list(range(2, 2 + len(body.strip().splitlines()) - 1))
+    assert {r.role for r in rows} <= set(ROLES) and {r.role for r in rows} >= {"position", "dark", "registration"}
+    brackets = [r.exposure for r in rows if r.index == (0, 0) and r.sign == "positive"]
+    assert brackets == [0.25, 1.0]
+    assert next(r for r in rows if r.sign == "negative").exposure is None      # from the file's metadata
+    assert all(r.path == tmp_path / r.file for r in rows)
 
 
 def test_a_written_filter_set_validates(tmp_path):
@@ -308,6 +363,92 @@ def test_bad_filters_document():
     doc["positions"][0]["files"] = {"negative": "n.png"}
     with pytest.raises(FormatError, match=r"^f\.json: positions\[0\]\.files\.positive: missing required key$"):
         validate(doc, FILTERS_SCHEMA, "f.json")
+
+
+@pytest.fixture(scope="module")
+def small_set(tmp_path_factory):
+    """A box set without PDFs (the cheapest: no negative slide, no PDF pages)."""
+    out = tmp_path_factory.mktemp("fs") / "set"
+    write_filter_set(FilterSetSpec(basis="box", grid=(2, 1), dpi=60, spacing=0.01, pdf=False), out)
+    return out
+
+
+def _copy_with(small_set, tmp_path, mutate):
+    out = tmp_path / "set"
+    shutil.copytree(small_set, out)
+    doc = nio.read_json(out / "filters.json")
+    mutate(doc)
+    (out / "filters.json").write_text(json.dumps(doc))
+    return out
+
+
+def test_load_filter_set_reads_a_set_without_pdfs(small_set):
+    doc = load_filter_set(small_set)
+    assert doc == nio.read_json(small_set / "filters.json")
+    assert doc["pdf_images"] is None and doc["pages"][0]["pdf"] is None and "negative" not in doc["positions"][0]["files"]
+    assert load_filter_set(small_set / "filters.json") == doc
+
+
+#: (change to a written filters.json, message after "<set>/filters.json: " or a regex for a file)
+BAD_FILTER_SETS = [
+    (_set(("format",), "nearfield-dataset"), 'format: expected "nearfield-filters", got "nearfield-dataset"'),
+    (_set(("version",), 2), "version: unsupported version 2 (this nearfield reads 1)"),
+    (_del("positions", 0, "printed"), "positions[0].printed: missing required key"),
+    (_del("grid"), "grid: missing required key"),
+    (_del("paper"), "paper: missing required key (a document with pages has it)"),
+    (_set(("pages", 0, "pdf"), 5), "pages[0].pdf: expected a string or null, got 5"),
+    (_set(("pages", 0, "slides", 0, "sign"), "signed"),
+     'pages[0].slides[0].sign: "signed" is not one of "positive", "negative"'),
+    (_set(("step_wedge", "steps", 0, "code"), 70000), "step_wedge.steps[0].code: 70000 is not ≤ 65535"),
+    (_set(("encoding",), "sRGB"), 'encoding: "sRGB" is not one of "linear transmittance", "printer codes through '
+                                  'the print model\'s density curve"'),
+    (_set(("page",), "page_1.svg"), "page: 'page_1.svg' is not the first page's SVG 'page.svg'"),
+    (_set(("positions", 0, "files", "positive"), "../positive.png"),
+     "filter image '../positive.png' points outside the filter set's folder"),
+]
+
+
+@pytest.mark.parametrize("mutate, message", BAD_FILTER_SETS, ids=[m[:40] for _, m in BAD_FILTER_SETS])
+def test_load_filter_set_refuses_in_one_line(small_set, tmp_path, mutate, message):
+    out = _copy_with(small_set, tmp_path, mutate)
+    with pytest.raises(FormatError) as info:
+        load_filter_set(out)
+    assert str(info.value) == f"{out / 'filters.json'}: {message}"
+
+
+def test_load_filter_set_needs_every_file_it_names(small_set, tmp_path):
+    out = tmp_path / "set"
+    shutil.copytree(small_set, out)
+    for name, what in (("step_wedge.png", "step wedge"), ("positive.png", "filter image"), ("page.svg", "page")):
+        (out / name).rename(out / f"{name}.away")
+        with pytest.raises(FormatError) as info:
+            load_filter_set(out)
+        assert str(info.value) == f"{out / name}: {what} listed in {out / 'filters.json'} is missing"
+        (out / f"{name}.away").rename(out / name)
+    load_filter_set(out)
+
+
+def test_setup_b_reads_integers_as_the_dataset_schema_accepts_them(tmp_path):
+    """camera.width/height and camera.response.bit_depth written 160.0 / 8.0 pass the schema
+    (JSON has one number type), so setup B's calibration takes them too, with the same result."""
+    src = ROOT / "datasets_synthetic" / "slide_projector_B"
+    root = tmp_path / "ds"
+    shutil.copytree(src, root, ignore=shutil.ignore_patterns("truth", "config.toml"))
+    doc = json.loads((src / "dataset.json").read_text())
+    for key in ("truth", "config"):
+        doc.pop(key, None)
+    (root / "dataset.json").write_text(json.dumps(doc))
+    ref = SetupBCalibration.from_dataset(load_dataset(root))
+    cam = doc["camera"]
+    assert (cam["width"], cam["height"], cam["response"]["bit_depth"]) == (160, 120, 8)
+    cam.update(width=160.0, height=120.0)
+    cam["response"]["bit_depth"] = 8.0
+    assert first_error(doc, DATASET_SCHEMA) is None
+    (root / "dataset.json").write_text(json.dumps(doc))
+    cal = SetupBCalibration.from_dataset(load_dataset(root))
+    assert np.array_equal(cal.response, ref.response) and np.array_equal(cal.H, ref.H)
+    assert cal.resampler.image_shape == ref.resampler.image_shape == (120, 160)
+    assert np.array_equal(cal.resampler.coverage, ref.resampler.coverage)
 
 
 def test_the_first_error_is_the_shallowest():
