@@ -17,11 +17,12 @@ import math
 import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import ClassVar
 
 import numpy as np
 
 from nearfield.basis import basis_names, get_basis
-from nearfield.camera import CameraModel, SensorResponse, read_noise_fields
+from nearfield.camera import CameraModel, SensorNoise, SensorResponse, read_noise_fields
 from nearfield.dual import DUAL_KINDS
 from nearfield.errors import ConfigError
 from nearfield.extends import read_extending
@@ -91,12 +92,17 @@ class FilterConfig:
 
 
 @dataclass(frozen=True)
-class SensorConfig:
+class SensorConfig(SensorNoise):
     """Setup A bare sensor. n_s × n_t pixels of pitch × pitch_t [m], centred at c_ij + offset;
     exposure [s]; angular_exponent a of the cos^a θ response (``sensor_angular_response``);
     full_well: saturation [J m⁻²] (0 = none); the noise model of
-    :data:`nearfield.camera.NOISE_FIELDS` in these units (``sensor_noise``): shot_noise_gain
+    :class:`nearfield.camera.SensorNoise` in these units (``sensor_noise``): shot_noise_gain
     [electrons per J m⁻²], read_noise [J m⁻²], dark_current [W m⁻²]; dark_frames to record."""
+
+    #: the order of the resolved config's [sensor] keys (the noise fields among the others)
+    TOML_ORDER: ClassVar[tuple[str, ...]] = (
+        "n_s", "n_t", "pitch", "pitch_t", "offset", "exposure", "angular_exponent", "full_well",
+        "shot_noise_gain", "read_noise", "dark_current", "dark_frames")
 
     n_s: int = 300
     n_t: int = 300
@@ -106,9 +112,6 @@ class SensorConfig:
     exposure: float = 1.0
     angular_exponent: float = 0.0
     full_well: float = 0.0
-    shot_noise_gain: float = 0.0
-    read_noise: float = 0.0
-    dark_current: float = 0.0
     dark_frames: int = 4
 
 
@@ -233,15 +236,15 @@ class AcquisitionConfig:
         """The resolved config (every default filled in), as TOML-ready data."""
         def dc(obj):
             out = {}
-            for f in dataclasses.fields(obj):
-                v = getattr(obj, f.name)
+            for name in getattr(obj, "TOML_ORDER", None) or [f.name for f in dataclasses.fields(obj)]:
+                v = getattr(obj, name)
                 if isinstance(v, PrintModel):
                     v = {"t_min": v.t_min, "t_max": v.t_max, "levels": v.levels}
                 elif isinstance(v, tuple):
                     v = list(v)
-                if obj is self.simulation and f.name == "window" and v == "tile":
+                if obj is self.simulation and name == "window" and v == "tile":
                     continue        # the default is left out: datasets made before it stay byte-identical
-                out[f.name] = v
+                out[name] = v
             return out
         g = self.grid
         d = {"source": self.source.to_dict(), "setup": dc(self.setup),

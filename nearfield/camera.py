@@ -34,7 +34,7 @@ Conventions
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, fields
 
 import cv2
 import numpy as np
@@ -42,7 +42,7 @@ import numpy as np
 from nearfield.errors import ConfigError, NumericalError
 from nearfield.schema import Reader
 
-__all__ = ["CameraModel", "SensorResponse", "charuco_board", "charuco_corners_local",
+__all__ = ["CameraModel", "SensorNoise", "SensorResponse", "charuco_board", "charuco_corners_local",
            "registration_markers", "default_marker_size", "aruco_dictionary", "CURVES", "FOV_MAX",
            "FOCAL_MAX_PX", "NOISE_FIELDS", "read_noise_fields", "noise_fields", "PARALLEL_COS",
            "check_number", "check_integer", "check_extent", "check_rng"]
@@ -512,12 +512,26 @@ def _curve_inverse(e: np.ndarray, kind: str, gamma: float) -> np.ndarray:
     return s * np.where(a <= 0.04045, a / 12.92, ((np.maximum(a, 0.04045) + 0.055) / 1.055) ** 2.4)
 
 
-#: the noise model of a sensor, the same for setup A's bare sensor
-#: (:class:`nearfield.acquire.config.SensorConfig`) and a camera's :class:`SensorResponse`:
-#: read_noise (standard deviation of additive Gaussian noise [signal units]),
-#: shot_noise_gain (electrons per signal unit; Poisson noise on signal·gain, 0 disables it),
-#: dark_current (dark signal per second of exposure [signal units / s]); each ≥ 0, default 0.
-NOISE_FIELDS = ("read_noise", "shot_noise_gain", "dark_current")
+@dataclass(frozen=True, kw_only=True)
+class SensorNoise:
+    """The noise model of a sensor, the same for setup A's bare sensor (``[sensor]`` of an
+    acquisition config) and setup B's camera (:class:`SensorResponse`): read_noise (standard
+    deviation of additive Gaussian noise [signal units]), shot_noise_gain (electrons per
+    signal unit; Poisson noise on signal·gain, 0 disables it), dark_current (dark signal per
+    second of exposure [signal units / s]); each ≥ 0, default 0. Keyword-only, so that the
+    classes built on it keep their own positional fields."""
+
+    read_noise: float = 0.0
+    shot_noise_gain: float = 0.0
+    dark_current: float = 0.0
+
+    def __post_init__(self):
+        for name in NOISE_FIELDS:
+            object.__setattr__(self, name, check_number("sensor", name, getattr(self, name), minimum=0.0))
+
+
+#: the fields of :class:`SensorNoise`, in its order
+NOISE_FIELDS = tuple(f.name for f in fields(SensorNoise))
 
 
 def read_noise_fields(r: Reader) -> dict[str, float]:
@@ -531,7 +545,7 @@ def noise_fields(obj) -> dict[str, float]:
 
 
 @dataclass(frozen=True)
-class SensorResponse:
+class SensorResponse(SensorNoise):
     """Sensor exposure and encoding.
 
     bit_depth: 8 or 16 (codes 0 … 2^bit_depth − 1). curve: "linear", "gamma" (e = v^(1/γ))
@@ -547,11 +561,9 @@ class SensorResponse:
     gamma: float = 2.2
     full_well: float = 1.0
     black_level: float = 0.0
-    read_noise: float = 0.0
-    shot_noise_gain: float = 0.0
-    dark_current: float = 0.0
 
     def __post_init__(self):
+        super().__post_init__()
         p = "sensor"
         set_ = object.__setattr__
         bits = check_integer(p, "bit_depth", self.bit_depth)
@@ -563,8 +575,6 @@ class SensorResponse:
         set_(self, "gamma", check_number(p, "gamma", self.gamma, positive=True))
         set_(self, "full_well", check_number(p, "full_well", self.full_well, positive=True))
         set_(self, "black_level", check_number(p, "black_level", self.black_level, minimum=0.0, below=1.0))
-        for name in NOISE_FIELDS:
-            set_(self, name, check_number(p, name, getattr(self, name), minimum=0.0))
 
     @classmethod
     def from_config(cls, r: Reader) -> "SensorResponse":

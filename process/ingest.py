@@ -233,6 +233,10 @@ def _manifest_a(rig: Rig, shots: list[_Shot], captures: Path) -> dict:
                               f"rig's [sensor] has n_s × n_t = {s['n_s']}×{s['n_t']}")
     images = _order_like_acquisition(_positions(shots, captures), rig)
     for e in images:
+        if "brackets" in e:
+            i, j = e["index"]
+            raise ConfigError(f"{captures}: position ({i}, {j}) {e['sign']} has {len(e['brackets'])} rows: "
+                              "a setup-A sensor records one exposure per image (list one row each)")
         e["pixel_to_m"] = px.affine(*e["index"])
     m = {"setup": "A", "channels": list(rig.channels), "geometry": geo.to_dict(), "filter": _filter_block(rig),
          "images": images, "sensor": _sensor_block(rig, shots, captures)}

@@ -451,3 +451,21 @@ def test_explain_setup_b_volpath():
 def test_unsupported_effects_are_known_effects():
     assert set(UNSUPPORTED_EFFECTS) <= set(EFFECTS)
     assert np.all([isinstance(v, str) and v for v in EFFECTS.values()])
+
+
+def test_sensor_noise_is_declared_once_and_configs_resolve_to_the_committed_text():
+    """The [sensor] noise fields come from nearfield.camera.SensorNoise; the resolved config
+    still writes every key in the committed datasets' order (their config.toml is hashed)."""
+    import dataclasses
+
+    import tomli_w
+
+    from nearfield.acquire.config import SensorConfig
+    from nearfield.camera import NOISE_FIELDS, SensorNoise, SensorResponse
+    assert issubclass(SensorConfig, SensorNoise) and issubclass(SensorResponse, SensorNoise)
+    assert sorted(f.name for f in dataclasses.fields(SensorConfig)) == sorted(SensorConfig.TOML_ORDER)
+    assert set(NOISE_FIELDS) <= set(SensorConfig.TOML_ORDER)
+    root = Path(__file__).resolve().parents[2] / "datasets_synthetic"
+    for folder in sorted(p for p in root.iterdir() if (p / "config.toml").is_file()):
+        assert tomli_w.dumps(load_config(folder / "config.toml").to_dict()) == \
+            (folder / "config.toml").read_text(encoding="utf-8"), folder.name

@@ -359,7 +359,7 @@ def test_config_round_trip():
     cam = off_axis(640, 480, DIST, vignetting=(-0.1, 0.02), natural_vignetting=False)
     d = json.loads(json.dumps(cam.to_dict()))
     assert CameraModel.from_config(config_reader(d, "setup.toml")) == cam
-    sensor = SensorResponse(8, "gamma", 2.4, 3.0, 0.03, 0.01, 100.0, 0.2)
+    sensor = SensorResponse(8, "gamma", 2.4, 3.0, 0.03, read_noise=0.01, shot_noise_gain=100.0, dark_current=0.2)
     d = json.loads(json.dumps(sensor.to_dict()))
     assert SensorResponse.from_config(config_reader(d, "setup.toml")) == sensor
     assert SensorResponse.from_config(config_reader({}, "x")) == SensorResponse()

@@ -139,6 +139,17 @@ def test_saturation_comes_from_the_bit_depth(photos_a, tmp_path):
     assert rep["saturated_pixels"] == 3 * 2 * img.shape[2]
 
 
+def test_setup_a_refuses_two_rows_of_one_image(photos_a, tmp_path):
+    bad = tmp_path / "photos"
+    shutil.copytree(photos_a, bad)
+    io.write_image(bad / "photos" / "again.tif", io.read_image(bad / "photos" / "pos_01_01_negative.tif"),
+                   attributes={"ExposureTime": 2.0})              # a second exposure of one image
+    with open(bad / "captures.csv", "a") as f:
+        f.write("photos/again.tif,position,1,1,negative,,\n")
+    with pytest.raises(ConfigError, match=r"position \(1, 1\) negative has 2 rows"):
+        init_dataset(bad / "rig.toml", bad / "captures.csv", tmp_path / "ds")
+
+
 def test_missing_position_and_unknown_keys_are_named(photos_a, tmp_path):
     bad = tmp_path / "photos"
     shutil.copytree(photos_a, bad)
