@@ -128,16 +128,8 @@ def test_render_on_a_full_disk(good, tmp_path):
         assert old.read_bytes() == b"previous render"
 
 
-def _gl_or_skip():
-    from nearfield.render.gl.context import create_context
-    try:
-        create_context(headless=True)
-    except Exception as e:  # noqa: BLE001 - any failure means no GL here
-        pytest.skip(f"no OpenGL context: {e}")
-
-
+@pytest.mark.gl
 def test_gl_render_and_view_screenshot_on_a_full_disk(good):
-    _gl_or_skip()
     with small_disk() as disk:
         old = disk / "v.png"
         old.write_bytes(b"previous screenshot")

@@ -241,14 +241,12 @@ def test_cli_render_nan_image_is_one_line_and_writes_nothing(good_model, small_s
     assert not out.exists() and not out.with_suffix(".png").exists()
 
 
-def test_plugin_errors_reach_the_user_unwrapped(bad_models, tmp_path):
+def test_plugin_errors_reach_the_user_unwrapped(mi, bad_models, tmp_path):
     """A NearfieldError raised in the emitter's constructor inside mi.load_dict is re-raised
     as itself by load_scene_dict; the CLI maps Mitsuba's wrapped text too."""
-    from nearfield.backend import import_mitsuba
     from nearfield.errors import FormatError
     from nearfield.mitsuba_emitter import load_scene_dict
     from nearfield.render.emitter import register
-    mi = import_mitsuba(None)
     register(mi)
     d = {"type": "scene", "lamp": {"type": "rectangle", "emitter": {
         "type": "nearfield_lightfield", "model": str(bad_models["d_big"])}}}
@@ -301,20 +299,9 @@ def test_render_mitsuba_huge_camera_is_refused_before_rendering(good_model, huge
     assert not out.exists()
 
 
-@pytest.fixture(scope="module")
-def egl():
-    from nearfield.render.gl.context import create_context
-    try:
-        c = create_context(headless=True, require=450)
-    except Exception as e:     # no EGL OpenGL 4.5 here
-        pytest.skip(f"no EGL OpenGL 4.5: {e}")
-    yield c
-    c.release()
-
-
-def test_gl_huge_sizes_name_the_gl_limit(egl, good_model, huge_scene, tmp_path):
+def test_gl_huge_sizes_name_the_gl_limit(gl_context, good_model, huge_scene, tmp_path):
     from nearfield.render.gl.context import gl_size_limit
-    limit = gl_size_limit(egl)
+    limit = gl_size_limit(gl_context)
     assert limit >= 1024
     out = tmp_path / "g.exr"
     run = CliRunner().invoke(main, ["render", str(good_model), "--scene", str(huge_scene), "--backend", "gl",
@@ -326,7 +313,8 @@ def test_gl_huge_sizes_name_the_gl_limit(egl, good_model, huge_scene, tmp_path):
     assert not out.exists()
 
 
-def test_view_screenshot_of_a_nan_frame_writes_nothing(egl, good_model, tmp_path, monkeypatch):
+@pytest.mark.gl
+def test_view_screenshot_of_a_nan_frame_writes_nothing(good_model, tmp_path, monkeypatch):
     from nearfield.render.gl.renderer import GLRenderer
     monkeypatch.setattr(GLRenderer, "image", lambda self: np.full((6, 8, 3), np.nan))
     shot = tmp_path / "s.png"
@@ -336,7 +324,8 @@ def test_view_screenshot_of_a_nan_frame_writes_nothing(egl, good_model, tmp_path
     assert not shot.exists() and not shot.with_suffix(".exr").exists()
 
 
-def test_gl_render_refuses_out_of_range_models(egl, bad_models, small_scene, tmp_path):
+@pytest.mark.gl
+def test_gl_render_refuses_out_of_range_models(bad_models, small_scene, tmp_path):
     out = tmp_path / "g.exr"
     for name in ("h_big", "origins_big", "coefficients_big"):
         run = CliRunner().invoke(main, ["render", str(bad_models[name]), "--scene", str(small_scene),

@@ -770,15 +770,11 @@ def test_border_energy_warning_gives_the_fraction_of_a_known_construction(tmp_pa
     assert not any("border" in w for w in rep["warnings"])
 
 
-def test_gpu_float16_storage_scales_instead_of_overflowing(tmp_path):
+def test_gpu_float16_storage_scales_instead_of_overflowing(gl_context, tmp_path):
     from dataclasses import replace
     from pathlib import Path
     from nearfield.process.pipeline import process_dataset
-    try:
-        from nearfield.render.gl.context import create_context
-        ctx = create_context(require=450)
-    except Exception as e:          # no GL 4.5 here: nothing to check
-        pytest.skip(f"no OpenGL 4.5 context: {e}")
+    ctx = gl_context
     from nearfield.render.gl.renderer import GLOptions, GLRenderer
     from nearfield.render.scene import load_scene
     root = Path(__file__).resolve().parents[2]
@@ -788,16 +784,13 @@ def test_gpu_float16_storage_scales_instead_of_overflowing(tmp_path):
     m = replace(m, coefficients=m.coefficients * 1e6)          # peak ~1e8 ≫ 65504
     scene = load_scene(root / "configs" / "scenes" / "room.toml")
     imgs = {}
-    try:
-        for st in ("float32", "float16"):
-            r = GLRenderer(ctx, scene, [m], options=GLOptions(lookup="centre", storage=st, shadows="none"))
-            try:
-                r.render()
-                imgs[st] = r.image().astype(np.float64)
-            finally:
-                r.release()
-    finally:
-        ctx.release()
+    for st in ("float32", "float16"):
+        r = GLRenderer(ctx, scene, [m], options=GLOptions(lookup="centre", storage=st, shadows="none"))
+        try:
+            r.render()
+            imgs[st] = r.image().astype(np.float64)
+        finally:
+            r.release()
     assert np.all(np.isfinite(imgs["float16"]))
     # float16 keeps 2⁻¹¹ per texel; the frame is a positive sum of texels: same bound
     assert np.linalg.norm(imgs["float16"] - imgs["float32"]) <= 4 * HALF_REL * np.linalg.norm(imgs["float32"])
