@@ -173,3 +173,24 @@ def gl_context():
     ctx = create_context(headless=True, require=GL_REQUIRE)
     yield ctx
     ctx.release()
+
+
+def setting(path, value, *, create: bool = False):
+    """A document edit for bad-input tests: set the key at ``path`` (a sequence of keys and
+    indices) to ``value``; ``create`` makes missing tables on the way."""
+    def edit(doc):
+        node = doc
+        for k in path[:-1]:
+            node = node.setdefault(k, {}) if create else node[k]
+        node[path[-1]] = value
+    return edit
+
+
+def deleting(*path):
+    """A document edit for bad-input tests: delete the key at ``path``."""
+    def edit(doc):
+        node = doc
+        for k in path[:-1]:
+            node = node[k]
+        del node[path[-1]]
+    return edit

@@ -15,6 +15,13 @@ from nearfield.model import LightFieldModel
 from nearfield.modelfile import ATTRIBUTE, MODEL_VERSION, float16_scale, load_model, save_model
 from nearfield.validation import MODEL_HEADER_SCHEMA, first_error, load_schema
 
+from conftest import deleting as _delete
+from conftest import setting
+
+
+def _set(value, *keys):
+    return setting(keys, value)
+
 HALF_REL = 2.0 ** -11  # float16 round-to-nearest: relative error ≤ 2⁻¹¹ for normal numbers
 
 
@@ -233,24 +240,6 @@ def _load_error(path: Path) -> str:
     assert "\n" not in msg, "errors are one line"
     assert str(path) in msg, "errors name the file"
     return msg
-
-
-def _delete(*keys):
-    def f(doc):
-        d = doc
-        for k in keys[:-1]:
-            d = d[k]
-        del d[keys[-1]]
-    return f
-
-
-def _set(value, *keys):
-    def f(doc):
-        d = doc
-        for k in keys[:-1]:
-            d = d[k]
-        d[keys[-1]] = value
-    return f
 
 
 @pytest.mark.parametrize("mutate,key", [

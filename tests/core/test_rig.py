@@ -21,6 +21,13 @@ from nearfield.process.calibration import RESPONSE_METHODS as CALIBRATION_METHOD
 from nearfield.rig import RESPONSE_METHODS, RIG_FORMAT, RIG_VERSION, read_rig
 from nearfield.validation import RIG_SCHEMA, first_error, load_schema, validator
 
+from conftest import deleting as _del
+from conftest import setting
+
+
+def _set(path, value):
+    return setting(path, value, create=True)
+
 SCHEMAS = Path(__file__).resolve().parents[2] / "docs" / "schemas"
 
 #: the smallest rig of each setup: only the keys without a default
@@ -48,24 +55,6 @@ def _write(folder: Path, doc: dict, name: str = "rig.toml") -> Path:
     path = folder / name
     path.write_text(tomli_w.dumps(doc))
     return path
-
-
-def _set(path, value):
-    def f(doc):
-        node = doc
-        for k in path[:-1]:
-            node = node.setdefault(k, {})
-        node[path[-1]] = value
-    return f
-
-
-def _del(*path):
-    def f(doc):
-        node = doc
-        for k in path[:-1]:
-            node = node[k]
-        del node[path[-1]]
-    return f
 
 
 #: (setup, change to FULL[setup], message after "PATH: ")

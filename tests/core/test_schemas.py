@@ -39,6 +39,9 @@ from nearfield.rig import ROLES, read_captures, read_rig
 from nearfield.validation import (DATASET_SCHEMA, FILTERS_SCHEMA, MODEL_HEADER_SCHEMA, RIG_SCHEMA, first_error,
                                   load_schema, schema_names, validate)
 
+from conftest import deleting as _del
+from conftest import setting as _set
+
 ROOT = Path(__file__).resolve().parents[2]
 COMMITTED = sorted((ROOT / "datasets_synthetic").glob("*/dataset.json"))
 DOCS = ROOT / "docs"
@@ -268,24 +271,6 @@ def test_a_written_filter_set_validates(tmp_path):
 
 
 # -- what must not -------------------------------------------------------------------------------
-
-def _set(path, value):
-    def f(doc):
-        node = doc
-        for k in path[:-1]:
-            node = node[k]
-        node[path[-1]] = value
-    return f
-
-
-def _del(*path):
-    def f(doc):
-        node = doc
-        for k in path[:-1]:
-            node = node[k]
-        del node[path[-1]]
-    return f
-
 
 SRC = "DS/dataset.json"
 #: (setup of the docs' example the document starts from, change, message after "SRC: ")
