@@ -294,8 +294,20 @@ def test_cli_runs_and_resume_of_a_finished_dataset_is_a_no_op(tmp_path):
     assert code == 2 and "already here" in out
 
 
+def test_setup_b_default_plan_is_projection():
+    from nearfield.acquire.config import load_config
+    from nearfield.acquire.planner import make_plan
+    root = Path(__file__).resolve().parents[2] / "configs"
+    for name in ("slide_projector_B.ci.toml", "guide_B.toml", "lambertian_disk_B.ci.toml"):
+        plan = make_plan(load_config(root / name, ["effects.camera_distortion=true"]))
+        assert (plan.estimator, plan.camera) == ("direct", "projection"), name
+
+
+@pytest.mark.slow
 def test_setup_b_default_plan_is_projection_not_volpath(tmp_path, monkeypatch):
-    """The minimal plan never touches the brute force (volpath equality: test_volpath.py)."""
+    """The minimal plan never touches the brute force (volpath equality: test_volpath.py);
+    the default run checks the plan itself (test_setup_b_default_plan_is_projection) and
+    simulates setup B with brackets and distortion in tests/process/test_ingest.py."""
     from nearfield.acquire import volpath
     from nearfield.acquire.config import load_config
     from nearfield.acquire.planner import make_plan

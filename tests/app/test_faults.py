@@ -313,8 +313,9 @@ def test_two_runs_on_one_folder_the_second_is_refused(tmp_path):
 
 # -- kills at every rename ----------------------------------------------------------------
 
-# the first rename (the journal), an image, the journal record after it, the manifest
-SAMPLED_KILLS = [("before", 1), ("after", 3), ("before", 6), ("last", 0)]
+# in the default run: just after an image's rename (its journal record not yet written) and
+# at the manifest; `make test-all` kills at every rename (test_simulate_killed_at_every_rename)
+SAMPLED_KILLS = [("after", 3), ("last", 0)]
 
 
 @pytest.mark.parametrize("when,n", SAMPLED_KILLS)

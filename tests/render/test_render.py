@@ -238,6 +238,7 @@ def _mean_and_sigma(render, n_pass, **kw):
     return m.mean(), m.std(ddof=1) / np.sqrt(n_pass)
 
 
+@pytest.mark.slow
 def test_path_and_ptracer_agree(projector, small_scene):
     """Image means of path, volpath and ptracer agree within Z = 4σ with interreflections
     (max_depth 8); σ of each mean is the standard error from the spread of its independent
