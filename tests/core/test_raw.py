@@ -28,8 +28,8 @@ def write_dng(path, mosaic, *, black, white, exposure=None, iso=None, cfa=RGGB,
     four with BlackLevelRepeatDim 2×2), WhiteLevel, an identity ColorMatrix1, and — as
     cameras write them — ExposureTime (a rational (num, den) [s]) and ISOSpeedRatings in an
     Exif IFD. tifffile writes neither an Exif IFD nor the ExifIFD tag (34665), so the file is
-    written with a placeholder LONG tag 34664 (the same place in the sorted IFD), the Exif IFD
-    is appended after the image, and the placeholder's entry becomes the ExifIFD pointer."""
+    written with a stand-in LONG tag 34664 (the same place in the sorted IFD), the Exif IFD
+    is appended after the image, and the stand-in's entry becomes the ExifIFD pointer."""
     black = tuple(np.atleast_1d(black).tolist())
     tags = [
         (50706, "B", 4, (1, 4, 0, 0), True),                  # DNGVersion
