@@ -15,7 +15,7 @@ import click
 
 from nearfield.errors import ConfigError
 from nearfield.modelfile import load_model
-from nearfield.photometry import candela_grid, write_ies, write_ldt
+from nearfield.photometry import angle_steps, candela_grid, write_ies, write_ldt
 
 __all__ = ["export_command", "FORMATS"]
 
@@ -40,6 +40,7 @@ def export_command(model: Path, fmt: str, output: Path, gamma_step: str, c_step:
     key = fmt.strip().lower()
     if key not in FORMATS:
         raise ConfigError(f"--format {fmt!r}: expected one of {', '.join(FORMATS)}")
+    angle_steps(gamma_step, c_step)          # refuse bad steps before reading the model
     writer, suffix = FORMATS[key]
     if output.suffix.lower() != suffix:
         raise ConfigError(f"{output}: a {key} file is named *{suffix}")

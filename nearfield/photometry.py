@@ -18,8 +18,8 @@ y = −Y, z = −Z, a rotation, not a mirror — the same mapping as the project
 (:mod:`nearfield.acquire.ies`), so an exported file read back as a goniometric source
 reproduces the model's distribution without a mirror image. A direction with polar angle θ
 from +z and azimuth φ (from +x toward +y) has γ = θ, C = −φ (mod 360°); C = 90° lies along
-−y. The grid is γ = 0, Δγ, …, 180° and C = 0, ΔC, …, 360° (both steps must divide the
-range); directions with ω_z ≤ 0 get 0 (the model describes the light crossing S toward +z).
+−y. The grid is γ = 0, Δγ, …, 180° and C = 0, ΔC, …, 360° (Δγ divides 90°, ΔC 360°);
+directions with ω_z ≤ 0 get 0 (the model describes the light crossing S toward +z).
 
 **Negative lobes.** A signed model (bell basis duals, noise) can give Y < 0 in some
 directions. The table is clamped at 0 and scaled by Φ_net/Φ⁺ so that its luminous flux is
@@ -194,9 +194,10 @@ def candela_grid(model, gamma_step=2.5, c_step=5.0, *, source: str = "model") ->
 # -- text formatting --------------------------------------------------------------------
 
 def _num(x: float) -> str:
-    """7 significant digits (relative rounding ≤ 5e-7), positional where short."""
-    s = f"{float(x):.7g}"
-    return "0" if s in ("0", "-0") else s
+    """Positional, 7 significant digits (relative rounding ≤ 5e-7); no exponent, which
+    some photometric readers do not parse."""
+    s = np.format_float_positional(float(x), precision=7, unique=False, fractional=False, trim="-")
+    return "0" if float(s) == 0 else s
 
 
 def _wrap(values, fmt=_num, limit: int = _MAX_LINE) -> list[str]:
@@ -281,10 +282,8 @@ def ies_text(grid: CandelaGrid, *, luminaire: str = "near-field model", manufact
 
 
 def _ldt_fixed(x: float) -> str:
-    """Positional, 7 significant digits (relative rounding ≤ 5e-7; EULUMDAT readers expect
-    no exponents)."""
-    s = np.format_float_positional(float(x), precision=7, unique=False, fractional=False, trim="-")
-    return "0" if float(s) == 0 else s
+    """:func:`_num`: EULUMDAT readers expect plain decimals too."""
+    return _num(x)
 
 
 def ldt_text(grid: CandelaGrid, *, company: str = "nearfield", luminaire: str = "near-field model",
@@ -301,7 +300,7 @@ def ldt_text(grid: CandelaGrid, *, company: str = "nearfield", luminaire: str = 
     w, l, h = (1000.0 * x for x in grid.opening)
     name = Path(grid.source).name
     text = lambda s, what: _one_line(s, what, _LDT_TEXT)  # noqa: E731
-    auto = lambda s: " ".join(str(s).split())[:_LDT_TEXT]  # noqa: E731  (generated: cut to fit)
+    auto = lambda s: " ".join(str(s).split())[:_LDT_TEXT].rstrip()  # noqa: E731  (generated: cut to fit)
     lines = [auto(f"{company} / computed from {name}"),
              "3",            # Ityp: point source, no rotational symmetry assumed
              "0",            # Isym: no symmetry, every C plane given
