@@ -47,6 +47,7 @@ from nearfield.render.gl.viewer import Viewer, has_display, start_gui_import
 from nearfield.render.mitsuba_render import check_image, compare, write_render
 from nearfield.render.scene import load_scene
 
+from .cli_export import export_command
 from .cli_targets import targets as targets_command
 from .presets import default_scene
 from .truth_render import render_truth
@@ -684,9 +685,10 @@ def _describe_report(path: Path) -> str:
     return f"report            {report_path(path).name} (matches this model file; {warn} warning(s))"
 
 
-# -- targets, dataset -----------------------------------------------------------------
+# -- targets, export, dataset ---------------------------------------------------------
 
 main.add_command(targets_command)
+main.add_command(export_command)
 
 
 @main.group("dataset", context_settings=CONTEXT)
