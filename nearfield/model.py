@@ -125,6 +125,15 @@ def check_float32_model(model: "LightFieldModel", source: str = "model", *, erro
                     f"float32 renderer can carry (float32 max / {RENDER_HEADROOM:g} headroom)")
 
 
+def _contract_cells(Pu: np.ndarray, Pv: np.ndarray, c: np.ndarray) -> np.ndarray:
+    """Σ_kl Pu[p, k]·Pv[p, l]·c[l, k, ch] for every direction p: (P, n_s), (P, n_t) and
+    (n_t, n_s, C) → (P, C) in float64. One matrix product over l (BLAS), then a row-wise sum
+    over k: O(P·n_t·n_s·C) multiply-adds like the direct four-index sum, without its loop."""
+    c = np.asarray(c, np.float64)
+    t = (Pv @ c.reshape(c.shape[0], -1)).reshape(Pv.shape[0], c.shape[1], c.shape[2])
+    return np.einsum("pk,pkc->pc", Pu, t)
+
+
 def _require_finite(where: str, **arrays) -> None:
     """ConfigError naming the method and the argument if any array holds NaN or Inf."""
     for name, a in arrays.items():
@@ -403,7 +412,7 @@ class LightFieldModel:
                 es, et = px.edges_s(i, j), px.edges_t(i, j)
                 Pu, _ = self._cell_weights(es[None, :-1] - du[:, None], es[None, 1:] - du[:, None], cu, g.h_u)
                 Pv, _ = self._cell_weights(et[None, :-1] - dv[:, None], et[None, 1:] - dv[:, None], cv, g.h_v)
-                I += np.einsum("pk,pl,lkc->pc", Pu, Pv, self.coefficients[i, j].astype(np.float64))
+                I += _contract_cells(Pu, Pv, self.coefficients[i, j])
         with np.errstate(divide="ignore", invalid="ignore"):
             fac = np.where(fwd, (geo.d ** 2 / np.where(fwd, cos, 1.0) ** 3) if self.kind == "exact"
                            else cos, 0.0)
