@@ -31,7 +31,7 @@ from nearfield import io
 from nearfield.backend import import_mitsuba
 from nearfield.camera import SensorResponse, charuco_board, noise_fields, registration_markers
 from nearfield.dataset import write_manifest
-from nearfield.dual import make_dual
+from nearfield.dual import make_duals
 from nearfield.errors import ConfigError
 from nearfield.filters import SplitFilter
 from nearfield.geometry import PixelMapping, TwoPlaneGeometry
@@ -117,9 +117,7 @@ class Acquisition:
         self.mi = import_mitsuba(variant)
         g = cfg.grid
         f = cfg.filter
-        self.dual_u = make_dual(f.basis, f.dual_kind, g.n_u, tolerance=f.tolerance, regularization=f.regularization)
-        self.dual_v = self.dual_u if (g.n_v == g.n_u or f.dual_kind == "shift_invariant") else \
-            make_dual(f.basis, f.dual_kind, g.n_v, tolerance=f.tolerance, regularization=f.regularization)
+        self.dual_u, self.dual_v = make_duals(f.basis, f.dual_kind, g.n_u, g.n_v, f.tolerance, f.regularization)
         self.signs = ("positive", "negative") if f.split else ("signed",)
         self.kernel = cfg.source.kernel(self.mi, interreflection=cfg.effects.source_interreflection)
         self.geometry = self._geometry()

@@ -29,7 +29,7 @@ import numpy as np
 from .basis import Basis, get_basis
 from .errors import ConfigError, NumericalError
 
-__all__ = ["DualBasis1D", "shift_invariant_dual", "finite_grid_dual", "make_dual",
+__all__ = ["DualBasis1D", "shift_invariant_dual", "finite_grid_dual", "make_dual", "make_duals",
            "gram_symbol_bounds", "DUAL_KINDS"]
 
 DUAL_KINDS = ("shift_invariant", "finite_grid")
@@ -311,3 +311,12 @@ def make_dual(basis: Basis | str, kind: str, n: int | None = None,
             raise ConfigError("finite_grid dual needs the number of grid positions")
         return finite_grid_dual(basis, n, regularization=regularization)
     raise ConfigError(f"unknown dual kind {kind!r} (known: {', '.join(DUAL_KINDS)})")
+
+
+def make_duals(basis: Basis | str, kind: str, n_u: int, n_v: int, tolerance: float = DEFAULT_TOLERANCE,
+               regularization: float = 0.0) -> tuple[DualBasis1D, DualBasis1D]:
+    """The duals along u and v of an n_u × n_v grid; one object serves both axes when they
+    are the same (a shift-invariant dual, or a square finite grid)."""
+    du = make_dual(basis, kind, n_u, tolerance, regularization)
+    dv = du if (kind == "shift_invariant" or n_v == n_u) else make_dual(basis, kind, n_v, tolerance, regularization)
+    return du, dv

@@ -34,7 +34,7 @@ import numpy as np
 from .dual import DualBasis1D
 from .errors import ConfigError
 
-__all__ = ["SplitFilter", "RasterFilter", "PrintModel", "split_filter"]
+__all__ = ["SplitFilter", "RasterFilter", "PrintModel", "split_filter", "split_scales"]
 
 
 @dataclass(frozen=True)
@@ -321,6 +321,16 @@ class SplitFilter:
         if dual.kind == "finite_grid":
             return (offsets >= -pos) & (offsets <= dual.n - 1 - pos)
         return np.ones(offsets.shape, dtype=bool)
+
+
+def split_scales(dual_u: DualBasis1D, dual_v: DualBasis1D, n_u: int, n_v: int) -> np.ndarray:
+    """(n_u, n_v, 2) max⁺ and max⁻ of the split filter at every grid position (what a
+    dataset's ``filter.scales`` holds)."""
+    out = np.zeros((n_u, n_v, 2))
+    for i in range(n_u):
+        for j in range(n_v):
+            out[i, j] = SplitFilter(dual_u, dual_v, i, j).scales
+    return out
 
 
 def split_filter(dual_u: DualBasis1D, dual_v: DualBasis1D | None = None, i: int = 0,

@@ -35,7 +35,7 @@ from typing import Callable
 import numpy as np
 
 from . import io
-from .dual import DEFAULT_TOLERANCE, DualBasis1D, make_dual
+from .dual import DEFAULT_TOLERANCE, DualBasis1D, make_duals
 from .errors import ConfigError, FormatError
 from .filterpages import MARGIN_MM, PAPER_NAMES, PAPERS, PageLayout, Tile, layout_pages, write_pages
 from .filters import PrintModel, RasterFilter, SplitFilter
@@ -133,11 +133,7 @@ class FilterSetSpec:
         return ENCODING_CODES if self.print_model and self.print_model.density_curve else ENCODING_LINEAR
 
     def duals(self) -> tuple[DualBasis1D, DualBasis1D]:
-        n_u, n_v = self.grid
-        du = make_dual(self.basis, self.dual_kind, n_u, self.tolerance, self.regularization)
-        dv = du if (self.dual_kind == "shift_invariant" or n_v == n_u) else \
-            make_dual(self.basis, self.dual_kind, n_v, self.tolerance, self.regularization)
-        return du, dv
+        return make_duals(self.basis, self.dual_kind, *self.grid, self.tolerance, self.regularization)
 
 
 def read_density_curve(path) -> tuple[tuple[float, float], ...]:

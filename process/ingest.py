@@ -30,12 +30,12 @@ import numpy as np
 
 from nearfield import io
 from nearfield.dataset import load_dataset, write_manifest
-from nearfield.dual import make_dual
+from nearfield.dual import make_duals
 from nearfield.errors import ConfigError, FormatError
-from nearfield.filters import SplitFilter
+from nearfield.filters import split_scales
 from nearfield.filterset import load_filter_set
 from nearfield.geometry import PixelMapping, TwoPlaneGeometry
-from nearfield.rig import SETUP_ROLES, Capture, Rig, read_captures, read_rig
+from nearfield.rig import SETUP_ROLES, SIGNS, Capture, Rig, read_captures, read_rig
 
 __all__ = ["init_dataset", "InitResult", "EXPOSURE_RTOL"]
 
@@ -121,13 +121,8 @@ def _filter_block(rig: Rig) -> dict:
         f = {"basis": doc["basis"], "dual_kind": doc["dual_kind"],
              "tolerance": doc.get("tolerance") or 1e-4, "regularization": doc.get("regularization", 0.0),
              "split": True}
-    du = make_dual(f["basis"], f["dual_kind"], g.n_u, tolerance=f["tolerance"], regularization=f["regularization"])
-    dv = du if (g.n_v == g.n_u or f["dual_kind"] == "shift_invariant") else \
-        make_dual(f["basis"], f["dual_kind"], g.n_v, tolerance=f["tolerance"], regularization=f["regularization"])
-    scales = np.zeros((g.n_u, g.n_v, 2))
-    for i in range(g.n_u):
-        for j in range(g.n_v):
-            scales[i, j] = SplitFilter(du, dv, i, j).scales
+    du, dv = make_duals(f["basis"], f["dual_kind"], g.n_u, g.n_v, f["tolerance"], f["regularization"])
+    scales = split_scales(du, dv, g.n_u, g.n_v)
     if not f["split"] and np.any(scales[..., 1] > 0):
         raise ConfigError(f"{rig.path}: filter.split = false, but the {f['basis']} {f['dual_kind']} dual has "
                           "negative lobes: a printed slide cannot hold them; shoot split filters")
@@ -174,7 +169,9 @@ def _positions(shots: list[_Shot], captures: Path) -> list[dict]:
         if s.capture.role == "position":
             groups[(s.capture.index[1], s.capture.index[0], s.capture.sign)].append(s)
     out = []
-    for (j, i, sign), group in sorted(groups.items(), key=lambda kv: (kv[0][0], kv[0][1], kv[0][2])):
+    # in the order the simulator and the guide step the filter: j, then i, then the sign
+    rank = {s: n for n, s in enumerate(SIGNS)}
+    for (j, i, sign), group in sorted(groups.items(), key=lambda kv: (kv[0][0], kv[0][1], rank[kv[0][2]])):
         exps = [_need_exposure(s, captures) for s in group]
         if len(group) == 1:
             out.append({"index": [i, j], "sign": sign, "file": group[0].dest, "exposure": exps[0]})
@@ -186,12 +183,6 @@ def _positions(shots: list[_Shot], captures: Path) -> list[dict]:
         out.append({"index": [i, j], "sign": sign, "brackets": [
             {"file": group[k].dest, "exposure": exps[k]} for k in order]})
     return out
-
-
-def _order_like_acquisition(images: list[dict], rig: Rig) -> list[dict]:
-    """Entries in the order the simulator and the guide step the filter: j, then i, then sign."""
-    rank = {s: n for n, s in enumerate(("positive", "negative", "signed"))}
-    return sorted(images, key=lambda e: (e["index"][1], e["index"][0], rank[e["sign"]]))
 
 
 def _sensor_block(rig: Rig, shots: list[_Shot], captures: Path) -> dict:
@@ -231,7 +222,7 @@ def _manifest_a(rig: Rig, shots: list[_Shot], captures: Path) -> dict:
         if x.shape[:2] != (s["n_t"], s["n_s"]):
             raise ConfigError(f"{_where(x.capture, captures)}: {x.shape[1]}×{x.shape[0]} pixels, but the "
                               f"rig's [sensor] has n_s × n_t = {s['n_s']}×{s['n_t']}")
-    images = _order_like_acquisition(_positions(shots, captures), rig)
+    images = _positions(shots, captures)
     for e in images:
         if "brackets" in e:
             i, j = e["index"]
@@ -328,7 +319,7 @@ def _manifest_b(rig: Rig, shots: list[_Shot], captures: Path) -> dict:
     sc = rig.screen
     px = PixelMapping.fixed(rig.grid, sc["n_s"], sc["n_t"], sc["pitch"], sc["pitch_t"], centre=sc["centre"])
     geo = TwoPlaneGeometry(rig.z_s, rig.d, rig.grid, px)
-    images = _order_like_acquisition(_positions(shots, captures), rig)
+    images = _positions(shots, captures)
     return {"setup": "B", "channels": list(rig.channels), "geometry": geo.to_dict(), "filter": _filter_block(rig),
             "images": images, "calibration": _calibration_b(rig, shots, captures),
             "camera": _camera_block(rig, shots, captures),

@@ -157,16 +157,17 @@ def test_committed_datasets_cover_both_setups_and_the_optional_blocks():
 
 
 @functools.cache
-def _example_texts() -> tuple:
+def _fenced(kind: str) -> tuple:
+    """(schema name, text) of every ``kind`` ("json" or "toml") example in docs/formats.md."""
     text = (DOCS / "formats.md").read_text()
-    found = tuple(EXAMPLE.findall(text))
-    assert len(found) == text.count("```json"), "every JSON example in formats.md names its schema"
+    found = tuple({"json": EXAMPLE, "toml": TOML_EXAMPLE}[kind].findall(text))
+    assert len(found) == text.count(f"```{kind}"), f"every {kind.upper()} example in formats.md names its schema"
     return found
 
 
 def _examples() -> list[tuple[str, dict]]:
     """(schema name, document) of every JSON example in docs/formats.md (fresh copies)."""
-    return [(name, json.loads(body)) for name, body in _example_texts()]
+    return [(name, json.loads(body)) for name, body in _fenced("json")]
 
 
 def _example(schema: str, setup: str | None = None) -> dict:
@@ -223,19 +224,11 @@ def test_docs_model_example_is_a_loadable_header(tmp_path):
     assert np.all(m.coefficients == 0.25 / head["storage_scale"])
 
 
-@functools.cache
-def _toml_texts() -> tuple:
-    text = (DOCS / "formats.md").read_text()
-    found = tuple(TOML_EXAMPLE.findall(text))
-    assert len(found) == text.count("```toml"), "every TOML example in formats.md names its schema"
-    return found
-
-
 def test_docs_rig_examples_validate_and_read(tmp_path):
     """Both setups' rig files in formats.md: valid against the schema (package and plain
     validator) and read by read_rig (the filters.json and target files they name are read by
     dataset init, not by read_rig, so they need not exist here)."""
-    examples = _toml_texts()
+    examples = _fenced("toml")
     assert [n for n, _ in examples] == [RIG_SCHEMA, RIG_SCHEMA]
     docs = [tomllib.loads(body) for _, body in examples]
     assert sorted(d["setup"] for d in docs) == ["A", "B"]
