@@ -1,8 +1,10 @@
-"""IES LM-63 photometric files for the ``goniometric`` point source (DESIGN §7).
+"""IES LM-63 and EULUMDAT photometric files for the ``goniometric`` point source (DESIGN §7).
 
 A goniometric source is the far-field-only baseline: a point at the origin of the source
-frame whose luminous intensity I(ω) [cd] is read from an IES LM-63 file. This module reads
-and writes such files and evaluates their intensity distribution.
+frame whose luminous intensity I(ω) [cd] is read from an IES LM-63 or EULUMDAT file. This
+module reads IES (:func:`read_ies`) and EULUMDAT (:func:`read_ldt`) files into the same
+:class:`IESProfile` (:func:`read_photometric_file` picks the reader by suffix), writes IES
+files and evaluates the intensity distribution.
 
 Accepted files: LM-63-1986 (no header line), LM-63-1991 (``IESNA91``), LM-63-1995
 (``IESNA:LM-63-1995``), LM-63-2002 (``IESNA:LM-63-2002``) and LM-63-2019
@@ -46,7 +48,8 @@ import numpy as np
 from nearfield.errors import FormatError
 from nearfield.io import atomic_path
 
-__all__ = ["IESProfile", "read_ies", "write_ies", "isotropic_profile", "profile_from_function",
+__all__ = ["IESProfile", "read_ies", "read_ldt", "read_photometric_file", "PHOTOMETRIC_READERS",
+           "write_ies", "isotropic_profile", "profile_from_function",
            "table_lookup", "FEET"]
 
 FEET = 0.3048  # metres per foot (LM-63 units type 1)
@@ -510,18 +513,7 @@ def read_ies(path) -> IESProfile:
     """Read an IES LM-63 file (type C photometry) into an :class:`IESProfile`."""
     path = Path(path)
     src = str(path)
-    try:
-        raw = path.read_bytes()
-    except FileNotFoundError:
-        raise FormatError(f"{src}: file not found") from None
-    except OSError as e:
-        raise FormatError(f"{src}: unreadable ({e.__class__.__name__})") from None
-    try:
-        text = raw.decode("utf-8")
-    except UnicodeDecodeError:
-        text = raw.decode("latin-1")
-    text = text.replace("\x1a", "")  # DOS end-of-file mark
-    lines = [ln.rstrip("\r") for ln in text.split("\n")]
+    lines = [ln.rstrip("\r") for ln in _read_text(path).split("\n")]
     while lines and not lines[-1].strip():
         lines.pop()
     if not lines:
@@ -636,6 +628,202 @@ def _check_increasing(tok: _Tokens, a: np.ndarray, lines: list[int], name: str) 
         raise tok.err(lines[k], f"expected {a.size} increasing {name} angles, but {name} angle "
                                 f"{k + 1} ({a[k]:g}) is not greater than the previous "
                                 f"({a[k - 1]:g})")
+
+
+# -- EULUMDAT ---------------------------------------------------------------------------
+
+#: Stored C planes per symmetry indicator Isym (EULUMDAT: Mc1 … Mc2, 1-based, wrapping
+#: past Mc for Isym 3): (first index, count) as functions of Mc.
+_LDT_PLANES = {0: lambda mc: (0, mc),                   # C0 … C(360 − Dc)
+               1: lambda mc: (0, 1),                    # one plane, rotational symmetry
+               2: lambda mc: (0, mc // 2 + 1),          # C0 … C180
+               3: lambda mc: (3 * mc // 4, mc // 2 + 1),  # C270 … C360 = C0 … C90
+               4: lambda mc: (0, mc // 4 + 1)}          # C0 … C90
+_LDT_DIVISOR = {0: 1, 1: 1, 2: 2, 3: 4, 4: 4}           # Mc must be a multiple of this
+_LDT_TEXT_LINES = {1: "company", 8: "report number", 9: "luminaire name",
+                   10: "luminaire number", 11: "file name", 12: "date/user"}
+
+
+class _LdtLines:
+    """The lines of an EULUMDAT file with 1-based numbers for the one-line errors."""
+
+    def __init__(self, src: str, lines: list[str]):
+        self.src, self.lines, self.pos = src, lines, 0
+
+    def err(self, line: int, msg: str) -> FormatError:
+        return FormatError(f"{self.src}: line {line}: {msg}")
+
+    def text(self, what: str) -> str:
+        if self.pos >= len(self.lines):
+            raise self.err(len(self.lines) + 1, f"truncated header: expected the {what}, "
+                                                "found the end of the file")
+        self.pos += 1
+        return self.lines[self.pos - 1].strip()
+
+    def number(self, what: str, lo: float | None = None, *, integer: bool = False,
+               blank: float | None = None) -> float:
+        s = self.text(what)
+        line = self.pos
+        if not s and blank is not None:
+            return blank
+        try:
+            x = float(s.replace(",", "."))     # decimal commas occur in European files
+        except ValueError:
+            raise self.err(line, f"{what}: expected a number, found {s[:30]!r}") from None
+        if not math.isfinite(x):
+            raise self.err(line, f"{what}: non-finite value {s!r}")
+        if integer and x != int(x):
+            raise self.err(line, f"{what}: expected an integer, found {s!r}")
+        if lo is not None and x < lo:
+            raise self.err(line, f"{what}: must be >= {lo:g}, found {x:g}")
+        return int(x) if integer else x
+
+
+def _read_text(path: Path) -> str:
+    src = str(path)
+    try:
+        raw = path.read_bytes()
+    except FileNotFoundError:
+        raise FormatError(f"{src}: file not found") from None
+    except IsADirectoryError:
+        raise FormatError(f"{src}: is a folder, expected a file") from None
+    except OSError as e:
+        raise FormatError(f"{src}: unreadable ({e.__class__.__name__})") from None
+    if raw.startswith(b"\xef\xbb\xbf"):
+        raw = raw[3:]
+    try:
+        text = raw.decode("utf-8")
+    except UnicodeDecodeError:
+        text = raw.decode("latin-1")
+    return text.replace("\x1a", "")  # DOS end-of-file mark
+
+
+def read_ldt(path) -> IESProfile:
+    """Read an EULUMDAT (.ldt) file into an :class:`IESProfile` [cd].
+
+    The fixed line layout of EULUMDAT (CR LF or LF line ends): 12 identification lines
+    (type indicator Ityp 0–3, symmetry indicator Isym 0–4, Mc, Dc, Ng, Dg), dimensions
+    [mm], DFF, LORL, the intensity conversion factor, tilt, the number n of lamp sets and
+    six lines per set (number of lamps, type, total flux [lm], colour, colour rendering,
+    wattage), ten direct ratios, the Mc C angles, the Ng γ angles, then the intensities
+    [cd/klm] of the stored C planes, Ng values each. C and γ are type C's H and V (the
+    same frame as :func:`read_ies`). Stored planes by Isym (1-based Mc1 … Mc2): 0: all Mc;
+    1: one (rotational symmetry); 2: C0 … C180 (symmetry about the C0–C180 plane,
+    I(C) = I(360° − C)); 3: C270 … C360 … C90 (about C90–C270, I(C) = I(180° − C)),
+    unfolded here into the profile's 90 … 270° planes; 4: C0 … C90 (both planes).
+    Absolute intensity = value × Σ lamp-set flux / 1000 × conversion factor; the profile's
+    lumens per lamp is that flux (n_lamps 1). Dimensions: luminous area length → length,
+    width → width (width 0: circular, written as LM-63's negative length = width), the
+    largest of the four luminous heights → height, in metres. Keywords: MANUFAC, TEST,
+    LUMINAIRE, LUMCAT, FILENAME, DATE, LAMP from the text lines."""
+    path = Path(path)
+    src = str(path)
+    lines = [ln.rstrip("\r") for ln in _read_text(path).split("\n")]
+    while lines and not lines[-1].strip():
+        lines.pop()
+    if not lines:
+        raise FormatError(f"{src}: line 1: empty file")
+    r = _LdtLines(src, lines)
+    company = r.text("company identification")
+    ityp = r.number("type indicator Ityp", 0, integer=True)
+    if ityp > 3:
+        raise r.err(r.pos, f"type indicator Ityp {ityp}: expected 0, 1, 2 or 3")
+    isym = r.number("symmetry indicator Isym", 0, integer=True)
+    if isym > 4:
+        raise r.err(r.pos, f"symmetry indicator Isym {isym}: expected 0 … 4")
+    mc = r.number("number of C planes Mc", 1, integer=True)
+    mc_line = r.pos
+    if mc % _LDT_DIVISOR[isym]:
+        raise r.err(mc_line, f"number of C planes Mc {mc}: Isym {isym} needs a multiple of "
+                             f"{_LDT_DIVISOR[isym]}")
+    r.number("C plane distance Dc", 0)
+    ng = r.number("number of intensities per C plane Ng", 2, integer=True)
+    r.number("gamma distance Dg", 0)
+    texts = {}
+    for n in (8, 9, 10, 11, 12):
+        texts[n] = r.text(_LDT_TEXT_LINES[n])
+    for what in ("luminaire length/diameter", "luminaire width", "luminaire height"):
+        r.number(what + " [mm]", 0)
+    lum_len = r.number("luminous area length/diameter [mm]", 0)
+    lum_wid = r.number("luminous area width [mm]", 0)
+    heights = [r.number(f"luminous area height at C{c} [mm]", 0) for c in (0, 90, 180, 270)]
+    r.number("downward flux fraction DFF [%]", 0)
+    r.number("light output ratio LORL [%]", 0)
+    conv = r.number("conversion factor for luminous intensities")
+    if conv <= 0:
+        raise r.err(r.pos, f"conversion factor for luminous intensities: must be > 0, found {conv:g}")
+    r.number("tilt of the luminaire during measurement [deg]")
+    n_sets = r.number("number of lamp sets", 1, integer=True)
+    flux, watts, lamp_types = 0.0, 0.0, []
+    for k in range(1, n_sets + 1):
+        r.number(f"lamp set {k}: number of lamps", integer=True)
+        lamp_types.append(r.text(f"lamp set {k}: lamp type"))
+        f = r.number(f"lamp set {k}: total luminous flux [lm]")
+        if f <= 0:
+            raise r.err(r.pos, f"lamp set {k}: total luminous flux must be > 0 lm, found {f:g}")
+        flux += f
+        r.text(f"lamp set {k}: colour appearance")
+        r.text(f"lamp set {k}: colour rendering")
+        watts += r.number(f"lamp set {k}: wattage [W]", 0, blank=0.0)
+    tok = _Tokens(src, lines, r.pos)
+    tok.take(10, "direct ratios")
+    c_all, c_lines = tok.take(mc, f"C angles ({mc})")
+    g, g_lines = tok.take(ng, f"gamma angles ({ng})")
+    _check_increasing(tok, g, g_lines, "gamma")
+    if g[0] < 0 or g[-1] > 180:
+        raise tok.err(g_lines[0], f"gamma angles must lie in 0..180, found {g[0]:g}..{g[-1]:g}")
+    first, count = _LDT_PLANES[isym](mc)
+    if isym == 0:
+        _check_increasing(tok, c_all, c_lines, "C")
+    idx = (first + np.arange(count)) % mc
+    c = c_all[idx]
+    vals, vlines = tok.take(count * ng, f"intensities ({count} C planes x {ng}, Isym {isym})")
+    if np.any(vals < 0):
+        k = int(np.flatnonzero(vals < 0)[0])
+        raise tok.err(vlines[k], f"negative intensity {vals[k]:g} cd/klm (C {c[k // ng]:g}, "
+                                 f"gamma {g[k % ng]:g})")
+    if tok.pos < len(tok.items):
+        extra, line = tok.items[tok.pos]
+        raise tok.err(line, f"unexpected value {extra!r} after the {count * ng} intensities "
+                            f"({len(tok.items) - tok.pos} extra)")
+    table = vals.reshape(count, ng) * (flux / 1000.0 * conv)
+    want = {0: None, 1: None, 2: (0.0, 180.0), 3: (270.0, 90.0), 4: (0.0, 90.0)}[isym]
+    if want is not None and (c[0] % 360.0, c[-1] % 360.0) != want:
+        line = c_lines[int(idx[0]) if c[0] % 360.0 != want[0] else int(idx[-1])]
+        raise tok.err(line, f"C angles: Isym {isym} stores the planes C{want[0]:g} … "
+                            f"C{want[1]:g}, found C{c[0]:g} … C{c[-1]:g}")
+    if isym == 1:
+        h = np.array([0.0])
+    elif isym == 3:
+        # plane C = 270° + k·Dc carries I(180° − C): H = 270° − k·Dc, increasing once reversed
+        h, table = np.mod(180.0 - c, 360.0)[::-1], table[::-1]
+    else:
+        h = c
+    if isym == 0 and (h.size < 2 or h[0] != 0 or h[-1] <= 180 or h[-1] >= 360):
+        raise tok.err(c_lines[0], f"C angles {h[0]:g} … {h[-1]:g}: Isym 0 needs C0 … C(360 − Dc) "
+                                  "with a plane past C180")
+    dims = ((-lum_len, -lum_len) if lum_wid == 0 and lum_len > 0 else (lum_wid, lum_len))
+    keywords = {"MANUFAC": company, "TEST": texts[8], "LUMINAIRE": texts[9], "LUMCAT": texts[10],
+                "FILENAME": texts[11], "DATE": texts[12], "LAMP": "; ".join(lamp_types)}
+    return IESProfile(g, h, table, lumens_per_lamp=flux, n_lamps=1, photometric_type=1, units=2,
+                      dims=(dims[0] / 1000.0, dims[1] / 1000.0, max(heights) / 1000.0),
+                      keywords={k: v for k, v in keywords.items() if v}, source=src,
+                      version="EULUMDAT", input_watts=watts)
+
+
+#: Photometric file readers by suffix (lower case).
+PHOTOMETRIC_READERS = {".ies": read_ies, ".ldt": read_ldt}
+
+
+def read_photometric_file(path) -> IESProfile:
+    """Read an IES LM-63 (``.ies``) or EULUMDAT (``.ldt``) file, chosen by its suffix
+    (case-insensitive), into an :class:`IESProfile`; other suffixes raise FormatError."""
+    path = Path(path)
+    reader = PHOTOMETRIC_READERS.get(path.suffix.lower())
+    if reader is None:
+        raise FormatError(f"{path}: unknown photometric file type {path.suffix or '(no suffix)'!r}: "
+                          f"expected {' or '.join(PHOTOMETRIC_READERS)}")
+    return reader(path)
 
 
 # -- writing ------------------------------------------------------------------------------
