@@ -119,6 +119,10 @@ class Acquisition:
         f = cfg.filter
         self.dual_u, self.dual_v = make_duals(f.basis, f.dual_kind, g.n_u, g.n_v, f.tolerance, f.regularization)
         self.signs = ("positive", "negative") if f.split else ("signed",)
+        if cfg.source.rays_given and self.plan.estimator == "volpath":
+            raise ConfigError(f"{cfg.path}: source.type = \"ray_file\": a ray set is light-traced through the "
+                              "plate (direct transport only); it cannot feed the volpath estimator "
+                              f"({', '.join(self.plan.effects_on) or 'simulation.estimator'})")
         self.kernel = cfg.source.kernel(self.mi, interreflection=cfg.effects.source_interreflection)
         self.geometry = self._geometry()
         self._splits = {}
@@ -168,6 +172,11 @@ class Acquisition:
         cfg = self.cfg
         resp = cfg.sensor.angular_exponent if (cfg.sensor is not None and
                                                cfg.effects.sensor_angular_response) else 0.0
+        if cfg.source.rays_given:
+            # the rays themselves: light tracing, no samples to draw (seed and spp unused)
+            locate = self._pixel_locator() if isinstance(receiver, CellQuads) else None
+            return self.kernel.irradiance(receiver, transmittance, cfg.setup.z_s,
+                                          response_exponent=resp, locate=locate)
         return cell_irradiance(self.mi, self.kernel, receiver, transmittance, cfg.setup.z_s,
                                spp=spp or cfg.simulation.spp, seed=seed, delta=cfg.source.delta,
                                response_exponent=resp, sampler=cfg.simulation.sampler,
@@ -182,6 +191,21 @@ class Acquisition:
         if not self.cfg.effects.camera_distortion:
             cam = dataclasses.replace(cam, distortion=(0.0, 0.0, 0.0, 0.0, 0.0))
         return cam
+
+    def _pixel_locator(self):
+        """(s, t) on the screen plane → flat camera pixel index r·width + c, or −1 where the
+        point projects outside the image (the camera model, distortion included)."""
+        cam, z = self.camera_model(), self.cfg.z_m
+
+        def locate(s, t):
+            if len(s) == 0:
+                return np.zeros(0, np.int64)
+            uv = cam.project(np.column_stack([s, t, np.full(len(s), z)]))
+            with np.errstate(invalid="ignore"):
+                c, r = np.floor(uv[:, 0] + 0.5), np.floor(uv[:, 1] + 0.5)
+                ok = (c >= 0) & (c < cam.width) & (r >= 0) & (r < cam.height)
+            return np.where(ok, np.where(ok, r, 0) * cam.width + np.where(ok, c, 0), -1).astype(np.int64)
+        return locate
 
     def camera_receiver(self) -> CellQuads:
         cam = self.camera_model()
@@ -224,6 +248,8 @@ def _write_ldr(folder: Path, name: str, codes: np.ndarray, journal: _Journal, in
 
 
 INPUT_KEYS = ("ies", "slide", "texture")
+#: the input file key of a ray set (``ray_file``): its rays travel with the dataset too
+RAY_INPUT_KEY = "path"
 BUILTIN_INPUTS = ("test_pattern", "none")
 
 
@@ -234,7 +260,7 @@ def _with_local_inputs(cfg: AcquisitionConfig) -> tuple[dict, list[tuple[Path, s
     resolved = cfg.to_dict()
     copies = []
     src = resolved["source"]
-    for key in INPUT_KEYS:
+    for key in INPUT_KEYS + ((RAY_INPUT_KEY,) if cfg.source.rays_given else ()):
         v = src.get(key)
         if not isinstance(v, str) or v in BUILTIN_INPUTS or not v:
             continue
@@ -723,10 +749,17 @@ def _truth_tasks(acq: Acquisition, folder: Path, runner):
 
 def _truth_plane(acq: Acquisition, folder: Path, journal: _Journal, n: int):
     """Point irradiance at the cell centres, spp ×4 until two independent halves agree to
-    the noise target (relative RMS over cells ≥ 5 % of the max, DESIGN §10)."""
+    the noise target (relative RMS over cells ≥ 5 % of the max, DESIGN §10). A ray set: its
+    rays binned over the cells once (cell means), the noise their Poisson standard error."""
     cfg = acq.cfg
     grid = _truth_grid(acq, n)
     sim = cfg.simulation
+    if cfg.source.rays_given:
+        est = acq.irradiance(grid, FilterTransmittance.open(), 0)
+        noise = est.relative_noise()
+        E = est.mean.reshape(grid.shape[1], grid.shape[0], 3)
+        _write_exr(folder, f"truth/plane_{n}.exr", E, journal, {"noise": noise, "rays": est.samples})
+        return est.samples, None
     spp, samples = sim.truth_spp, 0
     open_plate = FilterTransmittance.open()
     while True:
@@ -754,6 +787,21 @@ def _truth_block(acq: Acquisition, journal: _Journal) -> dict:
                        "pitch": list(g.pitch), "shape": list(g.shape), "quantity": "irradiance W/m^2 on a surface facing the source (normal −z)",
                        "noise": info.get("noise"), "spp": info.get("spp")})
     src = cfg.source
+    if src.rays_given:
+        return {"source": src.to_dict(), "radiance": "ray set, light-traced", "planes": [
+            {**{k: v for k, v in p.items() if k != "spp"}, "quantity": "irradiance W/m^2 on a surface facing the source (normal −z), the rays "
+                              "binned over each cell (cell mean)",
+             "noise_kind": "Poisson (the rays' own sampling noise)",
+             "rays": journal.info(p["file"]).get("rays")} for p in planes],
+                "rays": _ray_summary(src), "box_on_m": [list(x) for x in receiver_box(cfg)]}
     return {"source": src.to_dict(),
             "radiance": "point source" if src.delta else ("analytic" if src.analytic else "traced by Mitsuba"),
             "planes": planes, "box_on_m": [list(x) for x in receiver_box(cfg)]}
+
+
+def _ray_summary(src) -> dict:
+    """What of a ray file the acquisition used: rays and flux read, kept and dropped."""
+    b = src.bundle
+    return {"file_rays": b.file_rays, "file_flux": b.file_flux, "file_flux_unit": src.units,
+            "used_rays": b.kept_rays, "forward_rays": b.n, "forward_flux_W": b.total_flux(),
+            "backward_rays": b.backward_rays, "backward_flux_W": b.backward_flux}

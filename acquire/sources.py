@@ -11,7 +11,9 @@ as Dr.Jit code bound to one Mitsuba variant (:meth:`Source.kernel`):
   the source (the 4D truth; analytic sources trace back to their geometry in closed form).
 
 A point source (``goniometric``) has no area: ``delta`` is true and it offers
-``position`` and ``intensity(ω)`` [W sr⁻¹] instead.
+``position`` and ``intensity(ω)`` [W sr⁻¹] instead. A ray set (``ray_file``) is neither: it
+has no radiance function, only its rays; ``rays_given`` is true and its kernel is the light
+tracer of :mod:`.raysource`, which the acquisition runs instead of the direct estimator.
 
 Sources are created from a config table by :func:`make_source` and registered by name
 in :data:`SOURCES` (pbrt-style); unknown parameters are errors naming the key.
@@ -30,9 +32,11 @@ from nearfield.errors import ConfigError
 from nearfield.geometry import check_length
 from nearfield.schema import Reader
 
+from .raysource import FLUX_UNITS, RayTracer, ray_bundle
+
 __all__ = ["Source", "SOURCES", "make_source", "source_names", "SlideProjector",
            "LambertianDisk", "LEDCluster", "Goniometric", "ReflectorFlashlight",
-           "resolution_chart", "EmissionBounds"]
+           "RayFile", "resolution_chart", "EmissionBounds"]
 
 SOURCES: dict[str, type["Source"]] = {}
 
@@ -139,6 +143,7 @@ class Source(abc.ABC):
     type_name: ClassVar[str] = ""
     delta: ClassVar[bool] = False
     analytic: ClassVar[bool] = True   # radiance in closed form (no transport to simulate)
+    rays_given: ClassVar[bool] = False  # a fixed ray set: light-traced, not integrated
 
     @classmethod
     @abc.abstractmethod
@@ -553,8 +558,9 @@ class _LEDKernel:
 @register
 @dataclass(frozen=True)
 class Goniometric(Source):
-    """Point source at ``position`` with the intensity distribution of an IES LM-63 file:
-    I(ω) = scale·I_IES(ω) [W sr⁻¹] (``scale`` converts candela; default 1/683 W/lm at
+    """Point source at ``position`` with the intensity distribution of a photometric file,
+    IES LM-63 (``.ies``) or EULUMDAT (``.ldt``), named by the key ``ies``:
+    I(ω) = scale·I_file(ω) [W sr⁻¹] (``scale`` converts candela; default 1/683 W/lm at
     555 nm). Vertical angle 0 of the file points along +z. The far-field-only baseline."""
 
     type_name: ClassVar[str] = "goniometric"
@@ -567,14 +573,14 @@ class Goniometric(Source):
 
     @classmethod
     def from_config(cls, r, base_dir):
-        from .ies import read_ies
+        from .ies import read_photometric_file
         name = r.string("ies")
         path = Path(name) if Path(name).is_absolute() else base_dir / name
         if not path.is_file():
-            r.fail("ies", f"IES file {str(path)!r} not found")
+            r.fail("ies", f"photometric file {str(path)!r} not found")
         return cls(name, tuple(r.array("position", (3,), [0.0, 0.0, 0.0])),
                    r.number("scale", 1.0 / 683.0, positive=True), _rgb(r, "color", 1.0),
-                   read_ies(path))
+                   read_photometric_file(path))
 
     def to_dict(self):
         return {"type": self.type_name, "ies": self.ies, "position": list(self.position),
@@ -680,3 +686,83 @@ class _FlashlightKernel:
         mi = self.mi
         p, inside = _hit_plane_disk(mi, o, w, self.centre, mi.Vector3f(0, 0, 1), self.radius)
         return dr.select(inside, self.emitted(p, mi.UInt32(0), w, sampler, active & inside), 0.0)
+
+
+@register
+@dataclass(frozen=True)
+class RayFile(Source):
+    """A vendor ray set (IES TM-25 ray file, read by :func:`nearfield.tm25.read_ray_file`):
+    each ray leaves its start point with its flux, and the acquisition light-traces the rays
+    through the plate (:mod:`.raysource`); the truth planes bin the same rays.
+
+    Keys: ``path`` (relative to the config file); ``units``: the flux column, "auto" (radiant
+    if the file has one, else luminous), "W" or "lm"; ``flux_scale``: W per file unit
+    (default 1 for W, 1/683 for lm); ``color``: RGB weights of the flux; ``max_rays`` > 0:
+    a subsample of that many rays drawn by ``seed`` (flux scaled to keep the total);
+    ``axis``: the file's main emission axis, turned onto +z, then ``roll`` [deg] about +z;
+    ``position`` [m]: where the file's origin lies in the source frame. The default pose
+    takes the file's frame as ours (origin at the source, +z the main emission axis)."""
+
+    type_name: ClassVar[str] = "ray_file"
+    rays_given: ClassVar[bool] = True
+    path: str = ""
+    units: str = "auto"
+    flux_scale: float = 1.0
+    color: tuple = (1.0, 1.0, 1.0)
+    max_rays: int = 0
+    seed: int = 0
+    axis: tuple = (0.0, 0.0, 1.0)
+    roll: float = 0.0
+    position: tuple = (0.0, 0.0, 0.0)
+    bundle: object = field(default=None, repr=False, compare=False)
+
+    @classmethod
+    def from_config(cls, r, base_dir):
+        from nearfield.tm25 import read_ray_file
+        name = r.string("path")
+        path = Path(name) if Path(name).is_absolute() else base_dir / name
+        if not path.is_file():
+            r.fail("path", f"ray file {str(path)!r} not found")
+        units = r.string("units", "auto", choices=FLUX_UNITS)
+        scale = r.number("flux_scale", None, positive=True) if r.has("flux_scale") else None
+        color = _rgb(r, "color", 1.0)
+        max_rays = r.integer("max_rays", 0, minimum=0)
+        seed = r.integer("seed", 0, minimum=0)
+        axis = r.array("axis", (3,), [0.0, 0.0, 1.0])
+        if not np.linalg.norm(axis) > 0:
+            r.fail("axis", f"must be a non-zero vector, got {axis.tolist()}")
+        roll = r.number("roll", 0.0)
+        position = r.array("position", (3,), [0.0, 0.0, 0.0])
+        bundle, unit, scale = ray_bundle(read_ray_file(path), units=units, flux_scale=scale,
+                                         max_rays=max_rays, seed=seed, position=position,
+                                         axis=axis, roll=roll, where=f"{r.source}: {r.path}")
+        return cls(name, unit, scale, color, max_rays, seed, tuple(axis.tolist()), roll,
+                   tuple(position.tolist()), bundle)
+
+    @classmethod
+    def from_rays(cls, rays, *, path: str = "", color=(1.0, 1.0, 1.0), **pose) -> "RayFile":
+        """The source of a ray set already in memory (:class:`nearfield.tm25.RaySet`);
+        ``pose``: the keywords of :func:`.raysource.ray_bundle` (units, flux_scale, max_rays,
+        seed, position, axis, roll)."""
+        bundle, unit, scale = ray_bundle(rays, **pose)
+        return cls(path or str(getattr(rays, "path", "")), unit, scale, tuple(map(float, color)),
+                   int(pose.get("max_rays", 0)), int(pose.get("seed", 0)),
+                   tuple(map(float, pose.get("axis", (0.0, 0.0, 1.0)))), float(pose.get("roll", 0.0)),
+                   tuple(map(float, pose.get("position", (0.0, 0.0, 0.0)))), bundle)
+
+    def to_dict(self):
+        return {"type": self.type_name, "path": self.path, "units": self.units,
+                "flux_scale": self.flux_scale, "color": list(self.color), "max_rays": self.max_rays,
+                "seed": self.seed, "axis": list(self.axis), "roll": self.roll,
+                "position": list(self.position)}
+
+    def bounds(self):
+        cx, cy, radius, z0, z1, angle = self.bundle.bounds()
+        return EmissionBounds(cx, cy, radius, z0, z1, angle)
+
+    def flux(self) -> float:
+        """Σ Φ_r over the rays that point into z > 0 [W] (× the mean of ``color``)."""
+        return self.bundle.total_flux() * float(np.mean(self.color))
+
+    def kernel(self, mi=None, **_):
+        return RayTracer(self.bundle, self.color)

@@ -8,7 +8,8 @@ world); the kernels evaluate radiance in the source frame, so they are wrapped t
 world positions and directions (:class:`PosedKernel`). ``recorded`` restricts the source to
 the rays an acquisition records (:class:`RecordedKernel`): what a perfect model of the
 dataset would emit. The ``reflector_flashlight`` is not a kernel but traced geometry
-(:func:`nearfield.acquire.flashlight.build_scene`); :func:`true_source` refuses it.
+(:func:`nearfield.acquire.flashlight.build_scene`), and a ``ray_file`` has only its rays:
+:func:`true_source` refuses both.
 """
 from __future__ import annotations
 
@@ -121,6 +122,9 @@ def true_source(mi, source: Source, pose=None, *, recorded: tuple | None = None,
     if source.type_name == "reflector_flashlight":
         raise ConfigError("the reflector_flashlight's truth is its traced geometry "
                           "(nearfield.acquire.flashlight.build_scene), not a source kernel")
+    if source.rays_given:
+        raise ConfigError(f"source.type = {source.type_name!r}: a ray set has no radiance function to "
+                          "place in a scene; its truth is the rays binned on the truth planes")
     pose = np.eye(4) if pose is None else np.asarray(pose, np.float64)
     T = mi.ScalarTransform4f
     inner = source.kernel(mi)

@@ -1,0 +1,241 @@
+"""A vendor ray set as a synthetic source: its rays placed in the source frame and light-traced
+through the virtual rig (DESIGN §7, ``[source] type = "ray_file"``).
+
+A ray set (IES TM-25) is a sample of the source's emission, not a radiance function: each ray
+leaves its start point o in direction ω carrying the flux Φ_r [W]. The natural estimator of
+what a receiver cell χ records behind the plate is light tracing of exactly these rays,
+
+    E_χ = (1/A_χ) Σ_r Φ_r · t(y_r) · [x_r ∈ χ] · cos^a θ_r,
+
+with y_r = o + ω·(z_S − o_z)/ω_z the ray's crossing of S (the plate's transmittance t there)
+and x_r its crossing of the receiver plane (a is the sensor's angular-response exponent, 0
+for an ideal cosine receiver: a flux count already carries the cosine). Every ray is traced
+once, so there is nothing to seed and nothing to converge: the images are the rays' own
+estimate of the source, with their Poisson noise, the standard error
+σ_χ = √(Σ_r (Φ_r t_r)²)/A_χ of each cell (exact for independent rays; :class:`RayTracer`).
+
+:class:`RayBundle` holds the rays in the source frame (metres, +z the main emission axis)
+after the pose, the optional subsample and the flux scale; rays with ω_z ≤ 0 never reach S
+and are dropped (their count and flux are kept for the report). Everything is float64 numpy
+and reduces with ``np.bincount`` in ray order: the same rays give the same bytes.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from nearfield.errors import ConfigError
+
+from .estimator import CellGrid, CellQuads, IrradianceEstimate
+from .transmittance import FilterTransmittance
+
+__all__ = ["RayBundle", "RayTracer", "ray_bundle", "pose_matrix", "FLUX_UNITS", "LUMENS_PER_WATT"]
+
+#: Flux columns a ray set may be read by: "auto" (radiant if the file has it, else luminous).
+FLUX_UNITS = ("auto", "W", "lm")
+#: Luminous efficacy at 555 nm [lm/W]: the default conversion of a luminous ray set to watts
+#: (the goniometric source's candela scale, 1/683 W/lm, likewise).
+LUMENS_PER_WATT = 683.0
+
+
+def pose_matrix(axis=(0.0, 0.0, 1.0), roll_deg: float = 0.0) -> np.ndarray:
+    """3×3 rotation taking the file's frame to ours: the smallest rotation carrying the unit
+    vector ``axis`` (the file's main emission axis) onto +z (Rodrigues), then ``roll_deg``
+    degrees about +z (right-handed)."""
+    a = np.asarray(axis, np.float64)
+    norm = float(np.linalg.norm(a))
+    if not norm > 0 or not np.all(np.isfinite(a)):
+        raise ConfigError(f"source.axis must be a non-zero finite vector, got {a.tolist()}")
+    a = a / norm
+    z = np.array([0.0, 0.0, 1.0])
+    c = float(a @ z)
+    if c < -1.0 + 1e-15:                      # axis = −z: half a turn about x
+        align = np.diag([1.0, -1.0, -1.0])
+    else:
+        v = np.cross(a, z)
+        vx = np.array([[0.0, -v[2], v[1]], [v[2], 0.0, -v[0]], [-v[1], v[0], 0.0]])
+        align = np.eye(3) + vx + vx @ vx / (1.0 + c)
+    g = math.radians(roll_deg)
+    roll = np.array([[math.cos(g), -math.sin(g), 0.0], [math.sin(g), math.cos(g), 0.0], [0.0, 0.0, 1.0]])
+    return roll @ align
+
+
+@dataclass(frozen=True, eq=False)
+class RayBundle:
+    """Rays in the source frame: ``origin`` (N, 3) [m], unit ``direction`` (N, 3) with
+    ω_z > 0, ``flux`` (N,) [W] after the scale; ``file_rays`` / ``file_flux`` (in the file's
+    unit) of the ray set read, ``kept_rays`` after subsampling, ``backward_rays`` /
+    ``backward_flux`` [W] of the kept rays dropped for ω_z ≤ 0."""
+
+    origin: np.ndarray
+    direction: np.ndarray
+    flux: np.ndarray
+    file_rays: int
+    file_flux: float
+    kept_rays: int
+    backward_rays: int
+    backward_flux: float
+
+    @property
+    def n(self) -> int:
+        return int(self.flux.shape[0])
+
+    def total_flux(self) -> float:
+        """Σ Φ_r of the forward rays [W]."""
+        return float(self.flux.sum())
+
+    def bounds(self) -> tuple[float, float, float, float, float, float]:
+        """(c_x, c_y, radius, z_min, z_max, max_angle): the disk about (c_x, c_y) holding
+        every start point, their z range [m] and the largest angle of a ray from +z [rad]."""
+        if self.n == 0:
+            return 0.0, 0.0, 0.0, 0.0, 0.0, 0.0
+        o = self.origin
+        lo, hi = o[:, :2].min(axis=0), o[:, :2].max(axis=0)
+        c = 0.5 * (lo + hi)
+        radius = float(np.sqrt(((o[:, :2] - c) ** 2).sum(axis=1)).max())
+        max_angle = float(np.arccos(np.clip(self.direction[:, 2].min(), -1.0, 1.0)))
+        return float(c[0]), float(c[1]), radius, float(o[:, 2].min()), float(o[:, 2].max()), max_angle
+
+
+def _flux_column(rays, units: str, where: str) -> tuple[np.ndarray, str]:
+    if units not in FLUX_UNITS:
+        raise ConfigError(f"{where}.units must be one of {', '.join(FLUX_UNITS)}, got {units!r}")
+    if units == "auto":
+        return np.asarray(rays.ray_flux, np.float64), str(rays.flux_unit)
+    column = rays.flux if units == "W" else rays.luminous_flux
+    if column is None:
+        have = "luminous (lm)" if units == "W" else "radiant (W)"
+        raise ConfigError(f"{where}.units = {units!r}: {rays.path} has no "
+                          f"{'radiant' if units == 'W' else 'luminous'} flux column, only {have}")
+    return np.asarray(column, np.float64), units
+
+
+def ray_bundle(rays, *, units: str = "auto", flux_scale: float | None = None, max_rays: int = 0,
+               seed: int = 0, position=(0.0, 0.0, 0.0), axis=(0.0, 0.0, 1.0), roll: float = 0.0,
+               where: str = "source") -> tuple[RayBundle, str, float]:
+    """The :class:`RayBundle` of ``rays`` (a :class:`nearfield.tm25.RaySet`), the flux unit
+    used ("W" or "lm") and the scale applied [W per file unit: 1 for W, 1/683 for lm unless
+    ``flux_scale`` is given].
+
+    max_rays > 0 keeps that many rays drawn without replacement by ``seed`` (numpy PCG64),
+    each with its flux × N/max_rays so the total is kept; the rays are then placed by
+    p = R·p_file + position, ω = R·ω_file (:func:`pose_matrix`)."""
+    flux, unit = _flux_column(rays, units, where)
+    scale = (1.0 if unit == "W" else 1.0 / LUMENS_PER_WATT) if flux_scale is None else float(flux_scale)
+    if not (math.isfinite(scale) and scale > 0):
+        raise ConfigError(f"{where}.flux_scale must be a finite number > 0, got {flux_scale!r}")
+    o = np.asarray(rays.position, np.float64)
+    w = np.asarray(rays.direction, np.float64)
+    n_file = int(o.shape[0])
+    file_flux = float(flux.sum())
+    if max_rays < 0 or int(max_rays) != max_rays:
+        raise ConfigError(f"{where}.max_rays must be an integer ≥ 0 (0: every ray), got {max_rays!r}")
+    weight = scale
+    if 0 < max_rays < n_file:
+        keep = np.sort(np.random.default_rng(int(seed)).choice(n_file, int(max_rays), replace=False))
+        o, w, flux = o[keep], w[keep], flux[keep]
+        weight = scale * n_file / int(max_rays)
+    R = pose_matrix(axis, roll)
+    o = o @ R.T + np.asarray(position, np.float64)
+    w = w @ R.T
+    fwd = w[:, 2] > 0
+    back_flux = float(flux[~fwd].sum() * weight)
+    bundle = RayBundle(np.ascontiguousarray(o[fwd]), np.ascontiguousarray(w[fwd]),
+                       np.ascontiguousarray(flux[fwd] * weight), n_file, file_flux, int(o.shape[0]),
+                       int((~fwd).sum()), back_flux)
+    if bundle.n == 0:
+        raise ConfigError(f"{where}.path: {rays.path}: no ray points into z > 0 after the pose "
+                          "(set source.axis to the file's emission axis)")
+    return bundle, unit, scale
+
+
+def _support_box(t: FilterTransmittance):
+    """((u0, u1), (v0, v1)) [m] outside which t = 0 (None: everywhere, the open plate)."""
+    if t.sign == "open":
+        return None
+    out = []
+    for axis, table in ((0, t.table_u), (1, t.table_v)):
+        lo = table.x0
+        hi = table.x0 + table.step * table.coeffs.shape[0]
+        if t.raster is not None:
+            n = t.raster.shape[1 - axis]
+            lo = min(lo, t.raster_origin[axis] - 0.5 * t.raster_pixel)
+            hi = max(hi, t.raster_origin[axis] + (n - 0.5) * t.raster_pixel)
+        pad = 1e-9 * (hi - lo)           # the box only selects rays: a wider one changes nothing
+        out.append((t.centre[axis] + (lo - pad) * t.h[axis], t.centre[axis] + (hi + pad) * t.h[axis]))
+    return tuple(out)
+
+
+def _quad_areas(corners: np.ndarray) -> np.ndarray:
+    """Areas [m²] of quadrilaterals (N, 4, 2) (shoelace formula)."""
+    x, y = corners[..., 0], corners[..., 1]
+    return 0.5 * np.abs((x * np.roll(y, -1, axis=1) - np.roll(x, -1, axis=1) * y).sum(axis=1))
+
+
+class RayTracer:
+    """Light tracing of a :class:`RayBundle` through the plate onto receiver cells (module
+    docstring). The crossings of the last (S, receiver) plane pair are kept, sorted by u on S,
+    so each image of a dataset selects the rays inside its filter's support by a binary search."""
+
+    def __init__(self, bundle: RayBundle, color=(1.0, 1.0, 1.0)):
+        self.bundle = bundle
+        self.color = np.asarray(color, np.float64)
+        self._cache = None
+
+    def _crossings(self, z_s: float, z_r: float):
+        key = (float(z_s), float(z_r))
+        if self._cache is None or self._cache[0] != key:
+            b = self.bundle
+            o, w = b.origin, b.direction
+            a_s = (z_s - o[:, 2]) / w[:, 2]
+            a_r = (z_r - o[:, 2]) / w[:, 2]
+            # a ray counts where it reaches the receiver going forward (start before the plane)
+            ok = (a_r >= 0) & (a_s >= 0)
+            u, v = o[:, 0] + a_s * w[:, 0], o[:, 1] + a_s * w[:, 1]
+            s, t = o[:, 0] + a_r * w[:, 0], o[:, 1] + a_r * w[:, 1]
+            order = np.flatnonzero(ok)[np.argsort(u[ok], kind="stable")]
+            self._cache = (key, u[order], v[order], s[order], t[order], w[order, 2], b.flux[order])
+        return self._cache[1:]
+
+    def irradiance(self, receiver, transmittance: FilterTransmittance, z_s: float, *,
+                   response_exponent: float = 0.0, locate=None) -> IrradianceEstimate:
+        """Cell-mean irradiance [W m⁻², RGB] on ``receiver`` (a :class:`CellGrid`, or
+        :class:`CellQuads` with ``locate(s, t) → flat cell index`` or −1) behind the plate
+        ``transmittance`` on S (z = ``z_s``), with each cell's Poisson standard error."""
+        u, v, s, t, wz, phi = self._crossings(z_s, receiver.z)
+        box = _support_box(transmittance)
+        if box is not None:
+            (u0, u1), (v0, v1) = box
+            sel = slice(int(np.searchsorted(u, u0, side="left")), int(np.searchsorted(u, u1, side="right")))
+            u, v, s, t, wz, phi = u[sel], v[sel], s[sel], t[sel], wz[sel], phi[sel]
+            inside = (v >= v0) & (v <= v1)
+            u, v, s, t, wz, phi = u[inside], v[inside], s[inside], t[inside], wz[inside], phi[inside]
+        weight = phi * transmittance.value(u, v)
+        if response_exponent:
+            weight = weight * wz ** response_exponent
+        if isinstance(receiver, CellGrid):
+            n_s, n_t = receiver.shape
+            k = np.floor((s - receiver.origin[0]) / receiver.pitch[0])
+            l = np.floor((t - receiver.origin[1]) / receiver.pitch[1])
+            ok = (k >= 0) & (k < n_s) & (l >= 0) & (l < n_t)
+            cell = (l[ok] * n_s + k[ok]).astype(np.int64)
+            area = np.full(receiver.count, receiver.pitch[0] * receiver.pitch[1])
+        elif isinstance(receiver, CellQuads):
+            if locate is None:
+                raise ConfigError("ray tracing onto camera-pixel footprints needs the camera (locate)")
+            idx = np.asarray(locate(s, t), np.int64)
+            ok = idx >= 0
+            cell = idx[ok]
+            area = _quad_areas(np.asarray(receiver.corners, np.float64))
+        else:
+            raise ConfigError(f"ray tracing cannot bin onto a {type(receiver).__name__}")
+        wk = weight[ok]
+        n = receiver.count
+        flux = np.bincount(cell, wk, minlength=n)
+        sq = np.bincount(cell, wk * wk, minlength=n)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            e = np.where(area > 0, flux / area, 0.0)
+            se = np.where(area > 0, np.sqrt(sq) / area, 0.0)
+        return IrradianceEstimate(e[:, None] * self.color, se[:, None] * self.color, int(wk.size))
