@@ -31,7 +31,7 @@ from nearfield.errors import ConfigError
 from .estimator import CellGrid, CellQuads, IrradianceEstimate
 from .transmittance import FilterTransmittance
 
-__all__ = ["RayBundle", "RayTracer", "ray_bundle", "pose_matrix", "FLUX_UNITS", "LUMENS_PER_WATT"]
+__all__ = ["RayBundle", "RayTracer", "ray_bundle", "pose_matrix", "quad_areas", "FLUX_UNITS", "LUMENS_PER_WATT"]
 
 #: Flux columns a ray set may be read by: "auto" (radiant if the file has it, else luminous).
 FLUX_UNITS = ("auto", "W", "lm")
@@ -168,7 +168,7 @@ def _support_box(t: FilterTransmittance):
     return tuple(out)
 
 
-def _quad_areas(corners: np.ndarray) -> np.ndarray:
+def quad_areas(corners: np.ndarray) -> np.ndarray:
     """Areas [m²] of quadrilaterals (N, 4, 2) (shoelace formula)."""
     x, y = corners[..., 0], corners[..., 1]
     return 0.5 * np.abs((x * np.roll(y, -1, axis=1) - np.roll(x, -1, axis=1) * y).sum(axis=1))
@@ -228,7 +228,7 @@ class RayTracer:
             idx = np.asarray(locate(s, t), np.int64)
             ok = idx >= 0
             cell = idx[ok]
-            area = _quad_areas(np.asarray(receiver.corners, np.float64))
+            area = quad_areas(np.asarray(receiver.corners, np.float64))
         else:
             raise ConfigError(f"ray tracing cannot bin onto a {type(receiver).__name__}")
         wk = weight[ok]

@@ -718,7 +718,6 @@ class RayFile(Source):
 
     @classmethod
     def from_config(cls, r, base_dir):
-        from nearfield.tm25 import read_ray_file
         name = r.string("path")
         path = Path(name) if Path(name).is_absolute() else base_dir / name
         if not path.is_file():
@@ -733,6 +732,8 @@ class RayFile(Source):
             r.fail("axis", f"must be a non-zero vector, got {axis.tolist()}")
         roll = r.number("roll", 0.0)
         position = r.array("position", (3,), [0.0, 0.0, 0.0])
+        r.done()        # every key checked before a ray file (up to GBs) is read
+        from nearfield.tm25 import read_ray_file
         bundle, unit, scale = ray_bundle(read_ray_file(path), units=units, flux_scale=scale,
                                          max_rays=max_rays, seed=seed, position=position,
                                          axis=axis, roll=roll, where=f"{r.source}: {r.path}")
