@@ -5,22 +5,8 @@ z = z_s and M at z = z_s + d) becomes a ``rectangle`` shape covering the support
 basis on S (grid extent ± basis support) with the Python emitter attached. The
 *shape* carries the scaling of the unit square onto that rectangle; the *emitter*
 carries only the rigid frame model → world, ``to_world @ model.pose`` (DESIGN §11).
-Scene units are metres.
-
-Usage (any Mitsuba 3 user; ``emitter_dict`` registers the plugin and does the
-bookkeeping of frames and extents)::
-
-    import mitsuba as mi
-    mi.set_variant("llvm_ad_rgb")
-    from nearfield.render.emitter import emitter_dict
-    scene = mi.load_dict({
-        "type": "scene",
-        "integrator": {"type": "path"},            # or volpath, ptracer
-        "sensor": {...},
-        "floor": {"type": "rectangle", ...},
-        "source": emitter_dict("lamp.exr",      # a model file, or a LightFieldModel
-                               to_world=mi.ScalarTransform4f().translate([0, 0, 1])),
-    })
+Scene units are metres. Mitsuba users go through the facade :mod:`nearfield.mitsuba`
+(``import nearfield.mitsuba`` registers the plugin; docs/mitsuba.md).
 
 ``emitter_dict("lamp.exr")`` returns, for a model with pose I and S support
 [-0.02, 0.02]² at z_s = 0, the plain dictionary::
@@ -31,9 +17,25 @@ bookkeeping of frames and extents)::
                  "model": "lamp.exr",                 # a path, or a registry key
                  "to_world": ScalarTransform4f(frame)}}   # rigid
 
-which can be written by hand after :func:`register` (the rectangle must cover the
-support, and its frame must agree with the emitter's: the emitter evaluates the
-model at the hit point, it does not use the shape's parametrisation).
+and :func:`emitter_xml` the same as a Mitsuba 3 XML ``<shape>`` element. Written by hand,
+the rectangle must be the support rectangle in the emitter's frame (its four corners at
+``to_world @ (centre ± half, z_s)``, :func:`support_rectangle`): the emitter evaluates the
+model at the hit point and samples its own rectangle, so a smaller shape loses light and a
+larger one disagrees with the emitter's sampling. The emitter checks this
+(:func:`shape_problem`, to float32 rounding): :func:`check_scene` after loading, and the
+emitter itself, from the shape's bounding box, the first time a render traces it (a Python
+emitter does not see its shape before then in Mitsuba 3.9: ``set_shape`` is not
+dispatched to Python). Either is a one-line :class:`~nearfield.errors.ConfigError` giving
+both extents.
+
+Variants (:func:`supports_variant`): the JIT variants with RGB or monochrome spectra,
+``llvm_ad_rgb``, ``cuda_ad_rgb``, ``llvm_ad_mono``, ``cuda_ad_mono`` (mono: the luminance
+Y = 0.212671 R + 0.715160 G + 0.072169 B of a three-channel model, Mitsuba's own RGB →
+mono conversion; a one-channel model as it is). The Dr.Jit code needs JIT arrays (no
+``scalar_*``), an RGB model has no spectrum (no ``*_spectral``) and no polarisation state
+(no ``*_polarized``). In those the name is registered too, as a plugin whose constructor
+raises the one line naming the supported variants and the current one
+(:func:`register_if_supported`), instead of Mitsuba's "plugin not found" or a crash.
 
 What the plugin computes (Dr.Jit, vectorised; per-model constants are opaque):
 
@@ -71,6 +73,7 @@ import itertools
 import math
 import threading
 from pathlib import Path
+from xml.sax.saxutils import escape
 
 import numpy as np
 
@@ -80,10 +83,16 @@ from nearfield.mitsuba_emitter import register_emitter
 from nearfield.model import LightFieldModel, check_float32_model
 from nearfield.modelfile import load_model
 
-__all__ = ["register", "register_if_supported", "emitter_dict", "support_rectangle", "model_to_world",
-           "alias_table", "PLUGIN_NAME"]
+__all__ = ["register", "register_if_supported", "install_variant_callback", "supports_variant",
+           "supported_variants", "variant_problem", "emitter_dict", "emitter_xml", "support_rectangle",
+           "model_to_world", "shape_problem", "emitter_shape_problem", "check_scene", "alias_table",
+           "PLUGIN_NAME", "EMITTER_LABEL", "MONO_WEIGHTS"]
 
 PLUGIN_NAME = "nearfield_lightfield"
+#: ``LABEL`` (and ``to_string`` prefix) of the emitter class, in every variant
+EMITTER_LABEL = "NearfieldLightFieldEmitter"
+#: R, G, B weights of the luminance a mono variant renders (Mitsuba's ``luminance()``)
+MONO_WEIGHTS = (0.212671, 0.715160, 0.072169)
 #: fraction of the direction-sampling probability spread uniformly over the measures
 DEFENSIVE = 0.1
 #: entries of the inverse-CDF table used as the Newton bracket
@@ -93,6 +102,7 @@ _NEWTON = 8
 _lock = threading.Lock()
 _MODELS: dict[str, LightFieldModel] = {}
 _KEYS = itertools.count()
+_CALLBACK_INSTALLED = False
 
 
 # --------------------------------------------------------------------------------------
@@ -189,22 +199,91 @@ def _mitsuba(mi):
 # public API
 # --------------------------------------------------------------------------------------
 
+def supports_variant(variant: str | None) -> bool:
+    """True for the Mitsuba variants the plugin runs in: JIT (``llvm_*``, ``cuda_*``) with
+    RGB or monochrome spectra, unpolarised (see the module docstring)."""
+    v = variant or ""
+    return v.startswith(("llvm_", "cuda_")) and v.endswith(("_rgb", "_mono"))
+
+
+def supported_variants(mi) -> list[str]:
+    """The installed Mitsuba variants :func:`supports_variant` accepts."""
+    return [v for v in mi.variants() if supports_variant(v)]
+
+
+def variant_problem(mi) -> str | None:
+    """None when the plugin runs in ``mi``'s current variant, else the one line saying which
+    variants it runs in and which one is set."""
+    variant = mi.variant()
+    if supports_variant(variant):
+        return None
+    ok = supported_variants(mi)
+    return (f"{PLUGIN_NAME} runs in the Mitsuba variants {', '.join(ok) or 'llvm_ad_rgb, cuda_ad_rgb'}; "
+            f"the current variant is {variant or 'none'} (mi.set_variant({(ok or ['llvm_ad_rgb'])[0]!r}) "
+            "before loading the scene)")
+
+
 def register(mi=None):
     """Register the ``"nearfield_lightfield"`` emitter for the current variant (once per
-    variant) and return its class. Properties: ``model`` (a model-file path, or a key
-    that :func:`emitter_dict` registered for an in-memory model), ``to_world`` (rigid,
-    model frame → world), ``sample_reuse`` (bool, default true; false is an ablation of
-    the particle sampling) and Mitsuba's ``sampling_weight``. Importing
-    :mod:`nearfield.render` registers it for the variant :func:`import_mitsuba` sets."""
-    return register_emitter(_mitsuba(mi), PLUGIN_NAME, _define)
+    variant) and return its class; a variant it cannot run in (:func:`variant_problem`) is
+    a :class:`ConfigError`. Properties: ``model`` (a model-file path, or a key that
+    :func:`emitter_dict` registered for an in-memory model), ``to_world`` (rigid, model
+    frame → world), ``sample_reuse`` (bool, default true; false is an ablation of the
+    particle sampling) and Mitsuba's ``sampling_weight``. ``import nearfield.mitsuba`` (and
+    :func:`nearfield.backend.import_mitsuba` once :mod:`nearfield.render` is imported)
+    registers it in every variant that is set (:func:`register_if_supported`)."""
+    mi = _mitsuba(mi)
+    problem = variant_problem(mi)
+    if problem is not None:
+        raise ConfigError(problem)
+    return register_emitter(mi, PLUGIN_NAME, _define)
 
 
 def register_if_supported(mi) -> None:
-    """:func:`register` for ``mi``'s variant if the plugin runs there (the JIT RGB variants
-    its Dr.Jit code is written for); other variants are left alone."""
-    variant = mi.variant() or ""
-    if variant.startswith(("llvm_", "cuda_")) and variant.endswith("_rgb"):
+    """Register the plugin in ``mi``'s current variant: the emitter where it runs
+    (:func:`register`), elsewhere a plugin of the same name whose constructor raises the
+    one-line :func:`variant_problem` (so a scene naming it says why, instead of Mitsuba's
+    "plugin not found"). Also installs :func:`install_variant_callback`. No variant set:
+    nothing to register yet."""
+    install_variant_callback(mi)
+    if mi.variant() is None:
+        return
+    if supports_variant(mi.variant()):
         register(mi)
+    else:
+        register_emitter(mi, PLUGIN_NAME, _define_refusal)
+
+
+def _on_variant(old, new) -> None:
+    """Mitsuba's variant callback (``mi.set_variant`` calls it with the variant names,
+    the new one already set)."""
+    import mitsuba
+    register_if_supported(mitsuba)
+
+
+def install_variant_callback(mi) -> None:
+    """Have ``mi.set_variant`` register the plugin in every variant set from now on
+    (Mitsuba's ``mi.detail.add_variant_callback``); once per process."""
+    global _CALLBACK_INSTALLED
+    with _lock:
+        if _CALLBACK_INSTALLED:
+            return
+        _CALLBACK_INSTALLED = True
+    mi.detail.add_variant_callback(_on_variant)
+
+
+def _define_refusal(mi, Base):
+    problem = variant_problem(mi)
+
+    class UnsupportedVariantEmitter(Base):
+        """``nearfield_lightfield`` in a variant it cannot run in: building it is the error."""
+
+        LABEL = "NearfieldLightFieldUnsupported"
+
+        def __init__(self, props):
+            raise ConfigError(problem)
+
+    return UnsupportedVariantEmitter
 
 
 def emitter_dict(model_or_path, to_world=None, *, sampling_weight: float = 1.0,
@@ -217,6 +296,49 @@ def emitter_dict(model_or_path, to_world=None, *, sampling_weight: float = 1.0,
     fresh number instead of the alias remainder; see ``sample_ray_local``)."""
     mi = _mitsuba(mi)
     register(mi)
+    key, model = _model_key(model_or_path)
+    shape, M = _placement(model, to_world)
+    T = mi.ScalarTransform4f
+    return {"type": "rectangle", "to_world": T(shape.tolist()),
+            "emitter": {"type": PLUGIN_NAME, "model": key, "to_world": T(M.tolist()),
+                        "sampling_weight": float(sampling_weight),
+                        "sample_reuse": bool(sample_reuse)}}
+
+
+def emitter_xml(model_or_path, to_world=None, *, id: str | None = None,
+                sampling_weight: float = 1.0, indent: str = "    ") -> str:
+    """The Mitsuba 3 XML of :func:`emitter_dict`: a ``<shape type="rectangle">`` with its
+    exact ``to_world`` and the ``<emitter type="nearfield_lightfield">`` inside, with a
+    black diffuse BSDF (the housing absorbs what falls back on it), to paste into a
+    ``<scene>``. ``model_or_path``: a model file (its path is written as given; Mitsuba
+    resolves a relative one against the scene file's folder) or an in-memory model (its
+    registry key, valid in this process only). ``id``: the shape's id. Needs no Mitsuba."""
+    key, model = _model_key(model_or_path)
+    shape, M = _placement(model, to_world)
+
+    def matrix(name, a):
+        vals = " ".join(repr(float(x)) for x in np.asarray(a, np.float64).ravel())
+        return f'<transform name="{name}"><matrix value="{vals}"/></transform>'
+
+    sid = f' id="{escape(id, {chr(34): "&quot;"})}"' if id else ""
+    cu, cv, hu, hv = support_rectangle(model)
+    lines = [f"<!-- nearfield light-field model {escape(key)}: S support u {cu - hu:.9g}..{cu + hu:.9g} m, "
+             f"v {cv - hv:.9g}..{cv + hv:.9g} m at z_s = {model.geometry.z_s:.9g} m -->",
+             f'<shape type="rectangle"{sid}>',
+             indent + matrix("to_world", shape),
+             indent + '<bsdf type="diffuse"><rgb name="reflectance" value="0, 0, 0"/></bsdf>',
+             indent + f'<emitter type="{PLUGIN_NAME}">',
+             2 * indent + f'<string name="model" value="{escape(key, {chr(34): "&quot;"})}"/>',
+             2 * indent + matrix("to_world", M),
+             2 * indent + f'<float name="sampling_weight" value="{float(sampling_weight)!r}"/>',
+             indent + "</emitter>",
+             "</shape>"]
+    return "\n".join(lines) + "\n"
+
+
+def _model_key(model_or_path) -> tuple[str, LightFieldModel]:
+    """(the plugin's ``model`` property, the model): an in-memory model is registered under
+    a fresh key, a path is loaded (once per path and process)."""
     if isinstance(model_or_path, LightFieldModel):
         model = model_or_path
         check_float32_model(model, "nearfield_lightfield model")   # load_model checks files
@@ -227,15 +349,19 @@ def emitter_dict(model_or_path, to_world=None, *, sampling_weight: float = 1.0,
         key = str(Path(model_or_path))
         model = _resolve_model(key)
     _colour_map(model)   # fail early on unsupported channel counts
+    return key, model
+
+
+def _placement(model: LightFieldModel, to_world) -> tuple[np.ndarray, np.ndarray]:
+    """(the rectangle's to_world, the emitter's rigid frame) of ``model`` placed by ``to_world``."""
     M = model_to_world(model, to_world)
+    return M @ _unit_to_support(model), M
+
+
+def _unit_to_support(model: LightFieldModel) -> np.ndarray:
+    """Mitsuba's rectangle [−1, 1]² × {0} → the support rectangle on S, in the model frame."""
     cu, cv, hu, hv = support_rectangle(model)
-    shape = M @ np.array([[hu, 0, 0, cu], [0, hv, 0, cv], [0, 0, 1, model.geometry.z_s],
-                          [0, 0, 0, 1.0]])
-    T = mi.ScalarTransform4f
-    return {"type": "rectangle", "to_world": T(shape.tolist()),
-            "emitter": {"type": PLUGIN_NAME, "model": key, "to_world": T(M.tolist()),
-                        "sampling_weight": float(sampling_weight),
-                        "sample_reuse": bool(sample_reuse)}}
+    return np.array([[hu, 0, 0, cu], [0, hv, 0, cv], [0, 0, 1, model.geometry.z_s], [0, 0, 0, 1.0]])
 
 
 def _colour_map(model: LightFieldModel) -> list[int]:
@@ -246,6 +372,102 @@ def _colour_map(model: LightFieldModel) -> list[int]:
         return [0, 1, 2]
     raise ConfigError(f"nearfield_lightfield renders 1- or 3-channel models, this one has "
                       f"{model.n_channels} ({', '.join(model.channels)})")
+
+
+# --------------------------------------------------------------------------------------
+# the shape the emitter is attached to
+# --------------------------------------------------------------------------------------
+
+#: float32 unit round-off: the rectangle's to_world and the shape's bounding box are float32
+_EPS32 = 2.0 ** -24
+#: round-off units allowed per coordinate: a corner is 3 products and 3 sums of float32
+#: numbers (≤ 6 roundings), made twice (the shape, the emitter's own rectangle) and
+#: compared (16 > 2·6 with room for the bounding box's own rounding)
+_ROUNDINGS = 16
+
+
+def _tolerance(*arrays) -> float:
+    """Absolute float32 round-off bound [m] for corner coordinates made from ``arrays``."""
+    scale = max(float(np.max(np.abs(a))) for a in arrays)
+    return _ROUNDINGS * _EPS32 * max(scale, 1e-30)
+
+
+def _extent_text(lo, hi) -> str:
+    return " × ".join(f"[{a:.7g}, {b:.7g}]" for a, b in zip(lo, hi))
+
+
+def _support_corners(model: LightFieldModel, frame: np.ndarray) -> np.ndarray:
+    """World corners (4, 3) of the support rectangle under the emitter's ``frame``."""
+    unit = np.array([[a, b, 0.0, 1.0] for a in (-1, 1) for b in (-1, 1)])
+    return (frame @ _unit_to_support(model) @ unit.T).T[:, :3]
+
+
+def shape_problem(model: LightFieldModel, frame: np.ndarray, shape_class: str | None,
+                  shape_to_world=None, bbox=None) -> str | None:
+    """None when the shape fits the model, else one line (without the plugin's name) giving
+    both extents. ``frame``: the emitter's rigid model → world; ``shape_class``: Mitsuba's
+    class name of the shape (None: no shape); ``shape_to_world``: the rectangle's 4×4
+    (corners compared in the model frame); ``bbox``: else its world (min, max) corners,
+    compared with the support rectangle's world bounding box. Tolerance: float32 round-off
+    (:data:`_ROUNDINGS` units of 2⁻²⁴ of the largest coordinate)."""
+    cu, cv, hu, hv = support_rectangle(model)
+    lo_s, hi_s = (cu - hu, cv - hv), (cu + hu, cv + hv)
+    need = (f"the support rectangle u × v = {_extent_text(lo_s, hi_s)} m at z_s = "
+            f"{model.geometry.z_s:.7g} m of the model frame")
+    if shape_class is None:
+        return f"is not attached to a shape; it needs a rectangle: {need} (emitter_dict / xml_fragment give it)"
+    if shape_class != "Rectangle":
+        return f"is attached to a {shape_class}; it needs a rectangle: {need}"
+    corners = _support_corners(model, frame)
+    if shape_to_world is not None:
+        T = np.asarray(shape_to_world, np.float64).reshape(4, 4)
+        unit = np.array([[a, b, 0.0, 1.0] for a in (-1, 1) for b in (-1, 1)])
+        world = (T @ unit.T).T[:, :3]
+        tol = _tolerance(world, corners)
+        local = (np.linalg.inv(frame) @ np.c_[world, np.ones(4)].T).T[:, :3]
+        lo, hi = local[:, :2].min(axis=0), local[:, :2].max(axis=0)
+        box = np.array([[x, y] for x in (lo[0], hi[0]) for y in (lo[1], hi[1])])
+        on_plane = np.all(np.abs(local[:, 2] - model.geometry.z_s) <= tol)
+        aligned = all(np.min(np.max(np.abs(box - p), axis=1)) <= tol for p in local[:, :2])
+        if not on_plane:
+            return (f"has its rectangle at z = {local[:, 2].min():.7g}..{local[:, 2].max():.7g} m "
+                    f"of the model frame; it needs {need}")
+        if not aligned:
+            return f"has a rectangle turned against the model's u, v axes; it needs {need}"
+        if np.any(np.abs(lo - lo_s) > tol) or np.any(np.abs(hi - hi_s) > tol):
+            short = np.any(lo > np.asarray(lo_s) + tol) or np.any(hi < np.asarray(hi_s) - tol)
+            return (f"has a rectangle u × v = {_extent_text(lo, hi)} m; it needs {need} "
+                    f"({'light outside the rectangle is lost' if short else 'the rectangle is larger than the light'})")
+        return None
+    lo, hi = (np.asarray(x, np.float64) for x in bbox)
+    lo_w, hi_w = corners.min(axis=0), corners.max(axis=0)
+    tol = _tolerance(lo, hi, lo_w, hi_w)
+    if np.any(np.abs(lo - lo_w) > tol) or np.any(np.abs(hi - hi_w) > tol):
+        return (f"has a rectangle whose world bounding box is {_extent_text(lo, hi)} m; it needs {need}, "
+                f"whose world bounding box is {_extent_text(lo_w, hi_w)} m")
+    return None
+
+
+def emitter_shape_problem(emitter) -> str | None:
+    """:func:`shape_problem` of a loaded ``nearfield_lightfield`` emitter and the shape it is
+    attached to (the rectangle's to_world read through ``mi.traverse``: outside a render's
+    trace only)."""
+    import mitsuba as mi
+    shape = emitter.get_shape()
+    if shape is None or shape.class_name() != "Rectangle":
+        return shape_problem(emitter.model, emitter.frame_np, None if shape is None else shape.class_name())
+    T = np.array(mi.traverse(shape)["to_world"].matrix, np.float64).reshape(4, 4)
+    return shape_problem(emitter.model, emitter.frame_np, "Rectangle", shape_to_world=T)
+
+
+def check_scene(scene) -> None:
+    """ConfigError (one line) unless every ``nearfield_lightfield`` emitter of the loaded
+    Mitsuba ``scene`` sits on its model's support rectangle (:func:`shape_problem`)."""
+    for em in scene.emitters():
+        if getattr(em, "LABEL", None) == EMITTER_LABEL:
+            problem = emitter_shape_problem(em)
+            if problem is not None:
+                raise ConfigError(f"{PLUGIN_NAME} (model {em.model_name}) {problem}")
 
 
 # --------------------------------------------------------------------------------------
@@ -268,10 +490,13 @@ def _define(mi, Base):
     class LightFieldEmitter(Base):
         """A light-field model on its S rectangle (see :mod:`nearfield.render.emitter`)."""
 
-        LABEL = "NearfieldLightFieldEmitter"
+        LABEL = EMITTER_LABEL
 
         def __init__(self, props):
             super().__init__(props)
+            if "model" not in props:
+                raise ConfigError(f"{PLUGIN_NAME}: the string property 'model' (a model file) is missing")
+            self.model_name = str(props["model"])
             model = _resolve_model(props["model"])
             M = _matrix(props["to_world"] if "to_world" in props else None)
             _check_rigid(M, "nearfield_lightfield: to_world")
@@ -283,6 +508,8 @@ def _define(mi, Base):
             self.n_u, self.n_v, self.n_s, self.n_t = g.n_u, g.n_v, px.n_s, px.n_t
             self.n_c = model.n_channels
             self.cmap = _colour_map(model)
+            self.mono = mi.variant().endswith("_mono")
+            self._shape_checked = False
             self.nb = int(np.ceil(2 * b.support)) + 2
             self.support = b.support
             self.breaks = [float(x) for x in b.breaks]
@@ -338,6 +565,27 @@ def _define(mi, Base):
             tab = b.inverse_cdf(np.linspace(0.0, 1.0, _TABLE))
             self._icdf = Float(tab.astype(np.float32))
 
+        # -- the shape -----------------------------------------------------------------
+        def _check_shape(self):
+            """ConfigError (one line) unless the shape is the support rectangle: from its
+            world bounding box (scalar, readable while a render traces this emitter, where
+            the rectangle's JIT to_world cannot be read), once per emitter. Only while Dr.Jit
+            records symbolic code (a render's loops and calls: its scene, so the shape, is
+            alive); the emitter holds its shape by a plain pointer, which an emitter called
+            directly may have outlived."""
+            if self._shape_checked or not dr.flag(dr.JitFlag.SymbolicScope):
+                return
+            shape = self.get_shape()
+            name = None if shape is None else shape.class_name()
+            bbox = None
+            if name == "Rectangle":
+                bb = shape.bbox()
+                bbox = ([float(x) for x in bb.min], [float(x) for x in bb.max])
+            problem = shape_problem(self.model, self.frame_np, name, bbox=bbox)
+            if problem is not None:
+                raise ConfigError(f"{PLUGIN_NAME} (model {self.model_name}) {problem}")
+            self._shape_checked = True
+
         # -- frames --------------------------------------------------------------------
         def _axis(self, a):
             return mi.Vector3f(*self._ax[a])
@@ -391,6 +639,16 @@ def _define(mi, Base):
             return x
 
         # -- radiance --------------------------------------------------------------------
+        def _spectrum(self, channels):
+            """The variant's Spectrum of per-channel values: R, G, B (a one-channel model's
+            value thrice); mono variants: the luminance (:data:`MONO_WEIGHTS`)."""
+            if not self.mono:
+                return mi.Color3f(*(channels[c] for c in self.cmap))
+            if self.n_c == 1:
+                return mi.Spectrum(channels[0])
+            y = channels[0] * MONO_WEIGHTS[0] + channels[1] * MONO_WEIGHTS[1] + channels[2] * MONO_WEIGHTS[2]
+            return mi.Spectrum(y)
+
         def _gather_coef(self, base, ok):
             return [dr.gather(Float, self._coef, base + c, ok) for c in range(self.n_c)]
 
@@ -432,8 +690,7 @@ def _define(mi, Base):
                 # not 0·inf = NaN
                 inv_g = dr.select(hit, r2 * r2, 0.0)
                 acc = [a * inv_g for a in acc]
-            out = mi.Color3f(*(acc[c] for c in self.cmap))
-            return dr.select(fwd, out, 0.0)
+            return dr.select(fwd, self._spectrum(acc), 0.0)
 
         def _radiance_world(self, p, w, active):
             return self._radiance_local(self._to_local_p(p), self._to_local_v(w), active)
@@ -476,6 +733,7 @@ def _define(mi, Base):
             return p * self._inv_h2
 
         def sample_direction(self, it, sample, active=True):
+            self._check_shape()
             x = self._to_local_p(it.p)
             probs = self._measure_probs(x)
             U = Float(sample.x)
@@ -500,6 +758,7 @@ def _define(mi, Base):
             return ds, dr.select(ok, L / dr.maximum(ds.pdf, 1e-30), 0.0)
 
         def pdf_direction(self, it, ds, active=True):
+            self._check_shape()
             x = self._to_local_p(it.p)
             y = self._to_local_p(ds.p)
             cos = -dr.dot(ds.d, self._axis(2))
@@ -508,14 +767,17 @@ def _define(mi, Base):
             return dr.select(ok, pA * ds.dist * ds.dist / dr.maximum(cos, 1e-30), 0.0)
 
         def eval_direction(self, it, ds, active=True):
+            self._check_shape()
             ok = active & (-dr.dot(ds.d, self._axis(2)) > 0)
             return self._radiance_world(ds.p, -ds.d, ok)
 
         # -- surface interface --------------------------------------------------------------
         def eval(self, si, active=True):
+            self._check_shape()
             return self._radiance_world(si.p, si.to_world(si.wi), active)
 
         def sample_position(self, time, sample, active=True):
+            self._check_shape()
             cu, cv, hu, hv = self._rect
             u = cu + (2.0 * sample.x - 1.0) * hu
             v = cv + (2.0 * sample.y - 1.0) * hv
@@ -524,6 +786,7 @@ def _define(mi, Base):
             return ps, dr.select(active, mi.Float(self._area), 0.0)
 
         def pdf_position(self, ps, active=True):
+            self._check_shape()
             return dr.select(active, dr.rcp(mi.Float(self._area)), 0.0)
 
         def sample_ray_local(self, sample1, sample2, sample3):
@@ -580,15 +843,20 @@ def _define(mi, Base):
             return u, v, s, t, w
 
         def sample_ray(self, time, sample1, sample2, sample3, active=True):
+            self._check_shape()
             u, v, s, t, w = self.sample_ray_local(sample1, sample2, sample3)
             d = dr.normalize(self._to_world_v(mi.Vector3f(s - u, t - v, self._d)))
             ray = self.spawn_ray(self._to_world_p(u, v), self._axis(2), d, time)
-            weight = mi.Color3f(*(w[c] for c in self.cmap))
+            weight = self._spectrum(w)
             return ray, dr.select(active, weight, 0.0)
 
         def sample_wavelengths(self, si, sample, active=True):
+            self._check_shape()
             # the particle tracer passes the world direction toward the sensor in si.wi
             return self.no_wavelengths(), self._radiance_world(si.p, dr.normalize(si.wi), active)
+
+        def pdf_wavelengths(self, wavelengths, active=True):
+            return dr.zeros(mi.Spectrum)
 
         def bbox(self):
             cu, cv, hu, hv = self.rect_np

@@ -1,9 +1,12 @@
 """The direction of imports is the architecture (DESIGN §2): every import of the product,
 function-level ones included, read from the source.
 
-* the core (``nearfield``) imports no stage and not the orchestration layer;
-* the stages (``nearfield.acquire``, ``.process``, ``.render``) do not import the
-  orchestration layer (``nearfield.app``), and ``process`` / ``render`` do not import ``acquire``;
+* the core (``nearfield``) imports no stage, not the facade and not the orchestration layer;
+* the stages (``nearfield.acquire``, ``.process``, ``.render``) do not import the facade or
+  the orchestration layer (``nearfield.app``), and ``process`` / ``render`` do not import ``acquire``;
+* the facade for Mitsuba users (``nearfield.mitsuba``, a file of the core's folder) sits
+  above the render stage: it may import the core and ``render``, not ``acquire``,
+  ``process`` or the orchestration layer;
 * no ``_private`` name of one file is imported into, or read as ``module._name`` from, another.
 """
 from __future__ import annotations
@@ -18,7 +21,9 @@ ROOT = Path(__file__).resolve().parents[2]
 PACKAGES = {"nearfield": "nearfield", "acquire": "nearfield.acquire", "process": "nearfield.process",
             "render": "nearfield.render", "app": "nearfield.app"}
 STAGES = ("nearfield.acquire", "nearfield.process", "nearfield.render")
-LAYER_OF = {"nearfield.app": "app", **{s: "stage" for s in STAGES}}
+#: modules of the core's folder that are a layer above the stages
+FACADES = ("nearfield.mitsuba",)
+LAYER_OF = {"nearfield.app": "app", **{f: "facade" for f in FACADES}, **{s: "stage" for s in STAGES}}
 
 
 def _files(root: Path = ROOT):
@@ -34,12 +39,12 @@ def _files(root: Path = ROOT):
 
 
 def _layer(module: str) -> str | None:
-    """'core', 'stage:<name>', 'app' or None (not ours)."""
+    """'core', 'stage:<name>', 'facade', 'app' or None (not ours)."""
     if module != "nearfield" and not module.startswith("nearfield."):
         return None
     for pkg, kind in LAYER_OF.items():
         if module == pkg or module.startswith(pkg + "."):
-            return "app" if kind == "app" else f"stage:{pkg.rsplit('.', 1)[1]}"
+            return kind if kind in ("app", "facade") else f"stage:{pkg.rsplit('.', 1)[1]}"
     return "core"
 
 
@@ -84,6 +89,10 @@ def _violations(root: Path = ROOT):
                     out.append(f"{rel}:{line}: the core imports {t}")
                 if me.startswith("stage") and them == "app":
                     out.append(f"{rel}:{line}: a stage imports the orchestration layer ({t})")
+                if me.startswith("stage") and them == "facade":
+                    out.append(f"{rel}:{line}: a stage imports the facade ({t})")
+                if me == "facade" and (them == "app" or them in ("stage:acquire", "stage:process")):
+                    out.append(f"{rel}:{line}: the facade imports {t}")
                 if me in ("stage:process", "stage:render") and them == "stage:acquire":
                     out.append(f"{rel}:{line}: {me[6:]} imports acquire ({t})")
             for n, _ in names:
@@ -114,12 +123,14 @@ def test_imports_follow_the_layers():
     ("from nearfield.render.emitter import register", "the core imports nearfield.render.emitter"),
     ("from .acquire.camera import CameraModel", "the core imports nearfield.acquire.camera"),
     ("from .app import cli", "the core imports nearfield.app"),
+    ("from nearfield import mitsuba", "the core imports nearfield.mitsuba"),
+    ("from .mitsuba import load_scene", "the core imports nearfield.mitsuba"),
     ("from .geometry import _private", "imports the private name _private"),
 ])
 def test_the_scan_sees_function_level_and_relative_imports(tmp_path, source, expected):
     """The checker itself, on a small tree: an import hidden in a function of a core file."""
-    for f in ("nearfield/__init__.py", "nearfield/geometry.py", "render/__init__.py", "render/emitter.py",
-              "acquire/__init__.py", "acquire/camera.py", "app/__init__.py", "app/cli.py"):
+    for f in ("nearfield/__init__.py", "nearfield/geometry.py", "nearfield/mitsuba.py", "render/__init__.py",
+              "render/emitter.py", "acquire/__init__.py", "acquire/camera.py", "app/__init__.py", "app/cli.py"):
         (tmp_path / f).parent.mkdir(parents=True, exist_ok=True)
         (tmp_path / f).write_text("")
     (tmp_path / "nearfield" / "probe.py").write_text(f"def f():\n    {source}\n")
@@ -136,3 +147,24 @@ def test_a_stage_reading_another_files_private_attribute_is_found(tmp_path):
     bad = _violations(tmp_path)
     assert any("render imports acquire" in b for b in bad) and any("private nearfield.acquire.volpath._pass_seed" in b
                                                                      for b in bad), bad
+
+
+@pytest.mark.parametrize("where, source, expected", [
+    ("render/x.py", "from nearfield.mitsuba import load_scene", "a stage imports the facade (nearfield.mitsuba)"),
+    ("render/x.py", "import nearfield.mitsuba", "a stage imports the facade (nearfield.mitsuba)"),
+    ("nearfield/mitsuba.py", "from nearfield.acquire import camera", "the facade imports nearfield.acquire.camera"),
+    ("nearfield/mitsuba.py", "from nearfield.app import cli", "the facade imports nearfield.app.cli"),
+])
+def test_the_facade_is_above_the_stages(tmp_path, where, source, expected):
+    """nearfield.mitsuba may import the core and render; nothing below it imports it."""
+    for f in ("nearfield/__init__.py", "nearfield/geometry.py", "nearfield/mitsuba.py", "render/__init__.py",
+              "render/emitter.py", "acquire/__init__.py", "acquire/camera.py", "app/__init__.py", "app/cli.py"):
+        (tmp_path / f).parent.mkdir(parents=True, exist_ok=True)
+        (tmp_path / f).write_text("")
+    (tmp_path / where).write_text(f"def f():\n    {source}\n")
+    assert any(expected in b for b in _violations(tmp_path)), _violations(tmp_path)
+    (tmp_path / "nearfield" / "mitsuba.py").write_text("from nearfield.render.emitter import emitter_dict\n"
+                                                        "from nearfield.geometry import Grid\n")
+    if where != "nearfield/mitsuba.py":
+        (tmp_path / where).write_text("")
+    assert _violations(tmp_path) == []
