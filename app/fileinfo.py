@@ -1,0 +1,107 @@
+"""``nearfield info`` for the lighting world's files: IES / EULUMDAT photometry and ray files.
+
+* :func:`describe_photometry` (``.ies``, ``.ldt``): format version, luminous flux ∫ I dω of
+  the file's interpolant [lm] beside its rated lamp lumens, peak intensity [cd] and its type C
+  direction, the angle grid, the symmetry and the luminous opening.
+* :func:`describe_rays` (TM-25 ``.tm25ray`` and the text ray formats): ray count, file size and
+  bytes per ray, radiant / luminous flux Σ over the rays beside the header's totals, the box
+  of the start points [mm], the spread of the directions (share emitted into z > 0, the
+  half-angle holding 50 % / 90 % of the flux about +z), the wavelength range.
+
+Both read through the readers the rest of the product uses
+(:func:`nearfield.acquire.ies.read_photometric_file`, :func:`nearfield.tm25.read_ray_file`),
+so a file ``info`` accepts is one the goniometric and ray-file sources accept.
+"""
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+
+from nearfield.acquire.ies import PHOTOMETRIC_READERS, read_photometric_file
+from nearfield.tm25 import read_ray_file
+
+__all__ = ["PHOTOMETRY_SUFFIXES", "RAY_SUFFIXES", "describe_photometry", "describe_rays",
+           "flux_half_angles"]
+
+PHOTOMETRY_SUFFIXES = tuple(PHOTOMETRIC_READERS)
+#: suffixes ``info`` reads as ray files (binary TM-25 is also recognised by its magic)
+RAY_SUFFIXES = (".tm25ray", ".ray", ".txt", ".dat")
+
+
+def _angles(a: np.ndarray) -> str:
+    steps = np.unique(np.round(np.diff(a), 6)) if a.size > 1 else np.array([])
+    step = f"by {steps[0]:g}°" if steps.size == 1 else ("irregular steps" if steps.size else "one angle")
+    return f"{a.size} from {a[0]:g}° to {a[-1]:g}°, {step}"
+
+
+def describe_photometry(path: Path) -> str:
+    """Summary of an IES LM-63 or EULUMDAT file (see the module docstring)."""
+    p = read_photometric_file(path)
+    cd = np.asarray(p.candela, dtype=np.float64)
+    ih, iv = np.unravel_index(int(np.argmax(cd)), cd.shape)
+    rated = p.rated_lumens
+    flux = p.flux()
+    rated_txt = ("absolute photometry (no rated lamp lumens)" if rated is None else
+                 f"rated lamp lumens {rated:.6g} lm (file flux / rated = {flux / rated:.4g})"
+                 if rated > 0 else "rated lamp lumens 0")
+    w, length, h = p.dims
+    return "\n".join([
+        f"photometry        {path} ({p.version})",
+        f"flux              {flux:.6g} lm (∫ I dω of the file's bilinear interpolant); {rated_txt}",
+        f"peak intensity    {cd.max():.6g} cd at γ = {p.vertical_angles[iv]:g}°, "
+        f"C = {p.horizontal_angles[ih]:g}°",
+        f"γ angles          {_angles(np.asarray(p.vertical_angles))}",
+        f"C angles          {_angles(np.asarray(p.horizontal_angles))}",
+        f"symmetry          {p.symmetry}",
+        f"luminous opening  {w * 1e3:g} × {length * 1e3:g} × {h * 1e3:g} mm (width × length × height)",
+    ])
+
+
+def flux_half_angles(directions: np.ndarray, flux: np.ndarray,
+                     shares=(0.5, 0.9)) -> list[float]:
+    """Half-angles [deg] about +z of the cones holding the given shares of the total flux
+    (the flux-weighted quantiles of the polar angle); NaN where the total is not positive."""
+    theta = np.degrees(np.arccos(np.clip(directions[:, 2], -1.0, 1.0)))
+    order = np.argsort(theta, kind="stable")
+    cum = np.cumsum(flux[order], dtype=np.float64)
+    total = cum[-1] if cum.size else 0.0
+    if not total > 0:
+        return [math.nan for _ in shares]
+    idx = [min(int(np.searchsorted(cum, s * total)), cum.size - 1) for s in shares]
+    return [float(theta[order][i]) for i in idx]
+
+
+def _flux_line(rays, unit: str, column, header_key: str) -> str | None:
+    if column is None:
+        return None
+    total = float(np.sum(column, dtype=np.float64))
+    head = rays.header.get(header_key)
+    beside = ""
+    if isinstance(head, (int, float)) and math.isfinite(head) and head > 0:
+        beside = f" (header {head:.6g} {unit}, Σ/header − 1 = {total / head - 1:+.2e})"
+    name = "radiant flux" if unit == "W" else "luminous flux"
+    return f"{name:<18s}{total:.6g} {unit} Σ over the rays{beside}"
+
+
+def describe_rays(path: Path) -> str:
+    """Summary of a ray file (see the module docstring)."""
+    rays = read_ray_file(path)
+    size = Path(path).stat().st_size
+    lo, hi = rays.bounds()
+    w = rays.ray_flux
+    forward = float(np.sum(w[rays.direction[:, 2] > 0]) / np.sum(w)) if np.sum(w) > 0 else math.nan
+    h50, h90 = flux_half_angles(rays.direction, w)
+    lines = [
+        f"ray file          {path} ({rays.header.get('format', 'ray file')})",
+        f"rays              {rays.n:,} ({size:,} bytes, {size / max(rays.n, 1):.1f} bytes per ray)",
+        _flux_line(rays, "W", rays.flux, "radiant_flux"),
+        _flux_line(rays, "lm", rays.luminous_flux, "luminous_flux"),
+        "start points      " + " × ".join(f"[{a * 1e3:.4g}, {b * 1e3:.4g}]" for a, b in zip(lo, hi)) + " mm",
+        f"directions        {100 * forward:.2f} % of the flux into z > 0; 50 % within {h50:.3g}°, "
+        f"90 % within {h90:.3g}° of +z",
+    ]
+    if rays.wavelength is not None:
+        lines.append(f"wavelength        {rays.wavelength.min():.6g} … {rays.wavelength.max():.6g} nm")
+    return "\n".join(line for line in lines if line is not None)

@@ -1,0 +1,66 @@
+"""``nearfield info`` of IES / EULUMDAT photometry and ray files (app/fileinfo.py)."""
+from __future__ import annotations
+
+import math
+import re
+
+import numpy as np
+import pytest
+
+from nearfield.acquire.ies import isotropic_profile, write_ies
+from nearfield.app.fileinfo import describe_photometry, describe_rays, flux_half_angles
+from nearfield.errors import FormatError
+from nearfield.tm25 import RaySet, write_tm25
+
+
+def _number(text: str, label: str) -> float:
+    line = next(ln for ln in text.splitlines() if ln.startswith(label))
+    return float(re.search(r"[-+]?\d[\d,]*\.?\d*(?:e[-+]?\d+)?", line[len(label):]).group().replace(",", ""))
+
+
+def test_isotropic_ies_flux_is_four_pi_candela(tmp_path):
+    # an isotropic 100 cd file: ∫ I dω = 4π·100 lm exactly for the bilinear interpolant
+    path = tmp_path / "iso.ies"
+    write_ies(path, isotropic_profile(100.0, vertical_angles=(0.0, 90.0, 180.0)))
+    text = describe_photometry(path)
+    # printed with 6 significant digits: half a unit of the last one is ≤ 5e-6 relative
+    assert _number(text, "flux") == pytest.approx(400 * math.pi, rel=5e-6)
+    assert _number(text, "peak intensity") == pytest.approx(100.0, rel=5e-6)
+    assert "rotational" in text
+
+
+def test_ray_file_totals_and_cone(tmp_path):
+    # 1000 equal rays at θ = 10° (all azimuths): 50 % and 90 % of the flux within 10°
+    n = 1000
+    phi = np.linspace(0, 2 * np.pi, n, endpoint=False)
+    th = math.radians(10.0)
+    d = np.stack([math.sin(th) * np.cos(phi), math.sin(th) * np.sin(phi), np.full(n, math.cos(th))], 1)
+    rays = RaySet(position=np.zeros((n, 3)), direction=d, flux=np.full(n, 1e-3),
+                  luminous_flux=None, wavelength=None, header={})
+    path = write_tm25(tmp_path / "cone.tm25ray", rays)
+    text = describe_rays(path)
+    assert f"{n:,}" in text
+    assert _number(text, "radiant flux") == pytest.approx(1.0, rel=5e-6)   # 6 digits printed
+    assert "100.00 % of the flux into z > 0" in text
+    h50, h90 = flux_half_angles(d, np.full(n, 1e-3))
+    assert h50 == pytest.approx(10.0, abs=1e-9) and h90 == pytest.approx(10.0, abs=1e-9)
+
+
+def test_half_angles_of_a_uniform_hemisphere():
+    # uniform in cos θ on the hemisphere: the share within θ is 1 − cos θ → 60° holds 50 %
+    rng = np.random.default_rng(3)
+    n = 200_000
+    z = rng.random(n)
+    d = np.stack([np.sqrt(1 - z * z), np.zeros(n), z], 1)
+    h50, h90 = flux_half_angles(d, np.ones(n))
+    # binomial standard error of the 50 % quantile in cos θ: √(0.25/n) ≈ 1.1e-3 → ≈ 0.08° at 60°
+    assert h50 == pytest.approx(60.0, abs=0.5)
+    assert h90 == pytest.approx(math.degrees(math.acos(0.1)), abs=0.5)
+
+
+def test_malformed_ray_file_is_one_line(tmp_path):
+    bad = tmp_path / "bad.tm25ray"
+    bad.write_bytes(b"TM25" + b"\0" * 10)
+    with pytest.raises(FormatError) as e:
+        describe_rays(bad)
+    assert "\n" not in str(e.value) and str(bad) in str(e.value)
