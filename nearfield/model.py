@@ -128,10 +128,39 @@ def check_float32_model(model: "LightFieldModel", source: str = "model", *, erro
 def _contract_cells(Pu: np.ndarray, Pv: np.ndarray, c: np.ndarray) -> np.ndarray:
     """Σ_kl Pu[p, k]·Pv[p, l]·c[l, k, ch] for every direction p: (P, n_s), (P, n_t) and
     (n_t, n_s, C) → (P, C) in float64. One matrix product over l (BLAS), then a row-wise sum
-    over k: O(P·n_t·n_s·C) multiply-adds like the direct four-index sum, without its loop."""
+    over k: O(P·n_t·n_s·C) multiply-adds, the dense form of :func:`_contract_band`."""
     c = np.asarray(c, np.float64)
     t = (Pv @ c.reshape(c.shape[0], -1)).reshape(Pv.shape[0], c.shape[1], c.shape[2])
     return np.einsum("pk,pkc->pc", Pu, t)
+
+
+def _band(edges: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
+    """Edge indices (P, K + 1) of the band of K consecutive cells of ``edges`` (n + 1
+    increasing) that holds every cell overlapping [lo_p, hi_p], K the widest overlap over
+    all p. Indices past the last edge are clipped to n: a cell of the band beyond the grid
+    then has both edges at edges[n], zero length, so its integral is exactly 0."""
+    n = edges.size - 1
+    first = np.clip(np.searchsorted(edges, lo, side="right") - 1, 0, n - 1)
+    last = np.clip(np.searchsorted(edges, hi, side="left") - 1, 0, n - 1)
+    width = int(np.max(last - first)) + 1 if first.size else 1
+    return np.minimum(first[:, None] + np.arange(width + 1)[None, :], n)
+
+
+def _contract_band(Pu: np.ndarray, Pv: np.ndarray, cells: np.ndarray, c: np.ndarray) -> np.ndarray:
+    """Σ_ab Pu[p, a]·Pv[p, b]·c[ch, cells[p, b, a]]: the sum of :func:`_contract_cells`
+    restricted to each direction's band of cells. Pu (P, K), Pv (P, L) float64, ``cells``
+    (P, L, K) flat indices l·n_s + k, ``c`` (C, n_t·n_s) float64 channel-major → (P, C). The
+    cells outside the band carry weight exactly 0 (the basis integral over an interval
+    outside its support), so the sum is the dense one up to the order of the additions;
+    O(P·K·L·C) instead of O(P·n_t·n_s·C)."""
+    w = (Pv[:, :, None] * Pu[:, None, :]).reshape(Pu.shape[0], -1)     # (P, L·K)
+    idx = cells.reshape(cells.shape[0], -1)
+    return np.stack([np.einsum("pq,pq->p", np.take(row, idx), w) for row in c], axis=1)
+
+
+#: Directions per block of the banded far field: its (block, L, K) weights and gathered
+#: coefficients stay near 2**22 values (32 MB each) whatever the band.
+_BAND_VALUES = 1 << 22
 
 
 def _require_finite(where: str, **arrays) -> None:
@@ -377,6 +406,77 @@ class LightFieldModel:
                 E[act] += pref[act, None] * acc
         return E
 
+    def _far_field_measure(self, coeff, es, et, du, dv, cu, cv, ru, rv) -> np.ndarray:
+        """Σ_kl L_ijkl ∫φ_u ∫φ_v of one measure for every direction (P, C): the rays of a
+        direction cross M displaced by (du, dv), so cell kl collects the part of φ_ij's
+        support [c − r, c + r] that lies over [edge_k − du, edge_k+1 − du]. Only the few cells
+        each direction's displaced support overlaps are summed (:func:`_contract_band`);
+        the dense product (:func:`_contract_cells`) where the bands cover most of M.
+        ∫φ over a cell is Φ₀ at its upper edge minus Φ₀ at its lower edge, Φ₀ evaluated
+        once per edge (the same floats as :meth:`_cell_weights`)."""
+        g = self.geometry.grid
+        n_t, n_s = coeff.shape[:2]
+        eu = _band(es, cu - ru + du, cu + ru + du)          # (P, K + 1) edge indices
+        ev = _band(et, cv - rv + dv, cv + rv + dv)
+        K, L = eu.shape[1] - 1, ev.shape[1] - 1
+        dense = 2 * K * L > n_s * n_t
+        if dense:
+            eu, ev = np.arange(n_s + 1)[None, :], np.arange(n_t + 1)[None, :]
+        Fu = self.basis.antiderivative((es[eu] - du[:, None] - cu) / g.h_u)
+        Fv = self.basis.antiderivative((et[ev] - dv[:, None] - cv) / g.h_v)
+        Pu, Pv = g.h_u * (Fu[:, 1:] - Fu[:, :-1]), g.h_v * (Fv[:, 1:] - Fv[:, :-1])
+        if dense:
+            return _contract_cells(Pu, Pv, coeff)
+        ku, lv = np.minimum(eu[:, :-1], n_s - 1), np.minimum(ev[:, :-1], n_t - 1)
+        cells = lv[:, :, None] * n_s + ku[:, None, :]                       # (P, L, K)
+        cm = np.asarray(coeff, np.float64).reshape(n_t * n_s, -1).T.copy()  # (C, n_t·n_s)
+        out = np.empty((du.size, coeff.shape[2]))
+        step = max(1, _BAND_VALUES // (K * L))
+        for a in range(0, du.size, step):
+            sl = slice(a, a + step)
+            out[sl] = _contract_band(Pu[sl], Pv[sl], cells[sl], cm)
+        return out
+
+    def far_field_std(self, directions, coefficient_std: float) -> np.ndarray:
+        """Standard deviation [W/sr] of :meth:`far_field` toward ``directions`` (…, 3) when
+        every coefficient carries independent noise of standard deviation
+        ``coefficient_std`` (the coefficients' unit, W·m⁻⁴ for an exact model). I(ω) is
+        linear in the coefficients, I = fac·Σ_ijkl L_ijkl·Pu_k·Pv_l, so
+        σ_I² = σ²·fac²·Σ_ij (Σ_k Pu_k²)(Σ_l Pv_l²): the same cell integrals as the far
+        field, one value per direction for every channel (…,)."""
+        w = np.asarray(directions, dtype=np.float64)
+        _require_finite("far_field_std", directions=w)
+        sigma = float(coefficient_std)
+        if not (np.isfinite(sigma) and sigma >= 0):
+            raise ConfigError(f"far_field_std: coefficient_std {coefficient_std!r}: expected a finite number >= 0")
+        shape = w.shape[:-1]
+        w = w.reshape(-1, 3)
+        big = np.max(np.abs(w), axis=1, keepdims=True)
+        w = w / np.where(big > 0, big, 1.0)
+        w = w / np.where(big > 0, np.linalg.norm(w, axis=1, keepdims=True), 1.0)
+        geo = self.geometry
+        g, px = geo.grid, geo.pixels
+        fwd = w[:, 2] > 1e-12
+        wf = w[fwd]
+        du, dv = geo.d * wf[:, 0] / wf[:, 2], geo.d * wf[:, 1] / wf[:, 2]
+        b = self.basis.support
+        s2 = np.zeros(wf.shape[0])
+        for i in range(g.n_u):
+            for j in range(g.n_v):
+                cu, cv = g.centre(i, j)
+                es, et = px.edges_s(i, j), px.edges_t(i, j)
+                eu = _band(es, cu - b * g.h_u + du, cu + b * g.h_u + du)
+                ev = _band(et, cv - b * g.h_v + dv, cv + b * g.h_v + dv)
+                Fu = self.basis.antiderivative((es[eu] - du[:, None] - cu) / g.h_u)
+                Fv = self.basis.antiderivative((et[ev] - dv[:, None] - cv) / g.h_v)
+                su = np.sum((g.h_u * (Fu[:, 1:] - Fu[:, :-1])) ** 2, axis=1)
+                sv = np.sum((g.h_v * (Fv[:, 1:] - Fv[:, :-1])) ** 2, axis=1)
+                s2 += su * sv
+        fac = geo.d ** 2 / wf[:, 2] ** 3 if self.kind == "exact" else wf[:, 2]
+        out = np.zeros(w.shape[0])
+        out[fwd] = sigma * fac * np.sqrt(s2)
+        return out.reshape(shape)
+
     def flux(self) -> np.ndarray:
         """Total flux Φ = Σ E_ijkl·h_u·h_v·A_kl [W] per channel (exact for the exact
         model; for a shift-invariant model, the flux of the measurements it came from)."""
@@ -402,18 +502,19 @@ class LightFieldModel:
         geo = self.geometry
         g, px = geo.grid, geo.pixels
         fwd = w[:, 2] > 1e-12
-        wz = np.where(fwd, w[:, 2], 1.0)
-        du, dv = geo.d * w[:, 0] / wz, geo.d * w[:, 1] / wz
-        cos = np.where(fwd, wz, 0.0)
-        I = np.zeros((w.shape[0], self.n_channels))
+        # only the forward directions are summed: the others receive 0
+        wf = w[fwd]
+        du, dv = geo.d * wf[:, 0] / wf[:, 2], geo.d * wf[:, 1] / wf[:, 2]
+        cos = wf[:, 2]
+        If = np.zeros((wf.shape[0], self.n_channels))
+        b = self.basis.support
         for i in range(g.n_u):
             for j in range(g.n_v):
                 cu, cv = g.centre(i, j)
                 es, et = px.edges_s(i, j), px.edges_t(i, j)
-                Pu, _ = self._cell_weights(es[None, :-1] - du[:, None], es[None, 1:] - du[:, None], cu, g.h_u)
-                Pv, _ = self._cell_weights(et[None, :-1] - dv[:, None], et[None, 1:] - dv[:, None], cv, g.h_v)
-                I += _contract_cells(Pu, Pv, self.coefficients[i, j])
-        with np.errstate(divide="ignore", invalid="ignore"):
-            fac = np.where(fwd, (geo.d ** 2 / np.where(fwd, cos, 1.0) ** 3) if self.kind == "exact"
-                           else cos, 0.0)
-        return (I * fac[:, None]).reshape(shape + (self.n_channels,))
+                If += self._far_field_measure(self.coefficients[i, j], es, et, du, dv, cu, cv,
+                                              b * g.h_u, b * g.h_v)
+        fac = geo.d ** 2 / cos ** 3 if self.kind == "exact" else cos
+        I = np.zeros((w.shape[0], self.n_channels))
+        I[fwd] = If * fac[:, None]
+        return I.reshape(shape + (self.n_channels,))
