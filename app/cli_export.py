@@ -3,30 +3,148 @@
 Computes the type C candela table with :func:`nearfield.photometry.candela_grid` and writes
 it with :func:`nearfield.photometry.write_ies` / :func:`~nearfield.photometry.write_ldt`
 (atomically), then prints the luminous flux, the peak intensity, the clipped fraction of
-negative lobes and the time taken. Bad values are the library's one-line ConfigError (the
-``nearfield`` group prints ``error: …``, exit status 2).
+negative lobes, the symmetry written, the luminous conversion or calibration, the accuracy
+of the table against the model's own irradiance (:func:`nearfield.photometry.far_field_accuracy`:
+at 5× and 10× the luminous opening and on the dataset's evaluation planes named by the
+model's process report) and the time taken. The report beside the model (written by
+``process``) also gives the coefficient noise that ``--symmetry auto`` tests against.
+Bad values are the library's one-line ConfigError (the ``nearfield`` group prints
+``error: …``, exit status 2).
+
+Formats are entries of :data:`FORMATS`: name → :class:`ExportFormat` (file suffix and the
+function that writes the file and returns the lines to print), so a further format is one
+more entry.
 """
 from __future__ import annotations
 
+import math
 import time
+from dataclasses import dataclass
 from pathlib import Path
+from typing import Callable
 
 import click
 
-from nearfield.errors import ConfigError
+from nearfield import io
+from nearfield.errors import ConfigError, FormatError
 from nearfield.modelfile import load_model
-from nearfield.photometry import angle_steps, candela_grid, write_ies, write_ldt
+from nearfield.photometry import (SYMMETRY_CHOICES, SYMMETRY_SIGMAS, angle_steps, candela_grid, far_field_accuracy,
+                                  write_ies, write_ldt)
 
-__all__ = ["export_command", "FORMATS"]
+__all__ = ["export_command", "FORMATS", "ExportFormat", "ExportRequest", "model_context"]
 
 CONTEXT = {"help_option_names": ["-h", "--help"], "max_content_width": 100}
-#: format name → (writer, file suffix)
-FORMATS = {"ies": (write_ies, ".ies"), "ldt": (write_ldt, ".ldt")}
+
+
+@dataclass(frozen=True)
+class ExportRequest:
+    """What the command was asked for, handed to a format's writer.
+
+    model_path, output: files; gamma_step, c_step: angle steps [deg] (as given);
+    symmetry: one of :data:`nearfield.photometry.SYMMETRY_CHOICES`; luminous_flux: a measured
+    flux [lm] to calibrate to, or None; accuracy: whether to compute the accuracy report;
+    context: :func:`model_context` of the model (its report's noise and evaluation planes).
+    """
+
+    model_path: Path
+    output: Path
+    gamma_step: str
+    c_step: str
+    symmetry: str
+    luminous_flux: float | None
+    accuracy: bool
+    context: dict
+
+
+@dataclass(frozen=True)
+class ExportFormat:
+    """suffix: the file suffix (lower case); export(model, request) writes the file and
+    returns the lines to print."""
+
+    suffix: str
+    export: Callable[[object, ExportRequest], list[str]]
+
+
+def model_context(model_path: Path, model) -> dict:
+    """What the process report beside ``model_path`` says that the export uses:
+    ``coefficient_std`` (the coefficient noise [W/m⁴] of an exact model, or None),
+    ``noise_source`` (one line), ``planes`` (the dataset's truth planes: z, origin, pitch,
+    shape, label) and ``report`` (one line: found, or why not)."""
+    from nearfield.process.pipeline import report_status
+    rep, status = report_status(model_path)
+    out = {"coefficient_std": None, "noise_source": "no process report", "planes": [], "report": status}
+    if rep is None:
+        return out
+    noise = rep.get("noise") or {}
+    std = noise.get("coefficient_std")
+    if isinstance(std, (int, float)) and math.isfinite(std) and std >= 0 and model.kind == "exact":
+        out["coefficient_std"] = float(std)
+    out["noise_source"] = str(noise.get("source", "the report states no noise"))
+    ds = rep.get("dataset")
+    if isinstance(ds, str) and ds:
+        for base in (Path(ds), model_path.parent / ds):
+            f = base / "dataset.json"
+            if f.is_file():
+                try:
+                    planes = (io.read_json(f).get("truth") or {}).get("planes") or []
+                except FormatError:
+                    planes = []
+                out["planes"] = [dict(p, label=f"dataset plane {k} (z = {p['z']:g} m)")
+                                 for k, p in enumerate(planes)
+                                 if all(key in p for key in ("z", "origin", "pitch", "shape"))]
+                break
+    return out
+
+
+def _export_table(writer) -> Callable[[object, ExportRequest], list[str]]:
+    """The export of a type C candela table written by ``writer`` (IES or EULUMDAT)."""
+
+    def export(model, req: ExportRequest) -> list[str]:
+        ctx = req.context
+        grid = candela_grid(model, req.gamma_step, req.c_step, source=str(req.model_path),
+                            symmetry=req.symmetry, coefficient_std=ctx["coefficient_std"],
+                            luminous_flux=req.luminous_flux)
+        writer(req.output, grid)
+        lines = [f"wrote {req.output}: {grid.lumens:.6g} lm, peak {grid.peak:.6g} cd, "
+                 f"clipped fraction {grid.clipped_fraction:.3g}",
+                 f"  luminous conversion: {grid.conversion}"]
+        if req.symmetry == "auto":
+            verdict = "the most symmetric form" if grid.symmetry != "none" else "no symmetric form"
+            why = (f"{verdict} within {SYMMETRY_SIGMAS:g} sigma of the coefficient noise, "
+                   f"{ctx['noise_source']}" if ctx["coefficient_std"] is not None else
+                   f"full table: no coefficient noise known ({ctx['noise_source'] if ctx['report'] == 'ok' else ctx['report']})")
+            lines.append(f"  symmetry: {grid.symmetry} ({why})")
+        else:
+            lines.append(f"  symmetry: {grid.symmetry} (as asked)")
+        if req.accuracy:
+            lines.append("  far field vs the model's irradiance (relative L2, luminous):")
+            for a in far_field_accuracy(model, grid, planes=ctx["planes"]):
+                lines.append(f"    {a.label:<34s} {a.distance:9.4g} m from the opening  {a.rel_l2:8.3g}")
+        return lines
+
+    return export
+
+
+#: format name → how it is written
+FORMATS: dict[str, ExportFormat] = {"ies": ExportFormat(".ies", _export_table(write_ies)),
+                                    "ldt": ExportFormat(".ldt", _export_table(write_ldt))}
+
+
+def _flux(value: str | None) -> float | None:
+    if value is None:
+        return None
+    try:
+        x = float(value)
+    except ValueError:
+        raise ConfigError(f"--luminous-flux {value!r}: expected a number of lumens") from None
+    if not (math.isfinite(x) and x > 0):
+        raise ConfigError(f"--luminous-flux {value!r}: expected a measured flux > 0 lm")
+    return x
 
 
 @click.command("export", context_settings=CONTEXT)
 @click.argument("model", type=click.Path(dir_okay=False, path_type=Path))
-@click.option("--format", "fmt", required=True, metavar="ies|ldt",
+@click.option("--format", "fmt", required=True, metavar="|".join(FORMATS),
               help="ies: IES LM-63-2019; ldt: EULUMDAT.")
 @click.option("-o", "--output", required=True, type=click.Path(dir_okay=False, path_type=Path),
               help="Output file.")
@@ -34,22 +152,34 @@ FORMATS = {"ies": (write_ies, ".ies"), "ldt": (write_ldt, ".ldt")}
               help="Vertical angle step [deg], dividing 90.")
 @click.option("--c-step", default="5", show_default=True,
               help="Horizontal angle step [deg], dividing 360.")
-def export_command(model: Path, fmt: str, output: Path, gamma_step: str, c_step: str) -> None:
+@click.option("--symmetry", default="auto", show_default=True, metavar="|".join(SYMMETRY_CHOICES),
+              help="Symmetric form of the table: auto (the most symmetric one within the noise "
+                   "of the model's process report; full table without one), none, or a form.")
+@click.option("--luminous-flux", default=None, metavar="LM",
+              help="Measured luminous flux [lm] to calibrate the table to (default: 683 lm/W x Y).")
+@click.option("--accuracy/--no-accuracy", default=True, show_default=True,
+              help="Compare the table's far field with the model's irradiance and print it.")
+def export_command(model: Path, fmt: str, output: Path, gamma_step: str, c_step: str, symmetry: str,
+                   luminous_flux: str | None, accuracy: bool) -> None:
     """Write MODEL's far-field photometry (type C, absolute) to an IES or EULUMDAT file."""
     t0 = time.perf_counter()
     key = fmt.strip().lower()
     if key not in FORMATS:
         raise ConfigError(f"--format {fmt!r}: expected one of {', '.join(FORMATS)}")
     angle_steps(gamma_step, c_step)          # refuse bad steps before reading the model
-    writer, suffix = FORMATS[key]
-    if output.suffix.lower() != suffix:
-        raise ConfigError(f"{output}: a {key} file is named *{suffix}")
+    sym = symmetry.strip().lower()
+    if sym not in SYMMETRY_CHOICES:
+        raise ConfigError(f"--symmetry {symmetry!r}: expected one of {', '.join(SYMMETRY_CHOICES)}")
+    flux = _flux(luminous_flux)
+    spec = FORMATS[key]
+    if output.suffix.lower() != spec.suffix:
+        raise ConfigError(f"{output}: a {key} file is named *{spec.suffix}")
     if output.exists() and output.is_dir():
         raise ConfigError(f"{output}: is a folder, expected a file name")
     if not model.is_file():
         raise ConfigError(f"{model}: no such model file")
     lm = load_model(model)
-    grid = candela_grid(lm, gamma_step, c_step, source=str(model))
-    writer(output, grid)
-    click.echo(f"wrote {output}: {grid.lumens:.6g} lm, peak {grid.peak:.6g} cd, "
-               f"clipped fraction {grid.clipped_fraction:.3g}, {time.perf_counter() - t0:.2f} s")
+    req = ExportRequest(model, output, gamma_step, c_step, sym, flux, accuracy, model_context(model, lm))
+    for line in spec.export(lm, req):
+        click.echo(line)
+    click.echo(f"  time {time.perf_counter() - t0:.2f} s")

@@ -30,6 +30,23 @@ in negative lobes (Φ± the integrals of the positive and negative parts).
 bilinear interpolant in (γ, C) — per γ segment ∫ (linear)·sinγ dγ in closed form, trapezoid
 in C — the rule the project's IES reader uses, so both agree to rounding.
 
+**Calibration.** Without one, luminous = 683 lm/W × Y as above. With a measured luminous
+flux Φ_v [lm] (``luminous_flux``), the table is scaled so that its flux is Φ_v: the shape
+is the model's, the absolute level the measurement's. The files say which was used.
+
+**Symmetry** (:data:`SYMMETRIES`): ``rotational`` (every C plane alike), ``quadrant``
+(mirror about the C0–C180 and the C90–C270 planes), ``bilateral`` (about C0–C180,
+I(C) = I(360° − C)), ``bilateral-90`` (about C90–C270, I(C) = I(180° − C)). A table
+written in a symmetric form is the average of the full table over the symmetry's mirror
+images (flux unchanged: the C weights are mirror symmetric). ``auto`` takes the most
+symmetric form whose average lies within 5 σ of the full table at every node, σ the
+standard deviation of each table value from the model's coefficient noise
+(:meth:`~nearfield.model.LightFieldModel.far_field_std`); no noise known: the full table.
+
+**Accuracy** (:func:`far_field_accuracy`): the table's point-source illuminance
+E = I(ω)·cos / r² (source at the centre of the luminous opening on S) against the
+model's own irradiance on planes facing the source, as a relative L2 error.
+
 The model's pose is not applied: angles are in the source frame. Lengths in files: IES in
 metres (units type 2), EULUMDAT in millimetres.
 """
@@ -45,9 +62,11 @@ import numpy as np
 from .errors import ConfigError, FormatError
 from .io import atomic_path
 
-__all__ = ["LUMINOUS_EFFICACY", "SRGB_Y", "CandelaGrid", "luminous_weights", "angle_steps",
-           "type_c_directions", "table_flux", "candela_grid", "ies_text", "ldt_text",
-           "write_ies", "write_ldt", "IES_FILE_GENERATION_SIMULATION"]
+__all__ = ["LUMINOUS_EFFICACY", "SRGB_Y", "SYMMETRIES", "SYMMETRY_CHOICES", "SYMMETRY_SIGMAS",
+           "CandelaGrid", "PlaneAccuracy", "luminous_weights", "angle_steps", "type_c_directions",
+           "table_flux", "table_intensity", "symmetrise", "choose_symmetry", "candela_grid",
+           "far_field_accuracy", "ies_text", "ldt_text", "write_ies", "write_ldt",
+           "IES_FILE_GENERATION_SIMULATION"]
 
 #: Maximum luminous efficacy [lm/W] (555 nm), the factor from W to lm.
 LUMINOUS_EFFICACY = 683.0
@@ -59,6 +78,13 @@ IES_FILE_GENERATION_SIMULATION = "1.00010"
 #: Smallest angle step [deg]: 0.5° gives 361 × 721 directions, whose far-field evaluation
 #: holds (directions × cells) float64 temporaries of a few hundred MB for a 64×64 sensor.
 MIN_STEP = 0.5
+#: Symmetric forms a table can be written in, most symmetric first (module doc).
+SYMMETRIES = ("rotational", "quadrant", "bilateral", "bilateral-90")
+#: Values of the export's ``--symmetry`` option.
+SYMMETRY_CHOICES = ("auto", "none") + SYMMETRIES
+#: ``auto``: a symmetric form is taken when it lies within this many standard deviations
+#: of the full table at every node (a 5 σ excursion has probability 6e-7 per node).
+SYMMETRY_SIGMAS = 5.0
 _MAX_LINE = 256   # LM-63-2019: no line longer than 256 characters
 _LDT_TEXT = 78    # EULUMDAT text fields: at most 78 characters
 
@@ -130,18 +156,78 @@ def table_flux(gamma_deg, c_deg, candela) -> float:
     return float(wc @ np.asarray(candela, np.float64) @ _gamma_weights(np.asarray(gamma_deg, np.float64)))
 
 
+def _mirror_rows(n_c: int, kind: str) -> np.ndarray:
+    """Row index of the mirror image of each C row (n_c rows, the last = C 360° = row 0)
+    under the plane mirror ``bilateral`` (C → 360° − C) or ``bilateral-90`` (C → 180° − C)."""
+    m = n_c - 1
+    j = np.arange(n_c)
+    if kind == "bilateral":
+        return m - j
+    return np.mod(m // 2 - j, m)
+
+
+def _symmetry_fits(n_c: int, kind: str) -> bool:
+    """Whether the C grid (n_c − 1 steps over 360°) holds the planes ``kind`` is written
+    with: 180° for bilateral, 90° (and so 180°, 270°) for quadrant and bilateral-90."""
+    m = n_c - 1
+    return kind == "rotational" or (m % 2 == 0 if kind == "bilateral" else m % 4 == 0)
+
+
+def symmetrise(table: np.ndarray, kind: str) -> np.ndarray:
+    """The average of a full type C table (n_c, n_g), rows C = 0 … 360°, over the mirror
+    images of symmetry ``kind`` (:data:`SYMMETRIES`; ``none`` returns the table). The C
+    grid must hold the symmetry's planes (ConfigError otherwise)."""
+    t = np.asarray(table, np.float64)
+    if kind == "none":
+        return t.copy()
+    if kind not in SYMMETRIES:
+        raise ConfigError(f"--symmetry {kind!r}: expected one of {', '.join(SYMMETRY_CHOICES)}")
+    n_c = t.shape[0]
+    if not _symmetry_fits(n_c, kind):
+        need = "180" if kind == "bilateral" else "90"
+        raise ConfigError(f"--symmetry {kind}: the C step {360.0 / (n_c - 1):g}° must divide {need}°")
+    if kind == "rotational":
+        return np.broadcast_to(t[:-1].mean(axis=0), t.shape).copy()
+    if kind == "quadrant":
+        a = 0.5 * (t + t[_mirror_rows(n_c, "bilateral")])
+        return 0.5 * (a + a[_mirror_rows(n_c, "bilateral-90")])
+    return 0.5 * (t + t[_mirror_rows(n_c, kind)])
+
+
+def choose_symmetry(table: np.ndarray, std: np.ndarray | None, sigmas: float = SYMMETRY_SIGMAS) -> str:
+    """The most symmetric form (:data:`SYMMETRIES` order) whose :func:`symmetrise` lies
+    within ``sigmas`` × ``std`` (the standard deviation of each table value, same shape) of
+    ``table`` at every node, or ``none``; ``std`` None (no noise known) gives ``none``."""
+    if std is None:
+        return "none"
+    t = np.asarray(table, np.float64)
+    bound = sigmas * np.asarray(std, np.float64)
+    for kind in SYMMETRIES:
+        if _symmetry_fits(t.shape[0], kind) and np.all(np.abs(symmetrise(t, kind) - t) <= bound):
+            return kind
+    return "none"
+
+
 @dataclass(frozen=True, eq=False)
 class CandelaGrid:
     """A type C luminous intensity table computed from a model.
 
     gamma, c: angles [deg], (n_g,) 0…180 and (n_c,) 0…360 (C = 360° repeats C = 0°).
-    candela: (n_c, n_g) [cd], ≥ 0, clamped and renormalised (module doc).
+    candela: (n_c, n_g) [cd], ≥ 0, clamped and renormalised (module doc); the full table
+        even when ``symmetry`` is not ``none`` (then it is symmetric exactly).
     lumens: luminous flux of the table [lm] (:func:`table_flux`), = the signed table's.
     clipped_fraction: Φ⁻/(Φ⁺ + Φ⁻) of the signed table, in [0, 0.5).
-    conversion: the luminous conversion used (one line).
+    conversion: the luminous conversion or calibration used (one line).
     opening: (width along y, length along x, height) of the luminous opening [m]: the
         extent of the model's basis supports on S (height 0: S is a plane).
     source: what the table was computed from (for messages and file headers).
+    symmetry: ``none`` or one of :data:`SYMMETRIES`: the form the files are written in.
+    centre: (x, y, z) [m] of the centre of the luminous opening in the source frame, the
+        point the table's intensities are taken about (:func:`far_field_accuracy`).
+    std: (n_c, n_g) standard deviation [cd] of each value of the unsymmetrised table from
+        the model's coefficient noise, or None when no noise is known.
+    calibration_scale: the factor a photometric calibration applied on top of 683 lm/W × Y
+        (measured flux / the model's signed flux; 1 without calibration).
     """
 
     gamma: np.ndarray
@@ -152,6 +238,10 @@ class CandelaGrid:
     conversion: str
     opening: tuple[float, float, float]
     source: str = "model"
+    symmetry: str = "none"
+    centre: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    std: np.ndarray | None = field(default=None, repr=False)
+    calibration_scale: float = 1.0
 
     @property
     def peak(self) -> float:
@@ -166,29 +256,149 @@ class CandelaGrid:
         lower = table_flux(self.gamma[:k], self.c, self.candela[:, :k])
         return lower / self.lumens if self.lumens > 0 else 0.0
 
+    def stored_planes(self) -> np.ndarray:
+        """Indices of the C rows a file of this symmetry stores, in increasing C: rotational
+        [0]; quadrant 0…90°; bilateral 0…180°; bilateral-90 90…270°; none 0…360°."""
+        m = self.c.size - 1
+        return {"none": np.arange(m + 1), "rotational": np.arange(1), "quadrant": np.arange(m // 4 + 1),
+                "bilateral": np.arange(m // 2 + 1),
+                "bilateral-90": np.arange(m // 4, 3 * m // 4 + 1)}[self.symmetry]
 
-def candela_grid(model, gamma_step=2.5, c_step=5.0, *, source: str = "model") -> CandelaGrid:
+
+def table_intensity(grid: CandelaGrid, directions) -> np.ndarray:
+    """Intensity [cd] of ``grid`` toward source-frame ``directions`` (…, 3): bilinear in
+    (γ, C) on the full table (C = −φ, the type C frame of :func:`type_c_directions`),
+    the interpolation a photometric reader applies."""
+    w = np.asarray(directions, np.float64)
+    n = np.linalg.norm(w, axis=-1)
+    gam = np.degrees(np.arccos(np.clip(w[..., 2] / np.where(n > 0, n, 1.0), -1.0, 1.0)))
+    cc = np.mod(-np.degrees(np.arctan2(w[..., 1], w[..., 0])), 360.0)
+    g, c, t = grid.gamma, grid.c, grid.candela
+    i = np.clip(np.searchsorted(g, gam, side="right") - 1, 0, g.size - 2)
+    j = np.clip(np.searchsorted(c, cc, side="right") - 1, 0, c.size - 2)
+    a = (gam - g[i]) / (g[i + 1] - g[i])
+    b = (cc - c[j]) / (c[j + 1] - c[j])
+    return ((1 - b) * ((1 - a) * t[j, i] + a * t[j, i + 1]) + b * ((1 - a) * t[j + 1, i] + a * t[j + 1, i + 1]))
+
+
+def candela_grid(model, gamma_step=2.5, c_step=5.0, *, source: str = "model", symmetry: str = "none",
+                 coefficient_std: float | None = None, luminous_flux: float | None = None) -> CandelaGrid:
     """Luminous intensity of ``model`` (a :class:`nearfield.model.LightFieldModel`) on the
-    type C grid, from one vectorised ``far_field`` call over all directions. Negative
-    values are clamped and the table renormalised to the signed flux (module doc);
+    type C grid, from one vectorised ``far_field`` call over all directions.
+
+    symmetry: ``none``, ``auto`` or one of :data:`SYMMETRIES` (module doc); ``auto`` needs
+        ``coefficient_std``, the standard deviation of the model's coefficients (the process
+        report's noise), and falls back to ``none`` without it.
+    luminous_flux: a measured luminous flux [lm] the table is scaled to (calibration);
+        None: 683 lm/W × Y.
+
+    Negative values are clamped and the table renormalised to the signed flux (module doc);
     a model whose signed luminous flux is ≤ 0 raises FormatError."""
     gamma, c = angle_steps(gamma_step, c_step)
+    if symmetry not in SYMMETRY_CHOICES:
+        raise ConfigError(f"--symmetry {symmetry!r}: expected one of {', '.join(SYMMETRY_CHOICES)}")
+    if luminous_flux is not None and not (math.isfinite(luminous_flux) and luminous_flux > 0):
+        raise ConfigError(f"--luminous-flux {luminous_flux!r}: expected a measured flux > 0 lm")
     weights, conversion = luminous_weights(model.channels, source)
     dirs = type_c_directions(gamma, c)
     radiant = model.far_field(dirs.reshape(-1, 3))                 # (n_c·n_g, C) [W/sr]
     y = (radiant @ weights).reshape(dirs.shape[:2])               # [cd]
     y[-1] = y[0]                                                  # C = 360° is C = 0°
+    std = None
+    if coefficient_std is not None:
+        s = model.far_field_std(dirs.reshape(-1, 3), coefficient_std).reshape(dirs.shape[:2])
+        std = s * float(np.sqrt(np.sum(weights ** 2)))            # σ_Y² = Σ_c w_c² σ_c²
+        std[-1] = std[0]
+    kind = choose_symmetry(y, std) if symmetry == "auto" else symmetry
+    y = symmetrise(y, kind)
     pos, neg = np.maximum(y, 0.0), np.maximum(-y, 0.0)
     phi_pos, phi_neg = table_flux(gamma, c, pos), table_flux(gamma, c, neg)
     net = phi_pos - phi_neg
     if not (net > 0):
         raise FormatError(f"{source}: luminous flux of the far field is {net:.4g} lm "
                           f"(positive {phi_pos:.4g}, negative {phi_neg:.4g}): nothing to export")
-    candela = pos * (net / phi_pos)
-    (u_lo, u_hi), (v_lo, v_hi) = model.geometry.grid.support_box(model.basis.support)
+    scale, calib = net / phi_pos, 1.0
+    if luminous_flux is not None:
+        calib = luminous_flux / net
+        conversion = (f"calibrated to a measured luminous flux of {_num(luminous_flux)} lm (model "
+                      f"{_num(net)} lm by {conversion}, scaled by {luminous_flux / net:.6g})")
+        scale = luminous_flux / phi_pos
+        if std is not None:
+            std = std * (luminous_flux / net)
+    candela = pos * scale
+    geo = model.geometry
+    (u_lo, u_hi), (v_lo, v_hi) = geo.grid.support_box(model.basis.support)
     return CandelaGrid(gamma, c, candela, table_flux(gamma, c, candela),
                        phi_neg / (phi_pos + phi_neg), conversion,
-                       (float(v_hi - v_lo), float(u_hi - u_lo), 0.0), source)
+                       (float(v_hi - v_lo), float(u_hi - u_lo), 0.0), source, kind,
+                       (0.5 * float(u_lo + u_hi), 0.5 * float(v_lo + v_hi), float(geo.z_s)), std, calib)
+
+
+@dataclass(frozen=True)
+class PlaneAccuracy:
+    """The table's far-field illuminance against the model's irradiance on one plane.
+
+    label: what the plane is (``5 x opening``, ``dataset plane 0`` …).
+    z: the plane's height [m] in the source frame; distance: z − the opening's z [m].
+    rel_l2: ‖E_table − E_model‖₂ / ‖E_model‖₂ over the plane's points (luminous, lx).
+    points: number of points compared.
+    """
+
+    label: str
+    z: float
+    distance: float
+    rel_l2: float
+    points: int
+
+
+def _plane_points(centre, z: float, half: float, n: int) -> np.ndarray:
+    x = np.linspace(-half, half, n)
+    X, Y = np.meshgrid(centre[0] + x, centre[1] + x, indexing="ij")
+    return np.stack([X, Y, np.full_like(X, z)], axis=-1).reshape(-1, 3)
+
+
+def far_field_accuracy(model, grid: CandelaGrid, *, multiples=(5.0, 10.0), planes=(), n: int = 25,
+                       max_angle: float = 60.0) -> list[PlaneAccuracy]:
+    """Relative L2 error of the point-source illuminance of ``grid``, E = I(ω)·cosθ/r² with
+    the source at ``grid.centre``, against ``model.irradiance`` (luminous: the same channel
+    weights and calibration as the table) on planes z = const facing the source (normal −z).
+
+    multiples: planes at that many × the opening's largest dimension above the opening,
+        each an n × n square of points centred on the axis out to the beam's edge: the
+        largest γ at which the table reaches 1e-3 of its peak, one γ step beyond, at most
+        ``max_angle`` degrees (a flat plane samples a beam up to about 60° off its axis).
+    planes: further planes as dicts with ``z``, ``origin`` (x0, y0), ``pitch`` (px, py) and
+        ``shape`` (nx, ny) [m] in the source frame (a dataset's truth planes): cell centres;
+        a ``label`` key names them.
+    """
+    weights, _ = luminous_weights(model.channels, grid.source)
+    weights = weights * grid.calibration_scale
+    cx, cy, cz = grid.centre
+    size = max(grid.opening[0], grid.opening[1])
+    lit = np.flatnonzero(np.max(grid.candela, axis=0) >= 1e-3 * grid.peak)
+    step = float(grid.gamma[1] - grid.gamma[0])
+    edge = min(max_angle, float(grid.gamma[lit[-1]]) + step if lit.size else max_angle)
+    todo = []
+    for k in multiples:
+        dz = float(k) * size
+        pts = _plane_points((cx, cy), cz + dz, dz * math.tan(math.radians(edge)), n)
+        todo.append((f"{float(k):g} x opening", cz + dz, pts))
+    for q, pl in enumerate(planes):
+        (x0, y0), (px, py), (nx, ny) = pl["origin"], pl["pitch"], pl["shape"]
+        X, Y = np.meshgrid(x0 + (np.arange(nx) + 0.5) * px, y0 + (np.arange(ny) + 0.5) * py, indexing="ij")
+        pts = np.stack([X, Y, np.full_like(X, float(pl["z"]))], axis=-1).reshape(-1, 3)
+        todo.append((pl.get("label", f"plane {q}"), float(pl["z"]), pts))
+    out = []
+    for label, z, pts in todo:
+        rel = pts - np.array([cx, cy, cz])
+        r2 = np.sum(rel ** 2, axis=1)
+        far = table_intensity(grid, rel) * (rel[:, 2] / np.sqrt(r2)) / r2
+        far = np.where(rel[:, 2] > 0, far, 0.0)
+        near = model.irradiance(pts, np.array([0.0, 0.0, -1.0])) @ weights
+        den = float(np.linalg.norm(near))
+        err = float(np.linalg.norm(far - near) / den) if den > 0 else float("inf")
+        out.append(PlaneAccuracy(label, z, z - cz, err, int(pts.shape[0])))
+    return out
 
 
 # -- text formatting --------------------------------------------------------------------
@@ -243,8 +453,9 @@ def _file_info(grid: CandelaGrid) -> str:
             f"far-field intensity of the model (closed form), type C, gamma 0 along the source's "
             f"+z axis, C 0 along +x, C 90 along -y. Luminous conversion: {grid.conversion}. "
             f"Negative lobes clamped at 0 and the table rescaled to the signed flux; clipped "
-            f"fraction {grid.clipped_fraction:.3g} of the absolute flux. Far-field data: valid "
-            f"beyond about 5-10 x the luminous opening.")
+            f"fraction {grid.clipped_fraction:.3g} of the absolute flux. Symmetry: {grid.symmetry}"
+            f"{' (the full table averaged over its mirror images)' if grid.symmetry != 'none' else ''}. "
+            f"Far-field data: valid beyond about 5-10 x the luminous opening.")
 
 
 def _date(issue_date) -> str:
@@ -254,7 +465,10 @@ def _date(issue_date) -> str:
 
 def ies_text(grid: CandelaGrid, *, luminaire: str = "near-field model", manufacturer: str = "nearfield",
              catalogue: str = "", test: str = "", issue_date=None, input_watts: float = 0.0) -> str:
-    """The IES LM-63-2019 file of ``grid`` (absolute photometry, type C, metres)."""
+    """The IES LM-63-2019 file of ``grid`` (absolute photometry, type C, metres). The
+    horizontal angles are the planes of ``grid.symmetry`` (:meth:`CandelaGrid.stored_planes`:
+    0; 0–90; 0–180; 90–270; 0–360). User keywords (LM-63-2019: names starting with ``_``):
+    ``[_CLIPPEDFRACTION]`` the clipped fraction, ``[_SYMMETRY]`` the form written."""
     if not (math.isfinite(input_watts) and input_watts >= 0):
         raise ConfigError(f"input watts {input_watts!r}: must be a finite number ≥ 0 (0: unknown)")
     name = Path(grid.source).name
@@ -269,14 +483,17 @@ def ies_text(grid: CandelaGrid, *, luminaire: str = "near-field model", manufact
     out = ["IES:LM-63-2019"]
     for k, v in keys:
         out.extend(_keyword_lines(k, v))
+    out.extend(_keyword_lines("_CLIPPEDFRACTION", f"{grid.clipped_fraction:.6g}"))
+    out.extend(_keyword_lines("_SYMMETRY", grid.symmetry))
     out.append("TILT=NONE")
     w, l, h = grid.opening
-    out.append(" ".join(["1", "-1", "1", str(grid.gamma.size), str(grid.c.size), "1", "2",
+    rows = grid.stored_planes()
+    out.append(" ".join(["1", "-1", "1", str(grid.gamma.size), str(rows.size), "1", "2",
                          _num(w), _num(l), _num(h)]))
     out.append(f"1 {IES_FILE_GENERATION_SIMULATION} {_num(input_watts)}")
     out.extend(_wrap(grid.gamma))
-    out.extend(_wrap(grid.c))
-    for row in grid.candela:
+    out.extend(_wrap(grid.c[rows]))
+    for row in grid.candela[rows]:
         out.extend(_wrap(row))
     return "\n".join(out) + "\n"
 
@@ -289,10 +506,14 @@ def _ldt_fixed(x: float) -> str:
 def ldt_text(grid: CandelaGrid, *, company: str = "nearfield", luminaire: str = "near-field model",
              luminaire_number: str = "", report: str = "", issue_date=None,
              input_watts: float = 0.0) -> str:
-    """The EULUMDAT file of ``grid``: symmetry 0 (all C planes 0 … 360 − ΔC), one lamp set
-    whose flux is the table's lumens, LORL 100 %, intensities in cd/klm, lengths in mm.
-    The direct ratios for the room indices (CIE 52 utilisation tables) are written as 0:
-    they are not computed here, and lighting software derives them from the distribution."""
+    """The EULUMDAT file of ``grid``: Mc = 360/ΔC planes with every C angle listed and
+    the planes of ``grid.symmetry`` stored (Isym 0: C0 … C(360 − ΔC); 1: C0 alone, type
+    indicator 1; 2: C0 … C180; 3: C270 … C360 … C90 (EULUMDAT's Mc1 = 3·Mc/4 + 1 …
+    Mc1 + Mc/2); 4: C0 … C90), one lamp set whose flux is the table's lumens, LORL 100 %,
+    intensities in cd/klm, lengths in mm. The measurement report line (line 8) carries the
+    clipped fraction and the conversion. The direct ratios for the room indices (CIE 52
+    utilisation tables) are written as 0: they are not computed here, and lighting
+    software derives them from the distribution."""
     if not (math.isfinite(input_watts) and input_watts >= 0):
         raise ConfigError(f"input watts {input_watts!r}: must be a finite number ≥ 0 (0: unknown)")
     mc, ng = grid.c.size - 1, grid.gamma.size
@@ -301,11 +522,13 @@ def ldt_text(grid: CandelaGrid, *, company: str = "nearfield", luminaire: str = 
     name = Path(grid.source).name
     text = lambda s, what: _one_line(s, what, _LDT_TEXT)  # noqa: E731
     auto = lambda s: " ".join(str(s).split())[:_LDT_TEXT].rstrip()  # noqa: E731  (generated: cut to fit)
+    isym = {"none": 0, "rotational": 1, "bilateral": 2, "bilateral-90": 3, "quadrant": 4}[grid.symmetry]
     lines = [auto(f"{company} / computed from {name}"),
-             "3",            # Ityp: point source, no rotational symmetry assumed
-             "0",            # Isym: no symmetry, every C plane given
+             "1" if isym == 1 else "3",  # Ityp: point source, rotationally symmetric or not
+             str(isym),
              str(mc), _ldt_fixed(dc), str(ng), _ldt_fixed(dg),
-             text(report, "report") if report else auto(f"nearfield far field; {grid.conversion}"),
+             text(report, "report") if report else
+             auto(f"clipped fraction {grid.clipped_fraction:.3g}; {grid.conversion}"),
              text(luminaire, "luminaire name"),
              text(luminaire_number, "luminaire number") if luminaire_number else auto(Path(name).stem),
              Path(name).stem[:8] or "model",
@@ -323,7 +546,11 @@ def ldt_text(grid: CandelaGrid, *, company: str = "nearfield", luminaire: str = 
     lines += ["0"] * 10                                          # direct ratios (see above)
     lines += [_ldt_fixed(x) for x in grid.c[:-1]]
     lines += [_ldt_fixed(x) for x in grid.gamma]
-    per_klm = grid.candela[:-1] * (1000.0 / grid.lumens)
+    if isym == 3:
+        rows = np.mod(3 * mc // 4 + np.arange(mc // 2 + 1), mc)   # C270 … C360 = C0 … C90
+    else:
+        rows = grid.stored_planes()[:mc]
+    per_klm = grid.candela[rows] * (1000.0 / grid.lumens)
     lines += [_ldt_fixed(x) for x in per_klm.ravel()]
     return "\r\n".join(lines) + "\r\n"
 
