@@ -45,7 +45,8 @@ from nearfield.render.gl.orbit import load_camera_path
 from nearfield.render.gl.renderer import GLOptions
 from nearfield.render.gl.viewer import Viewer, has_display, start_gui_import
 from nearfield.render.mitsuba_render import check_image, compare, write_render
-from nearfield.render.scene import load_scene
+from nearfield.render.scene import light_matrix, load_scene
+from nearfield.render.xml_scene import XmlScene, is_xml_scene
 
 from .cli_export import export_command
 from .cli_targets import targets as targets_command
@@ -401,7 +402,20 @@ RENDER_SUPERSAMPLE = 4
 @main.command(context_settings=CONTEXT)
 @click.argument("model", type=click.Path(dir_okay=False, path_type=Path))
 @click.option("--scene", "scene_path", required=True, type=click.Path(dir_okay=False, path_type=Path),
-              help="Scene file (TOML: [camera], [light], [[objects]]).")
+              help="Scene file: TOML ([camera], [light], [[objects]]) or a Mitsuba 3 XML scene (*.xml, "
+                   "--backend mitsuba; the model replaces --emitter-id or is added, docs/mitsuba.md).")
+@click.option("--emitter-id", default=None, metavar="ID",
+              help="XML scene: the emitter the model replaces (one on a shape goes with its shape); "
+                   "default: the model is added.")
+@click.option("--to-world", "to_world", default=None, metavar="16 NUMBERS",
+              help="XML scene: the model's rigid pose, model frame -> world, a 4x4 matrix row by row "
+                   "(commas or spaces). Default: the replaced point/spot/projector light's frame.")
+@click.option("--position", default=None, metavar="X,Y,Z",
+              help="XML scene: the model's origin [scene units] (with --look-at; instead of --to-world).")
+@click.option("--look-at", "look_at", default=None, metavar="X,Y,Z",
+              help="XML scene: a point on the model's +z axis (its main emission axis).")
+@click.option("--up", default=None, metavar="X,Y,Z",
+              help="XML scene: where the model's +y points (default 0,1,0).")
 @click.option("--backend", default="mitsuba", show_default=True, type=click.Choice(list(backend_names())),
               help="Renderer.")
 @click.option("--integrator", default="path", show_default=True,
@@ -429,13 +443,28 @@ RENDER_SUPERSAMPLE = 4
               help="--backend gl: the one-pass renderer or the seed's multi-pass baseline.")
 @click.option("-o", "--output", required=True, type=click.Path(dir_okay=False, path_type=Path),
               help="Image (.exr; a tone-mapped .png preview is written beside it).")
-def render(model, scene_path, backend, integrator, spp, max_depth, seed, variant, truth,
-           recorded_only, compare_path, gl_options, gl_renderer, output):
+def render(model, scene_path, emitter_id, to_world, position, look_at, up, backend, integrator, spp,
+           max_depth, seed, variant, truth, recorded_only, compare_path, gl_options, gl_renderer, output):
     """Render a scene lit by a light-field model (EXR + PNG preview).
 
     --backend mitsuba: global illumination (--integrator, --spp, --max-depth). --backend gl:
     direct lighting on the GPU (EGL headless without a display), deterministic; its
-    approximations are set with --option (compare with Mitsuba at --max-depth 2)."""
+    approximations are set with --option (compare with Mitsuba at --max-depth 2).
+
+    A Mitsuba 3 XML scene (--scene FILE.xml, --backend mitsuba) is rendered from its first
+    sensor with --integrator and --max-depth; the model replaces the emitter --emitter-id
+    or is added, at --to-world or --position/--look-at/--up (default: the replaced point,
+    spot or projector light's own frame)."""
+    xml = is_xml_scene(scene_path)
+    pose = _render_pose(to_world, position, look_at, up)
+    if not xml and (emitter_id is not None or pose is not None):
+        raise ConfigError("--emitter-id, --to-world, --position, --look-at and --up place the model in a "
+                          f"Mitsuba XML scene; {scene_path} is TOML, whose [light] table places it")
+    if xml and backend != "mitsuba":
+        raise ConfigError(f"{scene_path}: a Mitsuba XML scene renders with --backend mitsuba only; "
+                          "the GPU renderer reads TOML scenes")
+    if xml and truth is not None:
+        raise ConfigError(f"--truth renders the dataset's source in a TOML scene; {scene_path} is Mitsuba XML")
     opts = None
     if backend == "gl":
         # an offline frame is judged against Mitsuba's box-filtered pixels: 4×4 sub-pixels by
@@ -449,18 +478,18 @@ def render(model, scene_path, backend, integrator, spp, max_depth, seed, variant
         raise ConfigError("--truth and --compare both name a reference; give one")
     if output.suffix.lower() != ".exr":
         raise ConfigError(f"{output}: the render is written as OpenEXR; name it *.exr")
-    scene = load_scene(scene_path)
+    scene = XmlScene(scene_path, emitter_id, pose) if xml else load_scene(scene_path)
     ref = None
     if compare_path is not None:
         ref = np.asarray(read_image(compare_path), np.float64)[..., :3]
-        c = scene.camera
-        if ref.shape != (c.height, c.width, 3):
-            raise ConfigError(f"{compare_path}: {ref.shape[1]}×{ref.shape[0]} pixels, the scene's "
-                              f"camera renders {c.width}×{c.height}")
+        if not xml:
+            _render_check_reference(compare_path, ref, scene.camera.width, scene.camera.height)
     kw = dict(integrator=integrator, spp=spp, max_depth=max_depth, seed=seed, variant=variant)
     t0 = time.perf_counter()
     img, how = _render(backend, model, scene, RenderOptions(spp, integrator, max_depth, opts or (), variant),
                        seed, gl_renderer)
+    if xml and ref is not None:         # the film's size is known once the scene is loaded
+        _render_check_reference(compare_path, ref, img.shape[1], img.shape[0])
     if truth is not None:   # before the first write: a broken truth dataset leaves nothing behind
         ref = render_truth(truth, scene, progress=_progress_bar("render truth", unit="pass"),
                            recorded_only=recorded_only, **kw)
@@ -472,8 +501,9 @@ def render(model, scene_path, backend, integrator, spp, max_depth, seed, variant
         files += write_render(ref, output.with_name(f"{output.stem}_truth.exr"))
     seconds = time.perf_counter() - t0
     lum = img @ np.array([0.2126, 0.7152, 0.0722])
-    click.echo(f"scene             {scene_path}, {scene.triangle_count()} triangles, "
-               f"{scene.camera.width}×{scene.camera.height} px\n"
+    where = (f"{scene_path} (Mitsuba XML, the model {'replaces ' + repr(emitter_id) if emitter_id else 'added'})"
+             if xml else f"{scene_path}, {scene.triangle_count()} triangles")
+    click.echo(f"scene             {where}, {img.shape[1]}×{img.shape[0]} px\n"
                f"render            {how}, {seconds:.1f} s\n"
                f"radiance          mean {lum.mean():.4g}, max {lum.max():.4g}\n"
                f"files             {', '.join(str(f) for f in files)}")
@@ -483,6 +513,48 @@ def render(model, scene_path, backend, integrator, spp, max_depth, seed, variant
         write_image(err_path, err.astype(np.float32), channel_names=("R", "G", "B"))
         click.echo(f"error image       {err_path}")
         click.echo(f"relative L2 error {rel:.4%}")
+
+
+def _render_check_reference(path, ref, width: int, height: int) -> None:
+    """ConfigError unless the --compare image has the render's size."""
+    if ref.shape != (height, width, 3):
+        raise ConfigError(f"{path}: {ref.shape[1]}×{ref.shape[0]} pixels, the scene's "
+                          f"camera renders {width}×{height}")
+
+
+def _render_numbers(option: str, text: str, n: int) -> np.ndarray:
+    """``n`` finite numbers from an option's text (commas and/or spaces between them)."""
+    parts = [p for p in re.split(r"[,\s]+", text.strip()) if p]
+    try:
+        values = np.array([float(p) for p in parts])
+    except ValueError:
+        raise ConfigError(f"{option} {text!r}: expected {n} numbers") from None
+    if values.size != n or not np.all(np.isfinite(values)):
+        raise ConfigError(f"{option} {text!r}: expected {n} finite numbers, got {values.size}")
+    return values
+
+
+def _render_pose(to_world, position, look_at, up):
+    """The model's pose in an XML scene (4×4) from --to-world or --position/--look-at/--up;
+    None when none is given."""
+    if to_world is not None:
+        if position is not None or look_at is not None or up is not None:
+            raise ConfigError("give either --to-world or --position/--look-at/--up, not both")
+        return _render_numbers("--to-world", to_world, 16).reshape(4, 4)
+    if position is None and look_at is None:
+        if up is not None:
+            raise ConfigError("--up orients a model placed with --position and --look-at; add them")
+        return None
+    if position is None or look_at is None:
+        raise ConfigError("--position and --look-at place the model together; give both")
+    p = _render_numbers("--position", position, 3)
+    forward = _render_numbers("--look-at", look_at, 3) - p
+    if not np.linalg.norm(forward) > 0:
+        raise ConfigError(f"--look-at {look_at}: equals --position")
+    try:
+        return light_matrix(p, forward, _render_numbers("--up", up, 3) if up is not None else (0.0, 1.0, 0.0))
+    except ConfigError:
+        raise ConfigError(f"--up {up or '0,1,0'}: parallel to the model's emission axis (--look-at - --position)") from None
 
 
 def _render(name: str, model_path, scene, options, seed: int, gl_renderer: str):

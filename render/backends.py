@@ -7,7 +7,9 @@ float64 linear radiance and the wall-clock seconds of what the back end times (a
 Mitsuba render; a GL frame) — and leaves :attr:`~RenderBackend.last_cpu_s` (process CPU
 seconds of that span, :func:`cpu_seconds`) and :attr:`~RenderBackend.last_description` (one
 line: what was rendered and how) beside it. :func:`create_backend` makes one by name; the
-command line, the demo and the study all render through it.
+command line, the demo and the study all render through it. A Mitsuba XML scene
+(:class:`~nearfield.render.xml_scene.XmlScene`) renders with ``mitsuba`` only; ``gl``
+refuses it in one line.
 """
 from __future__ import annotations
 
@@ -25,6 +27,7 @@ from nearfield.errors import BackendError, ConfigError, NearfieldError
 from nearfield.modelfile import load_model
 
 from . import mitsuba_render
+from .xml_scene import XmlScene, is_xml_scene
 
 __all__ = ["RenderOptions", "RenderBackend", "MitsubaBackend", "GLBackend", "BACKENDS",
            "backend_names", "create_backend", "cpu_seconds"]
@@ -167,6 +170,10 @@ class GLBackend(RenderBackend):
         """(image, static-light ms per frame, moving-light ms per frame — empty unless
         ``moving``): FrameTimings.total_ms of ``frames`` frames after ``warmup``; a moving
         light redoes the shadow maps every frame (``invalidate_shadows``)."""
+        if isinstance(scene, XmlScene) or (isinstance(scene, (str, Path)) and is_xml_scene(scene)):
+            where = scene.path if isinstance(scene, XmlScene) else scene
+            raise ConfigError(f"{where}: a Mitsuba XML scene renders with the mitsuba back end only "
+                              "(--backend mitsuba); the GPU renderer reads TOML scenes")
         _, R, B = _gl_modules()
         cls = B.SeedBaselineRenderer if self.renderer == "baseline" else R.GLRenderer
         opts = self.options(gl)

@@ -21,12 +21,12 @@ and :func:`emitter_xml` the same as a Mitsuba 3 XML ``<shape>`` element. Written
 the rectangle must be the support rectangle in the emitter's frame (its four corners at
 ``to_world @ (centre ± half, z_s)``, :func:`support_rectangle`): the emitter evaluates the
 model at the hit point and samples its own rectangle, so a smaller shape loses light and a
-larger one disagrees with the emitter's sampling. The emitter checks this
-(:func:`shape_problem`, to float32 rounding): :func:`check_scene` after loading, and the
-emitter itself, from the shape's bounding box, the first time a render traces it (a Python
-emitter does not see its shape before then in Mitsuba 3.9: ``set_shape`` is not
-dispatched to Python). Either is a one-line :class:`~nearfield.errors.ConfigError` giving
-both extents.
+larger one disagrees with the emitter's sampling. :func:`check_scene` checks it after
+loading (:func:`shape_problem`, to float32 rounding; :func:`nearfield.mitsuba.load_scene`
+and the render stage call it): a one-line :class:`~nearfield.errors.ConfigError` giving
+both extents. The emitter cannot check by itself in Mitsuba 3.9: ``set_shape`` is not
+dispatched to Python, and while a render traces it, Dr.Jit traces every live emitter of
+the variant, whose shapes (held by a plain pointer) may be gone.
 
 Variants (:func:`supports_variant`): the JIT variants with RGB or monochrome spectra,
 ``llvm_ad_rgb``, ``cuda_ad_rgb``, ``llvm_ad_mono``, ``cuda_ad_mono`` (mono: the luminance
@@ -378,11 +378,11 @@ def _colour_map(model: LightFieldModel) -> list[int]:
 # the shape the emitter is attached to
 # --------------------------------------------------------------------------------------
 
-#: float32 unit round-off: the rectangle's to_world and the shape's bounding box are float32
+#: float32 unit round-off: the rectangle's to_world and the emitter's frame are float32
 _EPS32 = 2.0 ** -24
 #: round-off units allowed per coordinate: a corner is 3 products and 3 sums of float32
-#: numbers (≤ 6 roundings), made twice (the shape, the emitter's own rectangle) and
-#: compared (16 > 2·6 with room for the bounding box's own rounding)
+#: numbers (≤ 6 roundings), made twice (the shape's matrix, the emitter's frame) and
+#: compared (16 > 2·6, with room for the change to the model frame)
 _ROUNDINGS = 16
 
 
@@ -403,15 +403,14 @@ def _support_corners(model: LightFieldModel, frame: np.ndarray) -> np.ndarray:
 
 
 def shape_problem(model: LightFieldModel, frame: np.ndarray, shape_class: str | None,
-                  shape_to_world=None, bbox=None) -> str | None:
+                  shape_to_world=None) -> str | None:
     """None when the shape fits the model, else one line (without the plugin's name) giving
     both extents. ``frame``: the emitter's rigid model → world; ``shape_class``: Mitsuba's
-    class name of the shape (None: no shape); ``shape_to_world``: the rectangle's 4×4
-    (corners compared in the model frame); ``bbox``: else its world (min, max) corners,
-    compared with the support rectangle's world bounding box. Tolerance: float32 round-off
-    (:data:`_ROUNDINGS` units of 2⁻²⁴ of the largest coordinate)."""
+    class name of the shape (None: no shape); ``shape_to_world``: the rectangle's 4×4,
+    whose corners are compared with the support rectangle's in the model frame. Tolerance:
+    float32 round-off (:data:`_ROUNDINGS` units of 2⁻²⁴ of the largest coordinate)."""
     cu, cv, hu, hv = support_rectangle(model)
-    lo_s, hi_s = (cu - hu, cv - hv), (cu + hu, cv + hv)
+    lo_s, hi_s = np.array([cu - hu, cv - hv]), np.array([cu + hu, cv + hv])
     need = (f"the support rectangle u × v = {_extent_text(lo_s, hi_s)} m at z_s = "
             f"{model.geometry.z_s:.7g} m of the model frame")
     if shape_class is None:
@@ -419,32 +418,22 @@ def shape_problem(model: LightFieldModel, frame: np.ndarray, shape_class: str | 
     if shape_class != "Rectangle":
         return f"is attached to a {shape_class}; it needs a rectangle: {need}"
     corners = _support_corners(model, frame)
-    if shape_to_world is not None:
-        T = np.asarray(shape_to_world, np.float64).reshape(4, 4)
-        unit = np.array([[a, b, 0.0, 1.0] for a in (-1, 1) for b in (-1, 1)])
-        world = (T @ unit.T).T[:, :3]
-        tol = _tolerance(world, corners)
-        local = (np.linalg.inv(frame) @ np.c_[world, np.ones(4)].T).T[:, :3]
-        lo, hi = local[:, :2].min(axis=0), local[:, :2].max(axis=0)
-        box = np.array([[x, y] for x in (lo[0], hi[0]) for y in (lo[1], hi[1])])
-        on_plane = np.all(np.abs(local[:, 2] - model.geometry.z_s) <= tol)
-        aligned = all(np.min(np.max(np.abs(box - p), axis=1)) <= tol for p in local[:, :2])
-        if not on_plane:
-            return (f"has its rectangle at z = {local[:, 2].min():.7g}..{local[:, 2].max():.7g} m "
-                    f"of the model frame; it needs {need}")
-        if not aligned:
-            return f"has a rectangle turned against the model's u, v axes; it needs {need}"
-        if np.any(np.abs(lo - lo_s) > tol) or np.any(np.abs(hi - hi_s) > tol):
-            short = np.any(lo > np.asarray(lo_s) + tol) or np.any(hi < np.asarray(hi_s) - tol)
-            return (f"has a rectangle u × v = {_extent_text(lo, hi)} m; it needs {need} "
-                    f"({'light outside the rectangle is lost' if short else 'the rectangle is larger than the light'})")
-        return None
-    lo, hi = (np.asarray(x, np.float64) for x in bbox)
-    lo_w, hi_w = corners.min(axis=0), corners.max(axis=0)
-    tol = _tolerance(lo, hi, lo_w, hi_w)
-    if np.any(np.abs(lo - lo_w) > tol) or np.any(np.abs(hi - hi_w) > tol):
-        return (f"has a rectangle whose world bounding box is {_extent_text(lo, hi)} m; it needs {need}, "
-                f"whose world bounding box is {_extent_text(lo_w, hi_w)} m")
+    T = np.asarray(shape_to_world, np.float64).reshape(4, 4)
+    unit = np.array([[a, b, 0.0, 1.0] for a in (-1, 1) for b in (-1, 1)])
+    world = (T @ unit.T).T[:, :3]
+    tol = _tolerance(world, corners)
+    local = (np.linalg.inv(frame) @ np.c_[world, np.ones(4)].T).T[:, :3]
+    lo, hi = local[:, :2].min(axis=0), local[:, :2].max(axis=0)
+    box = np.array([[x, y] for x in (lo[0], hi[0]) for y in (lo[1], hi[1])])
+    if not np.all(np.abs(local[:, 2] - model.geometry.z_s) <= tol):
+        return (f"has its rectangle at z = {local[:, 2].min():.7g}..{local[:, 2].max():.7g} m "
+                f"of the model frame; it needs {need}")
+    if not all(np.min(np.max(np.abs(box - p), axis=1)) <= tol for p in local[:, :2]):
+        return f"has a rectangle turned against the model's u, v axes; it needs {need}"
+    if np.any(np.abs(lo - lo_s) > tol) or np.any(np.abs(hi - hi_s) > tol):
+        short = np.any(lo > lo_s + tol) or np.any(hi < hi_s - tol)
+        return (f"has a rectangle u × v = {_extent_text(lo, hi)} m; it needs {need} "
+                f"({'light outside the rectangle is lost' if short else 'the rectangle is larger than the light'})")
     return None
 
 
@@ -509,7 +498,6 @@ def _define(mi, Base):
             self.n_c = model.n_channels
             self.cmap = _colour_map(model)
             self.mono = mi.variant().endswith("_mono")
-            self._shape_checked = False
             self.nb = int(np.ceil(2 * b.support)) + 2
             self.support = b.support
             self.breaks = [float(x) for x in b.breaks]
@@ -564,27 +552,6 @@ def _define(mi, Base):
             # basis inverse CDF bracket table
             tab = b.inverse_cdf(np.linspace(0.0, 1.0, _TABLE))
             self._icdf = Float(tab.astype(np.float32))
-
-        # -- the shape -----------------------------------------------------------------
-        def _check_shape(self):
-            """ConfigError (one line) unless the shape is the support rectangle: from its
-            world bounding box (scalar, readable while a render traces this emitter, where
-            the rectangle's JIT to_world cannot be read), once per emitter. Only while Dr.Jit
-            records symbolic code (a render's loops and calls: its scene, so the shape, is
-            alive); the emitter holds its shape by a plain pointer, which an emitter called
-            directly may have outlived."""
-            if self._shape_checked or not dr.flag(dr.JitFlag.SymbolicScope):
-                return
-            shape = self.get_shape()
-            name = None if shape is None else shape.class_name()
-            bbox = None
-            if name == "Rectangle":
-                bb = shape.bbox()
-                bbox = ([float(x) for x in bb.min], [float(x) for x in bb.max])
-            problem = shape_problem(self.model, self.frame_np, name, bbox=bbox)
-            if problem is not None:
-                raise ConfigError(f"{PLUGIN_NAME} (model {self.model_name}) {problem}")
-            self._shape_checked = True
 
         # -- frames --------------------------------------------------------------------
         def _axis(self, a):
@@ -733,7 +700,6 @@ def _define(mi, Base):
             return p * self._inv_h2
 
         def sample_direction(self, it, sample, active=True):
-            self._check_shape()
             x = self._to_local_p(it.p)
             probs = self._measure_probs(x)
             U = Float(sample.x)
@@ -758,7 +724,6 @@ def _define(mi, Base):
             return ds, dr.select(ok, L / dr.maximum(ds.pdf, 1e-30), 0.0)
 
         def pdf_direction(self, it, ds, active=True):
-            self._check_shape()
             x = self._to_local_p(it.p)
             y = self._to_local_p(ds.p)
             cos = -dr.dot(ds.d, self._axis(2))
@@ -767,17 +732,14 @@ def _define(mi, Base):
             return dr.select(ok, pA * ds.dist * ds.dist / dr.maximum(cos, 1e-30), 0.0)
 
         def eval_direction(self, it, ds, active=True):
-            self._check_shape()
             ok = active & (-dr.dot(ds.d, self._axis(2)) > 0)
             return self._radiance_world(ds.p, -ds.d, ok)
 
         # -- surface interface --------------------------------------------------------------
         def eval(self, si, active=True):
-            self._check_shape()
             return self._radiance_world(si.p, si.to_world(si.wi), active)
 
         def sample_position(self, time, sample, active=True):
-            self._check_shape()
             cu, cv, hu, hv = self._rect
             u = cu + (2.0 * sample.x - 1.0) * hu
             v = cv + (2.0 * sample.y - 1.0) * hv
@@ -786,7 +748,6 @@ def _define(mi, Base):
             return ps, dr.select(active, mi.Float(self._area), 0.0)
 
         def pdf_position(self, ps, active=True):
-            self._check_shape()
             return dr.select(active, dr.rcp(mi.Float(self._area)), 0.0)
 
         def sample_ray_local(self, sample1, sample2, sample3):
@@ -843,7 +804,6 @@ def _define(mi, Base):
             return u, v, s, t, w
 
         def sample_ray(self, time, sample1, sample2, sample3, active=True):
-            self._check_shape()
             u, v, s, t, w = self.sample_ray_local(sample1, sample2, sample3)
             d = dr.normalize(self._to_world_v(mi.Vector3f(s - u, t - v, self._d)))
             ray = self.spawn_ray(self._to_world_p(u, v), self._axis(2), d, time)
@@ -851,7 +811,6 @@ def _define(mi, Base):
             return ray, dr.select(active, weight, 0.0)
 
         def sample_wavelengths(self, si, sample, active=True):
-            self._check_shape()
             # the particle tracer passes the world direction toward the sensor in si.wi
             return self.no_wavelengths(), self._radiance_world(si.p, dr.normalize(si.wi), active)
 

@@ -5,6 +5,10 @@ lights, e.g. the synthetic source it was measured from (DESIGN §8).
   placed at the scene's light pose (``scene.light`` = model frame → world, applied after the
   model's own pose). The model's S rectangle gets a black BSDF (like the housing of the truth
   source), so it absorbs what falls back on it.
+* :func:`render_model` of an :class:`~nearfield.render.xml_scene.XmlScene` — a Mitsuba 3
+  XML scene file in which the model replaces (or is added beside) an emitter
+  (:mod:`nearfield.render.xml_scene`), rendered from its sensor 0 with the integrator
+  given here.
 * :func:`render_lights` — the same scene lit by any light entries (the orchestration
   layer's true-source render, :mod:`nearfield.app.truth_render`, passes the synthetic
   source's), with the same passes, seeds and checks.
@@ -37,11 +41,12 @@ from nearfield.errors import ConfigError, NumericalError
 from nearfield.geometry import FLOAT32_MAX
 from nearfield.io import write_image
 from nearfield.limits import check_memory
-from nearfield.mitsuba_emitter import black_bsdf, load_scene_dict
+from nearfield.mitsuba_emitter import black_bsdf
 from nearfield.seeds import pass_seed
 
 from .emitter import emitter_dict
 from .scene import Scene, load_scene
+from .xml_scene import XmlScene, film_size, load_checked, load_xml, xml_scene_dict
 
 __all__ = ["render_model", "render_lights", "scene_dict", "as_scene", "check_arguments", "compare",
            "write_render", "check_image", "tonemap_srgb", "INTEGRATORS", "PASS_SPP"]
@@ -51,9 +56,14 @@ INTEGRATORS = ("path", "volpath", "ptracer")
 PASS_SPP = 64
 
 
-def as_scene(scene) -> Scene:
-    """``scene`` itself if it is a :class:`Scene`, else the scene file it names, loaded."""
-    return scene if isinstance(scene, Scene) else load_scene(scene)
+def as_scene(scene) -> Scene | XmlScene:
+    """``scene`` itself if it is a :class:`Scene` or an :class:`XmlScene`, else the scene
+    file it names, loaded (a ``.xml`` file: an XmlScene adding nothing, to render as it is)."""
+    if isinstance(scene, (Scene, XmlScene)):
+        return scene
+    if str(scene).lower().endswith(".xml"):
+        return XmlScene(scene)
+    return load_scene(scene)
 
 
 def check_arguments(integrator, spp, max_depth, seed) -> None:
@@ -82,21 +92,37 @@ def render_lights(mi, scene: Scene, lights, integrator: str, spp: int, max_depth
     callable (spp of one pass) → the whole scene dict. Arguments as :func:`render_model`
     (checked by the caller, :func:`check_arguments`)."""
     c = scene.camera
-    # Mitsuba's film (RGBA + weight, float32), its output tensor, the float64 sum and copy
-    check_memory(f"{scene.path}: camera.width × camera.height = {c.width} × {c.height} pixels",
-                 float(c.width) * c.height * (20 + 16 + 24 + 24))
-    n_pass = -(-int(spp) // PASS_SPP)
-    passes = [spp // n_pass + (k < spp % n_pass) for k in range(n_pass)]
+    _check_film(f"{scene.path}: camera.width × camera.height", c.width, c.height)
+    passes = _passes(spp)
     d = lights(passes[0]) if callable(lights) else scene_dict(mi, scene, lights, integrator,
                                                               max_depth, passes[0])
-    loaded = load_scene_dict(mi, d)
-    c = scene.camera
-    total = np.zeros((c.height, c.width, 3))
+    return _render_passes(mi, load_checked(mi, d), passes, seed, progress)
+
+
+def _check_film(what: str, width: int, height: int) -> None:
+    # Mitsuba's film (RGBA + weight, float32), its output tensor, the float64 sum and copy
+    check_memory(f"{what} = {width} × {height} pixels", float(width) * height * (20 + 16 + 24 + 24))
+
+
+def _passes(spp: int) -> list[int]:
+    """Samples per pixel of each pass: as equal as can be, none above :data:`PASS_SPP`."""
+    n_pass = -(-int(spp) // PASS_SPP)
+    return [spp // n_pass + (k < spp % n_pass) for k in range(n_pass)]
+
+
+def _render_passes(mi, loaded, passes: list[int], seed: int, progress) -> np.ndarray:
+    """(H, W, 3) mean of the passes' renders of the loaded scene (sensor 0)."""
+    width, height = film_size(loaded)
+    spp = sum(passes)
+    n_pass = len(passes)
+    total = np.zeros((height, width, 3))
     if progress:
         progress(0, n_pass)
     for k, n in enumerate(passes):
         s = int(seed) if k == 0 else pass_seed(seed, k)
         img = np.asarray(mi.render(loaded, spp=int(n), seed=s), dtype=np.float64)
+        if img.ndim == 2 or img.shape[-1] == 1:       # a mono variant's luminance film
+            img = np.repeat(img.reshape(height, width, 1), 3, axis=-1)
         total += img[..., :3] * n
         if progress:
             progress(k + 1, n_pass)
@@ -106,15 +132,33 @@ def render_lights(mi, scene: Scene, lights, integrator: str, spp: int, max_depth
 def render_model(model_path_or_model, scene, *, integrator: str = "path", spp: int = 64,
                  max_depth: int = 8, seed: int = 0, variant: str | None = None,
                  progress=None) -> np.ndarray:
-    """Render ``scene`` (a :class:`Scene` or a scene file) lit by a light-field model
-    (a :class:`~nearfield.model.LightFieldModel` or a model file) at the scene's light
-    pose. ``integrator``: path, volpath or ptracer; ``progress(done, total)`` per pass."""
+    """Render ``scene`` (a :class:`Scene`, an :class:`XmlScene` or a scene file) lit by a
+    light-field model (a :class:`~nearfield.model.LightFieldModel` or a model file) at the
+    scene's light pose (an XmlScene: its ``to_world`` or the replaced emitter's frame).
+    ``integrator``: path, volpath or ptracer; ``progress(done, total)`` per pass."""
     check_arguments(integrator, spp, max_depth, seed)
     scene = as_scene(scene)
     mi = import_mitsuba(variant)
+    if isinstance(scene, XmlScene):
+        return _render_xml(mi, model_path_or_model, scene, integrator, spp, max_depth, seed, progress)
     frag = emitter_dict(model_path_or_model, to_world=scene.light, mi=mi)
     frag["bsdf"] = black_bsdf()
     return render_lights(mi, scene, {"nearfield_light": frag}, integrator, spp, max_depth, seed, progress)
+
+
+def _render_xml(mi, model, scene: XmlScene, integrator, spp, max_depth, seed, progress) -> np.ndarray:
+    """:func:`render_model` of a Mitsuba XML scene: the file loaded, the model placed
+    (:func:`~nearfield.render.xml_scene.xml_scene_dict`), the integrator replaced by
+    ``integrator`` / ``max_depth`` (ptracer: no roulette, see the module docstring)."""
+    loaded = load_xml(mi, scene.path, scene.parameters)
+    if loaded.sensors():
+        w, h = film_size(loaded)
+        _check_film(f"{scene.path}: the film of sensor 0", w, h)
+    integ = {"type": integrator, "max_depth": int(max_depth)}
+    if integrator == "ptracer":
+        integ["rr_depth"] = int(max_depth)
+    d = xml_scene_dict(mi, scene, model, integrator=integ, loaded=loaded)
+    return _render_passes(mi, load_checked(mi, d), _passes(spp), seed, progress)
 
 
 def compare(img, ref) -> tuple[float, np.ndarray]:
