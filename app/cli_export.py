@@ -28,8 +28,9 @@ import click
 from nearfield import io
 from nearfield.errors import ConfigError, FormatError
 from nearfield.modelfile import load_model
-from nearfield.photometry import (SYMMETRY_CHOICES, SYMMETRY_SIGMAS, angle_steps, candela_grid, far_field_accuracy,
-                                  write_ies, write_ldt)
+from nearfield.photometry import (SYMMETRY_CHOICES, SYMMETRY_SIGMAS, angle_steps, candela_grid,
+                                  far_field_accuracy, write_ies, write_ldt)
+from nearfield.process.pipeline import report_status
 
 __all__ = ["export_command", "FORMATS", "ExportFormat", "ExportRequest", "model_context"]
 
@@ -70,7 +71,6 @@ def model_context(model_path: Path, model) -> dict:
     ``coefficient_std`` (the coefficient noise [W/m⁴] of an exact model, or None),
     ``noise_source`` (one line), ``planes`` (the dataset's truth planes: z, origin, pitch,
     shape, label) and ``report`` (one line: found, or why not)."""
-    from nearfield.process.pipeline import report_status
     rep, status = report_status(model_path)
     out = {"coefficient_std": None, "noise_source": "no process report", "planes": [], "report": status}
     if rep is None:
