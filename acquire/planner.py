@@ -75,6 +75,9 @@ def make_plan(cfg: AcquisitionConfig) -> Plan:
         if src.delta:
             reasons.append("direct: point source, E = I(ω)·t(y)·cosθ/r² is closed form per receiver point; "
                            "only the pixel area is sampled")
+        elif src.rays_given:
+            reasons.append(f"direct: light tracing of the ray file's {src.bundle.n:,} forward rays (each ray → S "
+                           "→ t(y) → pixel, binned in float64); no samples drawn, spp and seed unused")
         else:
             reasons.append("direct: free space between source and black plate, receiver is a bare sensor "
                            "or a Lambertian screen, so each photon crosses the filter once and never bounces; "
@@ -91,6 +94,8 @@ def make_plan(cfg: AcquisitionConfig) -> Plan:
                                "which is not separable: the tile density is used")
     if src.delta:
         transport = "point"
+    elif src.rays_given:
+        transport = f"ray set ({src.bundle.n:,} forward rays)"
     elif src.analytic:
         transport = "analytic"
     else:
@@ -124,14 +129,17 @@ def explain(cfg: AcquisitionConfig, plan: Plan) -> str:
              f"  filter: {cfg.filter.basis} {cfg.filter.dual_kind} dual, "
              f"{'split ± ' if cfg.filter.split else ''}{plan.positions} positions → {plan.images} images",
              f"  estimator: {plan.estimator}" + (f"; camera: {plan.camera}" if plan.camera else ""),
-             f"  samples: {plan.samples_per_image:,} per image ({cfg.simulation.spp} spp), "
-             f"{plan.samples_per_image * plan.images:,} in all; seed {cfg.simulation.seed}",
+             (f"  rays: the same {cfg.source.bundle.n:,} for every image (no sampling)" if cfg.source.rays_given else
+              f"  samples: {plan.samples_per_image:,} per image ({cfg.simulation.spp} spp), "
+              f"{plan.samples_per_image * plan.images:,} in all; seed {cfg.simulation.seed}"),
              "  why:"]
     lines += [f"    - {r}" for r in plan.reasons]
     lines.append("  effects on: " + (", ".join(plan.effects_on) or "none"))
     for k in plan.effects_on:
         lines.append(f"    + {k}: {EFFECTS[k]}")
     lines.append("  effects off (cost nothing): " + (", ".join(plan.effects_off) or "none"))
+    noise = ("the rays binned once (their Poisson noise is recorded per cell)" if cfg.source.rays_given
+             else f"noise ≤ {cfg.simulation.truth_noise:.2%}")
     lines.append(f"  truth: irradiance on planes z = {', '.join(f'{z:g}' for z in cfg.evaluation.planes)} m, "
-                 f"{cfg.evaluation.cells}² points, noise ≤ {cfg.simulation.truth_noise:.2%}")
+                 f"{cfg.evaluation.cells}² points, {noise}")
     return "\n".join(lines)

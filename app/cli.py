@@ -49,6 +49,7 @@ from nearfield.render.scene import light_matrix, load_scene
 from nearfield.render.xml_scene import XmlScene, is_xml_scene
 
 from .cli_export import export_command
+from .fileinfo import PHOTOMETRY_SUFFIXES, RAY_SUFFIXES, describe_photometry, describe_rays, is_ray_file
 from .cli_targets import targets as targets_command
 from .presets import default_scene
 from .truth_render import render_truth
@@ -331,13 +332,17 @@ def simulate_acquire(config, output, overrides, seed, resume, explain, as_photos
     noise = res.noise.get("images_mean_relative")
     head = (f"photos            {out}  (rig.toml, captures.csv, photos/)\n" if as_photos else
             f"dataset           {res.folder}\n")
+    if cfg.source.rays_given:
+        work = f"rays              {cfg.source.bundle.n:,} forward rays traced into every image in {res.seconds:.1f} s"
+        why = "the rays' Poisson noise: √Σ(Φt)² per pixel"
+    else:
+        work = (f"samples           {res.samples:,} in {res.seconds:.1f} s"
+                + (f" ({res.samples / res.seconds / 1e6:.1f} M/s)" if res.seconds > 0 and res.samples else ""))
+        why = "from the sample variance; stratified sampling does better"
     click.echo(head +
                f"plan              {plan.estimator}" + (f", camera {plan.camera}" if plan.camera else "") + "\n"
-               f"images            {res.computed} computed, {res.skipped} kept from an earlier run\n"
-               f"samples           {res.samples:,} in {res.seconds:.1f} s"
-               + (f" ({res.samples / res.seconds / 1e6:.1f} M/s)" if res.seconds > 0 and res.samples else "")
-               + (f"\nnoise bound       {noise:.2%} mean relative standard error per image (from the "
-                  "sample variance; stratified sampling does better)" if noise else ""))
+               f"images            {res.computed} computed, {res.skipped} kept from an earlier run\n" + work
+               + (f"\nnoise bound       {noise:.2%} mean relative standard error per image ({why})" if noise else ""))
 
 
 # -- process / evaluate ----------------------------------------------------------------
@@ -701,7 +706,8 @@ def study(config, output, work, report_only, list_points, strict):
 @click.option("--system", is_flag=True, help="Show versions, libLLVM, Mitsuba variant and GL renderer.")
 @click.option("--variant", default=None, help="Mitsuba variant to check instead of the automatic choice.")
 def info(path, system, variant):
-    """Summarise a dataset, a model or a filter set (or the system with --system)."""
+    """Summarise a dataset, a model, a filter set, an IES/EULUMDAT file or a ray file (TM-25,
+    text ray formats), or the system with --system."""
     if system:
         si = system_info(variant=variant)
         if si.get("variant_error"):
@@ -725,7 +731,12 @@ def describe(path: Path) -> str:
         return filter_summary(doc, path if path.is_dir() else path.parent)
     if path.suffix.lower() == ".exr":
         return _describe_model(path)
-    raise FormatError(f"{path}: not a dataset folder, model (.exr) or filter set")
+    if path.suffix.lower() in PHOTOMETRY_SUFFIXES:
+        return describe_photometry(path)
+    if is_ray_file(path):
+        return describe_rays(path)
+    raise FormatError(f"{path}: not a dataset folder, model (.exr), filter set, photometric file "
+                      f"({', '.join(PHOTOMETRY_SUFFIXES)}) or ray file ({', '.join(RAY_SUFFIXES)})")
 
 
 def _describe_model(path: Path) -> str:

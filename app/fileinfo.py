@@ -20,14 +20,25 @@ from pathlib import Path
 import numpy as np
 
 from nearfield.acquire.ies import PHOTOMETRIC_READERS, read_photometric_file
-from nearfield.tm25 import read_ray_file
+from nearfield.tm25 import MAGIC, read_ray_file
 
 __all__ = ["PHOTOMETRY_SUFFIXES", "RAY_SUFFIXES", "describe_photometry", "describe_rays",
-           "flux_half_angles"]
+           "flux_half_angles", "is_ray_file"]
 
 PHOTOMETRY_SUFFIXES = tuple(PHOTOMETRIC_READERS)
 #: suffixes ``info`` reads as ray files (binary TM-25 is also recognised by its magic)
 RAY_SUFFIXES = (".tm25ray", ".ray", ".txt", ".dat")
+
+
+def is_ray_file(path: Path) -> bool:
+    """A file with a ray-file suffix (:data:`RAY_SUFFIXES`) or the TM-25 magic, whatever its name."""
+    path = Path(path)
+    if not path.is_file():
+        return False
+    if path.suffix.lower() in RAY_SUFFIXES:
+        return True
+    with open(path, "rb") as f:
+        return f.read(len(MAGIC)) == MAGIC
 
 
 def _angles(a: np.ndarray) -> str:

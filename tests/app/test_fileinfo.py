@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import math
 import re
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -64,3 +65,15 @@ def test_malformed_ray_file_is_one_line(tmp_path):
     with pytest.raises(FormatError) as e:
         describe_rays(bad)
     assert "\n" not in str(e.value) and str(bad) in str(e.value)
+
+
+def test_info_command_reads_the_committed_samples():
+    from click.testing import CliRunner
+
+    from nearfield.app.cli import main
+    root = Path(__file__).resolve().parents[2]
+    r = CliRunner().invoke(main, ["info", str(root / "configs/rays/Cyl10k.1.tm25ray")])
+    assert r.exit_code == 0, r.output
+    assert "10,000 (316,288 bytes" in r.output            # 36 288-byte header + 10 000 × 7 float32
+    r = CliRunner().invoke(main, ["info", str(root / "configs/ies/downlight_example.ies")])
+    assert r.exit_code == 0 and "LM-63-2002" in r.output and "bilateral" in r.output
