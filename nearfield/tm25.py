@@ -441,7 +441,7 @@ def _read_plain_text(src: str, path: Path, lines: list[str]) -> RaySet:
     zemax = None
     try:
         vals = [float(v) for v in head]
-        if (len(vals) >= 2 and vals[0] == int(vals[0]) and vals[0] == len(numeric) - 1
+        if (len(vals) >= 2 and vals[0] >= 1 and vals[0] == int(vals[0]) and vals[0] == len(numeric) - 1
                 and all(v == int(v) for v in vals[1:])):
             zemax = int(vals[0])
     except ValueError:
