@@ -173,6 +173,11 @@ def test_symmetric_files(kind, tmp_path):
     py = pyldt.LdtReader.read(ldt)
     assert np.allclose(np.array(py.intensities) * grid.lumens / 1000, grid.candela[:-1],
                        rtol=2 * DIGITS, atol=1e-9 * grid.peak)
+    if kind != "rotational":
+        # photompy 0.3.1 reads Mc intensity planes whatever Isym says (EULUMDAT stores
+        # Mc2 − Mc1 + 1 of them): it runs out of lines on the spec's symmetric files
+        with pytest.raises(Exception, match="Error parsing intensity"):
+            photompy.LDTFile.read(ldt)
     if kind == "bilateral-90":
         # photompy 0.3.1 refuses horizontal angles 90 … 270 (LM-63 allows them: bilateral
         # symmetry about the 90–270 plane); docs/export.md says so
