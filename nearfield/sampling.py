@@ -272,6 +272,12 @@ def model_rays(model: LightFieldModel, n_rays: int, *, seed: int = 0, weights=No
     cell = geo.grid.cell_area * model.basis.integral ** 2 * geo.pixels.cell_area  # ∫φ_ij ∫χ_kl
     Z_g = a_sum * cell
     B = _g_bound(model)
+    if model.kind == "exact":
+        net = {key: float(model.flux() @ ww) for key, ww in (("w", w), ("W", w_W), ("lm", w_lm))}
+        if not net["w"] > 0:
+            raise FormatError(f"{source}: net flux {net['w']:g} is not positive: nothing to export")
+    else:
+        net = None
     packed = _packed(model, a)
     inv = InverseCDF(model.basis)
     rng = np.random.default_rng(seed)
@@ -302,17 +308,13 @@ def model_rays(model: LightFieldModel, n_rays: int, *, seed: int = 0, weights=No
         keep_u.append(u[take]); keep_v.append(v[take]); keep_s.append(s[take]); keep_t.append(t[take])
         keep_F.append(F[take])
         kept += take.size
-        if n_cand > 200 * n_rays + 10 * _BATCH and kept < n_rays:
+        if kept < n_rays and n_cand > 100 * n_rays + 4 * _BATCH:
             raise FormatError(f"{source}: the positive part of the model is too small to sample "
                               f"({kept} rays accepted of {n_cand} candidates)")
     u, v, s, t = (np.concatenate(x) for x in (keep_u, keep_v, keep_s, keep_t))
     F = np.concatenate(keep_F)
     phi_pos = Z_g * sums[0] / n_cand
     phi_neg = Z_g * sums[1] / n_cand
-    if model.kind == "exact":
-        net = {key: float(model.flux() @ ww) for key, ww in (("w", w), ("W", w_W), ("lm", w_lm))}
-    else:
-        net = None
     # standard error of c = N/(P+N) by the delta method over the candidate means
     mp, mn = sums[0] / n_cand, sums[1] / n_cand
     vp = sum_pos2 / n_cand - mp * mp
