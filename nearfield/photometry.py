@@ -357,7 +357,7 @@ def _plane_points(centre, z: float, half: float, n: int) -> np.ndarray:
     return np.stack([X, Y, np.full_like(X, z)], axis=-1).reshape(-1, 3)
 
 
-def far_field_accuracy(model, grid: CandelaGrid, *, multiples=(5.0, 10.0), planes=(), n: int = 25,
+def far_field_accuracy(model, grid: CandelaGrid, *, multiples=(5.0, 10.0), planes=(), n: int = 17,
                        max_angle: float = 60.0) -> list[PlaneAccuracy]:
     """Relative L2 error of the point-source illuminance of ``grid``, E = I(ω)·cosθ/r² with
     the source at ``grid.centre``, against ``model.irradiance`` (luminous: the same channel
