@@ -51,7 +51,9 @@ first line of integers, the first the number of rays that follow, kept in
 ``header["zemax_header"]``; then x y z [mm] l m n flux [W] [λ in µm], read as the tool set's
 Zemax-text reader does: positions in mm, whatever the other integers say); otherwise any table of 7 or 8 numbers per line (x y z in mm,
 kx ky kz, radiant flux in W, optional λ in nm) after and before free-text lines, the rule of
-the tool set's generic reader.
+the tool set's generic reader. The tool set's binary ``.ray`` files are read too: LightTools
+binary ("LTRF" header, length units, rays of 7/8 float32, "LTRFEND") and Zemax binary source
+files (identifier 1010, dimension units 0 m, 1 in, 2 cm, 3 ft, 4 mm; λ in µm).
 """
 from __future__ import annotations
 
@@ -486,10 +488,93 @@ def _read_text(path: Path) -> RaySet:
     return _read_plain_text(src, path, lines)
 
 
+# ----------------------------------------------------------------------------------------
+# binary .ray files of the tool set: LightTools binary and Zemax binary source files
+
+#: LightTools LengthUnits → metres (0 "system" is taken as mm, the tool set's default)
+_LTB_UNITS = {0: 1e-3, 1: 1e-3, 2: 1e-2, 3: 1.0, 4: 0.0254, 5: 0.3048, 6: 1e-6, 7: 1e-9}
+_LTB_HEADER = np.dtype([("signature", "S4"), ("major", "<u4"), ("minor", "<u4"), ("data_type", "<u4"),
+                        ("far_field", "<u4"), ("color_info", "<u4"), ("length_units", "<u4"),
+                        ("origin", "<f4", 3), ("flux", "<f4")])
+_LTB_END = b"LTRFEND"
+#: Zemax DimensionUnits → metres (0 m, 1 in, 2 cm, 3 ft, 4 mm)
+_ZMX_UNITS = {0: 1.0, 1: 0.0254, 2: 1e-2, 3: 0.3048, 4: 1e-3}
+_ZMX_HEADER = np.dtype([("identifier", "<i4"), ("n_rays", "<u4"), ("description", "S100"),
+                        ("source_flux", "<f4"), ("rayset_flux", "<f4"), ("wavelength", "<f4"),
+                        ("angles", "<f4", 4), ("dimension_units", "<u4"), ("location", "<f4", 3),
+                        ("rotation", "<f4", 3), ("scale", "<f4", 3), ("unused", "<f4", 4),
+                        ("ray_format_type", "<i4"), ("flux_type", "<i4"), ("reserved", "<i4", 2)])
+_ZMX_ID = 1010
+
+
+def _read_lighttools_binary(path: Path, raw: bytes) -> RaySet:
+    """LightTools binary ray data: a 44-byte header ("LTRF", version, data type 0 radiometric /
+    1 photometric, far-field flag, colour info 0 none / 2 wavelength [nm], length units,
+    origin, flux), float32 rays of 7 or 8 numbers, the end mark "LTRFEND"."""
+    src = str(path)
+    hs = _LTB_HEADER.itemsize
+    if len(raw) < hs + len(_LTB_END):
+        raise FormatError(f"{src}: truncated LightTools binary ray file ({len(raw)} bytes)")
+    h = np.frombuffer(raw, _LTB_HEADER, count=1)[0]
+    if int(h["major"]) == 3:
+        raise FormatError(f"{src}: LightTools ray files with polarisation (version 3) are not supported")
+    if int(h["far_field"]) != 0:
+        raise FormatError(f"{src}: far-field LightTools ray data has no start points")
+    color, dtype, units = int(h["color_info"]), int(h["data_type"]), int(h["length_units"])
+    if color not in (0, 2):
+        raise FormatError(f"{src}: LightTools colour info {color} (0 none or 2 wavelength supported)")
+    if dtype not in (0, 1):
+        raise FormatError(f"{src}: LightTools data type {dtype} (0 radiometric, 1 photometric)")
+    if units not in _LTB_UNITS:
+        raise FormatError(f"{src}: LightTools length units {units} (0 to 7)")
+    if raw[-len(_LTB_END):] != _LTB_END:
+        raise FormatError(f"{src}: no LTRFEND end mark (truncated LightTools binary ray file?)")
+    k = 8 if color == 2 else 7
+    body = len(raw) - hs - len(_LTB_END)
+    if body <= 0 or body % (4 * k):
+        raise FormatError(f"{src}: {body} bytes of ray data are not whole rays of {k} float32")
+    data = np.frombuffer(raw, "<f4", count=body // 4, offset=hs).reshape(-1, k).astype(np.float64)
+    data[:, 0:3] += h["origin"].astype(np.float64)
+    columns = ["x", "y", "z", "kx", "ky", "kz", "phi" if dtype == 0 else "Tri_Y"] + (["lambda"] if k == 8 else [])
+    header = {"format": "LightTools binary", "n_rays": data.shape[0], "version": int(h["major"]),
+              "length_units": units, "stated_flux": float(h["flux"]), "file_bytes": len(raw),
+              "columns": columns}
+    return _rayset(src, path, data, columns, header, scale=_LTB_UNITS[units])
+
+
+def _read_zemax_binary(path: Path, raw: bytes) -> RaySet:
+    """Zemax binary source file: a 208-byte header (identifier 1010, ray count, description,
+    fluxes, dimension units, ray format 0 flux only / 2 spectral, flux type 0 W / 1 lm), then
+    float32 rays x y z l m n flux [λ in µm]."""
+    src = str(path)
+    hs = _ZMX_HEADER.itemsize
+    if len(raw) < hs:
+        raise FormatError(f"{src}: truncated Zemax binary source file ({len(raw)} bytes)")
+    h = np.frombuffer(raw, _ZMX_HEADER, count=1)[0]
+    fmt, ftype, units = int(h["ray_format_type"]), int(h["flux_type"]), int(h["dimension_units"])
+    if fmt not in (0, 2):
+        raise FormatError(f"{src}: Zemax ray format type {fmt} (0 flux only or 2 spectral)")
+    if ftype not in (0, 1) or (fmt == 2 and ftype != 0):
+        raise FormatError(f"{src}: Zemax flux type {ftype} (0 watts, 1 lumens for flux-only files)")
+    if units not in _ZMX_UNITS:
+        raise FormatError(f"{src}: Zemax dimension units {units} (0 m, 1 in, 2 cm, 3 ft, 4 mm)")
+    k = 8 if fmt == 2 else 7
+    n = int(h["n_rays"])
+    if n == 0 or len(raw) - hs != 4 * k * n:
+        raise FormatError(f"{src}: header says {n} rays × {k} columns = {4 * k * n} bytes of ray data, "
+                          f"the file holds {len(raw) - hs}")
+    data = np.frombuffer(raw, "<f4", count=n * k, offset=hs).reshape(n, k).astype(np.float64)
+    columns = ["x", "y", "z", "kx", "ky", "kz", "phi" if ftype == 0 else "Tri_Y"] + (["lambda"] if k == 8 else [])
+    header = {"format": "Zemax binary", "n_rays": n, "dimension_units": units,
+              "description": h["description"].split(b"\0")[0].decode("latin-1"),
+              "stated_flux": float(h["rayset_flux"]), "file_bytes": len(raw), "columns": columns}
+    return _rayset(src, path, data, columns, header, scale=_ZMX_UNITS[units], wavelength_scale=1e3)
+
+
 def read_ray_file(path) -> RaySet:
     """Read a ray file: TM-25 binary (recognised by its "TM25" magic, any extension; a
-    ``.tm25ray`` file without it is refused) or one of the text formats in the module
-    docstring. Raises FormatError (one line naming the file) on malformed content."""
+    ``.tm25ray`` file without it is refused), LightTools or Zemax binary, or one of the text
+    formats in the module docstring. Raises FormatError (one line naming the file) on malformed content."""
     path = Path(path)
     try:
         with open(path, "rb") as f:
@@ -500,6 +585,10 @@ def read_ray_file(path) -> RaySet:
         raise FormatError(f"{path}: cannot read ray file: {e.strerror or e}") from None
     if magic == MAGIC or path.suffix.lower() == ".tm25ray":
         return _read_tm25(path)
+    if magic == b"LTRF":
+        return _read_lighttools_binary(path, path.read_bytes())
+    if len(magic) == 4 and int(np.frombuffer(magic, "<i4")[0]) == _ZMX_ID:
+        return _read_zemax_binary(path, path.read_bytes())
     return _read_text(path)
 
 

@@ -73,6 +73,29 @@ def test_zemax_text_samples(name, lam):
         assert rays.wavelength is None
 
 
+@pytest.mark.parametrize("name, fmt, lam", [
+    ("ThreeRays_PowerOnly.1.ray", "LightTools binary", False),
+    ("ThreeRays_Wavelength.1.ray", "LightTools binary", True),
+    ("ThreeRays_Wavelength_ZMX.ray", "Zemax binary", True),
+    ("ThreeRays_Wavelength_ZMW_to_LT.ray", "LightTools binary", True),
+])
+def test_binary_ray_samples_agree_with_text(name, fmt, lam):
+    """The tool set's three-ray example in LightTools and Zemax binary equals its LightTools
+    ASCII export: to float32 rounding (2⁻²⁴ relative) of numbers the text gives to 7
+    significant digits (½·10⁻⁶ relative), i.e. within 6e-7 relative."""
+    text = read_ray_file(DATA / "ThreeRays_Wavelength.1.txt")
+    rays = read_ray_file(DATA / name)
+    assert rays.header["format"] == fmt and rays.n == 3
+    scale = np.abs(text.position).max()
+    assert np.abs(rays.position - text.position).max() <= 6e-7 * scale
+    assert np.abs(rays.direction - text.direction).max() <= 6e-7
+    np.testing.assert_allclose(rays.flux, text.flux, rtol=6e-7)
+    if lam:
+        np.testing.assert_allclose(rays.wavelength, text.wavelength, rtol=6e-7)   # µm → nm for Zemax
+    else:
+        assert rays.wavelength is None
+
+
 # ----------------------------------------------------------------------------------------
 # writer and round trips
 
@@ -203,6 +226,12 @@ def test_malformed_text_refused(tmp_path):
         read_ray_file(p)
     p.write_text("0 0 0 0 0 1 -1\n")
     with pytest.raises(FormatError, match="ray 0: negative radiant flux"):
+        read_ray_file(p)
+    p.write_bytes((DATA / "ThreeRays_PowerOnly.1.ray").read_bytes()[:-3])
+    with pytest.raises(FormatError, match="no LTRFEND end mark"):
+        read_ray_file(p)
+    p.write_bytes((DATA / "ThreeRays_Wavelength_ZMX.ray").read_bytes()[:-4])
+    with pytest.raises(FormatError, match="header says 3 rays × 8 columns = 96 bytes .* holds 92"):
         read_ray_file(p)
     with pytest.raises(FormatError, match="no such ray file"):
         read_ray_file(tmp_path / "missing.tm25ray")
