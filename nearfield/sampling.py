@@ -36,8 +36,6 @@ Positions: (u, v, z_s) [m]; directions unit vectors toward +z (the source frame)
 """
 from __future__ import annotations
 
-from dataclasses import replace
-
 import numpy as np
 
 from .errors import ConfigError, FormatError
@@ -222,14 +220,47 @@ def _g_bound(model: LightFieldModel) -> float:
     return best
 
 
-def _packed(model: LightFieldModel, a: np.ndarray) -> LightFieldModel:
-    """A model whose radiance_uvst gives (Σ_n E_n,c φχ or Σ_n Lᵃ_n,c φχ, Σ_n a_n φχ): the
-    coefficients with a as one more channel, read without the exact model's 1/G."""
+def _packed(model: LightFieldModel, a: np.ndarray) -> np.ndarray:
+    """(n_u·n_v·n_t·n_s, C+1) rows [E_n,c (exact) or Lᵃ_n,c (shift-invariant), a_n]: one
+    gather per basis pair gives F (before the shift-invariant G) and g together."""
     coeff = model.coefficients.astype(np.float64) if model.kind == "shift_invariant" \
         else model.measurements()
     packed = np.concatenate([coeff, a[..., None]], axis=-1)
-    return replace(model, coefficients=packed, kind="shift_invariant",
-                   channels=tuple(f"c{c}" for c in range(model.n_channels + 1)))
+    return packed.reshape(-1, model.n_channels + 1)
+
+
+def _evaluate(model: LightFieldModel, table: np.ndarray, u, v, s, t) -> np.ndarray:
+    """Σ_n table_n φ_ij(u, v) χ_kl(s, t) for (N,) points: ``table`` is (n_u·n_v·n_t·n_s, K).
+    Only the ⌈2b⌉ basis indices per axis whose half-open support [−b, b) holds the point are
+    visited (idx ∈ (x − b, x + b]), and one row gather per pair; the same sum as
+    LightFieldModel.radiance_uvst without its 1/G."""
+    geo = model.geometry
+    g, px = geo.grid, geo.pixels
+    b = model.basis.support
+    nb = int(np.ceil(2 * b))
+    xu = (u - g.u0) / g.h_u
+    xv = (v - g.v0) / g.h_v
+    lo_u = np.floor(xu - b).astype(np.int64) + 1
+    lo_v = np.floor(xv - b).astype(np.int64) + 1
+    wus, ius, wvs, jvs = [], [], [], []
+    for o in range(nb):
+        iu, jv = lo_u + o, lo_v + o
+        wus.append(np.where((iu >= 0) & (iu < g.n_u), model.basis.value(xu - iu), 0.0))
+        wvs.append(np.where((jv >= 0) & (jv < g.n_v), model.basis.value(xv - jv), 0.0))
+        ius.append(np.clip(iu, 0, g.n_u - 1))
+        jvs.append(np.clip(jv, 0, g.n_v - 1))
+    out = np.zeros((u.shape[0], table.shape[1]))
+    for wu, iu in zip(wus, ius):
+        for wv, jv in zip(wvs, jvs):
+            w = wu * wv
+            o = px.origins[iu, jv]
+            k = np.floor((s - o[:, 0]) / px.pitch_s)
+            l = np.floor((t - o[:, 1]) / px.pitch_t)
+            inside = (k >= 0) & (k < px.n_s) & (l >= 0) & (l < px.n_t) & (w != 0)
+            flat = ((iu * g.n_v + jv) * px.n_t + np.where(inside, l, 0).astype(np.int64)) * px.n_s \
+                + np.where(inside, k, 0).astype(np.int64)
+            out += np.where(inside, w, 0.0)[:, None] * np.take(table, flat, axis=0)
+    return out
 
 
 def _candidates(model: LightFieldModel, prob, alias, inv: InverseCDF, rng, n: int):
@@ -289,7 +320,7 @@ def model_rays(model: LightFieldModel, n_rays: int, *, seed: int = 0, weights=No
     while kept < n_rays:
         m = int(min(_BATCH, max(1024, 1.25 * (n_rays - kept) * max(1.0, n_cand / max(kept, 1)))))
         u, v, s, t = _candidates(model, prob, alias, inv, rng, m)
-        out = packed.radiance_uvst(u, v, s, t)                # (m, C+1)
+        out = _evaluate(model, packed, u, v, s, t)            # (m, C+1)
         F = out[:, :-1]
         gval = out[:, -1]
         if model.kind == "shift_invariant":
