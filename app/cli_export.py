@@ -3,10 +3,11 @@
 Computes the type C candela table with :func:`nearfield.photometry.candela_grid` and writes
 it with :func:`nearfield.photometry.write_ies` / :func:`~nearfield.photometry.write_ldt`
 (atomically), then prints the luminous flux, the peak intensity, the clipped fraction of
-negative lobes, the symmetry written, the luminous conversion or calibration, the accuracy
-of the table against the model's own irradiance (:func:`nearfield.photometry.far_field_accuracy`:
-at 5× and 10× the luminous opening and on the dataset's evaluation planes named by the
-model's process report) and the time taken. The report beside the model (written by
+negative lobes, the symmetry written, the luminous conversion or calibration
+(``--luminous-flux``, else the ``[photometry]`` table of the rig file of the dataset the
+model came from), the accuracy of the table against the model's own irradiance
+(:func:`nearfield.photometry.far_field_accuracy`: at 5× and 10× the luminous opening and on
+that dataset's truth planes) and the time taken. The report beside the model (written by
 ``process``) also gives the coefficient noise that ``--symmetry auto`` tests against.
 Bad values are the library's one-line ConfigError (the ``nearfield`` group prints
 ``error: …``, exit status 2).
@@ -31,6 +32,7 @@ from nearfield.modelfile import load_model
 from nearfield.photometry import (SYMMETRY_CHOICES, SYMMETRY_SIGMAS, angle_steps, candela_grid,
                                   far_field_accuracy, write_ies, write_ldt)
 from nearfield.process.pipeline import report_status
+from nearfield.rig import read_rig
 
 __all__ = ["export_command", "FORMATS", "ExportFormat", "ExportRequest", "model_context"]
 
@@ -66,33 +68,54 @@ class ExportFormat:
     export: Callable[[object, ExportRequest], list[str]]
 
 
+def _dataset_folder(model_path: Path, model, rep: dict | None) -> Path | None:
+    """The dataset the model was processed from: the report's ``dataset`` or the model
+    header's, as written (relative to the working folder of ``process``) or relative to the
+    model's folder; None when neither names a folder that exists."""
+    names = [rep.get("dataset") if rep else None, (model.metadata or {}).get("dataset")]
+    for name in names:
+        if isinstance(name, str) and name:
+            for base in (Path(name), model_path.parent / name):
+                if base.is_dir():
+                    return base
+    return None
+
+
 def model_context(model_path: Path, model) -> dict:
-    """What the process report beside ``model_path`` says that the export uses:
-    ``coefficient_std`` (the coefficient noise [W/m⁴] of an exact model, or None),
-    ``noise_source`` (one line), ``planes`` (the dataset's truth planes: z, origin, pitch,
-    shape, label) and ``report`` (one line: found, or why not)."""
+    """What the files around ``model_path`` say that the export uses: from the process
+    report beside it ``coefficient_std`` (the coefficient noise [W/m⁴] of an exact model, or
+    None), ``noise_source`` (one line) and ``report`` (one line: ok, or why there is none);
+    from the dataset the model came from (named by the report or the model header)
+    ``planes`` (its truth planes: z, origin, pitch, shape, label) and ``calibration`` (the
+    ``[photometry]`` table of its ``rig.toml``, :attr:`nearfield.rig.Rig.photometry`, or
+    None) with ``calibration_source`` (one line)."""
     rep, status = report_status(model_path)
-    out = {"coefficient_std": None, "noise_source": "no process report", "planes": [], "report": status}
-    if rep is None:
+    out = {"coefficient_std": None, "noise_source": "no process report", "planes": [], "report": status,
+           "calibration": None, "calibration_source": "none"}
+    if rep is not None:
+        noise = rep.get("noise") or {}
+        std = noise.get("coefficient_std")
+        if isinstance(std, (int, float)) and math.isfinite(std) and std >= 0 and model.kind == "exact":
+            out["coefficient_std"] = float(std)
+        out["noise_source"] = str(noise.get("source", "the report states no noise"))
+    ds = _dataset_folder(model_path, model, rep)
+    if ds is None:
         return out
-    noise = rep.get("noise") or {}
-    std = noise.get("coefficient_std")
-    if isinstance(std, (int, float)) and math.isfinite(std) and std >= 0 and model.kind == "exact":
-        out["coefficient_std"] = float(std)
-    out["noise_source"] = str(noise.get("source", "the report states no noise"))
-    ds = rep.get("dataset")
-    if isinstance(ds, str) and ds:
-        for base in (Path(ds), model_path.parent / ds):
-            f = base / "dataset.json"
-            if f.is_file():
-                try:
-                    planes = (io.read_json(f).get("truth") or {}).get("planes") or []
-                except FormatError:
-                    planes = []
-                out["planes"] = [dict(p, label=f"dataset plane {k} (z = {p['z']:g} m)")
-                                 for k, p in enumerate(planes)
-                                 if all(key in p for key in ("z", "origin", "pitch", "shape"))]
-                break
+    f = ds / "dataset.json"
+    if f.is_file():
+        try:
+            planes = (io.read_json(f).get("truth") or {}).get("planes") or []
+        except FormatError:
+            planes = []
+        out["planes"] = [dict(p, label=f"dataset plane {k} (z = {p['z']:g} m)") for k, p in enumerate(planes)
+                         if isinstance(p, dict) and all(key in p for key in ("z", "origin", "pitch", "shape"))]
+    rig = ds / "rig.toml"
+    if rig.is_file():
+        try:
+            out["calibration"] = read_rig(rig).photometry
+            out["calibration_source"] = f"[photometry] of {rig}" if out["calibration"] else "none"
+        except (ConfigError, FormatError) as e:
+            out["calibration_source"] = f"none: {e}"
     return out
 
 
@@ -103,11 +126,13 @@ def _export_table(writer) -> Callable[[object, ExportRequest], list[str]]:
         ctx = req.context
         grid = candela_grid(model, req.gamma_step, req.c_step, source=str(req.model_path),
                             symmetry=req.symmetry, coefficient_std=ctx["coefficient_std"],
-                            luminous_flux=req.luminous_flux)
+                            luminous_flux=req.luminous_flux, calibration=ctx["calibration"])
         writer(req.output, grid)
+        origin = ("--luminous-flux" if req.luminous_flux is not None else ctx["calibration_source"])
         lines = [f"wrote {req.output}: {grid.lumens:.6g} lm, peak {grid.peak:.6g} cd, "
                  f"clipped fraction {grid.clipped_fraction:.3g}",
-                 f"  luminous conversion: {grid.conversion}"]
+                 f"  luminous conversion: {grid.conversion}",
+                 f"  calibration: {origin}"]
         if req.symmetry == "auto":
             verdict = "the most symmetric form" if grid.symmetry != "none" else "no symmetric form"
             why = (f"{verdict} within {SYMMETRY_SIGMAS:g} sigma of the coefficient noise, "
@@ -156,7 +181,8 @@ def _flux(value: str | None) -> float | None:
               help="Symmetric form of the table: auto (the most symmetric one within the noise "
                    "of the model's process report; full table without one), none, or a form.")
 @click.option("--luminous-flux", default=None, metavar="LM",
-              help="Measured luminous flux [lm] to calibrate the table to (default: 683 lm/W x Y).")
+              help="Measured luminous flux [lm] to calibrate the table to (default: the [photometry] "
+                   "table of the dataset's rig.toml, else 683 lm/W x Y).")
 @click.option("--accuracy/--no-accuracy", default=True, show_default=True,
               help="Compare the table's far field with the model's irradiance and print it.")
 def export_command(model: Path, fmt: str, output: Path, gamma_step: str, c_step: str, symmetry: str,

@@ -31,8 +31,10 @@ bilinear interpolant in (γ, C) — per γ segment ∫ (linear)·sinγ dγ in cl
 in C — the rule the project's IES reader uses, so both agree to rounding.
 
 **Calibration.** Without one, luminous = 683 lm/W × Y as above. With a measured luminous
-flux Φ_v [lm] (``luminous_flux``), the table is scaled so that its flux is Φ_v: the shape
-is the model's, the absolute level the measurement's. The files say which was used.
+flux Φ_v [lm] (``luminous_flux``), the table is scaled so that its flux is Φ_v; with a
+luminance-meter reading L_v [cd/m²] of a Lambertian screen of albedo ρ at a point of M, so
+that the model's luminous irradiance there is E_v = π·L_v/ρ. The shape is the model's, the
+absolute level the measurement's. The files say which was used.
 
 **Symmetry** (:data:`SYMMETRIES`): ``rotational`` (every C plane alike), ``quadrant``
 (mirror about the C0–C180 and the C90–C270 planes), ``bilateral`` (about C0–C180,
@@ -281,8 +283,37 @@ def table_intensity(grid: CandelaGrid, directions) -> np.ndarray:
     return ((1 - b) * ((1 - a) * t[j, i] + a * t[j, i + 1]) + b * ((1 - a) * t[j + 1, i] + a * t[j + 1, i + 1]))
 
 
+def _calibration(model, calibration: dict, net: float, weights: np.ndarray, conversion: str) -> tuple[float, str]:
+    """(factor on top of 683 lm/W × Y, one-line description) of a photometric calibration:
+    ``{"luminous_flux": lm}`` (factor = measured / the table's signed flux) or
+    ``{"screen_luminance": cd/m², "point": (s, t), "albedo": ρ}`` (a Lambertian screen at M
+    read by a luminance meter: E_v = π·L_v/ρ against the model's luminous irradiance at
+    (s, t, z_s + d), normal −z)."""
+    if "luminous_flux" in calibration:
+        phi = float(calibration["luminous_flux"])
+        if not (math.isfinite(phi) and phi > 0):
+            raise ConfigError(f"luminous flux {phi!r}: expected a measured flux > 0 lm")
+        return phi / net, (f"calibrated to a measured luminous flux of {_num(phi)} lm (model "
+                           f"{_num(net)} lm by {conversion}, scaled by {phi / net:.6g})")
+    lv, rho = float(calibration["screen_luminance"]), float(calibration["albedo"])
+    s, t = (float(x) for x in calibration["point"])
+    if not (math.isfinite(lv) and lv > 0 and 0 < rho <= 1 and math.isfinite(s) and math.isfinite(t)):
+        raise ConfigError(f"screen luminance {lv!r} at ({s!r}, {t!r}), albedo {rho!r}: expected L > 0, "
+                          "0 < albedo <= 1 and a finite point")
+    geo = model.geometry
+    e_model = float(model.irradiance(np.array([s, t, geo.z_s + geo.d]), np.array([0.0, 0.0, -1.0])) @ weights)
+    if not e_model > 0:
+        raise FormatError(f"screen luminance calibration: the model's illuminance at ({s:g}, {t:g}) m on M "
+                          f"is {e_model:.4g} lx: no light to calibrate against there")
+    e_v = math.pi * lv / rho
+    return e_v / e_model, (f"calibrated to a screen luminance of {_num(lv)} cd/m2 at ({s:g}, {t:g}) m on M "
+                           f"(albedo {rho:g}: E = pi L/albedo = {_num(e_v)} lx against the model's "
+                           f"{_num(e_model)} lx by {conversion}, scaled by {e_v / e_model:.6g})")
+
+
 def candela_grid(model, gamma_step=2.5, c_step=5.0, *, source: str = "model", symmetry: str = "none",
-                 coefficient_std: float | None = None, luminous_flux: float | None = None) -> CandelaGrid:
+                 coefficient_std: float | None = None, luminous_flux: float | None = None,
+                 calibration: dict | None = None) -> CandelaGrid:
     """Luminous intensity of ``model`` (a :class:`nearfield.model.LightFieldModel`) on the
     type C grid, from one vectorised ``far_field`` call over all directions.
 
@@ -291,6 +322,9 @@ def candela_grid(model, gamma_step=2.5, c_step=5.0, *, source: str = "model", sy
         report's noise), and falls back to ``none`` without it.
     luminous_flux: a measured luminous flux [lm] the table is scaled to (calibration);
         None: 683 lm/W × Y.
+    calibration: a rig file's ``[photometry]`` (:attr:`nearfield.rig.Rig.photometry`:
+        luminous_flux, or screen_luminance at a point of M with the screen's albedo), used
+        when ``luminous_flux`` is None.
 
     Negative values are clamped and the table renormalised to the signed flux (module doc);
     a model whose signed luminous flux is ≤ 0 raises FormatError."""
@@ -319,12 +353,12 @@ def candela_grid(model, gamma_step=2.5, c_step=5.0, *, source: str = "model", sy
                           f"(positive {phi_pos:.4g}, negative {phi_neg:.4g}): nothing to export")
     scale, calib = net / phi_pos, 1.0
     if luminous_flux is not None:
-        calib = luminous_flux / net
-        conversion = (f"calibrated to a measured luminous flux of {_num(luminous_flux)} lm (model "
-                      f"{_num(net)} lm by {conversion}, scaled by {luminous_flux / net:.6g})")
-        scale = luminous_flux / phi_pos
+        calibration = {"luminous_flux": luminous_flux}
+    if calibration is not None:
+        calib, conversion = _calibration(model, calibration, net, weights, conversion)
+        scale *= calib
         if std is not None:
-            std = std * (luminous_flux / net)
+            std = std * calib
     candela = pos * scale
     geo = model.geometry
     (u_lo, u_hi), (v_lo, v_hi) = geo.grid.support_box(model.basis.support)

@@ -19,6 +19,8 @@
               processing resamples the photos into and the physical screen
     [targets] (B) charuco = "charuco.json", registration = "registration.json"  (``nearfield
               targets``), flat_radiance = L of the flat-field target [W m⁻² sr⁻¹]
+    [photometry] (optional) luminous_flux [lm] or (B) screen_luminance [cd/m²] with point =
+              [s, t] on M: a photometric calibration for ``nearfield export``
 
 ``captures.csv`` lists the files, one row each, with the columns ``file, role, i, j, sign,
 exposure, gain``: role is ``position`` (i, j, sign = positive | negative | signed), ``dark``,
@@ -79,7 +81,9 @@ class Rig:
     """A parsed ``rig.toml``: the tables as checked dicts (see the module docstring).
 
     ``filter`` holds basis, dual_kind, tolerance, regularization, split and, when the rig names
-    a ``filters.json``, ``file`` (its resolved path) and that file's scales."""
+    a ``filters.json``, ``file`` (its resolved path) and that file's scales. ``photometry`` is
+    None or ``{"luminous_flux": lm}`` or ``{"screen_luminance": cd/m², "point": (s, t),
+    "albedo": the screen's ρ}`` (setup B)."""
 
     path: Path
     setup: str
@@ -92,6 +96,7 @@ class Rig:
     camera: dict | None
     screen: dict | None
     targets: dict
+    photometry: dict | None = None
 
     @property
     def folder(self) -> Path:
@@ -186,6 +191,15 @@ def _targets(t: dict, folder: Path) -> dict:
     return out
 
 
+def _photometry(t: dict | None, screen: dict | None) -> dict | None:
+    if t is None:
+        return None
+    if "luminous_flux" in t:
+        return {"luminous_flux": float(t["luminous_flux"])}
+    return {"screen_luminance": float(t["screen_luminance"]), "point": _pair(t, "point", None),
+            "albedo": float(screen["albedo"])}
+
+
 def read_rig(path) -> Rig:
     """Parse and check ``rig.toml`` (see the module docstring): the parsed TOML is validated
     against ``rig.schema.json`` first (one-line :class:`ConfigError` naming the file and the key
@@ -203,10 +217,11 @@ def read_rig(path) -> Rig:
     filt = _filter(doc["filter"], folder)
     if setup == "A":
         return Rig(path, setup, channels, float(doc["z_s"]), float(doc["d"]), grid, filt,
-                   _sensor(doc["sensor"]), None, None, {})
+                   _sensor(doc["sensor"]), None, None, {}, _photometry(doc.get("photometry"), None))
+    screen = _screen(doc["screen"])
     return Rig(path, setup, channels, float(doc["z_s"]), float(doc["d"]), grid, filt, None,
-               _camera(doc.get("camera", {}), str(path)), _screen(doc["screen"]),
-               _targets(doc.get("targets", {}), folder))
+               _camera(doc.get("camera", {}), str(path)), screen,
+               _targets(doc.get("targets", {}), folder), _photometry(doc.get("photometry"), screen))
 
 
 # --------------------------------------------------------------------------------------

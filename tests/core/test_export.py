@@ -14,12 +14,13 @@ from click.testing import CliRunner
 from nearfield import Grid, LightFieldModel, PixelMapping, TwoPlaneGeometry, io, save_model
 from nearfield.acquire.ies import read_ies, read_ldt
 from nearfield.app.cli_export import FORMATS, export_command
-from nearfield.errors import ConfigError
+from nearfield.errors import ConfigError, FormatError
 from nearfield.photometry import (SYMMETRIES, candela_grid, choose_symmetry, far_field_accuracy,
                                   luminous_weights, symmetrise, table_flux, table_intensity,
                                   type_c_directions, write_ies, write_ldt)
 
 from conftest import random_model
+from test_rig_photometry import rig_examples
 
 photompy = pytest.importorskip("photompy")
 pyldt = pytest.importorskip("pyldt")
@@ -288,3 +289,50 @@ def test_cli_report_symmetry_calibration_accuracy(tmp_path):
     assert not (tmp_path / "x.ies").exists()
     assert set(FORMATS) == {"ies", "ldt"} and FORMATS["ldt"].suffix == ".ldt"
     assert luminous_weights(model.channels)[0].sum() == pytest.approx(683.0)
+
+
+def test_calibration_from_the_dataset_rig(tmp_path):
+    """The [photometry] of the rig.toml in the dataset the model was processed from
+    calibrates the export (named by the model header's ``dataset``); --luminous-flux wins."""
+    model = symmetric_model(False, False)
+    ds = tmp_path / "ds"
+    ds.mkdir()
+    (ds / "rig.toml").write_text(rig_examples()["A"] + "\n[photometry]\nluminous_flux = 321.0\n")
+    model = LightFieldModel(model.geometry, model.basis, model.coefficients, "exact", model.channels,
+                            metadata={"dataset": str(ds)})
+    mpath = save_model(model, tmp_path / "m.exr")
+    runner = CliRunner()
+    res = runner.invoke(export_command, [str(mpath), "--format", "ldt", "-o", str(tmp_path / "m.ldt"),
+                                         "--gamma-step", "5", "--c-step", "10", "--no-accuracy"])
+    assert res.exit_code == 0, res.output
+    assert f"calibration: [photometry] of {ds / 'rig.toml'}" in res.output
+    assert read_ldt(tmp_path / "m.ldt").flux() == pytest.approx(321.0, rel=2e-6)
+    res = runner.invoke(export_command, [str(mpath), "--format", "ies", "-o", str(tmp_path / "m.ies"),
+                                         "--gamma-step", "5", "--c-step", "10", "--no-accuracy",
+                                         "--luminous-flux", "99"])
+    assert res.exit_code == 0 and "calibration: --luminous-flux" in res.output
+    assert read_ies(tmp_path / "m.ies").flux() == pytest.approx(99.0, rel=1e-6)
+    # a rig that no longer reads: no calibration, and why
+    (ds / "rig.toml").write_text(rig_examples()["A"] + "\n[photometry]\nlux = 3.0\n")
+    res = runner.invoke(export_command, [str(mpath), "--format", "ies", "-o", str(tmp_path / "n.ies"),
+                                         "--gamma-step", "5", "--c-step", "10", "--no-accuracy"])
+    assert res.exit_code == 0 and "calibration: none: " in res.output and "photometry.lux" in res.output
+
+
+def test_screen_luminance_calibration():
+    """A luminance L_v read on a Lambertian screen of albedo ρ at (s, t) on M fixes the
+    model's luminous illuminance there at π·L_v/ρ: the scale is that over the model's own."""
+    model = symmetric_model(False, False)
+    geo = model.geometry
+    w = luminous_weights(model.channels)[0]
+    point = (0.01, -0.005)
+    e_model = float(model.irradiance(np.array([*point, geo.z_s + geo.d]), np.array([0.0, 0.0, -1.0])) @ w)
+    rho, lv = 0.8, 3.0
+    plain = candela_grid(model, 5, 10)
+    cal = candela_grid(model, 5, 10, calibration={"screen_luminance": lv, "point": point, "albedo": rho})
+    k = np.pi * lv / rho / e_model
+    assert cal.calibration_scale == pytest.approx(k, rel=1e-12)
+    assert cal.lumens == pytest.approx(k * plain.lumens, rel=1e-12)
+    assert "screen luminance of 3 cd/m2" in cal.conversion
+    with pytest.raises(FormatError, match="no light to calibrate against"):
+        candela_grid(model, 5, 10, calibration={"screen_luminance": lv, "point": (50.0, 0.0), "albedo": rho})
