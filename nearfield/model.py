@@ -406,6 +406,23 @@ class LightFieldModel:
                 E[act] += pref[act, None] * acc
         return E
 
+    def _forward_displacements(self, where: str, directions):
+        """(batch shape, forward mask (P,), forward unit directions (F, 3), du, dv (F,)) of
+        ``directions`` (…, 3): normalised without overflow or division by zero (scaled by the
+        largest component first); forward means ω_z > 1e-12; (du, dv) = d·(ω_x, ω_y)/ω_z is
+        where those rays cross M relative to where they leave S."""
+        w = np.asarray(directions, dtype=np.float64)
+        _require_finite(where, directions=w)
+        shape = w.shape[:-1]
+        w = w.reshape(-1, 3)
+        big = np.max(np.abs(w), axis=1, keepdims=True)
+        w = w / np.where(big > 0, big, 1.0)
+        w = w / np.where(big > 0, np.linalg.norm(w, axis=1, keepdims=True), 1.0)
+        fwd = w[:, 2] > 1e-12
+        wf = w[fwd]
+        d = self.geometry.d
+        return shape, fwd, wf, d * wf[:, 0] / wf[:, 2], d * wf[:, 1] / wf[:, 2]
+
     def _far_field_measure(self, coeff, es, et, du, dv, cu, cv, ru, rv) -> np.ndarray:
         """Σ_kl L_ijkl ∫φ_u ∫φ_v of one measure for every direction (P, C): the rays of a
         direction cross M displaced by (du, dv), so cell kl collects the part of φ_ij's
@@ -444,21 +461,12 @@ class LightFieldModel:
         linear in the coefficients, I = fac·Σ_ijkl L_ijkl·Pu_k·Pv_l, so
         σ_I² = σ²·fac²·Σ_ij (Σ_k Pu_k²)(Σ_l Pv_l²): the same cell integrals as the far
         field, one value per direction for every channel (…,)."""
-        w = np.asarray(directions, dtype=np.float64)
-        _require_finite("far_field_std", directions=w)
         sigma = float(coefficient_std)
         if not (np.isfinite(sigma) and sigma >= 0):
             raise ConfigError(f"far_field_std: coefficient_std {coefficient_std!r}: expected a finite number >= 0")
-        shape = w.shape[:-1]
-        w = w.reshape(-1, 3)
-        big = np.max(np.abs(w), axis=1, keepdims=True)
-        w = w / np.where(big > 0, big, 1.0)
-        w = w / np.where(big > 0, np.linalg.norm(w, axis=1, keepdims=True), 1.0)
+        shape, fwd, wf, du, dv = self._forward_displacements("far_field_std", directions)
         geo = self.geometry
         g, px = geo.grid, geo.pixels
-        fwd = w[:, 2] > 1e-12
-        wf = w[fwd]
-        du, dv = geo.d * wf[:, 0] / wf[:, 2], geo.d * wf[:, 1] / wf[:, 2]
         b = self.basis.support
         s2 = np.zeros(wf.shape[0])
         for i in range(g.n_u):
@@ -473,7 +481,7 @@ class LightFieldModel:
                 sv = np.sum((g.h_v * (Fv[:, 1:] - Fv[:, :-1])) ** 2, axis=1)
                 s2 += su * sv
         fac = geo.d ** 2 / wf[:, 2] ** 3 if self.kind == "exact" else wf[:, 2]
-        out = np.zeros(w.shape[0])
+        out = np.zeros(fwd.size)
         out[fwd] = sigma * fac * np.sqrt(s2)
         return out.reshape(shape)
 
@@ -490,21 +498,12 @@ class LightFieldModel:
         Grazing limit: the rays of direction ω cross M displaced by d·tanθ, so I(ω) = 0
         once that displacement clears every cell; directions with cosθ ≤ 1e-12, with
         ω_z ≤ 0, or of zero length give 0. Inside, the exact model's factor d²/cos³θ is
-        finite. Never Inf/NaN; non-finite directions raise :class:`ConfigError`."""
-        w = np.asarray(directions, dtype=np.float64)
-        _require_finite("far_field", directions=w)
-        shape = w.shape[:-1]
-        w = w.reshape(-1, 3)
-        # normalise without overflow or division by zero (scale by the largest component)
-        big = np.max(np.abs(w), axis=1, keepdims=True)
-        w = w / np.where(big > 0, big, 1.0)
-        w = w / np.where(big > 0, np.linalg.norm(w, axis=1, keepdims=True), 1.0)
-        geo = self.geometry
-        g, px = geo.grid, geo.pixels
-        fwd = w[:, 2] > 1e-12
-        # only the forward directions are summed: the others receive 0
-        wf = w[fwd]
-        du, dv = geo.d * wf[:, 0] / wf[:, 2], geo.d * wf[:, 1] / wf[:, 2]
+        finite. Never Inf/NaN; non-finite directions raise :class:`ConfigError`.
+
+        Cost: per measure and forward direction, the few cells its displaced basis support
+        reaches (:meth:`_far_field_measure`), not the whole sensor."""
+        shape, fwd, wf, du, dv = self._forward_displacements("far_field", directions)
+        g, px = self.geometry.grid, self.geometry.pixels
         cos = wf[:, 2]
         If = np.zeros((wf.shape[0], self.n_channels))
         b = self.basis.support
@@ -514,7 +513,8 @@ class LightFieldModel:
                 es, et = px.edges_s(i, j), px.edges_t(i, j)
                 If += self._far_field_measure(self.coefficients[i, j], es, et, du, dv, cu, cv,
                                               b * g.h_u, b * g.h_v)
+        geo = self.geometry
         fac = geo.d ** 2 / cos ** 3 if self.kind == "exact" else cos
-        I = np.zeros((w.shape[0], self.n_channels))
+        I = np.zeros((fwd.size, self.n_channels))
         I[fwd] = If * fac[:, None]
         return I.reshape(shape + (self.n_channels,))
