@@ -1,4 +1,13 @@
-"""``nearfield export``: a model's far field as an IES LM-63-2019 or EULUMDAT file.
+"""``nearfield export``: a model's far field as an IES LM-63-2019 or EULUMDAT file, or its
+light as an IES TM-25-13 ray file.
+
+Ray files (``--format tm25``): :func:`nearfield.sampling.model_rays` draws ``--rays`` equal-flux
+rays on S from max(L̂, 0) (negative lobes clipped, flux renormalised, the clipped fraction
+printed and written in the file's description), written by :func:`nearfield.tm25.write_tm25`;
+the luminous column is calibrated as the tables are. The accuracy report bins the rays on
+planes at 5× and 10× the opening and on the dataset's truth planes against the model's
+irradiance (:func:`nearfield.sampling.ray_accuracy`), the rays' own noise beside it.
+
 
 Computes the type C candela table with :func:`nearfield.photometry.candela_grid` and writes
 it with :func:`nearfield.photometry.write_ies` / :func:`~nearfield.photometry.write_ldt`
@@ -18,6 +27,7 @@ more entry.
 """
 from __future__ import annotations
 
+import dataclasses
 import math
 import time
 from dataclasses import dataclass
@@ -30,7 +40,9 @@ from nearfield import io
 from nearfield.errors import ConfigError, FormatError
 from nearfield.modelfile import load_model
 from nearfield.photometry import (SYMMETRY_CHOICES, SYMMETRY_SIGMAS, angle_steps, candela_grid,
-                                  far_field_accuracy, write_ies, write_ldt)
+                                  far_field_accuracy, luminous_calibration, write_ies, write_ldt)
+from nearfield.sampling import model_rays, ray_accuracy
+from nearfield.tm25 import write_tm25
 from nearfield.process.pipeline import report_status
 from nearfield.rig import read_rig
 
@@ -46,7 +58,8 @@ class ExportRequest:
     model_path, output: files; gamma_step, c_step: angle steps [deg] (as given);
     symmetry: one of :data:`nearfield.photometry.SYMMETRY_CHOICES`; luminous_flux: a measured
     flux [lm] to calibrate to, or None; accuracy: whether to compute the accuracy report;
-    context: :func:`model_context` of the model (its report's noise and evaluation planes).
+    context: :func:`model_context` of the model (its report's noise and evaluation planes);
+    rays, seed: number of rays and seed of a ray file.
     """
 
     model_path: Path
@@ -57,6 +70,8 @@ class ExportRequest:
     luminous_flux: float | None
     accuracy: bool
     context: dict
+    rays: int = 1_000_000
+    seed: int = 0
 
 
 @dataclass(frozen=True)
@@ -70,12 +85,12 @@ class ExportFormat:
 
 def _dataset_folder(model_path: Path, model, rep: dict | None) -> Path | None:
     """The dataset the model was processed from: the report's ``dataset`` or the model
-    header's, as written (relative to the working folder of ``process``) or relative to the
-    model's folder; None when neither names a folder that exists."""
+    header's, relative to the model's folder (as ``process`` writes it) or, for files that
+    name it otherwise, as written; None when neither names a folder that exists."""
     names = [rep.get("dataset") if rep else None, (model.metadata or {}).get("dataset")]
     for name in names:
         if isinstance(name, str) and name:
-            for base in (Path(name), model_path.parent / name):
+            for base in (model_path.parent / name, Path(name)):
                 if base.is_dir():
                     return base
     return None
@@ -150,9 +165,55 @@ def _export_table(writer) -> Callable[[object, ExportRequest], list[str]]:
     return export
 
 
+def _ray_planes(model, ctx: dict, multiples=(5.0, 10.0)) -> list[dict]:
+    """Planes the ray file is checked on: ``multiples`` × the opening's largest side above S
+    (the extent left to :func:`nearfield.sampling.ray_accuracy`: the rays' 1st–99th percentile
+    square) and the truth planes of the model's dataset (their own cells)."""
+    g = model.geometry
+    (u0, u1), (v0, v1) = g.grid.support_box(model.basis.support)
+    size = max(u1 - u0, v1 - v0)
+    planes = [{"z": g.z_s + k * size, "label": f"{k:g} x opening"} for k in multiples]
+    for pl in ctx["planes"]:
+        (x0, y0), (px, py), (nx, ny) = pl["origin"], pl["pitch"], pl["shape"]
+        planes.append({"z": float(pl["z"]), "extent": (x0, x0 + nx * px, y0, y0 + ny * py),
+                       "bins": (int(nx), int(ny)), "label": pl["label"]})
+    return planes
+
+
+def _export_rays(model, req: ExportRequest) -> list[str]:
+    """TM-25 ray file: ``req.rays`` equal-flux rays from max(L̂, 0) (nearfield.sampling)."""
+    ctx = req.context
+    rays, info = model_rays(model, req.rays, seed=req.seed, source=str(req.model_path))
+    calibration = {"luminous_flux": req.luminous_flux} if req.luminous_flux is not None else ctx["calibration"]
+    conversion = "683 lm/W x Y of linear sRGB"
+    if calibration is not None and rays.luminous_flux is not None:
+        scale, conversion = luminous_calibration(model, calibration, info["flux_lm"], str(req.model_path))
+        rays = dataclasses.replace(rays, luminous_flux=rays.luminous_flux * scale)
+    clipped = info["clipped_fraction"]
+    text = (f"nearfield export of {req.model_path.name}: {rays.n} equal-flux rays from max(L, 0) of the "
+            f"light-field model (seed {req.seed}); clipped fraction of flux {clipped:.4g} "
+            f"(negative lobes, flux renormalised); luminous column: {conversion}")
+    write_tm25(req.output, rays, description=text, name=req.model_path.stem,
+               rayfile_creator="nearfield", model_creator="nearfield light-field model")
+    size = req.output.stat().st_size
+    lines = [f"wrote {req.output}: {rays.n:,} rays, {rays.total_flux('W'):.6g} W"
+             + (f", {rays.total_flux('lm'):.6g} lm" if rays.luminous_flux is not None else "")
+             + f", clipped fraction {clipped:.3g} ± {info['clipped_fraction_se']:.1g}",
+             f"  file {size:,} bytes = {size / req.model_path.stat().st_size:.3g} x the model file",
+             f"  luminous conversion: {conversion}"]
+    if req.accuracy:
+        lines.append("  rays binned vs the model's irradiance (relative L2; the rays' own noise beside it):")
+        planes = _ray_planes(model, ctx)
+        for plane, a in zip(planes, ray_accuracy(model, rays, planes, source=str(req.model_path))["planes"]):
+            lines.append(f"    {plane['label']:<34s} z = {plane['z']:8.4g} m  {a['rel_l2']:8.3g}  "
+                         f"(ray noise {a['noise']:.3g})")
+    return lines
+
+
 #: format name → how it is written
 FORMATS: dict[str, ExportFormat] = {"ies": ExportFormat(".ies", _export_table(write_ies)),
-                                    "ldt": ExportFormat(".ldt", _export_table(write_ldt))}
+                                    "ldt": ExportFormat(".ldt", _export_table(write_ldt)),
+                                    "tm25": ExportFormat(".tm25ray", _export_rays)}
 
 
 def _flux(value: str | None) -> float | None:
@@ -170,7 +231,7 @@ def _flux(value: str | None) -> float | None:
 @click.command("export", context_settings=CONTEXT)
 @click.argument("model", type=click.Path(dir_okay=False, path_type=Path))
 @click.option("--format", "fmt", required=True, metavar="|".join(FORMATS),
-              help="ies: IES LM-63-2019; ldt: EULUMDAT.")
+              help="ies: IES LM-63-2019; ldt: EULUMDAT; tm25: IES TM-25-13 ray file (.tm25ray).")
 @click.option("-o", "--output", required=True, type=click.Path(dir_okay=False, path_type=Path),
               help="Output file.")
 @click.option("--gamma-step", default="2.5", show_default=True,
@@ -184,10 +245,16 @@ def _flux(value: str | None) -> float | None:
               help="Measured luminous flux [lm] to calibrate the table to (default: the [photometry] "
                    "table of the dataset's rig.toml, else 683 lm/W x Y).")
 @click.option("--accuracy/--no-accuracy", default=True, show_default=True,
-              help="Compare the table's far field with the model's irradiance and print it.")
+              help="Compare the export with the model's irradiance and print it (IES/LDT: the far "
+                   "field; TM-25: the rays binned on planes).")
+@click.option("--rays", "n_rays", default=1_000_000, show_default=True, type=click.IntRange(min=1),
+              help="tm25: number of equal-flux rays.")
+@click.option("--seed", default=0, show_default=True, type=click.IntRange(0, 2 ** 63 - 1),
+              help="tm25: seed of the ray sampling (same seed, same file).")
 def export_command(model: Path, fmt: str, output: Path, gamma_step: str, c_step: str, symmetry: str,
-                   luminous_flux: str | None, accuracy: bool) -> None:
-    """Write MODEL's far-field photometry (type C, absolute) to an IES or EULUMDAT file."""
+                   luminous_flux: str | None, accuracy: bool, n_rays: int, seed: int) -> None:
+    """Write MODEL's far-field photometry (type C, absolute) to an IES or EULUMDAT file, or
+    its light as a TM-25 ray file (rays started on S, drawn as the Mitsuba emitter draws them)."""
     t0 = time.perf_counter()
     key = fmt.strip().lower()
     if key not in FORMATS:
@@ -205,7 +272,8 @@ def export_command(model: Path, fmt: str, output: Path, gamma_step: str, c_step:
     if not model.is_file():
         raise ConfigError(f"{model}: no such model file")
     lm = load_model(model)
-    req = ExportRequest(model, output, gamma_step, c_step, sym, flux, accuracy, model_context(model, lm))
+    req = ExportRequest(model, output, gamma_step, c_step, sym, flux, accuracy, model_context(model, lm),
+                        n_rays, seed)
     for line in spec.export(lm, req):
         click.echo(line)
     click.echo(f"  time {time.perf_counter() - t0:.2f} s")

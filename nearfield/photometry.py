@@ -68,7 +68,7 @@ __all__ = ["LUMINOUS_EFFICACY", "SRGB_Y", "SYMMETRIES", "SYMMETRY_CHOICES", "SYM
            "CandelaGrid", "PlaneAccuracy", "luminous_weights", "angle_steps", "type_c_directions",
            "table_flux", "table_intensity", "symmetrise", "choose_symmetry", "candela_grid",
            "far_field_accuracy", "ies_text", "ldt_text", "write_ies", "write_ldt",
-           "IES_FILE_GENERATION_SIMULATION"]
+           "IES_FILE_GENERATION_SIMULATION", "luminous_calibration"]
 
 #: Maximum luminous efficacy [lm/W] (555 nm), the factor from W to lm.
 LUMINOUS_EFFICACY = 683.0
@@ -309,6 +309,15 @@ def _calibration(model, calibration: dict, net: float, weights: np.ndarray, conv
     return e_v / e_model, (f"calibrated to a screen luminance of {_num(lv)} cd/m2 at ({s:g}, {t:g}) m on M "
                            f"(albedo {rho:g}: E = pi L/albedo = {_num(e_v)} lx against the model's "
                            f"{_num(e_model)} lx by {conversion}, scaled by {e_v / e_model:.6g})")
+
+
+def luminous_calibration(model, calibration: dict, net_lm: float, source: str = "model") -> tuple[float, str]:
+    """(factor on top of 683 lm/W × Y, one-line description) of the photometric
+    ``calibration`` (a rig file's ``[photometry]`` or ``{"luminous_flux": lm}``) for a model
+    whose uncalibrated signed luminous flux is ``net_lm`` [lm]: what :func:`candela_grid`
+    applies to its table, for other exports (a ray file's luminous column)."""
+    weights, conversion = luminous_weights(model.channels, source)
+    return _calibration(model, calibration, float(net_lm), weights, conversion)
 
 
 def candela_grid(model, gamma_step=2.5, c_step=5.0, *, source: str = "model", symmetry: str = "none",

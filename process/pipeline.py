@@ -18,6 +18,7 @@ from __future__ import annotations
 import hashlib
 import json
 import math
+import os
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -324,6 +325,13 @@ def _noise_from_variances(ds: Dataset, E: np.ndarray, variances: dict) -> dict:
             "source": "shot + read noise model (shot_noise_gain, repeated dark frames), per cell"}
 
 
+def dataset_reference(dataset_root, model_path) -> str:
+    """The dataset folder as a POSIX path relative to the model file's folder ("." for the
+    default DATASET/model.exr): the model and its report still find their dataset when
+    both are moved together or read from another working folder."""
+    return Path(os.path.relpath(Path(dataset_root).resolve(), Path(model_path).resolve().parent)).as_posix()
+
+
 def process_dataset(path, out_model=None, *, shift_invariant: bool = False, storage: str = "float32",
                     progress: Callable[[int, int], None] | None = None) -> ProcessResult:
     """Calibrate every image of the dataset at ``path``, combine the split pairs into signed
@@ -331,6 +339,7 @@ def process_dataset(path, out_model=None, *, shift_invariant: bool = False, stor
     ``report.json`` beside it. Nothing is written unless everything succeeded."""
     t0 = time.perf_counter()
     ds = load_dataset(path)
+    out = Path(out_model) if out_model else ds.root / "model.exr"
     images, stats, nbytes, variances = {}, [], 0, {}
     digests: dict[str, list] = {}
     calibrated = calibrated_images(ds, progress)
@@ -350,7 +359,7 @@ def process_dataset(path, out_model=None, *, shift_invariant: bool = False, stor
         raise FormatError(f"{ds.root}: no image holds a positive value after calibration: the dataset "
                           "recorded no light")
     E = coefficients_from_images(ds, images)
-    meta = {"dataset": str(ds.root), "setup": ds.setup, "dual_kind": ds.filter["dual_kind"],
+    meta = {"dataset": dataset_reference(ds.root, out), "setup": ds.setup, "dual_kind": ds.filter["dual_kind"],
             "tolerance": ds.filter.get("tolerance"), "basis": ds.filter["basis"]}
     model = LightFieldModel(ds.geometry, ds.filter["basis"], E, "exact", tuple(ds.channels), metadata=meta)
     if shift_invariant:
@@ -358,13 +367,13 @@ def process_dataset(path, out_model=None, *, shift_invariant: bool = False, stor
     noise = _noise_from_variances(ds, E, variances) if variances else dict(NO_NOISE_MODEL)
     cal = {k: v for k, v in calibrated.calibration.items() if not k.startswith("_")}
     rep = _report(ds, E, stats, cal, noise)
+    rep["dataset"] = meta["dataset"]
     rep["warnings"] += _identical_warnings(ds, digests)
     if ds.filter["split"]:
         cons = pair_consistency(ds, images)
         rep["pair_consistency"] = {k: v for k, v in cons.items() if k != "warnings"}
         rep["warnings"] += cons["warnings"]
     rep["model_kind"] = model.kind
-    out = Path(out_model) if out_model else ds.root / "model.exr"
     loss = storage_loss(model.coefficients, storage, model.channels, source=str(out))
     rep["storage"] = {k: v for k, v in loss.items() if not k.startswith("_")}
     if loss["zero_fraction"] or loss["subnormal_fraction"]:

@@ -287,7 +287,7 @@ def test_cli_report_symmetry_calibration_accuracy(tmp_path):
         assert isinstance(res.exception, ConfigError) and msg in str(res.exception), res.output
         assert "\n" not in str(res.exception)
     assert not (tmp_path / "x.ies").exists()
-    assert set(FORMATS) == {"ies", "ldt"} and FORMATS["ldt"].suffix == ".ldt"
+    assert set(FORMATS) == {"ies", "ldt", "tm25"} and FORMATS["ldt"].suffix == ".ldt"
     assert luminous_weights(model.channels)[0].sum() == pytest.approx(683.0)
 
 

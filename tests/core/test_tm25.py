@@ -11,6 +11,8 @@ from nearfield.errors import ConfigError, FormatError
 from nearfield.tm25 import FIXED_BYTES, RaySet, read_ray_file, tm25_encode, write_tm25
 
 DATA = Path(__file__).resolve().parents[1] / "data" / "rays"
+#: the TM-25 binary sample travels with the configs (rayfile_A.toml acquires it)
+CYL10K = Path(__file__).resolve().parents[2] / "configs" / "rays" / "Cyl10k.1.tm25ray"
 EPS32 = float(np.finfo(np.float32).eps)
 
 
@@ -24,7 +26,7 @@ def _numbers(path: Path, skip: int = 0) -> np.ndarray:
 # public samples
 
 def test_cylinder_sample():
-    rays = read_ray_file(DATA / "Cyl10k.1.tm25ray")
+    rays = read_ray_file(CYL10K)
     h = rays.header
     assert rays.n == h["n_rays"] == 10000
     assert h["version"] == 2013 and h["file_bytes"] == FIXED_BYTES + 10000 * 7 * 4
@@ -133,7 +135,7 @@ def test_round_trip_bit_exact(tmp_path):
 
 
 def test_public_sample_rewritten_bit_exact(tmp_path):
-    src = DATA / "Cyl10k.1.tm25ray"
+    src = CYL10K
     rays = read_ray_file(src)
     out = write_tm25(tmp_path / "c.tm25ray", rays, description=rays.header["description"])
     a, b = src.read_bytes(), out.read_bytes()
