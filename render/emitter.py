@@ -81,6 +81,7 @@ from nearfield.backend import import_mitsuba
 from nearfield.errors import ConfigError
 from nearfield.mitsuba_emitter import register_emitter
 from nearfield.model import LightFieldModel, check_float32_model
+from nearfield.sampling import alias_table
 from nearfield.modelfile import load_model
 
 __all__ = ["register", "register_if_supported", "install_variant_callback", "supports_variant",
@@ -108,44 +109,6 @@ _CALLBACK_INSTALLED = False
 # --------------------------------------------------------------------------------------
 # numpy helpers
 # --------------------------------------------------------------------------------------
-
-def alias_table(weights) -> tuple[np.ndarray, np.ndarray, float]:
-    """Walker/Vose alias table of non-negative ``weights`` in O(n): returns
-    (prob, alias, total); index i is kept with probability prob[i], else alias[i].
-    All-zero weights give the uniform table (total 0). Zero weights are never picked,
-    whatever the scale: the weights are divided by their maximum before summing (so a sum
-    that would overflow, or a subnormal one, changes nothing), and a zero-weight slot left
-    over by round-off is aliased to a positive one with prob 0."""
-    w = np.asarray(weights, dtype=np.float64).ravel()
-    n = w.size
-    if n == 0:
-        raise ConfigError("alias table of no weights")
-    if not np.all(np.isfinite(w)) or np.any(w < 0):
-        raise ConfigError("alias table weights must be finite and non-negative")
-    prob = np.ones(n)
-    alias = np.arange(n)
-    peak = float(w.max())
-    if peak <= 0:
-        return prob, alias, 0.0
-    r = w / peak                      # in [0, 1], max exactly 1: the sum cannot overflow
-    rsum = float(r.sum())
-    total = rsum * peak               # may be inf for weights near float64's max (reported)
-    q = r * (n / rsum)
-    small = [i for i in range(n) if q[i] < 1.0]
-    large = [i for i in range(n) if q[i] >= 1.0]
-    while small and large:
-        s, g = small.pop(), large.pop()
-        prob[s], alias[s] = q[s], g
-        q[g] -= 1.0 - q[s]
-        (small if q[g] < 1.0 else large).append(g)
-    fallback = int(np.argmax(w))
-    for i in small + large:   # leftovers are 1 up to round-off
-        if w[i] > 0:
-            prob[i], alias[i] = 1.0, i
-        else:
-            prob[i], alias[i] = 0.0, fallback
-    return prob, alias, total
-
 
 def support_rectangle(model: LightFieldModel) -> tuple[float, float, float, float]:
     """(centre_u, centre_v, half_u, half_v) of the basis support on S [m]."""

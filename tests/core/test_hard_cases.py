@@ -704,7 +704,7 @@ def test_alias_table_never_picks_zero_energy_measures():
     prob_i = 0 and no slot aliases to them; the rest follows w/Σw to the round-off of
     Vose's update chain: q = w·n/Σw carries O(ε·n) absolute error in q-units and each of
     the ≤ n updates q_g −= 1 − q_s adds ≤ ε·n, so |P − w/Σw| ≤ 4nε is generous."""
-    from nearfield.render.emitter import alias_table
+    from nearfield.sampling import alias_table
     rng = np.random.default_rng(0)
     for trial in range(20):
         n = int(rng.integers(1, 300))
@@ -734,7 +734,7 @@ def test_alias_table_never_picks_zero_energy_measures():
 
 @pytest.mark.parametrize("w", [[1.7e308, 1.7e308, 0.0], [5e-324, 0.0, 0.0]])
 def test_alias_table_extreme_totals_keep_zero_measures_out(w):
-    from nearfield.render.emitter import alias_table
+    from nearfield.sampling import alias_table
     prob, alias, total = alias_table(np.array(w))
     P = _alias_probabilities(prob, alias)
     assert np.all(P[np.array(w) == 0] == 0)
