@@ -49,7 +49,8 @@ from nearfield.render.scene import light_matrix, load_scene
 from nearfield.render.xml_scene import XmlScene, is_xml_scene
 
 from .cli_export import export_command
-from .fileinfo import PHOTOMETRY_SUFFIXES, RAY_SUFFIXES, describe_photometry, describe_rays, is_ray_file
+from .fileinfo import (PHOTOMETRY_SUFFIXES, RAY_SUFFIXES, describe_model_light, describe_photometry,
+                       describe_rays, is_ray_file)
 from .cli_targets import targets as targets_command
 from .presets import default_scene
 from .truth_render import render_truth
@@ -755,6 +756,7 @@ def _describe_model(path: Path) -> str:
         f"flux              {', '.join(f'{x:.6g}' for x in flux)} W",
         _describe_storage(path),
         _describe_report(path),
+        *describe_model_light(path, m),
     ])
 
 

@@ -46,7 +46,7 @@ from nearfield.tm25 import write_tm25
 from nearfield.process.pipeline import report_status
 from nearfield.rig import read_rig
 
-__all__ = ["export_command", "FORMATS", "ExportFormat", "ExportRequest", "model_context"]
+__all__ = ["export_command", "FORMATS", "ExportFormat", "ExportRequest", "model_context", "dataset_folder"]
 
 CONTEXT = {"help_option_names": ["-h", "--help"], "max_content_width": 100}
 
@@ -83,7 +83,7 @@ class ExportFormat:
     export: Callable[[object, ExportRequest], list[str]]
 
 
-def _dataset_folder(model_path: Path, model, rep: dict | None) -> Path | None:
+def dataset_folder(model_path: Path, model, rep: dict | None) -> Path | None:
     """The dataset the model was processed from: the report's ``dataset`` or the model
     header's, relative to the model's folder (as ``process`` writes it) or, for files that
     name it otherwise, as written; None when neither names a folder that exists."""
@@ -113,7 +113,7 @@ def model_context(model_path: Path, model) -> dict:
         if isinstance(std, (int, float)) and math.isfinite(std) and std >= 0 and model.kind == "exact":
             out["coefficient_std"] = float(std)
         out["noise_source"] = str(noise.get("source", "the report states no noise"))
-    ds = _dataset_folder(model_path, model, rep)
+    ds = dataset_folder(model_path, model, rep)
     if ds is None:
         return out
     f = ds / "dataset.json"

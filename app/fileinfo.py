@@ -8,9 +8,17 @@
   of the start points [mm], the spread of the directions (share emitted into z > 0, the
   half-angle holding 50 % / 90 % of the flux about +z), the wavelength range.
 
-Both read through the readers the rest of the product uses
+* :func:`describe_model_light` (lines of ``info MODEL``): the model's luminous flux and the
+  conversion or photometric calibration it is given by (the ``[photometry]`` table of the rig
+  file of its dataset, as ``export`` uses it); for a model acquired from a ray file, the ray
+  file's size against the model's (the compression ratio) and the model's error against the
+  binned rays on every truth plane of the dataset, beside the rays' own noise.
+
+The file readers are the ones the rest of the product uses
 (:func:`nearfield.acquire.ies.read_photometric_file`, :func:`nearfield.tm25.read_ray_file`),
-so a file ``info`` accepts is one the goniometric and ray-file sources accept.
+so a file ``info`` accepts is one the goniometric and ray-file sources accept; the
+errors against the ray set are :func:`nearfield.process.evaluate.evaluate_plane`'s, as
+``nearfield evaluate --truth`` prints them.
 """
 from __future__ import annotations
 
@@ -19,11 +27,18 @@ from pathlib import Path
 
 import numpy as np
 
+from nearfield import io
 from nearfield.acquire.ies import PHOTOMETRIC_READERS, read_photometric_file
+from nearfield.errors import ConfigError, FormatError, NearfieldError
+from nearfield.photometry import luminous_calibration, luminous_weights
+from nearfield.process.evaluate import evaluate_plane
+from nearfield.process.pipeline import report_status
 from nearfield.tm25 import MAGIC, read_ray_file
 
+from .cli_export import dataset_folder, model_context
+
 __all__ = ["PHOTOMETRY_SUFFIXES", "RAY_SUFFIXES", "describe_photometry", "describe_rays",
-           "flux_half_angles", "is_ray_file"]
+           "flux_half_angles", "is_ray_file", "describe_model_light"]
 
 PHOTOMETRY_SUFFIXES = tuple(PHOTOMETRIC_READERS)
 #: suffixes ``info`` reads as ray files (binary TM-25 is also recognised by its magic)
@@ -67,7 +82,22 @@ def describe_photometry(path: Path) -> str:
         f"C angles          {_angles(np.asarray(p.horizontal_angles))}",
         f"symmetry          {p.symmetry}",
         f"luminous opening  {w * 1e3:g} × {length * 1e3:g} × {h * 1e3:g} mm (width × length × height)",
+        *_keyword_lines(p.keywords),
     ])
+
+
+#: keywords shown by :func:`describe_photometry`, in this order (an LDT's report line is TEST)
+SHOWN_KEYWORDS = ("TEST", "TESTLAB", "MANUFAC", "LUMCAT", "LUMINAIRE", "LAMP", "FILEGENINFO",
+                  "_CLIPPEDFRACTION", "_SYMMETRY", "_LUMINOUSCONVERSION", "_CALIBRATION")
+
+
+def _keyword_lines(keywords: dict) -> list[str]:
+    out = []
+    for key in SHOWN_KEYWORDS:
+        value = " ".join(str(keywords.get(key, "")).split())
+        if value:
+            out.append(f"{'[' + key + ']':<17s} {value}")
+    return out
 
 
 def flux_half_angles(directions: np.ndarray, flux: np.ndarray,
@@ -116,3 +146,64 @@ def describe_rays(path: Path) -> str:
     if rays.wavelength is not None:
         lines.append(f"wavelength        {rays.wavelength.min():.6g} … {rays.wavelength.max():.6g} nm")
     return "\n".join(line for line in lines if line is not None)
+
+
+def _luminous_line(path: Path, model, ctx: dict) -> str:
+    try:
+        weights, conversion = luminous_weights(model.channels, str(path))
+    except (ConfigError, FormatError) as e:
+        return f"luminous flux     none: {e}"
+    net = float(model.flux() @ weights)
+    how = conversion
+    if ctx["calibration"] is not None and net > 0:
+        try:
+            scale, how = luminous_calibration(model, ctx["calibration"], net, str(path))
+            net *= scale
+        except NearfieldError as e:
+            how = f"{conversion}; calibration refused: {e}"
+    return f"luminous flux     {net:.6g} lm ({how})"
+
+
+def _ray_source_lines(path: Path, ds: Path) -> list[str]:
+    """Compression and accuracy of a model acquired from a ray file (its dataset's truth
+    block names the source and holds the binned rays' planes)."""
+    try:
+        truth = io.read_json(ds / "dataset.json").get("truth") or {}
+    except FormatError:
+        return []
+    src = truth.get("source") or {}
+    if src.get("type") != "ray_file" or not isinstance(src.get("path"), str):
+        return []
+    rays_file = ds / src["path"]
+    lines = []
+    if rays_file.is_file():
+        ratio = rays_file.stat().st_size / path.stat().st_size
+        n = (truth.get("rays") or {}).get("file_rays")
+        lines.append(f"ray-file source   {rays_file.name}: {n:,} rays, {rays_file.stat().st_size:,} bytes = "
+                     f"{ratio:.3g} × this model file" if isinstance(n, int) else
+                     f"ray-file source   {rays_file.name}: {ratio:.3g} × this model file")
+    return lines
+
+
+def describe_model_light(path: Path, model) -> list[str]:
+    """Lines of ``info MODEL`` about its light: luminous flux and calibration, and for a
+    model of a ray file the compression ratio and the error against the binned rays."""
+    ctx = model_context(path, model)
+    lines = [_luminous_line(path, model, ctx)]
+    rep, _ = report_status(path)
+    ds = dataset_folder(path, model, rep)
+    if ds is None or not (ds / "dataset.json").is_file():
+        return lines
+    ray_lines = _ray_source_lines(path, ds)
+    if not ray_lines:
+        return lines
+    lines += ray_lines
+    for plane in ctx["planes"]:
+        try:
+            ev = evaluate_plane(model, plane["z"], truth=ds)
+        except NearfieldError as e:
+            lines.append(f"  vs the rays     z = {plane['z']:g} m: {e}")
+            continue
+        noise = "" if ev.truth_noise is None else f" (the binned rays' own noise {ev.truth_noise:.3g})"
+        lines.append(f"  vs the rays     z = {plane['z']:g} m: relative L2 {ev.rel_l2:.3g}{noise}")
+    return lines

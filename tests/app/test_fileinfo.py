@@ -77,3 +77,45 @@ def test_info_command_reads_the_committed_samples():
     assert "10,000 (316,288 bytes" in r.output            # 36 288-byte header + 10 000 × 7 float32
     r = CliRunner().invoke(main, ["info", str(root / "configs/ies/downlight_example.ies")])
     assert r.exit_code == 0 and "LM-63-2002" in r.output and "bilateral" in r.output
+
+
+def test_info_of_a_ray_file_model_gives_compression_and_accuracy(tmp_path):
+    """A model acquired from the committed ray file: info names the ray file, the size ratio
+    ray file / model file, and per truth plane the same relative L2 as evaluate --truth."""
+    from click.testing import CliRunner
+
+    from nearfield.app.cli import main
+    root = Path(__file__).resolve().parents[2]
+    ds = tmp_path / "ds"
+    run = CliRunner().invoke
+    r = run(main, ["simulate-acquire", str(root / "configs/rayfile_A.toml"), "-o", str(ds),
+                   "--set", "grid.n_u=3", "--set", "grid.n_v=3", "--set", "evaluation.planes=[0.3]"])
+    assert r.exit_code == 0, r.output
+    assert run(main, ["process", str(ds)]).exit_code == 0
+    r = run(main, ["info", str(ds / "model.exr")])
+    assert r.exit_code == 0, r.output
+    ratio = (ds / "inputs/Cyl10k.1.tm25ray").stat().st_size / (ds / "model.exr").stat().st_size
+    assert f"10,000 rays, 316,288 bytes = {ratio:.3g} × this model file" in r.output
+    rel = float(re.search(r"z = 0.3 m: relative L2 ([\d.e+-]+)", r.output).group(1))
+    ev = run(main, ["evaluate", str(ds / "model.exr"), "-z", "0.3", "--truth", str(ds), "-o", str(tmp_path / "e.exr")])
+    want = float(re.search(r"relative L2 error\s+([\d.]+)%", ev.output).group(1)) / 100
+    assert rel == pytest.approx(want, rel=5e-3)          # 3 digits in info, 6 in evaluate
+    assert re.search(r"luminous flux\s+[\d.e+]+ lm \(683 lm/W", r.output)
+
+
+def test_info_of_an_exported_ies_states_conversion_and_clipping(tmp_path):
+    from click.testing import CliRunner
+
+    from nearfield import Grid, LightFieldModel, PixelMapping, TwoPlaneGeometry, save_model
+    from nearfield.app.cli import main
+    grid = Grid.centred(3, 3, 0.002)
+    geo = TwoPlaneGeometry(0.0, 0.02, grid, PixelMapping.fixed(grid, 8, 8, 0.004, 0.004))
+    c = np.ones((3, 3, 8, 8, 3))
+    c[0, 0, 0, 0] = -0.5                      # one negative coefficient: a clipped lobe
+    model = save_model(LightFieldModel(geo, "box", c, "exact", ("R", "G", "B")), tmp_path / "m.exr")
+    ies = tmp_path / "m.ies"
+    assert CliRunner().invoke(main, ["export", str(model), "--format", "ies", "-o", str(ies),
+                                     "--no-accuracy"]).exit_code == 0
+    r = CliRunner().invoke(main, ["info", str(ies)])
+    assert r.exit_code == 0, r.output
+    assert "683 lm/W" in r.output and "[_CLIPPEDFRACTION]" in r.output and "LM-63-2019" in r.output
