@@ -485,6 +485,13 @@ class _Tokens:
             out[k] = x
         return out, [line for _, line in chunk]
 
+    def refuse_trailing(self, after: str) -> None:
+        """One-line error at the first value left over once ``after`` has been read."""
+        if self.pos < len(self.items):
+            extra, line = self.items[self.pos]
+            raise self.err(line, f"unexpected value {extra!r} after {after} "
+                                 f"({len(self.items) - self.pos} extra)")
+
     def number(self, what: str) -> tuple[float, int]:
         x, lines = self.take(1, what)
         return float(x[0]), lines[0]
@@ -494,6 +501,13 @@ class _Tokens:
         if x != int(x) or x < lo:
             raise self.err(line, f"{what}: expected an integer >= {lo}, found {x:g}")
         return int(x), line
+
+
+def _refuse_negative(tok: "_Tokens", values: np.ndarray, lines: list[int], message) -> None:
+    """One-line error at the first negative value; ``message(k)`` describes value k."""
+    if np.any(values < 0):
+        k = int(np.flatnonzero(values < 0)[0])
+        raise tok.err(lines[k], message(k))
 
 
 def _version(first: str, src: str) -> str | None:
@@ -604,14 +618,9 @@ def read_ies(path) -> IESProfile:
     if _symmetry(h) is None:
         raise tok.err(hlines[0], f"horizontal angles {h[0]:g}..{h[-1]:g}: {_H_RANGE_HELP}")
     c, clines = tok.take(n_v * n_h, f"candela values ({n_h} planes x {n_v})")
-    if np.any(c < 0):
-        k = int(np.flatnonzero(c < 0)[0])
-        raise tok.err(clines[k], f"negative candela {c[k]:g} (horizontal angle "
-                                 f"{h[k // n_v]:g}, vertical angle {v[k % n_v]:g})")
-    if tok.pos < len(tok.items):
-        extra, line = tok.items[tok.pos]
-        raise tok.err(line, f"unexpected value {extra!r} after the {n_v * n_h} candela values "
-                            f"({len(tok.items) - tok.pos} extra)")
+    _refuse_negative(tok, c, clines, lambda k: f"negative candela {c[k]:g} (horizontal angle "
+                                               f"{h[k // n_v]:g}, vertical angle {v[k % n_v]:g})")
+    tok.refuse_trailing(f"the {n_v * n_h} candela values")
     factor = mult * ballast * (blp if old else 1.0)
     candela = c.reshape(n_h, n_v)
     if factor != 1.0:
@@ -778,14 +787,9 @@ def read_ldt(path) -> IESProfile:
     idx = (first + np.arange(count)) % mc
     c = c_all[idx]
     vals, vlines = tok.take(count * ng, f"intensities ({count} C planes x {ng}, Isym {isym})")
-    if np.any(vals < 0):
-        k = int(np.flatnonzero(vals < 0)[0])
-        raise tok.err(vlines[k], f"negative intensity {vals[k]:g} cd/klm (C {c[k // ng]:g}, "
-                                 f"gamma {g[k % ng]:g})")
-    if tok.pos < len(tok.items):
-        extra, line = tok.items[tok.pos]
-        raise tok.err(line, f"unexpected value {extra!r} after the {count * ng} intensities "
-                            f"({len(tok.items) - tok.pos} extra)")
+    _refuse_negative(tok, vals, vlines, lambda k: f"negative intensity {vals[k]:g} cd/klm "
+                                                  f"(C {c[k // ng]:g}, gamma {g[k % ng]:g})")
+    tok.refuse_trailing(f"the {count * ng} intensities")
     table = vals.reshape(count, ng) * (flux / 1000.0 * conv)
     want = {0: None, 1: None, 2: (0.0, 180.0), 3: (270.0, 90.0), 4: (0.0, 90.0)}[isym]
     if want is not None and (c[0] % 360.0, c[-1] % 360.0) != want:

@@ -77,6 +77,16 @@ def resolution_chart(width: int = 96, height: int = 64) -> np.ndarray:
     return img
 
 
+def _input_file(r: Reader, key: str, base_dir: Path, what: str) -> tuple[str, Path]:
+    """(the name as written, the file) of the input file named by ``key``, relative to the
+    config's folder unless absolute; a missing file is the reader's one-line error."""
+    name = r.string(key)
+    path = Path(name) if Path(name).is_absolute() else base_dir / name
+    if not path.is_file():
+        r.fail(key, f"{what} {str(path)!r} not found")
+    return name, path
+
+
 def _rgb(r: Reader, key: str, default) -> tuple[float, float, float]:
     v = r.raw(key, default)
     if isinstance(v, (int, float)) and not isinstance(v, bool):
@@ -574,10 +584,7 @@ class Goniometric(Source):
     @classmethod
     def from_config(cls, r, base_dir):
         from .ies import read_photometric_file
-        name = r.string("ies")
-        path = Path(name) if Path(name).is_absolute() else base_dir / name
-        if not path.is_file():
-            r.fail("ies", f"photometric file {str(path)!r} not found")
+        name, path = _input_file(r, "ies", base_dir, "photometric file")
         return cls(name, tuple(r.array("position", (3,), [0.0, 0.0, 0.0])),
                    r.number("scale", 1.0 / 683.0, positive=True), _rgb(r, "color", 1.0),
                    read_photometric_file(path))
@@ -718,10 +725,7 @@ class RayFile(Source):
 
     @classmethod
     def from_config(cls, r, base_dir):
-        name = r.string("path")
-        path = Path(name) if Path(name).is_absolute() else base_dir / name
-        if not path.is_file():
-            r.fail("path", f"ray file {str(path)!r} not found")
+        name, path = _input_file(r, "path", base_dir, "ray file")
         units = r.string("units", "auto", choices=FLUX_UNITS)
         scale = r.number("flux_scale", None, positive=True) if r.has("flux_scale") else None
         color = _rgb(r, "color", 1.0)
