@@ -333,8 +333,11 @@ def write_image(path, pixels: np.ndarray, *, dtype: str | None = None,
     writing damaged test inputs. The written file is read back and compared before it
     replaces ``path``.
 
-    ``attributes`` become header metadata: numbers keep their type, anything else is written
-    as text. The camera settings ``"ExposureTime"`` [s] and ``"Exif:ISOSpeedRatings"`` are
+    ``attributes`` become header metadata: numbers keep their type, a sequence of 2, 3 or
+    more numbers becomes a float vector (EXR ``v2f``/``v3f``; float32, as tev and hdrview
+    show them), a 4×4 array a matrix (EXR ``m44f``, row-major as given), anything else is
+    written as text. The display window equals the data window (origin 0, 0; W × H), and
+    row 0 of ``pixels`` is the top row in every format. The camera settings ``"ExposureTime"`` [s] and ``"Exif:ISOSpeedRatings"`` are
     read back by :func:`camera_metadata` from TIFF, PNG and EXR files (TIFF stores the ISO as
     Exif ISOSpeed with SensitivityType 3, see :func:`_tiff_sensitivity`)."""
     oiio = _oiio()
@@ -357,9 +360,11 @@ def write_image(path, pixels: np.ndarray, *, dtype: str | None = None,
     # TIFF cannot take an empty one (its Exif block then fails to write)
     if path.suffix.lower() not in (".tif", ".tiff"):
         spec.attribute("DateTime", "")
+    # EXR displayWindow = dataWindow = (0, 0)–(W−1, H−1): viewers show the whole image, row 0 on top
+    spec.x = spec.y = spec.full_x = spec.full_y = 0
+    spec.full_width, spec.full_height = w, h
     for k, v in (attributes or {}).items():
-        # numbers keep their type (PNG's pHYs comes from float XResolution/YResolution)
-        spec.attribute(k, v if isinstance(v, (int, float)) and not isinstance(v, bool) else str(v))
+        _set_attribute(oiio, spec, path, k, v)
     if path.suffix.lower() in (".tif", ".tiff"):
         _tiff_sensitivity(spec, attributes or {})
         # libtiff fails on an empty Exif directory (OpenImageIO then reports "failed
@@ -378,6 +383,26 @@ def write_image(path, pixels: np.ndarray, *, dtype: str | None = None,
         err = _oiio_error(oiio, out)   # OpenImageIO reports some short writes here, not by close()
         if not ok or err or not _reads_back(tmp, pixels, out_fmt == oiio.HALF):
             _raise_write_error(path, tmp, err)
+
+
+def _set_attribute(oiio, spec, path: Path, key: str, value) -> None:
+    """One header attribute: numbers keep their type (PNG's pHYs comes from float
+    XResolution/YResolution), number sequences become float vectors, a 4×4 array a matrix,
+    anything else text."""
+    if isinstance(value, (int, float)) and not isinstance(value, bool):
+        spec.attribute(key, value)
+        return
+    if isinstance(value, (tuple, list, np.ndarray)):
+        a = np.asarray(value)
+        if a.dtype.kind not in "iuf" or a.size < 2 or a.ndim not in (1, 2) or (a.ndim == 2 and a.shape != (4, 4)):
+            raise FormatError(f"{path}: attribute {key!r}: expected 2 or more numbers or a 4×4 matrix, "
+                              f"got an array of shape {a.shape}")
+        if not np.all(np.isfinite(a)):
+            raise FormatError(f"{path}: attribute {key!r}: non-finite number (NaN/Inf)")
+        kind = oiio.TypeDesc("matrix") if a.ndim == 2 else oiio.TypeDesc(f"float[{a.size}]")
+        spec.attribute(key, kind, tuple(float(x) for x in a.ravel()))
+        return
+    spec.attribute(key, str(value))
 
 
 #: Header attributes that carry the ISO sensitivity, in the order :func:`camera_metadata`

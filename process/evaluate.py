@@ -4,6 +4,15 @@ The plane is parallel to S at z = ``distance`` in the model's source frame, faci
 square of ``size`` metres sampled at ``resolution``² cell centres; with a truth dataset the
 plane, extent and sampling are the truth plane's own (the one at that z), and the error is
 the relative L2 norm ‖E_model − E_true‖₂ / ‖E_true‖₂ over all cells and channels.
+
+Orientation. An evaluation's arrays are indexed [row, column]: column k runs along the
+plane's column axis a, row l along its row axis b, row 0 at the smallest b; a plane z = Z
+has a = +x, b = +y (row 0 the smallest y, as the dataset's truth planes). Every file
+:func:`write_evaluation` writes keeps that order with row 0 at the top (EXR, PNG preview
+and figure alike): the picture is the plane **as seen from the source** (looking along −n,
+n the plane's normal facing the source: a to the right, b downwards, a × b = −n), which is
+also what tev/hdrview show of the EXR. The EXR headers carry the plane's geometry and
+units (``docs/formats.md``, *Evaluation images*).
 """
 from __future__ import annotations
 
@@ -12,7 +21,7 @@ from pathlib import Path
 
 import numpy as np
 
-from nearfield import io
+from nearfield import figures, io
 from nearfield.dataset import load_dataset
 from nearfield.errors import ConfigError, FormatError
 from nearfield.geometry import check_length
@@ -31,10 +40,44 @@ class PlaneEvaluation:
     truth: np.ndarray | None = None
     truth_noise: float | None = None
     rel_l2: float | None = None
+    #: the plane's frame in the source frame: ``origin`` and ``pitch`` are along the column
+    #: axis a and the row axis b, measured from ``centre`` (the point of plane coordinates
+    #: (0, 0)); n is the unit normal facing the source. A plane z = Z: centre (0, 0, Z),
+    #: a = +x, b = +y, n = −z.
+    column_axis: tuple[float, float, float] = (1.0, 0.0, 0.0)
+    row_axis: tuple[float, float, float] = (0.0, 1.0, 0.0)
+    normal: tuple[float, float, float] = (0.0, 0.0, -1.0)
+    centre: tuple[float, float, float] | None = None
 
     @property
     def error(self) -> np.ndarray | None:
         return None if self.truth is None else self.irradiance - self.truth
+
+    @property
+    def first_cell(self) -> np.ndarray:
+        """(x, y, z) [m] of the centre of cell (0, 0) in the source frame."""
+        c = np.array([0.0, 0.0, self.z]) if self.centre is None else np.asarray(self.centre, np.float64)
+        return c + self.origin[0] * np.asarray(self.column_axis) + self.origin[1] * np.asarray(self.row_axis)
+
+    def attributes(self, quantity: str = "irradiance") -> dict:
+        """EXR header attributes of one of its images (``quantity``: ``irradiance``,
+        ``irradiance_truth`` or ``irradiance_error``, the signed model − truth): the plane's
+        geometry [m] in the model's source frame (its pose not applied), the unit, the
+        row order, and for the model and error images the relative L2 error and the truth's
+        noise when known (``docs/formats.md``, *Evaluation images*)."""
+        a = {"nearfield:quantity": quantity, "nearfield:unit": "W/m^2", "nearfield:frame": "source",
+             "nearfield:plane_z": float(self.z), "nearfield:plane_origin": self.first_cell,
+             "nearfield:plane_pitch": tuple(float(p) for p in self.pitch),
+             "nearfield:plane_column_axis": tuple(float(v) for v in self.column_axis),
+             "nearfield:plane_row_axis": tuple(float(v) for v in self.row_axis),
+             "nearfield:plane_normal": tuple(float(v) for v in self.normal),
+             "nearfield:row_order": "row 0 at the top, the smallest coordinate along the row axis "
+                                    "(the plane seen from the source)"}
+        if quantity != "irradiance_truth" and self.rel_l2 is not None:
+            a["nearfield:rel_l2"] = float(self.rel_l2)
+        if self.truth_noise is not None:
+            a["nearfield:truth_noise"] = float(self.truth_noise)
+        return a
 
 
 def relative_l2(estimate: np.ndarray, truth: np.ndarray) -> float:
@@ -103,8 +146,10 @@ def _grid_points(origin, pitch, shape, z):
 
 
 def plane_frame(normal) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """(a, b, n): an orthonormal frame of a plane whose unit normal n faces the source
-    (n_z < 0); a, b span the plane, a ≈ +x."""
+    """(a, b, n): orthonormal axes of a plane whose unit normal n faces the source
+    (n_z < 0); a, b span the plane, a ≈ +x, b = a × n (so a × b = −n: seen from the source,
+    a points right and b down, as in :func:`evaluate_plane`'s images; n = −z gives a = +x,
+    b = +y)."""
     n = np.asarray(normal, np.float64)
     if n.shape != (3,) or not np.all(np.isfinite(n)) or np.linalg.norm(n) == 0:
         raise ConfigError(f"--normal {normal!r}: expected three finite numbers, not all zero")
@@ -115,13 +160,14 @@ def plane_frame(normal) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     if np.linalg.norm(a) < 1e-6:
         a = np.array([0.0, 1.0, 0.0]) - n[1] * n
     a /= np.linalg.norm(a)
-    return a, np.cross(n, a), n
+    return a, np.cross(a, n), n
 
 
 def evaluate_tilted(model: LightFieldModel, centre, normal, *, size: float, resolution: int = 64
                     ) -> PlaneEvaluation:
     """Irradiance on a plane of any pose: centre (x, y, z) [m], unit normal facing the source;
-    a size × size square sampled at resolution² cell centres (row 0 at the smallest b)."""
+    a size × size square sampled at resolution² cell centres (row 0 at the smallest b;
+    axes from :func:`plane_frame`)."""
     a, b, n = plane_frame(normal)
     c = np.asarray(centre, np.float64)
     if c.shape != (3,) or not np.all(np.isfinite(c)):
@@ -135,7 +181,8 @@ def evaluate_tilted(model: LightFieldModel, centre, normal, *, size: float, reso
     A, B = np.meshgrid(t, t)
     pts = c + A[..., None] * a + B[..., None] * b
     E = model.irradiance(pts, n)
-    return PlaneEvaluation(float(c[2]), (float(t[0]), float(t[0])), (size / resolution,) * 2, E)
+    return PlaneEvaluation(float(c[2]), (float(t[0]), float(t[0])), (size / resolution,) * 2, E,
+                           column_axis=tuple(a), row_axis=tuple(b), normal=tuple(n), centre=tuple(c))
 
 
 def evaluate_plane(model: LightFieldModel, distance: float, *, size: float | None = None,
@@ -180,22 +227,34 @@ def evaluate_like(model: LightFieldModel, ev: PlaneEvaluation) -> PlaneEvaluatio
     reading the dataset again."""
     shape = (ev.irradiance.shape[1], ev.irradiance.shape[0])   # _grid_points' (n_x, n_y)
     E = model.irradiance(_grid_points(ev.origin, ev.pitch, shape, ev.z), np.array([0.0, 0.0, -1.0]))
-    out = PlaneEvaluation(ev.z, ev.origin, ev.pitch, E, ev.truth, ev.truth_noise)
+    out = PlaneEvaluation(ev.z, ev.origin, ev.pitch, E, ev.truth, ev.truth_noise, column_axis=ev.column_axis,
+                          row_axis=ev.row_axis, normal=ev.normal, centre=ev.centre)
     if ev.truth is not None:
         out.rel_l2 = relative_l2(E, ev.truth)
     return out
 
 
-def _png(path: Path, img: np.ndarray, scale: float) -> None:
-    """Display image: row 0 on top is the largest y; linear, scaled to the given peak, sRGB."""
-    x = np.clip(np.asarray(img, np.float64)[::-1] / max(scale, 1e-300), 0.0, 1.0)
-    x = np.where(x <= 0.0031308, 12.92 * x, 1.055 * np.power(x, 1 / 2.4) - 0.055)
-    io.write_image(path, np.rint(x * 255).astype(np.uint8))
+def _axis_labels(ev: PlaneEvaluation) -> tuple[str, str]:
+    if ev.centre is None:
+        return "x [m]", "y [m]"
+    return ("a [m] (plane axis, ≈ +x)", "b [m] (plane axis a × n)")
 
 
-def write_evaluation(ev: PlaneEvaluation, out: Path) -> list[Path]:
-    """``out`` (.exr, model irradiance) and a .png beside it; with truth also *_truth.exr and
-    *_error.exr (signed) and an error PNG (|error| on the truth's scale)."""
+def write_evaluation(ev: PlaneEvaluation, out: Path, *, plots: bool = True) -> list[Path]:
+    """Write an evaluation beside ``out`` (an .exr); returns the files in this order:
+
+    * ``out`` (model irradiance, float32, W/m²) and ``NAME.png``, its preview;
+    * with ``plots``: ``NAME_plot.png``, the irradiance map with metre axes and a colour bar;
+    * with truth: ``NAME_truth.exr`` + ``NAME_truth.png``, ``NAME_error.exr`` (signed,
+      model − truth) + ``NAME_error.png`` (diverging map centred on zero, ±max |error|), and
+      with ``plots`` ``NAME_error_plot.png`` (the same with axes and a colour bar in W/m²
+      and in % of the truth's peak).
+
+    Previews are :func:`nearfield.figures.write_preview` at the exposure that maps the peak
+    (the truth's when there is one, so model and truth share a scale) to 1, upsampled to a
+    readable size; every file has row 0 at the top (module docstring). The EXRs carry
+    :meth:`PlaneEvaluation.attributes`. Everything is checked before the first file is
+    written; each file is written atomically."""
     out = Path(out)
     if out.suffix.lower() != ".exr":
         raise ConfigError(f"{out}: the output image must be an .exr (a .png is written beside it)")
@@ -206,15 +265,37 @@ def write_evaluation(ev: PlaneEvaluation, out: Path) -> list[Path]:
         if np.max(np.abs(ev.irradiance)) >= np.finfo(np.float32).max or (
                 ev.truth is not None and np.max(np.abs(ev.truth)) >= np.finfo(np.float32).max):
             raise FormatError(f"{out}: irradiance beyond float32's range (≥ 3.4e38 W/m²)")
-    files = [out, out.with_suffix(".png")]
-    io.write_image(out, ev.irradiance.astype(np.float32))
+
+    def beside(suffix: str) -> Path:
+        return out.with_name(out.stem + suffix)
     peak = float(ev.truth.max() if ev.truth is not None else ev.irradiance.max())
-    _png(files[1], ev.irradiance, peak)
+    exposure = -float(np.log2(peak)) if peak > 0 else 0.0
+    labels = _axis_labels(ev)
+    io.write_image(out, ev.irradiance.astype(np.float32), attributes=ev.attributes("irradiance"),
+                   channel_names=_channel_names(ev.irradiance))
+    files = [out, figures.write_preview(out.with_suffix(".png"), ev.irradiance, exposure)]
+    if plots:
+        files.append(figures.irradiance_figure(ev.irradiance, ev.origin, ev.pitch, beside("_plot.png"),
+                                               title=f"model irradiance, plane z = {ev.z:g} m", axis_labels=labels))
     if ev.truth is not None:
-        t, e = out.with_name(out.stem + "_truth.exr"), out.with_name(out.stem + "_error.exr")
-        io.write_image(t, ev.truth.astype(np.float32))
-        io.write_image(e, ev.error.astype(np.float32))
-        ep = out.with_name(out.stem + "_error.png")
-        _png(ep, np.abs(ev.error), 0.1 * peak)
-        files += [t, e, ep]
+        t, e = beside("_truth.exr"), beside("_error.exr")
+        io.write_image(t, ev.truth.astype(np.float32), attributes=ev.attributes("irradiance_truth"),
+                       channel_names=_channel_names(ev.truth))
+        files += [t, figures.write_preview(beside("_truth.png"), ev.truth, exposure)]
+        err = ev.error
+        io.write_image(e, err.astype(np.float32), attributes=ev.attributes("irradiance_error"),
+                       channel_names=_channel_names(err))
+        files += [e, figures.write_signed_preview(beside("_error.png"), err)]
+        if plots:
+            rel = "" if ev.rel_l2 is None else f", relative L2 {ev.rel_l2:.2%}"
+            files.append(figures.signed_error_figure(
+                err, ev.origin, ev.pitch, beside("_error_plot.png"), axis_labels=labels,
+                reference=float(figures.luminance(ev.truth).max()),
+                title=f"error, plane z = {ev.z:g} m{rel}"))
     return files
+
+
+def _channel_names(a: np.ndarray) -> tuple[str, ...] | None:
+    """EXR channel names of an evaluation image: R, G, B (an RGB model) or Y (one channel)."""
+    c = a.shape[-1] if a.ndim == 3 else 1
+    return {1: ("Y",), 3: ("R", "G", "B")}.get(c)

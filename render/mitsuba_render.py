@@ -23,8 +23,10 @@ lights, e.g. the synthetic source it was measured from (DESIGN §8).
   of ``path`` / ``volpath`` starts from importance 1 and is scale-free, so it is kept.
   ``max_depth`` bounds the cost of the particle paths instead.
 * :func:`compare` — relative L2 error and signed error image.
-* :func:`write_render` — EXR (float32, atomic) plus a tone-mapped sRGB PNG preview; a
-  non-finite image is refused (:func:`check_image`) before either is written.
+* :func:`write_render` — EXR (float32, atomic; the header carries the unit and, from
+  :func:`render_attributes`, the camera, spp, integrator and seed) plus a tone-mapped sRGB
+  PNG preview (:func:`nearfield.figures.tonemap`); a non-finite image is refused
+  (:func:`check_image`) before either is written.
 
 Images are (H, W, 3) float64 radiance [W m⁻² sr⁻¹ in the model's units], row 0 at the top.
 ``spp`` samples per pixel are rendered in passes of at most :data:`PASS_SPP` (progress is
@@ -36,6 +38,7 @@ from pathlib import Path
 
 import numpy as np
 
+from nearfield import figures
 from nearfield.backend import import_mitsuba
 from nearfield.errors import ConfigError, NumericalError
 from nearfield.geometry import FLOAT32_MAX
@@ -49,7 +52,8 @@ from .scene import Scene, load_scene
 from .xml_scene import XmlScene, film_size, load_checked, load_xml, xml_scene_dict
 
 __all__ = ["render_model", "render_lights", "scene_dict", "as_scene", "check_arguments", "compare",
-           "write_render", "check_image", "tonemap_srgb", "INTEGRATORS", "PASS_SPP"]
+           "write_render", "render_attributes", "look_at_matrix", "check_image", "tonemap_srgb", "INTEGRATORS",
+           "PASS_SPP"]
 
 INTEGRATORS = ("path", "volpath", "ptracer")
 #: most samples per pixel in one ``mi.render`` call
@@ -173,15 +177,50 @@ def compare(img, ref) -> tuple[float, np.ndarray]:
     return float(np.linalg.norm(err)) / norm, err
 
 
-def tonemap_srgb(img, *, percentile: float = 99.0) -> np.ndarray:
-    """(H, W, 3) uint8 preview: scaled so the ``percentile`` of luminance maps to 1,
-    clipped (negative values to 0), sRGB-encoded."""
-    a = np.nan_to_num(np.asarray(img, np.float64)[..., :3], nan=0.0, posinf=0.0, neginf=0.0)
-    lum = np.maximum(a @ np.array([0.2126, 0.7152, 0.0722]), 0.0)
-    ref = float(np.percentile(lum, percentile)) if lum.size else 0.0
-    x = np.clip(a / ref if ref > 0 else a, 0.0, 1.0)
-    s = np.where(x <= 0.0031308, 12.92 * x, 1.055 * np.power(x, 1 / 2.4) - 0.055)
-    return np.round(s * 255.0).astype(np.uint8)
+def tonemap_srgb(img, *, percentile: float = 99.0, exposure: float | None = None) -> np.ndarray:
+    """(H, W, 3) uint8 preview: :func:`nearfield.figures.tonemap` at ``exposure`` stops, or
+    (None) scaled so the ``percentile`` of luminance maps to 1; clipped (negative values
+    to 0), sRGB-encoded."""
+    return figures.tonemap(img, exposure, percentile=percentile)
+
+
+def look_at_matrix(origin, target, up) -> np.ndarray:
+    """The 4×4 camera → world matrix of Mitsuba's ``look_at`` (columns: left = up × dir,
+    up' = dir × left, dir = the viewing direction, the origin): the camera's ``to_world``."""
+    o, t, u = (np.asarray(v, np.float64) for v in (origin, target, up))
+    d = t - o
+    d /= np.linalg.norm(d)
+    left = np.cross(u, d)
+    left /= np.linalg.norm(left)
+    m = np.eye(4)
+    m[:3, 0], m[:3, 1], m[:3, 2], m[:3, 3] = left, np.cross(d, left), d, o
+    return m
+
+
+def render_attributes(scene, *, spp: int, integrator: str, seed: int, max_depth: int | None = None,
+                      light: str | None = None) -> dict:
+    """EXR header attributes of a render of ``scene`` (a :class:`Scene` or an
+    :class:`XmlScene`, or a scene file): quantity and unit (radiance, W m⁻² sr⁻¹), the
+    camera (``to_world`` 4×4 as Mitsuba's ``look_at``, horizontal ``fov`` [deg], film size)
+    for a scene file of this project, the scene's path, ``spp``, ``integrator``, ``seed``,
+    ``max_depth`` and ``light`` (what lit it, e.g. the model file) when given. Pass it to
+    :func:`write_render`; ``docs/formats.md`` lists the names."""
+    scene = as_scene(scene)
+    attrs: dict = {"nearfield:quantity": "radiance", "nearfield:unit": "W m^-2 sr^-1",
+                   "nearfield:scene": str(scene.path), "nearfield:spp": int(spp),
+                   "nearfield:integrator": str(integrator), "nearfield:seed": int(seed)}
+    if isinstance(scene, Scene):
+        c = scene.camera
+        attrs.update({"nearfield:camera_to_world": look_at_matrix(c.position, c.look_at, c.up),
+                      "nearfield:camera_fov": float(c.fov), "nearfield:camera_fov_axis": "x",
+                      "nearfield:camera_film": (int(c.width), int(c.height))})
+    else:
+        attrs["nearfield:camera"] = "sensor 0 of the scene file"
+    if max_depth is not None:
+        attrs["nearfield:max_depth"] = int(max_depth)
+    if light is not None:
+        attrs["nearfield:light"] = str(light)
+    return attrs
 
 
 def check_image(img, path) -> None:
@@ -195,15 +234,23 @@ def check_image(img, path) -> None:
                              "values NaN, Inf or beyond float32's range; nothing written")
 
 
-def write_render(img, path) -> list[Path]:
+def write_render(img, path, *, attributes: dict | None = None, exposure: float | None = None) -> list[Path]:
     """Write ``img`` as float32 EXR at ``path`` and its :func:`tonemap_srgb` preview
-    beside it (same name, ``.png``), both atomically; returns both paths."""
+    beside it (same name, ``.png``; same pixels and row order, row 0 at the top), both
+    atomically; returns both paths. ``attributes``: EXR header metadata, e.g.
+    :func:`render_attributes` (the unit is always recorded); ``exposure``: the preview's
+    exposure [stops], None: automatic (99th percentile of luminance → 1)."""
     path = Path(path)
     if path.suffix.lower() != ".exr":
         raise ConfigError(f"{path}: the render is written as OpenEXR; name it *.exr")
+    if exposure is not None and not np.isfinite(exposure):
+        raise ConfigError(f"--exposure {exposure!r}: expected a finite number of stops")
     check_image(img, path)
-    write_image(path, np.asarray(img, np.float32), channel_names=("R", "G", "B"))
+    attrs = {"nearfield:quantity": "radiance", "nearfield:unit": "W m^-2 sr^-1", **(attributes or {})}
+    if exposure is not None:
+        attrs["nearfield:preview_exposure"] = float(exposure)
+    write_image(path, np.asarray(img, np.float32), channel_names=("R", "G", "B"), attributes=attrs)
     png = path.with_suffix(".png")
-    write_image(png, tonemap_srgb(img))
+    write_image(png, tonemap_srgb(img, exposure=exposure))
     return [path, png]
 

@@ -28,66 +28,27 @@ from pathlib import Path
 import numpy as np
 
 from nearfield.errors import BackendError, ConfigError
+# the colour map and tone map of every picture the product writes (re-exported: the
+# viewer's public helpers)
+from nearfield.figures import auto_exposure, signed_colormap, srgb_oetf, tonemap  # noqa: F401
 
 from .context import import_glfw
 from .orbit import CameraPath, MouseControls, OrbitCamera, move_light
 
-__all__ = ["Viewer", "ViewResult", "signed_colormap", "tonemap", "auto_exposure",
+__all__ = ["Viewer", "ViewResult", "signed_colormap", "tonemap", "auto_exposure", "srgb_oetf",
            "open_window", "has_display", "process_age", "start_gui_import", "NEGATIVE_RGB", "NEUTRAL_RGB",
            "POSITIVE_RGB", "LIGHT_STEP", "LIGHT_TURN"]
 
 SHADERS = Path(__file__).resolve().parent / "shaders"
 
-#: diverging colour map (sRGB-encoded, 0–1): −max, 0, +max (the ends of "coolwarm")
-NEGATIVE_RGB = (0.230, 0.299, 0.754)
-NEUTRAL_RGB = (0.865, 0.865, 0.865)
-POSITIVE_RGB = (0.706, 0.016, 0.150)
+#: the ends and centre (sRGB-encoded, 0–1) of the diverging map of signed values,
+#: :data:`nearfield.figures.DIVERGING_CMAP` ("coolwarm") at −max, 0, +max
+NEGATIVE_RGB = (0.2298057, 0.298717966, 0.753683153)
+NEUTRAL_RGB = (0.8674276350862745, 0.864376599772549, 0.8626024620196079)
+POSITIVE_RGB = (0.705673158, 0.01555616, 0.150232812)
 #: light moves per key press: translation [m] and turn [rad]
 LIGHT_STEP = 0.05
 LIGHT_TURN = math.radians(2.0)
-_LUMA = np.array([0.2126, 0.7152, 0.0722])
-
-
-# --------------------------------------------------------------------------------------
-# pure helpers (numpy): colour map, tone map, exposure
-# --------------------------------------------------------------------------------------
-
-def signed_colormap(values, vmax: float | None = None) -> np.ndarray:
-    """Signed values → (…, 3) sRGB-encoded colours in [0, 1] on a diverging map:
-    −vmax → :data:`NEGATIVE_RGB`, 0 → :data:`NEUTRAL_RGB`, +vmax → :data:`POSITIVE_RGB`,
-    linear in between, clipped beyond. The range is symmetric: ``vmax`` defaults to
-    max |values| (1 when all are 0 or none is finite); non-finite values map to neutral."""
-    v = np.asarray(values, np.float64)
-    if vmax is None:
-        finite = np.abs(v[np.isfinite(v)])
-        vmax = float(finite.max()) if finite.size and finite.max() > 0 else 1.0
-    if not (vmax > 0 and math.isfinite(vmax)):
-        raise ValueError(f"vmax must be finite and > 0, got {vmax!r}")
-    x = np.clip(np.nan_to_num(v / vmax, nan=0.0, posinf=1.0, neginf=-1.0), -1.0, 1.0)[..., None]
-    neg, mid, pos = (np.asarray(c, np.float64) for c in (NEGATIVE_RGB, NEUTRAL_RGB, POSITIVE_RGB))
-    return np.where(x < 0, mid + (-x) * (neg - mid), mid + x * (pos - mid))
-
-
-def srgb_oetf(x) -> np.ndarray:
-    """IEC 61966-2-1 encoding of linear values in [0, 1]."""
-    x = np.asarray(x, np.float64)
-    return np.where(x > 0.0031308, 1.055 * np.power(np.maximum(x, 0.0031308), 1 / 2.4) - 0.055, 12.92 * x)
-
-
-def tonemap(radiance, exposure: float) -> np.ndarray:
-    """(H, W, 3) linear radiance → uint8 sRGB: × 2^``exposure``, clipped to [0, 1]
-    (negatives to 0), OETF, rounded. The numpy twin of ``display_fs.glsl``."""
-    a = np.asarray(radiance, np.float64)[..., :3] * 2.0 ** float(exposure)
-    return np.round(srgb_oetf(np.clip(a, 0.0, 1.0)) * 255.0).astype(np.uint8)
-
-
-def auto_exposure(radiance, percentile: float = 99.0) -> float:
-    """Exposure [stops] that maps the ``percentile`` of luminance to 1 (as the PNG preview
-    of ``nearfield render`` does); 0 for a black image."""
-    a = np.nan_to_num(np.asarray(radiance, np.float64)[..., :3], nan=0.0, posinf=0.0, neginf=0.0)
-    lum = np.maximum(a @ _LUMA, 0.0)
-    ref = float(np.percentile(lum, percentile)) if lum.size else 0.0
-    return -math.log2(ref) if ref > 0 else 0.0
 
 
 def process_age() -> float | None:

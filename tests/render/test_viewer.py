@@ -193,11 +193,13 @@ def test_signed_colormap_zero_is_neutral_and_ends_are_symmetric():
     assert np.allclose(c[2], NEUTRAL_RGB) and np.allclose(c[7], NEUTRAL_RGB)
     assert np.allclose(c[0], NEGATIVE_RGB) and np.allclose(c[4], POSITIVE_RGB)
     assert np.allclose(c[5], POSITIVE_RGB) and np.allclose(c[6], NEGATIVE_RGB)      # clipped
-    assert np.allclose(c[1], (np.array(NEGATIVE_RGB) + NEUTRAL_RGB) / 2)            # linear
+    from matplotlib import colormaps
+    cmap = colormaps["coolwarm"]                    # the map, at v/(2·vmax) + ½
+    assert np.allclose(c[1], cmap(0.25)[:3])
     # default range: symmetric, from max |v| whichever sign holds it
     d = signed_colormap(np.array([[-4.0, 0.0, 1.0]]))
     assert np.allclose(d[0, 0], NEGATIVE_RGB) and np.allclose(d[0, 1], NEUTRAL_RGB)
-    assert np.allclose(d[0, 2], np.array(NEUTRAL_RGB) + 0.25 * (np.array(POSITIVE_RGB) - NEUTRAL_RGB))
+    assert np.allclose(d[0, 2], cmap(0.625)[:3])
     assert np.allclose(signed_colormap(np.zeros((2, 2))), NEUTRAL_RGB)
     # the two ends are distinguishable from each other and from the neutral
     assert min(np.abs(np.subtract(NEGATIVE_RGB, POSITIVE_RGB)).max(),
