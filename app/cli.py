@@ -1,19 +1,25 @@
 """The ``nearfield`` command line: parse, call the library, turn its errors into one line.
 
-Every library error (:class:`nearfield.errors.NearfieldError`) becomes
-``error: <message>`` on stderr with exit status 2; so does an operating-system error
-(an output path under a file, a read-only or full disk: ``error: <path>: <reason>``).
-The message is always one line. Nothing is half-written because the library writes
-through temporary names. Ctrl-C (at any point after start-up, also while Mitsuba or
-Dr.Jit load and wrap it in their own exceptions) is ``error: interrupted`` and exit
-status 130. Warnings raised during a command are shown when it ends; when it fails,
-numpy's arithmetic RuntimeWarnings are dropped (the error line says what went wrong).
-An optional stack that is not installed (Mitsuba, Dr.Jit: the ``sim`` extra; moderngl, glfw,
-imgui, trimesh: ``view``) is one line naming the verb and the extra. Anything else is a bug and keeps its traceback.
+Every library error (:class:`nearfield.errors.NearfieldError`) becomes ``error: <message>``
+on stderr and its class's exit status (:mod:`nearfield.errors`): 2 for bad input or usage
+(ConfigError, FormatError, click's usage errors), 1 for a failure while running
+(NumericalError, BackendError, an operating-system error such as a read-only or full disk:
+``error: <path>: <reason>``, a missing optional stack). The message is always one line.
+Nothing is half-written because the library writes through temporary names. Ctrl-C (at any
+point after start-up, also while Mitsuba or Dr.Jit load and wrap it in their own
+exceptions) is ``error: interrupted`` and exit status 130. Warnings raised during a command
+are shown when it ends; when it fails, numpy's arithmetic RuntimeWarnings are dropped (the
+error line says what went wrong). An optional stack that is not installed (Mitsuba, Dr.Jit:
+the ``sim`` extra; moderngl, glfw, imgui, trimesh: ``view``) is one line naming the verb and
+the extra. Anything else is a bug and keeps its traceback.
+
+``--json`` (process, evaluate, render, info, export, study, simulate-acquire), ``-q`` and
+``-v``: :mod:`nearfield.app.output`; every verb, its JSON keys, the exit codes and examples:
+``docs/cli.md``. The stages load inside the verbs that use them, so ``nearfield --help`` and
+the light verbs start without Mitsuba's, OpenCV's or the GPU renderer's modules.
 """
 from __future__ import annotations
 
-import dataclasses
 import os
 import re
 import shlex
@@ -21,43 +27,30 @@ import signal
 import sys
 import threading
 import time
+import traceback
 import warnings
 from pathlib import Path
 
 import click
 import numpy as np
-from tqdm import tqdm
 
-from nearfield.backend import format_system_info, system_info
-from nearfield.basis import get_basis
-from nearfield.dataset import load_dataset
-from nearfield.errors import BackendError, ConfigError, FormatError, NearfieldError
-from nearfield.filters import PrintModel
-from nearfield.filterset import (FilterSetSpec, load_filter_set, parse_grid, parse_length,
-                                 read_density_curve, write_filter_set)
-from nearfield.io import loads_checked, read_image, read_image_metadata, write_image
-from nearfield.modelfile import ATTRIBUTE, STORAGES, load_model, storage_name
-from nearfield.process.evaluate import evaluate_plane, evaluate_tilted, write_evaluation
-from nearfield.process.ingest import init_dataset
-from nearfield.process.pipeline import process_dataset, report_path, report_status, report_summary
-from nearfield.render.backends import RenderOptions, backend_names, create_backend
-from nearfield.render.gl.orbit import load_camera_path
-from nearfield.render.gl.renderer import GLOptions
-from nearfield.render.gl.viewer import Viewer, has_display, start_gui_import
-from nearfield.render.mitsuba_render import check_image, compare, write_render
-from nearfield.render.scene import light_matrix, load_scene
-from nearfield.render.xml_scene import XmlScene, is_xml_scene
+from nearfield.errors import (ERROR_CLASSES, EXIT_FAILURE, EXIT_INTERRUPTED, EXIT_USAGE, BackendError,
+                              ConfigError, FormatError, NearfieldError)
+from nearfield.modelfile import STORAGES
 
+from . import output
 from .cli_export import export_command
-from .fileinfo import (PHOTOMETRY_SUFFIXES, RAY_SUFFIXES, describe_model_light, describe_photometry,
-                       describe_rays, is_ray_file)
 from .cli_targets import targets as targets_command
-from .presets import default_scene
-from .truth_render import render_truth
+from .output import emit, json_option, output_options, progress_bar, summary
+from .output import settings as output_settings
 
 CONTEXT = {"help_option_names": ["-h", "--help"], "max_content_width": 100}
-#: exit status of a command stopped by Ctrl-C (128 + SIGINT, as shells report it)
-EXIT_INTERRUPTED = 130
+
+
+def examples(*lines: str) -> str:
+    """A verb's ``--help`` epilog: the example command lines, kept as written (click's
+    ``\\b`` marks a paragraph it must not re-wrap)."""
+    return "Examples:\n\n\b\n" + "\n".join(f"  {line}" for line in lines)
 
 
 def _one_line(text: str) -> str:
@@ -77,18 +70,24 @@ def _interrupt_in_chain(e: BaseException) -> bool:
 
 
 #: a library error inside the text of Mitsuba's plugin-construction RuntimeError
-_WRAPPED = re.compile(r"^(?:[\w.]+\.)?(ConfigError|FormatError|NumericalError|BackendError|CodecError): (.+)$")
+_WRAPPED = re.compile(r"^(?:[\w.]+\.)?(" + "|".join(ERROR_CLASSES) + r"): (.+)$")
 
 
 def _wrapped_library_error(e: BaseException) -> str | None:
     """The one-line message of a NearfieldError that Mitsuba wrapped in a RuntimeError
     holding the plugin's whole traceback (the text's last ``XxxError: message`` line)."""
+    found = _wrapped_error(e)
+    return found[1] if found else None
+
+
+def _wrapped_error(e: BaseException) -> tuple[type, str] | None:
+    """(class, message) of the NearfieldError whose text ends a wrapping RuntimeError."""
     if not isinstance(e, RuntimeError):
         return None
     for line in reversed(str(e).splitlines()):
         m = _WRAPPED.match(line.strip())
         if m:
-            return m.group(2)
+            return ERROR_CLASSES[m.group(1)], m.group(2)
     return None
 
 
@@ -98,6 +97,7 @@ def _interrupted():
     or Mitsuba's initialisation can make their finalisation abort the process (SIGABRT,
     "PyThreadState_Get: … GIL is released") instead of exiting with 130."""
     click.echo("error: interrupted", err=True)
+    output.emit_failure("interrupted", EXIT_INTERRUPTED)
     if sys.stderr is sys.__stderr__:
         for f in (sys.stdout, sys.stderr):
             try:
@@ -136,6 +136,17 @@ def _missing_extra(e: BaseException, verb: str | None) -> str | None:
     return None
 
 
+def _fail(e: BaseException, message: str, code: int):
+    """``error: <message>`` (one line) on stderr, the JSON failure object under --json, the
+    traceback under --verbose, and exit ``code``."""
+    line = _one_line(message)
+    click.echo(f"error: {line}", err=True)
+    if output.settings().verbose:
+        click.echo("".join(traceback.format_exception(type(e), e, e.__traceback__)).rstrip(), err=True)
+    output.emit_failure(line, code)
+    sys.exit(code)
+
+
 class _Group(click.Group):
     def main(self, *args, **kwargs):
         _python_sigint()
@@ -169,51 +180,48 @@ class _Group(click.Group):
             return super().invoke(ctx)
         except KeyboardInterrupt:
             _interrupted()
+        except click.ClickException as e:       # usage errors: click prints them, exit 2
+            output.emit_failure(_one_line(e.format_message()), e.exit_code)
+            raise
         except NearfieldError as e:
             if _interrupt_in_chain(e):
                 _interrupted()
-            click.echo(f"error: {_one_line(_missing_extra(e, ctx.invoked_subcommand) or e)}", err=True)
-            sys.exit(2)
+            missing = _missing_extra(e, ctx.invoked_subcommand)
+            _fail(e, missing or str(e), EXIT_FAILURE if missing else e.exit_code)
         except MemoryError:
             raise
         except OSError as e:
             if _interrupt_in_chain(e):
                 _interrupted()
             where = f"{e.filename}: " if e.filename else ""
-            click.echo(f"error: {where}{_one_line(e.strerror or e)}", err=True)
-            sys.exit(2)
+            _fail(e, f"{where}{e.strerror or e}", EXIT_FAILURE)
         except Exception as e:
             if _interrupt_in_chain(e):
                 _interrupted()
-            msg = _missing_extra(e, ctx.invoked_subcommand) or _wrapped_library_error(e)
-            if msg is None:
+            missing = _missing_extra(e, ctx.invoked_subcommand)
+            if missing is not None:
+                _fail(e, missing, EXIT_FAILURE)
+            wrapped = _wrapped_error(e)
+            if wrapped is None:
                 raise
-            click.echo(f"error: {_one_line(msg)}", err=True)
-            sys.exit(2)
+            _fail(e, wrapped[1], wrapped[0].exit_code)
 
 
-@click.group(cls=_Group, context_settings=CONTEXT)
+@click.group(cls=_Group, context_settings=CONTEXT,
+             epilog="Exit status: 0 success, 1 failure while running, 2 bad input or usage, 130 interrupted "
+                    "(docs/cli.md). Each verb's --help ends with examples.")
 @click.version_option(package_name="nearfield")
+@output_options
 def main():
     """Acquire, process and render near-field light-source models."""
 
 
 # -- filters -------------------------------------------------------------------------
 
-def _progress_bar(label: str, unit: str = "pos"):
-    bar = {}
-
-    def update(done, total):
-        if "b" not in bar:
-            bar["b"] = tqdm(total=total, desc=label, unit=unit, leave=False, disable=None)
-        bar["b"].n = done
-        bar["b"].refresh()
-        if done >= total:
-            bar["b"].close()
-    return update
-
-
-@main.command(context_settings=CONTEXT)
+@main.command(context_settings=CONTEXT, epilog=examples(
+    "nearfield filters --basis bell --spacing 10mm --grid 9x7 --dpi 1200 -o slides/",
+    "nearfield filters --dual finite_grid --grid 5x5 --dpi 600 -o slides_fg/"))
+@output_options
 @click.option("--basis", default="bell", show_default=True, help="Basis on S (box, tent, bell, cubic).")
 @click.option("--dual", "dual_kind", default="shift_invariant", show_default=True,
               type=click.Choice(["shift_invariant", "finite_grid"]), help="Dual kind.")
@@ -240,6 +248,9 @@ def filters(basis, dual_kind, spacing, grid, dpi, tolerance, regularization, pri
             print_range, density_curve, paper, pdf, output):
     """Write printable split-filter slides (16-bit linear PNG at the print dpi), true-size
     pages (SVG and PDF) and filters.json."""
+    from nearfield.basis import get_basis
+    from nearfield.filters import PrintModel
+    from nearfield.filterset import FilterSetSpec, parse_grid, parse_length, read_density_curve, write_filter_set
     get_basis(basis)
     pm = None
     if density_curve is not None:
@@ -261,8 +272,8 @@ def filters(basis, dual_kind, spacing, grid, dpi, tolerance, regularization, pri
         pm = PrintModel(lo, hi, print_levels)
     spec = FilterSetSpec(basis, dual_kind, parse_length(spacing), parse_grid(grid), dpi, tolerance,
                          regularization, pm, paper, pdf)
-    doc = write_filter_set(spec, output, progress=_progress_bar("filters"))
-    click.echo(filter_summary(doc, Path(output)))
+    doc = write_filter_set(spec, output, progress=progress_bar("filters"))
+    summary(filter_summary(doc, Path(output)))
 
 
 def filter_summary(doc: dict, where: Path) -> str:
@@ -298,7 +309,11 @@ def filter_summary(doc: dict, where: Path) -> str:
 
 # -- simulate-acquire ----------------------------------------------------------------
 
-@main.command("simulate-acquire", context_settings=CONTEXT)
+@main.command("simulate-acquire", context_settings=CONTEXT, epilog=examples(
+    "nearfield simulate-acquire configs/slide_projector_A.toml --explain",
+    "nearfield simulate-acquire configs/slide_projector_A.ci.toml -o sp_a/ --set simulation.spp=16 --json"))
+@output_options
+@json_option
 @click.argument("config", type=click.Path(dir_okay=False, path_type=Path))
 @click.option("-o", "--output", type=click.Path(file_okay=False, path_type=Path), default=None,
               help="Dataset folder (default: <config name>_dataset beside the current folder).")
@@ -321,15 +336,18 @@ def simulate_acquire(config, output, overrides, seed, resume, explain, as_photos
     overrides = list(overrides) + ([f"simulation.seed={seed}"] if seed is not None else [])
     cfg = load_config(config, overrides)
     plan = make_plan(cfg)
+    doc = {"config": config, "estimator": plan.estimator, "camera": plan.camera or None}
     if explain:
-        click.echo(explain_plan(cfg, plan))
+        text = explain_plan(cfg, plan)
+        summary(text)
+        emit({**doc, "explain": text})
         return
     if as_photos:
         from nearfield.acquire.photos import simulate_photos as run
     else:
         from nearfield.acquire.simulate import simulate as run
     out = output or Path(f"{config.stem}_{'photos' if as_photos else 'dataset'}")
-    res = run(cfg, out, resume=resume, progress=_progress_bar("simulate-acquire", unit="image"))
+    res = run(cfg, out, resume=resume, progress=progress_bar("simulate-acquire", unit="image"))
     noise = res.noise.get("images_mean_relative")
     head = (f"photos            {out}  (rig.toml, captures.csv, photos/)\n" if as_photos else
             f"dataset           {res.folder}\n")
@@ -340,15 +358,24 @@ def simulate_acquire(config, output, overrides, seed, resume, explain, as_photos
         work = (f"samples           {res.samples:,} in {res.seconds:.1f} s"
                 + (f" ({res.samples / res.seconds / 1e6:.1f} M/s)" if res.seconds > 0 and res.samples else ""))
         why = "from the sample variance; stratified sampling does better"
-    click.echo(head +
-               f"plan              {plan.estimator}" + (f", camera {plan.camera}" if plan.camera else "") + "\n"
-               f"images            {res.computed} computed, {res.skipped} kept from an earlier run\n" + work
-               + (f"\nnoise bound       {noise:.2%} mean relative standard error per image ({why})" if noise else ""))
+    summary(head +
+            f"plan              {plan.estimator}" + (f", camera {plan.camera}" if plan.camera else "") + "\n"
+            f"images            {res.computed} computed, {res.skipped} kept from an earlier run\n" + work
+            + (f"\nnoise bound       {noise:.2%} mean relative standard error per image ({why})" if noise else ""))
+    folder = out if as_photos else res.folder
+    emit({**doc, "output": folder, "as_photos": as_photos, "images_computed": res.computed,
+          "images_kept": res.skipped, "samples": res.samples, "seconds": res.seconds,
+          "rays": cfg.source.bundle.n if cfg.source.rays_given else None,
+          "noise_mean_relative": noise, "files": [folder]})
 
 
 # -- process / evaluate ----------------------------------------------------------------
 
-@main.command(context_settings=CONTEXT)
+@main.command(context_settings=CONTEXT, epilog=examples(
+    "nearfield process sp_a/",
+    "nearfield process sp_a/ -o sp_a16.exr --storage float16 --json"))
+@output_options
+@json_option
 @click.argument("dataset", type=click.Path(file_okay=False, path_type=Path))
 @click.option("-o", "--output", type=click.Path(dir_okay=False, path_type=Path), default=None,
               help="Model file (.exr; default: DATASET/model.exr). The report goes beside it.")
@@ -357,14 +384,28 @@ def simulate_acquire(config, output, overrides, seed, resume, explain, as_photos
               help="Coefficient storage: float32 (exact) or float16 (one power-of-two scale per file).")
 def process(dataset, output, shift_invariant, storage):
     """Calibrated images of a dataset → signed light-field coefficients (a model file)."""
+    from nearfield.process.pipeline import process_dataset, report_summary
     res = process_dataset(dataset, output, shift_invariant=shift_invariant,
-                          storage=storage, progress=_progress_bar("process", unit="image"))
-    click.echo(f"model             {res.model_path} ({res.model.kind})\n"
-               f"report            {res.report_path}\n" + report_summary(res.report) +
-               f"\ntime              {res.seconds:.1f} s")
+                          storage=storage, progress=progress_bar("process", unit="image"))
+    summary(f"model             {res.model_path} ({res.model.kind})\n"
+            f"report            {res.report_path}\n" + report_summary(res.report) +
+            f"\ntime              {res.seconds:.1f} s")
+    rep = res.report
+    emit({"dataset": dataset, "model": res.model_path, "report": res.report_path, "kind": res.model.kind,
+          "storage": storage, "channels": rep.get("channels"), "flux_W": rep.get("flux_W"),
+          "negative_coefficients": rep.get("negative_coefficients"),
+          "border_energy_fraction": rep.get("border_energy_fraction"),
+          "saturated_pixels": rep.get("saturated_pixels"), "clipped_pixels": rep.get("clipped_pixels"),
+          "noise": rep.get("noise"), "calibration": rep.get("calibration"),
+          "warnings": rep.get("warnings", []), "seconds": res.seconds,
+          "files": [f for f in (res.model_path, res.report_path) if f is not None]})
 
 
-@main.command(context_settings=CONTEXT)
+@main.command(context_settings=CONTEXT, epilog=examples(
+    "nearfield evaluate sp_a/model.exr -z 3.0 --truth sp_a/ --json",
+    "nearfield evaluate sp_a/model.exr -z 2.0 --size 1.5 --resolution 256 -o wall.exr"))
+@output_options
+@json_option
 @click.argument("model", type=click.Path(dir_okay=False, path_type=Path))
 @click.option("--distance", "-z", required=True, type=float, help="Plane z = Z [m] in the source frame.")
 @click.option("--size", type=float, default=None, help="Side of the square plane [m] (default: a ±45° field).")
@@ -377,7 +418,10 @@ def process(dataset, output, shift_invariant, storage):
               help="Irradiance EXR (a PNG is written beside it).")
 def evaluate(model, distance, size, resolution, truth, normal, output):
     """Irradiance of a model on a plane; with --truth, the relative L2 error (last line)."""
-    m = load_model(model)
+    from nearfield.modelfile import load_model
+    from nearfield.process.evaluate import evaluate_plane, evaluate_tilted, write_evaluation
+    t0 = time.perf_counter()
+    nv = None
     if normal is not None:
         if truth is not None:
             raise ConfigError("--normal and --truth: the truth planes are parallel to S; drop one")
@@ -385,19 +429,26 @@ def evaluate(model, distance, size, resolution, truth, normal, output):
             nv = [float(x) for x in normal.split(",")]
         except ValueError:
             raise ConfigError(f"--normal {normal!r}: expected NX,NY,NZ") from None
+    m = load_model(model)
+    if nv is not None:
         ev = evaluate_tilted(m, (0.0, 0.0, distance), nv, size=size or distance, resolution=resolution)
     else:
         ev = evaluate_plane(m, distance, size=size, resolution=resolution, truth=truth)
     out = output or model.with_name(f"{model.stem}_z{distance:g}.exr")
     files = write_evaluation(ev, out)
     E = ev.irradiance
-    click.echo(f"plane             z = {ev.z:g} m, {E.shape[1]}×{E.shape[0]} cells of {ev.pitch[0] * 1e3:.3g} mm\n"
-               f"irradiance        max {E.max():.4g} W/m², mean {E.mean():.4g} W/m²\n"
-               f"files             {', '.join(str(f) for f in files)}")
+    lines = [f"plane             z = {ev.z:g} m, {E.shape[1]}×{E.shape[0]} cells of {ev.pitch[0] * 1e3:.3g} mm",
+             f"irradiance        max {E.max():.4g} W/m², mean {E.mean():.4g} W/m²",
+             f"files             {', '.join(str(f) for f in files)}"]
     if ev.rel_l2 is not None:
         if ev.truth_noise is not None:
-            click.echo(f"truth noise       {ev.truth_noise:.3%}")
-        click.echo(f"relative L2 error {ev.rel_l2:.4%}")
+            lines.append(f"truth noise       {ev.truth_noise:.3%}")
+        lines.append(f"relative L2 error {ev.rel_l2:.4%}")
+    summary("\n".join(lines))
+    emit({"model": model, "z_m": ev.z, "normal": nv, "cells": [E.shape[1], E.shape[0]],
+          "pitch_m": list(ev.pitch), "irradiance_max_W_m2": E.max(), "irradiance_mean_W_m2": E.mean(),
+          "rel_l2": ev.rel_l2, "truth_noise": ev.truth_noise, "truth": truth,
+          "seconds": time.perf_counter() - t0, "files": files})
 
 
 # -- render ----------------------------------------------------------------------------
@@ -405,7 +456,28 @@ def evaluate(model, distance, size, resolution, truth, normal, output):
 RENDER_SUPERSAMPLE = 4
 
 
-@main.command(context_settings=CONTEXT)
+class _BackendChoice(click.Choice):
+    """click.Choice over :func:`nearfield.render.backends.backend_names`, read when first
+    needed (parsing ``render`` or its --help), so the CLI starts without the render stage."""
+
+    def __init__(self):
+        super().__init__(())
+
+    @property
+    def choices(self):
+        from nearfield.render.backends import backend_names
+        return tuple(backend_names())
+
+    @choices.setter
+    def choices(self, _value):
+        pass
+
+
+@main.command(context_settings=CONTEXT, epilog=examples(
+    "nearfield render sp_a/model.exr --scene configs/scenes/room.toml --spp 64 -o room.exr",
+    "nearfield render sp_a/model.exr --scene configs/scenes/room.toml --width 640 --exposure -2 --json -o room.exr"))
+@output_options
+@json_option
 @click.argument("model", type=click.Path(dir_okay=False, path_type=Path))
 @click.option("--scene", "scene_path", required=True, type=click.Path(dir_okay=False, path_type=Path),
               help="Scene file: TOML ([camera], [light], [[objects]]) or a Mitsuba 3 XML scene (*.xml, "
@@ -422,8 +494,15 @@ RENDER_SUPERSAMPLE = 4
               help="XML scene: a point on the model's +z axis (its main emission axis).")
 @click.option("--up", default=None, metavar="X,Y,Z",
               help="XML scene: where the model's +y points (default 0,1,0).")
-@click.option("--backend", default="mitsuba", show_default=True, type=click.Choice(list(backend_names())),
-              help="Renderer.")
+@click.option("--backend", default="mitsuba", show_default=True, type=_BackendChoice(), help="Renderer.")
+@click.option("--width", type=click.IntRange(min=1), default=None,
+              help="Image width [pixels] (default: the scene camera's; alone, the height follows its aspect). "
+                   "The camera's horizontal field of view is kept.")
+@click.option("--height", type=click.IntRange(min=1), default=None,
+              help="Image height [pixels] (default: the scene camera's; alone, the width follows its aspect).")
+@click.option("--exposure", type=float, default=None,
+              help="Exposure of the PNG preview [stops]: radiance × 2^EXPOSURE maps to white (default: "
+                   "automatic, the 99th percentile of luminance to white). The EXR is unchanged.")
 @click.option("--integrator", default="path", show_default=True,
               type=click.Choice(["path", "volpath", "ptracer"]), help="Mitsuba integrator.")
 @click.option("--spp", default=64, show_default=True, type=click.IntRange(min=1), help="Samples per pixel.")
@@ -449,8 +528,9 @@ RENDER_SUPERSAMPLE = 4
               help="--backend gl: the one-pass renderer or the seed's multi-pass baseline.")
 @click.option("-o", "--output", required=True, type=click.Path(dir_okay=False, path_type=Path),
               help="Image (.exr; a tone-mapped .png preview is written beside it).")
-def render(model, scene_path, emitter_id, to_world, position, look_at, up, backend, integrator, spp,
-           max_depth, seed, variant, truth, recorded_only, compare_path, gl_options, gl_renderer, output):
+def render(model, scene_path, emitter_id, to_world, position, look_at, up, backend, width, height, exposure,
+           integrator, spp, max_depth, seed, variant, truth, recorded_only, compare_path, gl_options, gl_renderer,
+           output):
     """Render a scene lit by a light-field model (EXR + PNG preview).
 
     --backend mitsuba: global illumination (--integrator, --spp, --max-depth). --backend gl:
@@ -461,6 +541,15 @@ def render(model, scene_path, emitter_id, to_world, position, look_at, up, backe
     sensor with --integrator and --max-depth; the model replaces the emitter --emitter-id
     or is added, at --to-world or --position/--look-at/--up (default: the replaced point,
     spot or projector light's own frame)."""
+    from nearfield import io
+    from nearfield.figures import auto_exposure
+    from nearfield.render.backends import RenderOptions
+    from nearfield.render.gl.renderer import GLOptions
+    from nearfield.render.mitsuba_render import check_image, compare, render_attributes, write_render
+    from nearfield.render.scene import load_scene
+    from nearfield.render.xml_scene import XmlScene, is_xml_scene
+
+    from .truth_render import render_truth
     xml = is_xml_scene(scene_path)
     pose = _render_pose(to_world, position, look_at, up)
     if not xml and (emitter_id is not None or pose is not None):
@@ -471,6 +560,11 @@ def render(model, scene_path, emitter_id, to_world, position, look_at, up, backe
                           "the GPU renderer reads TOML scenes")
     if xml and truth is not None:
         raise ConfigError(f"--truth renders the dataset's source in a TOML scene; {scene_path} is Mitsuba XML")
+    if xml and (width is not None or height is not None):
+        raise ConfigError(f"--width/--height resize a TOML scene's camera; {scene_path} is Mitsuba XML, "
+                          "whose <film> element sets the image size")
+    if exposure is not None and not (np.isfinite(exposure) and -126 <= exposure <= 127):
+        raise ConfigError(f"--exposure {exposure}: must lie in [-126, 127] stops (2^exposure is a float32 scale)")
     opts = None
     if backend == "gl":
         # an offline frame is judged against Mitsuba's box-filtered pixels: 4×4 sub-pixels by
@@ -484,41 +578,60 @@ def render(model, scene_path, emitter_id, to_world, position, look_at, up, backe
         raise ConfigError("--truth and --compare both name a reference; give one")
     if output.suffix.lower() != ".exr":
         raise ConfigError(f"{output}: the render is written as OpenEXR; name it *.exr")
-    scene = XmlScene(scene_path, emitter_id, pose) if xml else load_scene(scene_path)
+    scene = XmlScene(scene_path, emitter_id, pose) if xml else load_scene(scene_path).with_size(width, height)
     ref = None
     if compare_path is not None:
-        ref = np.asarray(read_image(compare_path), np.float64)[..., :3]
+        ref = np.asarray(io.read_image(compare_path), np.float64)[..., :3]
         if not xml:
             _render_check_reference(compare_path, ref, scene.camera.width, scene.camera.height)
     kw = dict(integrator=integrator, spp=spp, max_depth=max_depth, seed=seed, variant=variant)
     t0 = time.perf_counter()
     img, how = _render(backend, model, scene, RenderOptions(spp, integrator, max_depth, opts or (), variant),
                        seed, gl_renderer)
+    render_s = time.perf_counter() - t0
     if xml and ref is not None:         # the film's size is known once the scene is loaded
         _render_check_reference(compare_path, ref, img.shape[1], img.shape[0])
+    truth_s = None
     if truth is not None:   # before the first write: a broken truth dataset leaves nothing behind
-        ref = render_truth(truth, scene, progress=_progress_bar("render truth", unit="pass"),
+        t1 = time.perf_counter()
+        ref = render_truth(truth, scene, progress=progress_bar("render truth", unit="pass"),
                            recorded_only=recorded_only, **kw)
+        truth_s = time.perf_counter() - t1
     check_image(img, output)            # a NaN/Inf image, render or truth, writes nothing
+    truth_out = output.with_name(f"{output.stem}_truth.exr")
     if truth is not None:
-        check_image(ref, output.with_name(f"{output.stem}_truth.exr"))
-    files = write_render(img, output)
+        check_image(ref, truth_out)
+    attrs = render_attributes(scene, spp=spp, integrator=integrator if backend == "mitsuba" else f"gl {gl_renderer}",
+                              seed=seed, max_depth=max_depth, light=str(model))
+    files = write_render(img, output, attributes=attrs, exposure=exposure)
     if truth is not None:
-        files += write_render(ref, output.with_name(f"{output.stem}_truth.exr"))
+        files += write_render(ref, truth_out, exposure=exposure,
+                              attributes={**attrs, "nearfield:light": f"the true source of {truth}"})
     seconds = time.perf_counter() - t0
     lum = img @ np.array([0.2126, 0.7152, 0.0722])
     where = (f"{scene_path} (Mitsuba XML, the model {'replaces ' + repr(emitter_id) if emitter_id else 'added'})"
              if xml else f"{scene_path}, {scene.triangle_count()} triangles")
-    click.echo(f"scene             {where}, {img.shape[1]}×{img.shape[0]} px\n"
-               f"render            {how}, {seconds:.1f} s\n"
-               f"radiance          mean {lum.mean():.4g}, max {lum.max():.4g}\n"
-               f"files             {', '.join(str(f) for f in files)}")
+    used_ev = float(exposure) if exposure is not None else auto_exposure(img)
+    lines = [f"scene             {where}, {img.shape[1]}×{img.shape[0]} px",
+             f"render            {how}, {seconds:.1f} s",
+             f"radiance          mean {lum.mean():.4g}, max {lum.max():.4g}",
+             f"preview           exposure {used_ev:+.2f} EV ({'as given' if exposure is not None else 'automatic'})",
+             f"files             {', '.join(str(f) for f in files)}"]
+    rel = None
     if ref is not None:
         rel, err = compare(img, ref)
         err_path = output.with_name(f"{output.stem}_error.exr")
-        write_image(err_path, err.astype(np.float32), channel_names=("R", "G", "B"))
-        click.echo(f"error image       {err_path}")
-        click.echo(f"relative L2 error {rel:.4%}")
+        io.write_image(err_path, err.astype(np.float32), channel_names=("R", "G", "B"))
+        files.append(err_path)
+        lines += [f"error image       {err_path}", f"relative L2 error {rel:.4%}"]
+    summary("\n".join(lines))
+    emit({"model": model, "scene": scene_path, "backend": backend, "description": how,
+          "width": img.shape[1], "height": img.shape[0], "spp": spp if backend == "mitsuba" else None,
+          "integrator": integrator if backend == "mitsuba" else None, "max_depth": max_depth, "seed": seed,
+          "radiance_mean": lum.mean(), "radiance_max": lum.max(),
+          "exposure": used_ev, "exposure_automatic": exposure is None,
+          "render_s": render_s, "truth_render_s": truth_s, "seconds": seconds,
+          "rel_l2": rel, "reference": truth or compare_path, "files": files})
 
 
 def _render_check_reference(path, ref, width: int, height: int) -> None:
@@ -553,6 +666,7 @@ def _render_pose(to_world, position, look_at, up):
         return None
     if position is None or look_at is None:
         raise ConfigError("--position and --look-at place the model together; give both")
+    from nearfield.render.scene import light_matrix
     p = _render_numbers("--position", position, 3)
     forward = _render_numbers("--look-at", look_at, 3) - p
     if not np.linalg.norm(forward) > 0:
@@ -566,7 +680,8 @@ def _render_pose(to_world, position, look_at, up):
 def _render(name: str, model_path, scene, options, seed: int, gl_renderer: str):
     """One image of ``scene`` lit by the model file through the back end ``name``:
     (image, description). GL: the first frame, shader compilation included."""
-    settings = {"warmup": False, "progress": _progress_bar("render", unit="pass")} if name == "mitsuba" else \
+    from nearfield.render.backends import create_backend
+    settings = {"warmup": False, "progress": progress_bar("render", unit="pass")} if name == "mitsuba" else \
         {"frames": 1, "warmup": 0, "renderer": gl_renderer, "headless": None}
     be = create_backend(name, **settings)
     try:
@@ -579,13 +694,17 @@ def _render(name: str, model_path, scene, options, seed: int, gl_renderer: str):
 # -- view ----------------------------------------------------------------------------
 
 def _default_scene() -> Path:
+    from .presets import default_scene
     here = default_scene()
     if not here.is_file():
         raise ConfigError("view: no default scene (configs/scenes/room.toml) here; give --scene")
     return here
 
 
-@main.command(context_settings=CONTEXT)
+@main.command(context_settings=CONTEXT, epilog=examples(
+    "nearfield view sp_a/model.exr",
+    "nearfield view sp_a/model.exr --headless --frames 1 --window-size 640 480 --screenshot room.png"))
+@output_options
 @click.argument("models", nargs=-1, required=True, metavar="MODEL...",
                 type=click.Path(dir_okay=False, path_type=Path))
 @click.option("--scene", "scene_path", type=click.Path(dir_okay=False, path_type=Path), default=None,
@@ -617,6 +736,13 @@ def view(models, scene_path, options, renderer_kind, exposure, window_size, rend
     camera / lights; P or F12 writes a screenshot; H hides the panel; Esc quits.
     """
 
+    import dataclasses
+
+    from nearfield.modelfile import load_model
+    from nearfield.render.gl.orbit import load_camera_path
+    from nearfield.render.gl.renderer import GLOptions
+    from nearfield.render.gl.viewer import Viewer, has_display, start_gui_import
+    from nearfield.render.scene import load_scene
     if frames is not None and frames < 1:
         raise ConfigError(f"--frames {frames}: must be ≥ 1")
     if window_size is not None and (window_size[0] < 1 or window_size[1] < 1):
@@ -643,25 +769,29 @@ def view(models, scene_path, options, renderer_kind, exposure, window_size, rend
     loaded = [load_model(m) for m in models]
     viewer = Viewer(loaded, scene, options=opts, size=window_size, headless=headless, exposure=exposure,
                     camera_path=path, renderer=renderer_kind, screenshot=screenshot,
-                    render_scale=render_scale, report=lambda line: click.echo(line))
-    click.echo("options           " + ", ".join(f"{k}={v}" for k, v in dataclasses.asdict(viewer.options).items()))
+                    render_scale=render_scale, report=lambda line: summary(line))
+    summary("options           " + ", ".join(f"{k}={v}" for k, v in dataclasses.asdict(viewer.options).items()))
     try:
         res = viewer.run(frames)
     finally:
         viewer.release()
-    click.echo(f"frames            {res.frames} at {res.size[0]}×{res.size[1]} ({'EGL' if headless else 'window'}), "
+    summary(f"frames            {res.frames} at {res.size[0]}×{res.size[1]} ({'EGL' if headless else 'window'}), "
                f"exposure {res.exposure:+.2f} EV\n"
                f"first frame ms    shadow pass {res.first_shadow_ms:.1f}, lighting pass {res.first_lighting_ms:.1f} "
                "(shader compilation included)")
     if res.averaged:
-        click.echo(f"ms/frame          shadow {res.shadow_ms:.2f}, lighting {res.lighting_ms:.2f}, total "
+        summary(f"ms/frame          shadow {res.shadow_ms:.2f}, lighting {res.lighting_ms:.2f}, total "
                    f"{res.total_ms:.2f} (mean of {res.averaged} frames after the first; shadow 0 = maps "
                    f"reused); {res.fps:.2f} fps")
 
 
 # -- study ---------------------------------------------------------------------------
 
-@main.command(context_settings=CONTEXT)
+@main.command(context_settings=CONTEXT, epilog=examples(
+    "nearfield study configs/studies/ci.toml -o study_out/ --list",
+    "nearfield study configs/studies/ci.toml -o study_out/ --json"))
+@output_options
+@json_option
 @click.argument("config", type=click.Path(dir_okay=False, path_type=Path))
 @click.option("-o", "--output", required=True, type=click.Path(file_okay=False, path_type=Path),
               help="Report folder: report.md, PNG plots, points.csv, planes.csv, results.json, study.toml.")
@@ -674,14 +804,18 @@ def study(config, output, work, report_only, list_points, strict):
     """Run the pipeline over a grid of choices: what accuracy costs in time (report.md).
 
     Rerunning the same command resumes: finished points (DIR/journal.json) are skipped,
-    equal acquisitions share one dataset."""
+    equal acquisitions share one dataset. Progress on stderr: one line per point with the
+    points done / total, the elapsed time and the ETA."""
     from .study import StudyRunner, load_study, run_study, write_report
+    t0 = time.perf_counter()
     st = load_study(config)
     if list_points:
         runner = StudyRunner(st, output, work=work)
-        for p in runner.points:
-            click.echo(f"{p.id}  {p.source.name:16s} " + ", ".join(f"{a}={v}" for a, v in p.memberships))
-        click.echo(f"{len(runner.points)} points")
+        summary("\n".join([f"{p.id}  {p.source.name:16s} " + ", ".join(f"{a}={v}" for a, v in p.memberships)
+                           for p in runner.points] + [f"{len(runner.points)} points"]))
+        emit({"config": config, "points": [{"id": p.id, "source": p.source.name,
+                                            "memberships": [list(m) for m in p.memberships]}
+                                           for p in runner.points], "files": []})
         return
     # the command that makes (and resumes) this study; --report-only only re-renders it
     command = "nearfield " + " ".join(shlex.quote(a) for a in sys.argv[1:] if a != "--report-only")
@@ -690,63 +824,107 @@ def study(config, output, work, report_only, list_points, strict):
         recs = [r for p in runner.points if (r := runner.journal.get("points", p.id)) is not None]
         files = write_report(st, recs, output, runner=runner, command=command)
     else:
+        quiet = output_settings().quiet
+
         def progress(msg):
-            if msg.startswith("["):          # one line per point; the steps stay quiet
+            if msg.startswith("[") and not quiet:          # one line per point; the steps stay quiet
                 click.echo(msg, err=True)
         res = run_study(st, output, work=work, progress=progress, command=command, strict=strict)
         recs, files = res["points"], res["files"]
     failed = sum(1 for r in recs if r.get("failed"))
-    click.echo(f"points            {len(recs)}" + (f" ({failed} failed: see the report)" if failed else "") +
-               f"\nreport            {files[0] if files else '-'}")
+    summary(f"points            {len(recs)}" + (f" ({failed} failed: see the report)" if failed else "") +
+            f"\nreport            {files[0] if files else '-'}")
+    emit({"config": config, "output": output, "points_total": len(recs), "points_failed": failed,
+          "report": files[0] if files else None, "seconds": time.perf_counter() - t0,
+          "points": [{"id": r.get("id"), "source": r.get("source"), "label": r.get("label"),
+                      "failed": r.get("failed"), "plane_error_mean": r.get("plane_error_mean"),
+                      "plane_error_max": r.get("plane_error_max"), "room_rel_l2": r.get("room_rel_l2"),
+                      "total_s": r.get("total_s")} for r in recs],
+          "files": files})
 
 
 # -- info ----------------------------------------------------------------------------
 
-@main.command(context_settings=CONTEXT)
+@main.command(context_settings=CONTEXT, epilog=examples(
+    "nearfield info sp_a/model.exr --json",
+    "nearfield info --system"))
+@output_options
+@json_option
 @click.argument("path", required=False, type=click.Path())
 @click.option("--system", is_flag=True, help="Show versions, libLLVM, Mitsuba variant and GL renderer.")
 @click.option("--variant", default=None, help="Mitsuba variant to check instead of the automatic choice.")
 def info(path, system, variant):
     """Summarise a dataset, a model, a filter set, an IES/EULUMDAT file or a ray file (TM-25,
     text ray formats), or the system with --system."""
+    doc: dict = {}
     if system:
+        from nearfield.backend import format_system_info, system_info
         si = system_info(variant=variant)
         if si.get("variant_error"):
+            if variant is not None:     # the user's --variant value cannot be used here
+                raise ConfigError(f"--variant {variant}: {si['variant_error']}")
             raise BackendError(si["variant_error"])
-        click.echo(format_system_info(si))
-        if path is None:
-            return
-    if path is None:
+        summary(format_system_info(si))
+        doc["system"] = si
+    elif path is None:
         raise click.UsageError("give a PATH (dataset folder, model .exr, filter set) or --system")
-    click.echo(describe(Path(path)))
+    if path is not None:
+        text, figures = describe_data(Path(path))
+        summary(text)
+        doc.update(figures)
+    emit(doc)
 
 
 def describe(path: Path) -> str:
     """Human summary of whatever ``path`` is."""
+    return describe_data(path)[0]
+
+
+def describe_data(path: Path) -> tuple[str, dict]:
+    """(:func:`describe`'s text, its figures for ``info --json``: ``path``, ``kind`` (dataset,
+    filter set, model, photometry, rays) and the kind's keys, docs/cli.md)."""
+    from nearfield.filterset import load_filter_set
+
+    from .fileinfo import PHOTOMETRY_SUFFIXES, RAY_SUFFIXES, is_ray_file, photometry_info, ray_info
     if not path.exists():
         raise FormatError(f"{path}: no such file or folder")
     if (path / "dataset.json").is_file() or path.name == "dataset.json":
-        return _describe_dataset(path)
+        text, doc = _describe_dataset(path)
+        return text, {"path": path, "kind": "dataset", **doc}
     if (path / "filters.json").is_file() or path.name == "filters.json":
         doc = load_filter_set(path)
-        return filter_summary(doc, path if path.is_dir() else path.parent)
+        folder = path if path.is_dir() else path.parent
+        keys = ("basis", "dual_kind", "grid", "spacing_m", "support", "biorthogonality_error",
+                "biorthogonality_error_2d", "scale_positive", "scale_negative", "dpi")
+        return filter_summary(doc, folder), {"path": path, "kind": "filter set",
+                                             **{k: doc.get(k) for k in keys},
+                                             "positions": len(doc.get("positions", []))}
     if path.suffix.lower() == ".exr":
-        return _describe_model(path)
+        text, doc = _describe_model(path)
+        return text, {"path": path, "kind": "model", **doc}
     if path.suffix.lower() in PHOTOMETRY_SUFFIXES:
-        return describe_photometry(path)
+        text, doc = photometry_info(path)
+        return text, {"path": path, "kind": "photometry", **doc}
     if is_ray_file(path):
-        return describe_rays(path)
+        text, doc = ray_info(path)
+        return text, {"path": path, "kind": "rays", **doc}
     raise FormatError(f"{path}: not a dataset folder, model (.exr), filter set, photometric file "
                       f"({', '.join(PHOTOMETRY_SUFFIXES)}) or ray file ({', '.join(RAY_SUFFIXES)})")
 
 
-def _describe_model(path: Path) -> str:
+def _describe_model(path: Path) -> tuple[str, dict]:
+    from nearfield.modelfile import load_model
+
+    from .fileinfo import describe_model_light
     m = load_model(path)
     g, p = m.geometry.grid, m.geometry.pixels
     c = m.coefficients
     neg = float(np.mean(c < 0)) if c.size else 0.0
     flux = m.flux()
-    return "\n".join([
+    storage, head = _describe_storage(path)
+    report = _describe_report(path)
+    light = describe_model_light(path, m)
+    text = "\n".join([
         f"model             {path}",
         f"kind / basis      {m.kind} / {m.basis.name}",
         f"channels          {', '.join(m.channels)}",
@@ -754,15 +932,22 @@ def _describe_model(path: Path) -> str:
         f"cells on M        {p.n_s}×{p.n_t}, pitch {p.pitch_s * 1e6:g}×{p.pitch_t * 1e6:g} µm, d = {m.geometry.d:g} m",
         f"coefficients      {c.dtype}, range [{c.min():.4g}, {c.max():.4g}], {100 * neg:.2f} % negative",
         f"flux              {', '.join(f'{x:.6g}' for x in flux)} W",
-        _describe_storage(path),
-        _describe_report(path),
-        *describe_model_light(path, m),
+        storage, report, *light,
     ])
+    doc = {"model_kind": m.kind, "basis": m.basis.name, "channels": list(m.channels),
+           "grid": [g.n_u, g.n_v], "h_m": [g.h_u, g.h_v], "z_s_m": m.geometry.z_s,
+           "cells": [p.n_s, p.n_t], "pitch_m": [p.pitch_s, p.pitch_t], "d_m": m.geometry.d,
+           "coefficients": {"dtype": str(c.dtype), "min": c.min(), "max": c.max(), "negative_fraction": neg},
+           "flux_W": list(flux), "storage": head.get("storage"), "storage_scale": head.get("storage_scale"),
+           "storage_loss": head.get("storage_loss"), "report": report.split(None, 1)[1],
+           "light": [line.strip() for line in light]}
+    return text, doc
 
 
 def _describe_report(path: Path) -> str:
     """The processing report beside the model, only when it was written for this very file
     (its recorded model_sha256); a stale or missing one says why."""
+    from nearfield.process.pipeline import report_path, report_status
     rep, status = report_status(path)
     if rep is None:
         return f"report            none usable: {status}"
@@ -777,11 +962,14 @@ main.add_command(export_command)
 
 
 @main.group("dataset", context_settings=CONTEXT)
+@output_options
 def dataset_group():
     """Make and check dataset folders from photographs of a real rig."""
 
 
-@dataset_group.command("init", context_settings=CONTEXT)
+@dataset_group.command("init", context_settings=CONTEXT, epilog=examples(
+    "nearfield dataset init shoot_a/rig.toml shoot_a/captures.csv -o dataset_a/"))
+@output_options
 @click.argument("rig", type=click.Path(dir_okay=False, path_type=Path))
 @click.argument("captures", type=click.Path(dir_okay=False, path_type=Path))
 @click.option("-o", "--output", type=click.Path(file_okay=False, path_type=Path), required=True,
@@ -790,16 +978,20 @@ def dataset_init(rig, captures, output):
     """A rig file (RIG, rig.toml) and a captures table (CAPTURES, captures.csv) become a
     validated dataset folder that `nearfield process` reads. Exposure and ISO left blank in
     the table are read from each file's metadata; a disagreement is an error."""
+    from nearfield.process.ingest import init_dataset
     res = init_dataset(rig, captures, output)
-    click.echo(f"dataset           {res.folder}\n"
+    summary(f"dataset           {res.folder}\n"
                f"setup             {res.manifest['setup']}\n"
                f"images            {len(res.manifest['images'])} positions × signs from {res.images} files\n"
                f"calibration       {res.calibration_files} files"
                + (f" ({', '.join(sorted(res.manifest.get('calibration', {})))})" if res.manifest.get("calibration") else ""))
 
 
-def _describe_storage(path: Path) -> str:
-    """The file's storage format and what it lost (the header's ``storage_loss``)."""
+def _describe_storage(path: Path) -> tuple[str, dict]:
+    """The file's storage format and what it lost (the header's ``storage_loss``): (line,
+    the model header)."""
+    from nearfield.io import loads_checked, read_image_metadata
+    from nearfield.modelfile import ATTRIBUTE, storage_name
     head = loads_checked(read_image_metadata(path)[ATTRIBUTE], f"{path}: model header")
     line = f"storage           {storage_name(head['storage'])}, scale {head['storage_scale']:.6g}"
     loss = head.get("storage_loss")
@@ -807,13 +999,18 @@ def _describe_storage(path: Path) -> str:
         line += (f"; {100 * loss['zero_fraction']:.3g} % of non-zero coefficients stored as 0, "
                  f"{100 * loss['subnormal_fraction']:.3g} % subnormal, max relative error "
                  f"{loss['max_relative_error']:.3g}")
-    return line
+    return line, head
 
 
-def _describe_dataset(path: Path) -> str:
+def _describe_dataset(path: Path) -> tuple[str, dict]:
+    from nearfield.dataset import load_dataset
     ds = load_dataset(path)
     g, p = ds.geometry.grid, ds.geometry.pixels
     n_br = sum(len(e.files) for e in ds.images)
+    doc = {"setup": ds.setup, "basis": ds.filter["basis"], "dual_kind": ds.filter["dual_kind"],
+           "split": ds.filter["split"], "grid": [g.n_u, g.n_v], "h_m": g.h_u, "z_s_m": ds.geometry.z_s,
+           "cells": [p.n_s, p.n_t], "d_m": ds.geometry.d, "images": len(ds.images), "files": n_br,
+           "channels": list(ds.channels), "truth": bool(ds.truth)}
     return "\n".join([
         f"dataset           {ds.root}",
         f"setup             {ds.setup}",
@@ -822,7 +1019,7 @@ def _describe_dataset(path: Path) -> str:
         f"cells on M        {p.n_s}×{p.n_t}, d = {ds.geometry.d:g} m",
         f"images            {len(ds.images)} ({n_br} files), channels {', '.join(ds.channels)}",
         f"truth             {'yes' if ds.truth else 'no'}",
-    ])
+    ]), doc
 
 
 if __name__ == "__main__":  # pragma: no cover

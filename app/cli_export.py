@@ -19,7 +19,7 @@ model came from), the accuracy of the table against the model's own irradiance
 that dataset's truth planes) and the time taken. The report beside the model (written by
 ``process``) also gives the coefficient noise that ``--symmetry auto`` tests against.
 Bad values are the library's one-line ConfigError (the ``nearfield`` group prints
-``error: …``, exit status 2).
+``error: …``, exit status 2). ``--json``: one object with the figures (docs/cli.md).
 
 Formats are entries of :data:`FORMATS`: name → :class:`ExportFormat` (file suffix and the
 function that writes the file and returns the lines to print), so a further format is one
@@ -41,10 +41,8 @@ from nearfield.errors import ConfigError, FormatError
 from nearfield.modelfile import load_model
 from nearfield.photometry import (SYMMETRY_CHOICES, SYMMETRY_SIGMAS, angle_steps, candela_grid,
                                   far_field_accuracy, luminous_calibration, write_ies, write_ldt)
-from nearfield.sampling import model_rays, ray_accuracy
-from nearfield.tm25 import write_tm25
-from nearfield.process.pipeline import report_status
-from nearfield.rig import read_rig
+
+from .output import emit, json_option, output_options, summary
 
 __all__ = ["export_command", "FORMATS", "ExportFormat", "ExportRequest", "model_context", "dataset_folder"]
 
@@ -77,10 +75,10 @@ class ExportRequest:
 @dataclass(frozen=True)
 class ExportFormat:
     """suffix: the file suffix (lower case); export(model, request) writes the file and
-    returns the lines to print."""
+    returns (the lines to print, the figures of ``export --json``: a dict)."""
 
     suffix: str
-    export: Callable[[object, ExportRequest], list[str]]
+    export: Callable[[object, ExportRequest], tuple[list[str], dict]]
 
 
 def dataset_folder(model_path: Path, model, rep: dict | None) -> Path | None:
@@ -104,6 +102,8 @@ def model_context(model_path: Path, model) -> dict:
     ``planes`` (its truth planes: z, origin, pitch, shape, label) and ``calibration`` (the
     ``[photometry]`` table of its ``rig.toml``, :attr:`nearfield.rig.Rig.photometry`, or
     None) with ``calibration_source`` (one line)."""
+    from nearfield.process.pipeline import report_status
+    from nearfield.rig import read_rig
     rep, status = report_status(model_path)
     out = {"coefficient_std": None, "noise_source": "no process report", "planes": [], "report": status,
            "calibration": None, "calibration_source": "none"}
@@ -134,10 +134,10 @@ def model_context(model_path: Path, model) -> dict:
     return out
 
 
-def _export_table(writer) -> Callable[[object, ExportRequest], list[str]]:
+def _export_table(writer) -> Callable[[object, ExportRequest], tuple[list[str], dict]]:
     """The export of a type C candela table written by ``writer`` (IES or EULUMDAT)."""
 
-    def export(model, req: ExportRequest) -> list[str]:
+    def export(model, req: ExportRequest) -> tuple[list[str], dict]:
         ctx = req.context
         grid = candela_grid(model, req.gamma_step, req.c_step, source=str(req.model_path),
                             symmetry=req.symmetry, coefficient_std=ctx["coefficient_std"],
@@ -156,11 +156,15 @@ def _export_table(writer) -> Callable[[object, ExportRequest], list[str]]:
             lines.append(f"  symmetry: {grid.symmetry} ({why})")
         else:
             lines.append(f"  symmetry: {grid.symmetry} (as asked)")
+        accuracy = []
         if req.accuracy:
             lines.append("  far field vs the model's irradiance (relative L2, luminous):")
             for a in far_field_accuracy(model, grid, planes=ctx["planes"]):
                 lines.append(f"    {a.label:<34s} {a.distance:9.4g} m from the opening  {a.rel_l2:8.3g}")
-        return lines
+                accuracy.append({"label": a.label, "distance_m": a.distance, "rel_l2": a.rel_l2})
+        return lines, {"lumens": grid.lumens, "peak_cd": grid.peak, "clipped_fraction": grid.clipped_fraction,
+                       "symmetry": grid.symmetry, "conversion": grid.conversion, "calibration": origin,
+                       "accuracy": accuracy if req.accuracy else None}
 
     return export
 
@@ -180,8 +184,10 @@ def _ray_planes(model, ctx: dict, multiples=(5.0, 10.0)) -> list[dict]:
     return planes
 
 
-def _export_rays(model, req: ExportRequest) -> list[str]:
+def _export_rays(model, req: ExportRequest) -> tuple[list[str], dict]:
     """TM-25 ray file: ``req.rays`` equal-flux rays from max(L̂, 0) (nearfield.sampling)."""
+    from nearfield.sampling import model_rays, ray_accuracy
+    from nearfield.tm25 import write_tm25
     ctx = req.context
     rays, info = model_rays(model, req.rays, seed=req.seed, source=str(req.model_path))
     calibration = {"luminous_flux": req.luminous_flux} if req.luminous_flux is not None else ctx["calibration"]
@@ -201,13 +207,19 @@ def _export_rays(model, req: ExportRequest) -> list[str]:
              + f", clipped fraction {clipped:.3g} ± {info['clipped_fraction_se']:.1g}",
              f"  file {size:,} bytes = {size / req.model_path.stat().st_size:.3g} x the model file",
              f"  luminous conversion: {conversion}"]
+    accuracy = []
     if req.accuracy:
         lines.append("  rays binned vs the model's irradiance (relative L2; the rays' own noise beside it):")
         planes = _ray_planes(model, ctx)
         for plane, a in zip(planes, ray_accuracy(model, rays, planes, source=str(req.model_path))["planes"]):
             lines.append(f"    {plane['label']:<34s} z = {plane['z']:8.4g} m  {a['rel_l2']:8.3g}  "
                          f"(ray noise {a['noise']:.3g})")
-    return lines
+            accuracy.append({"label": plane["label"], "z_m": plane["z"], "rel_l2": a["rel_l2"],
+                             "noise": a["noise"]})
+    return lines, {"rays": rays.n, "flux_W": rays.total_flux("W"),
+                   "lumens": rays.total_flux("lm") if rays.luminous_flux is not None else None,
+                   "clipped_fraction": clipped, "clipped_fraction_se": info["clipped_fraction_se"],
+                   "bytes": size, "conversion": conversion, "accuracy": accuracy if req.accuracy else None}
 
 
 #: format name → how it is written
@@ -228,7 +240,12 @@ def _flux(value: str | None) -> float | None:
     return x
 
 
-@click.command("export", context_settings=CONTEXT)
+@click.command("export", context_settings=CONTEXT, epilog=(
+    "Examples:\n\n\b\n"
+    "  nearfield export sp_a/model.exr --format ies -o sp_a.ies\n"
+    "  nearfield export sp_a/model.exr --format tm25 --rays 100000 -o sp_a.tm25ray --json"))
+@output_options
+@json_option
 @click.argument("model", type=click.Path(dir_okay=False, path_type=Path))
 @click.option("--format", "fmt", required=True, metavar="|".join(FORMATS),
               help="ies: IES LM-63-2019; ldt: EULUMDAT; tm25: IES TM-25-13 ray file (.tm25ray).")
@@ -274,6 +291,7 @@ def export_command(model: Path, fmt: str, output: Path, gamma_step: str, c_step:
     lm = load_model(model)
     req = ExportRequest(model, output, gamma_step, c_step, sym, flux, accuracy, model_context(model, lm),
                         n_rays, seed)
-    for line in spec.export(lm, req):
-        click.echo(line)
-    click.echo(f"  time {time.perf_counter() - t0:.2f} s")
+    lines, figures = spec.export(lm, req)
+    seconds = time.perf_counter() - t0
+    summary("\n".join([*lines, f"  time {seconds:.2f} s"]))
+    emit({"model": model, "format": key, "output": output, **figures, "seconds": seconds, "files": [output]})

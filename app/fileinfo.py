@@ -37,7 +37,8 @@ from nearfield.tm25 import MAGIC, read_ray_file
 
 from .cli_export import dataset_folder, model_context
 
-__all__ = ["PHOTOMETRY_SUFFIXES", "RAY_SUFFIXES", "describe_photometry", "describe_rays",
+__all__ = ["PHOTOMETRY_SUFFIXES", "RAY_SUFFIXES", "describe_photometry", "describe_rays", "photometry_info",
+           "ray_info",
            "flux_half_angles", "is_ray_file", "describe_model_light"]
 
 PHOTOMETRY_SUFFIXES = tuple(PHOTOMETRIC_READERS)
@@ -64,6 +65,14 @@ def _angles(a: np.ndarray) -> str:
 
 def describe_photometry(path: Path) -> str:
     """Summary of an IES LM-63 or EULUMDAT file (see the module docstring)."""
+    return photometry_info(path)[0]
+
+
+def photometry_info(path: Path) -> tuple[str, dict]:
+    """(:func:`describe_photometry`'s text, its figures: ``version``, ``flux_lm``,
+    ``rated_lumens`` (None for absolute photometry), ``peak_cd`` with ``peak_gamma_deg`` /
+    ``peak_c_deg``, ``gamma_angles`` / ``c_angles`` (counts), ``symmetry``,
+    ``opening_m`` (width, length, height) and the shown ``keywords``)."""
     p = read_photometric_file(path)
     cd = np.asarray(p.candela, dtype=np.float64)
     ih, iv = np.unravel_index(int(np.argmax(cd)), cd.shape)
@@ -73,6 +82,11 @@ def describe_photometry(path: Path) -> str:
                  f"rated lamp lumens {rated:.6g} lm (file flux / rated = {flux / rated:.4g})"
                  if rated > 0 else "rated lamp lumens 0")
     w, length, h = p.dims
+    figures = {"version": p.version, "flux_lm": flux, "rated_lumens": rated, "peak_cd": float(cd.max()),
+               "peak_gamma_deg": float(p.vertical_angles[iv]), "peak_c_deg": float(p.horizontal_angles[ih]),
+               "gamma_angles": len(p.vertical_angles), "c_angles": len(p.horizontal_angles),
+               "symmetry": p.symmetry, "opening_m": [w, length, h],
+               "keywords": {k: " ".join(str(p.keywords[k]).split()) for k in SHOWN_KEYWORDS if p.keywords.get(k)}}
     return "\n".join([
         f"photometry        {path} ({p.version})",
         f"flux              {flux:.6g} lm (∫ I dω of the file's bilinear interpolant); {rated_txt}",
@@ -83,7 +97,7 @@ def describe_photometry(path: Path) -> str:
         f"symmetry          {p.symmetry}",
         f"luminous opening  {w * 1e3:g} × {length * 1e3:g} × {h * 1e3:g} mm (width × length × height)",
         *_keyword_lines(p.keywords),
-    ])
+    ]), figures
 
 
 #: keywords shown by :func:`describe_photometry`, in this order (an LDT's report line is TEST)
@@ -128,6 +142,14 @@ def _flux_line(rays, unit: str, column, header_key: str) -> str | None:
 
 def describe_rays(path: Path) -> str:
     """Summary of a ray file (see the module docstring)."""
+    return ray_info(path)[0]
+
+
+def ray_info(path: Path) -> tuple[str, dict]:
+    """(:func:`describe_rays`'s text, its figures: ``format``, ``rays``, ``bytes``,
+    ``radiant_flux_W`` / ``luminous_flux_lm`` (Σ over the rays, None without the column),
+    ``start_box_m`` ([[x0, x1], [y0, y1], [z0, z1]]), ``forward_fraction`` (flux share into
+    z > 0), ``half_angle_50_deg`` / ``half_angle_90_deg``, ``wavelength_nm`` ([min, max] or None))."""
     rays = read_ray_file(path)
     size = Path(path).stat().st_size
     lo, hi = rays.bounds()
@@ -145,7 +167,14 @@ def describe_rays(path: Path) -> str:
     ]
     if rays.wavelength is not None:
         lines.append(f"wavelength        {rays.wavelength.min():.6g} … {rays.wavelength.max():.6g} nm")
-    return "\n".join(line for line in lines if line is not None)
+    total = (lambda col: None if col is None else float(np.sum(col, dtype=np.float64)))
+    figures = {"format": rays.header.get("format", "ray file"), "rays": rays.n, "bytes": size,
+               "radiant_flux_W": total(rays.flux), "luminous_flux_lm": total(rays.luminous_flux),
+               "start_box_m": [[float(a), float(b)] for a, b in zip(lo, hi)], "forward_fraction": forward,
+               "half_angle_50_deg": h50, "half_angle_90_deg": h90,
+               "wavelength_nm": None if rays.wavelength is None else
+               [float(rays.wavelength.min()), float(rays.wavelength.max())]}
+    return "\n".join(line for line in lines if line is not None), figures
 
 
 def _luminous_line(path: Path, model, ctx: dict) -> str:

@@ -137,6 +137,23 @@ class Scene:
         from dataclasses import replace
         return replace(self, camera=replace(self.camera, **changes))
 
+    def with_size(self, width: int | None = None, height: int | None = None) -> "Scene":
+        """A copy whose film is ``width`` × ``height`` pixels with the camera's pose and
+        horizontal field of view kept (the view's left and right edges stay where they are).
+        One side given: the other follows the scene's aspect ratio (rounded, ≥ 1 pixel);
+        both: the vertical field of view follows the new aspect ratio; neither: ``self``."""
+        c = self.camera
+        for name, v in (("width", width), ("height", height)):
+            if v is not None and (isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < 1):
+                raise ConfigError(f"{self.path}: camera {name} {v!r}: expected a whole number of pixels ≥ 1")
+        if width is None and height is None:
+            return self
+        if height is None:
+            height = max(1, round(int(width) * c.height / c.width))
+        elif width is None:
+            width = max(1, round(int(height) * c.width / c.height))
+        return self.with_camera(width=int(width), height=int(height))
+
     def sensor_dict(self, mi, *, spp: int, sampler: str = "independent") -> dict:
         c = self.camera
         T = mi.ScalarTransform4f

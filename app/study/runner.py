@@ -321,13 +321,21 @@ class StudyRunner:
         return rec
 
     def run(self) -> list[dict]:
+        """Run every point; ``progress`` gets one ``[n/N] …`` line per point with the points
+        done / total, the elapsed time and the ETA (:func:`eta_text`)."""
         records = []
         gl = self.backends.get("gl")
         gl_ok = gl is not None and not gl.available()
+        t0 = time.perf_counter()
+        ran: list[float] = []        # seconds of the points computed in this run (not journaled ones)
+        todo = sum(1 for p in self.points if not (self.journal.get("points", p.id) or {}).get("final"))
         for n, p in enumerate(self.points):
-            self.progress(f"[{n + 1}/{len(self.points)}] {p.source.name}: "
-                          + ", ".join(f"{a}={v}" for a, v in p.memberships))
             rec = self.journal.get("points", p.id)
+            self.progress(f"[{n + 1}/{len(self.points)}] {p.source.name}: "
+                          + ", ".join(f"{a}={v}" for a, v in p.memberships)
+                          + f"  ({n} done, {eta_text(time.perf_counter() - t0, ran, todo - len(ran))})")
+            t1 = time.perf_counter()
+            was_final = bool(rec and rec.get("final"))
             if rec is not None and rec.get("final") and gl_ok and self.study.gl.timing:
                 # finished before the GPU renderer was there, or with other GL settings: the
                 # timings of the current settings (journaled, so cheap when already done)
@@ -336,7 +344,23 @@ class StudyRunner:
                     rec = {**rec, "gl": g}
                     self.journal.put("points", p.id, rec)
             records.append(self.run_point(p))
+            if not was_final:
+                ran.append(time.perf_counter() - t1)
         return records
+
+
+def eta_text(elapsed: float, durations: list[float], remaining: int) -> str:
+    """``elapsed 01:20, ETA 03:00`` (tqdm's interval format): the ETA is the mean time of the
+    points computed so far times the ``remaining`` points to compute (journaled points cost
+    nothing); ``ETA unknown`` before the first computed point, ``ETA 00:00`` when none remain."""
+    from tqdm import tqdm
+    if remaining <= 0:
+        eta = "ETA 00:00"
+    elif not durations:
+        eta = "ETA unknown"
+    else:
+        eta = f"ETA {tqdm.format_interval(statistics.fmean(durations) * remaining)}"
+    return f"elapsed {tqdm.format_interval(elapsed)}, {eta}"
 
 
 def _srgbe_roundtrip(model):
