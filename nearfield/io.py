@@ -31,7 +31,7 @@ def _umask() -> int:
 
 
 __all__ = ["atomic_path", "atomic_dir", "write_json", "read_json", "write_image", "read_image",
-           "read_image_metadata", "read_image_and_attributes", "check_finite", "check_content_type", "remove_stale_temporaries",
+           "read_image_metadata", "read_image_and_attributes", "read_image_and_channels", "check_finite", "check_content_type", "remove_stale_temporaries",
            "fsync_path", "sha256_file", "RAW_SUFFIXES", "is_raw", "RawImage", "read_raw", "CameraMetadata",
            "camera_metadata", "ISO_ATTRIBUTES"]
 
@@ -381,7 +381,7 @@ def write_image(path, pixels: np.ndarray, *, dtype: str | None = None,
         ok = out.write_image(pixels)
         ok = out.close() and ok
         err = _oiio_error(oiio, out)   # OpenImageIO reports some short writes here, not by close()
-        if not ok or err or not _reads_back(tmp, pixels, out_fmt == oiio.HALF):
+        if not ok or err or not _reads_back(tmp, pixels, out_fmt == oiio.HALF, channel_names):
             _raise_write_error(path, tmp, err)
 
 
@@ -425,14 +425,21 @@ def _tiff_sensitivity(spec, attributes: dict) -> None:
         spec.attribute("Exif:ISOSpeed", int(round(iso)))
 
 
-def _reads_back(tmp: Path, pixels: np.ndarray, half: bool) -> bool:
+def _reads_back(tmp: Path, pixels: np.ndarray, half: bool, channel_names=None) -> bool:
     """Whether the file holds exactly ``pixels``: OpenImageIO's writers flush their buffers
     at close and ignore a failure there (a full disk leaves a short or empty file and no
-    error), so the written file is read back before it may replace anything."""
+    error), so the written file is read back before it may replace anything. Named channels
+    are compared by name (OpenEXR stores them sorted, and OpenImageIO reads R, G, B, A first
+    within each layer)."""
     try:
-        back = read_image(tmp)
+        back, names = read_image_and_channels(tmp)
     except FormatError:
         return False
+    if channel_names and tuple(names) != tuple(channel_names):
+        if sorted(names) != sorted(channel_names):
+            return False
+        where = {n: k for k, n in enumerate(names)}
+        back = back[..., [where[n] for n in channel_names]]
     want = pixels.astype(np.float16) if half else pixels
     return back.shape == want.shape and np.array_equal(back, want, equal_nan=want.dtype.kind == "f")
 
@@ -557,6 +564,28 @@ def _open_input(path: Path, *, check_content: bool = True):
     if inp is None:
         raise FormatError(f"{path}: unreadable image ({_first_line(_oiio_error(oiio), 'unknown format')})")
     return inp
+
+
+def read_image_and_channels(path) -> tuple[np.ndarray, tuple[str, ...]]:
+    """:func:`read_image` in the file's native type, plus the channel names in the order of
+    the returned array's last axis (OpenImageIO's order: for OpenEXR, layers sorted by name,
+    R, G, B, A first within each)."""
+    path = Path(path)
+    if not path.is_file():
+        raise FormatError(f"{path}: file not found")
+    if is_raw(path):
+        return read_image(path), ("R", "G", "B")
+    inp = _open_input(path)
+    try:
+        names = tuple(inp.spec().channelnames)
+    except UnicodeDecodeError:
+        raise FormatError(f"{path}: corrupt header (a channel name is unreadable)") from None
+    finally:
+        inp.close()
+    pixels = read_image(path)
+    if len(names) != pixels.shape[-1]:
+        raise FormatError(f"{path}: corrupt header ({len(names)} channel names for {pixels.shape[-1]} channels)")
+    return pixels, names
 
 
 def read_image_metadata(path) -> dict[str, str]:

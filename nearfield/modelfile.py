@@ -10,6 +10,13 @@ in ``docs/formats.md``): format, version, kind, basis, channels, units, geometry
 :func:`load_model` validates the header against it, then checks what the schema cannot say
 (image size against the grid and cells, finite pixels, float32-renderable numbers).
 
+Layouts (:data:`LAYOUTS`; the reader tells them apart by the channel names, the header is the
+same): ``mosaic`` as above, channels named as the model's (``R``, ``G``, ``B`` or ``Y``): one
+picture of every measure side by side; or ``layers``: an n_t × n_s image with one layer per
+measure, channels ``i{i}_j{j}.{channel}`` (i, j zero-padded to the digits of n_u − 1 and
+n_v − 1, e.g. ``i03_j02.R``), which tev and hdrview list by position, so each measure can be
+looked at alone. :func:`save_model` writes ``mosaic`` unless asked; :func:`load_model` reads both.
+
 Storage: ``float32`` (lossless ZIP, bit-exact round trip) or ``float16``.
 For float16 storage, values are multiplied by a power of two ``storage_scale``
 (:func:`float16_scale`, the rule the GPU renderer's float16 textures use too) chosen so
@@ -43,6 +50,7 @@ Precision of the storage (what is checked, what is reported)
 """
 from __future__ import annotations
 
+import re
 from pathlib import Path
 
 import numpy as np
@@ -55,8 +63,8 @@ from .model import LightFieldModel, check_float32_model
 from .schema import Reader
 from .validation import COMMON_SCHEMA, MODEL_HEADER_SCHEMA, shaped_array, validate
 
-__all__ = ["save_model", "load_model", "storage_loss", "float16_scale", "STORAGES", "MODEL_FORMAT",
-           "MODEL_VERSION"]
+__all__ = ["save_model", "load_model", "storage_loss", "float16_scale", "layer_channel_names", "STORAGES",
+           "LAYOUTS", "MODEL_FORMAT", "MODEL_VERSION"]
 
 MODEL_FORMAT = "nearfield-model"
 MODEL_VERSION = 1
@@ -68,6 +76,9 @@ FLOAT16_MIN_NORMAL = 2.0 ** -14
 FLOAT16_SCALE_RANGE = (2.0 ** -1000, 2.0 ** 1000)
 #: how a model file stores its coefficients
 STORAGES = ("float32", "float16")
+#: how a model file arranges its measures (module docstring)
+LAYOUTS = ("mosaic", "layers")
+_LAYER_RE = re.compile(r"^i(\d+)_j(\d+)\.(.+)$")
 #: header spellings read as one of :data:`STORAGES`
 STORAGE_ALIASES = {"half": "float16"}
 #: the geometry block's schema (shared by the model header and dataset.json)
@@ -169,8 +180,16 @@ def storage_loss(coefficients, storage: str = "float16", channels=None, source: 
             "_unfit": unfit, "_data": data}
 
 
-def save_model(model: LightFieldModel, path, *, storage: str = "float32", loss: dict | None = None) -> Path:
-    """Write ``model`` to ``path`` (an .exr) atomically.
+def layer_channel_names(n_u: int, n_v: int, channels) -> list[str]:
+    """Channel names of the ``layers`` layout, measure (i, j) channel c at index
+    (i·n_v + j)·C + c: ``i{i}_j{j}.{c}``, i and j zero-padded (module docstring)."""
+    wi, wj = len(str(max(n_u - 1, 0))), len(str(max(n_v - 1, 0)))
+    return [f"i{i:0{wi}d}_j{j:0{wj}d}.{c}" for i in range(n_u) for j in range(n_v) for c in channels]
+
+
+def save_model(model: LightFieldModel, path, *, storage: str = "float32", loss: dict | None = None,
+               layout: str = "mosaic") -> Path:
+    """Write ``model`` to ``path`` (an .exr) atomically, as one of :data:`LAYOUTS`.
 
     ``storage='float16'`` refuses (:class:`NumericalError`, nothing written) a model with a
     channel that one float16 scale cannot hold, and records the underflow of individual
@@ -184,6 +203,8 @@ def save_model(model: LightFieldModel, path, *, storage: str = "float32", loss: 
     io.check_finite(c, f"{path}: coefficients")
     if storage not in STORAGES:
         raise ConfigError(f"storage must be 'float32' or 'float16', got {storage!r}")
+    if layout not in LAYOUTS:
+        raise ConfigError(f"layout must be 'mosaic' or 'layers', got {layout!r}")
     if loss is None or loss.get("storage") != storage or loss["_data"].shape != c.shape:
         loss = storage_loss(c, storage, model.channels, source=str(path))
     if loss["_unfit"]:
@@ -196,10 +217,42 @@ def save_model(model: LightFieldModel, path, *, storage: str = "float32", loss: 
             f"peak {float(np.max(np.abs(c))):.3g}) cannot hold {parts}; store float32 instead")
     data, scale = loss["_data"], loss["scale"]
     n_u, n_v, n_t, n_s, C = data.shape
-    mosaic = data.transpose(1, 2, 0, 3, 4).reshape(n_v * n_t, n_u * n_s, C)
     attrs = {ATTRIBUTE: io.dumps(_header(model, storage, scale, loss))}
+    if layout == "layers":
+        layers = data.transpose(2, 3, 0, 1, 4).reshape(n_t, n_s, n_u * n_v * C)
+        io.write_image(path, layers, attributes=attrs, channel_names=layer_channel_names(n_u, n_v, model.channels))
+        return path
+    mosaic = data.transpose(1, 2, 0, 3, 4).reshape(n_v * n_t, n_u * n_s, C)
     io.write_image(path, mosaic, attributes=attrs, channel_names=list(model.channels))
     return path
+
+
+def _from_layers(path: Path, pixels: np.ndarray, names, grid, px, channels) -> np.ndarray | None:
+    """(n_u, n_v, n_t, n_s, C) coefficients of a ``layers`` file, or None when the channel
+    names are not layer names (a ``mosaic`` file). A layered file must hold every measure's
+    every channel once: else a one-line FormatError naming the file."""
+    found = [_LAYER_RE.match(n) for n in names]
+    if not names or not all(found):
+        if any(found):
+            bad = next(n for n, m in zip(names, found) if not m)
+            raise FormatError(f"{path}: channel {bad!r} is not a layer i<i>_j<j>.<channel> like the others")
+        return None
+    C = len(channels)
+    want = (px.n_t, px.n_s, grid.n_u * grid.n_v * C)
+    if pixels.shape != want:
+        raise FormatError(f"{path}: layered image is {pixels.shape[1]}×{pixels.shape[0]}×{pixels.shape[2]}, "
+                          f"header says {want[1]}×{want[0]}×{want[2]} (n_s × n_t × n_u·n_v·channels)")
+    ci = {c: k for k, c in enumerate(channels)}
+    out = np.empty((grid.n_u, grid.n_v, px.n_t, px.n_s, C), pixels.dtype)
+    seen = set()
+    for q, m in enumerate(found):
+        i, j, c = int(m.group(1)), int(m.group(2)), m.group(3)
+        if i >= grid.n_u or j >= grid.n_v or c not in ci or (i, j, c) in seen:
+            raise FormatError(f"{path}: channel {names[q]!r} names no measure of the {grid.n_u}×{grid.n_v} grid "
+                              f"and channels {list(channels)} (or repeats one)")
+        seen.add((i, j, c))
+        out[i, j, :, :, ci[c]] = pixels[:, :, q]
+    return out
 
 
 def table(r: Reader, key: str) -> Reader:
@@ -239,7 +292,7 @@ def load_model(path) -> LightFieldModel:
     flux ≤ 3.4e32), so that ``render`` and ``view`` never get a model they would turn
     into NaN/Inf or black images; the message names the file and the key."""
     path = Path(path)
-    pixels = io.read_image(path)
+    pixels, names = io.read_image_and_channels(path)
     meta = io.read_image_metadata(path)
     if ATTRIBUTE not in meta:
         raise FormatError(f"{path}: not a nearfield model (no '{ATTRIBUTE}' header attribute)")
@@ -254,12 +307,14 @@ def load_model(path) -> LightFieldModel:
     scale = float(doc["storage_scale"])
     metadata = doc["metadata"]
     g, p = geo.grid, geo.pixels
-    want = (g.n_v * p.n_t, g.n_u * p.n_s, len(channels))
-    if pixels.shape != want:
-        raise FormatError(f"{path}: image is {pixels.shape[1]}×{pixels.shape[0]}×{pixels.shape[2]}, "
-                          f"header says {want[1]}×{want[0]}×{want[2]}")
-    io.check_finite(pixels, f"{path}: pixels")
-    data = pixels.reshape(g.n_v, p.n_t, g.n_u, p.n_s, len(channels)).transpose(2, 0, 1, 3, 4)
+    data = _from_layers(path, pixels, names, g, p, channels)
+    if data is None:
+        want = (g.n_v * p.n_t, g.n_u * p.n_s, len(channels))
+        if pixels.shape != want:
+            raise FormatError(f"{path}: image is {pixels.shape[1]}×{pixels.shape[0]}×{pixels.shape[2]}, "
+                              f"header says {want[1]}×{want[0]}×{want[2]}")
+        data = pixels.reshape(g.n_v, p.n_t, g.n_u, p.n_s, len(channels)).transpose(2, 0, 1, 3, 4)
+    io.check_finite(data, f"{path}: pixels")
     if storage == "float16":
         data = data.astype(np.float64) / scale
     else:

@@ -145,3 +145,37 @@ def test_render_exr_and_png_agree_and_carry_the_camera(tmp_path):
     assert np.isclose(np.linalg.det(m[:3, :3]), 1.0, atol=1e-6)               # a rotation
     assert a["nearfield:camera_fov"] == pytest.approx(c.fov, rel=2.0 ** -23)
     assert tuple(a["nearfield:camera_film"]) == (c.width, c.height)
+
+
+def _grid_model(n_u=11, n_v=3, channels=("R", "G", "B")):
+    from nearfield.geometry import Grid, PixelMapping, TwoPlaneGeometry
+    from nearfield.model import LightFieldModel
+    g = Grid.centred(n_u, n_v, 0.01)
+    geo = TwoPlaneGeometry(0.01, 0.3, g, PixelMapping.moving(g, 5, 4, 0.002, 0.002))
+    c = np.random.default_rng(3).standard_normal((n_u, n_v, 4, 5, len(channels))).astype(np.float32)
+    return LightFieldModel(geo, "bell", c, "exact", tuple(channels), np.eye(4), {})
+
+
+@pytest.mark.parametrize("channels", [("R", "G", "B"), ("Y",), ("B", "G", "R")])
+def test_layered_model_lists_measures_by_position_and_loads(tmp_path, channels):
+    from nearfield.errors import FormatError
+    from nearfield.modelfile import layer_channel_names, load_model, save_model
+    m = _grid_model(channels=channels)
+    path = save_model(m, tmp_path / "m.exr", layout="layers")
+    pixels, names = io.read_image_and_channels(path)
+    # one layer per measure, named by its grid position (i zero-padded to 2 digits for n_u = 11)
+    layers = sorted({n.rsplit(".", 1)[0] for n in names})
+    assert len(layers) == 11 * 3 and layers[0] == "i00_j0" and layers[-1] == "i10_j2"
+    assert pixels.shape == (4, 5, 11 * 3 * len(channels))
+    k = names.index(f"i07_j1.{channels[0]}")
+    assert np.array_equal(pixels[..., k], m.coefficients[7, 1, :, :, 0])      # rows t, columns s
+    back = load_model(path)
+    assert back.channels == channels and np.array_equal(back.coefficients, m.coefficients)
+    assert layer_channel_names(11, 3, channels)[len(channels)] == f"i00_j1.{channels[0]}"
+    # a layered file missing a measure is refused in one line naming the file
+    bad = tmp_path / "bad.exr"
+    keep = [n for n in names if not n.startswith("i10_j2.")]
+    io.write_image(bad, pixels[..., [names.index(n) for n in keep]], channel_names=keep,
+                   attributes={"nearfield:model": io.read_image_metadata(path)["nearfield:model"]})
+    with pytest.raises(FormatError, match="bad.exr: layered image"):
+        load_model(bad)
