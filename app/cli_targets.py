@@ -18,6 +18,8 @@ from nearfield.filterset import parse_grid, parse_length
 from nearfield.filterpages import PAPERS
 from nearfield.filterpages import SHEET_FORMATS as FORMATS
 
+from .output import output_options, summary
+
 __all__ = ["targets", "parse_screen"]
 
 CONTEXT = {"help_option_names": ["-h", "--help"], "max_content_width": 100}
@@ -48,7 +50,11 @@ def parse_screen(text: str) -> tuple[tuple[float, float], tuple[float, float]]:
     return (x0, x1), (y0, y1)
 
 
-@click.command("targets", context_settings=CONTEXT)
+@click.command("targets", context_settings=CONTEXT, epilog=(
+    "Examples:\n\n\b\n"
+    "  nearfield targets -o targets/\n"
+    "  nearfield targets -o targets/ --square 30mm --marker 22mm --screen=-0.36,0.36,-0.3,0.3 --plane-z 0.9"))
+@output_options
 @click.option("-o", "--output", required=True, type=click.Path(file_okay=False, path_type=Path),
               help="Output folder.")
 @click.option("--board", default="7x5", show_default=True, help="ChArUco squares NXxNY.")
@@ -89,4 +95,4 @@ def targets(output, board, square, marker, dictionary, legacy_pattern, screen, p
                         marker_size=parse_length(marker_size) if marker_size is not None else None, paper=paper)
     formats = FORMATS if fmt.lower() == "both" else (fmt.lower(),)
     for path, what in plan.write(output, formats):
-        click.echo(f"{path}  {what}")
+        summary(f"{path}  {what}")

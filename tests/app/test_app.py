@@ -41,7 +41,7 @@ def test_a_missing_extra_is_one_line_naming_it(tmp_path, monkeypatch, module, ba
     monkeypatch.setitem(sys.modules, module, None)       # `import module` fails as if absent
     r = CliRunner().invoke(main, ["render", str(model), "--scene", str(default_scene()), "--backend", backend,
                                   "-o", str(tmp_path / "x.exr")])
-    assert r.exit_code == 2, r.output
+    assert r.exit_code == 1, r.output          # the installation lacks a stack: not the user's input
     assert r.stderr == (f"error: nearfield render needs the '{extra}' extra "
                         f"(pip install 'nearfield[{extra}]'): No module named '{module}'\n")
     assert not (tmp_path / "x.exr").exists()

@@ -34,10 +34,11 @@ def _lines(text: str) -> list[str]:
     return [ln for ln in text.splitlines() if ln.strip()]
 
 
-def _one_error(run, *needles):
-    """exit 2 and a single ``error:`` line on stderr holding every needle."""
+def _one_error(run, *needles, code=2):
+    """exit ``code`` (2: bad input; 1: a failure while running, e.g. a NaN image) and a
+    single ``error:`` line on stderr holding every needle."""
     lines = _lines(run.stderr)
-    assert run.exit_code == 2, run.output
+    assert run.exit_code == code, run.output
     assert len(lines) == 1 and lines[0].startswith("error: "), run.output
     for n in needles:
         assert n in lines[0], (n, lines[0])
@@ -237,7 +238,7 @@ def test_cli_render_nan_image_is_one_line_and_writes_nothing(good_model, small_s
     monkeypatch.setattr(R, "render_model", lambda *a, **k: np.full((6, 8, 3), np.nan))
     out = tmp_path / "img.exr"
     run = CliRunner().invoke(main, ["render", str(good_model), "--scene", str(small_scene), "-o", str(out)])
-    _one_error(run, "img.exr", "NaN")
+    _one_error(run, "img.exr", "NaN", code=1)
     assert not out.exists() and not out.with_suffix(".png").exists()
 
 
@@ -320,7 +321,7 @@ def test_view_screenshot_of_a_nan_frame_writes_nothing(good_model, tmp_path, mon
     shot = tmp_path / "s.png"
     run = CliRunner().invoke(main, ["view", str(good_model), "--headless", "--frames", "1", "--window-size",
                                     "8", "6", "--exposure", "0", "--screenshot", str(shot)])
-    _one_error(run, "s.exr", "NaN")
+    _one_error(run, "s.exr", "NaN", code=1)
     assert not shot.exists() and not shot.with_suffix(".exr").exists()
 
 
