@@ -4,7 +4,8 @@ Every library error (:class:`nearfield.errors.NearfieldError`) becomes ``error: 
 on stderr and its class's exit status (:mod:`nearfield.errors`): 2 for bad input or usage
 (ConfigError, FormatError, click's usage errors), 1 for a failure while running
 (NumericalError, BackendError, an operating-system error such as a read-only or full disk:
-``error: <path>: <reason>``, a missing optional stack). The message is always one line.
+``error: <path>: <reason>``, a missing optional stack; an output path that cannot be a file
+there, :data:`PATH_ERRNOS`, is bad input). The message is always one line.
 Nothing is half-written because the library writes through temporary names. Ctrl-C (at any
 point after start-up, also while Mitsuba or Dr.Jit load and wrap it in their own
 exceptions) is ``error: interrupted`` and exit status 130. Warnings raised during a command
@@ -20,6 +21,7 @@ the light verbs start without Mitsuba's, OpenCV's or the GPU renderer's modules.
 """
 from __future__ import annotations
 
+import errno
 import os
 import re
 import shlex
@@ -45,6 +47,11 @@ from .output import emit, json_option, output_options, progress_bar, summary
 from .output import settings as output_settings
 
 CONTEXT = {"help_option_names": ["-h", "--help"], "max_content_width": 100}
+#: operating-system errors that say the path given cannot be used as it is (under a file, a
+#: folder where a file is wanted, a missing folder, a name too long): bad input, exit 2; every
+#: other OSError (a full or read-only disk, an I/O error, no permission) is a failure while
+#: running, exit 1
+PATH_ERRNOS = frozenset({errno.ENOTDIR, errno.EISDIR, errno.EEXIST, errno.ENOENT, errno.ENAMETOOLONG})
 
 
 def examples(*lines: str) -> str:
@@ -194,7 +201,7 @@ class _Group(click.Group):
             if _interrupt_in_chain(e):
                 _interrupted()
             where = f"{e.filename}: " if e.filename else ""
-            _fail(e, f"{where}{e.strerror or e}", EXIT_FAILURE)
+            _fail(e, f"{where}{e.strerror or e}", EXIT_USAGE if e.errno in PATH_ERRNOS else EXIT_FAILURE)
         except Exception as e:
             if _interrupt_in_chain(e):
                 _interrupted()

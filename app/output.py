@@ -10,9 +10,9 @@
   progress line per step where there is one per 10 %.
 
 Progress (:func:`progress_bar`): on a terminal a :mod:`tqdm` bar with rate and ETA; when
-stderr is not a terminal (a log file, a pipe, CI), one line per 10 % of the work (every step
-with ``-v``), formatted by :meth:`tqdm.tqdm.format_meter`: ``process:  40% 4/10 image
-[00:12<00:18, 3.00s/image]``.
+stderr is not a terminal (a log file, a pipe, CI), one line per 10 % of the work once it has
+run :data:`PROGRESS_DELAY` seconds (every step with ``-v``, at once), formatted by
+:meth:`tqdm.tqdm.format_meter`: ``process:  40% 4/10 image [00:12<00:18, 3.00s/image]``.
 
 The settings live in the root click context's ``meta`` (:func:`settings`), set by the group's
 and each verb's options, so ``nearfield -q process …`` and ``nearfield process -q …`` agree.
@@ -35,6 +35,9 @@ __all__ = ["Settings", "settings", "output_options", "json_option", "summary", "
 
 #: share of the work between two progress lines when stderr is not a terminal
 PROGRESS_STEP = 0.10
+#: seconds of work before the first progress line off a terminal: short work (most runs of
+#: the small presets, a refusal found early) prints no progress, so its log is the result
+PROGRESS_DELAY = 5.0
 #: the non-terminal progress line (tqdm.format_meter fields)
 PROGRESS_FORMAT = "{desc}: {percentage:3.0f}% {n_fmt}/{total_fmt} {unit} [{elapsed}<{remaining}, {rate_fmt}]"
 
@@ -150,8 +153,8 @@ def _stderr_is_terminal() -> bool:
 
 def progress_bar(label: str, unit: str = "pos"):
     """A ``progress(done, total)`` callback: a tqdm bar on a terminal, else one line per
-    :data:`PROGRESS_STEP` of the total on stderr (each call with --verbose); silent with
-    --quiet."""
+    :data:`PROGRESS_STEP` of the total on stderr after :data:`PROGRESS_DELAY` seconds (each
+    call with --verbose); silent with --quiet."""
     s = settings()
     state: dict = {}
     if s.quiet:
@@ -172,10 +175,13 @@ def progress_bar(label: str, unit: str = "pos"):
         if total <= 0:
             return
         share = done / total
+        elapsed = time.perf_counter() - state["t0"]
+        if elapsed < PROGRESS_DELAY and not s.verbose:
+            return
         if not (s.verbose or share >= state["next"] or done >= total) or state.get("finished"):
             return
         state["next"] = (math.floor(share / PROGRESS_STEP + 1e-9) + 1) * PROGRESS_STEP
         state["finished"] = done >= total
-        click.echo(tqdm.format_meter(done, total, time.perf_counter() - state["t0"], prefix=label, unit=unit,
+        click.echo(tqdm.format_meter(done, total, elapsed, prefix=label, unit=unit,
                                      bar_format=PROGRESS_FORMAT), err=True)
     return line

@@ -175,7 +175,8 @@ def test_quiet_drops_summary_and_progress(tmp_path):
     assert r.exit_code == 0 and r.stderr == "" and json.loads(r.stdout)["ok"]
 
 
-def test_progress_off_a_terminal_is_one_line_per_tenth(tmp_path):
+def test_progress_off_a_terminal_is_one_line_per_tenth(tmp_path, monkeypatch):
+    monkeypatch.setattr(output, "PROGRESS_DELAY", 0.0)      # the small dataset takes < 1 s
     r = CliRunner().invoke(main, ["process", str(DATASET), "-o", str(tmp_path / "m.exr")])
     assert r.exit_code == 0, r.output
     lines = [ln for ln in r.stderr.splitlines() if ln.startswith("process:")]
@@ -184,7 +185,9 @@ def test_progress_off_a_terminal_is_one_line_per_tenth(tmp_path):
     assert all(re.search(r"\[\d\d:\d\d<\d\d:\d\d, .*image", ln) for ln in lines), lines   # elapsed<ETA, rate
 
 
-def test_progress_bar_lines_and_verbose():
+def test_progress_bar_lines_and_verbose(monkeypatch):
+    clock = [0.0]
+    monkeypatch.setattr(output.time, "perf_counter", lambda: clock[0])
     captured = []
     with click.Context(main) as ctx:
         ctx.meta.clear()
@@ -192,9 +195,11 @@ def test_progress_bar_lines_and_verbose():
         click.echo = lambda msg=None, err=False, **k: captured.append(msg)   # noqa: E731
         try:
             bar = output.progress_bar("work", unit="step")
-            for k in range(1, 1001):
+            for k in range(1, 1001):        # 0.01 s per step: silent for the first PROGRESS_DELAY = 5 s
+                clock[0] = 0.01 * k
                 bar(k, 1000)
-            assert len(captured) == 10 and captured[0].startswith("work:  10% 100/1000 step")
+            # from 5 s on (step 500, 50 %) one line per tenth: 50 %, 60 %, …, 100 %
+            assert len(captured) == 6 and captured[0].startswith("work:  50% 500/1000 step [00:05<00:05"), captured
             captured.clear()
             output.settings(ctx).verbose = True
             bar = output.progress_bar("work", unit="step")

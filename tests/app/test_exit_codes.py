@@ -82,6 +82,14 @@ def test_failures_while_running_are_1(model, tmp_path, monkeypatch, error):
     assert not (tmp_path / "e.exr").exists()
 
 
+def test_an_output_path_under_a_file_is_2(model, tmp_path):
+    blocker = tmp_path / "afile"
+    blocker.write_text("x")
+    r = CliRunner().invoke(main, ["evaluate", str(model), "-z", "0.5", "--resolution", "4",
+                                  "-o", str(blocker / "e.exr")])
+    assert r.exit_code == 2 and str(blocker / "e.exr") in _one_error_line(r)
+
+
 def test_json_failure_object_and_verbose_traceback(model, tmp_path, monkeypatch):
     def broken(*a, **k):
         raise NumericalError("diverged")
