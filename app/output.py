@@ -28,7 +28,6 @@ from pathlib import Path
 
 import click
 import numpy as np
-from tqdm import tqdm
 
 __all__ = ["Settings", "settings", "output_options", "json_option", "summary", "emit", "progress_bar",
            "plain", "PROGRESS_STEP", "PROGRESS_FORMAT"]
@@ -155,6 +154,7 @@ def progress_bar(label: str, unit: str = "pos"):
     """A ``progress(done, total)`` callback: a tqdm bar on a terminal, else one line per
     :data:`PROGRESS_STEP` of the total on stderr after :data:`PROGRESS_DELAY` seconds (each
     call with --verbose); silent with --quiet."""
+    from tqdm import tqdm       # loaded by the verbs that report progress, not at start-up
     s = settings()
     state: dict = {}
     if s.quiet:

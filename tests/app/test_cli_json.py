@@ -235,3 +235,18 @@ def test_help_ends_with_examples_that_parse(path, cmd):
         words = shlex.split(line)[1:]
         assert tuple(words[:len(path)]) == path, line
         cmd.make_context(path[-1], words[len(path):])      # parses the options; runs nothing
+
+
+def test_scene_with_size_keeps_pose_and_horizontal_fov():
+    from nearfield.errors import ConfigError
+    from nearfield.render.scene import load_scene
+    scene = load_scene(SCENE)                    # 160×120, 70° horizontal
+    c = scene.camera
+    assert scene.with_size() is scene
+    big = scene.with_size(480).camera
+    assert (big.width, big.height, big.fov, big.position, big.look_at) == (480, 360, c.fov, c.position, c.look_at)
+    assert (scene.with_size(height=90).camera.width, scene.with_size(height=90).camera.height) == (120, 90)
+    wide = scene.with_size(320, 120).camera
+    assert (wide.width, wide.height, wide.fov) == (320, 120, c.fov)
+    with pytest.raises(ConfigError, match="camera width 0"):
+        scene.with_size(0)

@@ -44,8 +44,9 @@ def _snapshot(folder: Path) -> dict:
     return {p.relative_to(folder): p.read_bytes() for p in sorted(folder.rglob("*")) if p.is_file()}
 
 
-def fails_cleanly(args, *, absent=(), unchanged=None):
-    """Run the CLI; assert one-line error on stderr, exit 2, no traceback, the ``absent``
+def fails_cleanly(args, *, absent=(), unchanged=None, code=2):
+    """Run the CLI; assert one-line error on stderr, exit ``code`` (2: bad input; 1: the
+    library found the failure while computing, a NumericalError), no traceback, the ``absent``
     paths absent (and no temporary leftovers beside them), ``unchanged`` = (folder,
     snapshot) untouched. Returns the error line."""
     before = {p: sorted(x.name for x in p.parent.iterdir()) if p.parent.exists() else None
@@ -53,7 +54,7 @@ def fails_cleanly(args, *, absent=(), unchanged=None):
     r = CliRunner().invoke(main, [str(a) for a in args])
     assert r.exception is None or isinstance(r.exception, SystemExit), \
         f"{args}: {type(r.exception).__name__}: {r.exception}"
-    assert r.exit_code == 2, (args, r.output)
+    assert r.exit_code == code, (args, r.output)
     lines = [line for line in r.stderr.splitlines() if line.strip()]
     assert len(lines) == 1 and lines[0].startswith("error: "), (args, r.stderr)
     assert "Traceback" not in r.output
@@ -209,10 +210,10 @@ def _copy(name: str, d: Path) -> Path:
     return out
 
 
-def _process_fails(ds: Path, out_dir: Path):
+def _process_fails(ds: Path, out_dir: Path, code=2):
     snap = _snapshot(ds)
     return fails_cleanly(["process", ds, "-o", out_dir / "m.exr"],
-                         absent=[out_dir / "m.exr", out_dir / "m.report.json"], unchanged=(ds, snap))
+                         absent=[out_dir / "m.exr", out_dir / "m.report.json"], unchanged=(ds, snap), code=code)
 
 
 @FEW
@@ -363,7 +364,8 @@ def test_process_setup_b_with_a_broken_bracket_or_calibration_shot(tmp_path, tar
     elif how == "blank":
         img = io.read_image(f)
         io.write_image(f, np.zeros_like(img))
-    msg = _process_fails(ds, tmp_path)
+    # markers not found in a blank registration shot: process/calibration.py's NumericalError
+    msg = _process_fails(ds, tmp_path, code=1 if (target, how) == ("calibration/registration.png", "blank") else 2)
     # a bracket is named by its image (the set of brackets of one image), a shot by its file
     name = f.stem.rsplit("_", 1)[0] if f.parent.name == "images" else f.name
     assert name in msg or "marker" in msg, msg
