@@ -5,13 +5,15 @@ At this stage of the project: the printable filter set for the seed's bell basis
 setup-A acquisition of the seed's slide projector (a small size, :data:`DEMO_SIZE`) with a
 preview sheet of its images and truth planes, the model processed from it, and its
 irradiance at the 3 m focus plane against the truth, and a Mitsuba render of the room
-scene lit by the model beside the same room lit by the original source; then the GPU
+scene lit by the model beside the same room lit by the original source (480×360,
+:data:`DEMO_RENDER`); then the GPU
 renderer's frame of the room (direct light, exact K-sample mode) beside Mitsuba's
 direct-only render of the same model.
 """
 from __future__ import annotations
 
 import sys
+import time
 from pathlib import Path
 
 import numpy as np
@@ -102,6 +104,25 @@ DEMO_SIZE = ["grid.n_u=7", "grid.n_v=7", "sensor.n_s=96", "sensor.n_t=96", "sens
              "evaluation.cells=48"]
 
 
+#: the demo's room renders: the room camera (70° horizontal field of view) at 480×360
+#: pixels, 16 samples per pixel (path tracing, max depth 8)
+DEMO_RENDER = (480, 360)
+DEMO_SPP = 16
+#: sub-pixels per side of the GPU frame: 2×2 at 480×360 already puts an edge's error below the
+#: Monte Carlo noise of the direct-light reference, and costs a quarter of 4×4 on llvmpipe
+DEMO_GL_SUPERSAMPLE = 2
+#: the model-vs-source comparison is also made on DEMO_BIN × DEMO_BIN pixel means (120×90
+#: at 256 samples each), where the two renders' Monte Carlo noise is DEMO_BIN× smaller
+DEMO_BIN = 4
+
+
+def binned(img, k: int = DEMO_BIN) -> np.ndarray:
+    """Means over k × k pixel blocks of an (H, W, C) image (H, W multiples of k)."""
+    h, w = img.shape[0] // k * k, img.shape[1] // k * k
+    a = np.asarray(img, np.float64)[:h, :w]
+    return a.reshape(h // k, k, w // k, k, -1).mean(axis=(1, 3))
+
+
 def simulate_preset(name: str, out: Path, overrides=()) -> Path:
     """Run ``configs/<name>.toml`` into ``out`` (a finished run is kept: resume is a no-op)."""
     path = PRESETS / f"{name}.toml"
@@ -112,10 +133,11 @@ def simulate_preset(name: str, out: Path, overrides=()) -> Path:
     return res.folder
 
 
-def gl_room(model, scene, out: Path, spp: int = 256) -> float:
+def gl_room(model, scene, out: Path, spp: int = 32) -> float:
     """The GPU renderer's frame of ``scene`` (default options: K-sample exact model, PCF
-    shadows) against Mitsuba's direct-light render (max depth 2) of the same model."""
-    opts = GLOptions(supersample=4)
+    shadows) against Mitsuba's direct-light render (max depth 2, ``spp`` samples per pixel)
+    of the same model."""
+    opts = GLOptions(supersample=DEMO_GL_SUPERSAMPLE)
     gl = create_backend("gl", frames=1, warmup=0, headless=None)
     try:
         img, first = gl.render(model, scene, RenderOptions(gl=opts), seed=0)
@@ -154,16 +176,22 @@ def main(argv=None) -> int:
     print(f"evaluation        {files[1]} (model), {files[-1]} (|error|)")
     print(f"relative L2 error {ev.rel_l2:.2%} at the 3 m focus plane (7×7 grid, 96² pixels: the demo size)")
     # global illumination: the room lit by the processed model, beside the room lit by the source
-    scene = load_scene(PRESETS / "scenes" / "room.toml").with_camera(width=160, height=120)
-    img, _ = create_backend("mitsuba", warmup=False).render(res.model, scene, RenderOptions(spp=64), 1)
-    ref = render_truth(ds, scene, spp=64, seed=2)
+    width, height = DEMO_RENDER
+    scene = load_scene(PRESETS / "scenes" / "room.toml").with_size(width, height)
+    t0 = time.perf_counter()
+    img, _ = create_backend("mitsuba", warmup=False).render(res.model, scene, RenderOptions(spp=DEMO_SPP), 1)
+    ref = render_truth(ds, scene, spp=DEMO_SPP, seed=2)
     write_render(img, out / "room_model.exr")
     write_render(ref, out / "room_truth.exr")
     rel, _ = compare(img, ref)
     print(f"room renders      {out / 'room_model.png'} (model), {out / 'room_truth.png'} (true source), "
-          f"160×120, 64 spp, path")
-    print(f"relative L2       {rel:.2%} model vs source render (includes both renders' Monte Carlo noise)")
+          f"{width}×{height}, {DEMO_SPP} spp, path, {time.perf_counter() - t0:.0f} s")
+    rel_binned, _ = compare(binned(img), binned(ref))
+    print(f"relative L2       {rel:.2%} model vs source render per pixel, {rel_binned:.2%} on {DEMO_BIN}×{DEMO_BIN} "
+          "pixel means (both include the renders' Monte Carlo noise)")
+    t0 = time.perf_counter()
     gl_room(res.model, scene, out)
+    print(f"GPU vs direct     {time.perf_counter() - t0:.0f} s")
     print(f"demo output in    {out.resolve()}")
     return 0
 
