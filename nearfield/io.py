@@ -377,7 +377,9 @@ def write_image(path, pixels: np.ndarray, *, dtype: str | None = None,
     with atomic_path(path) as tmp:
         out = oiio.ImageOutput.create(str(tmp))
         if out is None or not out.open(str(tmp), spec):
-            raise FormatError(f"{path}: cannot open for writing ({_oiio_error(oiio, out)})")
+            err = _oiio_error(oiio, out)
+            _raise_os_reason(path, tmp)    # OpenEXR writes its header at open: a full disk fails here
+            raise FormatError(f"{path}: cannot open for writing ({err})")
         ok = out.write_image(pixels)
         ok = out.close() and ok
         err = _oiio_error(oiio, out)   # OpenImageIO reports some short writes here, not by close()
@@ -444,9 +446,10 @@ def _reads_back(tmp: Path, pixels: np.ndarray, half: bool, channel_names=None) -
     return back.shape == want.shape and np.array_equal(back, want, equal_nan=want.dtype.kind == "f")
 
 
-def _raise_write_error(path: Path, tmp: Path, err: str):
-    """The writer failed: find the operating system's reason by writing past the end of
-    what it managed to write (a full disk says ENOSPC there), else report its own text."""
+def _raise_os_reason(path: Path, tmp: Path) -> None:
+    """Raise the operating system's reason for a failed write, if it has one, as an OSError
+    naming ``path`` (not the temporary): found by writing past the end of what the writer
+    managed to write (a full disk says ENOSPC there)."""
     try:
         with open(tmp, "ab") as f:
             f.write(b"\0" * (1 << 16))
@@ -454,6 +457,12 @@ def _raise_write_error(path: Path, tmp: Path, err: str):
             os.fsync(f.fileno())
     except OSError as e:
         raise OSError(e.errno, e.strerror or str(e), str(path)) from None
+
+
+def _raise_write_error(path: Path, tmp: Path, err: str):
+    """The writer failed: the operating system's reason (:func:`_raise_os_reason`), else
+    the writer's own text."""
+    _raise_os_reason(path, tmp)
     raise FormatError(f"{path}: write failed ({_first_line(err, 'the image writer reported an error')})")
 
 

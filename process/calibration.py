@@ -275,7 +275,7 @@ def merge_brackets(images, exposures, *, response=None, dark=None, weighting: st
     Returns a :class:`MergeResult`, unpacking as (rate (H, W, C) float64 [signal/s],
     weight_sum (H, W, C) = Σ w_n [s² for "hat_t2"; 0 where no bracket is well exposed],
     saturated (H, W, C) bool: top code in every bracket). Raises
-    FormatError for inconsistent input and NumericalError if every pixel is saturated in
+    FormatError for inconsistent input and if every pixel is saturated in
     every bracket (messages start with ``source``)."""
     imgs = _brackets(images, source)
     t = _exposures(exposures, len(imgs), source)
@@ -317,7 +317,7 @@ def merge_brackets(images, exposures, *, response=None, dark=None, weighting: st
         sat &= top_code
         fallback = np.where(np.isnan(fallback) & ~top_code, x, fallback)
     if np.all(sat):
-        raise NumericalError(f"{source}: every pixel is saturated (code {zmax}) in every bracket; "
+        raise FormatError(f"{source}: every pixel is saturated (code {zmax}) in every bracket; "
                              f"shorten the exposures")
     shortest = order[0]
     x0 = _lookup(tab, imgs[shortest].astype(np.intp))
@@ -838,7 +838,7 @@ def screen_homography(image, markers: Mapping, dictionary: str = "DICT_4X4_50", 
     ids = sorted(set(found) & set(table))
     need = max(1, int(min_markers))
     if len(ids) < need:
-        raise NumericalError(f"{source}: found {len(ids)} of the {len(table)} registration markers "
+        raise FormatError(f"{source}: found {len(ids)} of the {len(table)} registration markers "
                              f"{sorted(table)} (detected ids {sorted(found)}); need ≥ {need}")
     src = np.concatenate([table[i] for i in ids])
     dst = undistort_pixels(np.concatenate([found[i] for i in ids]), K, d, source=source)

@@ -333,9 +333,12 @@ def dataset_reference(dataset_root, model_path) -> str:
 
 
 def process_dataset(path, out_model=None, *, shift_invariant: bool = False, storage: str = "float32",
-                    progress: Callable[[int, int], None] | None = None) -> ProcessResult:
+                    progress: Callable[[int, int], None] | None = None,
+                    layout: str = "layers") -> ProcessResult:
     """Calibrate every image of the dataset at ``path``, combine the split pairs into signed
-    coefficients and write the model (``out_model``, default ``<dataset>/model.exr``) and
+    coefficients and write the model (``out_model``, default ``<dataset>/model.exr``; ``layout``
+    of :data:`nearfield.modelfile.LAYOUTS`, by default one EXR layer per measure so that image
+    viewers list the measures by grid position) and
     ``report.json`` beside it. Nothing is written unless everything succeeded."""
     t0 = time.perf_counter()
     ds = load_dataset(path)
@@ -386,7 +389,7 @@ def process_dataset(path, out_model=None, *, shift_invariant: bool = False, stor
         raise NumericalError(f"{out}: every coefficient of the model would be stored as 0 "
                              f"(peak |L| = {float(np.max(np.abs(model.coefficients))):.3g}); nothing written")
     io.dumps(rep)      # the report must serialise (finite numbers) before anything is written
-    save_model(model, out, storage=storage, loss=loss)
+    save_model(model, out, storage=storage, loss=loss, layout=layout)
     # the report names the model file it describes by content, so that a report left from an
     # earlier run (a kill between the two writes) is recognised as stale (read_report)
     rep["model_file"] = out.name

@@ -335,7 +335,7 @@ def test_goniometric_kernel_intensity_matches_profile(mi):
 
 def test_registry_names():
     assert source_names() == sorted(["slide_projector", "lambertian_disk", "led_cluster", "goniometric",
-                                     "reflector_flashlight"])
+                                     "reflector_flashlight", "ray_file"])
     assert all(SOURCES[n].type_name == n for n in source_names())
     assert SOURCES["goniometric"].delta and not SOURCES["reflector_flashlight"].analytic
     assert all(SOURCES[n].analytic for n in ("slide_projector", "lambertian_disk", "led_cluster"))

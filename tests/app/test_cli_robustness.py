@@ -26,7 +26,7 @@ from hypothesis import strategies as st
 
 from nearfield import io
 from nearfield.app.cli import main
-from nearfield.modelfile import ATTRIBUTE
+from nearfield.modelfile import ATTRIBUTE, load_model, save_model
 
 ROOT = Path(__file__).resolve().parents[2]
 DATASETS = ROOT / "datasets_synthetic"
@@ -97,8 +97,10 @@ def _model_variant(good, folder: Path, how: str, rng=None) -> Path:
     wrong channel count, header removed."""
     out = folder / f"model_{how}.exr"
     data = good["bytes"]
-    pix = io.read_image(good["model"])
-    hdr = {ATTRIBUTE: io.read_image_metadata(good["model"])[ATTRIBUTE]}
+    # the pixel breaks are made on the mosaic layout (one R, G, B image of all measures)
+    mosaic = save_model(load_model(good["model"]), folder / f"mosaic_{how}.exr", layout="mosaic")
+    pix = io.read_image(mosaic)
+    hdr = {ATTRIBUTE: io.read_image_metadata(mosaic)[ATTRIBUTE]}
     if how == "truncated":
         out.write_bytes(data[: len(data) * 2 // 3])
     elif how == "random":
@@ -364,8 +366,7 @@ def test_process_setup_b_with_a_broken_bracket_or_calibration_shot(tmp_path, tar
     elif how == "blank":
         img = io.read_image(f)
         io.write_image(f, np.zeros_like(img))
-    # markers not found in a blank registration shot: process/calibration.py's NumericalError
-    msg = _process_fails(ds, tmp_path, code=1 if (target, how) == ("calibration/registration.png", "blank") else 2)
+    msg = _process_fails(ds, tmp_path)
     # a bracket is named by its image (the set of brackets of one image), a shot by its file
     name = f.stem.rsplit("_", 1)[0] if f.parent.name == "images" else f.name
     assert name in msg or "marker" in msg, msg

@@ -354,11 +354,11 @@ def test_deep_json_in_a_manifest_or_model_header_is_one_line(tmp_path, good):
         import nearfield
         nearfield.load_dataset(ds)
     from nearfield.modelfile import ATTRIBUTE
-    pix = io.read_image(good["model"])
+    pix, names = io.read_image_and_channels(good["model"])
     head = io.loads_checked(io.read_image_metadata(good["model"])[ATTRIBUTE], "header")
     head["notes"] = json.loads("[" * 80 + "]" * 80)
     bad = tmp_path / "deep.exr"
-    io.write_image(bad, pix, attributes={ATTRIBUTE: json.dumps(head)}, channel_names=["R", "G", "B"])
+    io.write_image(bad, pix, attributes={ATTRIBUTE: json.dumps(head)}, channel_names=list(names))
     r = CliRunner().invoke(main, ["info", str(bad)])
     assert r.exit_code == 2 and "nested deeper than" in r.stderr and len(r.stderr.strip().splitlines()) == 1
 

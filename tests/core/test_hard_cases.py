@@ -530,7 +530,8 @@ def test_half_storage_refuses_channels_one_scale_cannot_hold(wide_range_dataset,
     from click.testing import CliRunner
     from nearfield.app.cli import main
     r = CliRunner().invoke(main, ["process", str(wide_range_dataset), "--storage", "float16", "-o", str(out)])
-    assert r.exit_code == 2 and r.stderr.count("\n") == 1 and "'G'" in r.stderr and not out.exists()
+    # a NumericalError found while storing: exit 1 (failure while running)
+    assert r.exit_code == 1 and r.stderr.count("\n") == 1 and "'G'" in r.stderr and not out.exists()
     # the bright channel alone fits: scaled by a power of two, not clipped (1e12 ≫ 65504)
     from nearfield.dataset import load_dataset
     m = process_dataset(wide_range_dataset, tmp_path / "m32.exr").model

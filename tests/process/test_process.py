@@ -206,6 +206,7 @@ def _view_factor_rect(x0, x1, y0, y1, d):
     return corner(x1, y1) - corner(x0, y1) - corner(x1, y0) + corner(x0, y0)
 
 
+@pytest.mark.slow   # ~50 s (7×7 positions of 32² pixels); the flux identity of a model is in tests/core/test_irradiance.py
 def test_flux_equals_the_truth_flux_through_the_window(tmp_path):
     """S on the disk (z_S = 0): every ray through y leaves the disk at y, so the flux the
     acquisition records is Σ_ij ∫_disk D_ij(y)·πL·F_ij(y) dA — D the 2D dual (unit grid),

@@ -223,7 +223,7 @@ def test_bad_brackets_raise_one_line_errors_naming_the_source():
         (dict(images=codes, exposures=EXPOSURES, response=tab[::-1]), FormatError,
          r"^pos_01: response table must be non-decreasing"),
         (dict(images=[np.full((4, 4, 3), 255, np.uint8)] * 3, exposures=EXPOSURES, response=tab),
-         NumericalError, r"^pos_01: every pixel is saturated \(code 255\) in every bracket"),
+         FormatError, r"^pos_01: every pixel is saturated \(code 255\) in every bracket"),
         (dict(images=codes, exposures=EXPOSURES, response=tab, dark=[None, None]), FormatError,
          r"^pos_01: 3 brackets but 2 dark entries$"),
         (dict(images=codes, exposures=EXPOSURES, response=tab, dark=[codes[0][:2], None, None]),
@@ -382,7 +382,7 @@ def test_screen_homography_without_a_lens_model_on_an_ideal_lens():
 def test_too_few_markers_is_an_error_naming_the_file():
     cam = preset_camera()
     img, markers = registration_shot(cam, hide=(1, 2))
-    with pytest.raises(NumericalError, match=r"^calibration/registration.png: found 2 of the 4 "
+    with pytest.raises(FormatError, match=r"^calibration/registration.png: found 2 of the 4 "
                                              r"registration markers \[0, 1, 2, 3\] \(detected ids \[0, 3\]\); need ≥ 3$"):
         screen_homography(img, markers, K=cam.K, dist=cam.dist_coeffs, source="calibration/registration.png")
     H, _ = screen_homography(img, markers, K=cam.K, dist=cam.dist_coeffs, min_markers=2)

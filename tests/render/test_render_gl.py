@@ -140,6 +140,7 @@ def beam_table(gl_context, projector, beam, beam_reference):
     return table
 
 
+@pytest.mark.slow   # ~70 s (the Mitsuba reference); make demo checks GL vs Mitsuba direct light on every run
 def test_k_samples_converge_to_mitsuba_direct_lighting(beam_table, beam_reference):
     from nearfield.render.gl.renderer import OPTION_CHOICES
     _, noise = beam_reference
@@ -153,14 +154,21 @@ def test_k_samples_converge_to_mitsuba_direct_lighting(beam_table, beam_referenc
     assert errs[-1] <= errs[0] and errs[1] <= errs[0]
 
 
-def test_every_approximation_is_finite_and_the_seed_baseline_equals_one_pass(beam_table):
+@pytest.mark.slow   # shares the ~70 s Mitsuba reference of the table
+def test_every_approximation_is_finite(beam_table):
     """Every option variant renders a finite error against the Mitsuba reference (the table
-    itself, with timings, is bench/bench_gl.py's), and the seed's multi-pass structure
-    computes the one-pass image with the seed's options: equal to float32 round-off of the
-    summed passes (1e-4 of the reference's norm)."""
+    itself, with timings, is bench/bench_gl.py's)."""
     assert all(np.isfinite(r["rel_l2"]) for r in beam_table.values())
-    seed_one = beam_table["seed options (centre, nearest, srgbe, hard)"]["rel_l2"]
-    assert abs(beam_table["seed multi-pass baseline"]["rel_l2"] - seed_one) <= 1e-4
+
+
+def test_the_seed_baseline_equals_one_pass(gl_context, projector, beam):
+    """The seed's multi-pass structure computes the one-pass image with the seed's options:
+    equal to float32 round-off of the summed passes (1e-4 of the image's norm)."""
+    from nearfield.render.gl.baseline import SeedBaselineRenderer
+    one = _render(gl_context, beam, [projector[1]], supersample=2,
+                  **VARIANTS["seed options (centre, nearest, srgbe, hard)"])
+    multi = _render(gl_context, beam, [projector[1]], cls=SeedBaselineRenderer, supersample=2)
+    assert _rel(multi, one) <= 1e-4
 
 
 def test_glossy_materials_against_mitsuba(gl_context, projector, tmp_path_factory):
