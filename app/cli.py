@@ -860,10 +860,18 @@ def study(config, output, work, report_only, list_points, strict):
 @click.argument("path", required=False, type=click.Path())
 @click.option("--system", is_flag=True, help="Show versions, libLLVM, Mitsuba variant and GL renderer.")
 @click.option("--variant", default=None, help="Mitsuba variant to check instead of the automatic choice.")
-def info(path, system, variant):
+@click.option("--plot", "plot_path", type=click.Path(dir_okay=False, path_type=Path), default=None,
+              help="Model, .ies or .ldt: also write its polar intensity diagram (C0–C180 and C90–C270 "
+                   "planes, candela) to this PNG.")
+def info(path, system, variant, plot_path):
     """Summarise a dataset, a model, a filter set, an IES/EULUMDAT file or a ray file (TM-25,
     text ray formats), or the system with --system."""
     doc: dict = {}
+    if plot_path is not None:
+        if path is None or Path(path).suffix.lower() not in (".exr", ".ies", ".ldt"):
+            raise ConfigError(f"--plot: needs a model (.exr), .ies or .ldt PATH, got {path!r}")
+        if plot_path.suffix.lower() != ".png":
+            raise ConfigError(f"--plot {plot_path}: the diagram is a .png")
     if system:
         from nearfield.backend import format_system_info, system_info
         si = system_info(variant=variant)
@@ -879,7 +887,23 @@ def info(path, system, variant):
         text, figures = describe_data(Path(path))
         summary(text)
         doc.update(figures)
+    if plot_path is not None:
+        doc["files"] = [_polar_plot(Path(path), plot_path)]
+        summary(f"polar diagram     {plot_path}")
     emit(doc)
+
+
+def _polar_plot(path: Path, out: Path) -> Path:
+    """The polar intensity diagram of a model's far field or of an IES/EULUMDAT file."""
+    from nearfield.figures import polar_intensity_figure
+    if path.suffix.lower() == ".exr":
+        from nearfield.modelfile import load_model
+        from nearfield.photometry import candela_grid
+        source = candela_grid(load_model(path), source=str(path))
+    else:
+        from nearfield.acquire.ies import read_photometric_file
+        source = read_photometric_file(path)
+    return polar_intensity_figure(source, out, title=path.name)
 
 
 def describe(path: Path) -> str:

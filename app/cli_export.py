@@ -38,6 +38,7 @@ import click
 
 from nearfield import io
 from nearfield.errors import ConfigError, FormatError
+from nearfield.figures import polar_intensity_figure
 from nearfield.modelfile import load_model
 from nearfield.photometry import (SYMMETRY_CHOICES, SYMMETRY_SIGMAS, angle_steps, candela_grid,
                                   far_field_accuracy, luminous_calibration, write_ies, write_ldt)
@@ -143,9 +144,12 @@ def _export_table(writer) -> Callable[[object, ExportRequest], tuple[list[str], 
                             symmetry=req.symmetry, coefficient_std=ctx["coefficient_std"],
                             luminous_flux=req.luminous_flux, calibration=ctx["calibration"])
         writer(req.output, grid)
+        plot = polar_intensity_figure(grid, req.output.with_name(req.output.stem + "_plot.png"),
+                                      title=req.output.name)
         origin = ("--luminous-flux" if req.luminous_flux is not None else ctx["calibration_source"])
         lines = [f"wrote {req.output}: {grid.lumens:.6g} lm, peak {grid.peak:.6g} cd, "
                  f"clipped fraction {grid.clipped_fraction:.3g}",
+                 f"  polar diagram: {plot}",
                  f"  luminous conversion: {grid.conversion}",
                  f"  calibration: {origin}"]
         if req.symmetry == "auto":
@@ -162,7 +166,7 @@ def _export_table(writer) -> Callable[[object, ExportRequest], tuple[list[str], 
             for a in far_field_accuracy(model, grid, planes=ctx["planes"]):
                 lines.append(f"    {a.label:<34s} {a.distance:9.4g} m from the opening  {a.rel_l2:8.3g}")
                 accuracy.append({"label": a.label, "distance_m": a.distance, "rel_l2": a.rel_l2})
-        return lines, {"lumens": grid.lumens, "peak_cd": grid.peak, "clipped_fraction": grid.clipped_fraction,
+        return lines, {"plot": plot, "lumens": grid.lumens, "peak_cd": grid.peak, "clipped_fraction": grid.clipped_fraction,
                        "symmetry": grid.symmetry, "conversion": grid.conversion, "calibration": origin,
                        "accuracy": accuracy if req.accuracy else None}
 
@@ -294,4 +298,5 @@ def export_command(model: Path, fmt: str, output: Path, gamma_step: str, c_step:
     lines, figures = spec.export(lm, req)
     seconds = time.perf_counter() - t0
     summary("\n".join([*lines, f"  time {seconds:.2f} s"]))
-    emit({"model": model, "format": key, "output": output, **figures, "seconds": seconds, "files": [output]})
+    files = [output] + ([figures["plot"]] if figures.get("plot") else [])
+    emit({"model": model, "format": key, "output": output, **figures, "seconds": seconds, "files": files})

@@ -12,6 +12,7 @@ direct-only render of the same model.
 """
 from __future__ import annotations
 
+import math
 import sys
 import time
 from pathlib import Path
@@ -25,12 +26,13 @@ from nearfield.basis import BASES
 from nearfield.dataset import load_dataset
 from nearfield.dual import shift_invariant_dual
 from nearfield.errors import ConfigError
+from nearfield.figures import tonemap
 from nearfield.filterset import FilterSetSpec, write_filter_set
 from nearfield.process.evaluate import evaluate_plane, write_evaluation
 from nearfield.process.pipeline import process_dataset, report_summary
 from nearfield.render.backends import RenderOptions, create_backend
 from nearfield.render.gl.renderer import GLOptions
-from nearfield.render.mitsuba_render import compare, write_render
+from nearfield.render.mitsuba_render import compare, render_attributes, write_render
 from nearfield.render.scene import load_scene
 
 from .cli import describe, filter_summary
@@ -67,6 +69,13 @@ def plot_bases(path: Path, tolerance: float = 1e-4) -> Path:
 PRESETS = presets_dir()
 
 
+def _show(ax, img: np.ndarray, origin: str) -> None:
+    """``img`` on ``ax`` through the product's one tone map, its peak at display white."""
+    peak = float(np.max(img))
+    t = tonemap(img, -math.log2(peak) if peak > 0 else 0.0)
+    ax.imshow(t, origin=origin, **({"cmap": "gray", "vmin": 0, "vmax": 255} if t.ndim == 2 else {}))
+
+
 def preview_dataset(folder: Path, path: Path, positions=3) -> Path:
     """A contact sheet: a few split images (E⁺, E⁻) and every truth plane of a dataset."""
     import matplotlib
@@ -86,11 +95,11 @@ def preview_dataset(folder: Path, path: Path, positions=3) -> Path:
         for r, sign in enumerate(("positive", "negative")):
             e = ds.entry(i, j, sign)
             img = ds.read(e, len(e.files) // 2).astype(np.float64)
-            axes[r, c].imshow(img / max(img.max(), 1e-30), origin="lower" if ds.setup == "A" else "upper")
+            _show(axes[r, c], img, origin="lower" if ds.setup == "A" else "upper")
             axes[r, c].set_title(f"position ({i}, {j}) {sign}", fontsize=9)
     for c, p in enumerate(planes):
         E = io.read_image(folder / p["file"]).astype(np.float64)
-        axes[2, c].imshow(E / max(E.max(), 1e-30), origin="lower")
+        _show(axes[2, c], E, origin="upper")      # row 0 (the smallest y) on top, as the EXR shows it
         axes[2, c].set_title(f"truth irradiance z = {p['z']:g} m", fontsize=9)
     with io.atomic_path(path) as tmp:
         fig.savefig(tmp, dpi=90, format="png")
@@ -146,8 +155,10 @@ def gl_room(model, scene, out: Path, spp: int = 32) -> float:
         gl.release()
     mitsuba = create_backend("mitsuba", warmup=False)
     direct, _ = mitsuba.render(model, scene, RenderOptions(spp=spp, max_depth=2), 3)
-    write_render(img, out / "room_gl.exr")
-    write_render(direct, out / "room_direct.exr")
+    write_render(img, out / "room_gl.exr", attributes=render_attributes(
+        scene, spp=opts.supersample ** 2, integrator="gl (direct light)", seed=0))
+    write_render(direct, out / "room_direct.exr", attributes=render_attributes(
+        scene, spp=spp, integrator="path", seed=3, max_depth=2))
     rel, _ = compare(img, direct)
     print(f"GPU render        {out / 'room_gl.png'} ({renderer}, lookup={opts.lookup}, K={opts.samples}, "
           f"shadows={opts.shadows}, supersample {opts.supersample}; first frame {first:.2f} s incl. compile)")
@@ -173,7 +184,8 @@ def main(argv=None) -> int:
     print(report_summary(res.report))
     ev = evaluate_plane(res.model, 3.0, truth=ds)
     files = write_evaluation(ev, out / "slide_projector_A_z3.exr")
-    print(f"evaluation        {files[1]} (model), {files[-1]} (|error|)")
+    print(f"evaluation        {files[1]} (model), {', '.join(str(f) for f in files if f.name.endswith('_plot.png'))} "
+          "(figures: irradiance, signed error)")
     print(f"relative L2 error {ev.rel_l2:.2%} at the 3 m focus plane (7×7 grid, 96² pixels: the demo size)")
     # global illumination: the room lit by the processed model, beside the room lit by the source
     width, height = DEMO_RENDER
@@ -181,8 +193,10 @@ def main(argv=None) -> int:
     t0 = time.perf_counter()
     img, _ = create_backend("mitsuba", warmup=False).render(res.model, scene, RenderOptions(spp=DEMO_SPP), 1)
     ref = render_truth(ds, scene, spp=DEMO_SPP, seed=2)
-    write_render(img, out / "room_model.exr")
-    write_render(ref, out / "room_truth.exr")
+    write_render(img, out / "room_model.exr", attributes=render_attributes(
+        scene, spp=DEMO_SPP, integrator="path", seed=1, light=str(res.model_path)))
+    write_render(ref, out / "room_truth.exr", attributes=render_attributes(
+        scene, spp=DEMO_SPP, integrator="path", seed=2, light=f"the true source of {ds}"))
     rel, _ = compare(img, ref)
     print(f"room renders      {out / 'room_model.png'} (model), {out / 'room_truth.png'} (true source), "
           f"{width}×{height}, {DEMO_SPP} spp, path, {time.perf_counter() - t0:.0f} s")

@@ -119,3 +119,24 @@ def test_info_of_an_exported_ies_states_conversion_and_clipping(tmp_path):
     r = CliRunner().invoke(main, ["info", str(ies)])
     assert r.exit_code == 0, r.output
     assert "683 lm/W" in r.output and "[_CLIPPEDFRACTION]" in r.output and "LM-63-2019" in r.output
+
+
+def test_polar_diagrams_of_a_model_and_its_export(tmp_path):
+    from click.testing import CliRunner
+
+    from nearfield import Grid, LightFieldModel, PixelMapping, TwoPlaneGeometry, io, save_model
+    from nearfield.app.cli import main
+    grid = Grid.centred(3, 3, 0.002)
+    geo = TwoPlaneGeometry(0.0, 0.02, grid, PixelMapping.fixed(grid, 8, 8, 0.004, 0.004))
+    model = save_model(LightFieldModel(geo, "box", np.ones((3, 3, 8, 8, 3)), "exact", ("R", "G", "B")),
+                       tmp_path / "m.exr")
+    run = CliRunner().invoke
+    r = run(main, ["export", str(model), "--format", "ldt", "-o", str(tmp_path / "m.ldt"), "--no-accuracy"])
+    assert r.exit_code == 0 and (tmp_path / "m_plot.png").is_file(), r.output
+    for src, out in ((model, "model_polar.png"), (tmp_path / "m.ldt", "ldt_polar.png")):
+        r = run(main, ["info", str(src), "--plot", str(tmp_path / out)])
+        assert r.exit_code == 0, r.output
+        img = io.read_image(tmp_path / out)
+        assert img.ndim == 3 and min(img.shape[:2]) >= 200 and img.std() > 0    # a drawn figure
+    r = run(main, ["info", str(tmp_path / "m.ldt"), "--plot", str(tmp_path / "x.jpg")])
+    assert r.exit_code == 2 and "--plot" in r.stderr and not (tmp_path / "x.jpg").exists()
