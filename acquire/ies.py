@@ -527,11 +527,7 @@ def read_ies(path) -> IESProfile:
     """Read an IES LM-63 file (type C photometry) into an :class:`IESProfile`."""
     path = Path(path)
     src = str(path)
-    lines = [ln.rstrip("\r") for ln in _read_text(path).split("\n")]
-    while lines and not lines[-1].strip():
-        lines.pop()
-    if not lines:
-        raise FormatError(f"{src}: line 1: empty file")
+    lines = _text_lines(path)
 
     version = _version(lines[0], src)
     keywords: dict[str, str] = {}
@@ -688,6 +684,17 @@ class _LdtLines:
         return int(x) if integer else x
 
 
+def _text_lines(path: Path) -> list[str]:
+    """The file's lines (CR LF or LF ends), trailing blank lines dropped; an empty file is
+    a one-line error."""
+    lines = [ln.rstrip("\r") for ln in _read_text(path).split("\n")]
+    while lines and not lines[-1].strip():
+        lines.pop()
+    if not lines:
+        raise FormatError(f"{path}: line 1: empty file")
+    return lines
+
+
 def _read_text(path: Path) -> str:
     src = str(path)
     try:
@@ -727,11 +734,7 @@ def read_ldt(path) -> IESProfile:
     LUMINAIRE, LUMCAT, FILENAME, DATE, LAMP from the text lines."""
     path = Path(path)
     src = str(path)
-    lines = [ln.rstrip("\r") for ln in _read_text(path).split("\n")]
-    while lines and not lines[-1].strip():
-        lines.pop()
-    if not lines:
-        raise FormatError(f"{src}: line 1: empty file")
+    lines = _text_lines(path)
     r = _LdtLines(src, lines)
     company = r.text("company identification")
     ityp = r.number("type indicator Ityp", 0, integer=True)
