@@ -99,7 +99,8 @@ def model_context(model_path: Path, model) -> dict:
     """What the files around ``model_path`` say that the export uses: from the process
     report beside it ``coefficient_std`` (the coefficient noise [W/m⁴] of an exact model, or
     None), ``noise_source`` (one line) and ``report`` (one line: ok, or why there is none);
-    from the dataset the model came from (named by the report or the model header)
+    ``dataset`` (the folder the model came from, named by the report or the model header, or None),
+    from that dataset
     ``planes`` (its truth planes: z, origin, pitch, shape, label) and ``calibration`` (the
     ``[photometry]`` table of its ``rig.toml``, :attr:`nearfield.rig.Rig.photometry`, or
     None) with ``calibration_source`` (one line)."""
@@ -107,6 +108,7 @@ def model_context(model_path: Path, model) -> dict:
     from nearfield.rig import read_rig
     rep, status = report_status(model_path)
     out = {"coefficient_std": None, "noise_source": "no process report", "planes": [], "report": status,
+           "dataset": None,
            "calibration": None, "calibration_source": "none"}
     if rep is not None:
         noise = rep.get("noise") or {}
@@ -115,6 +117,7 @@ def model_context(model_path: Path, model) -> dict:
             out["coefficient_std"] = float(std)
         out["noise_source"] = str(noise.get("source", "the report states no noise"))
     ds = dataset_folder(model_path, model, rep)
+    out["dataset"] = ds
     if ds is None:
         return out
     f = ds / "dataset.json"

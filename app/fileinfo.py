@@ -32,10 +32,9 @@ from nearfield.acquire.ies import PHOTOMETRIC_READERS, read_photometric_file
 from nearfield.errors import ConfigError, FormatError, NearfieldError
 from nearfield.photometry import luminous_calibration, luminous_weights
 from nearfield.process.evaluate import evaluate_plane
-from nearfield.process.pipeline import report_status
 from nearfield.tm25 import MAGIC, read_ray_file
 
-from .cli_export import dataset_folder, model_context
+from .cli_export import model_context
 
 __all__ = ["PHOTOMETRY_SUFFIXES", "RAY_SUFFIXES", "describe_photometry", "describe_rays", "photometry_info",
            "ray_info",
@@ -219,8 +218,7 @@ def describe_model_light(path: Path, model) -> list[str]:
     model of a ray file the compression ratio and the error against the binned rays."""
     ctx = model_context(path, model)
     lines = [_luminous_line(path, model, ctx)]
-    rep, _ = report_status(path)
-    ds = dataset_folder(path, model, rep)
+    ds = ctx["dataset"]
     if ds is None or not (ds / "dataset.json").is_file():
         return lines
     ray_lines = _ray_source_lines(path, ds)
