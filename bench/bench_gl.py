@@ -20,6 +20,7 @@ from __future__ import annotations
 import argparse
 import statistics
 import sys
+import time
 from functools import partial
 from pathlib import Path
 
@@ -48,6 +49,129 @@ def synthetic_model(n_u: int, n_v: int, cells: int = 64, seed: int = 0):
     return LightFieldModel(TwoPlaneGeometry(0.02, 0.88, g, px), "bell", c.astype(np.float32), "exact")
 
 
+FLOOR_FS = """#version 450 core
+// The floor of the lighting pass: per measure exactly one measure-array tap and one
+// shadow-array depth compare, nothing else (no geometry, BSDF, shadow matrix or branch).
+layout(binding = 0) uniform sampler2DArray meas;
+layout(binding = 1) uniform sampler2DArrayShadow shadow_tex;
+uniform vec2 frame_size;
+out vec4 frag;
+void main() {
+    vec2 uv = gl_FragCoord.xy / frame_size;     // the frame spans every texture layer once
+    vec3 acc = vec3(0.0);
+    for (int L = 0; L < N_LAYERS; ++L) {
+        // a per-layer shift of a few texels so that no two layers read the same addresses
+        vec2 q = uv + vec2(L) * (1.0 / 256.0);
+        acc += texture(meas, vec3(q, float(L))).rgb * texture(shadow_tex, vec4(q, float(L), 0.5));
+    }
+    frag = vec4(acc, 1.0);
+}
+"""
+
+
+class FloorPass:
+    """The bare full-screen shader with the texture traffic of a lighting pass with
+    ``options``: ``n_layers`` measure layers of ``tex_size`` texels in the renderer's format
+    (float32 / float16 RGBA, or RGBA8 for srgbe; linear or nearest) and ``n_layers``
+    shadow layers of ``options.shadow_size``² 24-bit depth with the renderer's filter
+    (linear for pcf, nearest for hard), one tap of each per layer per pixel of a
+    ``size`` RGBA32F frame (issue 17's floor of the algorithm)."""
+
+    def __init__(self, ctx, options, n_layers: int, tex_size, size):
+        import moderngl
+        from nearfield.render.gl.context import GL_DEPTH_COMPONENT, GL_FLOAT, GL_TEXTURE_2D_ARRAY, RawGL
+        from nearfield.render.gl.renderer import DEPTH_BITS, compose_shader
+        self.ctx, self.gl = ctx, RawGL(ctx)
+        rng = np.random.default_rng(1)
+        W, H = tex_size
+        dt = {"float32": "f4", "float16": "f2", "srgbe": "f1"}[options.storage]
+        npdt = {"f4": np.float32, "f2": np.float16, "f1": np.uint8}[dt]
+        vals = rng.random((n_layers, H, W, 4)) * (255 if dt == "f1" else 1)
+        self.meas = ctx.texture_array((W, H, n_layers), 4, vals.astype(npdt).tobytes(), dtype=dt)
+        lin = options.filtering == "linear" and options.storage != "srgbe"
+        f = moderngl.LINEAR if lin else moderngl.NEAREST
+        self.meas.filter = (f, f)
+        s = options.shadow_size
+        self.shadow = self.gl.depth_array(s, n_layers, linear=options.shadows == "pcf", bits=DEPTH_BITS)
+        depth = np.ascontiguousarray(rng.random((n_layers, s, s)), np.float32)   # half the compares pass
+        self.gl.ActiveTexture(0x84C0)
+        self.gl.BindTexture(GL_TEXTURE_2D_ARRAY, self.shadow)
+        self.gl.TexSubImage3D(GL_TEXTURE_2D_ARRAY, 0, 0, 0, 0, s, s, n_layers, GL_DEPTH_COMPONENT, GL_FLOAT,
+                              depth.ctypes.data)
+        self.gl.BindTexture(GL_TEXTURE_2D_ARRAY, 0)
+        self.prog = ctx.program(vertex_shader=compose_shader("resolve_vs.glsl", {}),
+                                fragment_shader=FLOOR_FS.replace("#version 450 core\n",
+                                                                 f"#version 450 core\n#define N_LAYERS {n_layers}\n"))
+        self.prog["frame_size"].value = tuple(float(x) for x in size)
+        self.vao = ctx.vertex_array(self.prog, [])
+        self.color = ctx.texture(tuple(size), 4, dtype="f4")
+        self.fbo = ctx.framebuffer([self.color])
+
+    def render(self) -> float:
+        """One full-screen pass; wall-clock ms after ``ctx.finish()``."""
+        import moderngl
+        ctx = self.ctx
+        ctx.finish()
+        t0 = time.perf_counter()
+        self.fbo.use()
+        ctx.viewport = (0, 0) + self.fbo.size
+        ctx.disable(moderngl.DEPTH_TEST | moderngl.BLEND)
+        self.meas.use(0)
+        self.gl.bind_array(1, self.shadow)
+        self.vao.render(moderngl.TRIANGLES, vertices=3)
+        ctx.finish()
+        return (time.perf_counter() - t0) * 1e3
+
+    def release(self) -> None:
+        for o in (self.vao, self.prog, self.fbo, self.color, self.meas):
+            o.release()
+        self.gl.delete_texture(self.shadow)
+
+
+#: the floor comparisons (25 measures, 512², room.toml): the default viewer mode
+#: (``view``: lookup=centre, pcf, 1024² shadow layers), the issue's cheap centre mode
+#: (hard shadows, 256²) and the exact K = 16 mode (``render --backend gl``'s default)
+FLOOR_MODES = {"viewer default (centre)": dict(lookup="centre"),
+               "centre, hard, 256": dict(lookup="centre", shadows="hard", shadow_size=256),
+               "samples K=16": dict(lookup="samples", samples=16)}
+
+
+def floor_ratios(ctx, scene, model, frames: int) -> dict:
+    """Lighting-pass ms of each FLOOR_MODES renderer beside its FloorPass (same options'
+    texture formats and sizes), frames interleaved; ratios lighting / floor and K=16 / centre."""
+    from nearfield.render.gl.renderer import GLOptions, GLRenderer
+    w, h = scene.camera.width, scene.camera.height
+    rend, floors = {}, {}
+    for label, kw in FLOOR_MODES.items():
+        o = GLOptions(**kw)
+        rend[label] = GLRenderer(ctx, scene, [model], options=o)
+        # the renderer's layer size: each side rounded up to a power of two
+        tex = tuple(1 << (n - 1).bit_length() for n in (model.geometry.pixels.n_s, model.geometry.pixels.n_t))
+        floors[label] = FloorPass(ctx, o, rend[label].n_layers, tex, (w, h))
+    for label in FLOOR_MODES:
+        rend[label].render()               # compiles, first shadow pass
+        floors[label].render()
+    light = {k: [] for k in FLOOR_MODES}
+    flo = {k: [] for k in FLOOR_MODES}
+    for _ in range(frames):
+        for label in FLOOR_MODES:
+            light[label].append(rend[label].render().lighting_ms)   # shadow maps reused
+            flo[label].append(floors[label].render())
+    for label in FLOOR_MODES:
+        rend[label].release()
+        floors[label].release()
+    med = lambda xs: float(statistics.median(xs))   # noqa: E731
+    out = {"frames": frames, "size": [w, h], "measures": model.geometry.grid.n_u * model.geometry.grid.n_v,
+           "modes": {}}
+    for label, kw in FLOOR_MODES.items():
+        lm, fm = med(light[label]), med(flo[label])
+        out["modes"][label] = {"options": kw, "lighting_ms": lm, "floor_ms": fm, "lighting_over_floor": lm / fm}
+    c, k = out["modes"]["viewer default (centre)"], out["modes"]["samples K=16"]
+    out["viewer_default_over_floor"] = c["lighting_over_floor"]
+    out["k16_over_centre"] = k["lighting_ms"] / c["lighting_ms"]
+    return out
+
+
 def time_frames(renderers: dict, frames: int) -> dict:
     """Median timings per renderer; frames are interleaved across the renderers so that
     load changes on a shared machine hit them alike."""
@@ -67,6 +191,7 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("-o", "--output", default=str(ROOT / "bench" / "results" / "gl.json"))
     ap.add_argument("--quick", action="store_true", help="one timed frame each, small config only")
+    ap.add_argument("--floor-only", action="store_true", help="only the lighting pass against its floor")
     args = ap.parse_args(argv)
     from nearfield.render.gl.baseline import SeedBaselineRenderer
     from nearfield.render.gl.context import create_context
@@ -77,6 +202,17 @@ def main(argv=None) -> int:
     out = {"gl_renderer": ctx.info["GL_RENDERER"], "gl_version": ctx.info["GL_VERSION"],
            "seed_fps_2003": SEED_FPS, "configs": {}}
     print(f"GL: {out['gl_renderer']} ({out['gl_version']})", flush=True)
+    scene = load_scene(SCENES / "room.toml").with_camera(width=512, height=512)
+    fl = floor_ratios(ctx, scene, synthetic_model(5, 5), 1 if args.quick else 5)
+    out["floor_25_measures_512"] = fl
+    for label, t in fl["modes"].items():
+        print(f"floor {label:26s} lighting {t['lighting_ms']:8.1f} ms  floor {t['floor_ms']:8.1f} ms  "
+              f"ratio {t['lighting_over_floor']:.2f}×", flush=True)
+    print(f"viewer default / floor {fl['viewer_default_over_floor']:.2f}× (goal ≤ 1.3×); "
+          f"K=16 / centre {fl['k16_over_centre']:.2f}× (goal ≤ 3×)", flush=True)
+    if args.floor_only:
+        write_figures(args.output, out)
+        return 0
     configs = [("25 measures, 512², room.toml", (5, 5), "room.toml", (512, 512), 5),
                ("63 measures, 1024×768, room_detailed.toml", (9, 7), "room_detailed.toml", (1024, 768), 3)]
     if args.quick:
