@@ -3,10 +3,12 @@ the model size (alias table: O(1) per particle). Rays per second for a 5×5×64�
 9×7×300² model (RGB, signed coefficients), timed interleaved in the same process (medians
 of 9 rounds); the ratio should be near 1 (target: within 20 %).
 
-The emitter reads one 32-byte alias-table record per particle, at a uniformly random slot;
-for the large model that is a random read into a 173 MiB table (vs 3 MiB, mostly
-cache-resident). The same rounds therefore also time a pure Dr.Jit gather of the same five
-record fields (prob, alias, three weights) at random slots of tables of exactly those sizes
+The emitter reads one alias-table record per particle, at a uniformly random slot: 2·n_c
+float32 words, 24 bytes for RGB (prob, alias and flags, two weight fractions of the slot's
+measure and two of its alias's); for the large model that is a random read into a 130 MiB
+table (vs 2.3 MiB, mostly cache-resident). The same rounds therefore also time a pure Dr.Jit
+gather of the same four record fields (prob, alias word, two fractions) at random slots of
+tables of exactly those sizes
 (``gather_bound``): its extra cost per lane for the large table, ``delta_ns``, is what any
 sampler that reads one random record per particle pays on this machine, and
 ``ratio_if_not_overlapped`` = (t_small + delta) / t_small is the sampler's ratio when that
@@ -61,9 +63,10 @@ def _timer(mi, m, lanes):
 
 
 def _table_bytes(m) -> int:
-    """Bytes of the emitter's alias-table records (one float32 prob, one uint32 alias, the
-    slot's and its alias's per-channel weights, per slot ijkl)."""
-    return int(np.prod(m.coefficients.shape[:4])) * 4 * (2 + 2 * m.n_channels)
+    """Bytes of the emitter's alias-table records (one float32 prob, one uint32 alias and
+    flags, n_c − 1 weight fractions of the slot's measure and n_c − 1 of its alias's, per
+    slot ijkl)."""
+    return int(np.prod(m.coefficients.shape[:4])) * 4 * 2 * m.n_channels
 
 
 def _gather_timer(mi, n, stride, fields, lanes):
@@ -93,22 +96,23 @@ def _gather_timer(mi, n, stride, fields, lanes):
 
 
 def _record_timer(mi, m, lanes, record_bytes=None):
-    """Pure gather of the emitter's record for model ``m`` (prob, alias and n_c weights of a
-    (2 + 2 n_c)-float record), or of a hypothetical smaller record of ``record_bytes`` per
-    slot (all its fields read) — what shrinking the records would bound the cost at."""
+    """Pure gather of the emitter's record for model ``m`` (prob, alias word and n_c − 1
+    fractions of a 2 n_c-float record), or of a record of ``record_bytes`` per slot (all its
+    fields read) — what another record size would bound the cost at."""
     n = int(np.prod(m.coefficients.shape[:4]))
     if record_bytes is None:
-        return _gather_timer(mi, n, 2 + 2 * m.n_channels, 2 + m.n_channels, lanes)
+        return _gather_timer(mi, n, 2 * m.n_channels, 1 + m.n_channels, lanes)
     return _gather_timer(mi, n, record_bytes // 4, record_bytes // 4, lanes)
 
 
-def interleaved(mi, models: dict, lanes=1 << 21, rounds=9, shrink=(16, 8)) -> dict:
+def interleaved(mi, models: dict, lanes=1 << 21, rounds=9, shrink=(32, 16, 8)) -> dict:
     """Rays/s per model, timing one launch of each model in turn for ``rounds`` rounds (so
     that the shared machine's slow spells hit both alike) and taking medians; also the
     median of the per-round ratios to the first model. Each round also times the pure
     gather bound of each model's table (see the module docstring): ``gather_bound``, and
-    the same bound for the last model with records shrunk to ``shrink`` bytes per slot
-    (``gather_bound_shrunk``; the first model's 32-byte gather is the reference)."""
+    the same bound for the last model with records of ``shrink`` bytes per slot
+    (``gather_bound_shrunk``: 32 bytes is the record of prob, alias and both parts' three
+    float32 weights; the first model's own-record gather is the reference)."""
     timers = {k: _timer(mi, m, lanes) for k, m in models.items()}
     gtimers = {k: _record_timer(mi, m, lanes) for k, m in models.items()}
     last = list(models)[-1]
@@ -174,7 +178,7 @@ def main(argv=None) -> int:
           f"{gb['sample_ray_delta_ns']:.1f} ns): one random read alone puts the ratio at "
           f"{gb['ratio_if_not_overlapped']:.2f} when not overlapped")
     res["ratio_bound_if_not_overlapped"] = gb["ratio_if_not_overlapped"]
-    print("  with smaller records (same slots): " + ", ".join(
+    print("  with other record sizes (same slots): " + ", ".join(
         f"{v['table_bytes'] / 2**20:.0f} MiB +{v['delta_ns']:.1f} ns → {v['ratio_if_not_overlapped']:.2f}"
         for v in res["gather_bound_shrunk"].values()))
     write_figures(args.output, res)

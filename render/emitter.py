@@ -99,6 +99,8 @@ DEFENSIVE = 0.1
 #: entries of the inverse-CDF table used as the Newton bracket
 _TABLE = 1025
 _NEWTON = 8
+#: alias-table slot index bits of a record's second word (the top four bits are flags)
+_ALIAS_MASK = (1 << 28) - 1
 
 _lock = threading.Lock()
 _MODELS: dict[str, LightFieldModel] = {}
@@ -494,27 +496,46 @@ def _define(mi, Base):
             # particle emission: alias table over |E_n| (n = ijkl)
             E = np.abs(model.measurements()).sum(axis=-1).ravel()
             prob, alias, total = alias_table(E)
-            scale = np.zeros_like(E)
-            nz = E > 0
-            scale[nz] = g.cell_area * px.cell_area * total / E[nz]
-            rw = (coeff.reshape(-1, self.n_c) * scale[:, None]).astype(np.float32)
-            # one record per alias-table slot: [prob, alias (bits), weights of the slot,
-            # weights of its alias] — a particle reads one contiguous record, so the cost per
-            # particle stays one memory access however large the model (O(1) in practice, not
-            # only in operation count)
-            nc = self.n_c
-            self._stride = 2 + 2 * nc
-            rec = np.empty((E.size, self._stride), np.float32)
-            rec[:, 0] = prob
-            rec[:, 1] = alias.astype(np.uint32).view(np.float32)
-            rec[:, 2:2 + nc] = rw
-            rec[:, 2 + nc:] = rw[alias]
-            self._records = Float(rec.ravel())
+            self._build_records(coeff.reshape(-1, self.n_c), prob, alias)
+            # weight scale K = h_u h_v A·Σa: measure n's weight is K·f_n,c (exact model;
+            # times G(y, m)/G_n for the shift-invariant one), f_n = L_n/Σ_c|L_n,c|, so that
+            # K·f_n,c = L_n,c·h_u h_v A·(Σa/a_n) (a_n = Σ_c|L_n,c| or G_n Σ_c|L_n,c|)
+            self._wscale = op(g.cell_area * px.cell_area * total)
             self.n_meas = E.size
             self.reuse = bool(props["sample_reuse"]) if "sample_reuse" in props else True
             # basis inverse CDF bracket table
             tab = b.inverse_cdf(np.linspace(0.0, 1.0, _TABLE))
             self._icdf = Float(tab.astype(np.float32))
+
+        def _build_records(self, coeff, prob, alias):
+            """The alias table as one record of 2·n_c float32 words per slot (8 bytes for a
+            one-channel model, 24 for RGB), read once per particle at a uniformly random slot.
+
+            A measure's weights are K·f_c with f = L/Σ_c|L_c| (Σ_c|f_c| = 1, see
+            ``self._wscale``), so a part of a slot stores the first n_c − 1 fractions and
+            the sign of the last (|f_last| = 1 − Σ|f_c|, to float32 round-off of 1).
+            Words: [prob (float32), alias | flags (uint32), n_c − 1 fractions of the slot's
+            measure, n_c − 1 fractions of its alias]; flags: bit 31 / 29 the last channel of
+            the slot's / the alias's measure is negative, bit 30 / 28 that measure is zero
+            (all weights 0: a zero measure, or an all-zero model)."""
+            n, nc = coeff.shape
+            if n > _ALIAS_MASK + 1:
+                raise ConfigError(f"nearfield_lightfield: {n} measures exceed the emitter's "
+                                  f"{_ALIAS_MASK + 1} alias-table slots")
+            mag = np.abs(coeff).sum(axis=1)
+            zero = ~(mag > 0)
+            f = coeff / np.where(zero, 1.0, mag)[:, None]
+            neg = f[:, -1] < 0
+            flags = (neg.astype(np.uint32) << 1) | zero.astype(np.uint32)
+            words = alias.astype(np.uint32) | (flags << 30) | (flags[alias] << 28)
+            self._nfrac = nc - 1
+            self._stride = 2 + 2 * self._nfrac
+            rec = np.empty((n, self._stride), np.float32)
+            rec[:, 0] = prob
+            rec[:, 1] = words.view(np.float32)
+            rec[:, 2:2 + self._nfrac] = f[:, :-1]
+            rec[:, 2 + self._nfrac:] = f[alias, :-1]
+            self._records = Float(rec.ravel())
 
         # -- frames --------------------------------------------------------------------
         def _axis(self, a):
@@ -738,8 +759,11 @@ def _define(mi, Base):
             base = idx * self._stride
             q = F64(dr.gather(Float, self._records, base))
             keep = frac < q
-            alias_n = dr.reinterpret_array(mi.UInt32, dr.gather(Float, self._records, base + 1))
-            n = dr.select(keep, idx, alias_n)
+            word = dr.reinterpret_array(mi.UInt32, dr.gather(Float, self._records, base + 1))
+            n = dr.select(keep, idx, word & _ALIAS_MASK)
+            flags = dr.select(keep, word >> 30, (word >> 28) & 3)
+            off = dr.select(keep, 2, 2 + self._nfrac)
+            f = [dr.gather(Float, self._records, base + off + c) for c in range(self._nfrac)]
             if self.reuse:
                 reuse = Float(dr.select(keep, frac / dr.maximum(q, 1e-300),
                                         (frac - q) / dr.maximum(1.0 - q, 1e-300)))
@@ -756,15 +780,26 @@ def _define(mi, Base):
             j = ij - i * self.n_v
             u = self._u0 + self._hu * (Float(i) + self.inverse_cdf(reuse))
             v = self._v0 + self._hv * (Float(j) + self.inverse_cdf(sample2.y))
-            s = dr.gather(Float, self._org, 2 * ij) + (Float(k) + sample3.x) * self._ps
-            t = dr.gather(Float, self._org, 2 * ij + 1) + (Float(l) + sample3.y) * self._pt
-            off = dr.select(keep, 2, 2 + self.n_c)
-            w = [dr.gather(Float, self._records, base + off + c) for c in range(self.n_c)]
+            os_ = dr.gather(Float, self._org, 2 * ij)
+            ot_ = dr.gather(Float, self._org, 2 * ij + 1)
+            s = os_ + (Float(k) + sample3.x) * self._ps
+            t = ot_ + (Float(l) + sample3.y) * self._pt
+            rest = Float(1.0)
+            for a in f:
+                rest -= dr.abs(a)
+            last = dr.maximum(rest, 0.0)
+            f.append(dr.select((flags & 2) != 0, -last, last))
+            scale = dr.select((flags & 1) != 0, 0.0, self._wscale)
             if not self.exact:
-                r2 = (self._d * self._d + (s - u) ** 2 + (t - v) ** 2)
-                G = self._d * self._d / (r2 * r2)
-                w = [a * G for a in w]
-            return u, v, s, t, w
+                # G(y, m)/G_n = R_n⁴/R⁴ (G = d²/R⁴; R_n between the centres of measure ij
+                # and of cell kl)
+                r2 = self._d * self._d + (s - u) ** 2 + (t - v) ** 2
+                sc = os_ + (Float(k) + 0.5) * self._ps
+                tc = ot_ + (Float(l) + 0.5) * self._pt
+                rn2 = (self._d * self._d + (sc - (self._u0 + self._hu * Float(i))) ** 2
+                       + (tc - (self._v0 + self._hv * Float(j))) ** 2)
+                scale = scale * (rn2 * rn2) / (r2 * r2)
+            return u, v, s, t, [a * scale for a in f]
 
         def sample_ray(self, time, sample1, sample2, sample3, active=True):
             u, v, s, t, w = self.sample_ray_local(sample1, sample2, sample3)
