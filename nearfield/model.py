@@ -158,6 +158,32 @@ def _contract_band(Pu: np.ndarray, Pv: np.ndarray, cells: np.ndarray, c: np.ndar
     return np.stack([np.einsum("pq,pq->p", np.take(row, idx), w) for row in c], axis=1)
 
 
+def _band_first(edges: np.ndarray, pitch: float, x: np.ndarray, alpha: np.ndarray,
+                on_m: np.ndarray, centre: float, half: float):
+    """(first cell, number of cells) per point (P,) of the band of ``edges`` (n + 1, equally
+    spaced by ``pitch``) that the rays from [centre − half, centre + half] on S through x
+    reach on M: [(1 − α)(centre ∓ half) + α·x], or x alone on M. The interval is widened
+    by 1e-12 of the magnitudes involved, far above the few ulp by which this forward map,
+    the cell index floor((s − e_0)/pitch) and the preimages (e − α·x)/(1 − α) can
+    disagree, so that no cell whose preimage meets the support is left out. Indices are
+    clipped to the grid; at least one cell."""
+    n = edges.size - 1
+    ax = alpha * x
+    a, b = (1.0 - alpha) * (centre - half) + ax, (1.0 - alpha) * (centre + half) + ax
+    pad = 1e-12 * (np.abs(ax) + np.abs(1.0 - alpha) * (abs(centre) + half)
+                   + max(abs(edges[0]), abs(edges[-1])) + pitch)
+    lo = (np.where(on_m, x, np.minimum(a, b)) - pad - edges[0]) / pitch
+    hi = (np.where(on_m, x, np.maximum(a, b)) + pad - edges[0]) / pitch
+    first = np.clip(np.floor(lo), 0, n - 1).astype(np.int64)
+    last = np.clip(np.ceil(hi) - 1, 0, n - 1).astype(np.int64)
+    return first, np.maximum(last - first, 0) + 1
+
+
+#: Sensors of at most this many cells per image take the dense irradiance sum for every
+#: point: there a band saves at most a few cells and its fixed cost per group of points
+#: (the band's basis integrals, a few dozen numpy calls) exceeds the work it saves.
+_DENSE_CELLS = 64
+
 #: Directions per block of the banded far field: its (block, L, K) weights and gathered
 #: coefficients stay near 2**22 values (32 MB each) whatever the band.
 _BAND_VALUES = 1 << 22
@@ -330,17 +356,35 @@ class LightFieldModel:
                    chunk: int = 4096) -> np.ndarray:
         """Irradiance E(x) [W·m⁻²] at points (model frame) on surfaces with unit
         ``normals``; occlusion ignored. Points with z ≤ z_s receive 0. See the module
-        docstring for the accuracy reached. Returns (..., C)."""
+        docstring for the accuracy reached. Returns (..., C).
+
+        Cost: per measure and point, the few cells whose preimage on S meets the basis
+        support (:meth:`_irradiance_chunk`), not the whole sensor; points at most
+        ``chunk`` at a time (the horizon split is decided per measure and chunk)."""
+        return self._irradiance_points("irradiance", points, normals, subdivisions, chunk,
+                                       self._irradiance_chunk)
+
+    def _irradiance_dense(self, points, normals, *, subdivisions: int | None = None,
+                          chunk: int = 4096) -> np.ndarray:
+        """:meth:`irradiance` by the dense path (every cell of every measure for every
+        point, :meth:`_irradiance_chunk_dense`): the reference the banded path is tested
+        and benchmarked against; the same sums up to the order of the additions."""
+        return self._irradiance_points("irradiance", points, normals, subdivisions, chunk,
+                                       self._irradiance_chunk_dense)
+
+    def _irradiance_points(self, where, points, normals, subdivisions, chunk, chunk_fn):
+        """Broadcast, check and flatten points and normals, evaluate ``chunk_fn`` on
+        ``chunk`` points at a time; (..., C)."""
         pts = np.asarray(points, dtype=np.float64)
         nrm = np.asarray(normals, dtype=np.float64)
         pts, nrm = np.broadcast_arrays(pts, nrm)
-        _require_finite("irradiance", points=pts, normals=nrm)
+        _require_finite(where, points=pts, normals=nrm)
         shape = pts.shape[:-1]
         pts = pts.reshape(-1, 3)
         nrm = nrm.reshape(-1, 3)
         out = np.zeros((pts.shape[0], self.n_channels))
         for a in range(0, pts.shape[0], chunk):
-            out[a:a + chunk] = self._irradiance_chunk(pts[a:a + chunk], nrm[a:a + chunk], subdivisions)
+            out[a:a + chunk] = chunk_fn(pts[a:a + chunk], nrm[a:a + chunk], subdivisions)
         return out.reshape(shape + (self.n_channels,))
 
     def _sub_intervals(self, centre, h, nsub):
@@ -348,9 +392,11 @@ class LightFieldModel:
         edges = centre + h * np.linspace(-b, b, nsub + 1)
         return list(zip(edges[:-1], edges[1:]))
 
-    def _irradiance_chunk(self, x, n, subdivisions):
+    def _irradiance_setup(self, x, n, subdivisions):
+        """Per point of a chunk: valid (z > z_s), α = d/Δz, the prefactor (d/Δz)²/Δz,
+        A = −n·(x_u, x_v, Δz) (so n·(y − x) = A + n_u y_u + n_v y_v for y on S), and the
+        base number of sub-blocks per axis."""
         geo = self.geometry
-        g, px = geo.grid, geo.pixels
         dz = x[:, 2] - geo.z_s
         valid = dz > 0
         # E is continuous as x approaches S from above (the rays that reach M come from
@@ -361,50 +407,179 @@ class LightFieldModel:
         pref = np.where(valid, alpha * alpha / dz, 0.0)
         A = -n[:, 0] * x[:, 0] - n[:, 1] * x[:, 1] - n[:, 2] * dz
         nsub_base = subdivisions or (1 if self.kind == "exact" else 4)
+        return valid, alpha, pref, A, nsub_base
+
+    def _facing(self, A, n, i, j):
+        """(facing, hidden) per point for φ_ij's support: n·(y − x) ≥ 0 at all four
+        corners of the support box, or ≤ 0 at all four."""
+        (u_lo, u_hi), (v_lo, v_hi) = self.geometry.grid.support_box(self.basis.support, i, j)
+        corners = np.array([[u_lo, v_lo], [u_hi, v_lo], [u_lo, v_hi], [u_hi, v_hi]])
+        lin = A[:, None] + n[:, 0:1] * corners[None, :, 0] + n[:, 1:2] * corners[None, :, 1]
+        return lin.min(axis=1) >= 0, lin.max(axis=1) <= 0
+
+    def _irradiance_chunk_dense(self, x, n, subdivisions):
+        """E (P, C) of a chunk: for every measure, the weights of all n_s and n_t cells of
+        every point and their contraction with the whole image
+        (:meth:`_irradiance_measure_dense`)."""
+        g = self.geometry.grid
+        valid, alpha, pref, A, nsub_base = self._irradiance_setup(x, n, subdivisions)
         E = np.zeros((x.shape[0], self.n_channels))
-        coeff = self.coefficients
         for i in range(g.n_u):
             for j in range(g.n_v):
-                cu, cv = g.centre(i, j)
-                (u_lo, u_hi), (v_lo, v_hi) = g.support_box(self.basis.support, i, j)
-                corners = np.array([[u_lo, v_lo], [u_hi, v_lo], [u_lo, v_hi], [u_hi, v_hi]])
-                lin = A[:, None] + n[:, 0:1] * corners[None, :, 0] + n[:, 1:2] * corners[None, :, 1]
-                facing = lin.min(axis=1) >= 0
-                hidden = lin.max(axis=1) <= 0
+                facing, hidden = self._facing(A, n, i, j)
                 act = valid & ~hidden
                 if not np.any(act):
                     continue
                 nsub = nsub_base if np.all(facing[act]) else max(nsub_base, 16)
-                lo_u, hi_u = self._preimage(px.edges_s(i, j), x[act, 0], alpha[act])
-                lo_v, hi_v = self._preimage(px.edges_t(i, j), x[act, 1], alpha[act])
-                Lij = coeff[i, j].astype(np.float64)  # (n_t, n_s, C)
-                su = self._sub_intervals(cu, g.h_u, nsub)
-                sv = self._sub_intervals(cv, g.h_v, nsub)
-                Wu = [self._cell_weights(np.clip(lo_u, a, b), np.clip(hi_u, a, b), cu, g.h_u) for a, b in su]
-                Wv = [self._cell_weights(np.clip(lo_v, a, b), np.clip(hi_v, a, b), cv, g.h_v) for a, b in sv]
-                xa, na, Aa = x[act], n[act], A[act]
-                acc = np.zeros((xa.shape[0], self.n_channels))
-                # Σ_kl L_kl [A Pu_k Pv_l + n_u Qu_k Pv_l + n_v Pu_k Qv_l], per sub-block
-                LV = [(np.einsum("pl,lkc->pkc", Pv, Lij), np.einsum("pl,lkc->pkc", Qv, Lij))
-                      for Pv, Qv in Wv]
-                for p, (ua, ub) in enumerate(su):
-                    Pu, Qu = Wu[p]
-                    for q, (va, vb) in enumerate(sv):
-                        LPv, LQv = LV[q]
-                        uc, vc = 0.5 * (ua + ub), 0.5 * (va + vb)
-                        keep = (Aa + na[:, 0] * uc + na[:, 1] * vc > 0) | facing[act]
-                        if not np.any(keep):
-                            continue
-                        term = (Aa[:, None] * np.einsum("pk,pkc->pc", Pu, LPv)
-                                + na[:, 0:1] * np.einsum("pk,pkc->pc", Qu, LPv)
-                                + na[:, 1:2] * np.einsum("pk,pkc->pc", Pu, LQv))
-                        if self.kind == "shift_invariant":
-                            dza = xa[:, 2] - geo.z_s
-                            r2 = (xa[:, 0] - uc) ** 2 + (xa[:, 1] - vc) ** 2 + dza ** 2
-                            term *= (dza ** 4 / (geo.d ** 2 * r2 ** 2))[:, None]
-                        acc += np.where(keep[:, None], term, 0.0)
-                E[act] += pref[act, None] * acc
+                E[act] += pref[act, None] * self._irradiance_measure_dense(
+                    x[act], n[act], A[act], alpha[act], facing[act], i, j, nsub)
         return E
+
+    def _irradiance_measure_dense(self, xa, na, Aa, alpha, facing, i, j, nsub):
+        """Σ_kl L_ijkl Σ_pq [A Pu_k Pv_l + n_u Qu_k Pv_l + n_v Pu_k Qv_l] (P, C) of measure
+        ij over all n_t × n_s cells, sub-block by sub-block (those whose centre faces x, or
+        all where the whole support does): O(P·n_t·n_s·C) per sub-block."""
+        geo = self.geometry
+        g, px = geo.grid, geo.pixels
+        cu, cv = g.centre(i, j)
+        lo_u, hi_u = self._preimage(px.edges_s(i, j), xa[:, 0], alpha)
+        lo_v, hi_v = self._preimage(px.edges_t(i, j), xa[:, 1], alpha)
+        Lij = self.coefficients[i, j].astype(np.float64)  # (n_t, n_s, C)
+        su = self._sub_intervals(cu, g.h_u, nsub)
+        sv = self._sub_intervals(cv, g.h_v, nsub)
+        Wu = [self._cell_weights(np.clip(lo_u, a, b), np.clip(hi_u, a, b), cu, g.h_u) for a, b in su]
+        Wv = [self._cell_weights(np.clip(lo_v, a, b), np.clip(hi_v, a, b), cv, g.h_v) for a, b in sv]
+        acc = np.zeros((xa.shape[0], self.n_channels))
+        LV = [(np.einsum("pl,lkc->pkc", Pv, Lij), np.einsum("pl,lkc->pkc", Qv, Lij))
+              for Pv, Qv in Wv]
+        for p, (ua, ub) in enumerate(su):
+            Pu, Qu = Wu[p]
+            for q, (va, vb) in enumerate(sv):
+                LPv, LQv = LV[q]
+                uc, vc = 0.5 * (ua + ub), 0.5 * (va + vb)
+                keep = (Aa + na[:, 0] * uc + na[:, 1] * vc > 0) | facing
+                if not np.any(keep):
+                    continue
+                term = (Aa[:, None] * np.einsum("pk,pkc->pc", Pu, LPv)
+                        + na[:, 0:1] * np.einsum("pk,pkc->pc", Qu, LPv)
+                        + na[:, 1:2] * np.einsum("pk,pkc->pc", Pu, LQv))
+                if self.kind == "shift_invariant":
+                    dza = xa[:, 2] - geo.z_s
+                    r2 = (xa[:, 0] - uc) ** 2 + (xa[:, 1] - vc) ** 2 + dza ** 2
+                    term *= (dza ** 4 / (geo.d ** 2 * r2 ** 2))[:, None]
+                acc += np.where(keep[:, None], term, 0.0)
+        return acc
+
+    def _irradiance_chunk(self, x, n, subdivisions):
+        """E (P, C) of a chunk, banded: the rays from φ_ij's support [c − b·h, c + b·h]
+        through x land on M in [(1 − α)(c ∓ b·h) + α·x], so only the cells over that
+        interval (widened by one cell each side, against round-off) have a preimage that
+        meets the support; every other cell's weight is exactly 0 (Φ at a clipped end minus
+        Φ at the same end), so dropping it changes only the order of the additions. Points
+        whose band spans over half the sensor (near S, where each cell's preimage is small),
+        and all points of a sensor of at most :data:`_DENSE_CELLS` cells, take the dense sum of :meth:`_irradiance_measure_dense`; the others are grouped by
+        band size (cells K·L within a factor 4), so that a few wide bands do not widen every point's."""
+        geo = self.geometry
+        g, px = geo.grid, geo.pixels
+        valid, alpha, pref, A, nsub_base = self._irradiance_setup(x, n, subdivisions)
+        E = np.zeros((x.shape[0], self.n_channels))
+        b = self.basis.support
+        on_m = np.abs(1.0 - alpha) < 1e-12
+        for i in range(g.n_u):
+            for j in range(g.n_v):
+                cu, cv = (float(c) for c in g.centre(i, j))
+                facing, hidden = self._facing(A, n, i, j)
+                act = np.flatnonzero(valid & ~hidden)
+                if not act.size:
+                    continue
+                nsub = nsub_base if np.all(facing[act]) else max(nsub_base, 16)
+                es, et = px.edges_s(i, j), px.edges_t(i, j)
+                fu = _band_first(es, px.pitch_s, x[act, 0], alpha[act], on_m[act], cu, b * g.h_u)
+                fv = _band_first(et, px.pitch_t, x[act, 1], alpha[act], on_m[act], cv, b * g.h_v)
+                wide = (2 * fu[1] * fv[1] > px.n_s * px.n_t) | (px.n_s * px.n_t <= _DENSE_CELLS)
+                if np.any(wide):
+                    pts = act[wide]
+                    E[pts] += pref[pts, None] * self._irradiance_measure_dense(
+                        x[pts], n[pts], A[pts], alpha[pts], facing[pts], i, j, nsub)
+                    if np.all(wide):
+                        continue
+                cm = np.asarray(self.coefficients[i, j], np.float64).reshape(px.n_t * px.n_s, -1)
+                key = np.frexp(fu[1] * fv[1])[1] // 2         # band sizes within 4× of each other
+                for k in np.unique(key[~wide]):
+                    grp = np.flatnonzero((key == k) & ~wide)
+                    K = min(int(fu[1][grp].max()), px.n_s)
+                    L = min(int(fv[1][grp].max()), px.n_t)
+                    step = max(1, _BAND_VALUES // (K * L * max(self.n_channels, nsub)))
+                    for a in range(0, grp.size, step):
+                        sel = grp[a:a + step]
+                        pts = act[sel]
+                        E[pts] += pref[pts, None] * self._irradiance_band(
+                            x[pts], n[pts], A[pts], alpha[pts], on_m[pts], facing[pts], i, j,
+                            (es, fu[0][sel], K), (et, fv[0][sel], L), nsub, cm)
+        return E
+
+    def _band_weights(self, edges, first, width, x, alpha, on_m, centre, h, nsub):
+        """Cell weights (Pu, Qu), each (P, nsub, width), of the band of ``width`` cells from
+        ``first`` (P,) of one axis: Pu = ∫φ((y−c)/h) dy, Qu = ∫y·φ((y−c)/h) dy over each
+        cell's preimage clipped to each of the nsub sub-intervals of the support — the same
+        floats as :meth:`_cell_weights` on :meth:`_preimage` (Φ₀, Φ₁ once per band edge:
+        each cell's preimage ends are the preimages of its two edges, in reverse order
+        where α > 1). Band edges past the last one repeat it (zero-length cells, weight 0).
+        Also returns the cell indices (P, width)."""
+        n = edges.size - 1
+        ei = np.minimum(first[:, None] + np.arange(width + 1)[None, :], n)   # (P, width + 1)
+        e = edges[ei]
+        xa, a = x[:, None], alpha[:, None]
+        m = on_m[:, None]
+        den = np.where(m, 1.0, 1.0 - a)
+        y = (e - a * xa) / den
+        if np.any(on_m):   # on M every ray lands on x: the cell containing x takes the whole line
+            y = np.where(m, np.where(e <= xa, -np.inf, np.inf), y)
+        sub = centre + h * np.linspace(-self.basis.support, self.basis.support, nsub + 1)
+        z = (np.clip(y[:, None, :], sub[None, :-1, None], sub[None, 1:, None]) - centre) / h
+        F0 = self.basis.antiderivative(z)
+        F1 = self.basis.moment(z)
+        # b − a = −(a − b) exactly in IEEE arithmetic: the sign flips the reversed preimages
+        sign = np.where(den < 0, -1.0, 1.0)[:, :, None]
+        D0 = sign * (F0[..., 1:] - F0[..., :-1])
+        D1 = sign * (F1[..., 1:] - F1[..., :-1])
+        return h * D0, h * (D0 * centre + h * D1), np.minimum(ei[:, :-1], n - 1)
+
+    def _irradiance_band(self, x, n, A, alpha, on_m, facing, i, j, band_u, band_v, nsub, cm):
+        """Σ_kl L_ijkl Σ_pq w_pq [A Pu_pk Pv_ql + n_u Qu_pk Pv_ql + n_v Pu_pk Qv_ql] (P, C)
+        over each point's band of cells; w_pq = 1 where sub-block pq is kept (its centre
+        faces x, or the whole support does), 0 elsewhere, times the shift-invariant
+        model's G(y, s(y)) = Δz⁴/(d² r⁴) at the sub-block centre."""
+        geo = self.geometry
+        g, px = geo.grid, geo.pixels
+        cu, cv = (float(c) for c in g.centre(i, j))
+        (es, first_u, K), (et, first_v, L) = band_u, band_v
+        Pu, Qu, ku = self._band_weights(es, first_u, K, x[:, 0], alpha, on_m, cu, g.h_u, nsub)
+        Pv, Qv, lv = self._band_weights(et, first_v, L, x[:, 1], alpha, on_m, cv, g.h_v, nsub)
+        uc = np.array([0.5 * (a + b) for a, b in self._sub_intervals(cu, g.h_u, nsub)])
+        vc = np.array([0.5 * (a + b) for a, b in self._sub_intervals(cv, g.h_v, nsub)])
+        w = ((A[:, None, None] + n[:, 0, None, None] * uc[None, :, None]
+              + n[:, 1, None, None] * vc[None, None, :] > 0) | facing[:, None, None]).astype(np.float64)
+        if self.kind == "shift_invariant":
+            dza = x[:, 2] - geo.z_s
+            r2 = ((x[:, 0, None, None] - uc[None, :, None]) ** 2
+                  + (x[:, 1, None, None] - vc[None, None, :]) ** 2 + dza[:, None, None] ** 2)
+            w *= dza[:, None, None] ** 4 / (geo.d ** 2 * r2 ** 2)
+        if nsub == 1:      # one block: outer products (w is 0 or 1 for the exact model)
+            w0 = w[:, 0, :]
+            t1 = w0 * (A[:, None] * Pv[:, 0] + n[:, 1, None] * Qv[:, 0])
+            t2 = w0 * n[:, 0, None] * Pv[:, 0]
+            W = t1[:, :, None] * Pu[:, 0, None, :] + t2[:, :, None] * Qu[:, 0, None, :]
+        else:
+            # Σ_q w_pq (A Pv_ql + n_v Qv_ql) and Σ_q w_pq Pv_ql: (P, nsub, L)
+            t1 = w @ (A[:, None, None] * Pv + n[:, 1, None, None] * Qv)
+            t2 = w @ Pv
+            # W_lk = Σ_p t1_pl Pu_pk + n_u t2_pl Qu_pk: (P, L, K)
+            W = np.swapaxes(t1, 1, 2) @ Pu + n[:, 0, None, None] * (np.swapaxes(t2, 1, 2) @ Qu)
+        if K == px.n_s and L == px.n_t and not first_u.any() and not first_v.any():
+            return W.reshape(W.shape[0], -1) @ cm
+        cells = (lv[:, :, None] * px.n_s + ku[:, None, :]).reshape(W.shape[0], -1)
+        return np.einsum("pq,pqc->pc", W.reshape(W.shape[0], -1), cm[cells])
 
     def _forward_displacements(self, where: str, directions):
         """(batch shape, forward mask (P,), forward unit directions (F, 3), du, dv (F,)) of
