@@ -104,6 +104,24 @@ float stratum_coord(float p, float w) {
     return b - 0.5 + t;
 }
 
+// -- reach of a measure's lookups ------------------------------------------------------------
+// Whether any lookup of layer L at the model-frame point x can read a texel of its image:
+// the lookups lie within ext (texels) of s(c_ij) = c + α(x − c), and a (bi)linear or
+// nearest lookup a texel or more outside [0, tex_size] reads the zero border (texels past
+// the image are zero padding). ext: the support's image half width |1 − α|·h·r_h (r_h in
+// units of h) plus r_t texels.
+bool reaches(int L, vec2 xy, float alpha, vec2 h, float r_h, float r_t) {
+    vec4 px = layer_px[L];
+    vec2 cc = layer_c[L].xy;
+    vec2 p = (cc + alpha * (xy - cc) - px.xy) * px.zw;
+    vec2 ext = abs(1.0 - alpha) * r_h * h * px.zw;
+#ifdef LOOKUP_FOOTPRINT
+    ext = vec2(max(ext.x, ext.y));              // the mip level follows the wider axis
+#endif
+    ext += r_t;
+    return !(any(lessThan(p + ext, vec2(0.0))) || any(greaterThan(p - ext, tex_size)));
+}
+
 // -- shadows -------------------------------------------------------------------------------
 mat4 shadow_matrix(int k) {
     return mat4(texelFetch(shadow_mats, ivec2(0, k), 0), texelFetch(shadow_mats, ivec2(1, k), 0),
@@ -217,12 +235,34 @@ void main() {
         float first = model_info[m].x, count = model_info[m].y, kind = model_info[m].z;
         // normal offset against shadow acne: 1.5 shadow texels at this depth
         float off = 1.5 * model_shadow[m].x * dz;
+        // reach of the lookups around s(c_ij) (see reaches): samples, the largest |ξ| of
+        // the nodes (the strata are symmetric about 0) + 1 texel of stratum remap + ½ of
+        // bilinear reach; footprint, twice the box (trilinear reads the next coarser level)
+        // + 1 texel; centre, the bilinear ½ texel
+#if defined(LOOKUP_SAMPLES)
+        float r_h = max(abs(nodes[m * KA].x), abs(nodes[m * KA + KA - 1].x)), r_t = 2.0;
+#elif defined(LOOKUP_FOOTPRINT)
+        float r_h = 2.0 * model_info[m].w, r_t = 2.0;
+#else
+        float r_h = 0.0, r_t = 1.0;
+#endif
 #ifdef BASELINE
         int L_lo = max(first_layer, int(first)), L_hi = min(first_layer + pass_count, int(first + count));
 #else
         int L_lo = int(first), L_hi = int(first + count);
 #endif
+        // the first and last layer that reach x: the lighting loop runs over those only
+        // (a loop whose lanes have all finished ends, where a skipped branch may still be
+        // executed under a mask, as on llvmpipe)
+        int L_first = L_hi, L_last = L_lo - 1;
         for (int L = L_lo; L < L_hi; ++L) {
+            if (reaches(L, x.xy, alpha, vec2(hu, hv), r_h, r_t)) {
+                L_first = min(L_first, L);
+                L_last = L;
+            }
+        }
+        for (int L = L_first; L <= L_last; ++L) {
+            if (!reaches(L, x.xy, alpha, vec2(hu, hv), r_h, r_t)) continue;
             vec4 px = layer_px[L];
             vec2 cc = layer_c[L].xy;
             vec3 cd = vec3(cc, zs) - x;
