@@ -60,7 +60,12 @@ What the plugin computes (Dr.Jit, vectorised; per-model constants are opaque):
   ray goes from (u, v, z_s) toward (s, t, z_s + d). Weight per channel:
   L_n,c·h_u h_v A·(Σa/a_n) for the exact model (times G(y, m) for the shift-invariant
   one, whose L̂·G carries the geometric term), so E[weight] = model.flux() (exact) and
-  the flux through any receiver is the model's. The sign rides on the weight.
+  the flux through any receiver is the model's. The sign rides on the weight. A particle
+  reads one record of 2·n_c float32 words at its slot (24 bytes for RGB, 8 for one
+  channel): the weights are K·L_n,c/Σ_c|L_n,c| (K = h_u h_v A·Σa; times G(y, m)/G_n for
+  the shift-invariant model), so a record holds the first n_c − 1 of those fractions
+  for the slot's measure and for its alias, the last channel's sign and a zero flag
+  riding in the alias word.
 * ``sample_wavelengths(si)`` returns L̂ at ``si.p`` toward ``si.wi`` (the particle
   tracer takes a directly visible emitter's radiance from it, DESIGN §11);
   ``sample_position`` is uniform by area on the rectangle (weight = area).
