@@ -859,7 +859,7 @@ class GLRenderer:
         """The camera-independent lighting uniforms (model frames, layer rectangles, basis
         nodes, shadow constants), built once per :meth:`_setup_shadow_matrices` (options
         or light pose change) instead of per frame and material."""
-        W2M, geo, info, shadow = [], [], [], []
+        W2M, geo, info, shadow, beam = [], [], [], [], []
         px, cc, nodes = [], [], []
         ka = self._options.nodes_per_axis
         first_shadow = 0
@@ -871,6 +871,15 @@ class GLRenderer:
             shadow.append([self._texel_angle[mi], first_shadow, 0, 0])
             first_shadow += self._layers[mi] * (ka * ka if self._options.shadows == "per_sample" else 1)
             p = g.pixels
+            # the beam hull (lighting_fs.glsl in_beam): the box of the centres c_ij on S and
+            # the box on M of every layer's texels [0, tex_size] widened by 2 texels (the
+            # shader's largest lookup reach r_t)
+            cu, cv = g.grid.centre(np.arange(g.grid.n_u)[:, None], np.arange(g.grid.n_v)[None, :])
+            beam.append([np.min(cu), np.min(cv), np.max(cu), np.max(cv)])
+            o = p.origins.reshape(-1, 2)
+            ps = np.array([p.pitch_s, p.pitch_t])
+            beam.append(np.concatenate([o.min(axis=0) - 2 * ps,
+                                        o.max(axis=0) + (np.asarray(self._tex_size) + 2) * ps]))
             for i in range(g.grid.n_u):
                 for j in range(g.grid.n_v):
                     s0, t0 = p.origins[i, j]
@@ -880,7 +889,7 @@ class GLRenderer:
             nodes.append(basis_nodes(m.basis, ka))
         f32 = lambda a: np.ascontiguousarray(a, np.float32)   # what _set uploads
         return {"world_to_model": f32(W2M), "model_geo": f32(geo),
-                "model_info": f32(info), "model_shadow": f32(shadow),
+                "model_info": f32(info), "model_shadow": f32(shadow), "model_beam": f32(beam),
                 "layer_px": f32(px), "layer_c": f32(cc),
                 "nodes": f32(np.concatenate(nodes)), "shadow_far": float(self._shadow_far),
                 "shadow_size": float(self._shadow_size),

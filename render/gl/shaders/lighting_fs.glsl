@@ -34,6 +34,8 @@ uniform mat4 world_to_model[N_MODELS];          // rigid
 uniform vec4 model_geo[N_MODELS];               // (z_s, d, h_u, h_v) [m]
 uniform vec4 model_info[N_MODELS];              // (first layer, layer count, kind (1 = shift-invariant), w_φ)
 uniform vec4 model_shadow[N_MODELS];            // (shadow texel angle [rad], first shadow layer, -, -)
+uniform vec4 model_beam[2 * N_MODELS];          // [2m]: box of the centres c_ij on S (u_lo, v_lo, u_hi, v_hi);
+                                                // [2m+1]: box on M of every layer's image + 2 texels [m]
 uniform vec4 layer_px[N_LAYERS];                // (s0, t0, 1/pitch_s, 1/pitch_t) of image ij on M
 uniform vec4 layer_c[N_LAYERS];                 // (u_c, v_c, -, -) measure centre c_ij on S
 uniform vec4 nodes[N_MODELS * KA];              // (ξ, Δξ, weight, -) in units of h
@@ -120,6 +122,19 @@ bool reaches(int L, vec2 xy, float alpha, vec2 h, float r_h, float r_t) {
 #endif
     ext += r_t;
     return !(any(lessThan(p + ext, vec2(0.0))) || any(greaterThan(p - ext, tex_size)));
+}
+
+// Whether x lies in model m's beam hull: some y of the centres' box widened by r_h·h on S
+// and some s of the images' box on M with s = (1 − α)·y + α·x (per axis: α·x within
+// s − (1 − α)·y's range). Every layer that reaches x (above) implies it: its lookups s'
+// = s(c_ij) + δ, |δ| ≤ |1 − α|·r_h·h, are such points with y = c_ij + δ/(1 − α).
+bool in_beam(int m, vec2 xy, float alpha, vec2 h, float r_h) {
+    vec4 bs = model_beam[2 * m] + vec4(-h, h) * r_h, bm = model_beam[2 * m + 1];
+    float oma = 1.0 - alpha;
+    vec2 a = oma * bs.xy, b = oma * bs.zw;
+    vec2 lo = bm.xy - max(a, b), hi = bm.zw - min(a, b);
+    vec2 ax = alpha * xy;
+    return all(greaterThanEqual(ax, lo)) && all(lessThanEqual(ax, hi));
 }
 
 // -- shadows -------------------------------------------------------------------------------
@@ -251,17 +266,11 @@ void main() {
 #else
         int L_lo = int(first), L_hi = int(first + count);
 #endif
-        // the first and last layer that reach x: the lighting loop runs over those only
-        // (a loop whose lanes have all finished ends, where a skipped branch may still be
-        // executed under a mask, as on llvmpipe)
-        int L_first = L_hi, L_last = L_lo - 1;
+        // outside the beam hull no layer reaches x: the layer loop gets no iterations (a
+        // loop ends once all its lanes have, where a skipped branch may still run under a
+        // mask, as on llvmpipe); inside it, the layers that do not reach x are skipped
+        if (!in_beam(m, x.xy, alpha, vec2(hu, hv), r_h)) L_hi = L_lo;
         for (int L = L_lo; L < L_hi; ++L) {
-            if (reaches(L, x.xy, alpha, vec2(hu, hv), r_h, r_t)) {
-                L_first = min(L_first, L);
-                L_last = L;
-            }
-        }
-        for (int L = L_first; L <= L_last; ++L) {
             if (!reaches(L, x.xy, alpha, vec2(hu, hv), r_h, r_t)) continue;
             vec4 px = layer_px[L];
             vec2 cc = layer_c[L].xy;
