@@ -13,7 +13,14 @@ llvmpipe); medians over the frames after one warm-up frame (shader compilation).
 Models are synthetic, of the stated sizes (64² cells per measure, a projector-like
 geometry: z_s = 2 cm, d = 88 cm, h = 1 cm).
 
-    .venv/bin/python bench/bench_gl.py [-o bench/results/gl.json] [--quick]
+First, the lighting pass against its floor (FloorPass: a bare full-screen shader with one
+measure-array tap and one shadow-array compare per measure per pixel, the texture formats and
+sizes of the renderer's options) at 25 measures, 512², room.toml, in the same process:
+lighting / floor for the viewer default and K = 16 / centre. The renderer only works where
+a measure's lookups reach a fragment (lighting_fs.glsl's beam hull), so its ratio to the
+floor falls with the lit fraction of the frame (about 10 % here).
+
+    .venv/bin/python bench/bench_gl.py [-o bench/results/gl.json] [--quick] [--floor-only]
 """
 from __future__ import annotations
 
