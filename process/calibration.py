@@ -39,9 +39,14 @@ import numpy as np
 
 from nearfield.errors import ConfigError, FormatError, NumericalError
 
+
+class MarkersNotFound(FormatError):
+    """A registration shot in which too few of the screen's markers are detected (bad input:
+    exit 2); :mod:`.setup_b` retries such a shot upsampled before giving up."""
+
 from .targets import BOARD_KEYS, board_from_description, calibrate_charuco, detect_markers
 
-__all__ = ["MergeResult", "merge_brackets", "WEIGHTINGS", "exposure_rate", "hat_weights", "calibrate_response",
+__all__ = ["MarkersNotFound", "MergeResult", "merge_brackets", "WEIGHTINGS", "exposure_rate", "hat_weights", "calibrate_response",
            "RESPONSE_METHODS", "ResponseFit", "fit_response", "response_residual", "scale_to",
            "intrinsics_from_charuco", "screen_homography", "undistort_pixels", "flat_field",
            "BOARD_KEYS"]
@@ -838,7 +843,7 @@ def screen_homography(image, markers: Mapping, dictionary: str = "DICT_4X4_50", 
     ids = sorted(set(found) & set(table))
     need = max(1, int(min_markers))
     if len(ids) < need:
-        raise FormatError(f"{source}: found {len(ids)} of the {len(table)} registration markers "
+        raise MarkersNotFound(f"{source}: found {len(ids)} of the {len(table)} registration markers "
                              f"{sorted(table)} (detected ids {sorted(found)}); need ≥ {need}")
     src = np.concatenate([table[i] for i in ids])
     dst = undistort_pixels(np.concatenate([found[i] for i in ids]), K, d, source=source)

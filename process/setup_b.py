@@ -32,11 +32,11 @@ import numpy as np
 from nearfield import io
 from nearfield.camera import SensorResponse
 from nearfield.dataset import Dataset, ImageEntry
-from nearfield.errors import ConfigError, FormatError, NumericalError
+from nearfield.errors import ConfigError, FormatError
 from nearfield.modelfile import table
 from nearfield.schema import Reader
 
-from .calibration import (RESPONSE_METHODS, exposure_rate, fit_response, flat_field,
+from .calibration import (RESPONSE_METHODS, MarkersNotFound, exposure_rate, fit_response, flat_field,
                           intrinsics_from_charuco, merge_brackets, response_residual, scale_to,
                           screen_homography)
 from .resample import CellResampler, cells_of
@@ -91,7 +91,7 @@ def _homography(img, markers, dictionary, K, dist, source):
     image upsampled ×2 (pixel centres: x_up = 2x + ½), then mapped back."""
     try:
         return screen_homography(img, markers, dictionary, K, dist, source=source)
-    except NumericalError:
+    except MarkersNotFound:
         import cv2
         up = cv2.resize(img, None, fx=2, fy=2, interpolation=cv2.INTER_CUBIC)
         S = np.array([[2.0, 0.0, 0.5], [0.0, 2.0, 0.5], [0.0, 0.0, 1.0]])
