@@ -22,6 +22,9 @@
 // a box of width w_φ·h·|1−α| (w_φ = √(12·Var φ), the box with φ's variance; 1.22 for the
 // bell): exact box average while it is ≤ 1 texel, trilinear mip level log2(width) beyond.
 // Signed coefficients are summed as they are (no clamping before the sum).
+// Work is skipped only where it adds exactly 0: outside a model's beam hull (in_beam) the
+// layer loop is empty, and a layer whose lookups all fall outside its image (reaches) is
+// passed over (tests/render/test_gl_beam.py: images equal bit for bit).
 
 in vec3 v_pos;
 in vec3 v_nrm;
