@@ -12,23 +12,13 @@ from __future__ import annotations
 
 import argparse
 import sys
-import time
 from pathlib import Path
 
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from bench_gl import synthetic_model  # noqa: E402
-from figures import write_figures  # noqa: E402
-
-
-def _timed(fn, repeat: int = 3):
-    best, out = float("inf"), None
-    for _ in range(repeat):
-        t = time.perf_counter()
-        out = fn()
-        best = min(best, time.perf_counter() - t)
-    return best, out
+from figures import best_time, write_figures  # noqa: E402
 
 
 def dense_far_field(model, directions) -> np.ndarray:
@@ -58,9 +48,9 @@ def dense_far_field(model, directions) -> np.ndarray:
 def bench_model(name: str, m, dirs) -> dict:
     from nearfield.photometry import candela_grid, ies_text
     m.far_field(dirs[:1])                                   # first call: imports, caches
-    t_new, a = _timed(lambda: m.far_field(dirs))
-    t_old, b = _timed(lambda: dense_far_field(m, dirs), repeat=1)
-    t_ies, _ = _timed(lambda: ies_text(candela_grid(m)))
+    t_new, a = best_time(lambda: m.far_field(dirs))
+    t_old, b = best_time(lambda: dense_far_field(m, dirs), repeat=1)
+    t_ies, _ = best_time(lambda: ies_text(candela_grid(m)))
     diff = float(np.abs(a - b).max() / np.abs(b).max())
     g, p = m.geometry.grid, m.geometry.pixels
     print(f"{name}: {g.n_u}×{g.n_v} measures of {p.n_s}×{p.n_t} cells, "

@@ -17,23 +17,13 @@ from __future__ import annotations
 
 import argparse
 import sys
-import time
 from pathlib import Path
 
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from bench_gl import synthetic_model  # noqa: E402
-from figures import write_figures  # noqa: E402
-
-
-def _timed(fn, repeat: int):
-    best, out = float("inf"), None
-    for _ in range(repeat):
-        t = time.perf_counter()
-        out = fn()
-        best = min(best, time.perf_counter() - t)
-    return best, out
+from figures import best_time, write_figures  # noqa: E402
 
 
 def cases(model, n_points: int, seed: int = 0):
@@ -59,8 +49,8 @@ def bench_model(name: str, model, n_points: int, repeat_dense: int = 1) -> dict:
     model.irradiance(np.array([0.0, 0.0, 1.0]), np.array([0.0, 0.0, -1.0]))   # first call: imports, caches
     rows = {}
     for case, m, x, n in cases(model, n_points):
-        t_new, a = _timed(lambda: m.irradiance(x, n), repeat=3)
-        t_old, b = _timed(lambda: m._irradiance_dense(x, n), repeat=repeat_dense)
+        t_new, a = best_time(lambda: m.irradiance(x, n), repeat=3)
+        t_old, b = best_time(lambda: m._irradiance_dense(x, n), repeat=repeat_dense)
         diff = float(np.abs(a - b).max() / max(float(np.abs(b).max()), 1e-300))
         print(f"  {case:24s} banded {t_new:7.3f} s   dense {t_old:7.3f} s   ratio {t_old / t_new:5.1f}×   "
               f"max relative difference {diff:.1e}")
