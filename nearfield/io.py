@@ -33,7 +33,7 @@ def _umask() -> int:
 __all__ = ["atomic_path", "atomic_dir", "write_json", "read_json", "write_image", "read_image",
            "read_image_metadata", "read_image_and_attributes", "read_image_and_channels", "check_finite", "check_content_type", "remove_stale_temporaries",
            "fsync_path", "sha256_file", "RAW_SUFFIXES", "is_raw", "RawImage", "read_raw", "CameraMetadata",
-           "camera_metadata", "ISO_ATTRIBUTES"]
+           "camera_metadata", "read_camera_image", "ISO_ATTRIBUTES"]
 
 
 #: Temporary names: ``.<name>.<pid>.<random>.tmp<suffix>``. The writer's process id makes a
@@ -483,8 +483,8 @@ def read_image(path, *, dtype=None) -> np.ndarray:
 
 
 def read_image_and_attributes(path, names, *, dtype=None) -> tuple[np.ndarray, dict[str, str]]:
-    """:func:`read_image`, plus the header attributes ``names`` that the file has (one
-    opening of the file for both)."""
+    """:func:`read_image`, plus the header attributes ``names`` that the file has (None:
+    all of them; one opening of the file for both)."""
     path = Path(path)
     if not path.is_file():
         raise FormatError(f"{path}: file not found")
@@ -500,7 +500,7 @@ def read_image_and_attributes(path, names, *, dtype=None) -> tuple[np.ndarray, d
                               f"{spec.nchannels} values)")
         fmt = oiio.UNKNOWN if dtype is None else {np.float32: oiio.FLOAT, np.uint16: oiio.UINT16,
                                                   np.uint8: oiio.UINT8, np.float16: oiio.HALF}[dtype]
-        attrs = _attributes(spec, path, names) if names else {}
+        attrs = _attributes(spec, path, names) if names is None or names else {}
         data = inp.read_image(fmt)
         err = _oiio_error(oiio, inp)
     finally:
@@ -882,7 +882,7 @@ def camera_metadata(path) -> CameraMetadata:
     if not path.is_file():
         raise FormatError(f"{path}: file not found")
     if is_raw(path):
-        return _raw_metadata(path)
+        return _raw_metadata(path, _decode_raw(path, True))
     inp = _open_input(path)
     try:
         spec = inp.spec()
@@ -890,6 +890,27 @@ def camera_metadata(path) -> CameraMetadata:
         fmt = str(spec.format)
     finally:
         inp.close()
+    return _metadata_of(path, attrs, fmt)
+
+
+def read_camera_image(path) -> tuple[np.ndarray, CameraMetadata]:
+    """(:func:`read_image`, :func:`camera_metadata`) of a photograph from one reading and, for
+    camera RAW, one decoding of the file: what ``dataset init`` needs of every capture."""
+    path = Path(path)
+    if not path.is_file():
+        raise FormatError(f"{path}: file not found")
+    if is_raw(path):
+        d = _decode_raw(path, False)
+        return d.counts, _raw_metadata(path, d)
+    pixels, attrs = read_image_and_attributes(path, None)
+    fmt = {np.dtype(v): k for k, v in _NUMPY_OF_OIIO.items()}.get(pixels.dtype)
+    if fmt is None:
+        raise FormatError(f"{path}: pixel type {pixels.dtype} is not one this project reads")
+    return pixels, _metadata_of(path, attrs, fmt)
+
+
+def _metadata_of(path: Path, attrs: dict, fmt: str) -> CameraMetadata:
+    """CameraMetadata of an OpenImageIO file from its header attributes and pixel type."""
     dtype = _NUMPY_OF_OIIO.get(fmt)
     if dtype is None:
         raise FormatError(f"{path}: pixel type {fmt!r} is not one this project reads")
@@ -903,8 +924,9 @@ def camera_metadata(path) -> CameraMetadata:
                           make=_text(attrs.get("Make")), model=_text(attrs.get("Model")))
 
 
-def _raw_metadata(path: Path) -> CameraMetadata:
-    d = _decode_raw(path, True)
+def _raw_metadata(path: Path, d: _Decoded) -> CameraMetadata:
+    """CameraMetadata of a RAW file from its decoding ``d`` (levels, exposure, ISO) and its TIFF
+    container's header (Make, Model, what LibRaw did not find)."""
     header = _tiff_container_header(path)
     # the counts read_image returns hold the common black black0; the colour with the highest
     # black saturates first, at white − (its excess over black0)

@@ -81,10 +81,9 @@ def _inspect(c: Capture, captures: Path, dest: str) -> _Shot:
     where = _where(c, captures)
     if not c.path.is_file():
         raise ConfigError(f"{where}: file not found: {c.path}")
-    meta = io.camera_metadata(c.path)
+    img, meta = io.read_camera_image(c.path)
     exposure = _agree(where, "exposure", c.exposure, meta.exposure_s)
     _agree(where, "gain (ISO)", c.gain, meta.iso)
-    img = io.read_image(c.path)
     return _Shot(c, dest, exposure, img.dtype, img.shape, meta.white_level, meta.black_level)
 
 

@@ -41,6 +41,9 @@ def test_exposure_and_iso_written_by_write_image_read_back(tmp_path, suffix, dty
         assert m.bits_per_sample == np.dtype(dtype).itemsize * 8
         assert m.black_level == 0.0
         assert m.white_level == (float(np.iinfo(dtype).max) if np.dtype(dtype).kind == "u" else None)
+        img, meta = io.read_camera_image(f)          # one reading for both (dataset init)
+        assert meta == m and img.dtype == np.dtype(dtype)
+        np.testing.assert_array_equal(img, io.read_image(f))
 
 
 def test_files_without_camera_settings_say_none(tmp_path):

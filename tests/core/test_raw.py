@@ -169,6 +169,10 @@ def test_per_channel_black_levels_are_subtracted_site_by_site(tmp_path):
     m = io.camera_metadata(f)
     assert m.black_level == 500.0 and m.white_level == 65535.0 - 30.0
     np.testing.assert_array_equal(io.read_image(f).astype(np.float64) - m.black_level, raw.pixels)
+    # one decoding for both (dataset init): the same pixels and the same metadata
+    img, meta = io.read_camera_image(f)
+    np.testing.assert_array_equal(img, io.read_image(f))
+    assert img.dtype == np.uint16 and meta == m
 
 
 def test_every_image_reader_reads_raw(tmp_path):
