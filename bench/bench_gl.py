@@ -82,7 +82,7 @@ class FloorPass:
     (float32 / float16 RGBA, or RGBA8 for srgbe; linear or nearest) and ``n_layers``
     shadow layers of ``options.shadow_size``² 24-bit depth with the renderer's filter
     (linear for pcf, nearest for hard), one tap of each per layer per pixel of a
-    ``size`` RGBA32F frame (issue 17's floor of the algorithm)."""
+    ``size`` RGBA32F frame: the least any renderer of this algorithm can cost here."""
 
     def __init__(self, ctx, options, n_layers: int, tex_size, size):
         import moderngl

@@ -215,26 +215,30 @@ def test_malformed_refused(tmp_path, good, case, edit, message):
     assert "\n" not in text and text.startswith(str(p))
 
 
-def test_malformed_text_refused(tmp_path):
+MALFORMED_TEXT = [
+    (b"header line\n1 2 3 0 0 1 0.5\n1 2 3 0 0 1\n", "line 3: 6 numbers, the first ray line has 7"),
+    (b"lt_rdf_version: 2.0\nlt_length_units: parsecs\nlt_startofdata\n0 0 0 0 0 1 1\nlt_endofdata\n",
+     "lt_length_units 'parsecs'"),
+    (b"lt_rdf_version: 2.0\nlt_startofdata\n0 0 0 0 0 1 1\n", "without lt_endofdata"),
+    (b"0 0 0 0 0 1 -1\n", "ray 0: negative radiant flux"),
+    (("ThreeRays_PowerOnly.1.ray", 3), "no LTRFEND end mark"),
+    (("ThreeRays_Wavelength_ZMX.ray", 4), "header says 3 rays × 8 columns = 96 bytes .* holds 92"),
+]
+
+
+@pytest.mark.parametrize("content, message", MALFORMED_TEXT)
+def test_malformed_text_refused(tmp_path, content, message):
+    """Text and binary tool-set formats, each broken one way (a sample cut short by n bytes)."""
     p = tmp_path / "rays.txt"
-    p.write_text("header line\n1 2 3 0 0 1 0.5\n1 2 3 0 0 1\n")
-    with pytest.raises(FormatError, match="line 3: 6 numbers, the first ray line has 7"):
+    if isinstance(content, tuple):
+        name, cut = content
+        content = (DATA / name).read_bytes()[:-cut]
+    p.write_bytes(content)
+    with pytest.raises(FormatError, match=message):
         read_ray_file(p)
-    p.write_text("lt_rdf_version: 2.0\nlt_length_units: parsecs\nlt_startofdata\n0 0 0 0 0 1 1\nlt_endofdata\n")
-    with pytest.raises(FormatError, match="lt_length_units 'parsecs'"):
-        read_ray_file(p)
-    p.write_text("lt_rdf_version: 2.0\nlt_startofdata\n0 0 0 0 0 1 1\n")
-    with pytest.raises(FormatError, match="without lt_endofdata"):
-        read_ray_file(p)
-    p.write_text("0 0 0 0 0 1 -1\n")
-    with pytest.raises(FormatError, match="ray 0: negative radiant flux"):
-        read_ray_file(p)
-    p.write_bytes((DATA / "ThreeRays_PowerOnly.1.ray").read_bytes()[:-3])
-    with pytest.raises(FormatError, match="no LTRFEND end mark"):
-        read_ray_file(p)
-    p.write_bytes((DATA / "ThreeRays_Wavelength_ZMX.ray").read_bytes()[:-4])
-    with pytest.raises(FormatError, match="header says 3 rays × 8 columns = 96 bytes .* holds 92"):
-        read_ray_file(p)
+
+
+def test_missing_ray_file_refused(tmp_path):
     with pytest.raises(FormatError, match="no such ray file"):
         read_ray_file(tmp_path / "missing.tm25ray")
 
