@@ -13,8 +13,8 @@ Pass structure of the seed, on the same shaders and scene data as :class:`GLRend
   (hard shadows).
 
 Options other than ``shadow_size`` and ``supersample`` are fixed to that configuration
-(``lookup=centre, filtering=nearest, storage=srgbe, shadows=hard``); the image equals the
-one-pass renderer's with those options up to float summation order.
+(``lookup=centre, filtering=nearest, storage=srgbe, shadows=hard``, no lightmap cache); the
+image equals the one-pass renderer's with those options up to float summation order.
 """
 from __future__ import annotations
 
@@ -26,7 +26,7 @@ from .renderer import GLOptions, GLRenderer, compose_shader
 __all__ = ["SeedBaselineRenderer", "SEED_OPTIONS"]
 
 #: the options the seed's algorithm corresponds to
-SEED_OPTIONS = dict(lookup="centre", filtering="nearest", storage="srgbe", shadows="hard")
+SEED_OPTIONS = dict(lookup="centre", filtering="nearest", storage="srgbe", shadows="hard", cache="none")
 
 
 class SeedBaselineRenderer(GLRenderer):

@@ -33,7 +33,8 @@ from nearfield.modelfile import float16_scale
 from nearfield.render.scene import Camera, Scene
 from nearfield.srgbe import encode
 
-from .context import RawGL, check_framebuffer_size
+from .context import RawGL, check_framebuffer_size, gl_size_limit
+from .lightmap import BAKE_FORMAT, FRAME_FORMAT, build_atlas
 from .meshes import VERTEX_FORMAT, plastic_rows, scene_batches, with_black
 
 __all__ = ["GLOptions", "OPTION_CHOICES", "FrameTimings", "GLRenderer", "camera_matrices",
@@ -48,6 +49,8 @@ OPTION_CHOICES: dict[str, tuple] = {
     "storage": ("float32", "float16", "srgbe"),
     "shadow_size": (256, 512, 1024, 2048),
     "supersample": (1, 2, 3, 4, 6, 8),
+    "cache": ("auto", "none", "lightmap"),
+    "lightmap_texel": (10, 2, 5, 20, 50, 100),
 }
 
 #: shadow-pass strategies into the one depth texture array: "per_layer" (one draw per layer,
@@ -89,6 +92,16 @@ class GLOptions:
     """Shadow map side [texels]."""
     supersample: int = 1
     """Sub-pixels per pixel side (box-averaged, like Mitsuba's box filter)."""
+    cache: str = "auto"
+    """``lightmap``: the diffuse surfaces' outgoing radiance is computed once into a
+    world-space atlas (:mod:`.lightmap`: both sides of every point, the same shader) and each
+    frame looks it up bilinearly, so frames that only move the camera skip the light's work;
+    recomputed when a light pose or another option changes; glossy and rough-plastic
+    surfaces are shaded per pixel. ``none``: every frame shades every pixel. ``auto``:
+    ``lightmap`` in the viewer, ``none`` elsewhere (``render --backend gl``)."""
+    lightmap_texel: int = 10
+    """Largest lightmap sample spacing on a surface [mm] (coarser when the scene's atlas would
+    exceed :data:`.lightmap.LIGHTMAP_TEXELS`; :attr:`GLRenderer.lightmap_texel` says)."""
 
     def __post_init__(self):
         for f in fields(self):
@@ -136,10 +149,12 @@ class GLOptions:
 @dataclass
 class FrameTimings:
     """Wall-clock milliseconds of one frame, each pass timed after ``ctx.finish()`` (GPU
-    timer queries under-report on llvmpipe); ``shadow_ms`` is 0 when the maps were reused."""
+    timer queries under-report on llvmpipe); ``shadow_ms`` is 0 when the maps were reused,
+    ``bake_ms`` (the lightmap, ``cache="lightmap"``) 0 when it was."""
     shadow_ms: float
     lighting_ms: float
     total_ms: float
+    bake_ms: float = 0.0
 
 
 def shader_source(name: str) -> str:
@@ -326,11 +341,12 @@ def _frustum(l, r, b, t, n, f) -> np.ndarray:
     return P
 
 
-def vertex_attributes(prog, vbo):
-    """(vbo, format, names…) for :data:`VERTEX_FORMAT`, skipping (padding over) the
-    attributes the compiler dropped from ``prog``."""
+def vertex_attributes(prog, vbo, layout: str = VERTEX_FORMAT, attributes=("in_pos", "in_nrm", "in_rgb", "in_par")):
+    """(vbo, format, names…) for the vertex ``layout`` (default :data:`VERTEX_FORMAT`) with
+    the attribute names ``attributes``, skipping (padding over) those the compiler dropped
+    from ``prog``."""
     fmt, names = [], []
-    for f, name in zip(VERTEX_FORMAT.split(), ("in_pos", "in_nrm", "in_rgb", "in_par")):
+    for f, name in zip(layout.split(), attributes):
         if name in prog:
             fmt.append(f)
             names.append(name)
@@ -392,6 +408,12 @@ class GLRenderer:
         self._fb_size = None
         #: shadow passes rendered so far (a pass is skipped when nothing moved)
         self.shadow_passes = 0
+        #: lightmap bakes so far (``cache="lightmap"``: one per light / option change)
+        self.lightmap_bakes = 0
+        self._atlas = None
+        self._atlas_texel = None       # the texel [m] the atlas was built for
+        self._bake_key = None
+        self._lightmap_dirty = True
         self._setup()
 
     # -- public -------------------------------------------------------------------------
@@ -417,11 +439,32 @@ class GLRenderer:
         self._poses[index] = M
         self._build_emitter_quads()
         self._shadow_dirty = True
+        self._lightmap_dirty = True
         self._setup_shadow_matrices()
 
     def invalidate_shadows(self) -> None:
         """Re-render the shadow maps on the next frame (benchmarks time every pass)."""
         self._shadow_dirty = True
+
+    def invalidate_cache(self) -> None:
+        """Recompute the lightmap (``cache="lightmap"``) on the next frame, as a light move
+        would (benchmarks and tests: the recomputed frame equals the cached one)."""
+        self._lightmap_dirty = True
+
+    @property
+    def cache_enabled(self) -> bool:
+        """Whether frames look the diffuse surfaces up in the lightmap."""
+        return self._options.cache == "lightmap" and self._atlas is not None
+
+    @property
+    def lightmap_texel(self) -> float | None:
+        """The lightmap's sample spacing bound [m] (None without the cache)."""
+        return self._atlas.texel if self.cache_enabled else None
+
+    @property
+    def lightmap_size(self) -> tuple[int, int] | None:
+        """(width, height) texels of each lightmap side (None without the cache)."""
+        return self._atlas.size if self.cache_enabled else None
 
     def light_pose(self, index: int) -> np.ndarray:
         return self._poses[index].copy()
@@ -438,7 +481,7 @@ class GLRenderer:
     @property
     def color_texture(self):
         """RGBA32F linear radiance of the last frame (GL orientation: row 0 at the bottom)."""
-        return self._res["color"]
+        return self._res["color"] if "color" in self._res else self._res["hires"]
 
     @property
     def triangle_count(self) -> int:
@@ -466,17 +509,29 @@ class GLRenderer:
             ctx.finish()
             shadow_ms = (time.perf_counter() - t0) * 1e3
         self._shadow_dirty = False
+        bake_ms = 0.0
+        cached = self.cache_enabled
+        if cached and self._lightmap_dirty:
+            tb = time.perf_counter()
+            self._bake()
+            ctx.finish()
+            bake_ms = (time.perf_counter() - tb) * 1e3
+            self._lightmap_dirty = False
         t1 = time.perf_counter()
-        self._lighting_pass()
-        self._resolve()
+        if cached:
+            self._cached_lighting_pass()
+        else:
+            self._lighting_pass()
+        if self._options.supersample > 1:
+            self._resolve()
         ctx.finish()
         t2 = time.perf_counter()
-        return FrameTimings(shadow_ms, (t2 - t1) * 1e3, (t2 - t0) * 1e3)
+        return FrameTimings(shadow_ms, (t2 - t1) * 1e3, (t2 - t0) * 1e3, bake_ms)
 
     def image(self) -> np.ndarray:
         """(H, W, 3) float32 linear radiance of the last frame, row 0 at the top."""
         c = self._camera
-        raw = self._res["color"].read(alignment=1)
+        raw = self.color_texture.read(alignment=1)
         a = np.frombuffer(raw, np.float32).reshape(c.height, c.width, 4)
         return np.ascontiguousarray(a[::-1, :, :3])
 
@@ -508,9 +563,10 @@ class GLRenderer:
             elif obj is not None and hasattr(obj, "release"):
                 obj.release()
         self._res.clear()
-        for obj in list(self._res_geo.values()) + list(self._scene_vbos.values()):
+        for obj in list(self._res_geo.values()) + list(self._scene_vbos.values()) + [self._emitter_vbo]:
             obj.release()
-        self._res_geo, self._scene_vbos = {}, {}
+        self._res_geo, self._scene_vbos, self._emitter_vbo = {}, {}, None
+        self._atlas = None
 
     # -- set-up --------------------------------------------------------------------------
     def _build_geometry(self):
@@ -548,6 +604,10 @@ class GLRenderer:
         for b in old.values():
             b.release()
         self._scene_vbos = {k: ctx.buffer(np.ascontiguousarray(b.vertices).tobytes()) for k, b in self._batches.items()}
+        # the S rectangles alone (black, per pixel with the cache: they move with the light)
+        if getattr(self, "_emitter_vbo", None) is not None:
+            self._emitter_vbo.release()
+        self._emitter_vbo = ctx.buffer(np.ascontiguousarray(with_black({}, quads)["diffuse"].vertices).tobytes())
         self._res_vaos_dirty = True
 
     def _setup(self):
@@ -563,12 +623,130 @@ class GLRenderer:
             self._alloc_shadows()
             self._shadow_key = sh_key
             self._shadow_dirty = True
-        prog_key = o
+        # the programs depend on the #defines only (the cache options are none)
+        prog_key = tuple(sorted(o.defines().items()))
         if prog_key != self._prog_key:
             self._compile()
             self._prog_key = prog_key
         self._setup_shadow_matrices()
         self._alloc_framebuffers()
+        if o.cache == "lightmap":
+            self._setup_lightmap()
+
+    # -- the lightmap (cache="lightmap", render/gl/lightmap.py) ----------------------------------
+    def _setup_lightmap(self):
+        """Atlas (per texel size), its bake and frame programs (per lighting #defines), and
+        whether the baked contents still hold (same #defines, texel and light poses)."""
+        ctx = self.ctx
+        texel = self._options.lightmap_texel * 1e-3
+        if texel != self._atlas_texel:
+            self._release_lightmap()
+            diffuse = self._object_batches.get("diffuse")
+            self._atlas_texel = texel
+            if diffuse is None:           # nothing diffuse to cache: every surface per pixel
+                self._atlas = None
+                return
+            atlas = build_atlas(diffuse.vertices, texel, gl_size_limit(ctx))
+            import moderngl
+            front, back = (ctx.texture(atlas.size, 4, dtype="f4") for _ in range(2))
+            for t in (front, back):
+                t.filter = (moderngl.LINEAR, moderngl.LINEAR)
+                t.repeat_x = t.repeat_y = False
+            self._res["lm_front"], self._res["lm_back"] = front, back
+            self._res["lm_fbo"] = ctx.framebuffer([front, back])
+            self._res["lm_bake_vbo"] = ctx.buffer(atlas.bake.tobytes())
+            self._res["lm_frame_vbo"] = ctx.buffer(atlas.frame.tobytes())
+            prog = ctx.program(vertex_shader=compose_shader("lightmap_vs.glsl", {}),
+                               fragment_shader=compose_shader("lightmap_fs.glsl", {}))
+            self._res["lm_frame_prog"] = prog
+            self._res["lm_frame_vao"] = ctx.vertex_array(prog, [(self._res["lm_frame_vbo"], FRAME_FORMAT,
+                                                                 "in_pos", "in_nrm", "in_lm")])
+            self._atlas = atlas
+            self._bake_key = None
+        if self._atlas is None:
+            return
+        defines = self._lighting_defines("diffuse")
+        defines.pop("SUPERSAMPLE")        # the bake's texels have no sub-pixels
+        key = (tuple(sorted(defines.items())), texel)
+        if key != self._bake_key:
+            for k in ("lm_bake_vao", "lm_bake_prog"):
+                v = self._res.pop(k, None)
+                if v is not None:
+                    v.release()
+            defines["BAKE"] = "1"
+            prog = ctx.program(vertex_shader=compose_shader("lightmap_bake_vs.glsl", {}),
+                               fragment_shader=compose_shader("lighting_fs.glsl", defines))
+            names = ("in_uv", "in_xy", "in_p0", "in_e1", "in_e2", "in_n0", "in_n1", "in_n2", "in_kind",
+                     "in_rgb", "in_par")
+            self._res["lm_bake_prog"] = prog
+            self._res["lm_bake_vao"] = ctx.vertex_array(
+                prog, [vertex_attributes(prog, self._res["lm_bake_vbo"], BAKE_FORMAT, names)])
+            self._bake_key = key
+            self._lightmap_dirty = True
+
+    def _release_lightmap(self):
+        for k in ("lm_bake_vao", "lm_bake_prog", "lm_frame_vao", "lm_frame_prog", "lm_fbo", "lm_front",
+                  "lm_back", "lm_bake_vbo", "lm_frame_vbo"):
+            v = self._res.pop(k, None)
+            if v is not None:
+                v.release()
+        self._atlas = None
+        self._atlas_texel = None
+        self._bake_key = None
+        self._lightmap_dirty = True
+
+    def _bake(self):
+        """The lighting shader at every atlas texel, both sides (two colour attachments)."""
+        import moderngl
+        ctx = self.ctx
+        fbo = self._res["lm_fbo"]
+        fbo.use()
+        ctx.viewport = (0, 0) + fbo.size
+        ctx.disable(moderngl.DEPTH_TEST | moderngl.BLEND | moderngl.CULL_FACE)
+        fbo.clear(0.0, 0.0, 0.0, 0.0)
+        self._bind_lighting_textures()
+        vao = self._res["lm_bake_vao"]
+        self._common_uniforms(vao.program)
+        vao.render(moderngl.TRIANGLES)
+        self._res["sampler"].clear(0)
+        self.lightmap_bakes += 1
+
+    def _cached_lighting_pass(self):
+        """Lightmapped diffuse surfaces (one bilinear tap, depth written), then the surfaces
+        shaded per pixel — glossy, rough plastic, the models' S rectangles — with their own
+        depth pre-pass, so the lighting shader runs once per visible sub-pixel of them."""
+        import moderngl
+        ctx = self.ctx
+        if self._res_vaos_dirty:
+            self._make_vaos()
+        fbo = self._res["hires_fbo"]
+        fbo.use()
+        ctx.viewport = (0, 0) + fbo.size
+        ctx.enable(moderngl.DEPTH_TEST)
+        ctx.disable(moderngl.BLEND | moderngl.CULL_FACE)
+        ctx.depth_func = "<"
+        fbo.clear(0.0, 0.0, 0.0, 0.0, depth=1.0)
+        vp = self._view_proj()
+        lm = self._res["lm_frame_vao"]
+        self._set(lm.program, "view_proj", vp)
+        self._set(lm.program, "cam_pos", tuple(float(x) for x in self._camera.position))
+        self._res["lm_front"].use(7)
+        self._res["lm_back"].use(8)
+        lm.render(moderngl.TRIANGLES)
+        per_pixel = [(self._res["vaos"][m], self._res["depth_vaos"][m]) for m in self._res["vaos"] if m != "diffuse"]
+        per_pixel.append((self._res["emitter_vaos"]["shade"], self._res["emitter_vaos"]["depth"]))
+        fbo.color_mask = (False, False, False, False)
+        for _, dv in per_pixel:
+            self._set(dv.program, "view_proj", vp)
+            dv.render(moderngl.TRIANGLES)
+        fbo.color_mask = (True, True, True, True)
+        fbo.depth_mask = False
+        ctx.depth_func = "<="
+        self._bind_lighting_textures()
+        for vao, _ in per_pixel:
+            self._common_uniforms(vao.program)
+            vao.render(moderngl.TRIANGLES)
+        self._end_lighting(fbo)
 
     def _layer_images(self, model: LightFieldModel, shift_invariant: bool) -> np.ndarray:
         c = model.to_shift_invariant().coefficients if shift_invariant else model.coefficients
@@ -791,7 +969,7 @@ class GLRenderer:
 
     def _make_vaos(self):
         ctx = self.ctx
-        for key in ("vaos", "depth_vaos"):
+        for key in ("vaos", "depth_vaos", "emitter_vaos"):
             for v in (self._res.pop(key, None) or {}).values():
                 v.release()
         self._res["vaos"] = {mat: ctx.vertex_array(p, [vertex_attributes(p, self._scene_vbos[mat])])
@@ -799,6 +977,10 @@ class GLRenderer:
         dp = self._res["depth_prog"]
         self._res["depth_vaos"] = {mat: ctx.vertex_array(dp, [vertex_attributes(dp, vbo)])
                                    for mat, vbo in self._scene_vbos.items()}
+        # the S rectangles alone, diffuse (black): the cached pass shades them per pixel
+        p = self._res["progs"]["diffuse"]
+        self._res["emitter_vaos"] = {"shade": ctx.vertex_array(p, [vertex_attributes(p, self._emitter_vbo)]),
+                                     "depth": ctx.vertex_array(dp, [vertex_attributes(dp, self._emitter_vbo)])}
         self._res_vaos_dirty = False
 
     def _alloc_framebuffers(self):
@@ -821,9 +1003,10 @@ class GLRenderer:
             self._res["hires"].filter = (self._nearest(), self._nearest())
             self._res["depth"] = ctx.depth_renderbuffer(hi)
             self._res["hires_fbo"] = ctx.framebuffer([self._res["hires"]], self._res["depth"])
-            self._res["color"] = ctx.texture((c.width, c.height), 4, dtype="f4")
-            self._res["color"].filter = (self._nearest(), self._nearest())
-            self._res["color_fbo"] = ctx.framebuffer([self._res["color"]])
+            if ss > 1:      # at one sub-pixel the box resolve is the identity: no copy
+                self._res["color"] = ctx.texture((c.width, c.height), 4, dtype="f4")
+                self._res["color"].filter = (self._nearest(), self._nearest())
+                self._res["color_fbo"] = ctx.framebuffer([self._res["color"]])
         except Exception as e:      # moderngl.Error: the driver could not allocate it
             for k in ("hires_fbo", "hires", "depth", "color_fbo", "color"):
                 v = self._res.pop(k, None)

@@ -226,6 +226,7 @@ class Viewer:
         if renderer not in ("onepass", "baseline"):
             raise ConfigError(f"view: renderer must be onepass or baseline, got {renderer!r}")
         self.renderer_kind = renderer
+        self.options = self._resolve_cache(self.options)
         cam = scene.camera
         if size is None:
             size = (640, max(1, round(640 * cam.height / cam.width)))
@@ -264,6 +265,7 @@ class Viewer:
         self._browser_tex = None
         self._browser_ref = None
         self._last_shadow_ms = 0.0
+        self._last_bake_ms = 0.0
         #: render every frame (benchmarks, headless) or only when something changed (the
         #: window's default: the GUI stays responsive on a slow GL)
         self.continuous = self.headless
@@ -472,8 +474,15 @@ class Viewer:
         """:func:`~.orbit.move_light` on light ``index`` (translate, yaw, pitch)."""
         self.set_light_pose(index, move_light(self.poses[index], **kw))
 
+    def _resolve_cache(self, options):
+        """``cache="auto"`` is the lightmap here (orbiting reuses the light's work; the
+        seed's baseline has no cache)."""
+        if options.cache == "auto" and self.renderer_kind == "onepass":
+            return dataclasses.replace(options, cache="lightmap")
+        return options
+
     def set_options(self, options) -> None:
-        self.renderer.set_options(options)
+        self.renderer.set_options(self._resolve_cache(options))
         self.options = self.renderer.options     # what it runs (the baseline fixes some)
         self._browser["dirty"] = True
         self._dirty = True
@@ -513,6 +522,8 @@ class Viewer:
             self._timings = self.renderer.render()
             if self._timings.shadow_ms > 0:
                 self._last_shadow_ms = self._timings.shadow_ms
+            if self._timings.bake_ms > 0:
+                self._last_bake_ms = self._timings.bake_ms
             self._dirty = False
         if self.exposure is None:
             self.exposure = auto_exposure(self.renderer.image())
@@ -555,6 +566,9 @@ class Viewer:
             t = self._timings
             if t is not None:
                 imgui.text(f"shadow pass   {t.shadow_ms:8.2f} ms (last run {self._last_shadow_ms:.2f})")
+                if self.renderer.cache_enabled:
+                    imgui.text(f"lightmap bake {t.bake_ms:8.2f} ms (last run {self._last_bake_ms:.2f}, "
+                               f"{1e3 * self.renderer.lightmap_texel:.3g} mm)")
                 imgui.text(f"lighting pass {t.lighting_ms:8.2f} ms")
                 imgui.text(f"total         {t.total_ms:8.2f} ms = {1e3 / max(t.total_ms, 1e-6):6.2f} fps")
             imgui.text(f"display       {self._fps:8.2f} fps")

@@ -287,13 +287,16 @@ def room():
 
 
 SIZE = (96, 72)
+#: small shadow maps and a coarse lightmap (the view's default cache: its bake at 10 cm
+#: samples is ~100× cheaper than at the default 1 cm)
+FAST = ["shadow_size=256", "lightmap_texel=100"]
 
 
 def _viewer(model_path, scene, **kw):
     from nearfield.modelfile import load_model
     from nearfield.render.gl.renderer import GLOptions
     from nearfield.render.gl.viewer import Viewer
-    kw.setdefault("options", GLOptions.parse(["shadow_size=256"]))
+    kw.setdefault("options", GLOptions.parse(FAST))
     return Viewer([load_model(model_path)], scene, size=SIZE, **kw)
 
 
@@ -343,7 +346,7 @@ def test_light_keys_move_the_pose_and_change_the_frame(projector_model, room):
     from nearfield.render.gl.renderer import GLOptions
     from nearfield.render.gl.viewer import Viewer
     m = load_model(projector_model)
-    with Viewer([m, m], room, size=SIZE, headless=True, options=GLOptions.parse(["shadow_size=256"])) as v:
+    with Viewer([m, m], room, size=SIZE, headless=True, options=GLOptions.parse(FAST)) as v:
         v.on_key(glfw.KEY_2, glfw.PRESS)                                 # select the second light
         v.on_key(glfw.KEY_UP, glfw.PRESS)
         assert v.selected == 1 and np.array_equal(v.poses[0], room.light)
@@ -366,6 +369,33 @@ def test_light_keys_move_the_pose_and_change_the_frame(projector_model, room):
         assert np.array_equal(v.poses[0], room.light)
         v.on_key(glfw.KEY_ESCAPE, glfw.PRESS)
         assert v.should_close
+
+
+@pytest.mark.gl
+def test_orbiting_reuses_the_lightmap_and_light_moves_recompute_it(projector_model, room):
+    """The view's default cache (``cache=auto`` is the lightmap here; the seed's baseline has
+    none, test_cli_headless_run_writes_the_screenshot): camera moves and exposure changes
+    draw from the baked light, a light move bakes it again."""
+    import glfw
+
+    from nearfield.render.gl.renderer import GLOptions
+    opts = GLOptions.parse(["lookup=centre", *FAST])
+    assert opts.cache == "auto"
+    with _viewer(projector_model, room, headless=True, options=opts, exposure=0.0) as v:
+        assert v.options.cache == "lightmap" and v.renderer.cache_enabled
+        v.render_frame()
+        first = v.renderer.image().copy()
+        for _ in range(3):
+            v.orbit.orbit(0.05, 0.01)
+            v.controls.moved = True
+            v.render_frame()
+        v.exposure = 1.5
+        v.render_frame()
+        assert v.renderer.lightmap_bakes == 1 and v._timings.bake_ms == 0.0
+        assert not np.array_equal(first, v.renderer.image())
+        v.on_key(glfw.KEY_LEFT, glfw.PRESS)
+        v.render_frame()
+        assert v.renderer.lightmap_bakes == 2 and v._timings.bake_ms > 0.0
 
 
 @pytest.mark.gl
@@ -521,18 +551,21 @@ def test_cli_headless_run_writes_the_screenshot(projector_model, tmp_path, rende
     from nearfield import io
     shot = tmp_path / "cli.png"
     code, out = _run(projector_model, "--scene", SCENES / "room.toml", "--headless", "--frames", "2",
-                     "--window-size", "64", "48", "--option", "shadow_size=256", "--screenshot", shot,
+                     "--window-size", "64", "48", "--option", "shadow_size=256", "--option", "lightmap_texel=100",
+                     "--screenshot", shot,
                      "--renderer", renderer)
     assert code == 0, out
     assert shot.is_file() and "first frame" in out and "ms/frame" in out and "64×48" in out
     png = io.read_image(shot)
     assert png.shape == (48, 64, 3) and png.std() > 5
     assert ("lookup=centre" in out) and ("storage=srgbe" in out) == (renderer == "baseline")
+    assert ("cache=none" if renderer == "baseline" else "cache=lightmap") in out
 
 
 @pytest.mark.gl
 def test_cli_starts_with_the_centre_lookup_unless_asked(projector_model):
-    args = ["--headless", "--frames", "1", "--window-size", "32", "24", "--option", "shadow_size=256"]
+    args = ["--headless", "--frames", "1", "--window-size", "32", "24", "--option", "shadow_size=256",
+            "--option", "lightmap_texel=100"]
     code, out = _run(projector_model, *args)
     assert code == 0 and "lookup=centre" in out, out
     code, out = _run(projector_model, *args, "--option", "samples=4")
@@ -612,7 +645,8 @@ def test_headless_start_imports_no_window_or_gui_modules_and_glfw_spawns_nothing
     env = {k: v for k, v in os.environ.items() if k != "PYGLFW_LIBRARY"}
     env.pop("DISPLAY", None)
     res = subprocess.run([sys.executable, "-c", _STARTUP_PROBE, "view", str(projector_model), "--headless",
-                          "--frames", "1", "--window-size", "32", "24", "--option", "shadow_size=256"],
+                          "--frames", "1", "--window-size", "32", "24", "--option", "shadow_size=256",
+                          "--option", "lightmap_texel=100"],
                          capture_output=True, text=True, env=env, timeout=300)
     assert res.returncode == 0, res.stderr[-2000:]
     probe = json.loads(res.stdout.split("PROBE ", 1)[1])

@@ -1,7 +1,8 @@
 // One-pass lighting: every measure ij of every model lights the fragment (DESIGN §8).
 // Compile-time switches (renderer.GLOptions.defines): LOOKUP_{CENTRE,FOOTPRINT,SAMPLES},
 // FILTER_{LINEAR,NEAREST}, KA (= √K nodes per axis), SHADOW_{NONE,HARD,PCF,PER_SAMPLE},
-// STORAGE_SRGBE, MATERIAL_{DIFFUSE,ROUGHPLASTIC,GLOSSY}, N_MODELS, N_LAYERS, BASELINE.
+// STORAGE_SRGBE, MATERIAL_{DIFFUSE,ROUGHPLASTIC,GLOSSY}, N_MODELS, N_LAYERS, BASELINE, BAKE
+// (diffuse only: the lightmap atlas, both sides of each texel's point; see main).
 //
 // Physics (nearfield/model.py). In a model's frame S is z = z_s, M is z = z_s + d. A point
 // x with Δz = x_z − z_s > 0 and α = d/Δz sees the ray from y ∈ S meet M at
@@ -26,11 +27,30 @@
 // layer loop is empty, and a layer whose lookups all fall outside its image (reaches) is
 // passed over (tests/render/test_gl_beam.py: images equal bit for bit).
 
+#ifdef BAKE
+// the lightmap bake (render/gl/lightmap.py): one fragment per atlas texel, at the chart point
+// P(u, v) = p0 + u·e1 + v·e2, (u, v) clamped to the chart's domain (the unit square, or the
+// triangle u, v ≥ 0, u + v ≤ 1), normal the linear interpolation of the vertex normals (what
+// the rasteriser's perspective-correct interpolation gives at that point)
+in vec2 v_uv;
+flat in vec3 v_p0;
+flat in vec3 v_e1;
+flat in vec3 v_e2;
+flat in vec3 v_n0;
+flat in vec3 v_n1;
+flat in vec3 v_n2;
+flat in float v_kind;                           // 0: square, 1: triangle
+flat in vec3 v_rgb;
+flat in vec4 v_par;
+layout(location = 0) out vec4 frag;             // seen from the side the normal points to
+layout(location = 1) out vec4 frag_back;        // seen from the other side
+#else
 in vec3 v_pos;
 in vec3 v_nrm;
 flat in vec3 v_rgb;
 flat in vec4 v_par;
 out vec4 frag;
+#endif
 
 uniform vec3 cam_pos;                           // world [m]
 uniform mat4 world_to_model[N_MODELS];          // rigid
@@ -229,12 +249,20 @@ vec3 brdf(vec3 n, vec3 wi, vec3 wo) {
 #endif
 }
 
-void main() {
-    vec3 xw = v_pos;
-    vec3 wo_w = normalize(cam_pos - xw);
-    vec3 nw = normalize(v_nrm);
-    if (dot(nw, wo_w) < 0.0) nw = -nw;          // two-sided
+#ifdef BAKE
+// BAKE: the irradiance of the other side (normal −nw), summed in the same loop: every term
+// is the one the per-pixel shader computes with −nw (negating n negates each dot product
+// exactly, so its test, |n·(y − x)| and its sum are those of the per-pixel shader)
+vec3 acc_b;
+#endif
+
+// Outgoing radiance toward wo_w (unit, world) of the surface point xw (world) with the unit
+// shading normal nw, already turned toward the viewer's side (two-sided surfaces).
+vec3 shade(vec3 xw, vec3 nw, vec3 wo_w) {
     vec3 acc = vec3(0.0);   // diffuse: irradiance [W m⁻²]; others: outgoing radiance
+#ifdef BAKE
+    acc_b = vec3(0.0);
+#endif
 #ifdef BASELINE
     int m_lo = 0, m_hi = N_MODELS;
 #else
@@ -280,6 +308,11 @@ void main() {
             vec3 cd = vec3(cc, zs) - x;
             float side = dot(n, cd) >= 0.0 ? 1.0 : -1.0;
             vec3 xs = xw + nw * side * off;
+#ifdef BAKE
+            // the other side's shadow lookup point: the same one, except where c_ij lies in
+            // the tangent plane (n·cd = 0: each side offsets along its own normal)
+            vec3 xs_b = dot(n, cd) == 0.0 ? xw - nw * off : xs;
+#endif
 #ifdef BASELINE
             int slot = L - first_layer;
 #else
@@ -288,7 +321,12 @@ void main() {
 #ifdef LOOKUP_SAMPLES
 #if !defined(SHADOW_PER_SAMPLE)
             float vis = visibility(L, xs, slot);
+#ifdef BAKE
+            float vis_b = xs_b == xs ? vis : visibility(L, xs_b, slot);
+            if (vis <= 0.0 && vis_b <= 0.0) continue;
+#else
             if (vis <= 0.0) continue;
+#endif
 #endif
             float gexact = d * d / (dz * dz * dz);
             float oma = 1.0 - alpha;
@@ -323,7 +361,17 @@ void main() {
                 float wa = na.z * hu * hv;
                 for (int b = 0; b < KA; ++b) {
                     float ndot = ndu + ndv[b];
+#ifdef BAKE
+                    if (ndot == 0.0) continue;
+                    bool back = ndot < 0.0;
+                    if (back) ndot = -ndot;
+#if !defined(SHADOW_PER_SAMPLE)
+                    // a term of an occluded side is 0 (the per-pixel shader skips its layer)
+                    if ((back ? vis_b : vis) <= 0.0) continue;
+#endif
+#else
                     if (ndot <= 0.0) continue;
+#endif
 #ifdef FILTER_LINEAR
                     vec3 Lv = lookup_bilinear(L, vec2(qu, qv[b]), 0.0);
 #else
@@ -331,12 +379,21 @@ void main() {
 #endif
                     float r2 = du2 + dv2[b];
                     float geo = mix(gexact, dz / (r2 * r2), kind) * ndot * (wa * nodes[m * KA + b].z);
+#ifdef BAKE
+                    vec3 xs_n = back ? xs_b : xs;
+#else
+                    vec3 xs_n = xs;
+#endif
 #ifdef SHADOW_PER_SAMPLE
-                    float vs = visibility(int(model_shadow[m].y) + (L - int(first)) * KA * KA + a * KA + b, xs, 0);
+                    float vs = visibility(int(model_shadow[m].y) + (L - int(first)) * KA * KA + a * KA + b, xs_n, 0);
+#elif defined(BAKE)
+                    float vs = back ? vis_b : vis;
 #else
                     float vs = vis;
 #endif
-#ifdef MATERIAL_DIFFUSE
+#if defined(BAKE)
+                    if (back) acc_b += Lv * (geo * vs); else acc += Lv * (geo * vs);
+#elif defined(MATERIAL_DIFFUSE)
                     acc += Lv * (geo * vs);
 #else
                     vec3 dvec = vec3(du, yv[b] - x.y, -dz);
@@ -346,7 +403,13 @@ void main() {
             }
 #else   // centre / footprint: a point light at c_ij
             float ndot = dot(n, cd);
+#ifdef BAKE
+            if (ndot == 0.0) continue;
+            bool back = ndot < 0.0;         // the other side: its n·cd = −ndot, xs_b = xs
+            if (back) ndot = -ndot;
+#else
             if (ndot <= 0.0) continue;
+#endif
             vec2 p = (cc + alpha * (x.xy - cc) - px.xy) * px.zw;     // s(c_ij) in texels
 #ifdef LOOKUP_FOOTPRINT
             vec2 wf = model_info[m].w * abs(1.0 - alpha) * vec2(hu * px.z, hv * px.w);   // texels
@@ -370,7 +433,9 @@ void main() {
             float r = sqrt(r2);
             float geo = hu * hv * (dz / r) * (ndot / r) / r2;
             float vs = visibility(L, xs, slot);
-#ifdef MATERIAL_DIFFUSE
+#if defined(BAKE)
+            if (back) acc_b += Lv * (geo * vs); else acc += Lv * (geo * vs);
+#elif defined(MATERIAL_DIFFUSE)
             acc += Lv * (geo * vs);
 #else
             acc += Lv * brdf(n, cd / r, wo) * (geo * vs);
@@ -379,8 +444,36 @@ void main() {
         }
     }
 #ifdef MATERIAL_DIFFUSE
-    frag = vec4(v_rgb * 0.318309886183791 * acc, 1.0);
+    return v_rgb * 0.318309886183791 * acc;
 #else
-    frag = vec4(acc, 1.0);
+    return acc;
+#endif
+}
+
+void main() {
+#ifdef BAKE
+    vec2 uv = v_uv;
+    if (v_kind < 0.5) {
+        uv = clamp(uv, 0.0, 1.0);
+    } else {
+        uv = max(uv, 0.0);
+        // beyond the hypotenuse: the nearest point of the edge u + v = 1 in (u, v)
+        float over = uv.x + uv.y - 1.0;
+        if (over > 0.0) {
+            uv.x = clamp(uv.x - 0.5 * over, 0.0, 1.0);
+            uv.y = 1.0 - uv.x;
+        }
+    }
+    vec3 xw = v_p0 + uv.x * v_e1 + uv.y * v_e2;
+    vec3 nw = normalize(v_n0 + uv.x * (v_n1 - v_n0) + uv.y * (v_n2 - v_n0));
+    // diffuse: the radiance does not depend on the direction toward the viewer within a side
+    frag = vec4(shade(xw, nw, nw), 1.0);
+    frag_back = vec4(v_rgb * 0.318309886183791 * acc_b, 1.0);
+#else
+    vec3 xw = v_pos;
+    vec3 wo_w = normalize(cam_pos - xw);
+    vec3 nw = normalize(v_nrm);
+    if (dot(nw, wo_w) < 0.0) nw = -nw;          // two-sided
+    frag = vec4(shade(xw, nw, wo_w), 1.0);
 #endif
 }
