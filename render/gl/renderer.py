@@ -35,7 +35,7 @@ from nearfield.srgbe import encode
 
 from .context import RawGL, check_framebuffer_size, gl_size_limit
 from .lightmap import BAKE_FORMAT, FRAME_FORMAT, build_atlas
-from .meshes import VERTEX_FORMAT, plastic_rows, scene_batches, with_black
+from .meshes import VERTEX_FLOATS, VERTEX_FORMAT, plastic_rows, scene_batches, with_black
 
 __all__ = ["GLOptions", "OPTION_CHOICES", "FrameTimings", "GLRenderer", "camera_matrices",
            "basis_nodes", "shader_source", "rough_plastic_table", "rough_reflectance"]
@@ -414,6 +414,7 @@ class GLRenderer:
         self._atlas_texel = None       # the texel [m] the atlas was built for
         self._bake_key = None
         self._lightmap_dirty = True
+        self._pp_key = None            # the programs the per-pixel split's VAOs were made with
         self._setup()
 
     # -- public -------------------------------------------------------------------------
@@ -514,9 +515,12 @@ class GLRenderer:
         if cached and self._lightmap_dirty:
             tb = time.perf_counter()
             self._bake()
+            self._split_per_pixel()
             ctx.finish()
             bake_ms = (time.perf_counter() - tb) * 1e3
             self._lightmap_dirty = False
+        elif cached and self._pp_key != self._prog_key:
+            self._split_per_pixel()           # programs recompiled without a new bake
         t1 = time.perf_counter()
         if cached:
             self._cached_lighting_pass()
@@ -654,13 +658,22 @@ class GLRenderer:
                 t.repeat_x = t.repeat_y = False
             self._res["lm_front"], self._res["lm_back"] = front, back
             self._res["lm_fbo"] = ctx.framebuffer([front, back])
+            both = ctx.texture((atlas.size[0], 2 * atlas.size[1]), 4, dtype="f4")
+            both.filter = (moderngl.LINEAR, moderngl.LINEAR)
+            both.repeat_x = both.repeat_y = False
+            self._res["lm_both"] = both
+            self._res["lm_both_fbo"] = ctx.framebuffer([both])
+            cp = ctx.program(vertex_shader=compose_shader("resolve_vs.glsl", {}),
+                             fragment_shader=compose_shader("lightmap_copy_fs.glsl", {}))
+            self._res["lm_copy_prog"] = cp
+            self._res["lm_copy_vao"] = ctx.vertex_array(cp, [])
             self._res["lm_bake_vbo"] = ctx.buffer(atlas.bake.tobytes())
             self._res["lm_frame_vbo"] = ctx.buffer(atlas.frame.tobytes())
             prog = ctx.program(vertex_shader=compose_shader("lightmap_vs.glsl", {}),
                                fragment_shader=compose_shader("lightmap_fs.glsl", {}))
             self._res["lm_frame_prog"] = prog
-            self._res["lm_frame_vao"] = ctx.vertex_array(prog, [(self._res["lm_frame_vbo"], FRAME_FORMAT,
-                                                                 "in_pos", "in_nrm", "in_lm")])
+            self._res["lm_frame_vao"] = ctx.vertex_array(prog, [vertex_attributes(
+                prog, self._res["lm_frame_vbo"], FRAME_FORMAT, ("in_pos", "in_nrm", "in_lm"))])
             self._atlas = atlas
             self._bake_key = None
         if self._atlas is None:
@@ -686,7 +699,8 @@ class GLRenderer:
 
     def _release_lightmap(self):
         for k in ("lm_bake_vao", "lm_bake_prog", "lm_frame_vao", "lm_frame_prog", "lm_fbo", "lm_front",
-                  "lm_back", "lm_bake_vbo", "lm_frame_vbo"):
+                  "lm_back", "lm_bake_vbo", "lm_frame_vbo", "lm_copy_vao", "lm_copy_prog", "lm_both_fbo",
+                  "lm_both"):
             v = self._res.pop(k, None)
             if v is not None:
                 v.release()
@@ -709,7 +723,89 @@ class GLRenderer:
         self._common_uniforms(vao.program)
         vao.render(moderngl.TRIANGLES)
         self._res["sampler"].clear(0)
+        # both sides into the one atlas the frames read (an exact texel copy)
+        W, H = self._atlas.size
+        self._res["lm_both_fbo"].use()
+        cp = self._res["lm_copy_vao"]
+        for k, side in enumerate(("lm_front", "lm_back")):
+            ctx.viewport = (0, k * H, W, H)
+            self._res[side].use(0)
+            cp.program["row0"].value = k * H
+            cp.render(moderngl.TRIANGLES, vertices=3)
         self.lightmap_bakes += 1
+
+    def _beam_reach(self, mi: int) -> float:
+        """r_h of lighting_fs.glsl for model ``mi`` under the current lookup [units of h]."""
+        o = self._options
+        if o.lookup == "samples":
+            nd = basis_nodes(self.models[mi].basis, o.nodes_per_axis)[:, 0]
+            return float(max(abs(nd[0]), abs(nd[-1])))
+        return 2.0 * self._w_phi[mi] if o.lookup == "footprint" else 0.0
+
+    def dark_triangles(self, vertices: np.ndarray) -> np.ndarray:
+        """(T,) bool: the triangles of (3T, ≥3) world vertices that no model's beam hull
+        (lighting_fs.glsl ``in_beam``) reaches at any point, so that the lighting shader gives
+        them exactly 0. Per model, with β = Δz/d (Δz the model-frame height above S) the
+        shader's test at x reads, per axis, x ≥ min_i(β·m_lo − (β − 1)·s_i) and x ≤
+        max_i(β·m_hi − (β − 1)·s_i) (s_i the two ends of the widened box of the centres on S,
+        m the box on M); each side is a union of two half-spaces linear in x, so a triangle
+        whose three vertices lie outside both (by more than TOL, the shader's float32
+        round-off) fails it everywhere; so does one entirely at Δz ≤ TOL."""
+        TOL = 1e-4          # [m]: ≫ float32 round-off of positions and of the test (~1e-6 m)
+        P = np.asarray(vertices, np.float64)[:, :3].reshape(-1, 3, 3)
+        dark = np.ones(len(P), bool)
+        u = self._model_uniforms() if self._static_uniforms is None else self._static_uniforms
+        beam = np.asarray(u["model_beam"], np.float64)
+        for mi, m in enumerate(self.models):
+            g = m.geometry
+            Winv = np.linalg.inv(self._world[mi])
+            x = P @ Winv[:3, :3].T + Winv[:3, 3]
+            dz = x[..., 2] - g.z_s
+            beta = dz / g.d
+            r_h = self._beam_reach(mi)
+            h = np.array([g.grid.h_u, g.grid.h_v])
+            s_lo, s_hi = beam[2 * mi, :2] - r_h * h, beam[2 * mi, 2:] + r_h * h
+            m_lo, m_hi = beam[2 * mi + 1, :2], beam[2 * mi + 1, 2:]
+            out = (dz <= TOL).all(axis=1)
+            for k in range(2):
+                xk, b = x[..., k], beta
+                lo = [xk - b * m_lo[k] + (b - 1) * si for si in (s_lo[k], s_hi[k])]
+                hi = [b * m_hi[k] - (b - 1) * si - xk for si in (s_lo[k], s_hi[k])]
+                for f in (lo, hi):
+                    out |= ((f[0] < -TOL) & (f[1] < -TOL)).all(axis=1)
+            dark &= out
+        return dark
+
+    def _split_per_pixel(self):
+        """VBOs of the per-pixel surfaces the beams reach (by material) and of those they do
+        not, which the cached pass draws black (:meth:`dark_triangles`; the S rectangles are
+        black anyway); rebuilt with each bake (light poses, lookup)."""
+        ctx = self.ctx
+        for key in ("pp_vaos", "pp_vbos"):
+            for v in (self._res.pop(key, None) or {}).values():
+                v.release()
+        dark_parts = [np.frombuffer(self._emitter_vbo.read(), np.float32).reshape(-1, VERTEX_FLOATS)]
+        vbos, vaos = {}, {}
+        for mat, b in self._batches.items():
+            if mat == "diffuse":
+                continue
+            d = np.repeat(self.dark_triangles(b.vertices), 3)
+            dark_parts.append(b.vertices[d])
+            if (~d).any():
+                vbos[mat] = ctx.buffer(np.ascontiguousarray(b.vertices[~d]).tobytes())
+        dark = np.ascontiguousarray(np.concatenate(dark_parts), np.float32)
+        vbos["dark"] = ctx.buffer(dark.tobytes())
+        dp = self._res["depth_prog"]
+        for mat, vbo in vbos.items():
+            if mat == "dark":
+                p = self._res["black_prog"]
+                vaos["dark"] = ctx.vertex_array(p, [vertex_attributes(p, vbo)])
+            else:
+                p = self._res["progs"][mat]
+                vaos[mat] = ctx.vertex_array(p, [vertex_attributes(p, vbo)])
+                vaos[mat + " depth"] = ctx.vertex_array(dp, [vertex_attributes(dp, vbo)])
+        self._res["pp_vbos"], self._res["pp_vaos"] = vbos, vaos
+        self._pp_key = self._prog_key
 
     def _cached_lighting_pass(self):
         """Lightmapped diffuse surfaces (one bilinear tap, depth written), then the surfaces
@@ -730,11 +826,12 @@ class GLRenderer:
         lm = self._res["lm_frame_vao"]
         self._set(lm.program, "view_proj", vp)
         self._set(lm.program, "cam_pos", tuple(float(x) for x in self._camera.position))
-        self._res["lm_front"].use(7)
-        self._res["lm_back"].use(8)
+        self._res["lm_both"].use(7)
         lm.render(moderngl.TRIANGLES)
-        per_pixel = [(self._res["vaos"][m], self._res["depth_vaos"][m]) for m in self._res["vaos"] if m != "diffuse"]
-        per_pixel.append((self._res["emitter_vaos"]["shade"], self._res["emitter_vaos"]["depth"]))
+        pp = self._res["pp_vaos"]
+        self._set(pp["dark"].program, "view_proj", vp)
+        pp["dark"].render(moderngl.TRIANGLES)          # what the lighting shader gives 0
+        per_pixel = [(pp[m], pp[m + " depth"]) for m in self._res["pp_vbos"] if m != "dark"]
         fbo.color_mask = (False, False, False, False)
         for _, dv in per_pixel:
             self._set(dv.program, "view_proj", vp)
@@ -926,7 +1023,7 @@ class GLRenderer:
 
     def _compile(self):
         ctx = self.ctx
-        for key in ("vaos", "depth_vaos", "progs", "depth_prog", "shadow_vao", "shadow_prog",
+        for key in ("pp_vaos", "vaos", "depth_vaos", "progs", "depth_prog", "black_prog", "shadow_vao", "shadow_prog",
                     "shadow_vao1", "shadow_prog1", "resolve_vao", "resolve_prog"):
             v = self._res.pop(key, None)
             if isinstance(v, dict):
@@ -942,6 +1039,8 @@ class GLRenderer:
         self._res["progs"] = progs
         self._res["depth_prog"] = ctx.program(vertex_shader=compose_shader("scene_vs.glsl", {}),
                                               fragment_shader=compose_shader("depth_fs.glsl", {}))
+        self._res["black_prog"] = ctx.program(vertex_shader=compose_shader("scene_vs.glsl", {}),
+                                              fragment_shader=compose_shader("dark_fs.glsl", {}))
         self._make_vaos()
         # only the shadow program this renderer's shadow pass draws with (start-up time:
         # every program costs a compile, on llvmpipe a slow one)

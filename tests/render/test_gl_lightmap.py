@@ -218,9 +218,8 @@ def test_surfaces_shaded_per_pixel_equal_the_uncached_frame(gl_context, model, r
     try:
         ref = _frame(r0)
         _frame(r1)
-        marker = np.full(r1.lightmap_size[::-1] + (4,), 7.0, np.float32)
-        for side in ("lm_front", "lm_back"):
-            r1._res[side].write(marker.tobytes())
+        W, H = r1.lightmap_size
+        r1._res["lm_both"].write(np.full((2 * H, W, 4), 7.0, np.float32).tobytes())   # both sides
         img = _frame(r1)
         assert r1.lightmap_bakes == 1
         per_pixel = (img != 7.0).any(axis=-1)
