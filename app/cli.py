@@ -38,6 +38,7 @@ import numpy as np
 
 from nearfield.errors import (ERROR_CLASSES, EXIT_FAILURE, EXIT_INTERRUPTED, EXIT_USAGE, BackendError,
                               ConfigError, FormatError, NearfieldError)
+from nearfield.model import MODEL_KINDS
 from nearfield.modelfile import STORAGES
 
 from . import output
@@ -380,19 +381,26 @@ def simulate_acquire(config, output, overrides, seed, resume, explain, as_photos
 
 @main.command(context_settings=CONTEXT, epilog=examples(
     "nearfield process sp_a/",
-    "nearfield process sp_a/ -o sp_a16.exr --storage float16 --json"))
+    "nearfield process sp_a/ -o sp_a16.exr --storage float16 --json",
+    "nearfield process sp_a/ -o sp_a_norm.exr --model-kind normalised"))
 @output_options
 @json_option
 @click.argument("dataset", type=click.Path(file_okay=False, path_type=Path))
 @click.option("-o", "--output", type=click.Path(dir_okay=False, path_type=Path), default=None,
               help="Model file (.exr; default: DATASET/model.exr). The report goes beside it.")
-@click.option("--shift-invariant", is_flag=True, help="Store the shift-invariant coefficients (seed's model).")
+@click.option("--model-kind", "model_kind", default=None, type=click.Choice(MODEL_KINDS),
+              help="Coefficients to store: exact (L = E, radiance (1/G)·Σ L φ χ; the default), "
+                   "shift_invariant (E/G at the support centres, the seed's model) or normalised "
+                   "(E divided by a unit-radiance source's measurement through the same filter and "
+                   "cell: exact for constant radiance).")
+@click.option("--shift-invariant", is_flag=True, help="Alias of --model-kind shift_invariant.")
 @click.option("--storage", default="float32", show_default=True, type=click.Choice(STORAGES),
               help="Coefficient storage: float32 (exact) or float16 (one power-of-two scale per file).")
-def process(dataset, output, shift_invariant, storage):
+def process(dataset, output, model_kind, shift_invariant, storage):
     """Calibrated images of a dataset → signed light-field coefficients (a model file)."""
-    from nearfield.process.pipeline import process_dataset, report_summary
-    res = process_dataset(dataset, output, shift_invariant=shift_invariant,
+    from nearfield.process.pipeline import process_dataset, report_summary, resolve_model_kind
+    kind = resolve_model_kind(model_kind, shift_invariant)
+    res = process_dataset(dataset, output, model_kind=kind,
                           storage=storage, progress=progress_bar("process", unit="image"))
     summary(f"model             {res.model_path} ({res.model.kind})\n"
             f"report            {res.report_path}\n" + report_summary(res.report) +
@@ -410,7 +418,8 @@ def process(dataset, output, shift_invariant, storage):
 
 @main.command(context_settings=CONTEXT, epilog=examples(
     "nearfield evaluate sp_a/model.exr -z 3.0 --truth sp_a/ --json",
-    "nearfield evaluate sp_a/model.exr -z 2.0 --size 1.5 --resolution 256 -o wall.exr"))
+    "nearfield evaluate sp_a/model.exr -z 2.0 --size 1.5 --resolution 256 -o wall.exr",
+    "nearfield evaluate sp_a/model.exr -z 0.01 --truth sp_a/ --model-kind normalised"))
 @output_options
 @json_option
 @click.argument("model", type=click.Path(dir_okay=False, path_type=Path))
@@ -421,9 +430,12 @@ def process(dataset, output, shift_invariant, storage):
               help="Dataset with a truth plane at that z: compare on its grid.")
 @click.option("--normal", default=None, metavar="NX,NY,NZ",
               help="Tilted plane through (0, 0, Z) with this normal (facing the source: NZ < 0).")
+@click.option("--model-kind", "model_kind", default=None, type=click.Choice(MODEL_KINDS),
+              help="Evaluate the model converted to this kind from the same measurements "
+                   "(default: the file's kind).")
 @click.option("-o", "--output", type=click.Path(dir_okay=False, path_type=Path), default=None,
               help="Irradiance EXR (a PNG is written beside it).")
-def evaluate(model, distance, size, resolution, truth, normal, output):
+def evaluate(model, distance, size, resolution, truth, normal, model_kind, output):
     """Irradiance of a model on a plane; with --truth, the relative L2 error (last line)."""
     from nearfield.modelfile import load_model
     from nearfield.process.evaluate import evaluate_plane, evaluate_tilted, write_evaluation
@@ -437,6 +449,8 @@ def evaluate(model, distance, size, resolution, truth, normal, output):
         except ValueError:
             raise ConfigError(f"--normal {normal!r}: expected NX,NY,NZ") from None
     m = load_model(model)
+    if model_kind is not None:
+        m = m.to_kind(model_kind)
     if nv is not None:
         ev = evaluate_tilted(m, (0.0, 0.0, distance), nv, size=size or distance, resolution=resolution)
     else:
@@ -444,7 +458,8 @@ def evaluate(model, distance, size, resolution, truth, normal, output):
     out = output or model.with_name(f"{model.stem}_z{distance:g}.exr")
     files = write_evaluation(ev, out)
     E = ev.irradiance
-    lines = [f"plane             z = {ev.z:g} m, {E.shape[1]}×{E.shape[0]} cells of {ev.pitch[0] * 1e3:.3g} mm",
+    lines = [f"model kind        {m.kind}",
+             f"plane             z = {ev.z:g} m, {E.shape[1]}×{E.shape[0]} cells of {ev.pitch[0] * 1e3:.3g} mm",
              f"irradiance        max {E.max():.4g} W/m², mean {E.mean():.4g} W/m²",
              f"files             {', '.join(str(f) for f in files)}"]
     if ev.rel_l2 is not None:
@@ -452,7 +467,7 @@ def evaluate(model, distance, size, resolution, truth, normal, output):
             lines.append(f"truth noise       {ev.truth_noise:.3%}")
         lines.append(f"relative L2 error {ev.rel_l2:.4%}")
     summary("\n".join(lines))
-    emit({"model": model, "z_m": ev.z, "normal": nv, "cells": [E.shape[1], E.shape[0]],
+    emit({"model": model, "kind": m.kind, "z_m": ev.z, "normal": nv, "cells": [E.shape[1], E.shape[0]],
           "pitch_m": list(ev.pitch), "irradiance_max_W_m2": E.max(), "irradiance_mean_W_m2": E.mean(),
           "rel_l2": ev.rel_l2, "truth_noise": ev.truth_noise, "truth": truth,
           "seconds": time.perf_counter() - t0, "files": files})

@@ -196,7 +196,9 @@ def _export_rays(model, req: ExportRequest) -> tuple[list[str], dict]:
     from nearfield.sampling import model_rays, ray_accuracy
     from nearfield.tm25 import write_tm25
     ctx = req.context
-    rays, info = model_rays(model, req.rays, seed=req.seed, source=str(req.model_path))
+    # a normalised model is sampled as the shift-invariant model with its coefficients (the same
+    # L̂ = Σ L φ χ, so the same rays; LightFieldModel.rendering_model)
+    rays, info = model_rays(model.rendering_model(), req.rays, seed=req.seed, source=str(req.model_path))
     calibration = {"luminous_flux": req.luminous_flux} if req.luminous_flux is not None else ctx["calibration"]
     conversion = "683 lm/W x Y of linear sRGB"
     if calibration is not None and rays.luminous_flux is not None:

@@ -1,10 +1,21 @@
 """The light-field model (DESIGN §5, §9).
 
 Coefficients L_ijkl (array ``[i, j, l, k, c]``) on the basis
-Ψ_ijkl = φ_ij(u, v)·χ_kl(s, t)/G (``exact``) or φ_ij·χ_kl (``shift_invariant``):
+Ψ_ijkl = φ_ij(u, v)·χ_kl(s, t)/G (``exact``) or φ_ij·χ_kl (``shift_invariant``, ``normalised``):
 
     exact:            L̂(u,v,s,t) = (1/G(u,v,s,t)) Σ L_ijkl φ_ij(u,v) χ_kl(s,t)
     shift_invariant:  L̂ᵃ(u,v,s,t) = Σ Lᵃ_ijkl φ_ij χ_kl,   Lᵃ = E / G(c_ij, centre_kl)
+    normalised:       L̂ⁿ(u,v,s,t) = Σ Lⁿ_ijkl φ_ij χ_kl,   Lⁿ = E / Ḡ_ijkl
+
+Ḡ_ijkl = ∫ φ̃_ij χ̃_kl G is what image ij measures at cell kl of a source of radiance 1
+(:mod:`nearfield.normalisation`): for a constant radiance L ≡ c every Lⁿ = c and, by the
+partition of unity Σ φ_ij = 1, L̂ⁿ = c exactly wherever the grid covers S and the ray meets a
+cell. The exact model reproduces G·L's projection instead (for L ≡ c, (c/G)·Σ (projection
+of G) φ χ: as good as the basis interpolates G), the shift-invariant model divides by G at
+the centres (right where G is constant over a support). Shift-invariant and normalised
+models differ only in their coefficients: radiance, irradiance and far field evaluate them
+the same way, and only :meth:`LightFieldModel.measurements` (flux, the samplers' proposals)
+tells them apart.
 
 Units: radiance W·m⁻²·sr⁻¹ (per channel); coefficients of the exact model are the
 measurements E_ijkl [W·m⁻⁴]; flux W; intensity W·sr⁻¹; irradiance W·m⁻².
@@ -19,7 +30,7 @@ a bilinear form in exact interval integrals of φ and t·φ: **exact to round-of
 wherever x faces the whole support (n·(y − x) > 0). Where the horizon n·(y − x) = 0
 crosses a support, the support is split into sub-blocks and those whose centre
 faces away are dropped (error confined to the sub-blocks the horizon cuts). For the
-shift-invariant model the integrand carries the extra factor G(y, s(y)) = Δz⁴/(d² r⁴)
+shift-invariant and normalised models the integrand carries the extra factor G(y, s(y)) = Δz⁴/(d² r⁴)
 (r = |x − y|), taken at the centre of each of ``subdivisions``² sub-blocks per support (midpoint rule on a smooth
 factor: relative error O((h/subdivisions)²/r²)). Points with z ≤ z_s receive 0; points
 closer to S than 1e-9·d are evaluated at Δz = 1e-9·d (E is continuous there).
@@ -44,16 +55,18 @@ Limits at grazing geometry (all finite, never Inf/NaN; tested in tests/core/test
 from __future__ import annotations
 
 from dataclasses import dataclass, field, replace
+from functools import cached_property
 
 import numpy as np
 
 from .basis import Basis, get_basis
 from .errors import ConfigError
 from .geometry import FLOAT32_MAX, TwoPlaneGeometry, check_float32_lengths, check_length
+from .normalisation import DualSpec, dual_l1_bound, unit_measurements
 
 __all__ = ["LightFieldModel", "MODEL_KINDS", "RENDER_HEADROOM", "RENDER_MAX", "check_float32_model"]
 
-MODEL_KINDS = ("exact", "shift_invariant")
+MODEL_KINDS = ("exact", "shift_invariant", "normalised")
 
 #: Factor of float32's range left to the renderers' own arithmetic on top of the model's
 #: radiance and flux: Monte Carlo weights (L̂·cosθ/(r²·pdf), the alias table's Σa/a_n),
@@ -88,11 +101,13 @@ def check_float32_model(model: "LightFieldModel", source: str = "model", *, erro
     * exact model: the largest 1/G = R⁴/d² over the described rays (support of φ_ij on S
       to image ij's cells on M) ≤ :data:`RENDER_MAX` — the emitter and the shaders multiply
       every coefficient by it in float32;
-    * peak radiance: max|L|·(max 1/G for the exact model, 1 for the shift-invariant one)
+    * peak radiance: max|L|·(max 1/G for the exact model, 1 for the other kinds)
       ≤ :data:`RENDER_MAX` (L̂ = Σ L φ χ/G with Σφ = 1, so no reconstructed radiance exceeds it);
     * flux-like sum: Σ_ijkl,c |E_ijkl,c|·h_u h_v·A_kl ≤ :data:`RENDER_MAX` (the particle
       emitter's alias-table total, the weight every particle carries up to its sign; for
-      the shift-invariant model E = Lᵃ·G ≤ Lᵃ/d² is used).
+      the shift-invariant model E = Lᵃ·G ≤ Lᵃ/d² is used, for the normalised one
+      |E| = |Lⁿ·Ḡ| ≤ |Lⁿ|·B_u·B_v/d² with B the dual's L1 bound
+      :func:`nearfield.normalisation.dual_l1_bound`).
 
     The float64 library methods (radiance, irradiance, flux) need none of this; the check
     is for the renderers and for model files (:func:`nearfield.modelfile.load_model`)."""
@@ -119,6 +134,10 @@ def check_float32_model(model: "LightFieldModel", source: str = "model", *, erro
                     f"W m⁻² sr⁻¹ (× max 1/G = {inv_g:.4g}), beyond the {RENDER_MAX:.3g} a float32 "
                     f"renderer can carry (float32 max / {RENDER_HEADROOM:g} headroom)")
     scale = geo.grid.cell_area * geo.pixels.cell_area / (1.0 if model.kind == "exact" else geo.d ** 2)
+    if model.kind == "normalised":
+        g = geo.grid
+        du, dv = model.dual.duals(model.basis, g.n_u, g.n_v)
+        scale *= dual_l1_bound(du, g.n_u) * dual_l1_bound(dv, g.n_v)
     flux = total * scale
     if flux > RENDER_MAX:
         raise error(f"{source}: coefficients: Σ|E|·h²·A = {flux:.4g} W, beyond the {RENDER_MAX:.3g} a "
@@ -206,10 +225,13 @@ class LightFieldModel:
     geometry: planes, grid and per-image pixel mapping.
     basis: the basis φ on S.
     coefficients: (n_u, n_v, n_t, n_s, C) array (float32 or float64).
-    kind: ``exact`` or ``shift_invariant``.
+    kind: one of :data:`MODEL_KINDS` (``exact``, ``shift_invariant``, ``normalised``).
     channels: channel names, e.g. ("R", "G", "B") or ("Y",).
     pose: 4×4 rigid transform source frame → world.
     metadata: free provenance (dual kind, tolerance, dataset, ...), JSON-serialisable.
+    dual: how the filters were computed (:class:`nearfield.normalisation.DualSpec`, or its
+        dict); required by the ``normalised`` kind, whose Ḡ depends on the filters, and
+        by :meth:`to_normalised`; None where unknown.
     """
 
     geometry: TwoPlaneGeometry
@@ -219,12 +241,17 @@ class LightFieldModel:
     channels: tuple[str, ...] = ("R", "G", "B")
     pose: np.ndarray = field(default_factory=lambda: np.eye(4), repr=False)
     metadata: dict = field(default_factory=dict, repr=False)
+    dual: DualSpec | None = None
 
     def __post_init__(self):
         if isinstance(self.basis, str):
             object.__setattr__(self, "basis", get_basis(self.basis))
         if self.kind not in MODEL_KINDS:
             raise ConfigError(f"model kind must be one of {MODEL_KINDS}, got {self.kind!r}")
+        if isinstance(self.dual, dict):
+            object.__setattr__(self, "dual", DualSpec.from_dict(self.dual))
+        if self.kind == "normalised" and self.dual is None:
+            raise ConfigError("a normalised model needs its dual (kind, tolerance): Ḡ = ∫ φ̃ χ̃ G depends on the filters")
         g, p = self.geometry.grid, self.geometry.pixels
         want = (g.n_u, g.n_v, p.n_t, p.n_s, len(self.channels))
         c = np.asarray(self.coefficients)
@@ -241,20 +268,69 @@ class LightFieldModel:
     def n_channels(self) -> int:
         return len(self.channels)
 
+    @cached_property
+    def unit_measurements(self) -> np.ndarray:
+        """Ḡ_ijkl = ∫ φ̃_ij χ̃_kl G [m⁻²] (n_u, n_v, n_t, n_s) float64: the measurements of a
+        source of radiance 1 through this model's filters and cells
+        (:func:`nearfield.normalisation.unit_measurements`; computed once per model object,
+        seconds for a 9×7 × 300² model). Needs :attr:`dual`."""
+        if self.dual is None:
+            raise ConfigError("this model does not record its dual (kind, tolerance): the unit-radiance "
+                              "measurements Ḡ of the normalised kind cannot be computed")
+        return unit_measurements(self.geometry, self.basis, self.dual)
+
+    def _factor(self, kind: str | None = None) -> np.ndarray | None:
+        """What the coefficients of ``kind`` (default this model's) are multiplied by to give
+        the measurements (…, 1): None (exact), G(c_ij, centre_kl) (shift-invariant),
+        Ḡ_ijkl (normalised)."""
+        kind = self.kind if kind is None else kind
+        if kind == "exact":
+            return None
+        if kind == "shift_invariant":
+            return self.geometry.centre_geometric_term()[..., None]
+        return self.unit_measurements[..., None]
+
+    def to_kind(self, kind: str) -> "LightFieldModel":
+        """The model of ``kind`` (:data:`MODEL_KINDS`) from the same measurements:
+        exact L = E, shift-invariant Lᵃ = E/G(c_ij, centre_kl), normalised Lⁿ = E/Ḡ_ijkl
+        (coefficients keep their dtype; a float32 model is converted in float64 first)."""
+        if kind not in MODEL_KINDS:
+            raise ConfigError(f"model kind must be one of {MODEL_KINDS}, got {kind!r}")
+        if kind == self.kind:
+            return self
+        E = self.measurements()
+        f = self._factor(kind)
+        coeff = E if f is None else E / f
+        out = replace(self, coefficients=coeff.astype(self.coefficients.dtype), kind=kind)
+        if "unit_measurements" in self.__dict__:      # same geometry, basis and dual: same Ḡ
+            out.__dict__["unit_measurements"] = self.__dict__["unit_measurements"]
+        return out
+
     def to_shift_invariant(self) -> "LightFieldModel":
         """Lᵃ = E / G(c_ij, centre_kl) (seed: constant geometric term per support)."""
-        if self.kind == "shift_invariant":
+        return self.to_kind("shift_invariant")
+
+    def to_normalised(self) -> "LightFieldModel":
+        """Lⁿ = E / Ḡ_ijkl: exact for a constant radiance (module docstring). Needs :attr:`dual`."""
+        return self.to_kind("normalised")
+
+    def rendering_model(self) -> "LightFieldModel":
+        """The model a renderer or ray sampler is given: an exact or shift-invariant model
+        itself; a normalised model as the shift-invariant model with the same coefficients.
+        Both reconstruct L̂ = Σ L φ_ij χ_kl, so radiance, irradiance, far field and every ray
+        drawn from L̂ are the same; only :meth:`measurements` differs, which samplers use as
+        a proposal (any positive one gives unbiased rays) and which a renderer never needs
+        Ḡ for."""
+        if self.kind != "normalised":
             return self
-        G = self.geometry.centre_geometric_term()[..., None]
-        coeff = (self.coefficients.astype(np.float64) / G).astype(self.coefficients.dtype)
-        return replace(self, coefficients=coeff, kind="shift_invariant")
+        return replace(self, kind="shift_invariant")
 
     def measurements(self) -> np.ndarray:
-        """E_ijkl in float64: the coefficients (exact) or Lᵃ·G_ijkl (shift-invariant)."""
+        """E_ijkl in float64: the coefficients (exact), Lᵃ·G(c_ij, centre_kl)
+        (shift-invariant) or Lⁿ·Ḡ_ijkl (normalised)."""
         c = self.coefficients.astype(np.float64)
-        if self.kind == "exact":
-            return c
-        return c * self.geometry.centre_geometric_term()[..., None]
+        f = self._factor()
+        return c if f is None else c * f
 
     # -- radiance -------------------------------------------------------------------
     def _support_indices(self, x: np.ndarray, n: int):
@@ -463,7 +539,7 @@ class LightFieldModel:
                 term = (Aa[:, None] * np.einsum("pk,pkc->pc", Pu, LPv)
                         + na[:, 0:1] * np.einsum("pk,pkc->pc", Qu, LPv)
                         + na[:, 1:2] * np.einsum("pk,pkc->pc", Pu, LQv))
-                if self.kind == "shift_invariant":
+                if self.kind != "exact":
                     dza = xa[:, 2] - geo.z_s
                     r2 = (xa[:, 0] - uc) ** 2 + (xa[:, 1] - vc) ** 2 + dza ** 2
                     term *= (dza ** 4 / (geo.d ** 2 * r2 ** 2))[:, None]
@@ -549,7 +625,7 @@ class LightFieldModel:
         """Σ_kl L_ijkl Σ_pq w_pq [A Pu_pk Pv_ql + n_u Qu_pk Pv_ql + n_v Pu_pk Qv_ql] (P, C)
         over each point's band of cells; w_pq = 1 where sub-block pq is kept (its centre
         faces x, or the whole support does), 0 elsewhere, times the shift-invariant
-        model's G(y, s(y)) = Δz⁴/(d² r⁴) at the sub-block centre."""
+        and normalised models' G(y, s(y)) = Δz⁴/(d² r⁴) at the sub-block centre."""
         geo = self.geometry
         g, px = geo.grid, geo.pixels
         cu, cv = (float(c) for c in g.centre(i, j))
@@ -560,7 +636,7 @@ class LightFieldModel:
         vc = np.array([0.5 * (a + b) for a, b in self._sub_intervals(cv, g.h_v, nsub)])
         w = ((A[:, None, None] + n[:, 0, None, None] * uc[None, :, None]
               + n[:, 1, None, None] * vc[None, None, :] > 0) | facing[:, None, None]).astype(np.float64)
-        if self.kind == "shift_invariant":
+        if self.kind != "exact":
             dza = x[:, 2] - geo.z_s
             r2 = ((x[:, 0, None, None] - uc[None, :, None]) ** 2
                   + (x[:, 1, None, None] - vc[None, None, :]) ** 2 + dza[:, None, None] ** 2)
@@ -662,7 +738,8 @@ class LightFieldModel:
 
     def flux(self) -> np.ndarray:
         """Total flux Φ = Σ E_ijkl·h_u·h_v·A_kl [W] per channel (exact for the exact
-        model; for a shift-invariant model, the flux of the measurements it came from)."""
+        model; for a shift-invariant or normalised model, the flux of the measurements it
+        came from)."""
         geo = self.geometry
         return self.measurements().sum(axis=(0, 1, 2, 3)) * geo.grid.cell_area * geo.pixels.cell_area
 

@@ -6,7 +6,9 @@ column k ↔ s-index k. Channels are the model's (R, G, B or Y). The metadata is
 JSON string in the header attribute ``nearfield:model`` (version 1), specified by the JSON
 Schema ``nearfield/schemas/model-header.schema.json`` (published as ``docs/schemas/``; prose
 in ``docs/formats.md``): format, version, kind, basis, channels, units, geometry (the block
-``dataset.json`` shares), pose, storage, storage_scale, optional storage_loss, metadata.
+``dataset.json`` shares), pose, storage, storage_scale, optional storage_loss, metadata, and
+for the ``normalised`` kind ``dual`` (kind, tolerance, regularization of the filters: its
+unit-radiance measurements Ḡ are computed from them, :mod:`nearfield.normalisation`).
 :func:`load_model` validates the header against it, then checks what the schema cannot say
 (image size against the grid and cells, finite pixels, float32-renderable numbers).
 
@@ -59,7 +61,9 @@ from . import io
 from .basis import get_basis
 from .errors import FormatError, ConfigError, NumericalError
 from .geometry import Grid, PixelMapping, TwoPlaneGeometry
+from .dual import DUAL_KINDS
 from .model import LightFieldModel, check_float32_model
+from .normalisation import DualSpec
 from .schema import Reader
 from .validation import COMMON_SCHEMA, MODEL_HEADER_SCHEMA, shaped_array, validate
 
@@ -86,7 +90,7 @@ GEOMETRY_SCHEMA = f"{COMMON_SCHEMA}#/$defs/geometry"
 
 
 def _header(model: LightFieldModel, storage: str, scale: float, loss: dict) -> dict:
-    return {
+    head = {
         "format": MODEL_FORMAT,
         "version": MODEL_VERSION,
         "kind": model.kind,
@@ -100,6 +104,27 @@ def _header(model: LightFieldModel, storage: str, scale: float, loss: dict) -> d
         "storage_loss": {k: v for k, v in loss.items() if not k.startswith("_")},
         "metadata": model.metadata,
     }
+    if model.kind == "normalised":
+        head["dual"] = model.dual.to_dict()
+    return head
+
+
+def model_dual(doc: dict, source: str) -> DualSpec | None:
+    """The :class:`nearfield.normalisation.DualSpec` of a validated header: its ``dual``
+    block (written for the normalised kind, which needs it), else the ``dual_kind`` and
+    ``tolerance`` that ``process`` records in ``metadata`` (so that an exact or
+    shift-invariant file converts to the normalised kind), else None."""
+    if "dual" in doc:
+        r = Reader(doc["dual"], source, "dual")
+        return DualSpec(r.string("kind"), r.number("tolerance", 1e-4), r.number("regularization", 0.0))
+    meta = doc.get("metadata")
+    if isinstance(meta, dict) and meta.get("dual_kind") in DUAL_KINDS:
+        tol = meta.get("tolerance")
+        ok = isinstance(tol, (int, float)) and not isinstance(tol, bool) and 0 < tol < 1
+        reg = meta.get("regularization", 0.0)
+        reg_ok = isinstance(reg, (int, float)) and not isinstance(reg, bool) and reg >= 0
+        return DualSpec(meta["dual_kind"], float(tol) if ok else 1e-4, float(reg) if reg_ok else 0.0)
+    return None
 
 
 def float16_scale(values) -> float:
@@ -319,6 +344,10 @@ def load_model(path) -> LightFieldModel:
         data = data.astype(np.float64) / scale
     else:
         data = np.ascontiguousarray(data.astype(np.float32, copy=False))
-    model = LightFieldModel(geo, basis, data, kind, channels, pose, metadata)
+    try:
+        dual = model_dual(doc, str(path))
+        model = LightFieldModel(geo, basis, data, kind, channels, pose, metadata, dual)
+    except ConfigError as e:
+        raise FormatError(f"{path}: {e}") from None
     check_float32_model(model, str(path), error=FormatError)
     return model

@@ -10,7 +10,9 @@ Per image, the calibrated irradiance on the M cells through the printed filter:
 
 Then, per position, the signed measurement E = (max⁺·E⁺ − max⁻·E⁻)/h² in float64 (split
 pairs) or max⁺·E/h² (a non-negative dual), and by biorthogonality the exact coefficients
-L_ijkl = E_ijkl (DESIGN §5); the shift-invariant ones on request. ``process`` never reads
+L_ijkl = E_ijkl (DESIGN §5); on request the shift-invariant ones Lᵃ = E/G(c_ij, centre_kl) or the
+normalised ones Lⁿ = E/Ḡ_ijkl (Ḡ the measurement of a unit-radiance source through the same
+filter and cell, :mod:`nearfield.normalisation`: exact for a constant radiance). ``process`` never reads
 the dataset's ``truth`` or ``config`` blocks.
 """
 from __future__ import annotations
@@ -32,13 +34,15 @@ from nearfield.dataset import Dataset, load_dataset
 from nearfield.dual import make_dual
 from nearfield.errors import FormatError, NumericalError
 from nearfield.filters import SplitFilter
-from nearfield.model import LightFieldModel
+from nearfield.errors import ConfigError
+from nearfield.model import MODEL_KINDS, LightFieldModel
+from nearfield.normalisation import DualSpec
 from nearfield.modelfile import save_model, storage_loss
 from nearfield.schema import Reader
 
 from .setup_b import SetupBCalibration, manifest_block, optional_number
 
-__all__ = ["process_dataset", "ProcessResult", "calibrated_images", "CalibratedImages",
+__all__ = ["process_dataset", "resolve_model_kind", "ProcessResult", "calibrated_images", "CalibratedImages",
            "coefficients_from_images",
            "report_summary", "pair_consistency", "read_report", "report_status", "report_path"]
 
@@ -332,15 +336,32 @@ def dataset_reference(dataset_root, model_path) -> str:
     return Path(os.path.relpath(Path(dataset_root).resolve(), Path(model_path).resolve().parent)).as_posix()
 
 
+def resolve_model_kind(model_kind: str | None, shift_invariant: bool) -> str:
+    """The model kind of ``model_kind`` (one of :data:`nearfield.model.MODEL_KINDS`, None for
+    the default ``exact``) and the ``shift_invariant`` alias; a one-line ConfigError when the
+    two disagree."""
+    if model_kind is not None and model_kind not in MODEL_KINDS:
+        raise ConfigError(f"--model-kind {model_kind!r}: expected one of {', '.join(MODEL_KINDS)}")
+    if shift_invariant:
+        if model_kind not in (None, "shift_invariant"):
+            raise ConfigError(f"--shift-invariant (an alias of --model-kind shift_invariant) conflicts with "
+                              f"--model-kind {model_kind}")
+        return "shift_invariant"
+    return model_kind or "exact"
+
+
 def process_dataset(path, out_model=None, *, shift_invariant: bool = False, storage: str = "float32",
                     progress: Callable[[int, int], None] | None = None,
-                    layout: str = "layers") -> ProcessResult:
+                    layout: str = "layers", model_kind: str | None = None) -> ProcessResult:
     """Calibrate every image of the dataset at ``path``, combine the split pairs into signed
-    coefficients and write the model (``out_model``, default ``<dataset>/model.exr``; ``layout``
+    coefficients and write the model of ``model_kind`` (:data:`nearfield.model.MODEL_KINDS`,
+    default ``exact``; ``shift_invariant=True`` is the same as ``model_kind="shift_invariant"``)
+    (``out_model``, default ``<dataset>/model.exr``; ``layout``
     of :data:`nearfield.modelfile.LAYOUTS`, by default one EXR layer per measure so that image
     viewers list the measures by grid position) and
     ``report.json`` beside it. Nothing is written unless everything succeeded."""
     t0 = time.perf_counter()
+    kind = resolve_model_kind(model_kind, shift_invariant)
     ds = load_dataset(path)
     out = Path(out_model) if out_model else ds.root / "model.exr"
     images, stats, nbytes, variances = {}, [], 0, {}
@@ -364,9 +385,9 @@ def process_dataset(path, out_model=None, *, shift_invariant: bool = False, stor
     E = coefficients_from_images(ds, images)
     meta = {"dataset": dataset_reference(ds.root, out), "setup": ds.setup, "dual_kind": ds.filter["dual_kind"],
             "tolerance": ds.filter.get("tolerance"), "basis": ds.filter["basis"]}
-    model = LightFieldModel(ds.geometry, ds.filter["basis"], E, "exact", tuple(ds.channels), metadata=meta)
-    if shift_invariant:
-        model = model.to_shift_invariant()
+    dual = DualSpec(ds.filter["dual_kind"], ds.filter.get("tolerance") or 1e-4, ds.filter.get("regularization", 0.0))
+    model = LightFieldModel(ds.geometry, ds.filter["basis"], E, "exact", tuple(ds.channels), metadata=meta,
+                            dual=dual).to_kind(kind)
     noise = _noise_from_variances(ds, E, variances) if variances else dict(NO_NOISE_MODEL)
     cal = {k: v for k, v in calibrated.calibration.items() if not k.startswith("_")}
     rep = _report(ds, E, stats, cal, noise)

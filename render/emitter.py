@@ -60,7 +60,9 @@ What the plugin computes (Dr.Jit, vectorised; per-model constants are opaque):
   ray goes from (u, v, z_s) toward (s, t, z_s + d). Weight per channel:
   L_n,c·h_u h_v A·(Σa/a_n) for the exact model (times G(y, m) for the shift-invariant
   one, whose L̂·G carries the geometric term), so E[weight] = model.flux() (exact) and
-  the flux through any receiver is the model's. The sign rides on the weight. A particle
+  the flux through any receiver is the model's. A normalised model is emitted as
+  :meth:`~nearfield.model.LightFieldModel.rendering_model`, the shift-invariant model with
+  its coefficients (the same L̂; its a_n = G_n·Σ_c|L_n,c| is only the proposal). The sign rides on the weight. A particle
   reads one record of 2·n_c float32 words at its slot (24 bytes for RGB, 8 for one
   channel): the weights are K·L_n,c/Σ_c|L_n,c| (K = h_u h_v A·Σa; times G(y, m)/G_n for
   the shift-invariant model), so a record holds the first n_c − 1 of those fractions
@@ -456,7 +458,11 @@ def _define(mi, Base):
             if "model" not in props:
                 raise ConfigError(f"{PLUGIN_NAME}: the string property 'model' (a model file) is missing")
             self.model_name = str(props["model"])
-            model = _resolve_model(props["model"])
+            loaded = _resolve_model(props["model"])
+            self.kind = loaded.kind
+            # a normalised model renders as the shift-invariant one with its coefficients: the
+            # same L̂ = Σ L φ χ; its alias table then uses G(c_ij, centre_kl)·|L| (no Ḡ needed)
+            model = loaded.rendering_model()
             M = _matrix(props["to_world"] if "to_world" in props else None)
             _check_rigid(M, "nearfield_lightfield: to_world")
             self.m_flags = mi.EmitterFlags.Surface
@@ -830,7 +836,7 @@ def _define(mi, Base):
 
         def describe(self):
             g = self.model.geometry
-            return {"kind": self.model.kind, "basis": self.model.basis.name,
+            return {"kind": self.kind, "basis": self.model.basis.name,
                     "grid": f"{g.grid.n_u}x{g.grid.n_v}", "cells": f"{g.pixels.n_s}x{g.pixels.n_t}",
                     "channels": self.n_c}
 

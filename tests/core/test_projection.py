@@ -11,14 +11,23 @@ says E = L. The quadrature is exact for the integrand: in (u, v) it is piecewise
 polynomial between the basis knots, the dual's knots and the split's kinks (zero
 crossings), where Gauss–Legendre of order 4 integrates degree ≤ 7 exactly; in (s, t)
 it is piecewise constant between the union of all images' cell edges.
+
+With a constant radiance L ≡ 1 (:func:`measure_constant`) the integrand is G itself: the
+cell integral ∫∫ G ds dt is closed form (the configuration factor of a parallel rectangle
+seen from a point, :func:`_rect_g`), the filter integral the same split-filter Gauss rule at
+a higher order (G is analytic within d of the real axis). Those measurements are the
+unit-radiance Ḡ, and the ``normalised`` model built from them reproduces the constant.
 """
 from __future__ import annotations
 
 import numpy as np
 import pytest
 
+from dataclasses import replace
+
 from nearfield.dual import finite_grid_dual, shift_invariant_dual
 from nearfield.filters import SplitFilter
+from nearfield.normalisation import DualSpec
 
 from conftest import gauss_nodes, random_model
 
@@ -107,3 +116,79 @@ def test_projection_identity_shift_invariant_within_biorthogonality(setup):
             bound = dev.sum() * np.max(np.abs(L)) * (1 + 1e-9) + 1e-12
             assert np.max(np.abs(E[i, j] - L[i, j])) <= bound
     assert np.max(np.abs(E - L)) > 0  # the truncation is visible: the test can fail
+
+
+def _rect_g(a, b, d):
+    """∫_0^a ∫_0^b d²/(d² + x² + y²)² dx dy (signed a, b): π times the configuration factor
+    from a point to a parallel rectangle at distance d with a corner above it,
+    ½[A/√(1+A²)·atan(B/√(1+A²)) + B/√(1+B²)·atan(A/√(1+B²))], A = a/d, B = b/d."""
+    A, B = a / d, b / d
+    ra, rb = np.sqrt(1 + A * A), np.sqrt(1 + B * B)
+    return 0.5 * (A / ra * np.arctan(B / ra) + B / rb * np.arctan(A / rb))
+
+
+def measure_constant(model, dual_u, dual_v, i, j, order=6):
+    """(E⁺, E⁻, max⁺, max⁻) of image ij for a source of radiance 1: arrays (n_t, n_s, 1),
+    through the split filters; (s, t) cell integrals of G in closed form."""
+    g, px, d = model.geometry.grid, model.geometry.pixels, model.geometry.d
+    sf = SplitFilter(dual_u, dual_v, i, j)
+    un, uw = gauss_nodes(_uv_breaks(model, dual_u, i, 0), order)
+    vn, vw = gauss_nodes(_uv_breaks(model, dual_v, j, 1), order)
+    cu, cv = g.centre(i, j)
+    tp, tn = sf.transmittance((un[:, None] - cu) / g.h_u, (vn[None, :] - cv) / g.h_v)  # (U, V)
+    a = px.edges_s(i, j)[None, :] - un[:, None]                  # (U, n_s + 1)
+    b = px.edges_t(i, j)[None, :] - vn[:, None]                  # (V, n_t + 1)
+    F = _rect_g(a[:, None, None, :], b[None, :, :, None], d)    # (U, V, n_t + 1, n_s + 1)
+    cell = (F[:, :, 1:, 1:] - F[:, :, 1:, :-1] - F[:, :, :-1, 1:] + F[:, :, :-1, :-1]) / px.cell_area
+    w = uw[:, None] * vw[None, :]
+    Ep = np.einsum("uv,uvlk->lk", w * tp, cell)[..., None]
+    En = np.einsum("uv,uvlk->lk", w * tn, cell)[..., None]
+    return Ep, En, sf.scale_positive, sf.scale_negative
+
+
+@pytest.mark.parametrize("setup, dual_kind", [("A", "finite_grid"), ("B", "shift_invariant")])
+def test_normalised_model_is_exact_for_constant_radiance(setup, dual_kind):
+    """A source of radiance 1 measured through the split filters and combined as ``process``
+    does: the normalised model from those measurements has Lⁿ = 1 and L̂ⁿ = 1 on every ray
+    from the grid's interior (partition of unity) to a cell, to the quadrature's round-off;
+    the exact and shift-invariant models from the same measurements show their errors
+    (the bell's interpolation of G, G's variation over a support: d = 2h here)."""
+    base = random_model(setup, seed=7, n_u=4, n_v=3)
+    spec = DualSpec(dual_kind, 1e-3)
+    g = base.geometry.grid
+    du, dv = spec.duals(base.basis, g.n_u, g.n_v)
+    E = np.zeros(base.coefficients.shape)
+    for i in range(g.n_u):
+        for j in range(g.n_v):
+            Ep, En, sp, sn = measure_constant(base, du, dv, i, j)
+            E[i, j] = SplitFilter.combine(Ep, En, 1.0, sp, sn) / g.cell_area
+    exact = replace(base, coefficients=E, dual=spec)
+    norm = exact.to_normalised()
+    # Gauss–Legendre of order 6 on pieces ≤ h/2 of an integrand analytic within d = 2h of
+    # the real axis: error ~ (h/8d)^12 ≈ 4e-15; what remains is float64 round-off of sums of
+    # ~1e4 terms of mixed sign (the dual's lobes) and of the closed forms: 1e-12 ≈ 1e4 ulp
+    assert np.max(np.abs(norm.coefficients - 1.0)) < 1e-12
+    # rays from the grid's interior (Σ φ_ij = 1 on [u_1, u_{n−2}], bell support ±h) that end
+    # inside the cells of every image whose φ_ij covers their start (there Σ φ χ = 1)
+    rng = np.random.default_rng(0)
+    n = 4000
+    u = rng.uniform(g.u0 + g.h_u, g.u0 + (g.n_u - 2) * g.h_u, n)
+    v = rng.uniform(g.v0 + g.h_v, g.v0 + (g.n_v - 2) * g.h_v, n)
+    px = base.geometry.pixels
+    s = u + rng.uniform(-0.01, 0.01, n)
+    t = v + rng.uniform(-0.01, 0.01, n)
+    ok = np.ones(n, bool)
+    for i in range(g.n_u):
+        for j in range(g.n_v):
+            cu, cv = g.centre(i, j)
+            covers = base.basis.value((u - cu) / g.h_u) * base.basis.value((v - cv) / g.h_v) > 0
+            es, et = px.edges_s(i, j), px.edges_t(i, j)
+            inside = (s >= es[0]) & (s < es[-1]) & (t >= et[0]) & (t < et[-1])
+            ok &= inside | ~covers
+    assert ok.sum() >= 200
+    u, v, s, t = u[ok], v[ok], s[ok], t[ok]
+    err = {k: np.max(np.abs(m.radiance_uvst(u, v, s, t)[..., 0] - 1.0))
+           for k, m in (("normalised", norm), ("exact", exact), ("shift_invariant", exact.to_shift_invariant()))}
+    assert err["normalised"] < 1e-12, err
+    # the other kinds' errors are of order (h/d)²/10 ≈ 2 %, far above any quadrature error
+    assert err["exact"] > 1e-3 and err["shift_invariant"] > 1e-3, err
