@@ -20,11 +20,21 @@ lighting / floor for the viewer default and K = 16 / centre. The renderer only w
 a measure's lookups reach a fragment (lighting_fs.glsl's beam hull), so its ratio to the
 floor falls with the lit fraction of the frame (about 10 % here).
 
-    .venv/bin/python bench/bench_gl.py [-o bench/results/gl.json] [--quick] [--floor-only]
+Then orbiting in ``view`` (25 measures, 1024×768, room.toml, the view's default options:
+lookup=centre, pcf, 1024² shadow layers): one headless viewer, the camera turning 1° about
+the target per frame and each pose drawn twice, with the lightmap cache (``cache=lightmap``,
+the view's default) and without (the option switched outside the timing; the light still,
+so the shadow maps and the lightmap stay valid), renderer + display pass; frames per second
+of each and their ratio, the bake's milliseconds, and the cached frame's error against the
+per-pixel one at the scene camera for lightmap_texel 10 and 20 mm (relative L2, largest
+difference / largest value, fraction of pixels off by more than 1 % of the largest value).
+
+    .venv/bin/python bench/bench_gl.py [-o bench/results/gl.json] [--quick] [--floor-only] [--orbit-only]
 """
 from __future__ import annotations
 
 import argparse
+import os
 import statistics
 import sys
 import time
@@ -179,6 +189,67 @@ def floor_ratios(ctx, scene, model, frames: int) -> dict:
     return out
 
 
+#: the orbit figure's size and its goal (frames per second, cached, llvmpipe)
+ORBIT_SIZE = (1024, 768)
+ORBIT_GOAL_FPS = 30.0
+
+
+def orbit_fps(scene, model, frames: int, texels=(10, 20)) -> dict:
+    """Frames per second of a headless viewer orbiting the camera with cache=lightmap and
+    with cache=none (one viewer, one GL context, the option switched between frames outside
+    the timing: the lightmap stays valid; median frame time), and the cached frame's error
+    against the per-pixel frame at the scene camera for each lightmap texel size [mm]."""
+    from nearfield.render.gl.renderer import GLOptions
+    from nearfield.render.gl.viewer import Viewer
+    opts = {c: GLOptions(lookup="centre", cache=c) for c in ("lightmap", "none")}
+    v = Viewer([model], scene, options=opts["lightmap"], size=ORBIT_SIZE, headless=True, exposure=0.0)
+    try:
+        v.render_frame()                         # compiles, shadow pass, bake
+        bake_ms = v._timings.bake_ms
+        r = v.renderer
+        r.set_options(opts["none"])
+        r.render()
+        ref = r.image().astype(np.float64)
+        top = float(ref.max())
+        errors = {}
+        for mm in texels:
+            r.set_options(GLOptions(lookup="centre", cache="lightmap", lightmap_texel=mm))
+            r.render()
+            d = np.abs(r.image().astype(np.float64) - ref)
+            errors[f"{mm} mm"] = {"texel_m": r.lightmap_texel, "atlas": list(r.lightmap_size),
+                                  "rel_l2": float(np.linalg.norm(d) / np.linalg.norm(ref)),
+                                  "max_over_peak": float(d.max() / top),
+                                  "pixels_over_1pct": float((d.max(axis=-1) > 0.01 * top).mean())}
+        v.set_options(opts["lightmap"])
+        v.render_frame()                         # the default texel's lightmap again
+        bakes = r.lightmap_bakes
+        ms = {c: [] for c in opts}
+        rend = {c: [] for c in opts}             # the renderer's part of each frame
+        for _ in range(frames):
+            v.orbit.orbit(np.radians(1.0), 0.0)     # one pose per frame, drawn both ways
+            for c, o in opts.items():
+                v.set_options(o)
+                v.controls.moved = True
+                v.ctx.finish()
+                t0 = time.perf_counter()
+                v.render_frame()
+                ms[c].append((time.perf_counter() - t0) * 1e3)
+                rend[c].append(v._timings.total_ms)
+        bakes = r.lightmap_bakes - bakes
+    finally:
+        v.release()
+    med = {c: float(statistics.median(x)) for c, x in ms.items()}
+    rmed = {c: float(statistics.median(x)) for c, x in rend.items()}
+    return {"size": list(ORBIT_SIZE), "frames": frames, "measures": model.geometry.grid.n_u * model.geometry.grid.n_v,
+            "options": "lookup=centre (the view's default), pcf, shadow_size 1024",
+            "cached_ms": med["lightmap"], "uncached_ms": med["none"],
+            "cached_fps": 1e3 / med["lightmap"], "uncached_fps": 1e3 / med["none"],
+            "speedup": med["none"] / med["lightmap"], "goal_fps": ORBIT_GOAL_FPS,
+            "cached_renderer_ms": rmed["lightmap"], "uncached_renderer_ms": rmed["none"],
+            "bake_ms": bake_ms, "bakes_while_orbiting": bakes, "errors": errors,
+            "load_average": os.getloadavg()[0]}
+
+
 def time_frames(renderers: dict, frames: int) -> dict:
     """Median timings per renderer; frames are interleaved across the renderers so that
     load changes on a shared machine hit them alike."""
@@ -199,6 +270,7 @@ def main(argv=None) -> int:
     ap.add_argument("-o", "--output", default=str(ROOT / "bench" / "results" / "gl.json"))
     ap.add_argument("--quick", action="store_true", help="one timed frame each, small config only")
     ap.add_argument("--floor-only", action="store_true", help="only the lighting pass against its floor")
+    ap.add_argument("--orbit-only", action="store_true", help="only the orbit figure (cached vs uncached)")
     args = ap.parse_args(argv)
     from nearfield.render.gl.baseline import SeedBaselineRenderer
     from nearfield.render.gl.context import create_context
@@ -209,6 +281,20 @@ def main(argv=None) -> int:
     out = {"gl_renderer": ctx.info["GL_RENDERER"], "gl_version": ctx.info["GL_VERSION"],
            "seed_fps_2003": SEED_FPS, "configs": {}}
     print(f"GL: {out['gl_renderer']} ({out['gl_version']})", flush=True)
+    if not args.floor_only:
+        orb = orbit_fps(load_scene(SCENES / "room.toml"), synthetic_model(5, 5), 3 if args.quick else 15)
+        out["orbit_1024x768_25_measures"] = orb
+        print(f"orbit {orb['size'][0]}×{orb['size'][1]}, {orb['measures']} measures: cached {orb['cached_ms']:.1f} ms "
+              f"({orb['cached_fps']:.1f} fps, goal ≥ {ORBIT_GOAL_FPS:.0f}), uncached {orb['uncached_ms']:.1f} ms "
+              f"({orb['uncached_fps']:.2f} fps): {orb['speedup']:.1f}×; load average {orb['load_average']:.1f}; bake {orb['bake_ms']:.0f} ms, "
+              f"{orb['bakes_while_orbiting']} bake(s) in {orb['frames']} orbit frames; the renderer's part "
+              f"{orb['cached_renderer_ms']:.1f} / {orb['uncached_renderer_ms']:.1f} ms (the rest: display pass)", flush=True)
+        for mm, e in orb["errors"].items():
+            print(f"lightmap {mm:6s} atlas {e['atlas'][0]}×{e['atlas'][1]}: rel L2 {e['rel_l2']:.2%}, largest "
+                  f"{e['max_over_peak']:.2%} of the peak, {e['pixels_over_1pct']:.2%} of pixels > 1 %", flush=True)
+        if args.orbit_only:
+            write_figures(args.output, out)
+            return 0
     scene = load_scene(SCENES / "room.toml").with_camera(width=512, height=512)
     fl = floor_ratios(ctx, scene, synthetic_model(5, 5), 1 if args.quick else 5)
     out["floor_25_measures_512"] = fl

@@ -652,12 +652,9 @@ class GLRenderer:
                 return
             atlas = build_atlas(diffuse.vertices, texel, gl_size_limit(ctx))
             import moderngl
-            front, back = (ctx.texture(atlas.size, 4, dtype="f4") for _ in range(2))
-            for t in (front, back):
-                t.filter = (moderngl.LINEAR, moderngl.LINEAR)
-                t.repeat_x = t.repeat_y = False
-            self._res["lm_front"], self._res["lm_back"] = front, back
-            self._res["lm_fbo"] = ctx.framebuffer([front, back])
+            # the combined atlas (2 sides) + the bake's two targets, RGBA32F
+            check_framebuffer_size(ctx, (atlas.size[0], 2 * atlas.size[1]), "the lightmap atlas",
+                                   bytes_per_pixel=32)
             both = ctx.texture((atlas.size[0], 2 * atlas.size[1]), 4, dtype="f4")
             both.filter = (moderngl.LINEAR, moderngl.LINEAR)
             both.repeat_x = both.repeat_y = False
@@ -698,9 +695,8 @@ class GLRenderer:
             self._lightmap_dirty = True
 
     def _release_lightmap(self):
-        for k in ("lm_bake_vao", "lm_bake_prog", "lm_frame_vao", "lm_frame_prog", "lm_fbo", "lm_front",
-                  "lm_back", "lm_bake_vbo", "lm_frame_vbo", "lm_copy_vao", "lm_copy_prog", "lm_both_fbo",
-                  "lm_both"):
+        for k in ("lm_bake_vao", "lm_bake_prog", "lm_frame_vao", "lm_frame_prog", "lm_bake_vbo",
+                  "lm_frame_vbo", "lm_copy_vao", "lm_copy_prog", "lm_both_fbo", "lm_both"):
             v = self._res.pop(k, None)
             if v is not None:
                 v.release()
@@ -710,10 +706,14 @@ class GLRenderer:
         self._lightmap_dirty = True
 
     def _bake(self):
-        """The lighting shader at every atlas texel, both sides (two colour attachments)."""
+        """The lighting shader at every atlas texel, both sides (two colour attachments of
+        this bake only), copied into the frames' atlas."""
         import moderngl
         ctx = self.ctx
-        fbo = self._res["lm_fbo"]
+        sides = [ctx.texture(self._atlas.size, 4, dtype="f4") for _ in range(2)]
+        for t in sides:
+            t.filter = (self._nearest(), self._nearest())
+        fbo = ctx.framebuffer(sides)
         fbo.use()
         ctx.viewport = (0, 0) + fbo.size
         ctx.disable(moderngl.DEPTH_TEST | moderngl.BLEND | moderngl.CULL_FACE)
@@ -727,11 +727,13 @@ class GLRenderer:
         W, H = self._atlas.size
         self._res["lm_both_fbo"].use()
         cp = self._res["lm_copy_vao"]
-        for k, side in enumerate(("lm_front", "lm_back")):
+        for k, side in enumerate(sides):
             ctx.viewport = (0, k * H, W, H)
-            self._res[side].use(0)
+            side.use(0)
             cp.program["row0"].value = k * H
             cp.render(moderngl.TRIANGLES, vertices=3)
+        for o in (fbo, *sides):
+            o.release()
         self.lightmap_bakes += 1
 
     def _beam_reach(self, mi: int) -> float:
@@ -750,7 +752,7 @@ class GLRenderer:
         max_i(β·m_hi − (β − 1)·s_i) (s_i the two ends of the widened box of the centres on S,
         m the box on M); each side is a union of two half-spaces linear in x, so a triangle
         whose three vertices lie outside both (by more than TOL, the shader's float32
-        round-off) fails it everywhere; so does one entirely at Δz ≤ TOL."""
+        round-off) fails it everywhere; so does one entirely at Δz < −TOL."""
         TOL = 1e-4          # [m]: ≫ float32 round-off of positions and of the test (~1e-6 m)
         P = np.asarray(vertices, np.float64)[:, :3].reshape(-1, 3, 3)
         dark = np.ones(len(P), bool)
@@ -766,7 +768,7 @@ class GLRenderer:
             h = np.array([g.grid.h_u, g.grid.h_v])
             s_lo, s_hi = beam[2 * mi, :2] - r_h * h, beam[2 * mi, 2:] + r_h * h
             m_lo, m_hi = beam[2 * mi + 1, :2], beam[2 * mi + 1, 2:]
-            out = (dz <= TOL).all(axis=1)
+            out = (dz < -TOL).all(axis=1)     # below S: the shader skips the model
             for k in range(2):
                 xk, b = x[..., k], beta
                 lo = [xk - b * m_lo[k] + (b - 1) * si for si in (s_lo[k], s_hi[k])]

@@ -6,7 +6,10 @@ radiance into its colour texture; the display pass (``shaders/display_*.glsl``) 
 by 2^exposure, clips to [0, 1] and applies the sRGB OETF into an 8-bit target, which is
 copied to the window; the GUI panel (Dear ImGui through :mod:`.imgui_adapter`) is drawn
 over it. Screenshots are that tone-mapped target (PNG, no GUI) plus the linear radiance
-(EXR, float32, W m⁻² sr⁻¹ per channel as the model stores it).
+(EXR, float32, W m⁻² sr⁻¹ per channel as the model stores it). Options with ``cache="auto"``
+(the default) render with the renderer's lightmap cache (:mod:`.lightmap`): orbiting the
+camera looks the diffuse surfaces' light up instead of recomputing it; moving a light or
+changing an option recomputes it; exposure applies after it.
 
 Controls (when the GUI does not take the input): left drag orbits, middle or shift + left
 drag pans, the wheel zooms; arrows / PageUp / PageDown move the selected light along its
