@@ -188,8 +188,11 @@ class SimulationConfig:
     (default: ∝ |t| inside the source's shadow on an 8×8 receiver tile, MIS with emitter
     sampling) or "rect" (∝ the exact separable |t| inside each receiver point's own
     footprint on S — the aperture disk's chord, ∩ the slide's pre-image for the projector —
-    alone; same expectation, ≈ 7× less time at equal noise on slide_projector_A,
-    bench/bench_estimator.py; printed filters keep "tile")."""
+    alone; same expectation, less time at equal noise: bench/bench_simulate.py; printed
+    filters keep "tile"); noise: target relative standard error of each image (RMS of
+    stderr/mean over pixels ≥ 5 % of the image's maximum, DESIGN §10), reached by merging
+    independent rounds of ``spp`` samples per pixel up to ``max_spp`` in all
+    (:func:`~.estimator.estimate_to_noise`); 0 = one round of ``spp`` (a fixed sample count)."""
 
     spp: int = 64
     seed: int = 1
@@ -199,7 +202,9 @@ class SimulationConfig:
     truth_noise: float = 0.003
     truth_spp: int = 256
     truth_max_spp: int = 65536
-    window: str = "tile"
+    window: str = "rect"
+    noise: float = 0.0
+    max_spp: int = 16384
 
 
 @dataclass(frozen=True)
@@ -242,8 +247,6 @@ class AcquisitionConfig:
                     v = {"t_min": v.t_min, "t_max": v.t_max, "levels": v.levels}
                 elif isinstance(v, tuple):
                     v = list(v)
-                if obj is self.simulation and name == "window" and v == "tile":
-                    continue        # the default is left out: datasets made before it stay byte-identical
                 out[name] = v
             return out
         g = self.grid
@@ -576,12 +579,17 @@ def _simulation(r: Reader) -> SimulationConfig:
                          r.number("truth_noise", 0.003, positive=True),
                          r.integer("truth_spp", 256, minimum=1),
                          r.integer("truth_max_spp", 65536, minimum=1),
-                         r.string("window", "tile", choices=WINDOW_SAMPLING))
+                         r.string("window", "rect", choices=WINDOW_SAMPLING),
+                         r.number("noise", 0.0, minimum=0.0, maximum=1.0),
+                         r.integer("max_spp", 16384, minimum=1))
     for key in ("spp", "truth_spp"):
         try:
             check_sample_count(sampler, getattr(s, key))
         except ConfigError as e:
             r.fail(key, str(e).split(": ", 1)[-1].replace(f"simulation.{key} ", "", 1))
+    if s.noise > 0 and s.max_spp < 2 * s.spp:
+        r.fail("max_spp", f"must be ≥ 2·spp = {2 * s.spp} with simulation.noise > 0 (the error is "
+                          f"estimated from two rounds of spp at least), got {s.max_spp}")
     r.done()
     return s
 

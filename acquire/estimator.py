@@ -22,18 +22,19 @@ an array, so one kernel serves every image of a dataset.
 """
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass
 
 import numpy as np
 
 from nearfield.errors import ConfigError
-from nearfield.seeds import chunk_seed
+from nearfield.seeds import chunk_seed, pass_seed
 
 from .transmittance import FilterTransmittance, ProductWindow, WindowDensity, shadow_mask
 
 __all__ = ["CellGrid", "CellQuads", "IrradianceEstimate", "cell_irradiance", "SAMPLERS",
-           "WINDOW_SAMPLING", "window_box", "DEFAULT_CHUNK_LANES"]
+           "WINDOW_SAMPLING", "window_box", "DEFAULT_CHUNK_LANES", "estimate_to_noise", "round_seed"]
 
 SAMPLERS = ("multijitter", "ldsampler", "independent")
 #: How the filter-window strategy draws y on S: "tile" ∝ |t| inside the conservative shadow
@@ -142,6 +143,8 @@ class IrradianceEstimate:
     mean: np.ndarray
     stderr: np.ndarray
     samples: int           # samples (paths) traced in all
+    spp: int = 0           # samples per cell in all rounds (0: not a per-cell sampled estimate)
+    rounds: int = 1        # independent rounds merged (≥ 2: stderr from their spread)
 
     def relative_noise(self, floor: float = 0.05) -> float:
         """RMS of stderr/mean over cells whose mean ≥ floor·max (DESIGN §10), 0 if none."""
@@ -323,7 +326,57 @@ def cell_irradiance(mi, source_kernel, receiver, transmittance: FilterTransmitta
         mean[start:start + m] = block[:, :3] / spp
         sq[start:start + m] = block[:, 3:] / spp
     var = np.maximum(sq - mean ** 2, 0.0)
-    return IrradianceEstimate(mean, np.sqrt(var / spp), n * spp)
+    return IrradianceEstimate(mean, np.sqrt(var / spp), n * spp, spp)
+
+
+def round_seed(seed: int, r: int) -> int:
+    """Seed of round ``r`` of an image seeded ``seed``: round 0 is the image's own seed (one
+    round is the fixed-spp estimate), later rounds :func:`~nearfield.seeds.pass_seed`."""
+    return int(seed) if r == 0 else pass_seed(seed, r)
+
+
+def estimate_to_noise(estimate, *, spp: int, seed: int, noise: float, max_spp: int,
+                      floor: float = 0.05) -> IrradianceEstimate:
+    """Merge independent rounds of ``estimate(spp, seed) → IrradianceEstimate`` until the
+    merged estimate's :meth:`~IrradianceEstimate.relative_noise` (RMS of stderr/mean over
+    cells ≥ ``floor``·max) is ≤ ``noise`` or ``max_spp`` samples per cell are spent.
+
+    Every round has the same ``spp`` and the seed :func:`round_seed` (seed, r), so the same
+    seed gives the same bytes. The merged mean is the rounds' mean in float64 (equal
+    weights: equal sample counts); its standard error is the rounds' spread,
+    s² = Σ_r (m_r − m̄)² / (R(R − 1)), an unbiased variance estimate whatever the sampler
+    does inside a round — the per-sample variance of one stratified (multijitter,
+    ldsampler) round overstates its error 2–3× on the projector preset, and a stopping rule
+    based on it would trace 4–9× too many samples. Two rounds at least; after R rounds at
+    noise ε the error falls as 1/√R exactly (independent rounds), so R·(ε/noise)² rounds
+    reach the target; the next batch runs up to that count (one round more at least),
+    then the estimate is checked again. ``noise`` ≤ 0: one round, as ``estimate`` gives it."""
+    spp = int(spp)
+    if noise <= 0:
+        return estimate(spp, round_seed(seed, 0))
+    cap = max(1, int(max_spp) // spp)
+    total = sq = None
+    samples = rounds = 0
+    want = min(2, cap)
+    while True:
+        while rounds < want:
+            e = estimate(spp, round_seed(seed, rounds))
+            m = np.asarray(e.mean, np.float64)
+            total = m.copy() if total is None else total + m
+            sq = m * m if sq is None else sq + m * m
+            samples += e.samples
+            rounds += 1
+            if rounds == 1:
+                first = e
+        if rounds == 1:            # the cap allows one round: its own per-sample error
+            return dataclasses.replace(first, spp=spp, rounds=1)
+        mean = total / rounds
+        var = np.maximum(sq - rounds * mean * mean, 0.0) / (rounds * (rounds - 1))
+        est = IrradianceEstimate(mean, np.sqrt(var), samples, spp * rounds, rounds)
+        eps = est.relative_noise(floor)
+        if eps <= noise or rounds >= cap:
+            return est
+        want = min(cap, max(rounds + 1, math.ceil(rounds * (eps / noise) ** 2)))
 
 
 def _crossing(dr, p, w, zs):

@@ -41,7 +41,9 @@ from nearfield.seeds import image_seed
 
 from .camera import charuco_views, render_plane_texture
 from .config import AcquisitionConfig, covered_box, receiver_box
-from .estimator import CellGrid, CellQuads, IrradianceEstimate, cell_irradiance, valid_sample_count
+from .cubature import cubature_truth
+from .estimator import (CellGrid, CellQuads, IrradianceEstimate, cell_irradiance, estimate_to_noise,
+                        valid_sample_count)
 from .planner import Plan, make_plan
 from .transmittance import FilterTransmittance
 from .volpath import render_setup_b, setup_b_scene
@@ -168,8 +170,13 @@ class Acquisition:
                                                 print_pixel=pixel, print_model=pm)
 
     # -- one image -------------------------------------------------------------------
-    def irradiance(self, receiver, transmittance, seed: int, spp: int | None = None) -> IrradianceEstimate:
-        cfg = self.cfg
+    def irradiance(self, receiver, transmittance, seed: int, spp: int | None = None,
+                   noise: float | None = None) -> IrradianceEstimate:
+        """One image's irradiance on ``receiver``: rounds of ``spp`` (default
+        simulation.spp) samples per cell merged until the relative noise ``noise`` (default
+        simulation.noise; 0: one round) or simulation.max_spp is reached
+        (:func:`~.estimator.estimate_to_noise`). A ray set is traced once (no samples)."""
+        cfg, sim = self.cfg, self.cfg.simulation
         resp = cfg.sensor.angular_exponent if (cfg.sensor is not None and
                                                cfg.effects.sensor_angular_response) else 0.0
         if cfg.source.rays_given:
@@ -177,10 +184,13 @@ class Acquisition:
             locate = self._pixel_locator() if isinstance(receiver, CellQuads) else None
             return self.kernel.irradiance(receiver, transmittance, cfg.setup.z_s,
                                           response_exponent=resp, locate=locate)
-        return cell_irradiance(self.mi, self.kernel, receiver, transmittance, cfg.setup.z_s,
-                               spp=spp or cfg.simulation.spp, seed=seed, delta=cfg.source.delta,
-                               response_exponent=resp, sampler=cfg.simulation.sampler,
-                               window=cfg.simulation.window)
+
+        def one_round(n, s):
+            return cell_irradiance(self.mi, self.kernel, receiver, transmittance, cfg.setup.z_s,
+                                   spp=n, seed=s, delta=cfg.source.delta, response_exponent=resp,
+                                   sampler=sim.sampler, window=sim.window)
+        return estimate_to_noise(one_round, spp=spp or sim.spp, seed=seed,
+                                 noise=sim.noise if noise is None else noise, max_spp=sim.max_spp)
 
     def sensor_receiver(self, i: int, j: int) -> CellGrid:
         px = self.geometry.pixels
@@ -346,6 +356,7 @@ def _prepare(cfg: AcquisitionConfig, folder: Path, chash: str, resume: bool):
 def _manifest(acq: Acquisition, runner, journal: _Journal, resolved: dict) -> dict:
     manifest = runner.manifest()
     manifest["truth"] = _truth_block(acq, journal)
+    manifest["truth"]["images"] = _image_noise_block(acq, runner, journal)
     manifest["truth"]["source"] = resolved["source"]      # input files as copied into the dataset
     manifest["config"] = resolved
     return manifest
@@ -440,6 +451,9 @@ class _SetupA(_Runner):
     def _name(self, i, j, sign):
         return f"images/pos_{i:02d}_{j:02d}_{sign}.exr"
 
+    def image_file(self, i, j, sign):
+        return self._name(i, j, sign)
+
     def tasks(self):
         out = [(self._name(i, j, sign), lambda i=i, j=j, sign=sign: self._image(i, j, sign))
                for i, j, sign in self.positions()]
@@ -466,7 +480,7 @@ class _SetupA(_Runner):
         E = est.mean.reshape(px.n_t, px.n_s, 3)
         noise = est.relative_noise()
         _write_exr(self.folder, self._name(i, j, sign), self._record(E, (i, j, sign)), self.journal,
-                   {"noise": noise}, tags=position_tags(i, j, sign))
+                   _image_info(est, noise), tags=position_tags(i, j, sign))
         return est.samples, noise
 
     def _dark(self, n):
@@ -490,6 +504,15 @@ class _SetupA(_Runner):
             m["calibration"] = {"dark": [{"file": f"calibration/dark_{n:02d}.exr", "exposure": s.exposure}
                                          for n in range(s.dark_frames)]}
         return m
+
+
+def _image_info(est: IrradianceEstimate, noise: float) -> dict:
+    """What the journal and the manifest record of one image: its estimated relative noise
+    (:meth:`IrradianceEstimate.relative_noise`), samples per pixel and rounds merged."""
+    info = {"noise": noise}
+    if est.spp:
+        info.update(spp=est.spp, rounds=est.rounds)
+    return info
 
 
 def _filter_block(acq: Acquisition) -> dict:
@@ -527,6 +550,10 @@ class _SetupB(_Runner):
     def exposures(self):
         c = self.cfg.camera
         return c.exposures if self.cfg.effects.exposure_brackets else c.exposures[:1]
+
+    def image_file(self, i, j, sign):
+        """The file whose journal record marks the image finished (the last bracket)."""
+        return self._names(i, j, sign)[-1]
 
     def _names(self, i, j, sign):
         if self.cfg.effects.exposure_brackets:
@@ -592,29 +619,30 @@ class _SetupB(_Runner):
                               screen_bsdf=bsdf, sampler="multijitter")
         spp = cfg.simulation.spp
         L = render_setup_b(acq.mi, scene, spp, image_seed(cfg.simulation.seed, i, j, sign))
-        return L, self.cam.width * self.cam.height * spp, None
+        return L, self.cam.width * self.cam.height * spp, None, {"spp": spp}
 
     def _radiance_projection(self, i, j, sign):
         t = self.acq.transmittance(i, j, sign)
         est = self.acq.irradiance(self.receiver, t, image_seed(self.cfg.simulation.seed, i, j, sign))
         E = est.mean.reshape(self.cam.height, self.cam.width, 3)
-        return self.cfg.screen.albedo * E / math.pi, est.samples, est.relative_noise()   # Lambertian
+        noise = est.relative_noise()
+        return self.cfg.screen.albedo * E / math.pi, est.samples, noise, _image_info(est, noise)   # Lambertian
 
     def _image(self, i, j, sign):
         c = self.cfg.camera
         if self.acq.plan.estimator == "volpath":
-            L, samples, noise = self._radiance_volpath(i, j, sign)
+            L, samples, noise, info = self._radiance_volpath(i, j, sign)
         else:
-            L, samples, noise = self._radiance_projection(i, j, sign)
+            L, samples, noise, info = self._radiance_projection(i, j, sign)
         rate = c.radiance_gain * self.vig[..., None] * L
         names = self._names(i, j, sign)
         for n, (name, exp) in enumerate(zip(names, self.exposures)):
             pix = self._expose(rate, exp, (i, j, sign, n))
             tags = position_tags(i, j, sign)
             if self.cfg.effects.exposure_brackets:
-                _write_ldr(self.folder, name, pix, self.journal, tags=tags)
+                _write_ldr(self.folder, name, pix, self.journal, info, tags=tags)
             else:
-                _write_exr(self.folder, name, pix, self.journal, half=True, tags=tags)
+                _write_exr(self.folder, name, pix, self.journal, info, half=True, tags=tags)
         return samples, noise
 
     def _dark(self, e, n):
@@ -748,12 +776,25 @@ def _truth_tasks(acq: Acquisition, folder: Path, runner):
 
 
 def _truth_plane(acq: Acquisition, folder: Path, journal: _Journal, n: int):
-    """Point irradiance at the cell centres, spp ×4 until two independent halves agree to
-    the noise target (relative RMS over cells ≥ 5 % of the max, DESIGN §10). A ray set: its
-    rays binned over the cells once (cell means), the noise their Poisson standard error."""
+    """Point irradiance at the cell centres. Analytic area sources: closed form or
+    deterministic cubature (:func:`~.cubature.cubature_truth`), its error estimated from two
+    orders, to the noise target. Otherwise (or if the cubature's node budget cannot reach
+    the target) Monte Carlo, spp ×4 until two independent halves agree to the target
+    (relative RMS over cells ≥ 5 % of the max, DESIGN §10). A ray set: its rays binned over
+    the cells once (cell means), the noise their Poisson standard error."""
     cfg = acq.cfg
     grid = _truth_grid(acq, n)
     sim = cfg.simulation
+    if cfg.source.analytic and not cfg.source.delta and not cfg.source.rays_given:
+        resp = cfg.sensor.angular_exponent if (cfg.sensor is not None and
+                                               cfg.effects.sensor_angular_response) else 0.0
+        found = cubature_truth(acq.mi, cfg.source, grid.centres().reshape(-1, 3), target=sim.truth_noise,
+                               response_exponent=resp)
+        if found is not None:
+            E, err, order = found
+            _write_exr(folder, f"truth/plane_{n}.exr", E.reshape(grid.shape[1], grid.shape[0], 3), journal,
+                       {"noise": err, "method": "closed form" if order == 0 else "cubature", "order": order})
+            return 0, None
     if cfg.source.rays_given:
         est = acq.irradiance(grid, FilterTransmittance.open(), 0)
         noise = est.relative_noise()
@@ -763,8 +804,8 @@ def _truth_plane(acq: Acquisition, folder: Path, journal: _Journal, n: int):
     spp, samples = sim.truth_spp, 0
     open_plate = FilterTransmittance.open()
     while True:
-        a = acq.irradiance(grid, open_plate, image_seed(sim.seed, "truth", n, spp, 0), spp)
-        b = acq.irradiance(grid, open_plate, image_seed(sim.seed, "truth", n, spp, 1), spp)
+        a = acq.irradiance(grid, open_plate, image_seed(sim.seed, "truth", n, spp, 0), spp, noise=0.0)
+        b = acq.irradiance(grid, open_plate, image_seed(sim.seed, "truth", n, spp, 1), spp, noise=0.0)
         samples += a.samples + b.samples
         mean = 0.5 * (a.mean + b.mean)
         noise = half_difference_noise(a.mean, b.mean)
@@ -785,11 +826,12 @@ def _truth_block(acq: Acquisition, journal: _Journal) -> dict:
         planes.append({"z": z, "file": f"truth/plane_{n}.exr", "origin": [g.origin[0] + 0.5 * g.pitch[0],
                                                                            g.origin[1] + 0.5 * g.pitch[1]],
                        "pitch": list(g.pitch), "shape": list(g.shape), "quantity": "irradiance W/m^2 on a surface facing the source (normal −z)",
-                       "noise": info.get("noise"), "spp": info.get("spp")})
+                       "noise": info.get("noise"), "spp": info.get("spp"),
+                       "method": info.get("method", "monte carlo"), "order": info.get("order")})
     src = cfg.source
     if src.rays_given:
         return {"source": src.to_dict(), "radiance": "ray set, light-traced", "planes": [
-            {**{k: v for k, v in p.items() if k != "spp"}, "quantity": "irradiance W/m^2 on a surface facing the source (normal −z), the rays "
+            {**{k: v for k, v in p.items() if k not in ("spp", "method", "order")}, "quantity": "irradiance W/m^2 on a surface facing the source (normal −z), the rays "
                               "binned over each cell (cell mean)",
              "noise_kind": "Poisson (the rays' own sampling noise)",
              "rays": journal.info(p["file"]).get("rays")} for p in planes],
@@ -797,6 +839,18 @@ def _truth_block(acq: Acquisition, journal: _Journal) -> dict:
     return {"source": src.to_dict(),
             "radiance": "point source" if src.delta else ("analytic" if src.analytic else "traced by Mitsuba"),
             "planes": planes, "box_on_m": [list(x) for x in receiver_box(cfg)]}
+
+
+def _image_noise_block(acq: Acquisition, runner, journal: _Journal) -> dict:
+    """The noise target and, per image file, the estimated relative noise and samples per
+    pixel it was made with (from the journal; None for images not made yet)."""
+    sim = acq.cfg.simulation
+    files = {}
+    for i, j, sign in runner.positions():
+        name = runner.image_file(i, j, sign)
+        info = journal.info(name)
+        files[name] = {"noise": info.get("noise"), "spp": info.get("spp")}
+    return {"noise_target": sim.noise, "max_spp": sim.max_spp, "files": files}
 
 
 def _ray_summary(src) -> dict:

@@ -528,11 +528,12 @@ def test_rect_window_bad_value_and_config(mi, bell):
     from nearfield.acquire.config import load_config
     from nearfield.acquire.planner import make_plan
     cfg_path = Path(__file__).resolve().parents[2] / "configs" / "slide_projector_A.toml"
-    base = load_config(cfg_path)
-    assert base.simulation.window == "tile" and "window" not in base.to_dict()["simulation"]
-    rect = load_config(cfg_path, ['simulation.window="rect"'])
+    rect = load_config(cfg_path)
     assert rect.simulation.window == "rect" and rect.to_dict()["simulation"]["window"] == "rect"
     assert any('window = "rect"' in r for r in make_plan(rect).reasons)
+    tile = load_config(cfg_path, ['simulation.window="tile"'])
+    assert tile.simulation.window == "tile" and tile.to_dict()["simulation"]["window"] == "tile"
+    assert not any('window = "rect"' in r for r in make_plan(tile).reasons)
     with pytest.raises(ConfigError, match="window"):
         load_config(cfg_path, ['simulation.window="disk"'])
 
