@@ -60,13 +60,14 @@ class Atlas:
     would need more than :data:`LIGHTMAP_TEXELS`); ``bake`` (6·charts, BAKE_FLOATS) float32,
     the bake draw's vertices; ``frame`` (3T, FRAME_FLOATS) float32, the triangles with their
     atlas coordinates; ``charts`` how many; ``spacing`` the largest sample spacing of any
-    chart [m] (≤ texel)."""
+    chart [m] (≤ texel); ``chart_of`` (T,) the chart of each triangle of ``frame``."""
     size: tuple[int, int]
     texel: float
     bake: np.ndarray
     frame: np.ndarray
     charts: int
     spacing: float
+    chart_of: np.ndarray
 
 
 def _charts(vertices: np.ndarray):
@@ -161,6 +162,7 @@ def build_atlas(vertices: np.ndarray, texel: float, max_side: int,
     vsrc = np.asarray(vertices, np.float32)
     spacing = 0.0
     row = 0
+    chart_of = np.empty(T, np.int64)
     for k, (kind, tris, p0, e1, e2, n0, n1, n2, rgb, par, uv) in enumerate(charts):
         nu, nv = (int(x) for x in n[k])
         X, Y = (int(x) for x in corners[k])
@@ -185,5 +187,6 @@ def build_atlas(vertices: np.ndarray, texel: float, max_side: int,
         out[:, 0:6] = src[:, 0:6]
         out[:, 6] = (X + GUARD + 0.5 + uv[:, 0] * (nu - 1)) / W
         out[:, 7] = (Y + GUARD + 0.5 + uv[:, 1] * (nv - 1)) / H
+        chart_of[row // 3:(row + len(src)) // 3] = k
         row += len(src)
-    return Atlas((int(W), int(H)), t, bake, frame, len(charts), spacing)
+    return Atlas((int(W), int(H)), t, bake, frame, len(charts), spacing, chart_of)

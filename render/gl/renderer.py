@@ -719,9 +719,20 @@ class GLRenderer:
         ctx.disable(moderngl.DEPTH_TEST | moderngl.BLEND | moderngl.CULL_FACE)
         fbo.clear(0.0, 0.0, 0.0, 0.0)
         self._bind_lighting_textures()
-        vao = self._res["lm_bake_vao"]
-        self._common_uniforms(vao.program)
-        vao.render(moderngl.TRIANGLES)
+        # only the charts some beam hull reaches: the shader gives the others' texels exactly
+        # 0, the cleared value (dark_triangles)
+        a = self._atlas
+        lit = np.zeros(a.charts, bool)
+        lit[a.chart_of[~self.dark_triangles(a.frame)]] = True
+        rows = np.repeat(lit, 6)
+        if rows.any():
+            vbo = self._res["lm_bake_vbo"]
+            data = np.ascontiguousarray(a.bake[rows])
+            vbo.orphan(data.nbytes)
+            vbo.write(data.tobytes())
+            vao = self._res["lm_bake_vao"]
+            self._common_uniforms(vao.program)
+            vao.render(moderngl.TRIANGLES, vertices=len(data))
         self._res["sampler"].clear(0)
         # both sides into the one atlas the frames read (an exact texel copy)
         W, H = self._atlas.size
