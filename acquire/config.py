@@ -188,8 +188,9 @@ class SimulationConfig:
     (default: ∝ |t| inside the source's shadow on an 8×8 receiver tile, MIS with emitter
     sampling) or "rect" (∝ the exact separable |t| inside each receiver point's own
     footprint on S — the aperture disk's chord, ∩ the slide's pre-image for the projector —
-    alone; same expectation, less time at equal noise: bench/bench_simulate.py; printed
-    filters keep "tile"); noise: target relative standard error of each image (RMS of
+    alone; same expectation; at equal noise 3–9× less time on the slide projectors and
+    the setup-A disk, but 2–20× more on the LED cluster and the setup-B disk, whose
+    footprint boxes are loose: the presets choose; printed filters keep "tile"); noise: target relative standard error of each image (RMS of
     stderr/mean over pixels ≥ 5 % of the image's maximum, DESIGN §10), reached by merging
     independent rounds of ``spp`` samples per pixel up to ``max_spp`` in all
     (:func:`~.estimator.estimate_to_noise`); 0 = one round of ``spp`` (a fixed sample count)."""
@@ -202,7 +203,7 @@ class SimulationConfig:
     truth_noise: float = 0.003
     truth_spp: int = 256
     truth_max_spp: int = 65536
-    window: str = "rect"
+    window: str = "tile"
     noise: float = 0.0
     max_spp: int = 16384
 
@@ -579,7 +580,7 @@ def _simulation(r: Reader) -> SimulationConfig:
                          r.number("truth_noise", 0.003, positive=True),
                          r.integer("truth_spp", 256, minimum=1),
                          r.integer("truth_max_spp", 65536, minimum=1),
-                         r.string("window", "rect", choices=WINDOW_SAMPLING),
+                         r.string("window", "tile", choices=WINDOW_SAMPLING),
                          r.number("noise", 0.0, minimum=0.0, maximum=1.0),
                          r.integer("max_spp", 16384, minimum=1))
     for key in ("spp", "truth_spp"):

@@ -19,13 +19,17 @@ Rules (each one a statement about the light transport that the chosen estimator 
 """
 from __future__ import annotations
 
+import math
+import time
 from dataclasses import dataclass, field
+
+import numpy as np
 
 from nearfield.errors import ConfigError
 
 from .config import EFFECTS, AcquisitionConfig
 
-__all__ = ["Plan", "make_plan", "explain"]
+__all__ = ["Plan", "make_plan", "explain", "predict_noise_target"]
 
 
 @dataclass(frozen=True)
@@ -120,6 +124,73 @@ def make_plan(cfg: AcquisitionConfig) -> Plan:
     return Plan(estimator, camera, transport, n_pos, images, px * sim.spp, reasons, on, off)
 
 
+#: pixels of each pilot image (a strided subset of the receiver's cells)
+PILOT_CELLS = 2048
+
+
+def _pilot_receiver(acq, i: int, j: int, cells: int):
+    """A strided subset of about ``cells`` of image (i, j)'s receiver cells, as quads (the
+    noise statistic is a mean over cells, so a subset estimates it), and the full count."""
+    from .estimator import CellGrid, CellQuads
+    rec = acq.sensor_receiver(i, j) if acq.cfg.sensor is not None else acq.camera_receiver()
+    if isinstance(rec, CellGrid):
+        (s0, t0), (ps, pt), (n_s, n_t) = rec.origin, rec.pitch, rec.shape
+        k, l = np.meshgrid(np.arange(n_s), np.arange(n_t))
+        k, l = k.ravel().astype(float), l.ravel().astype(float)
+        corners = np.stack([np.stack([s0 + (k + a) * ps, t0 + (l + b) * pt], axis=-1)
+                            for a, b in ((0, 0), (1, 0), (1, 1), (0, 1))], axis=1)
+    else:
+        corners = np.asarray(rec.corners)
+    n = len(corners)
+    step = max(1, n // cells)
+    return CellQuads(corners[::step], rec.z), n
+
+
+def predict_noise_target(cfg: AcquisitionConfig, plan: Plan, cells: int = PILOT_CELLS) -> dict | None:
+    """Pilot of simulation.noise: two rounds of spp on a pixel subset of two images (the
+    centre position and one next to a corner, where the dual's lobes are weakest), timed;
+    after R rounds at noise ε an image needs R·(ε/noise)² rounds (independent rounds), so
+    its time is that many rounds of its full pixel count, a round costing t₀ + c·samples
+    (t₀, c from the pilot rounds and one round on 4× the pixels).
+    None when there is no noise target (or no sampling: ray sets, volpath)."""
+    sim = cfg.simulation
+    if sim.noise <= 0 or plan.estimator != "direct" or cfg.source.rays_given:
+        return None
+    from .estimator import estimate_to_noise   # noqa: PLC0415  (simulate imports this module)
+    from .simulate import Acquisition          # noqa: PLC0415
+    acq = Acquisition(cfg)
+    g = cfg.grid
+    sign = "positive" if cfg.filter.split else "signed"
+    other = "negative" if cfg.filter.split else "signed"
+    probes = [((g.n_u - 1) // 2, (g.n_v - 1) // 2, sign), (min(1, g.n_u - 1), min(1, g.n_v - 1), other)]
+    cap = max(1, sim.max_spp // sim.spp)
+    out = []
+    for i, j, sg in probes:
+        rec, full = _pilot_receiver(acq, i, j, cells)
+        t = acq.transmittance(i, j, sg)
+        acq.irradiance(rec, t, 0, noise=0.0)          # compile outside the timing
+        t0 = time.perf_counter()
+        est = estimate_to_noise(lambda n, s: acq.irradiance(rec, t, s, n, noise=0.0), spp=sim.spp,
+                                seed=1, noise=math.inf, max_spp=2 * sim.spp)
+        t_small = 0.5 * (time.perf_counter() - t0)
+        eps = est.relative_noise()
+        # a round's time is t₀ + c·samples: one round on 4× the pixels separates the two
+        big, _ = _pilot_receiver(acq, i, j, 4 * cells)
+        t0 = time.perf_counter()
+        acq.irradiance(big, t, 2, noise=0.0)
+        t_big = time.perf_counter() - t0
+        n_small, n_big = rec.count * sim.spp, big.count * sim.spp
+        c = max((t_big - t_small) / max(n_big - n_small, 1), 0.25 * t_big / n_big)
+        t_fixed = max(t_small - c * n_small, 0.0)
+        rounds = min(cap, max(2, math.ceil(2 * (eps / sim.noise) ** 2)))
+        out.append({"image": [i, j, sg], "noise_two_rounds": eps, "rounds": rounds,
+                    "seconds": rounds * (t_fixed + c * sim.spp * full)})
+    mean_s = float(np.mean([o["seconds"] for o in out]))
+    return {"probes": out, "images": plan.images, "seconds": mean_s * plan.images,
+            "spp": float(np.mean([o["rounds"] for o in out])) * sim.spp,
+            "capped": any(o["rounds"] >= cap for o in out)}
+
+
 def explain(cfg: AcquisitionConfig, plan: Plan) -> str:
     """Human-readable plan (what runs, why, what each effect costs)."""
     st = cfg.setup
@@ -141,5 +212,18 @@ def explain(cfg: AcquisitionConfig, plan: Plan) -> str:
     noise = ("the rays binned once (their Poisson noise is recorded per cell)" if cfg.source.rays_given
              else f"noise ≤ {cfg.simulation.truth_noise:.2%}")
     lines.append(f"  truth: irradiance on planes z = {', '.join(f'{z:g}' for z in cfg.evaluation.planes)} m, "
-                 f"{cfg.evaluation.cells}² points, {noise}")
+                 f"{cfg.evaluation.cells}² points, {noise}"
+                 + ("; closed form or cubature (error from two orders), Monte Carlo where none reaches it"
+                    if cfg.source.analytic and not cfg.source.delta and not cfg.source.rays_given else ""))
+    sim = cfg.simulation
+    pred = predict_noise_target(cfg, plan)
+    if pred is not None:
+        probes = ", ".join(f"{p['noise_two_rounds']:.2%} → {p['rounds']} rounds" for p in pred["probes"])
+        lines.append(f"  noise target {sim.noise:.2%} per image (rounds of {sim.spp} spp, at most {sim.max_spp}): "
+                     f"pilot of 2 rounds on {PILOT_CELLS} pixels of 2 images: {probes}; predicted ≈ "
+                     f"{pred['seconds']:.0f} s for the {pred['images']} images on this machine "
+                     f"(≈ {pred['spp']:.0f} spp per pixel)"
+                     + ("; max_spp caps some images above the target" if pred["capped"] else ""))
+    elif sim.noise > 0:
+        lines.append(f"  noise target {sim.noise:.2%}: not applicable to this estimator (fixed samples)")
     return "\n".join(lines)

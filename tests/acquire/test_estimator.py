@@ -528,7 +528,7 @@ def test_rect_window_bad_value_and_config(mi, bell):
     from nearfield.acquire.config import load_config
     from nearfield.acquire.planner import make_plan
     cfg_path = Path(__file__).resolve().parents[2] / "configs" / "slide_projector_A.toml"
-    rect = load_config(cfg_path)
+    rect = load_config(cfg_path)         # the preset asks for rect
     assert rect.simulation.window == "rect" and rect.to_dict()["simulation"]["window"] == "rect"
     assert any('window = "rect"' in r for r in make_plan(rect).reasons)
     tile = load_config(cfg_path, ['simulation.window="tile"'])
