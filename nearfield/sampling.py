@@ -291,6 +291,7 @@ def model_rays(model: LightFieldModel, n_rays: int, *, seed: int = 0, weights=No
     if isinstance(n_rays, bool) or not isinstance(n_rays, (int, np.integer)) or n_rays < 1:
         raise ConfigError(f"n_rays: expected a positive integer, got {n_rays!r}")
     n_rays = int(n_rays)
+    model = model.rendering_model()      # normalised: the same L̂ as its shift-invariant form
     w, unit = _channel_weights(model, weights, source)
     w_lm, conversion = luminous_weights(model.channels, source)
     w_W = np.ones(model.n_channels)

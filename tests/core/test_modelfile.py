@@ -384,7 +384,8 @@ def test_written_headers_validate_against_the_published_schema(tmp_path, storage
     path = save_model(_model(kind=kind, dtype=np.float64), tmp_path / "m.exr", storage=storage)
     header = json.loads(nio.read_image_metadata(path)[ATTRIBUTE])
     assert first_error(header, MODEL_HEADER_SCHEMA) is None
-    assert set(header) == set(load_schema(MODEL_HEADER_SCHEMA)["properties"])
+    # every schema property is written, the normalised kind's dual block only for that kind
+    assert set(header) == set(load_schema(MODEL_HEADER_SCHEMA)["properties"]) - {"dual"}
 
 
 def test_ragged_origins_in_a_header_are_refused(tmp_path):

@@ -318,7 +318,7 @@ BAD_HEADERS = [
                                        "writes (dividing by it would leave float64's range)"),
     (_set(("pose",), np.eye(3).tolist()), "pose: expected 4 items, got 3"),
     (_set(("units", "length"), "mm"), 'units.length: expected "m", got "mm"'),
-    (_set(("kind",), "approximate"), 'kind: "approximate" is not one of "exact", "shift_invariant"'),
+    (_set(("kind",), "approximate"), 'kind: "approximate" is not one of "exact", "shift_invariant", "normalised"'),
     (_set(("storage_loss", "zero_fraction"), 1.5), "storage_loss.zero_fraction: 1.5 is not ≤ 1"),
     (_del("metadata"), "metadata: missing required key"),
     (_set(("geometry", "d"), 0.0), "geometry.d: 0.0 is not > 0"),
