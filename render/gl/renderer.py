@@ -467,6 +467,17 @@ class GLRenderer:
         """(width, height) texels of each lightmap side (None without the cache)."""
         return self._atlas.size if self.cache_enabled else None
 
+    @property
+    def lightmap_atlas(self):
+        """The :class:`.lightmap.Atlas` (charts, sample spacing) or None without the cache."""
+        return self._atlas if self.cache_enabled else None
+
+    @property
+    def lightmap_texture(self):
+        """The RGBA32F lightmap the frames read: rows [0, H) the side the normals point to,
+        [H, 2H) the other side (radiance, W m⁻² sr⁻¹); None without the cache."""
+        return self._res.get("lm_both") if self.cache_enabled else None
+
     def light_pose(self, index: int) -> np.ndarray:
         return self._poses[index].copy()
 

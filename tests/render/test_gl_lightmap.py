@@ -134,7 +134,7 @@ def test_resampling_error_is_bounded_by_texel_times_gradient(gl_context, model, 
         try:
             imgs[cache] = _frame(r).astype(np.float64)
             if cache == "lightmap":
-                t = r._atlas.spacing
+                t = r.lightmap_atlas.spacing
         finally:
             r.release()
     ref = imgs["none"]
@@ -219,7 +219,7 @@ def test_surfaces_shaded_per_pixel_equal_the_uncached_frame(gl_context, model, r
         ref = _frame(r0)
         _frame(r1)
         W, H = r1.lightmap_size
-        r1._res["lm_both"].write(np.full((2 * H, W, 4), 7.0, np.float32).tobytes())   # both sides
+        r1.lightmap_texture.write(np.full((2 * H, W, 4), 7.0, np.float32).tobytes())   # both sides
         img = _frame(r1)
         assert r1.lightmap_bakes == 1
         per_pixel = (img != 7.0).any(axis=-1)
