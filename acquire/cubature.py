@@ -132,8 +132,7 @@ def _texel_rule(n_px: int, width: float, m: int):
     return (0.5 * (a + b) + 0.5 * (b - a) * g).ravel(), (0.5 * (b - a) * gw).ravel()
 
 
-def projector_irradiance(mi, src: SlideProjector, points, m: int, response_exponent: float = 0.0,
-                         chunk_lanes: int = 1 << 22) -> np.ndarray:
+def projector_irradiance(mi, src: SlideProjector, points, m: int, response_exponent: float = 0.0) -> np.ndarray:
     """Irradiance (N, 3) of the thin-lens projector at ``points`` on one plane z ≠ D, by
     integrating over the focus plane instead of the aperture: with κ = D/z the ray from
     aperture point p to x meets the focus plane at q = κx + (1 − κ)p, so
@@ -141,8 +140,8 @@ def projector_irradiance(mi, src: SlideProjector, points, m: int, response_expon
     p = (q − κx)/(1 − κ): T is bilinear on the pieces between texel centres and the rest is
     smooth, so an m-point Gauss–Legendre rule per piece is accurate except where the
     aperture's image (a disk of radius |1 − κ|·a) cuts a piece. The node set is the same
-    for every x; the cells × nodes sum runs as one Dr.Jit kernel (lanes (x, node), a
-    fixed-order block sum: deterministic)."""
+    for every x; the sum runs as one Dr.Jit kernel, a lane per point looping over the
+    nodes in a fixed order (deterministic)."""
     import drjit as dr
     x = np.asarray(points, np.float64)
     z = float(x[0, 2])
@@ -165,33 +164,38 @@ def projector_irradiance(mi, src: SlideProjector, points, m: int, response_expon
     f32 = lambda a: mi.Float(np.ascontiguousarray(a, np.float32))  # noqa: E731
     q_u, q_v = f32(Q[:, 0]), f32(Q[:, 1])
     tl = [f32(TL[:, c]) for c in range(3)]
-    x_u, x_v = f32(x[:, 0]), f32(x[:, 1])
+    xu, xv = f32(x[:, 0]), f32(x[:, 1])
     a2 = src.aperture_radius ** 2
     k = src.lamp_nonuniformity
     inv = 1.0 / (1.0 - kappa)
     op = lambda v: dr.opaque(mi.Float, v)  # noqa: E731
     o_kappa, o_inv, o_a2, o_k, o_z2 = op(kappa), op(inv), op(a2), op(k / a2), op(z * z)
     o_pow = op(-2.0 - 0.5 * response_exponent) if response_exponent else None
-    per = max(1, chunk_lanes // nq)
-    for s in range(0, len(x), per):
-        n = min(per, len(x) - s)
-        idx = dr.arange(mi.UInt32, n * nq)
-        cell = idx // nq
-        node = idx - cell * nq
-        at = cell + dr.opaque(mi.UInt32, s)       # opaque: one compiled kernel for every chunk
-        xu, xv = dr.gather(mi.Float, x_u, at), dr.gather(mi.Float, x_v, at)
-        qx, qy = dr.gather(mi.Float, q_u, node), dr.gather(mi.Float, q_v, node)
+    o_nq = dr.opaque(mi.UInt32, nq)
+
+    # one lane per point, a loop over the nodes (every lane reads the same node: cached);
+    # Kahan-compensated float32 sums, so 10⁵ terms keep ~1e-7 relative accuracy
+    def body(j, s0, s1, s2, c0, c1, c2):
+        qx, qy = dr.gather(mi.Float, q_u, j), dr.gather(mi.Float, q_v, j)
         pu, pv = (qx - o_kappa * xu) * o_inv, (qy - o_kappa * xv) * o_inv
         p2 = pu * pu + pv * pv
         du, dv = xu - pu, xv - pv
         r2 = du * du + dv * dv + o_z2
         fall = dr.rcp(r2 * r2) if o_pow is None else dr.power(r2, o_pow)
         g = dr.select(p2 <= o_a2, (1.0 - o_k * p2) * fall, 0.0)
-        lanes = [g * dr.gather(mi.Float, t, node) for t in tl]
-        dr.eval(*lanes)
-        sums = [dr.block_sum(v, nq, mode="evaluated") for v in lanes]
-        dr.eval(*sums)
-        out[s:s + n] = np.stack([np.asarray(v, np.float64) for v in sums], axis=-1)
+        acc = []
+        for t, s_, c_ in zip(tl, (s0, s1, s2), (c0, c1, c2)):
+            y = g * dr.gather(mi.Float, t, j) - c_
+            tot = s_ + y
+            acc.append((tot, (tot - s_) - y))
+        return (j + 1, acc[0][0], acc[1][0], acc[2][0], acc[0][1], acc[1][1], acc[2][1])
+
+    zero = dr.zeros(mi.Float, len(x))
+    state = (dr.zeros(mi.UInt32, len(x)), zero, mi.Float(zero), mi.Float(zero),
+             mi.Float(zero), mi.Float(zero), mi.Float(zero))
+    res = dr.while_loop(state, lambda j, *_: j < o_nq, body)
+    dr.eval(*res[1:4])
+    out = np.stack([np.asarray(v, np.float64) for v in res[1:4]], axis=-1)
     return out * (z ** (2.0 + response_exponent) * inv * inv)
 
 
@@ -209,7 +213,7 @@ def _rules(mi, source: Source, x: np.ndarray, response_exponent: float):
                     for m in (2, 3, 4, 6, 8)]
     patches = len(_patches(source))
     return [(n, patches * 2 * n * n, lambda n: polar_irradiance(source, x, n, response_exponent))
-            for n in (8, 16, 32, 64, 128, 256)]
+            for n in (4, 8, 16, 32, 64, 128, 256)]
 
 
 def cubature_truth(mi, source: Source, points, *, target: float, response_exponent: float = 0.0,

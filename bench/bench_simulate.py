@@ -1,11 +1,15 @@
 """bench/simulate: what a simulated acquisition costs at a given accuracy.
 
 (a) The 9×7, split, 300×300 slide-projector acquisition (configs/slide_projector_A.toml)
-    at ≤ 1 % per-pixel relative RMS noise (DESIGN §10: against a high-spp reference, over
-    pixels ≥ 5 % of the maximum). We measure the noise-vs-spp curve on representative
-    images, fit err = a·spp^(−b), and time the whole acquisition; the baseline in the same
-    process is the naive estimator (emitter sampling only, independent samples), and the
-    ratio printed is the equal-noise speed-up of the planned estimator over it.
+    at ≤ 1 % relative noise per image (the RMS of stderr/mean over pixels ≥ 5 % of the
+    image's maximum, DESIGN §10, stderr from the spread of independent rounds: unbiased
+    whatever the sampler stratifies). On four representative images, in one process, two
+    rounds of 64 spp of today's estimator (window = "tile", one fixed-spp round) and of the
+    preset's (its window, rounds merged to simulation.noise), timed: after R rounds at
+    noise ε an image needs R·(ε/0.01)² rounds, so each estimator's time for 1 % follows, and
+    their ratio is the equal-noise speed-up. The truth planes: the cubature's time against
+    the Monte Carlo loop's (one pair of truth_spp rounds, scaled by (ε/truth_noise)²).
+    ``--full`` also runs the whole preset through ``simulate`` and reports its wall time.
 (b) Setup B: equal-noise time ratio of the planned estimator (direct + exact projection)
     against a brute-force Mitsuba ``volpath`` render of the full scene (needs
     ``nearfield.acquire.volpath``; bench/volpath_equal_noise.py).
@@ -17,6 +21,8 @@ Figures go to JSON; nothing here is asserted (times are machine-dependent).
 from __future__ import annotations
 
 import argparse
+import dataclasses
+import math
 import os
 import sys
 import time
@@ -28,94 +34,85 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from figures import write_figures  # noqa: E402
 
-from nearfield.metrics import relative_l2, relative_rms  # noqa: E402
+TARGET = 0.01
 
 
-def rel_rms(est: np.ndarray, ref: np.ndarray, floor: float = 0.05) -> float:
-    """Per-pixel relative RMS over pixels ≥ floor·max (the strict reading of 'per-pixel
-    relative RMS noise': dim pixels weigh as much as bright ones)."""
-    return relative_rms(np.asarray(est, np.float64) - ref, ref, floor)
-
-
-def rel_rms_global(est: np.ndarray, ref: np.ndarray, floor: float = 0.05) -> float:
-    """‖E − E_ref‖₂ / ‖E_ref‖₂ over the same pixels (the error metric of DESIGN §10)."""
-    return relative_l2(est, ref, floor)
-
-
-def fit_power(spps, errs):
-    b, loga = np.polyfit(np.log(spps), np.log(errs), 1)
-    return float(np.exp(loga)), float(-b)
+def _load_avg() -> float | None:
+    try:
+        return os.getloadavg()[0]
+    except OSError:
+        return None
 
 
 def part_a(full: bool) -> dict:
     from nearfield.acquire.config import load_config
-    from nearfield.acquire.estimator import cell_irradiance
-    from nearfield.acquire.simulate import Acquisition
+    from nearfield.acquire.cubature import cubature_truth
+    from nearfield.acquire.estimator import estimate_to_noise
+    from nearfield.acquire.simulate import Acquisition, _truth_grid
+    from nearfield.acquire.transmittance import FilterTransmittance
+    from nearfield.metrics import half_difference_noise
     from nearfield.seeds import image_seed
 
-    cfg = load_config(ROOT / "configs" / "slide_projector_A.toml")
-    acq = Acquisition(cfg)
+    path = ROOT / "configs" / "slide_projector_A.toml"
+    cfg = load_config(path)
     g = cfg.grid
     probes = [((g.n_u - 1) // 2, (g.n_v - 1) // 2, "positive"), ((g.n_u - 1) // 2, (g.n_v - 1) // 2, "negative"),
               (1, 1, "positive"), (g.n_u - 2, g.n_v - 2, "negative")]
-    ref_spp = 4096
-
-    def run(i, j, sign, spp, seed, naive=False):
-        rec, t = acq.sensor_receiver(i, j), acq.transmittance(i, j, sign)
-        t0 = time.perf_counter()
-        est = cell_irradiance(acq.mi, acq.kernel, rec, t, cfg.setup.z_s, spp=spp, seed=seed,
-                              sampler="independent" if naive else cfg.simulation.sampler, mis=not naive)
-        return est.mean, time.perf_counter() - t0
-
-    curves = {"planned": {}, "naive": {}}
-    global_err = {}
-    spps = [16, 64, 256, 1024]
-    secs = {"planned": 0.0, "naive": 0.0}
-    for (i, j, sign) in probes:
-        ref, _ = run(i, j, sign, ref_spp, 999)
-        run(i, j, sign, 16, 5)                      # compile both kernels outside the timings
-        run(i, j, sign, 16, 5, naive=True)
-        for kind in ("planned", "naive"):
-            for spp in spps:
-                est, dt = run(i, j, sign, spp, image_seed(1, i, j, sign, spp), naive=(kind == "naive"))
-                curves[kind].setdefault(spp, []).append(rel_rms(est, ref))
-                global_err.setdefault(kind, {}).setdefault(spp, []).append(rel_rms_global(est, ref))
-                secs[kind] += dt / spp                # seconds per spp per image
+    kinds = {"today": "tile", "preset": cfg.simulation.window}
+    acq = {k: Acquisition(dataclasses.replace(cfg, simulation=dataclasses.replace(cfg.simulation, window=w)))
+           for k, w in kinds.items()}
+    spp = cfg.simulation.spp
     out = {"config": "configs/slide_projector_A.toml", "images": g.n_u * g.n_v * 2,
-           "pixels": cfg.sensor.n_s * cfg.sensor.n_t, "reference_spp": ref_spp,
-           "cpu_count": os.cpu_count()}
-    target = 0.01
-    for kind in ("planned", "naive"):
-        errs = [float(np.sqrt(np.mean(np.square(curves[kind][s])))) for s in spps]
-        a, b = fit_power(spps, errs)
-        spp_needed = (a / target) ** (1 / b)
-        per_spp = secs[kind] / len(probes) / len(spps)
-        out[kind] = {"spp": spps, "rel_rms_noise": errs,
-                     "rel_l2_noise": [float(np.sqrt(np.mean(np.square(global_err[kind][s])))) for s in spps],
-                     "fit": {"a": a, "b": b},
-                     "spp_for_1pct": spp_needed,
-                     "seconds_per_image_per_spp": per_spp,
-                     "predicted_seconds_full_acquisition_at_1pct": per_spp * spp_needed * out["images"]}
-    out["equal_noise_speedup_planned_over_naive"] = (
-        out["naive"]["predicted_seconds_full_acquisition_at_1pct"] /
-        out["planned"]["predicted_seconds_full_acquisition_at_1pct"])
-    # the whole acquisition through the public entry point, at the preset's spp (or at the
-    # spp the fit says 1 % needs, with --full)
-    import tempfile
-
-    from nearfield.acquire.config import load_config as _load
-    from nearfield.acquire.simulate import simulate
-    spp_run = int(np.ceil(np.sqrt(out["planned"]["spp_for_1pct"]))) ** 2 if full else cfg.simulation.spp
-    cfg_run = _load(ROOT / "configs" / "slide_projector_A.toml",
-                    [f"simulation.spp={spp_run}", "evaluation.planes=[3.0]", "evaluation.cells=8"])
-    with tempfile.TemporaryDirectory() as tmp:
+           "pixels": cfg.sensor.n_s * cfg.sensor.n_t, "spp_per_round": spp, "target": TARGET,
+           "cpu_count": os.cpu_count(), "load_average_start": _load_avg(), "windows": kinds}
+    per = {k: [] for k in kinds}
+    for i, j, sign in probes:
+        for k, a in acq.items():
+            rec, t = a.sensor_receiver(i, j), a.transmittance(i, j, sign)
+            a.irradiance(rec, t, 5, 16, noise=0.0)          # compile outside the timings
+            t0 = time.perf_counter()
+            est = estimate_to_noise(lambda n, s: a.irradiance(rec, t, s, n, noise=0.0), spp=spp,
+                                    seed=image_seed(1, i, j, sign), noise=math.inf, max_spp=2 * spp)
+            dt = time.perf_counter() - t0
+            eps = est.relative_noise()
+            per[k].append({"image": [i, j, sign], "seconds_two_rounds": dt, "noise_two_rounds": eps,
+                           "seconds_for_1pct": dt * (eps / TARGET) ** 2,
+                           "spp_for_1pct": 2 * spp * (eps / TARGET) ** 2})
+    for k in kinds:
+        mean = float(np.mean([p["seconds_for_1pct"] for p in per[k]]))
+        out[k] = {"probes": per[k], "predicted_seconds_full_acquisition_at_1pct": mean * out["images"]}
+    out["equal_noise_speedup_preset_over_today"] = (
+        out["today"]["predicted_seconds_full_acquisition_at_1pct"] /
+        out["preset"]["predicted_seconds_full_acquisition_at_1pct"])
+    # truth planes: cubature (as simulate runs it) against the Monte Carlo loop it replaces
+    a, sim = acq["preset"], cfg.simulation
+    truth = []
+    for n, z in enumerate(cfg.evaluation.planes):
+        grid = _truth_grid(a, n)
         t0 = time.perf_counter()
-        res = simulate(cfg_run, Path(tmp) / "ds")
-        wall = time.perf_counter() - t0
-    strategies = 3   # emitter, filter window, slide guide: one ray each per sample
-    out["full_run"] = {"spp": spp_run, "wall_seconds": wall, "samples": res.samples,
-                       "samples_per_second": res.samples / wall, "rays_per_second": strategies * res.samples / wall,
-                       "expected_rel_rms_noise": out["planned"]["fit"]["a"] * spp_run ** -out["planned"]["fit"]["b"]}
+        found = cubature_truth(a.mi, cfg.source, grid.centres().reshape(-1, 3), target=sim.truth_noise)
+        t_cub = time.perf_counter() - t0
+        t0 = time.perf_counter()
+        e1 = a.irradiance(grid, FilterTransmittance.open(), 11, sim.truth_spp, noise=0.0)
+        e2 = a.irradiance(grid, FilterTransmittance.open(), 12, sim.truth_spp, noise=0.0)
+        t_mc = time.perf_counter() - t0
+        eps = half_difference_noise(e1.mean, e2.mean)
+        truth.append({"z": z, "cubature_seconds": t_cub, "cubature_error": None if found is None else found[1],
+                      "cubature_order": None if found is None else found[2],
+                      "monte_carlo_predicted_seconds": t_mc * max(1.0, (eps / sim.truth_noise) ** 2),
+                      "monte_carlo_noise_first_pair": eps})
+    out["truth"] = truth
+    if full:
+        import tempfile
+
+        from nearfield.acquire.simulate import simulate
+        with tempfile.TemporaryDirectory() as tmp:
+            t0 = time.perf_counter()
+            res = simulate(cfg, Path(tmp) / "ds")
+            wall = time.perf_counter() - t0
+        out["full_run"] = {"wall_seconds": wall, "samples": res.samples,
+                           "mean_noise": res.noise.get("images_mean_relative")}
+    out["load_average_end"] = _load_avg()
     return out
 
 
@@ -140,17 +137,21 @@ def main(argv=None) -> int:
     if args.part in ("a", "all"):
         a = part_a(args.full)
         res["a"] = a
-        p, n = a["planned"], a["naive"]
-        print(f"(a) slide projector A, {a['images']} images × {a['pixels']} px, 1 % per-pixel relative RMS noise")
-        for kind, d in (("planned", p), ("naive", n)):
-            print(f"    {kind:8s} noise {', '.join(f'{e:.3f}' for e in d['rel_rms_noise'])} at spp {d['spp']}; "
-                  f"1 % needs ≈ {d['spp_for_1pct']:.0f} spp → {d['predicted_seconds_full_acquisition_at_1pct']:.0f} s"
-                  f" (relative L2 instead: {', '.join(f'{e:.3f}' for e in d['rel_l2_noise'])})")
-        print(f"    equal-noise speed-up planned / naive: {a['equal_noise_speedup_planned_over_naive']:.1f}×")
-        f = a["full_run"]
-        print(f"    whole acquisition at {f['spp']} spp: {f['wall_seconds']:.1f} s, "
-              f"{f['samples_per_second'] / 1e6:.1f} M samples/s, {f['rays_per_second'] / 1e6:.1f} M rays/s, "
-              f"expected noise {f['expected_rel_rms_noise']:.2%}")
+        print(f"(a) slide projector A, {a['images']} images × {a['pixels']} px, {a['target']:.0%} relative noise "
+              f"(rounds of {a['spp_per_round']} spp; {os.cpu_count()} cores, load {a['load_average_start']:.1f})")
+        for kind in ("today", "preset"):
+            d = a[kind]
+            noises = ", ".join(f"{p['noise_two_rounds']:.2%}" for p in d["probes"])
+            print(f"    {kind:7s} window={a['windows'][kind]}: noise after 2 rounds {noises}"
+                  f" → {d['predicted_seconds_full_acquisition_at_1pct']:.0f} s for the acquisition at 1 %")
+        print(f"    equal-noise speed-up preset / today: {a['equal_noise_speedup_preset_over_today']:.1f}×")
+        for t in a["truth"]:
+            cub = (f"cubature {t['cubature_seconds']:.1f} s (order {t['cubature_order']}, error {t['cubature_error']:.1e})"
+                   if t["cubature_order"] is not None else f"no cubature ({t['cubature_seconds']:.1f} s tried)")
+            print(f"    truth z = {t['z']:g} m: {cub}; Monte Carlo to the target ≈ {t['monte_carlo_predicted_seconds']:.0f} s")
+        if "full_run" in a:
+            f = a["full_run"]
+            print(f"    whole acquisition as shipped: {f['wall_seconds']:.0f} s, mean noise {f['mean_noise']:.2%}")
     if args.part in ("b", "all"):
         b = part_b()
         res["b"] = b

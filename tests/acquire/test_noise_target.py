@@ -24,7 +24,7 @@ DISK_A = {
     "grid": {"n_u": 3, "n_v": 3, "h": 0.01},
     "filter": {"basis": "bell", "dual_kind": "shift_invariant", "split": True},
     "sensor": {"n_s": 10, "n_t": 8, "pitch": 0.006},
-    "simulation": {"spp": 64, "seed": 3, "noise": 0.03},
+    "simulation": {"spp": 64, "seed": 3, "noise": 0.03, "window": "rect"},
     "evaluation": {"planes": [0.05], "cells": 9},
 }
 
