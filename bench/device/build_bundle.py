@@ -10,8 +10,9 @@ tree, stripped to what the device check runs:
 * the manylinux wheels for the *device's* Python (``--python-version``, default 3.12) of
   the versions installed in the interpreter running this script (the ``.venv``: the set
   the test suite passes with), fetched with ``pip download`` into a cache;
-* Mitsuba keeps the variants :data:`KEEP_VARIANTS` (its ``config.py`` is rewritten to
-  list only those, so ``mi.variants()`` stays true) and loses :data:`DROP_PLUGINS`; the spectral upsampling table
+* Mitsuba keeps the variants :data:`KEEP_VARIANTS` (``mi.variants()``, compiled into its
+  alias module, still names all thirteen; ``mi.set_variant`` of another fails on import)
+  and loses :data:`DROP_PLUGINS`; the spectral upsampling table
   ``data/srgb.coeff`` and the sun-sky tables go (only spectral variants and the sunsky
   emitter read them, lazily); C++ headers, CMake and pkg-config files, type stubs, command
   line tools and documentation go everywhere; shared libraries lose their symbol tables
@@ -186,12 +187,6 @@ def drop_unneeded(site: Path) -> int:
         else:
             gone += p.stat().st_size
             p.unlink()
-    cfg = mi / "config.py"
-    text = cfg.read_text()
-    new, n = re.subn(r"^MI_VARIANTS = \[.*\]$", f"MI_VARIANTS = {list(KEEP_VARIANTS)!r}", text, flags=re.M)
-    if n != 1:
-        sys.exit(f"error: {cfg}: no MI_VARIANTS line to rewrite (Mitsuba's layout changed)")
-    cfg.write_text(new)
     return gone
 
 
