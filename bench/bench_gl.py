@@ -204,9 +204,11 @@ def orbit_fps(scene, model, frames: int, texels=(10, 20)) -> dict:
     opts = {c: GLOptions(lookup="centre", cache=c) for c in ("lightmap", "none")}
     v = Viewer([model], scene, options=opts["lightmap"], size=ORBIT_SIZE, headless=True, exposure=0.0)
     try:
-        v.render_frame()                         # compiles, shadow pass, bake
-        bake_ms = v._timings.bake_ms
+        v.render_frame()                         # compiles, shadow pass, a per-pixel frame
         r = v.renderer
+        r.bake()                                 # the first bake (llvmpipe compiles its variant)
+        r.invalidate_cache()
+        bake_ms = r.bake()
         r.set_options(opts["none"])
         r.render()
         ref = r.image().astype(np.float64)
@@ -214,6 +216,7 @@ def orbit_fps(scene, model, frames: int, texels=(10, 20)) -> dict:
         errors = {}
         for mm in texels:
             r.set_options(GLOptions(lookup="centre", cache="lightmap", lightmap_texel=mm))
+            r.bake()
             r.render()
             d = np.abs(r.image().astype(np.float64) - ref)
             errors[f"{mm} mm"] = {"texel_m": r.lightmap_texel, "atlas": list(r.lightmap_size),
@@ -221,7 +224,7 @@ def orbit_fps(scene, model, frames: int, texels=(10, 20)) -> dict:
                                   "max_over_peak": float(d.max() / top),
                                   "pixels_over_1pct": float((d.max(axis=-1) > 0.01 * top).mean())}
         v.set_options(opts["lightmap"])
-        v.render_frame()                         # the default texel's lightmap again
+        r.bake()                                 # the default texel's lightmap again
         bakes = r.lightmap_bakes
         ms = {c: [] for c in opts}
         rend = {c: [] for c in opts}             # the renderer's part of each frame

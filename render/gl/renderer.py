@@ -415,6 +415,9 @@ class GLRenderer:
         self._bake_key = None
         self._lightmap_dirty = True
         self._pp_key = None            # the programs the per-pixel split's VAOs were made with
+        #: with the cache, draw frames per pixel while the lightmap is stale instead of baking
+        #: it first (the viewer: a light move shows at once; :meth:`bake` when the camera moves)
+        self.defer_bake = False
         self._setup()
 
     # -- public -------------------------------------------------------------------------
@@ -451,6 +454,28 @@ class GLRenderer:
         """Recompute the lightmap (``cache="lightmap"``) on the next frame, as a light move
         would (benchmarks and tests: the recomputed frame equals the cached one)."""
         self._lightmap_dirty = True
+
+    @property
+    def bake_pending(self) -> bool:
+        """Whether the lightmap is enabled and stale (the next cached frame bakes it first)."""
+        return self.cache_enabled and self._lightmap_dirty
+
+    def bake(self) -> float:
+        """Bake the lightmap now if :attr:`bake_pending` (shadow maps first where stale);
+        returns the milliseconds it took (0 when nothing was pending)."""
+        if not self.bake_pending:
+            return 0.0
+        ctx = self.ctx
+        if self._shadow_dirty and self._options.shadows != "none":
+            self._shadow_pass()
+            self.shadow_passes += 1
+        self._shadow_dirty = False
+        t0 = time.perf_counter()
+        self._bake()
+        self._split_per_pixel()
+        ctx.finish()
+        self._lightmap_dirty = False
+        return (time.perf_counter() - t0) * 1e3
 
     @property
     def cache_enabled(self) -> bool:
@@ -510,8 +535,10 @@ class GLRenderer:
         return self._shadow_size
 
     def render(self) -> FrameTimings:
-        """Shadow pass (skipped when nothing moved: ``shadow_ms`` = 0) and lighting pass
-        into the RGBA32F frame buffer, then the box resolve into :attr:`color_texture`."""
+        """Shadow pass (skipped when nothing moved: ``shadow_ms`` = 0), the lightmap bake
+        where the cache is on and stale (unless :attr:`defer_bake`: then this frame is drawn
+        per pixel), and the lighting pass into the RGBA32F frame buffer, then the box resolve
+        into :attr:`color_texture`."""
         ctx = self.ctx
         t0 = time.perf_counter()
         shadow_ms = 0.0
@@ -522,14 +549,9 @@ class GLRenderer:
             shadow_ms = (time.perf_counter() - t0) * 1e3
         self._shadow_dirty = False
         bake_ms = 0.0
-        cached = self.cache_enabled
+        cached = self.cache_enabled and not (self._lightmap_dirty and self.defer_bake)
         if cached and self._lightmap_dirty:
-            tb = time.perf_counter()
-            self._bake()
-            self._split_per_pixel()
-            ctx.finish()
-            bake_ms = (time.perf_counter() - tb) * 1e3
-            self._lightmap_dirty = False
+            bake_ms = self.bake()
         elif cached and self._pp_key != self._prog_key:
             self._split_per_pixel()           # programs recompiled without a new bake
         t1 = time.perf_counter()

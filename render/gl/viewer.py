@@ -269,6 +269,7 @@ class Viewer:
         self._browser_ref = None
         self._last_shadow_ms = 0.0
         self._last_bake_ms = 0.0
+        self._bake_ms = 0.0
         #: render every frame (benchmarks, headless) or only when something changed (the
         #: window's default: the GUI stays responsive on a slow GL)
         self.continuous = self.headless
@@ -332,6 +333,9 @@ class Viewer:
             from .renderer import GLRenderer as cls
         r = cls(self.ctx, self.scene, self.models, poses=[p.copy() for p in self.poses], options=self.options)
         r.set_camera(self.orbit.to_camera(*self.render_size))
+        # the frame after a light or option change is drawn per pixel (shown at once, as
+        # without the cache); the lightmap is baked when the camera moves or the window idles
+        r.defer_bake = True
         return r
 
     @property
@@ -502,6 +506,7 @@ class Viewer:
             self.renderer.set_camera(self.orbit.to_camera(*self.render_size))
             self.controls.moved = False
             self._dirty = True
+            self._bake_ms = self.renderer.bake()      # orbiting: reuse the light from here on
 
     def _display(self) -> None:
         """Tone-map the renderer's colour texture into the 8-bit target."""
@@ -523,6 +528,10 @@ class Viewer:
         rendered = self.continuous or self._dirty
         if rendered:
             self._timings = self.renderer.render()
+            if self._bake_ms:          # baked before this frame, when the camera moved
+                self._timings = dataclasses.replace(self._timings, bake_ms=self._bake_ms,
+                                                    total_ms=self._timings.total_ms + self._bake_ms)
+                self._bake_ms = 0.0
             if self._timings.shadow_ms > 0:
                 self._last_shadow_ms = self._timings.shadow_ms
             if self._timings.bake_ms > 0:
@@ -769,6 +778,8 @@ class Viewer:
                 if self.continuous or self._dirty or self.frame < 3 or self.controls.dragging:
                     glfw.poll_events()
                 else:                   # idle: sleep until input (the machine may be shared)
+                    if self.renderer.bake_pending:
+                        self._last_bake_ms = self.renderer.bake()   # ready for the next orbit
                     glfw.wait_events_timeout(0.5)
                 if glfw.window_should_close(self.window):
                     break

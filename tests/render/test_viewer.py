@@ -374,28 +374,42 @@ def test_light_keys_move_the_pose_and_change_the_frame(projector_model, room):
 @pytest.mark.gl
 def test_orbiting_reuses_the_lightmap_and_light_moves_recompute_it(projector_model, room):
     """The view's default cache (``cache=auto`` is the lightmap here; the seed's baseline has
-    none, test_cli_headless_run_writes_the_screenshot): camera moves and exposure changes
-    draw from the baked light, a light move bakes it again."""
+    none, test_cli_headless_run_writes_the_screenshot): the first frame and the frame after
+    a light move are drawn per pixel (exactly the uncached frame), the next camera move bakes
+    the lightmap, further camera moves and exposure changes draw from it."""
+    from dataclasses import replace
+
     import glfw
 
     from nearfield.render.gl.renderer import GLOptions
     opts = GLOptions.parse(["lookup=centre", *FAST])
     assert opts.cache == "auto"
     with _viewer(projector_model, room, headless=True, options=opts, exposure=0.0) as v:
-        assert v.options.cache == "lightmap" and v.renderer.cache_enabled
+        r = v.renderer
+        assert v.options.cache == "lightmap" and r.cache_enabled
         v.render_frame()
-        first = v.renderer.image().copy()
-        for _ in range(3):
+        first = r.image().copy()
+        assert r.lightmap_bakes == 0 and r.bake_pending
+        r.set_options(replace(r.options, cache="none"))             # the same frame without the cache
+        r.render()
+        np.testing.assert_array_equal(r.image(), first)
+        r.set_options(replace(r.options, cache="lightmap"))
+        for k in range(3):
             v.orbit.orbit(0.05, 0.01)
             v.controls.moved = True
             v.render_frame()
+            assert r.lightmap_bakes == 1 and (v._timings.bake_ms > 0) == (k == 0)
         v.exposure = 1.5
         v.render_frame()
-        assert v.renderer.lightmap_bakes == 1 and v._timings.bake_ms == 0.0
-        assert not np.array_equal(first, v.renderer.image())
+        assert r.lightmap_bakes == 1 and v._timings.bake_ms == 0.0
+        assert not np.array_equal(first, r.image())
         v.on_key(glfw.KEY_LEFT, glfw.PRESS)
         v.render_frame()
-        assert v.renderer.lightmap_bakes == 2 and v._timings.bake_ms > 0.0
+        assert r.lightmap_bakes == 1 and r.bake_pending
+        v.orbit.orbit(0.05, 0.0)
+        v.controls.moved = True
+        v.render_frame()
+        assert r.lightmap_bakes == 2 and not r.bake_pending
 
 
 @pytest.mark.gl
@@ -526,6 +540,7 @@ def test_window_takes_scripted_input_and_matches_the_headless_frame(xvfb, projec
     cam = room.camera.__class__(tuple(eye), tuple(target), room.camera.up, room.camera.fov, *SIZE)
     with _viewer(projector_model, room.with_camera(position=cam.position, look_at=cam.look_at),
                  headless=True, exposure=exposure) as h:
+        h.renderer.bake()           # the window's frames after the orbit came from the lightmap
         h.render_frame()
         head = h.displayed_image().astype(float)
     assert win.std() > 10 and win.max() >= 128          # lit, not constant
