@@ -27,7 +27,9 @@ the view's default) and without (the option switched outside the timing; the lig
 so the shadow maps and the lightmap stay valid), renderer + display pass; frames per second
 of each and their ratio, the bake's milliseconds, and the cached frame's error against the
 per-pixel one at the scene camera for lightmap_texel 10 and 20 mm (relative L2, largest
-difference / largest value, fraction of pixels off by more than 1 % of the largest value).
+difference / largest value, fraction of pixels off by more than 1 % of the largest value);
+then the same orbit for a 1024×768 window at the view's default render scale on llvmpipe, ½
+(512×384 rendered, shown scaled).
 
     .venv/bin/python bench/bench_gl.py [-o bench/results/gl.json] [--quick] [--floor-only] [--orbit-only]
 """
@@ -194,15 +196,17 @@ ORBIT_SIZE = (1024, 768)
 ORBIT_GOAL_FPS = 30.0
 
 
-def orbit_fps(scene, model, frames: int, texels=(10, 20)) -> dict:
+def orbit_fps(scene, model, frames: int, texels=(10, 20), render_scale: float = 1.0) -> dict:
     """Frames per second of a headless viewer orbiting the camera with cache=lightmap and
     with cache=none (one viewer, one GL context, the option switched between frames outside
     the timing: the lightmap stays valid; median frame time), and the cached frame's error
-    against the per-pixel frame at the scene camera for each lightmap texel size [mm]."""
+    against the per-pixel frame at the scene camera for each lightmap texel size [mm].
+    ``render_scale``: the viewer's (½ is its default for a window on llvmpipe)."""
     from nearfield.render.gl.renderer import GLOptions
     from nearfield.render.gl.viewer import Viewer
     opts = {c: GLOptions(lookup="centre", cache=c) for c in ("lightmap", "none")}
-    v = Viewer([model], scene, options=opts["lightmap"], size=ORBIT_SIZE, headless=True, exposure=0.0)
+    v = Viewer([model], scene, options=opts["lightmap"], size=ORBIT_SIZE, headless=True, exposure=0.0,
+               render_scale=render_scale)
     try:
         v.render_frame()                         # compiles, shadow pass, a per-pixel frame
         r = v.renderer
@@ -243,7 +247,7 @@ def orbit_fps(scene, model, frames: int, texels=(10, 20)) -> dict:
         v.release()
     med = {c: float(statistics.median(x)) for c, x in ms.items()}
     rmed = {c: float(statistics.median(x)) for c, x in rend.items()}
-    return {"size": list(ORBIT_SIZE), "frames": frames, "measures": model.geometry.grid.n_u * model.geometry.grid.n_v,
+    return {"size": list(ORBIT_SIZE), "render_size": list(v.render_size), "frames": frames, "measures": model.geometry.grid.n_u * model.geometry.grid.n_v,
             "options": "lookup=centre (the view's default), pcf, shadow_size 1024",
             "cached_ms": med["lightmap"], "uncached_ms": med["none"],
             "cached_fps": 1e3 / med["lightmap"], "uncached_fps": 1e3 / med["none"],
@@ -284,10 +288,15 @@ def main(argv=None) -> int:
     out = {"gl_renderer": ctx.info["GL_RENDERER"], "gl_version": ctx.info["GL_VERSION"],
            "seed_fps_2003": SEED_FPS, "configs": {}}
     print(f"GL: {out['gl_renderer']} ({out['gl_version']})", flush=True)
-    if not args.floor_only:
-        orb = orbit_fps(load_scene(SCENES / "room.toml"), synthetic_model(5, 5), 3 if args.quick else 15)
-        out["orbit_1024x768_25_measures"] = orb
-        print(f"orbit {orb['size'][0]}×{orb['size'][1]}, {orb['measures']} measures: cached {orb['cached_ms']:.1f} ms "
+    for key, scale, texels in (("orbit_1024x768_25_measures", 1.0, (10, 20)),
+                               ("orbit_1024x768_window_render_scale_half", 0.5, ())):
+        if args.floor_only:
+            break
+        orb = orbit_fps(load_scene(SCENES / "room.toml"), synthetic_model(5, 5), 3 if args.quick else 15,
+                        texels=texels, render_scale=scale)
+        out[key] = orb
+        print(f"orbit {orb['size'][0]}×{orb['size'][1]} (rendered {orb['render_size'][0]}×{orb['render_size'][1]}), "
+              f"{orb['measures']} measures: cached {orb['cached_ms']:.1f} ms "
               f"({orb['cached_fps']:.1f} fps, goal ≥ {ORBIT_GOAL_FPS:.0f}), uncached {orb['uncached_ms']:.1f} ms "
               f"({orb['uncached_fps']:.2f} fps): {orb['speedup']:.1f}×; load average {orb['load_average']:.1f}; bake {orb['bake_ms']:.0f} ms, "
               f"{orb['bakes_while_orbiting']} bake(s) in {orb['frames']} orbit frames; the renderer's part "
@@ -295,9 +304,9 @@ def main(argv=None) -> int:
         for mm, e in orb["errors"].items():
             print(f"lightmap {mm:6s} atlas {e['atlas'][0]}×{e['atlas'][1]}: rel L2 {e['rel_l2']:.2%}, largest "
                   f"{e['max_over_peak']:.2%} of the peak, {e['pixels_over_1pct']:.2%} of pixels > 1 %", flush=True)
-        if args.orbit_only:
-            write_figures(args.output, out)
-            return 0
+    if args.orbit_only:
+        write_figures(args.output, out)
+        return 0
     scene = load_scene(SCENES / "room.toml").with_camera(width=512, height=512)
     fl = floor_ratios(ctx, scene, synthetic_model(5, 5), 1 if args.quick else 5)
     out["floor_25_measures_512"] = fl
