@@ -892,6 +892,7 @@ class GLRenderer:
         self._end_lighting(fbo)
 
     def _layer_images(self, model: LightFieldModel, shift_invariant: bool) -> np.ndarray:
+        model = model.rendering_model()      # normalised: its L^n reconstruct like L^a
         c = model.to_shift_invariant().coefficients if shift_invariant else model.coefficients
         c = np.asarray(c, np.float64)
         if c.shape[-1] == 1:
