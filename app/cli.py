@@ -544,7 +544,8 @@ class _BackendChoice(click.Choice):
               help="GPU renderer option (--backend gl; repeatable): lookup=centre|footprint|samples, "
                    "filtering=linear|nearest, samples=K, shadows=none|hard|pcf|per_sample, "
                    "storage=float32|float16|srgbe, shadow_size=N, supersample=N "
-                   "(default 4 here; the viewer's is 1).")
+                   "(default 4 here; the viewer's is 1), cache=auto|none|lightmap (auto: none here), "
+                   "lightmap_texel=MM.")
 @click.option("--gl-renderer", "gl_renderer", default="onepass", show_default=True,
               type=click.Choice(["onepass", "baseline"]),
               help="--backend gl: the one-pass renderer or the seed's multi-pass baseline.")
@@ -733,7 +734,9 @@ def _default_scene() -> Path:
               help="Scene file (TOML; default: configs/scenes/room.toml).")
 @click.option("--option", "options", multiple=True, metavar="KEY=VALUE",
               help="Initial renderer option (lookup, filtering, samples, shadows, storage, shadow_size, "
-                   "supersample). Repeatable; all of them can be switched live in the panel. Without "
+                   "supersample, cache=auto|none|lightmap, lightmap_texel=MM; cache=auto caches the diffuse "
+                   "surfaces' light while only the camera moves). Repeatable; all of them can be switched "
+                   "live in the panel. Without "
                    "lookup/samples options the view starts with lookup=centre (the seed's, fast).")
 @click.option("--renderer", "renderer_kind", default="onepass", show_default=True,
               type=click.Choice(["onepass", "baseline"]),
