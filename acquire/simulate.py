@@ -813,7 +813,9 @@ def _truth_plane(acq: Acquisition, folder: Path, journal: _Journal, n: int):
             break
         spp = valid_sample_count(sim.sampler, spp * 4)
     E = mean.reshape(grid.shape[1], grid.shape[0], 3)
-    _write_exr(folder, f"truth/plane_{n}.exr", E, journal, {"noise": noise, "spp": 2 * spp})
+    # a point source at unjittered cell centres: one exact evaluation per point, no sampling
+    method = "point source, exact" if cfg.source.delta else "monte carlo"
+    _write_exr(folder, f"truth/plane_{n}.exr", E, journal, {"noise": noise, "spp": 2 * spp, "method": method})
     return samples, None
 
 
