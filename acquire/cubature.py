@@ -39,7 +39,7 @@ __all__ = ["supports", "disk_irradiance", "polar_irradiance", "cubature_truth"]
 BLOCK = 1 << 21
 
 
-def supports(source: Source, response_exponent: float = 0.0) -> bool:
+def supports(source: Source) -> bool:
     """Whether :func:`cubature_truth` can integrate ``source``."""
     if isinstance(source, LambertianDisk):
         return source.texture == "none"
@@ -226,7 +226,7 @@ def cubature_truth(mi, source: Source, points, *, target: float, response_expone
     the finer rule is the more accurate). Order 0 marks the closed form (error 0 up to
     float64 round-off)."""
     x = np.asarray(points, np.float64)
-    if not supports(source, response_exponent):
+    if not supports(source):
         return None
     if isinstance(source, LambertianDisk) and response_exponent == 0.0:
         return disk_irradiance(source.radius, source.z, source.radiance, x), 0.0, 0

@@ -47,8 +47,8 @@ def _load_avg() -> float | None:
 def part_a(full: bool) -> dict:
     from nearfield.acquire.config import load_config
     from nearfield.acquire.cubature import cubature_truth
-    from nearfield.acquire.estimator import estimate_to_noise
-    from nearfield.acquire.simulate import Acquisition, _truth_grid
+    from nearfield.acquire.estimator import CellGrid, estimate_to_noise
+    from nearfield.acquire.simulate import Acquisition, truth_frame
     from nearfield.acquire.transmittance import FilterTransmittance
     from nearfield.metrics import half_difference_noise
     from nearfield.seeds import image_seed
@@ -88,7 +88,9 @@ def part_a(full: bool) -> dict:
     a, sim = acq["preset"], cfg.simulation
     truth = []
     for n, z in enumerate(cfg.evaluation.planes):
-        grid = _truth_grid(a, n)
+        cx, cy, hw = truth_frame(cfg, n)          # the truth plane's cells, as simulate lays them
+        cells = cfg.evaluation.cells
+        grid = CellGrid((cx - hw, cy - hw), (2 * hw / cells,) * 2, (cells, cells), z, jitter=False)
         t0 = time.perf_counter()
         found = cubature_truth(a.mi, cfg.source, grid.centres().reshape(-1, 3), target=sim.truth_noise)
         t_cub = time.perf_counter() - t0
