@@ -188,9 +188,9 @@ class SimulationConfig:
     (default: ∝ |t| inside the source's shadow on an 8×8 receiver tile, MIS with emitter
     sampling) or "rect" (∝ the exact separable |t| inside each receiver point's own
     footprint on S — the aperture disk's chord, ∩ the slide's pre-image for the projector —
-    alone; same expectation; at equal noise 3–9× less time on the slide projectors and
-    the setup-A disk, but 2–20× more on the LED cluster and the setup-B disk, whose
-    footprint boxes are loose: the presets choose; printed filters keep "tile"); noise: target relative standard error of each image (RMS of
+    alone; same expectation; at equal noise 2–12× less time on the slide projectors and
+    the setup-A disk, but 2–18× more on the LED cluster and the textured setup-B disk
+    (docs/simulate.md): the presets choose; printed filters keep "tile"); noise: target relative standard error of each image (RMS of
     stderr/mean over pixels ≥ 5 % of the image's maximum, DESIGN §10), reached by merging
     independent rounds of ``spp`` samples per pixel up to ``max_spp`` in all
     (:func:`~.estimator.estimate_to_noise`); 0 = one round of ``spp`` (a fixed sample count)."""
