@@ -365,7 +365,9 @@ def simulate_acquire(config, output, overrides, seed, resume, explain, as_photos
     else:
         work = (f"samples           {res.samples:,} in {res.seconds:.1f} s"
                 + (f" ({res.samples / res.seconds / 1e6:.1f} M/s)" if res.seconds > 0 and res.samples else ""))
-        why = "from the sample variance; stratified sampling does better"
+        target = cfg.simulation.noise
+        why = (f"from the spread of independent rounds, target {100 * target:g} %" if target > 0
+               else "from the sample variance; stratified sampling does better")
     summary(head +
             f"plan              {plan.estimator}" + (f", camera {plan.camera}" if plan.camera else "") + "\n"
             f"images            {res.computed} computed, {res.skipped} kept from an earlier run\n" + work

@@ -295,14 +295,18 @@ def test_a_failure_before_the_first_image_removes_what_the_run_created(tmp_path,
 
 def test_two_runs_on_one_folder_the_second_is_refused(tmp_path):
     out = tmp_path / "ds"
-    first = subprocess.Popen([sys.executable, "-m", "nearfield.app.cli", *map(str, _tiny_simulate_args(out))],
+    # the first run must still be writing when the second starts: a sensor and spp that take
+    # seconds (the tiny preset alone finishes in well under the poll's first look)
+    slow = ["--set", "sensor.n_s=100", "--set", "sensor.n_t=100", "--set", "sensor.pitch=0.00048",
+            "--set", "simulation.spp=144"]
+    first = subprocess.Popen([sys.executable, "-m", "nearfield.app.cli", *map(str, _tiny_simulate_args(out)), *slow],
                              stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=ROOT)
     try:
         deadline = time.time() + 120
         while not (out / ".simulate.lock").exists() or not (out / ".simulate-journal.json").exists():
             assert first.poll() is None and time.time() < deadline, first.communicate()
             time.sleep(0.05)
-        r = _simulate(out, "--resume", check=False)
+        r = _simulate(out, *slow, "--resume", check=False)
         assert r.exit_code == 2
         assert "another simulate-acquire run is writing into this folder" in r.stderr
         assert len(r.stderr.strip().splitlines()) == 1
