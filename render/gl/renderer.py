@@ -859,15 +859,7 @@ class GLRenderer:
         depth pre-pass, so the lighting shader runs once per visible sub-pixel of them."""
         import moderngl
         ctx = self.ctx
-        if self._res_vaos_dirty:
-            self._make_vaos()
-        fbo = self._res["hires_fbo"]
-        fbo.use()
-        ctx.viewport = (0, 0) + fbo.size
-        ctx.enable(moderngl.DEPTH_TEST)
-        ctx.disable(moderngl.BLEND | moderngl.CULL_FACE)
-        ctx.depth_func = "<"
-        fbo.clear(0.0, 0.0, 0.0, 0.0, depth=1.0)
+        fbo = self._clear_frame()
         vp = self._view_proj()
         lm = self._res["lm_frame_vao"]
         self._set(lm.program, "view_proj", vp)
@@ -1272,9 +1264,9 @@ class GLRenderer:
         if "shadow_tex" in self._res:
             self.gl.bind_array(1, self._res["shadow_tex"])
 
-    def _begin_lighting(self):
-        """Clear the supersampled frame buffer, depth pre-pass, bind the lighting
-        textures; returns the frame buffer (depth test ≤ without writes from here on)."""
+    def _clear_frame(self):
+        """The supersampled frame buffer, bound and cleared (colour 0, depth 1), depth test
+        "<" without blending or culling; returns it."""
         import moderngl
         ctx = self.ctx
         if self._res_vaos_dirty:
@@ -1286,6 +1278,12 @@ class GLRenderer:
         ctx.disable(moderngl.BLEND | moderngl.CULL_FACE)
         ctx.depth_func = "<"
         fbo.clear(0.0, 0.0, 0.0, 0.0, depth=1.0)
+        return fbo
+
+    def _begin_lighting(self):
+        """Clear the supersampled frame buffer, depth pre-pass, bind the lighting
+        textures; returns the frame buffer (depth test ≤ without writes from here on)."""
+        fbo = self._clear_frame()
         self._depth_prepass(fbo)
         self._bind_lighting_textures()
         return fbo
