@@ -86,6 +86,13 @@ class RecordedKernel:
                       boxes[0][2], boxes[0][3])]
         self.boxes = boxes
 
+    def __getattr__(self, name):
+        # sampling (sample_emission, patches, …) is the inner kernel's: only radiance is masked
+        inner = self.__dict__.get("inner")
+        if inner is None:
+            raise AttributeError(name)
+        return getattr(inner, name)
+
     def recorded(self, p, w):
         """Mask (Dr.Jit Bool) of the rays (p, w) (source frame) the acquisition records."""
         import drjit as dr

@@ -435,9 +435,13 @@ def process(dataset, output, model_kind, shift_invariant, storage):
 @click.option("--model-kind", "model_kind", default=None, type=click.Choice(MODEL_KINDS),
               help="Evaluate the model converted to this kind from the same measurements "
                    "(default: the file's kind).")
+@click.option("--recorded", is_flag=True,
+              help="With --truth (a simulated dataset): also the irradiance of the rays the rig recorded "
+                   "(Monte Carlo, 1 % noise), the fraction of the plane's light it is, the model's error "
+                   "against it, and the error on the cells whose light is fully recorded.")
 @click.option("-o", "--output", type=click.Path(dir_okay=False, path_type=Path), default=None,
               help="Irradiance EXR (a PNG is written beside it).")
-def evaluate(model, distance, size, resolution, truth, normal, model_kind, output):
+def evaluate(model, distance, size, resolution, truth, normal, model_kind, recorded, output):
     """Irradiance of a model on a plane; with --truth, the relative L2 error (last line)."""
     from nearfield.modelfile import load_model
     from nearfield.process.evaluate import evaluate_plane, evaluate_tilted, write_evaluation
@@ -450,6 +454,8 @@ def evaluate(model, distance, size, resolution, truth, normal, model_kind, outpu
             nv = [float(x) for x in normal.split(",")]
         except ValueError:
             raise ConfigError(f"--normal {normal!r}: expected NX,NY,NZ") from None
+    if recorded and truth is None:
+        raise ConfigError("--recorded splits the error against a truth plane; add --truth DATASET")
     m = load_model(model)
     if model_kind is not None:
         m = m.to_kind(model_kind)
@@ -468,11 +474,28 @@ def evaluate(model, distance, size, resolution, truth, normal, model_kind, outpu
         if ev.truth_noise is not None:
             lines.append(f"truth noise       {ev.truth_noise:.3%}")
         lines.append(f"relative L2 error {ev.rel_l2:.4%}")
+    split = _recorded_split(truth, ev) if recorded else {}
+    if split:
+        full = split["rel_l2_fully_recorded"]
+        lines += [f"recorded fraction {split['recorded_fraction']:.2%} of the plane's light reaches it through "
+                  f"what the rig records (noise {split['recorded_noise']:.2%})",
+                  f"error vs recorded {split['rel_l2_recorded']:.4%} (the model against the recorded light alone)",
+                  f"fully recorded    {split['fully_recorded_cells']} of {split['plane_cells']} cells"
+                  + (f", error there {full:.4%}" if full is not None else "")]
+        lines.append(lines.pop(-4))              # the relative L2 error stays the last line
     summary("\n".join(lines))
     emit({"model": model, "kind": m.kind, "z_m": ev.z, "normal": nv, "cells": [E.shape[1], E.shape[0]],
           "pitch_m": list(ev.pitch), "irradiance_max_W_m2": E.max(), "irradiance_mean_W_m2": E.mean(),
-          "rel_l2": ev.rel_l2, "truth_noise": ev.truth_noise, "truth": truth,
+          "rel_l2": ev.rel_l2, "truth_noise": ev.truth_noise, "truth": truth, **split,
           "seconds": time.perf_counter() - t0, "files": files})
+
+
+def _recorded_split(truth: Path, ev) -> dict:
+    """evaluate --recorded: the error split by what the rig recorded (acquire.recorded)."""
+    from nearfield.acquire.recorded import recorded_comparison
+    from nearfield.process.evaluate import truth_plane
+    plane, image = truth_plane(truth, ev.z)
+    return recorded_comparison(truth, plane, image, ev.irradiance)
 
 
 # -- render ----------------------------------------------------------------------------

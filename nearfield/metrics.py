@@ -41,9 +41,12 @@ def relative_rms(error, ref, floor: float = BRIGHT_FLOOR) -> float:
     return float(np.sqrt(np.mean((_luma(error)[keep] / _luma(ref)[keep]) ** 2)))
 
 
-def relative_l2(est, ref, floor: float = BRIGHT_FLOOR) -> float:
-    """‖est − ref‖₂ / ‖ref‖₂ over :func:`bright_pixels` of ``ref`` (dimensionless)."""
+def relative_l2(est, ref, floor: float = BRIGHT_FLOOR, mask=None) -> float:
+    """‖est − ref‖₂ / ‖ref‖₂ over :func:`bright_pixels` of ``ref`` (dimensionless), and only
+    over the pixels of the boolean image ``mask`` if given (0 if none is left)."""
     keep = bright_pixels(ref, floor)
+    if mask is not None:
+        keep = keep & np.asarray(mask, bool)
     if not keep.any():
         return 0.0
     m = _luma(ref)[keep]
