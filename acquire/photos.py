@@ -49,15 +49,17 @@ def _work_folder(out: Path) -> Path:
     return out.with_name(out.name + ".simulation")
 
 
-def simulate_photos(cfg: AcquisitionConfig, out_dir, *, resume: bool = False, progress=None) -> SimulationResult:
-    """Simulate ``cfg`` and write its photo folder ``out_dir`` (see the module docstring)."""
+def simulate_photos(cfg: AcquisitionConfig, out_dir, *, resume: bool = False, progress=None,
+                    client=None) -> SimulationResult:
+    """Simulate ``cfg`` and write its photo folder ``out_dir`` (see the module docstring);
+    ``client``: the images computed on a Dask cluster (:func:`~.simulate.simulate`)."""
     out = Path(out_dir)
     if out.exists() and (not out.is_dir() or any(out.iterdir())):
         raise ConfigError(f"{out}: output folder exists and is not empty; choose another -o")
     work = _work_folder(out)
     if work.exists() and not resume:
         raise ConfigError(f"{work}: an interrupted --as-photos run is here; rerun with --resume or remove it")
-    res = simulate(cfg, work, resume=resume, progress=progress)
+    res = simulate(cfg, work, resume=resume, progress=progress, client=client)
     write_photos(work, out, cfg)
     shutil.rmtree(work)
     return res

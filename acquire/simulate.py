@@ -30,6 +30,7 @@ import numpy as np
 from nearfield import io
 from nearfield.backend import import_mitsuba
 from nearfield.camera import SensorResponse, charuco_board, noise_fields, registration_markers
+from nearfield.cluster import gather_as_completed, worker_cache, worker_setup
 from nearfield.dataset import write_manifest
 from nearfield.dual import make_duals
 from nearfield.errors import ConfigError
@@ -48,7 +49,8 @@ from .planner import Plan, make_plan
 from .transmittance import FilterTransmittance
 from .volpath import render_setup_b, setup_b_scene
 
-__all__ = ["simulate", "SimulationResult", "Acquisition", "JOURNAL", "LOCK", "position_tags",
+__all__ = ["simulate", "SimulationResult", "Acquisition", "JOURNAL", "LOCK", "position_tags", "compute_task",
+           "TaskOutput",
            "truth_frame", "truth_half_width", "POSITION_TAG", "SIGN_TAG"]
 
 JOURNAL = ".simulate-journal.json"
@@ -104,6 +106,15 @@ class _Journal:
     def record(self, name: str, path: Path, info: dict | None = None) -> None:
         self.done[name] = file_record(path, info)
         self.journal.save()
+
+    def put(self, folder: Path, name: str, pixels: np.ndarray, dtype: str | None, tags: dict | None,
+            info: dict | None) -> None:
+        """Write image ``name`` under ``folder`` atomically (``dtype``: ``"half"`` for a half
+        EXR, None to keep the pixels' type; ``tags``: header attributes) and record it."""
+        path = folder / name
+        path.parent.mkdir(parents=True, exist_ok=True)
+        io.write_image(path, pixels, dtype=dtype, attributes=tags)
+        self.record(name, path, info)
 
     def info(self, name: str) -> dict:
         return self.done.get(name, {})
@@ -239,22 +250,17 @@ def position_tags(i: int, j: int, sign: str) -> dict[str, str]:
     return {POSITION_TAG: f"{i},{j}", SIGN_TAG: sign}
 
 
-def _write_exr(folder: Path, name: str, pixels: np.ndarray, journal: _Journal, info=None,
+def _write_exr(folder: Path, name: str, pixels: np.ndarray, journal, info=None,
                half: bool = False, tags: dict | None = None) -> None:
     """float32 EXR (sensor data, truth) or half (a camera's HDR output: 11-bit mantissa,
-    far below the simulation noise)."""
-    path = folder / name
-    path.parent.mkdir(parents=True, exist_ok=True)
-    io.write_image(path, np.asarray(pixels, np.float32), dtype="half" if half else None, attributes=tags)
-    journal.record(name, path, info)
+    far below the simulation noise), through ``journal`` (:meth:`_Journal.put` writes and
+    records it; a worker's :class:`_Capture` keeps it for the client to write)."""
+    journal.put(folder, name, np.asarray(pixels, np.float32), "half" if half else None, tags, info)
 
 
-def _write_ldr(folder: Path, name: str, codes: np.ndarray, journal: _Journal, info=None,
+def _write_ldr(folder: Path, name: str, codes: np.ndarray, journal, info=None,
                tags: dict | None = None) -> None:
-    path = folder / name
-    path.parent.mkdir(parents=True, exist_ok=True)
-    io.write_image(path, codes, attributes=tags)
-    journal.record(name, path, info)
+    journal.put(folder, name, codes, None, tags, info)
 
 
 INPUT_KEYS = ("ies", "slide", "texture")
@@ -287,13 +293,18 @@ STARTUP_FILES = (LOCK, JOURNAL, CONFIG_FILE, "inputs")
 
 
 def simulate(cfg: AcquisitionConfig, out_dir, *, resume: bool = False,
-             progress: Callable[[int, int], None] | None = None) -> SimulationResult:
+             progress: Callable[[int, int], None] | None = None, client=None) -> SimulationResult:
     """Run the acquisition described by ``cfg`` into ``out_dir`` (see module docstring).
 
     Everything that can refuse the config (sources, duals, geometry, the manifest's
     contents) is checked before the first write; a run that fails before finishing any
     image removes what it created; one killed at any moment leaves a folder that
-    ``resume=True`` continues. Two runs cannot write into one folder at once."""
+    ``resume=True`` continues. Two runs cannot write into one folder at once.
+
+    ``client``: a ``distributed.Client`` (:func:`nearfield.cluster.open_client`): the
+    images and truth planes still to make are computed on its workers
+    (:func:`compute_task`) and written here, by this process alone, as they arrive; the
+    files are byte-identical to a run without it."""
     t0 = time.perf_counter()
     folder = Path(out_dir)
     resolved, inputs = _with_local_inputs(cfg)
@@ -329,7 +340,10 @@ def simulate(cfg: AcquisitionConfig, out_dir, *, resume: bool = False,
                     shutil.copyfile(src, tmp)
             with io.atomic_path(folder / CONFIG_FILE) as tmp:
                 Path(tmp).write_text(text, encoding="utf-8")
-            _run_tasks(tasks, folder, journal, stats, progress)
+            if client is None:
+                _run_tasks(tasks, folder, journal, stats, progress)
+            else:
+                _run_remote(client, cfg, chash, tasks, folder, journal, stats, progress)
             manifest = _manifest(acq, runner, journal, resolved)
             write_manifest(folder, manifest)
         except BaseException:
@@ -375,6 +389,93 @@ def _run_tasks(tasks, folder: Path, journal: _Journal, stats: dict, progress) ->
                 stats["noise"].append(noise)
         if progress is not None:
             progress(n + 1, total)
+
+
+@dataclass
+class TaskOutput:
+    """What a worker sends back for one task (:func:`compute_task`): the images it made,
+    as (name, pixels, dtype, tags, info) in the order the task wrote them, its Monte Carlo
+    sample count and its relative noise estimate (None where it has none)."""
+    name: str
+    files: list
+    samples: int
+    noise: float | None
+
+
+class _Capture:
+    """A journal stand-in on a worker: :meth:`put` keeps each image the task writes, for
+    the client to write and record (the dataset folder has one writer)."""
+
+    def __init__(self):
+        self.files: list = []
+
+    def put(self, folder, name, pixels, dtype, tags, info) -> None:
+        self.files.append((name, np.asarray(pixels), dtype, dict(tags) if tags else None,
+                           dict(info) if info else None))
+
+    def info(self, name: str) -> dict:
+        return next((f[4] or {} for f in reversed(self.files) if f[0] == name), {})
+
+
+def _worker_runner(cfg: AcquisitionConfig, config_hash: str):
+    """This process's runner of ``cfg`` and its tasks by name, built once per config."""
+    def make():
+        acq = Acquisition(cfg)
+        runner = _SetupA(acq, None, _Capture()) if cfg.setup.kind == "A" else _SetupB(acq, None, _Capture())
+        return runner, dict(runner.tasks() + _truth_tasks(acq, None, runner))
+    return worker_cache("acquisition", config_hash, make)
+
+
+def compute_task(cfg: AcquisitionConfig, config_hash: str, name: str) -> TaskOutput:
+    """Task ``name`` (the file that marks it finished: an image, a calibration shot, a
+    truth plane) of the acquisition ``cfg`` whose resolved config hashes to
+    ``config_hash``, computed in this process without writing anything. The same
+    computation as the serial run's, with the same per-image seed, so the same bytes; the
+    Acquisition (Mitsuba variant, duals, source kernel) is built once per process and
+    config."""
+    worker_setup()
+    runner, tasks = _worker_runner(cfg, config_hash)
+    fn = tasks.get(name)
+    if fn is None:
+        raise ConfigError(f"{cfg.path}: the acquisition has no task {name!r}")
+    capture = _Capture()
+    runner.journal = capture
+    samples, noise = fn()
+    return TaskOutput(name, capture.files, int(samples), noise)
+
+
+def _run_remote(client, cfg: AcquisitionConfig, chash: str, tasks, folder: Path, journal: _Journal,
+                stats: dict, progress) -> None:
+    """:func:`_run_tasks` on a cluster: the unfinished tasks computed by the workers, each
+    written here as it arrives (any order: every file has its own seed); the statistics
+    summed in task order, as the serial run sums them."""
+    total = len(tasks)
+    todo = [name for name, _ in tasks if not journal.finished(folder, name)]
+    stats["skipped"] += total - len(todo)
+    done = {"n": total - len(todo)}
+    results: dict[str, TaskOutput] = {}
+    if progress is not None and done["n"]:
+        progress(done["n"], total)
+
+    def arrived(n: int, out: TaskOutput) -> None:
+        for name, pixels, dtype, tags, info in out.files:
+            journal.put(folder, name, pixels, dtype, tags, info)
+        results[out.name] = TaskOutput(out.name, [], out.samples, out.noise)
+        done["n"] += 1
+        if progress is not None:
+            progress(done["n"], total)
+
+    gather_as_completed(client, compute_task, [(name,) for name in todo], shared=(cfg, chash),
+                        keys=[f"nearfield-simulate-{chash[:16]}-{name}" for name in todo],
+                        on_result=arrived, describe=lambda n: f"{folder}: {todo[n]}")
+    for name, _ in tasks:
+        out = results.get(name)
+        if out is None:
+            continue
+        stats["computed"] += 1
+        stats["samples"] += out.samples
+        if out.noise is not None:
+            stats["noise"].append(out.noise)
 
 
 @contextlib.contextmanager

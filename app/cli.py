@@ -36,6 +36,7 @@ from pathlib import Path
 import click
 import numpy as np
 
+from nearfield.cluster import check_cluster_options, open_client
 from nearfield.errors import (ERROR_CLASSES, EXIT_FAILURE, EXIT_INTERRUPTED, EXIT_USAGE, BackendError,
                               ConfigError, FormatError, NearfieldError)
 from nearfield.model import MODEL_KINDS
@@ -215,6 +216,19 @@ class _Group(click.Group):
             _fail(e, wrapped[1], wrapped[0].exit_code)
 
 
+def cluster_options(what: str):
+    """``--workers N`` / ``--scheduler ADDRESS``: compute ``what`` on a Dask cluster
+    (:mod:`nearfield.cluster`, docs/distributed.md); neither: in this process, as always."""
+    def deco(f):
+        f = click.option("--scheduler", default=None, metavar="ADDRESS",
+                         help=f"Compute {what} on the running Dask cluster whose scheduler is at ADDRESS "
+                              "(tcp://HOST:PORT, or a scheduler file .json); docs/distributed.md.")(f)
+        return click.option("--workers", type=int, default=None, metavar="N",
+                            help=f"Compute {what} on a local cluster of N worker processes "
+                                 "(same results as without it).")(f)
+    return deco
+
+
 @click.group(cls=_Group, context_settings=CONTEXT,
              epilog="Exit status: 0 success, 1 failure while running, 2 bad input or usage, 130 interrupted "
                     "(docs/cli.md). Each verb's --help ends with examples.")
@@ -319,7 +333,8 @@ def filter_summary(doc: dict, where: Path) -> str:
 
 @main.command("simulate-acquire", context_settings=CONTEXT, epilog=examples(
     "nearfield simulate-acquire configs/slide_projector_A.toml --explain",
-    "nearfield simulate-acquire configs/slide_projector_A.ci.toml -o sp_a/ --set simulation.spp=16 --json"))
+    "nearfield simulate-acquire configs/slide_projector_A.ci.toml -o sp_a/ --set simulation.spp=16 --json",
+    "nearfield simulate-acquire configs/slide_projector_A.toml -o sp_a/ --workers 2"))
 @output_options
 @json_option
 @click.argument("config", type=click.Path(dir_okay=False, path_type=Path))
@@ -334,13 +349,15 @@ def filter_summary(doc: dict, where: Path) -> str:
               help="Write what a real rig leaves on disk instead of a dataset: camera files with their "
                    "exposure metadata, rig.toml and captures.csv (no dataset.json, no truth); "
                    "`nearfield dataset init` turns them into a dataset.")
-def simulate_acquire(config, output, overrides, seed, resume, explain, as_photos):
+@cluster_options("the images")
+def simulate_acquire(config, output, overrides, seed, resume, explain, as_photos, workers, scheduler):
     """Simulate acquisition setup A or B for a synthetic source into a dataset folder
     (or, with --as-photos, into the photo folder a real rig would give)."""
     from nearfield.acquire.config import load_config
     from nearfield.acquire.planner import explain as explain_plan
     from nearfield.acquire.planner import make_plan
 
+    check_cluster_options(workers, scheduler)
     overrides = list(overrides) + ([f"simulation.seed={seed}"] if seed is not None else [])
     cfg = load_config(config, overrides)
     plan = make_plan(cfg)
@@ -355,7 +372,8 @@ def simulate_acquire(config, output, overrides, seed, resume, explain, as_photos
     else:
         from nearfield.acquire.simulate import simulate as run
     out = output or Path(f"{config.stem}_{'photos' if as_photos else 'dataset'}")
-    res = run(cfg, out, resume=resume, progress=progress_bar("simulate-acquire", unit="image"))
+    with open_client(workers, scheduler) as client:
+        res = run(cfg, out, resume=resume, progress=progress_bar("simulate-acquire", unit="image"), client=client)
     noise = res.noise.get("images_mean_relative")
     head = (f"photos            {out}  (rig.toml, captures.csv, photos/)\n" if as_photos else
             f"dataset           {res.folder}\n")
