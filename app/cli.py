@@ -592,11 +592,12 @@ class _BackendChoice(click.Choice):
 @click.option("--gl-renderer", "gl_renderer", default="onepass", show_default=True,
               type=click.Choice(["onepass", "baseline"]),
               help="--backend gl: the one-pass renderer or the seed's multi-pass baseline.")
+@cluster_options("the Mitsuba passes (spp split over the workers, merged as the spp-weighted mean)")
 @click.option("-o", "--output", required=True, type=click.Path(dir_okay=False, path_type=Path),
               help="Image (.exr; a tone-mapped .png preview is written beside it).")
 def render(model, scene_path, emitter_id, to_world, position, look_at, up, backend, width, height, exposure,
            integrator, spp, max_depth, seed, variant, truth, recorded_only, compare_path, gl_options, gl_renderer,
-           output):
+           output, workers, scheduler):
     """Render a scene lit by a light-field model (EXR + PNG preview).
 
     --backend mitsuba: global illumination (--integrator, --spp, --max-depth). --backend gl:
@@ -644,6 +645,10 @@ def render(model, scene_path, emitter_id, to_world, position, look_at, up, backe
         raise ConfigError("--truth and --compare both name a reference; give one")
     if output.suffix.lower() != ".exr":
         raise ConfigError(f"{output}: the render is written as OpenEXR; name it *.exr")
+    check_cluster_options(workers, scheduler)
+    if backend != "mitsuba" and (workers is not None or scheduler is not None):
+        raise ConfigError(f"--workers/--scheduler split Mitsuba's samples over a cluster; --backend {backend} "
+                          "draws one deterministic frame here")
     scene = XmlScene(scene_path, emitter_id, pose) if xml else load_scene(scene_path).with_size(width, height)
     ref = None
     if compare_path is not None:
@@ -652,8 +657,9 @@ def render(model, scene_path, emitter_id, to_world, position, look_at, up, backe
             _render_check_reference(compare_path, ref, scene.camera.width, scene.camera.height)
     kw = dict(integrator=integrator, spp=spp, max_depth=max_depth, seed=seed, variant=variant)
     t0 = time.perf_counter()
-    img, how = _render(backend, model, scene, RenderOptions(spp, integrator, max_depth, opts or (), variant),
-                       seed, gl_renderer)
+    with open_client(workers, scheduler) as client:
+        img, how = _render(backend, model, scene, RenderOptions(spp, integrator, max_depth, opts or (), variant),
+                           seed, gl_renderer, client)
     render_s = time.perf_counter() - t0
     if xml and ref is not None:         # the film's size is known once the scene is loaded
         _render_check_reference(compare_path, ref, img.shape[1], img.shape[0])
@@ -743,11 +749,13 @@ def _render_pose(to_world, position, look_at, up):
         raise ConfigError(f"--up {up or '0,1,0'}: parallel to the model's emission axis (--look-at - --position)") from None
 
 
-def _render(name: str, model_path, scene, options, seed: int, gl_renderer: str):
+def _render(name: str, model_path, scene, options, seed: int, gl_renderer: str, client=None):
     """One image of ``scene`` lit by the model file through the back end ``name``:
-    (image, description). GL: the first frame, shader compilation included."""
+    (image, description). GL: the first frame, shader compilation included. ``client``:
+    Mitsuba's passes rendered on that Dask cluster."""
     from nearfield.render.backends import create_backend
-    settings = {"warmup": False, "progress": progress_bar("render", unit="pass")} if name == "mitsuba" else \
+    settings = {"warmup": False, "progress": progress_bar("render", unit="pass"), "client": client} \
+        if name == "mitsuba" else \
         {"frames": 1, "warmup": 0, "renderer": gl_renderer, "headless": None}
     be = create_backend(name, **settings)
     try:

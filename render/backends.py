@@ -23,6 +23,7 @@ from pathlib import Path
 
 import numpy as np
 
+from nearfield.cluster import cluster_description
 from nearfield.errors import BackendError, ConfigError, NearfieldError
 from nearfield.modelfile import load_model
 
@@ -83,12 +84,13 @@ class MitsubaBackend(RenderBackend):
     """Mitsuba global illumination (:func:`nearfield.render.mitsuba_render.render_model`).
     ``warmup``: a 1-spp render first compiles the kernels (Dr.Jit JIT, not timed: its cost
     depends on what the process compiled before); the time is the wall clock of the render
-    proper (scene load included). ``progress(done, total)``: called per pass."""
+    proper (scene load included). ``progress(done, total)``: called per pass. ``client``: a
+    ``distributed.Client`` whose workers render the passes (``render_model``'s ``client``)."""
 
     name = "mitsuba"
 
-    def __init__(self, warmup: bool = True, progress=None):
-        self.warmup, self.progress = warmup, progress
+    def __init__(self, warmup: bool = True, progress=None, client=None):
+        self.warmup, self.progress, self.client = warmup, progress, client
 
     def available(self):
         return None
@@ -96,12 +98,13 @@ class MitsubaBackend(RenderBackend):
     def render(self, model, scene, options, seed):
         o = options
         kw = dict(integrator=o.integrator, max_depth=o.max_depth, seed=seed, variant=o.variant)
-        if self.warmup:
+        if self.warmup and self.client is None:     # workers compile in their own processes
             mitsuba_render.render_model(model, scene, spp=1, **kw)
         t0, c0 = time.perf_counter(), cpu_seconds()
-        img = mitsuba_render.render_model(model, scene, spp=o.spp, progress=self.progress, **kw)
+        img = mitsuba_render.render_model(model, scene, spp=o.spp, progress=self.progress, client=self.client, **kw)
         self.last_cpu_s = cpu_seconds() - c0
-        self.last_description = f"mitsuba {o.integrator}, {o.spp} spp, max depth {o.max_depth}, seed {seed}"
+        where = f", {cluster_description(self.client)}" if self.client is not None else ""
+        self.last_description = f"mitsuba {o.integrator}, {o.spp} spp, max depth {o.max_depth}, seed {seed}{where}"
         return img, time.perf_counter() - t0
 
 

@@ -40,11 +40,14 @@ import numpy as np
 
 from nearfield import figures
 from nearfield.backend import import_mitsuba
+from nearfield.cluster import gather_as_completed, worker_cache, worker_setup
 from nearfield.errors import ConfigError, NumericalError
 from nearfield.geometry import FLOAT32_MAX
 from nearfield.io import write_image
 from nearfield.limits import check_memory
 from nearfield.mitsuba_emitter import black_bsdf
+from nearfield.model import LightFieldModel
+from nearfield.modelfile import load_model
 from nearfield.seeds import pass_seed
 
 from .emitter import emitter_dict
@@ -53,7 +56,7 @@ from .xml_scene import XmlScene, film_size, load_checked, load_xml, xml_scene_di
 
 __all__ = ["render_model", "render_lights", "scene_dict", "as_scene", "check_arguments", "compare",
            "write_render", "render_attributes", "look_at_matrix", "check_image", "tonemap_srgb", "INTEGRATORS",
-           "PASS_SPP"]
+           "PASS_SPP", "distributed_passes", "render_pass"]
 
 INTEGRATORS = ("path", "volpath", "ptracer")
 #: most samples per pixel in one ``mi.render`` call
@@ -114,6 +117,36 @@ def _passes(spp: int) -> list[int]:
     return [spp // n_pass + (k < spp % n_pass) for k in range(n_pass)]
 
 
+def distributed_passes(spp: int, workers: int) -> list[int]:
+    """Samples per pixel of each pass of a render spread over ``workers``: as
+    :func:`_passes`, but at least one pass per worker (at most ``spp`` passes). From
+    ``spp`` ≥ ``workers`` · :data:`PASS_SPP` on these are the serial run's passes, so the
+    image is the serial one to the bit; below, more passes with seeds of their own
+    (:func:`~nearfield.seeds.pass_seed`): the same expectation and the same noise."""
+    n_pass = max(1, min(int(spp), max(-(-int(spp) // PASS_SPP), int(workers))))
+    return [spp // n_pass + (k < spp % n_pass) for k in range(n_pass)]
+
+
+def _pass_image(mi, loaded, k: int, n: int, seed: int) -> np.ndarray:
+    """(H, W, 3) float64 mean of pass ``k`` (``n`` spp) of the loaded scene (sensor 0):
+    seeded ``seed`` for pass 0, :func:`~nearfield.seeds.pass_seed` (seed, k) after."""
+    width, height = film_size(loaded)
+    s = int(seed) if k == 0 else pass_seed(seed, k)
+    img = np.asarray(mi.render(loaded, spp=int(n), seed=s), dtype=np.float64)
+    if img.ndim == 2 or img.shape[-1] == 1:       # a mono variant's luminance film
+        img = np.repeat(img.reshape(height, width, 1), 3, axis=-1)
+    return img[..., :3]
+
+
+def _merge_passes(images, passes: list[int]) -> np.ndarray:
+    """The spp-weighted mean Σ nₖ·imgₖ / Σ nₖ of the passes' images, summed in pass
+    order in float64 (so a pass plan gives one result whoever rendered its passes)."""
+    total = None
+    for img, n in zip(images, passes):
+        total = img * n if total is None else total + img * n
+    return total / sum(passes)
+
+
 def _render_passes(mi, loaded, passes: list[int], seed: int, progress) -> np.ndarray:
     """(H, W, 3) mean of the passes' renders of the loaded scene (sensor 0)."""
     width, height = film_size(loaded)
@@ -123,46 +156,90 @@ def _render_passes(mi, loaded, passes: list[int], seed: int, progress) -> np.nda
     if progress:
         progress(0, n_pass)
     for k, n in enumerate(passes):
-        s = int(seed) if k == 0 else pass_seed(seed, k)
-        img = np.asarray(mi.render(loaded, spp=int(n), seed=s), dtype=np.float64)
-        if img.ndim == 2 or img.shape[-1] == 1:       # a mono variant's luminance film
-            img = np.repeat(img.reshape(height, width, 1), 3, axis=-1)
-        total += img[..., :3] * n
+        total += _pass_image(mi, loaded, k, n, seed) * n
         if progress:
             progress(k + 1, n_pass)
     return total / spp
 
 
+def _load_model_scene(mi, model, scene, integrator: str, spp: int, max_depth: int):
+    """The loaded Mitsuba scene of ``scene`` (a :class:`Scene` or :class:`XmlScene`) lit by
+    ``model``, its sampler set to ``spp`` (the first pass's)."""
+    if isinstance(scene, XmlScene):
+        loaded = load_xml(mi, scene.path, scene.parameters)
+        if loaded.sensors():
+            w, h = film_size(loaded)
+            _check_film(f"{scene.path}: the film of sensor 0", w, h)
+        integ = {"type": integrator, "max_depth": int(max_depth)}
+        if integrator == "ptracer":
+            integ["rr_depth"] = int(max_depth)
+        return load_checked(mi, xml_scene_dict(mi, scene, model, integrator=integ, loaded=loaded))
+    c = scene.camera
+    _check_film(f"{scene.path}: camera.width × camera.height", c.width, c.height)
+    frag = emitter_dict(model, to_world=scene.light, mi=mi)
+    frag["bsdf"] = black_bsdf()
+    return load_checked(mi, scene_dict(mi, scene, {"nearfield_light": frag}, integrator, max_depth, spp))
+
+
+def render_pass(model, scene, integrator: str, max_depth: int, variant: str | None, scene_spp: int,
+                token: str, k: int, n: int, seed: int) -> np.ndarray:
+    """Pass ``k`` (``n`` spp) of :func:`render_model`'s render, in a worker process: the
+    scene is loaded once per process and render (``token``), its sampler set to
+    ``scene_spp`` as in the serial run; the (H, W, 3) float64 pass mean."""
+    worker_setup()
+    mi = import_mitsuba(variant)
+    loaded = worker_cache("render-scene", token,
+                          lambda: _load_model_scene(mi, model, scene, integrator, scene_spp, max_depth))
+    return _pass_image(mi, loaded, k, n, seed)
+
+
+def _render_distributed(client, model, scene, integrator, spp, max_depth, seed, variant, progress) -> np.ndarray:
+    """:func:`render_model` with its passes (:func:`distributed_passes`) rendered on the
+    workers of ``client`` and merged here (:func:`_merge_passes`). The model and the scene
+    are sent once; each worker loads the Mitsuba scene once."""
+    import uuid
+    if not isinstance(model, LightFieldModel):
+        model = load_model(model)
+    workers = max(1, len(client.scheduler_info().get("workers", {})))
+    passes = distributed_passes(spp, workers)
+    token = uuid.uuid4().hex
+    images: list = [None] * len(passes)
+    done = {"n": 0}
+    if progress:
+        progress(0, len(passes))
+
+    def arrived(k, img):
+        images[k] = img
+        done["n"] += 1
+        if progress:
+            progress(done["n"], len(passes))
+    gather_as_completed(client, render_pass, [(k, n, seed) for k, n in enumerate(passes)],
+                        shared=(model, scene, integrator, max_depth, variant, passes[0], token),
+                        keys=[f"nearfield-render-{token}-{k}" for k in range(len(passes))],
+                        on_result=arrived, describe=lambda k: f"render pass {k + 1}/{len(passes)}")
+    return _merge_passes(images, passes)
+
+
 def render_model(model_path_or_model, scene, *, integrator: str = "path", spp: int = 64,
                  max_depth: int = 8, seed: int = 0, variant: str | None = None,
-                 progress=None) -> np.ndarray:
+                 progress=None, client=None) -> np.ndarray:
     """Render ``scene`` (a :class:`Scene`, an :class:`XmlScene` or a scene file) lit by a
     light-field model (a :class:`~nearfield.model.LightFieldModel` or a model file) at the
-    scene's light pose (an XmlScene: its ``to_world`` or the replaced emitter's frame).
-    ``integrator``: path, volpath or ptracer; ``progress(done, total)`` per pass."""
+    scene's light pose (an XmlScene: its ``to_world`` or the replaced emitter's frame; the
+    model replacing an emitter: :func:`~nearfield.render.xml_scene.xml_scene_dict`).
+    ``integrator``: path, volpath or ptracer (ptracer: no roulette, see the module
+    docstring); ``progress(done, total)`` per pass. ``client``: a ``distributed.Client``
+    whose workers render the passes (:func:`distributed_passes`, :func:`render_pass`); the
+    passes are merged here as the spp-weighted mean in float64."""
     check_arguments(integrator, spp, max_depth, seed)
     scene = as_scene(scene)
+    if client is not None:
+        return _render_distributed(client, model_path_or_model, scene, integrator, spp, max_depth, seed,
+                                   variant, progress)
     mi = import_mitsuba(variant)
-    if isinstance(scene, XmlScene):
-        return _render_xml(mi, model_path_or_model, scene, integrator, spp, max_depth, seed, progress)
-    frag = emitter_dict(model_path_or_model, to_world=scene.light, mi=mi)
-    frag["bsdf"] = black_bsdf()
-    return render_lights(mi, scene, {"nearfield_light": frag}, integrator, spp, max_depth, seed, progress)
-
-
-def _render_xml(mi, model, scene: XmlScene, integrator, spp, max_depth, seed, progress) -> np.ndarray:
-    """:func:`render_model` of a Mitsuba XML scene: the file loaded, the model placed
-    (:func:`~nearfield.render.xml_scene.xml_scene_dict`), the integrator replaced by
-    ``integrator`` / ``max_depth`` (ptracer: no roulette, see the module docstring)."""
-    loaded = load_xml(mi, scene.path, scene.parameters)
-    if loaded.sensors():
-        w, h = film_size(loaded)
-        _check_film(f"{scene.path}: the film of sensor 0", w, h)
-    integ = {"type": integrator, "max_depth": int(max_depth)}
-    if integrator == "ptracer":
-        integ["rr_depth"] = int(max_depth)
-    d = xml_scene_dict(mi, scene, model, integrator=integ, loaded=loaded)
-    return _render_passes(mi, load_checked(mi, d), _passes(spp), seed, progress)
+    passes = _passes(spp)
+    loaded = _load_model_scene(mi, model_path_or_model, scene, integrator, passes[0], max_depth)
+    return _render_passes(mi, loaded, passes, seed, progress)
 
 
 def compare(img, ref) -> tuple[float, np.ndarray]:
