@@ -876,13 +876,15 @@ def view(models, scene_path, options, renderer_kind, exposure, window_size, rend
 @click.option("--report-only", is_flag=True, help="Rewrite the report from the finished points; run nothing.")
 @click.option("--list", "list_points", is_flag=True, help="List the points the study expands to, and exit.")
 @click.option("--strict", is_flag=True, help="Stop at the first failing point (default: report it, go on).")
-def study(config, output, work, report_only, list_points, strict):
+@cluster_options("the points (side by side; the work folder must be one the workers share)")
+def study(config, output, work, report_only, list_points, strict, workers, scheduler):
     """Run the pipeline over a grid of choices: what accuracy costs in time (report.md).
 
     Rerunning the same command resumes: finished points (DIR/journal.json) are skipped,
     equal acquisitions share one dataset. Progress on stderr: one line per point with the
     points done / total, the elapsed time and the ETA."""
     from .study import StudyRunner, load_study, run_study, write_report
+    check_cluster_options(workers, scheduler)
     t0 = time.perf_counter()
     st = load_study(config)
     if list_points:
@@ -905,7 +907,9 @@ def study(config, output, work, report_only, list_points, strict):
         def progress(msg):
             if msg.startswith("[") and not quiet:          # one line per point; the steps stay quiet
                 click.echo(msg, err=True)
-        res = run_study(st, output, work=work, progress=progress, command=command, strict=strict)
+        with open_client(workers, scheduler) as client:
+            res = run_study(st, output, work=work, progress=progress, command=command, strict=strict,
+                            client=client)
         recs, files = res["points"], res["files"]
     failed = sum(1 for r in recs if r.get("failed"))
     summary(f"points            {len(recs)}" + (f" ({failed} failed: see the report)" if failed else "") +

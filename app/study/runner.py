@@ -13,6 +13,7 @@ import numpy as np
 
 from nearfield import io, srgbe
 from nearfield.acquire import simulate as sim
+from nearfield.cluster import worker_setup
 from nearfield.dataset import load_dataset
 from nearfield.errors import BackendError, ConfigError, NearfieldError
 from nearfield.journal import Journal
@@ -66,11 +67,14 @@ def images_done_time(marks, n_images, cpu: bool = False):
 class StudyRunner:
     """Runs the points of a study into ``out``. ``backends``: {name: RenderBackend}
     (default Mitsuba and GL); ``work``: cache folder for datasets, models and truth
-    renders (default ``out/work``); ``progress(message)`` is called before each step."""
+    renders (default ``out/work``); ``progress(message)`` is called before each step.
+    ``client``: a ``distributed.Client``: the points run in parallel on its workers
+    (:meth:`run`)."""
 
     def __init__(self, study: StudyConfig, out, *, work=None, backends=None,
-                 progress: Callable[[str], None] | None = None, strict: bool = False):
+                 progress: Callable[[str], None] | None = None, strict: bool = False, client=None):
         self.study = study
+        self.client = client
         self.strict = strict
         self.out = Path(out)
         self.work = Path(work) if work else self.out / "work"
@@ -127,27 +131,8 @@ class StudyRunner:
         if rec is not None and (folder / "dataset.json").is_file():
             return key, {**rec, "reused": True}
         self.progress(f"{point.source.name}: simulate-acquire {key}")
-        marks = []
-        t0, c0 = time.perf_counter(), cpu_seconds()
-
-        def prog(done, total):
-            marks.append((done, total, time.perf_counter() - t0, cpu_seconds() - c0))
-        res = sim.simulate(cfg, folder, resume=folder.exists(), progress=prog)
+        rec = acquire_step(cfg, folder, over)
         self.calls["simulate"] += 1
-        total_s, total_cpu = time.perf_counter() - t0, cpu_seconds() - c0
-        n_planes = len(cfg.evaluation.planes)
-        n_tasks = marks[-1][1] if marks else 0
-        n_img = n_tasks - n_planes
-        img_s = images_done_time(marks, n_img)
-        img_cpu = images_done_time(marks, n_img, cpu=True)
-        estimated = res.skipped > 0 and res.computed > 0
-        if estimated:   # resumed: scale the images' time to the whole set
-            img_s *= n_img / max(1, min(n_img, res.computed))
-            img_cpu *= n_img / max(1, min(n_img, res.computed))
-        rec = {"folder": str(folder), "overrides": over, "acquisition_s": img_s,
-               "truth_s": max(0.0, total_s - img_s), "acquisition_cpu_s": img_cpu,
-               "truth_cpu_s": max(0.0, total_cpu - img_cpu), "images": n_img, "samples": res.samples,
-               "estimator": res.plan.estimator, "time_estimated": estimated}
         self.journal.put("acquisitions", key, rec)
         return key, {**rec, "reused": False}
 
@@ -158,27 +143,9 @@ class StudyRunner:
         rec = self.journal.get("models", mkey)
         if rec is not None and path.is_file():
             return mkey, {**rec, "reused": True}
-        folder = self.work / "datasets" / akey
         self.progress(f"{point.source.name}: process {c.model}/{c.storage}")
-        t0, c0 = time.perf_counter(), cpu_seconds()
-        storage = "float32" if c.storage == "srgbe" else c.storage    # sRGBE: coded below
-        res = pipeline.process_dataset(folder, path, shift_invariant=(c.model == "shift_invariant"),
-                    storage=storage)
+        rec = model_step(self.work / "datasets" / akey, path, c.model, c.storage)
         self.calls["process"] += 1
-        codec = {}
-        if c.storage == "srgbe":
-            model, codec = _srgbe_roundtrip(load_model(path))
-            save_model(model, path, storage="float32")
-        proc_s, proc_cpu = time.perf_counter() - t0, cpu_seconds() - c0
-        model = load_model(path)              # what is stored is what is judged
-        self.progress(f"{point.source.name}: evaluate {c.model}/{c.storage}")
-        t1 = time.perf_counter()
-        planes = _evaluate(model, folder)
-        rec = {"file": str(path), "processing_s": proc_s, "processing_cpu_s": proc_cpu,
-               "evaluation_s": time.perf_counter() - t1,
-               "planes": planes, "kind": model.kind, "storage": c.storage, "codec": codec,
-               "flux_W": res.report.get("flux_W"), "border_energy_fraction": res.report.get("border_energy_fraction"),
-               "bytes": path.stat().st_size}
         self.journal.put("models", mkey, rec)
         return mkey, {**rec, "reused": False}
 
@@ -206,25 +173,10 @@ class StudyRunner:
         if rec is not None and (rec.get("error") or path.is_file()):
             return rec, (io.read_image(path).astype(np.float64)[..., :3] if path.is_file() else None)
         self.progress(f"{point.source.name}: truth render ({integrator}, depth {depth})")
-        scene = self.scene(room.scene, room.width, room.height)
-        folder = self.work / "datasets" / akey
-        t0 = time.perf_counter()
-        try:
-            a = render_truth(folder, scene, integrator=integrator, spp=room.truth_spp,
-                             max_depth=depth, seed=room.seed + 1)
-            b = render_truth(folder, scene, integrator=integrator, spp=room.truth_spp,
-                             max_depth=depth, seed=room.seed + 2)
-        except ConfigError as e:
-            rec = {"error": str(e)}
-            self.journal.put("truths", key, rec)
-            return rec, None
-        self.calls["truth"] += 1
-        mean = 0.5 * (a + b)
-        n = float(np.linalg.norm(mean))
-        noise = float(np.linalg.norm(a - b) / (2 * n)) if n > 0 else None
-        io.write_image(path, mean.astype(np.float32), channel_names=("R", "G", "B"))
-        rec = {"file": str(path), "seconds": time.perf_counter() - t0, "spp": 2 * room.truth_spp,
-               "noise": noise, "integrator": integrator, "max_depth": depth}
+        rec, mean = truth_step(self.work / "datasets" / akey, self.scene(room.scene, room.width, room.height),
+                               path, integrator, depth, room.truth_spp, room.seed)
+        if mean is not None:
+            self.calls["truth"] += 1
         self.journal.put("truths", key, rec)
         return rec, mean
 
@@ -239,28 +191,10 @@ class StudyRunner:
         if reason:
             return {"render_note": f"{ch.backend}: {reason}", "final": False}
         trec, truth = self.truth_render(akey, point, ch)
-        model = load_model(self.journal.get("models", mkey)["file"])
         self.progress(f"{point.source.name}: render {ch.backend} {ch.integrator if ch.backend == 'mitsuba' else ''}")
-        scene = self.scene(room.scene, room.width, room.height)
-        be.last_cpu_s = None
-        img, seconds = be.render(model, scene, ch, room.seed)
+        out = render_step(be, self.journal.get("models", mkey)["file"], self.scene(room.scene, room.width, room.height),
+                          ch, room.seed, trec, truth)
         self.calls["render"] += 1
-        out = {"render_s": seconds, "render_cpu_s": getattr(be, "last_cpu_s", None), "final": True}
-        if ch.backend == "gl":
-            out["gl_ms_per_frame"] = 1000.0 * seconds
-        if truth is None:
-            out["render_note"] = f"no truth render: {trec.get('error')}"
-            return out
-        rel, _ = compare(img, truth)
-        tn = trec.get("noise")
-        out["room_rel_l2"] = rel
-        out["room_truth_noise"] = tn
-        if tn is not None and ch.backend == "mitsuba":
-            # the model render's own noise, assuming the truth's per-sample variance
-            own = tn * math.sqrt(trec["spp"] / ch.spp)
-            out["room_noise_floor"] = math.sqrt(tn * tn + own * own)
-        elif tn is not None:
-            out["room_noise_floor"] = tn      # a GL image has no Monte Carlo noise of its own
         return out
 
     def gl_timings(self, point: Point, mkey: str) -> dict:
@@ -322,7 +256,10 @@ class StudyRunner:
 
     def run(self) -> list[dict]:
         """Run every point; ``progress`` gets one ``[n/N] …`` line per point with the points
-        done / total, the elapsed time and the ETA (:func:`eta_text`)."""
+        done / total, the elapsed time and the ETA (:func:`eta_text`). With a client, the
+        points run on its workers at once (:meth:`_run_on_cluster`)."""
+        if self.client is not None:
+            return self._run_on_cluster()
         records = []
         gl = self.backends.get("gl")
         gl_ok = gl is not None and not gl.available()
@@ -347,6 +284,268 @@ class StudyRunner:
             if not was_final:
                 ran.append(time.perf_counter() - t1)
         return records
+
+
+    def _refresh_gl(self) -> None:
+        """GL timings of the finished points at the current GL settings (journaled, so
+        cheap when already done), as :meth:`run` does point by point."""
+        gl = self.backends.get("gl")
+        if gl is None or gl.available() or not self.study.gl.timing:
+            return
+        for p in self.points:
+            rec = self.journal.get("points", p.id)
+            if rec is not None and rec.get("final"):
+                g = self.gl_timings(p, rec["model_key"])
+                if g != (rec.get("gl") or {}):
+                    self.journal.put("points", p.id, {**rec, "gl": g})
+
+    def _run_on_cluster(self) -> list[dict]:
+        """:meth:`run` on ``self.client``: every acquisition, model, truth render and Mitsuba
+        room render still to make is one task on the cluster, each once however many points
+        share it (the same keys as the serial run), a task starting when the steps it reads
+        are done; so points run side by side. The steps are the serial run's functions
+        (:func:`acquire_step`, :func:`model_step`, :func:`truth_step`, :func:`render_step`,
+        each timed in its worker process), writing into the work folder (shared by the
+        workers); this process alone writes the journal, as each step arrives, and the GL
+        timings and GL renders (the GPU of this machine). Same points, same records."""
+        from distributed import as_completed
+        import uuid
+        client, room, run_id = self.client, self.study.room, uuid.uuid4().hex[:8]
+        self._refresh_gl()
+        t0 = time.perf_counter()
+        todo = [p for p in self.points if not (self.journal.get("points", p.id) or {}).get("final")]
+        futures: dict[tuple, object] = {}
+        owner: dict[tuple, str] = {}
+        needs: dict[str, list[tuple]] = {}
+        plan: dict[str, dict] = {}
+
+        def submit(step, key, pid, fn, *args):
+            k = (step, key)
+            if k not in futures:
+                futures[k] = client.submit(_remote, fn, *args, key=f"nearfield-study-{run_id}-{step}-{key}",
+                                           pure=False, retries=0)
+                owner[k] = pid
+            needs[pid].append(k)
+            return futures[k]
+
+        for p in todo:
+            needs[p.id] = []
+            cfg, over = self._configs[p.id]
+            akey = acquisition_key(cfg)
+            folder = self.work / "datasets" / akey
+            rec = self.journal.get("acquisitions", akey)
+            a = None if rec is not None and (folder / "dataset.json").is_file() else \
+                submit("acquisitions", akey, p.id, acquire_step, cfg, folder, over)
+            c = p.choice
+            mkey = content_hash([akey, c.model, c.storage])
+            mpath = self.work / "models" / f"{mkey}.exr"
+            rec = self.journal.get("models", mkey)
+            m = None if rec is not None and mpath.is_file() else \
+                submit("models", mkey, p.id, _after, [a], model_step, folder, mpath, c.model, c.storage)
+            plan[p.id] = {"akey": akey, "mkey": mkey}
+            ch = c.render
+            be = self.backends.get(ch.backend)
+            if not room.enabled or be is None or be.available():
+                continue                       # render_point says why, on this side
+            integrator, depth = ch.reference()
+            tkey = self.truth_key(p, ch)
+            tpath = self.work / "truth" / f"{tkey}.exr"
+            trec = self.journal.get("truths", tkey)
+            scene = self.scene(room.scene, room.width, room.height)
+            if trec is not None and (trec.get("error") or tpath.is_file()):
+                truth = (trec, io.read_image(tpath).astype(np.float64)[..., :3] if tpath.is_file() else None)
+                first = False
+            else:
+                truth = submit("truths", tkey, p.id, _after, [a], truth_step, folder, scene, tpath,
+                               integrator, depth, room.truth_spp, room.seed)
+                first = owner[("truths", tkey)] == p.id
+            if ch.backend == "mitsuba":
+                # the serial run compares its first point with the float64 mean it has just
+                # computed and the later ones with the float32 file: so here too
+                submit("renders", p.id, p.id, _remote_render, be, mpath, scene, ch, room.seed, truth,
+                       first, [m])
+
+        results: dict[tuple, object] = {}
+        errors: dict[tuple, BaseException] = {}
+        finished: set[str] = set()
+        index = {f.key: k for k, f in futures.items()}
+
+        def finish(p: Point) -> None:
+            cfg = self.config(p)
+            pl = plan[p.id]
+            try:
+                for k in needs[p.id]:
+                    if k in errors:
+                        raise errors[k]
+                arec = {**self.journal.get("acquisitions", pl["akey"]),
+                        "reused": owner.get(("acquisitions", pl["akey"])) != p.id}
+                mrec = {**self.journal.get("models", pl["mkey"]), "reused": owner.get(("models", pl["mkey"])) != p.id}
+                rrec = results.get(("renders", p.id))
+                if rrec is None:
+                    rrec = self.render_point(pl["akey"], pl["mkey"], p)
+                glrec = self.gl_timings(p, pl["mkey"])
+            except NearfieldError as e:
+                if self.strict:
+                    raise
+                rec = {"id": p.id, "source": p.source.name,
+                       "memberships": [list(m) for m in p.memberships], "failed": str(e), "final": False}
+                self.journal.put("points", p.id, rec)
+            else:
+                rec = _point_record(p, cfg, pl["akey"], arec, pl["mkey"], mrec, rrec, glrec)
+                rec["final"] = bool(rrec.get("final"))
+                self.journal.put("points", p.id, rec)
+            finished.add(p.id)
+            n = len(self.points) - len(todo) + len(finished)
+            elapsed = time.perf_counter() - t0
+            self.progress(f"[{n}/{len(self.points)}] {p.source.name}: "
+                          + ", ".join(f"{a}={v}" for a, v in p.memberships)
+                          + f"  ({n} done, {eta_text(elapsed, [elapsed / len(finished)], len(todo) - len(finished))})")
+
+        def ready():
+            for p in todo:
+                if p.id not in finished and all(k in results or k in errors for k in needs[p.id]):
+                    finish(p)
+
+        try:
+            ready()
+            for fut in as_completed(list(futures.values())):
+                k = index[fut.key]
+                try:
+                    value = fut.result()
+                except NearfieldError as e:
+                    errors[k] = e
+                else:
+                    results[k] = value
+                    step, key = k
+                    if step == "truths":
+                        self.journal.put("truths", key, value[0])
+                        self.calls["truth"] += value[1] is not None
+                    elif step != "renders":
+                        self.journal.put(step, key, value)
+                        self.calls["simulate" if step == "acquisitions" else "process"] += 1
+                    else:
+                        self.calls["render"] += 1
+                fut.release()
+                ready()
+        except BaseException:
+            client.cancel(list(futures.values()))
+            raise
+        return [self.journal.get("points", p.id) for p in self.points]
+
+def acquire_step(cfg, folder: Path, overrides) -> dict:
+    """Simulate the acquisition ``cfg`` into ``folder`` (resuming what is there); its
+    journal record: the images' and truth planes' wall clock and process CPU seconds."""
+    folder = Path(folder)
+    marks = []
+    t0, c0 = time.perf_counter(), cpu_seconds()
+
+    def prog(done, total):
+        marks.append((done, total, time.perf_counter() - t0, cpu_seconds() - c0))
+    res = sim.simulate(cfg, folder, resume=folder.exists(), progress=prog)
+    total_s, total_cpu = time.perf_counter() - t0, cpu_seconds() - c0
+    n_planes = len(cfg.evaluation.planes)
+    n_tasks = marks[-1][1] if marks else 0
+    n_img = n_tasks - n_planes
+    img_s = images_done_time(marks, n_img)
+    img_cpu = images_done_time(marks, n_img, cpu=True)
+    estimated = res.skipped > 0 and res.computed > 0
+    if estimated:   # resumed: scale the images' time to the whole set
+        img_s *= n_img / max(1, min(n_img, res.computed))
+        img_cpu *= n_img / max(1, min(n_img, res.computed))
+    return {"folder": str(folder), "overrides": overrides, "acquisition_s": img_s,
+            "truth_s": max(0.0, total_s - img_s), "acquisition_cpu_s": img_cpu,
+            "truth_cpu_s": max(0.0, total_cpu - img_cpu), "images": n_img, "samples": res.samples,
+            "estimator": res.plan.estimator, "time_estimated": estimated}
+
+
+def model_step(folder: Path, path: Path, model_kind: str, storage_kind: str) -> dict:
+    """Process the dataset ``folder`` into the model file ``path`` (``model_kind`` exact |
+    shift_invariant, ``storage_kind`` float32 | float16 | srgbe) and evaluate it on the
+    truth planes; its journal record."""
+    folder, path = Path(folder), Path(path)
+    t0, c0 = time.perf_counter(), cpu_seconds()
+    storage = "float32" if storage_kind == "srgbe" else storage_kind    # sRGBE: coded below
+    res = pipeline.process_dataset(folder, path, shift_invariant=(model_kind == "shift_invariant"),
+                                   storage=storage)
+    codec = {}
+    if storage_kind == "srgbe":
+        model, codec = _srgbe_roundtrip(load_model(path))
+        save_model(model, path, storage="float32")
+    proc_s, proc_cpu = time.perf_counter() - t0, cpu_seconds() - c0
+    model = load_model(path)              # what is stored is what is judged
+    t1 = time.perf_counter()
+    planes = _evaluate(model, folder)
+    return {"file": str(path), "processing_s": proc_s, "processing_cpu_s": proc_cpu,
+            "evaluation_s": time.perf_counter() - t1,
+            "planes": planes, "kind": model.kind, "storage": storage_kind, "codec": codec,
+            "flux_W": res.report.get("flux_W"), "border_energy_fraction": res.report.get("border_energy_fraction"),
+            "bytes": path.stat().st_size}
+
+
+def truth_step(folder: Path, scene, path: Path, integrator: str, depth: int, spp: int,
+               seed: int) -> tuple[dict, np.ndarray | None]:
+    """The room ``scene`` lit by the true source of the dataset ``folder``, in two halves
+    seeded ``seed`` + 1 and + 2 (their difference gives its noise), written to ``path``;
+    (journal record, float64 mean), or ({"error": …}, None) where the source cannot be
+    rendered."""
+    path = Path(path)
+    t0 = time.perf_counter()
+    try:
+        a = render_truth(folder, scene, integrator=integrator, spp=spp, max_depth=depth, seed=seed + 1)
+        b = render_truth(folder, scene, integrator=integrator, spp=spp, max_depth=depth, seed=seed + 2)
+    except ConfigError as e:
+        return {"error": str(e)}, None
+    mean = 0.5 * (a + b)
+    n = float(np.linalg.norm(mean))
+    noise = float(np.linalg.norm(a - b) / (2 * n)) if n > 0 else None
+    io.write_image(path, mean.astype(np.float32), channel_names=("R", "G", "B"))
+    return ({"file": str(path), "seconds": time.perf_counter() - t0, "spp": 2 * spp,
+             "noise": noise, "integrator": integrator, "max_depth": depth}, mean)
+
+
+def render_step(be, model_file, scene, ch: RenderChoice, seed: int, trec: dict, truth) -> dict:
+    """The room ``scene`` rendered by back end ``be`` with the model file at the choice
+    ``ch``; its time and its error against the ``truth`` render (record ``trec``)."""
+    be.last_cpu_s = None
+    img, seconds = be.render(load_model(model_file), scene, ch, seed)
+    out = {"render_s": seconds, "render_cpu_s": getattr(be, "last_cpu_s", None), "final": True}
+    if ch.backend == "gl":
+        out["gl_ms_per_frame"] = 1000.0 * seconds
+    if truth is None:
+        out["render_note"] = f"no truth render: {trec.get('error')}"
+        return out
+    rel, _ = compare(img, truth)
+    tn = trec.get("noise")
+    out["room_rel_l2"] = rel
+    out["room_truth_noise"] = tn
+    if tn is not None and ch.backend == "mitsuba":
+        # the model render's own noise, assuming the truth's per-sample variance
+        own = tn * math.sqrt(trec["spp"] / ch.spp)
+        out["room_noise_floor"] = math.sqrt(tn * tn + own * own)
+    elif tn is not None:
+        out["room_noise_floor"] = tn      # a GL image has no Monte Carlo noise of its own
+    return out
+
+
+def _remote(fn, *args):
+    """``fn(*args)`` in a worker process (its Dr.Jit thread pool sized first)."""
+    worker_setup()
+    return fn(*args)
+
+
+def _after(_done, fn, *args):
+    """``fn(*args)`` once the steps whose results are ``_done`` have finished."""
+    return fn(*args)
+
+
+def _remote_render(be, model_file, scene, ch, seed, truth, first: bool, _done) -> dict:
+    """:func:`render_step` on a worker, ``truth`` being :func:`truth_step`'s (record,
+    float64 mean): the mean itself for the point that made it (``first``), else as read
+    back from its float32 file."""
+    trec, mean = truth
+    if mean is not None and not first:
+        mean = mean.astype(np.float32).astype(np.float64)
+    return render_step(be, model_file, scene, ch, seed, trec, mean)
 
 
 def eta_text(elapsed: float, durations: list[float], remaining: int) -> str:
@@ -441,12 +640,14 @@ def _point_record(point, cfg, akey, arec, mkey, mrec, rrec, glrec) -> dict:
 
 def run_study(study: StudyConfig | str | Path, out, *, work=None, backends=None,
               progress: Callable[[str], None] | None = None, report: bool = True,
-              command: str | None = None, strict: bool = False) -> dict:
+              command: str | None = None, strict: bool = False, client=None) -> dict:
     """Run (or resume) a study into ``out`` and write its report; returns
-    {"points": records, "files": [written files], "runner": StudyRunner}."""
+    {"points": records, "files": [written files], "runner": StudyRunner}. ``client``: the
+    points run on that Dask cluster (:meth:`StudyRunner.run`)."""
     if not isinstance(study, StudyConfig):
         study = load_study(study)
-    runner = StudyRunner(study, out, work=work, backends=backends, progress=progress, strict=strict)
+    runner = StudyRunner(study, out, work=work, backends=backends, progress=progress, strict=strict,
+                         client=client)
     records = runner.run()
     files = write_report(study, records, out, runner=runner, command=command) if report else []
     return {"points": records, "files": files, "runner": runner}
