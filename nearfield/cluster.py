@@ -36,8 +36,10 @@ __all__ = ["open_client", "gather_as_completed", "worker_cache", "worker_setup",
 
 #: environment variable of a local cluster's worker processes: Dr.Jit threads per worker
 THREADS_ENV = "NEARFIELD_WORKER_THREADS"
-#: seconds to wait for an existing scheduler to answer
-CONNECT_TIMEOUT_S = 20
+#: seconds to wait for an existing scheduler to answer when dask's own setting
+#: ``distributed.comm.timeouts.connect`` (30 s as distributed ships; environment variable
+#: DASK_DISTRIBUTED__COMM__TIMEOUTS__CONNECT=60s) is absent
+CONNECT_TIMEOUT_S = 30
 #: largest --workers value (a local cluster far beyond the cores only adds memory and start-up)
 MAX_LOCAL_WORKERS = 256
 
@@ -79,14 +81,16 @@ def open_client(workers: int | None = None, scheduler: str | None = None):
                     Client(cluster) as client:
                 yield client
             return
+        from dask.utils import parse_timedelta
         address = str(scheduler)
         kw = {"scheduler_file": address} if address.endswith(".json") else {"address": address}
+        timeout = parse_timedelta(dask.config.get("distributed.comm.timeouts.connect", CONNECT_TIMEOUT_S),
+                                  default="s")
         try:
-            client = Client(timeout=CONNECT_TIMEOUT_S, **kw)
+            client = Client(timeout=timeout, **kw)
         except (OSError, TimeoutError, ValueError) as e:
-            raise ConfigError(f"--scheduler {address}: no Dask scheduler answered within "
-                              f"{CONNECT_TIMEOUT_S} s ({str(e).splitlines()[0] if str(e) else type(e).__name__})"
-                              ) from None
+            raise ConfigError(f"--scheduler {address}: no Dask scheduler answered within {timeout:g} s "
+                              f"({str(e).splitlines()[0] if str(e) else type(e).__name__})") from None
         with client:
             yield client
 

@@ -196,13 +196,17 @@ def render_pass(model, scene, integrator: str, max_depth: int, variant: str | No
 def _render_distributed(client, model, scene, integrator, spp, max_depth, seed, variant, progress) -> np.ndarray:
     """:func:`render_model` with its passes (:func:`distributed_passes`) rendered on the
     workers of ``client`` and merged here (:func:`_merge_passes`). The model and the scene
-    are sent once; each worker loads the Mitsuba scene once."""
-    import uuid
+    are sent once; each worker loads the Mitsuba scene once per (model, scene, integrator,
+    depth, variant, first pass's spp)."""
+    import hashlib
+    import pickle
     if not isinstance(model, LightFieldModel):
         model = load_model(model)
     workers = max(1, len(client.scheduler_info().get("workers", {})))
     passes = distributed_passes(spp, workers)
-    token = uuid.uuid4().hex
+    # what the loaded scene depends on (not the seed): later renders of it reuse it
+    token = hashlib.sha256(pickle.dumps((model, scene, integrator, int(max_depth), variant, passes[0]))).hexdigest()
+    run = hashlib.sha256(f"{token} {seed} {passes}".encode()).hexdigest()[:16]
     images: list = [None] * len(passes)
     done = {"n": 0}
     if progress:
@@ -215,7 +219,7 @@ def _render_distributed(client, model, scene, integrator, spp, max_depth, seed, 
             progress(done["n"], len(passes))
     gather_as_completed(client, render_pass, [(k, n, seed) for k, n in enumerate(passes)],
                         shared=(model, scene, integrator, max_depth, variant, passes[0], token),
-                        keys=[f"nearfield-render-{token}-{k}" for k in range(len(passes))],
+                        keys=[f"nearfield-render-{run}-{k}" for k in range(len(passes))],
                         on_result=arrived, describe=lambda k: f"render pass {k + 1}/{len(passes)}")
     return _merge_passes(images, passes)
 
