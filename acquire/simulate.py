@@ -19,6 +19,7 @@ import dataclasses
 import hashlib
 import math
 import os
+import pickle
 import shutil
 import time
 from dataclasses import dataclass
@@ -417,24 +418,23 @@ class _Capture:
         return next((f[4] or {} for f in reversed(self.files) if f[0] == name), {})
 
 
-def _worker_runner(cfg: AcquisitionConfig, config_hash: str):
+def _worker_runner(cfg: AcquisitionConfig, config_key: str):
     """This process's runner of ``cfg`` and its tasks by name, built once per config."""
     def make():
         acq = Acquisition(cfg)
         runner = _SetupA(acq, None, _Capture()) if cfg.setup.kind == "A" else _SetupB(acq, None, _Capture())
         return runner, dict(runner.tasks() + _truth_tasks(acq, None, runner))
-    return worker_cache("acquisition", config_hash, make)
+    return worker_cache("acquisition", config_key, make)
 
 
-def compute_task(cfg: AcquisitionConfig, config_hash: str, name: str) -> TaskOutput:
+def compute_task(cfg: AcquisitionConfig, config_key: str, name: str) -> TaskOutput:
     """Task ``name`` (the file that marks it finished: an image, a calibration shot, a
-    truth plane) of the acquisition ``cfg`` whose resolved config hashes to
-    ``config_hash``, computed in this process without writing anything. The same
-    computation as the serial run's, with the same per-image seed, so the same bytes; the
-    Acquisition (Mitsuba variant, duals, source kernel) is built once per process and
-    config."""
+    truth plane) of the acquisition ``cfg``, computed in this process without writing
+    anything. The same computation as the serial run's, with the same per-image seed, so
+    the same bytes; the Acquisition (Mitsuba variant, duals, source kernel) is built once
+    per process and ``config_key`` (a content hash of ``cfg``)."""
     worker_setup()
-    runner, tasks = _worker_runner(cfg, config_hash)
+    runner, tasks = _worker_runner(cfg, config_key)
     fn = tasks.get(name)
     if fn is None:
         raise ConfigError(f"{cfg.path}: the acquisition has no task {name!r}")
@@ -453,29 +453,28 @@ def _run_remote(client, cfg: AcquisitionConfig, chash: str, tasks, folder: Path,
     todo = [name for name, _ in tasks if not journal.finished(folder, name)]
     stats["skipped"] += total - len(todo)
     done = {"n": total - len(todo)}
-    results: dict[str, TaskOutput] = {}
+    noise: dict[str, float] = {}
     if progress is not None and done["n"]:
         progress(done["n"], total)
+    # the workers' cache key: the config as it travels, input files' contents included
+    # (two configs can resolve to one text and name different slides of one file name)
+    key = hashlib.sha256(chash.encode() + pickle.dumps(cfg)).hexdigest()
 
     def arrived(n: int, out: TaskOutput) -> None:
         for name, pixels, dtype, tags, info in out.files:
             journal.put(folder, name, pixels, dtype, tags, info)
-        results[out.name] = TaskOutput(out.name, [], out.samples, out.noise)
+        stats["computed"] += 1
+        stats["samples"] += out.samples
+        if out.noise is not None:
+            noise[out.name] = out.noise
         done["n"] += 1
         if progress is not None:
             progress(done["n"], total)
 
-    gather_as_completed(client, compute_task, [(name,) for name in todo], shared=(cfg, chash),
-                        keys=[f"nearfield-simulate-{chash[:16]}-{name}" for name in todo],
+    gather_as_completed(client, compute_task, [(name,) for name in todo], shared=(cfg, key),
+                        keys=[f"nearfield-simulate-{key[:16]}-{name}" for name in todo],
                         on_result=arrived, describe=lambda n: f"{folder}: {todo[n]}")
-    for name, _ in tasks:
-        out = results.get(name)
-        if out is None:
-            continue
-        stats["computed"] += 1
-        stats["samples"] += out.samples
-        if out.noise is not None:
-            stats["noise"].append(out.noise)
+    stats["noise"] += [noise[name] for name, _ in tasks if name in noise]
 
 
 @contextlib.contextmanager

@@ -15,7 +15,9 @@ what one task costs the scheduler (docs/distributed.md).
 By default the sensor is 150×150 pixels at twice the pitch (the same 52.5 cm, a quarter of
 the pixels: the full 300×300 preset takes some 15 minutes serially on 2 cores); ``--full``
 runs the preset as it is. The machine may be shared with other work while this runs: the
-figures say so, and both runs take the same share of it only on average.
+1-minute load average at the start and end of each run and the CPU seconds per task (this
+process for the serial run; the workers' and the client's for the cluster run) go beside
+the wall times, so a reader can tell a loaded machine from a slow cluster.
 
     .venv/bin/python bench/bench_distributed.py [--full] [-o bench/results/distributed.json]
 """
@@ -46,6 +48,13 @@ def _files(folder: Path) -> dict[str, bytes]:
 
 def _empty():
     return None
+
+
+def _cpu_s() -> float:
+    """CPU seconds of this process so far (every thread; children excluded)."""
+    import resource
+    r = resource.getrusage(resource.RUSAGE_SELF)
+    return r.ru_utime + r.ru_stime
 
 
 def overhead(client, n: int = 200) -> dict:
@@ -79,20 +88,30 @@ def main() -> int:
     cfg = load_config(PRESET, overrides)
     work = Path(tempfile.mkdtemp(prefix="bench_distributed_"))
     try:
-        t = time.perf_counter()
+        load = {"serial_start": os.getloadavg()[0]}
+        t, c = time.perf_counter(), _cpu_s()
         serial = simulate(cfg, work / "serial")
-        serial_s = time.perf_counter() - t
+        serial_s, serial_cpu = time.perf_counter() - t, _cpu_s() - c
+        load["serial_end"] = os.getloadavg()[0]
         images = serial.computed
-        print(f"serial            {serial_s:.1f} s, {images} tasks ({serial_s / images:.2f} s per task)")
+        print(f"serial            {serial_s:.1f} s, {images} tasks ({serial_s / images:.2f} s per task, "
+              f"{serial_cpu / images:.2f} CPU s per task)")
 
         t = time.perf_counter()
         with open_client(workers=args.workers) as client:
             start_s = time.perf_counter() - t
-            t1 = time.perf_counter()
-            dist = simulate(cfg, work / "cluster", client=client)
+            load["cluster_start"] = os.getloadavg()[0]
+            t1, c1, w1 = time.perf_counter(), _cpu_s(), client.run(_cpu_s)
+            simulate(cfg, work / "cluster", client=client)
             run_s = time.perf_counter() - t1
+            w2 = client.run(_cpu_s)
+            # the workers' CPU (a replaced worker's would be missing: none is here) + the client's
+            cluster_cpu = sum(w2[k] - w1.get(k, 0.0) for k in w2) + _cpu_s() - c1
+            load["cluster_end"] = os.getloadavg()[0]
             oh = overhead(client)
         total_s = start_s + run_s
+        print(f"CPU per task      serial {serial_cpu / images:.2f} s, cluster {cluster_cpu / images:.2f} s "
+              f"(workers + client); 1-min load average {load}")
         same = _files(work / "serial") == _files(work / "cluster")
         print(f"--workers {args.workers}       {total_s:.1f} s ({start_s:.1f} s cluster start-up, {run_s:.1f} s run)")
         print(f"speed-up          {serial_s / total_s:.2f}× with start-up, {serial_s / run_s:.2f}× without "
@@ -121,10 +140,10 @@ def main() -> int:
             "serial_s": serial_s, "cluster_start_s": start_s, "cluster_run_s": run_s,
             "speedup_with_startup": serial_s / total_s, "speedup_without_startup": serial_s / run_s,
             "byte_identical": same, "seconds_per_task_serial": per_task, **oh,
+            "serial_cpu_s": serial_cpu, "cluster_cpu_s": cluster_cpu, "load_average_1min": load,
             "overhead_per_image": oh["round_trip_s"] / per_task, **sizes,
-            "load_average_at_end": list(os.getloadavg()),
-            "note": "a 2-core machine shared with other engineers' work while this ran: the times "
-                    "carry their load (see load_average_at_end)"})
+            "note": "a 2-core machine (2 vCPUs) shared with other engineers' work while this ran: the "
+                    "times carry their load (load_average_1min)"})
     finally:
         shutil.rmtree(work, ignore_errors=True)
     return 0

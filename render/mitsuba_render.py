@@ -34,6 +34,8 @@ reported per pass; pass k > 0 is seeded from (seed, k)).
 """
 from __future__ import annotations
 
+import hashlib
+import pickle
 from pathlib import Path
 
 import numpy as np
@@ -198,8 +200,6 @@ def _render_distributed(client, model, scene, integrator, spp, max_depth, seed, 
     workers of ``client`` and merged here (:func:`_merge_passes`). The model and the scene
     are sent once; each worker loads the Mitsuba scene once per (model, scene, integrator,
     depth, variant, first pass's spp)."""
-    import hashlib
-    import pickle
     if not isinstance(model, LightFieldModel):
         model = load_model(model)
     workers = max(1, len(client.scheduler_info().get("workers", {})))

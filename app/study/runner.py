@@ -6,6 +6,7 @@ import dataclasses
 import math
 import statistics
 import time
+import uuid
 from pathlib import Path
 from typing import Callable
 
@@ -308,8 +309,7 @@ class StudyRunner:
         each timed in its worker process), writing into the work folder (shared by the
         workers); this process alone writes the journal, as each step arrives, and the GL
         timings and GL renders (the GPU of this machine). Same points, same records."""
-        from distributed import as_completed
-        import uuid
+        from distributed import as_completed       # only here: the serial path imports no dask
         client, room, run_id = self.client, self.study.room, uuid.uuid4().hex[:8]
         self._refresh_gl()
         t0 = time.perf_counter()

@@ -5,6 +5,7 @@ tests of bad options start (or refuse to start) a cluster of their own."""
 from __future__ import annotations
 
 import csv
+import json
 import math
 import os
 import signal
@@ -63,11 +64,27 @@ def _config():
     return load_config(PRESET, SMALL)
 
 
-def test_workers_give_the_serial_bytes(tmp_path, client, reference):
+class _Stop(Exception):
+    pass
+
+
+def test_workers_give_the_serial_bytes_and_resume_what_is_missing(tmp_path, client, reference):
+    from nearfield.acquire.simulate import JOURNAL, simulate
     out = tmp_path / "ds"
-    r = _cli("simulate-acquire", PRESET, "-o", out, *_sets(SMALL), "--scheduler", client.scheduler.address, "--json")
+
+    def stop(done, total):
+        if done == 3:
+            raise _Stop
+    with pytest.raises(_Stop):                 # interrupted after 3 images came back
+        simulate(_config(), out, progress=stop, client=client)
+    assert (out / JOURNAL).is_file() and not (out / "dataset.json").exists()
+    # the CLI, on the same cluster, continues it: only what is missing is submitted
+    r = _cli("simulate-acquire", PRESET, "-o", out, *_sets(SMALL), "--resume",
+             "--scheduler", client.scheduler.address, "--json")
     assert r.exit_code == 0, r.output
+    doc = json.loads(r.stdout)
     ref, got = _files(reference), _files(out)
+    assert doc["images_kept"] == 3 and doc["images_computed"] == len(ref) - 2 - 3   # all but the json files
     assert sorted(got) == sorted(ref)
     # every file, dataset.json included (it holds no time stamp: equal bytes are the test)
     assert [n for n in ref if ref[n] != got[n]] == []
