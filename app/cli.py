@@ -373,7 +373,8 @@ def simulate_acquire(config, output, overrides, seed, resume, explain, as_photos
         from nearfield.acquire.simulate import simulate as run
     out = output or Path(f"{config.stem}_{'photos' if as_photos else 'dataset'}")
     with open_client(workers, scheduler) as client:
-        res = run(cfg, out, resume=resume, progress=progress_bar("simulate-acquire", unit="image"), client=client)
+        on = {"client": client} if client is not None else {}     # the serial call as it always was
+        res = run(cfg, out, resume=resume, progress=progress_bar("simulate-acquire", unit="image"), **on)
     noise = res.noise.get("images_mean_relative")
     head = (f"photos            {out}  (rig.toml, captures.csv, photos/)\n" if as_photos else
             f"dataset           {res.folder}\n")
