@@ -13,8 +13,9 @@ what one task costs the scheduler (docs/distributed.md).
 (c) What travels: the pickled config (sent once per run) and one image's result.
 
 By default the sensor is 150×150 pixels at twice the pitch (the same 52.5 cm, a quarter of
-the pixels: the full 300×300 preset takes some 15 minutes serially on 2 cores); ``--full``
-runs the preset as it is. The machine may be shared with other work while this runs: the
+the pixels) and each image one round of 64 spp (:data:`REDUCED`); ``--full`` runs the preset
+as it is (300×300 pixels to a 1 % noise target; ``nearfield simulate-acquire
+configs/slide_projector_A.toml --explain`` predicts its serial time). The machine may be shared with other work while this runs: the
 1-minute load average at the start and end of each run and the CPU seconds per task (this
 process for the serial run; the workers' and the client's for the cluster run) go beside
 the wall times, so a reader can tell a loaded machine from a slow cluster.
@@ -38,8 +39,10 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from figures import write_figures  # noqa: E402
 
 PRESET = ROOT / "configs" / "slide_projector_A.toml"
-#: the default reduced variant: a quarter of the pixels over the same sensor extent
-REDUCED = ["sensor.n_s=150", "sensor.n_t=150", "sensor.pitch=0.0035"]
+#: the default reduced variant: a quarter of the pixels over the same sensor extent, one
+#: round of the preset's 64 spp per image (noise = 0; the preset's 1 % noise target takes
+#: some 6 rounds, ≈ 27 minutes serially here as --explain predicts)
+REDUCED = ["sensor.n_s=150", "sensor.n_t=150", "sensor.pitch=0.0035", "simulation.noise=0"]
 
 
 def _files(folder: Path) -> dict[str, bytes]:

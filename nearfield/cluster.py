@@ -70,6 +70,9 @@ def open_client(workers: int | None = None, scheduler: str | None = None):
     import dask
     from distributed import Client, LocalCluster
     quiet = {"distributed.worker.multiprocessing-method": "spawn",
+             # the workers' statistical profiler samples the running task every 10 ms: 15 %
+             # more CPU per image here (bench/bench_distributed.py), for a dashboard not shown
+             "distributed.worker.profile.enabled": False,
              # the verbs print their own progress; dask's INFO lines would bury it
              "logging": {"distributed": "error", "distributed.nanny": "error", "distributed.worker": "error",
                          "distributed.scheduler": "error", "distributed.core": "error"}}

@@ -257,7 +257,7 @@ def _study_equal(tmp_path, config: Path, client):
     return ta
 
 
-@pytest.mark.slow       # 40 s on an idle 2-core machine (a study serially, then on the cluster)
+@pytest.mark.slow       # a study serially, then on the cluster: 115 s on this 2-core machine under load 9
 def test_study_on_the_cluster_gives_the_serial_table(tmp_path, client):
     path = tmp_path / "small.toml"
     path.write_text(SMALL_STUDY.format(preset=PRESET.as_posix(), scene=SCENE.as_posix(),
