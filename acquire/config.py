@@ -80,7 +80,12 @@ class FilterConfig:
     regularization: Tikhonov λ for ill-conditioned Gram matrices (0 = none).
     split: acquire positive and negative parts separately (required for signed duals).
     print_dpi: printer resolution used when the ``print_model`` effect is on [dots/inch].
-    print_model: density range and grey levels of the print (``print_model`` effect)."""
+    print_model: density range and grey levels of the print (``print_model`` effect).
+    kind: "dual" (the printed dual-basis slides: prefiltering) or "pinhole" (point sampling:
+    an opaque plate with one square hole of side aperture·h at c_ij, one image per position,
+    no split; ``basis`` is then the reconstruction's basis on S, tent = bilinear
+    interpolation between the centres, box = nearest centre).
+    aperture: the pinhole's side as a fraction of the grid spacing h, 0 < aperture ≤ 1."""
 
     basis: str = "bell"
     dual_kind: str = "shift_invariant"
@@ -89,6 +94,8 @@ class FilterConfig:
     split: bool = True
     print_dpi: float = 1200.0
     print_model: PrintModel = field(default_factory=PrintModel)
+    kind: str = "dual"
+    aperture: float = 0.05
 
 
 @dataclass(frozen=True)
@@ -257,6 +264,8 @@ class AcquisitionConfig:
              "filter": dc(self.filter), "effects": dc(self.effects),
              "simulation": dc(self.simulation), "evaluation": dc(self.evaluation)}
         d["filter"]["print"] = d["filter"].pop("print_model")
+        if self.filter.kind == "dual":          # the aperture means nothing without a pinhole
+            del d["filter"]["kind"], d["filter"]["aperture"]
         if self.sensor is not None:
             d["sensor"] = dc(self.sensor)
         if self.screen is not None:
@@ -317,6 +326,9 @@ def parse_config(data: dict, source: str = "<config>", base_dir: Path | None = N
     grid = read_grid(r.sub("grid"))
     filt = _filter(r.sub("filter", {}))
     effects = _effects(r.sub("effects", {}))
+    if filt.kind == "pinhole" and effects.print_model:
+        raise ConfigError(f"{source}: effects.print_model: a pinhole plate is no printed slide; set "
+                          "effects.print_model = false with filter.kind = \"pinhole\"")
     sim = _simulation(r.sub("simulation", {}))
     sensor = screen = camera = None
     if setup.kind == "A":
@@ -522,9 +534,21 @@ def grid_from_table(table: dict, source: str = "<config>") -> Grid:
     return read_grid(Reader(table, source, "grid", ConfigError))
 
 
+#: Acquisition filters: the printed dual basis (prefiltering) or a pinhole (point sampling).
+FILTER_KINDS = ("dual", "pinhole")
+#: Bases a pinhole acquisition's point samples can be reconstructed with as coefficients:
+#: interpolating ones (φ(0) = 1, φ(n) = 0 at the other integers), so L̂(c_ij) = L(c_ij).
+PINHOLE_BASES = ("tent", "box")
+
+
 def _filter(r: Reader) -> FilterConfig:
+    kind = r.string("kind", "dual", choices=FILTER_KINDS)
+    if kind == "pinhole":
+        return _pinhole_filter(r)
+    if r.has("aperture"):
+        r.fail("aperture", "only a pinhole has an aperture; set filter.kind = \"pinhole\" or remove it")
     basis = r.string("basis", "bell", choices=basis_names())
-    kind = r.string("dual_kind", "shift_invariant", choices=DUAL_KINDS)
+    dual_kind = r.string("dual_kind", "shift_invariant", choices=DUAL_KINDS)
     tol = r.number("tolerance", 1e-4, positive=True)
     reg = r.number("regularization", 0.0, minimum=0.0)
     split = r.boolean("split", True)
@@ -538,8 +562,30 @@ def _filter(r: Reader) -> FilterConfig:
     except ConfigError as e:
         pr.fail("levels" if "levels" in str(e) else "t_min", str(e))
     r.done()
-    _check_split(r, basis, kind, tol, reg, split)
-    return FilterConfig(basis, kind, tol, reg, split, dpi, pm)
+    _check_split(r, basis, dual_kind, tol, reg, split)
+    return FilterConfig(basis, dual_kind, tol, reg, split, dpi, pm)
+
+
+def _pinhole_filter(r: Reader) -> FilterConfig:
+    """[filter] kind = "pinhole": basis (tent or box), aperture in (0, 1], split = false;
+    the dual's keys are accepted as written by a resolved config and unused."""
+    basis = r.string("basis", "tent", choices=PINHOLE_BASES)
+    aperture = r.number("aperture", 0.05, positive=True)
+    if aperture > 1.0:
+        r.fail("aperture", f"{aperture:g}: the hole's side is a fraction of the grid spacing, at most 1 "
+                           "(neighbouring holes would overlap)")
+    if r.boolean("split", False):
+        r.fail("split", "a pinhole transmits t ≥ 0: nothing to split; set filter.split = false")
+    dual_kind = r.string("dual_kind", "shift_invariant", choices=DUAL_KINDS)
+    tol = r.number("tolerance", 1e-4, positive=True)
+    reg = r.number("regularization", 0.0, minimum=0.0)
+    dpi = r.number("print_dpi", 1200.0, positive=True)
+    pr = r.sub("print", {})
+    pm = PrintModel(pr.number("t_min", 0.0, minimum=0.0), pr.number("t_max", 1.0, maximum=1.0),
+                    pr.integer("levels", 0, minimum=0))
+    pr.done()
+    r.done()
+    return FilterConfig(basis, dual_kind, tol, reg, False, dpi, pm, "pinhole", float(aperture))
 
 
 def _check_split(r: Reader, basis: str, kind: str, tol: float, reg: float, split: bool) -> None:

@@ -133,6 +133,10 @@ class Acquisition:
         f = cfg.filter
         self.dual_u, self.dual_v = make_duals(f.basis, f.dual_kind, g.n_u, g.n_v, f.tolerance, f.regularization)
         self.signs = ("positive", "negative") if f.split else ("signed",)
+        if f.kind == "pinhole" and self.plan.estimator == "volpath":
+            raise ConfigError(f"{cfg.path}: filter.kind = \"pinhole\" feeds the direct estimator only; the "
+                              f"volpath estimator ({', '.join(self.plan.effects_on) or 'simulation.estimator'}) "
+                              "needs a printed slide")
         if cfg.source.rays_given and self.plan.estimator == "volpath":
             raise ConfigError(f"{cfg.path}: source.type = \"ray_file\": a ray set is light-traced through the "
                               "plate (direct transport only); it cannot feed the volpath estimator "
@@ -158,7 +162,14 @@ class Acquisition:
         return self._splits[(i, j)]
 
     def scales(self) -> np.ndarray:
+        """(n_u, n_v, 2) [max⁺, max⁻] per position. A pinhole of side a·h stands for the point
+        functional δ(c_ij): the unit-integral box of side a (units of h) has peak 1/a², so
+        processing's max⁺·E/h² is E/A_hole, A_hole = a²·h_u·h_v."""
         g = self.cfg.grid
+        if self.cfg.filter.kind == "pinhole":
+            out = np.zeros((g.n_u, g.n_v, 2))
+            out[..., 0] = 1.0 / self.cfg.filter.aperture ** 2
+            return out
         out = np.zeros((g.n_u, g.n_v, 2))
         for i in range(g.n_u):
             for j in range(g.n_v):
@@ -171,6 +182,8 @@ class Acquisition:
 
     def transmittance(self, i: int, j: int, sign: str) -> FilterTransmittance:
         cfg, g = self.cfg, self.cfg.grid
+        if cfg.filter.kind == "pinhole":
+            return FilterTransmittance.pinhole(g.centre(i, j), (g.h_u, g.h_v), cfg.filter.aperture)
         sf = self.split(i, j)
         t_sign = "positive" if sign == "signed" else sign   # unsplit: the dual is ≥ 0 (checked)
         pixel = None
@@ -619,6 +632,8 @@ def _filter_block(acq: Acquisition) -> dict:
     f = acq.cfg.filter
     block = {"basis": f.basis, "dual_kind": f.dual_kind, "tolerance": f.tolerance, "split": f.split,
              "scales": acq.scales().tolist()}
+    if f.kind == "pinhole":
+        block.update(kind="pinhole", aperture=f.aperture)
     return block
 
 

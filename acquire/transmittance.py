@@ -13,6 +13,10 @@ A :class:`FilterTransmittance` describes what the plate lets through at position
 * ``signed``: D itself (a test-only path: no slide can be negative),
 * ``open``: t = 1 everywhere (no plate; used for the truth),
 
+or, for point sampling (a pinhole / luminance-camera acquisition, :meth:`FilterTransmittance.pinhole`),
+an opaque plate with one square hole of side a·h centred at c_ij (sign ``positive``, t = 1
+in the hole): one-piece tables, so the same kernels and window densities serve it,
+
 optionally as the printed raster of :meth:`nearfield.filters.SplitFilter.raster`
 (nearest lookup, which *is* the printed slide) with a :class:`~nearfield.filters.PrintModel`.
 All per-position numbers enter the kernels as opaque Dr.Jit values, so the kernels
@@ -108,6 +112,18 @@ class FilterTransmittance:
     @classmethod
     def open(cls) -> "FilterTransmittance":
         return cls("open")
+
+    @classmethod
+    def pinhole(cls, centre, h, aperture: float) -> "FilterTransmittance":
+        """The pinhole plate at c_ij: t = 1 on the square |u − c_u| < a·h_u/2, |v − c_v| < a·h_v/2
+        (a = ``aperture``, the hole's side as a fraction of the grid spacing, 0 < a ≤ 1),
+        0 elsewhere. Its area is A_hole = a²·h_u·h_v."""
+        a = float(aperture)
+        if not (0.0 < a <= 1.0):
+            raise ConfigError(f"filter.aperture must lie in (0, 1] (the hole's side / grid spacing), got {aperture!r}")
+        table = PiecewiseTable(-0.5 * a, a, np.ones((1, 1)))
+        return cls("positive", (float(centre[0]), float(centre[1])), (float(h[0]), float(h[1])),
+                   table, table, 1.0)
 
     @classmethod
     def for_position(cls, split: SplitFilter, sign: str, centre, h, *, print_pixel: float | None = None,

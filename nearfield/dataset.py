@@ -11,7 +11,8 @@ dataset.schema.json`` (published as ``docs/schemas/``; prose, tables and example
     geometry     {z_s, d, grid{…}, pixels{…}}   (the model file's block; for setup A
                  pixels.origins are the sensor cells of each image, for setup B the M cells
                  that processing resamples the screen into)
-    filter       {basis, dual_kind, tolerance, split, scales}   scales: (n_u, n_v, 2) = max⁺, max⁻
+    filter       {basis, dual_kind, tolerance, split, scales[, kind, aperture]}   scales: (n_u, n_v, 2) = max⁺, max⁻;
+                 kind "dual" (default) or "pinhole" (point sampling, hole side aperture·h)
     images       [{index: [i, j], sign: "positive"|"negative"|"signed",
                    file: "…" , exposure: seconds}            one float image, or
                   {index, sign, brackets: [{file, exposure}, …]}  LDR exposure brackets;
@@ -179,7 +180,16 @@ def load_dataset(path) -> Dataset:
     f = doc["filter"]
     filt = {"basis": f["basis"], "dual_kind": f["dual_kind"], "tolerance": float(f["tolerance"]),
             "split": f["split"],
-            "scales": shaped_array(f["scales"], (g.n_u, g.n_v, 2), manifest, "filter.scales", "n_u × n_v × 2")}
+            "scales": shaped_array(f["scales"], (g.n_u, g.n_v, 2), manifest, "filter.scales", "n_u × n_v × 2"),
+            "kind": f.get("kind", "dual")}
+    if filt["kind"] == "pinhole":
+        if "aperture" not in f:
+            raise FormatError(f"{manifest}: filter.aperture: missing (a pinhole filter needs its hole's side)")
+        if filt["split"]:
+            raise FormatError(f"{manifest}: filter.split: a pinhole filter is not split (one signed image per position)")
+        filt["aperture"] = float(f["aperture"])
+    elif "aperture" in f:
+        raise FormatError(f"{manifest}: filter.aperture: only a pinhole filter (filter.kind = \"pinhole\") has one")
     images = tuple(_image_entry(e, n, root, g, manifest) for n, e in enumerate(doc["images"]))
     extra = {key: doc[key] for key in OPTIONAL_BLOCKS if key in doc}
     _check_coverage(images, geo, filt["split"], manifest)

@@ -372,7 +372,8 @@ def process_dataset(path, out_model=None, *, shift_invariant: bool = False, stor
             raise NumericalError(f"{ds.root}: image {key} has non-finite calibrated values")
         if key[2] != "signed":
             _check_signal(ds, key, E)
-        digests.setdefault(hashlib.sha256(np.ascontiguousarray(E).tobytes()).hexdigest(), []).append(key)
+        if np.any(E):       # black images (a position the light misses: a pinhole off the beam) may repeat
+            digests.setdefault(hashlib.sha256(np.ascontiguousarray(E).tobytes()).hexdigest(), []).append(key)
         images[key] = E
         if "variance" in st:
             variances[key] = st.pop("variance")
@@ -383,9 +384,12 @@ def process_dataset(path, out_model=None, *, shift_invariant: bool = False, stor
         raise FormatError(f"{ds.root}: no image holds a positive value after calibration: the dataset "
                           "recorded no light")
     E = coefficients_from_images(ds, images)
-    meta = {"dataset": dataset_reference(ds.root, out), "setup": ds.setup, "dual_kind": ds.filter["dual_kind"],
-            "tolerance": ds.filter.get("tolerance"), "basis": ds.filter["basis"]}
-    dual = DualSpec(ds.filter["dual_kind"], ds.filter.get("tolerance") or 1e-4, ds.filter.get("regularization", 0.0))
+    if ds.filter.get("kind") == "pinhole":
+        meta, dual = _pinhole_metadata(ds, out, kind)
+    else:
+        meta = {"dataset": dataset_reference(ds.root, out), "setup": ds.setup, "dual_kind": ds.filter["dual_kind"],
+                "tolerance": ds.filter.get("tolerance"), "basis": ds.filter["basis"]}
+        dual = DualSpec(ds.filter["dual_kind"], ds.filter.get("tolerance") or 1e-4, ds.filter.get("regularization", 0.0))
     model = LightFieldModel(ds.geometry, ds.filter["basis"], E, "exact", tuple(ds.channels), metadata=meta,
                             dual=dual).to_kind(kind)
     noise = _noise_from_variances(ds, E, variances) if variances else dict(NO_NOISE_MODEL)
@@ -418,6 +422,26 @@ def process_dataset(path, out_model=None, *, shift_invariant: bool = False, stor
     rpath = report_path(out)
     io.write_json(rpath, rep)
     return ProcessResult(model, out, rep, rpath, time.perf_counter() - t0, nbytes)
+
+
+def _pinhole_metadata(ds: Dataset, out: Path, kind: str) -> tuple[dict, None]:
+    """Model metadata of a pinhole (point-sampling) dataset, and its dual (none).
+
+    Image ij through a hole of area A_hole = a²·h_u·h_v at c_ij records, at cell kl,
+    E_kl = ∫_hole ∫_χ/A G·L ≈ A_hole·G(c_ij, x_kl)·L(c_ij, x_kl); with the manifest's scales
+    1/a² the measurement is E_ijkl = E_kl/A_hole ≈ G·L, so the ``shift_invariant`` coefficients
+    E_ijkl/G(c_ij, centre_kl) are the point samples L(c_ij, centre_kl) and
+    L̂ = Σ L_ijkl φ_ij χ_kl interpolates them on S (tent: bilinear between the centres; box:
+    the nearest centre), piecewise constant over each pixel on M. The ``exact`` kind
+    interpolates G·L instead and divides by G pointwise. The ``normalised`` kind needs a dual
+    basis (Ḡ = ∫ φ̃ χ̃ G), which a pinhole acquisition has none of: refused."""
+    if kind == "normalised":
+        raise ConfigError(f"{ds.root}: --model-kind normalised needs the printed dual basis; this dataset is "
+                          "a pinhole acquisition (filter.kind = \"pinhole\"): use shift_invariant (point samples "
+                          "of L) or exact")
+    meta = {"dataset": dataset_reference(ds.root, out), "setup": ds.setup, "basis": ds.filter["basis"],
+            "filter_kind": "pinhole", "aperture": ds.filter["aperture"]}
+    return meta, None
 
 
 # --------------------------------------------------------------------------------------
