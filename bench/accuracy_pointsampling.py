@@ -1,0 +1,230 @@
+"""Prefiltering against point sampling: the dual-basis acquisition (bell basis, split
+slides, exact and shift-invariant models) against a pinhole acquisition of the same source
+(filter.kind = "pinhole": point samples L(c_ij, x_kl) on S, reconstructed by bilinear
+interpolation, a shift-invariant model with the tent basis) at the same sensor (pixels,
+pitch, distance) and the same sample count per pixel, for two or three grid densities per
+source, each model evaluated against the truth on every truth plane (relative L2 over all
+cells and channels, :func:`nearfield.process.evaluate.relative_l2`).
+
+The dual acquisition takes two images per position (t⁺, t⁻), the pinhole one; the pinhole is
+also run at ≈ the dual's image count (√2 × the positions per axis over the same span of
+centres), so each density gives one comparison at equal positions and one at equal images.
+Every model of a source is judged on one truth (the first dual run's planes; the truth is
+the open plate's irradiance and depends on the source and the planes only).
+
+Writes, under --out (default docs/study/pointsampling/): results.json, results.csv,
+table.md, and per source and plane the figures truth / prefiltered / point-sampled / their
+signed errors (nearfield.figures) at the density named ``figure`` in CASES.
+
+    .venv/bin/python bench/accuracy_pointsampling.py [--only projector,flashlight,led] [--work DIR]
+"""
+from __future__ import annotations
+
+import argparse
+import copy
+import csv
+import io as _io
+import math
+import platform
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+OUT = ROOT / "docs" / "study" / "pointsampling"
+
+#: One entry per source: preset config, overrides shared by every run, the grid densities
+#: (n per axis, h [m]) — all with the same outer support so that every one covers the
+#: source — and which density the figures show. Sizes: the presets' ci sensors.
+CASES = {
+    "projector": {"config": "slide_projector_A.ci.toml", "setup_a": None, "overrides": [],
+                  "densities": [(4, 0.02), (7, 0.01), (11, 0.005)], "figure": (7, 0.01)},
+    "flashlight": {"config": "flashlight_A.ci.toml", "setup_a": None, "overrides": [],
+                   "densities": [(3, 0.016), (5, 0.008), (9, 0.004)], "figure": (5, 0.008)},
+    # setup B (screen + camera) would cost the camera model's resampling on top; the source is
+    # the same, so a setup-A variant (a bare 40×40 sensor of 1 cm pixels at the ci screen's
+    # distance and extent) keeps the comparison to the acquisition filter alone
+    "led": {"config": "led_cluster_B.ci.toml",
+            "setup_a": {"sensor": {"n_s": 40, "n_t": 40, "pitch": 0.01}},
+            "overrides": [], "densities": [(3, 0.016), (5, 0.008), (9, 0.004)], "figure": (5, 0.008)},
+}
+PINHOLE_APERTURE = 0.05      # the hole's side / h: a point sample to ~0.2 % of a cell's area
+
+
+def load_case(case: dict, overrides: list[str]):
+    """The case's AcquisitionConfig with ``overrides`` (--set syntax) applied."""
+    from nearfield.acquire.config import parse_config, read_config
+    path = ROOT / "configs" / case["config"]
+    data = read_config(path, list(case["overrides"]) + list(overrides))
+    if case["setup_a"] is not None:
+        data = copy.deepcopy(data)
+        data.pop("screen", None)
+        data.pop("camera", None)
+        data["setup"]["kind"] = "A"
+        for k, v in case["setup_a"].items():
+            data.setdefault(k, {}).update(v)
+    return parse_config(data, str(path), path.parent)
+
+
+def grid_set(n: int, h: float, truth: bool) -> list[str]:
+    out = [f"grid.n_u={n}", f"grid.n_v={n}", f"grid.h={h!r}"]
+    if not truth:
+        out.append("evaluation.planes=[]")
+    return out
+
+
+#: The pinhole runs draw the filter window by the "tile" density in MIS with emitter sampling:
+#: the presets' "rect" product window gave one sample of weight ~1e28 (an infinite standard
+#: error) at a hole on the beam's edge (projector, 10×10 holes, image (5, 7)).
+PINHOLE_SET = ['filter.kind="pinhole"', 'filter.basis="tent"', "filter.split=false",
+               f"filter.aperture={PINHOLE_APERTURE!r}", 'simulation.window="tile"']
+
+
+def equal_images_grid(n: int, h: float) -> tuple[int, float]:
+    """Pinhole grid with ≈ 2n² positions over the dual grid's span of centres (n−1)·h."""
+    m = max(2, int(round(n * math.sqrt(2.0))))
+    return m, (n - 1) * h / (m - 1)
+
+
+def run(case_name: str, work: Path, out: Path) -> list[dict]:
+    from nearfield.acquire.simulate import simulate
+    from nearfield.process.evaluate import evaluate_plane
+    from nearfield.process.pipeline import process_dataset
+
+    case = CASES[case_name]
+    rows, truth_dir, evals = [], None, {}
+    runs = []
+    for n, h in case["densities"]:
+        runs.append(("dual", n, h, (n, h)))
+        runs.append(("pinhole", n, h, (n, h)))
+        m, hp = equal_images_grid(n, h)
+        runs.append(("pinhole", m, hp, (n, h)))
+    for method, n, h, density in runs:
+        folder = work / case_name / f"{method}_{n}x{n}_h{h * 1000:.3g}mm"
+        want_truth = truth_dir is None
+        over = grid_set(n, h, want_truth) + (PINHOLE_SET if method == "pinhole" else [])
+        cfg = load_case(case, over)
+        t0 = time.perf_counter()
+        simulate(cfg, folder)
+        t_sim = time.perf_counter() - t0
+        if want_truth:
+            truth_dir = folder
+            planes = list(cfg.evaluation.planes)
+        kinds = ("exact", "shift_invariant") if method == "dual" else ("shift_invariant",)
+        for kind in kinds:
+            res = process_dataset(folder, folder / f"model_{kind}.exr", model_kind=kind)
+            label = {"dual": {"exact": "prefiltered (bell, exact)",
+                              "shift_invariant": "prefiltered (bell, shift-invariant)"},
+                     "pinhole": {"shift_invariant": "point-sampled (pinhole, tent)"}}[method][kind]
+            row = {"source": case_name, "method": method, "model_kind": kind, "label": label,
+                   "n": n, "h_mm": h * 1000.0, "density": f"{density[0]}x{density[0]} h={density[1] * 1000:g}mm",
+                   "positions": n * n, "images": n * n * (2 if method == "dual" else 1),
+                   "pixels": cfg.sensor.n_s * cfg.sensor.n_t, "spp": cfg.simulation.spp,
+                   "simulate_s": round(t_sim, 2), "process_s": round(res.seconds, 2)}
+            for z in planes:
+                ev = evaluate_plane(res.model, z, truth=truth_dir)
+                row[f"rel_l2_z{z:g}"] = ev.rel_l2
+                if (n, h) == case["figure"] and (method == "dual" and kind == "exact" or method == "pinhole"):
+                    evals[(method, z)] = ev
+            rows.append(row)
+            print(f"{case_name:10s} {label:36s} {n:2d}x{n:<2d} h={h * 1000:5.3g}mm {row['images']:4d} img  " +
+                  "  ".join(f"z={z:g}: {row[f'rel_l2_z{z:g}']:.2%}" for z in planes) +
+                  f"   sim {t_sim:.0f}s", flush=True)
+    write_figures(case_name, planes, evals, out)
+    return rows
+
+
+def write_figures(case_name: str, planes, evals: dict, out: Path) -> None:
+    """Per plane: truth, prefiltered, point-sampled irradiance on one colour scale (the
+    truth's peak, so a model's overshoot shows as saturation) and both signed errors on one
+    symmetric scale."""
+    from nearfield import figures
+    for z in planes:
+        if ("dual", z) not in evals or ("pinhole", z) not in evals:
+            continue
+        d, p = evals[("dual", z)], evals[("pinhole", z)]
+        base = out / f"{case_name}_z{z:g}"
+        peak = float(np.max(figures.luminance(d.truth)))
+        figures.irradiance_figure(d.truth, d.origin, d.pitch, f"{base}_truth.png", title=f"{case_name}: truth, z = {z:g} m")
+        figures.irradiance_figure(d.irradiance, d.origin, d.pitch, f"{base}_prefiltered.png",
+                                  title=f"prefiltered (bell, exact): {d.rel_l2:.1%}")
+        figures.irradiance_figure(p.irradiance, p.origin, p.pitch, f"{base}_pointsampled.png",
+                                  title=f"point-sampled (pinhole, tent): {p.rel_l2:.1%}")
+        figures.signed_error_figure(d.error, d.origin, d.pitch, f"{base}_prefiltered_error.png",
+                                    title="prefiltered − truth", reference=peak)
+        figures.signed_error_figure(p.error, p.origin, p.pitch, f"{base}_pointsampled_error.png",
+                                    title="point-sampled − truth", reference=peak)
+
+
+def write_tables(rows: list[dict], out: Path, meta: dict) -> None:
+    """results.json/.csv and table.md; rows of sources not run this time are kept from the
+    results.json already there (each source's rows come from one run)."""
+    from nearfield import io
+    old = out / "results.json"
+    if old.is_file():
+        done = {r["source"] for r in rows}
+        prev = io.read_json(old)
+        rows = [r for r in prev.get("rows", []) if r["source"] not in done] + rows
+        runs = [m for m in prev.get("runs", []) if m.get("sources") != meta["sources"]]
+    else:
+        runs = []
+    order = list(CASES)
+    rows.sort(key=lambda r: order.index(r["source"]) if r["source"] in order else len(order))
+    meta = {"runs": runs + [meta]}
+    io.write_json(out / "results.json", {**meta, "rows": rows})
+    keys = []
+    for r in rows:
+        keys += [k for k in r if k not in keys]
+    buf = _io.StringIO()
+    w = csv.DictWriter(buf, fieldnames=keys, lineterminator="\n")
+    w.writeheader()
+    w.writerows(rows)
+    with io.atomic_path(out / "results.csv") as tmp:
+        Path(tmp).write_text(buf.getvalue(), encoding="utf-8")
+    lines = []
+    for src in dict.fromkeys(r["source"] for r in rows):
+        rs = [r for r in rows if r["source"] == src]
+        zs = [k for k in rs[0] if k.startswith("rel_l2_z")]
+        lines += [f"**{src}**", "", "| model | grid | positions | images | " +
+                  " | ".join(f"z = {k[8:]} m" for k in zs) + " |",
+                  "|---|---|---:|---:|" + "---:|" * len(zs)]
+        for r in rs:
+            lines.append(f"| {r['label']} | {r['n']}×{r['n']}, h = {r['h_mm']:.3g} mm | {r['positions']} | "
+                         f"{r['images']} | " + " | ".join(f"{100 * r[k]:.2f} %" for k in zs) + " |")
+        lines.append("")
+    with io.atomic_path(out / "table.md") as tmp:
+        Path(tmp).write_text("\n".join(lines), encoding="utf-8")
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--only", default=",".join(CASES), help="comma-separated sources: " + ", ".join(CASES))
+    ap.add_argument("--work", type=Path, default=None, help="folder for the datasets (default: a temporary one)")
+    ap.add_argument("--out", type=Path, default=OUT)
+    args = ap.parse_args(argv)
+    names = [s for s in args.only.split(",") if s]
+    bad = [s for s in names if s not in CASES]
+    if bad:
+        print(f"error: --only: unknown source {bad[0]!r} (known: {', '.join(CASES)})", file=sys.stderr)
+        return 2
+    args.out.mkdir(parents=True, exist_ok=True)
+    t0 = time.perf_counter()
+    with tempfile.TemporaryDirectory() as tmp:
+        work = args.work or Path(tmp)
+        rows = []
+        for name in names:
+            rows += run(name, work, args.out)
+    meta = {"sources": names, "command": "bench/accuracy_pointsampling.py --only " + ",".join(names),
+            "machine": f"{platform.machine()}, {platform.processor() or 'cpu'}, "
+                       f"{__import__('os').cpu_count()} cores, {platform.system()} {platform.release()}",
+            "pinhole_aperture": PINHOLE_APERTURE, "seconds": round(time.perf_counter() - t0, 1)}
+    write_tables(rows, args.out, meta)
+    print(f"wrote {args.out} in {meta['seconds']:.0f} s")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
