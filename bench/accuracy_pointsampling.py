@@ -14,9 +14,12 @@ the open plate's irradiance and depends on the source and the planes only).
 
 Writes, under --out (default docs/study/pointsampling/): results.json, results.csv,
 table.md, and per source and plane the figures truth / prefiltered / point-sampled / their
-signed errors (nearfield.figures) at the density named ``figure`` in CASES.
+signed errors (nearfield.figures): the dual at the density named ``figure`` in CASES, the
+pinhole at equal images.
 
     .venv/bin/python bench/accuracy_pointsampling.py [--only projector,flashlight,led] [--work DIR]
+
+With --work the datasets stay there and a second run only processes and evaluates them.
 """
 from __future__ import annotations
 
@@ -89,6 +92,15 @@ def equal_images_grid(n: int, h: float) -> tuple[int, float]:
     return m, (n - 1) * h / (m - 1)
 
 
+def image_noise(folder: Path) -> float:
+    """RMS over the lit images of each image's relative noise (RMS stderr/mean over its pixels
+    ≥ 5 % of its peak, as the manifest's truth.images records it)."""
+    from nearfield import io
+    files = io.read_json(folder / "dataset.json")["truth"]["images"]["files"]
+    v = [f["noise"] for f in files.values() if f.get("noise", 0.0) > 0.0]
+    return float(np.sqrt(np.mean(np.square(v)))) if v else 0.0
+
+
 def run(case_name: str, work: Path, out: Path) -> list[dict]:
     from nearfield.acquire.simulate import simulate
     from nearfield.process.evaluate import evaluate_plane
@@ -108,7 +120,7 @@ def run(case_name: str, work: Path, out: Path) -> list[dict]:
         over = grid_set(n, h, want_truth) + (PINHOLE_SET if method == "pinhole" else [])
         cfg = load_case(case, over)
         t0 = time.perf_counter()
-        simulate(cfg, folder)
+        simulate(cfg, folder, resume=True)     # a --work folder kept from a run is reused
         t_sim = time.perf_counter() - t0
         if want_truth:
             truth_dir = folder
@@ -123,12 +135,15 @@ def run(case_name: str, work: Path, out: Path) -> list[dict]:
                    "n": n, "h_mm": h * 1000.0, "density": f"{density[0]}x{density[0]} h={density[1] * 1000:g}mm",
                    "positions": n * n, "images": n * n * (2 if method == "dual" else 1),
                    "pixels": cfg.sensor.n_s * cfg.sensor.n_t, "spp": cfg.simulation.spp,
+                   "image_noise": image_noise(folder),
                    "simulate_s": round(t_sim, 2), "process_s": round(res.seconds, 2)}
             for z in planes:
                 ev = evaluate_plane(res.model, z, truth=truth_dir)
                 row[f"rel_l2_z{z:g}"] = ev.rel_l2
-                if (n, h) == case["figure"] and (method == "dual" and kind == "exact" or method == "pinhole"):
-                    evals[(method, z)] = ev
+                # the figures: the dual at the figure density against the pinhole at equal images
+                if density == case["figure"] and ((method, kind) == ("dual", "exact") or
+                                                  (method == "pinhole" and n != density[0])):
+                    evals[(method, z)] = (ev, f"{n}×{n}, {row['images']} images")
             rows.append(row)
             print(f"{case_name:10s} {label:36s} {n:2d}x{n:<2d} h={h * 1000:5.3g}mm {row['images']:4d} img  " +
                   "  ".join(f"z={z:g}: {row[f'rel_l2_z{z:g}']:.2%}" for z in planes) +
@@ -138,21 +153,20 @@ def run(case_name: str, work: Path, out: Path) -> list[dict]:
 
 
 def write_figures(case_name: str, planes, evals: dict, out: Path) -> None:
-    """Per plane: truth, prefiltered, point-sampled irradiance on one colour scale (the
-    truth's peak, so a model's overshoot shows as saturation) and both signed errors on one
-    symmetric scale."""
+    """Per plane: truth, prefiltered and point-sampled irradiance, and both signed errors
+    (model − truth) with the error's percentage of the truth's peak on the colour bar."""
     from nearfield import figures
     for z in planes:
         if ("dual", z) not in evals or ("pinhole", z) not in evals:
             continue
-        d, p = evals[("dual", z)], evals[("pinhole", z)]
+        (d, d_grid), (p, p_grid) = evals[("dual", z)], evals[("pinhole", z)]
         base = out / f"{case_name}_z{z:g}"
         peak = float(np.max(figures.luminance(d.truth)))
         figures.irradiance_figure(d.truth, d.origin, d.pitch, f"{base}_truth.png", title=f"{case_name}: truth, z = {z:g} m")
         figures.irradiance_figure(d.irradiance, d.origin, d.pitch, f"{base}_prefiltered.png",
-                                  title=f"prefiltered (bell, exact): {d.rel_l2:.1%}")
+                                  title=f"prefiltered (bell, exact) {d_grid}: {d.rel_l2:.1%}")
         figures.irradiance_figure(p.irradiance, p.origin, p.pitch, f"{base}_pointsampled.png",
-                                  title=f"point-sampled (pinhole, tent): {p.rel_l2:.1%}")
+                                  title=f"point-sampled (pinhole, tent) {p_grid}: {p.rel_l2:.1%}")
         figures.signed_error_figure(d.error, d.origin, d.pitch, f"{base}_prefiltered_error.png",
                                     title="prefiltered − truth", reference=peak)
         figures.signed_error_figure(p.error, p.origin, p.pitch, f"{base}_pointsampled_error.png",
@@ -188,12 +202,13 @@ def write_tables(rows: list[dict], out: Path, meta: dict) -> None:
     for src in dict.fromkeys(r["source"] for r in rows):
         rs = [r for r in rows if r["source"] == src]
         zs = [k for k in rs[0] if k.startswith("rel_l2_z")]
-        lines += [f"**{src}**", "", "| model | grid | positions | images | " +
+        lines += [f"**{src}**", "", "| model | grid | positions | images | image noise | " +
                   " | ".join(f"z = {k[8:]} m" for k in zs) + " |",
-                  "|---|---|---:|---:|" + "---:|" * len(zs)]
+                  "|---|---|---:|---:|---:|" + "---:|" * len(zs)]
         for r in rs:
+            noise = f"{100 * r['image_noise']:.1f} %" if "image_noise" in r else "–"
             lines.append(f"| {r['label']} | {r['n']}×{r['n']}, h = {r['h_mm']:.3g} mm | {r['positions']} | "
-                         f"{r['images']} | " + " | ".join(f"{100 * r[k]:.2f} %" for k in zs) + " |")
+                         f"{r['images']} | {noise} | " + " | ".join(f"{100 * r[k]:.2f} %" for k in zs) + " |")
         lines.append("")
     with io.atomic_path(out / "table.md") as tmp:
         Path(tmp).write_text("\n".join(lines), encoding="utf-8")
