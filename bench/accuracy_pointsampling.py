@@ -92,13 +92,21 @@ def equal_images_grid(n: int, h: float) -> tuple[int, float]:
     return m, (n - 1) * h / (m - 1)
 
 
-def image_noise(folder: Path) -> float:
-    """RMS over the lit images of each image's relative noise (RMS stderr/mean over its pixels
-    ≥ 5 % of its peak, as the manifest's truth.images records it)."""
+#: An image whose relative noise exceeds this holds a sample of outlying weight (a firefly):
+#: the sample count alone gives 6–12 % at these sizes.
+FIREFLY_NOISE = 0.5
+
+
+def image_noise(folder: Path) -> tuple[float, int]:
+    """(RMS over the lit images of each image's relative noise — RMS stderr/mean over its
+    pixels ≥ 5 % of its peak, as the manifest's truth.images records it —, the number of
+    images above :data:`FIREFLY_NOISE`)."""
     from nearfield import io
     files = io.read_json(folder / "dataset.json")["truth"]["images"]["files"]
-    v = [f["noise"] for f in files.values() if f.get("noise", 0.0) > 0.0]
-    return float(np.sqrt(np.mean(np.square(v)))) if v else 0.0
+    v = np.array([f["noise"] for f in files.values() if f.get("noise", 0.0) > 0.0])
+    if not v.size:
+        return 0.0, 0
+    return float(np.sqrt(np.mean(np.square(np.minimum(v, 1e300))))), int(np.count_nonzero(v > FIREFLY_NOISE))
 
 
 def run(case_name: str, work: Path, out: Path) -> list[dict]:
@@ -125,6 +133,7 @@ def run(case_name: str, work: Path, out: Path) -> list[dict]:
         if want_truth:
             truth_dir = folder
             planes = list(cfg.evaluation.planes)
+        noise, fireflies = image_noise(folder)
         kinds = ("exact", "shift_invariant") if method == "dual" else ("shift_invariant",)
         for kind in kinds:
             res = process_dataset(folder, folder / f"model_{kind}.exr", model_kind=kind)
@@ -135,7 +144,7 @@ def run(case_name: str, work: Path, out: Path) -> list[dict]:
                    "n": n, "h_mm": h * 1000.0, "density": f"{density[0]}x{density[0]} h={density[1] * 1000:g}mm",
                    "positions": n * n, "images": n * n * (2 if method == "dual" else 1),
                    "pixels": cfg.sensor.n_s * cfg.sensor.n_t, "spp": cfg.simulation.spp,
-                   "image_noise": image_noise(folder),
+                   "image_noise": noise, "firefly_images": fireflies,
                    "simulate_s": round(t_sim, 2), "process_s": round(res.seconds, 2)}
             for z in planes:
                 ev = evaluate_plane(res.model, z, truth=truth_dir)
@@ -202,13 +211,14 @@ def write_tables(rows: list[dict], out: Path, meta: dict) -> None:
     for src in dict.fromkeys(r["source"] for r in rows):
         rs = [r for r in rows if r["source"] == src]
         zs = [k for k in rs[0] if k.startswith("rel_l2_z")]
-        lines += [f"**{src}**", "", "| model | grid | positions | images | image noise | " +
-                  " | ".join(f"z = {k[8:]} m" for k in zs) + " |",
-                  "|---|---|---:|---:|---:|" + "---:|" * len(zs)]
+        lines += [f"**{src}**", "", "| model | grid | positions | images | image noise (RMS) | "
+                  f"images > {FIREFLY_NOISE:.0%} noise | " + " | ".join(f"z = {k[8:]} m" for k in zs) + " |",
+                  "|---|---|---:|---:|---:|---:|" + "---:|" * len(zs)]
         for r in rs:
             noise = f"{100 * r['image_noise']:.1f} %" if "image_noise" in r else "–"
             lines.append(f"| {r['label']} | {r['n']}×{r['n']}, h = {r['h_mm']:.3g} mm | {r['positions']} | "
-                         f"{r['images']} | {noise} | " + " | ".join(f"{100 * r[k]:.2f} %" for k in zs) + " |")
+                         f"{r['images']} | {noise} | {r.get('firefly_images', '–')} | "
+                         + " | ".join(f"{100 * r[k]:.2f} %" for k in zs) + " |")
         lines.append("")
     with io.atomic_path(out / "table.md") as tmp:
         Path(tmp).write_text("\n".join(lines), encoding="utf-8")

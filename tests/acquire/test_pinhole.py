@@ -22,7 +22,7 @@ DISK_PINHOLE = {
     "grid": {"n_u": 3, "n_v": 3, "h": 0.01},
     "filter": {"kind": "pinhole", "aperture": 0.1},
     "sensor": {"n_s": 10, "n_t": 8, "pitch": 0.006},
-    "simulation": {"spp": 256, "seed": 3, "truth_spp": 16, "window": "tile"},
+    "simulation": {"spp": 256, "seed": 3, "truth_spp": 16, "window": "rect"},
     "evaluation": {"planes": [0.05], "cells": 4},
 }
 
