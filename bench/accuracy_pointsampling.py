@@ -92,8 +92,9 @@ def equal_images_grid(n: int, h: float) -> tuple[int, float]:
     return m, (n - 1) * h / (m - 1)
 
 
-#: An image whose relative noise exceeds this holds a sample of outlying weight (a firefly):
-#: the sample count alone gives 6–12 % at these sizes.
+#: Relative image noise counted per row: above it an image holds a sample of outlying weight
+#: (projector, LED cluster: their sample counts alone give 6–25 %) or too few samples (the
+#: flashlight's ci preset, 16 per pixel: 72–76 % for the dual images).
 FIREFLY_NOISE = 0.5
 
 
