@@ -14,7 +14,7 @@ tree, stripped to what the device check runs:
   alias module, still names all thirteen; ``mi.set_variant`` of another fails on import)
   and loses :data:`DROP_PLUGINS`; the spectral upsampling table
   ``data/srgb.coeff`` and the sun-sky tables go (only spectral variants and the sunsky
-  emitter read them, lazily); C++ headers, CMake and pkg-config files, type stubs, command
+  emitter read them, lazily); C++ headers, CMake and pkg-config files, type annotation files, command
   line tools and documentation go everywhere; shared libraries lose their symbol tables
   (``strip --strip-unneeded``: relocation and dynamic symbols stay, so loading is unchanged);
 * the glvnd EGL/GL loader packages :data:`DEBS` (Debian amd64, ``apt-get download``): the

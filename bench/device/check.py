@@ -1,4 +1,4 @@
-"""The device check: the figures issue 17 asks of one NVIDIA GPU, in one run under 10 minutes.
+"""The device check: the project's GPU figures on one NVIDIA GPU, in one run under 10 minutes.
 
 1. ``simulate-acquire configs/slide_projector_A.toml`` in ``cuda_ad_rgb`` (the preset as
    shipped), timed, with its mean relative image noise; when that noise is above
@@ -49,7 +49,7 @@ CPU_PRESET = ROOT / "configs" / "slide_projector_A.ci.toml"
 ONE_PERCENT_LIMIT = 0.0125
 #: the override that asks the simulation for 1 % mean relative standard error per image
 ONE_PERCENT_SET = ("simulation.noise=0.01",)
-#: device runs: 1920×1080, 63 measures (issue 17, goal 5); frames per renderer; lanes per
+#: device runs: 1920×1080, 63 measures (the README's GPU rows); frames per renderer; lanes per
 #: sample_ray launch (2²⁴: long enough that launch overhead is a few % on a GPU)
 GPU = {"variant": "cuda_ad_rgb", "size": (1920, 1080), "grid": (9, 7), "scene": "room_detailed.toml",
        "frames": 7, "lanes": 1 << 24, "rounds": 9, "preset": PRESET}
