@@ -468,6 +468,9 @@ def _sample_area(mi, dr, k, smp, x, t_of, zs, response, dens, guide, use_emitter
             Lk = k.emitted(pk, mi.UInt32(kk), w2, smp, hit)
             rp2 = dr.squared_norm(x - pk)
             total = others(pk, w2, pmf / (math.pi * radius * radius), rp2, cos_k, u2, v2, ry2)
+            # the window pdf re-evaluated at the drawn y can round to 0 at its support's edge
+            # while the drawn q > 0: the sample's own pdf q then stands for the sum
+            total = dr.select(total > 0, total, q)
             est += dr.select(hit, Lk * (F / dr.maximum(total, 1e-30)), 0.0)
     return est
 

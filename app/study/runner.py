@@ -244,8 +244,7 @@ class StudyRunner:
             if self.strict:
                 raise
             # one failing point does not stop the study: it is reported (and retried on rerun)
-            rec = {"id": point.id, "source": point.source.name,
-                   "memberships": [list(m) for m in point.memberships], "failed": str(e), "final": False}
+            rec = _failed_record(point, e)
             self.journal.put("points", point.id, rec)
             return rec
         rec = _point_record(point, cfg, akey, arec, mkey, mrec, rrec, glrec)
@@ -387,8 +386,7 @@ class StudyRunner:
             except NearfieldError as e:
                 if self.strict:
                     raise
-                rec = {"id": p.id, "source": p.source.name,
-                       "memberships": [list(m) for m in p.memberships], "failed": str(e), "final": False}
+                rec = _failed_record(p, e)
                 self.journal.put("points", p.id, rec)
             else:
                 rec = _point_record(p, cfg, pl["akey"], arec, pl["mkey"], mrec, rrec, glrec)
@@ -595,6 +593,12 @@ def _evaluate(model, folder: Path) -> list[dict]:
             rec["si_vs_exact"] = relative_l2(ev2.irradiance, ev.irradiance)
         out.append(rec)
     return out
+
+
+def _failed_record(point, error: Exception) -> dict:
+    """The journal record of a point whose step failed (reported, retried on a rerun)."""
+    return {"id": point.id, "source": point.source.name,
+            "memberships": [list(m) for m in point.memberships], "failed": str(error), "final": False}
 
 
 def _point_record(point, cfg, akey, arec, mkey, mrec, rrec, glrec) -> dict:
