@@ -90,21 +90,31 @@ def recorded_plane(cfg: AcquisitionConfig, geometry: TwoPlaneGeometry, support: 
     return RecordedPlane(E, est.relative_noise(), int(est.spp))
 
 
-def recorded_comparison(dataset, plane: dict, truth: np.ndarray, model_irradiance: np.ndarray, *,
-                        noise: float = 0.01) -> dict:
-    """The figures of a model's irradiance on a simulated ``dataset``'s truth ``plane`` (its
-    record and image ``truth``) split by what the rig recorded: recorded_fraction,
-    recorded_noise, rel_l2_recorded (model against E_rec: the pipeline's own error),
-    fully_recorded_cells, plane_cells, rel_l2_fully_recorded (model against the truth on the fully
-    recorded cells; None if there are none)."""
+def recorded_truth(dataset, plane: dict, *, noise: float = 0.01) -> RecordedPlane:
+    """E_rec on the truth ``plane`` (its record) of the simulated ``dataset`` (a folder),
+    from the acquisition config the dataset carries (:func:`recorded_plane`)."""
     ds = load_dataset(dataset)
     cfg_path = ds.root / "config.toml"
     if not cfg_path.is_file():
         raise FormatError(f"{ds.root}: no config.toml (the recorded truth needs the simulated source)")
     cfg = load_config(cfg_path)
-    rec = recorded_plane(cfg, ds.geometry, get_basis(ds.filter["basis"]).support, plane, noise=noise)
+    return recorded_plane(cfg, ds.geometry, get_basis(ds.filter["basis"]).support, plane, noise=noise)
+
+
+def compare_recorded(rec: RecordedPlane, truth: np.ndarray, model_irradiance: np.ndarray) -> dict:
+    """A model's irradiance on a truth plane (image ``truth``) split by what the rig
+    recorded (``rec``): recorded_fraction, recorded_noise, rel_l2_recorded (model against
+    E_rec: the pipeline's own error), fully_recorded_cells, plane_cells, rel_l2_fully_recorded
+    (model against the truth on the fully recorded cells; None if there are none)."""
     full = rec.fully_recorded(truth)
     return {"recorded_fraction": rec.fraction(truth), "recorded_noise": rec.noise,
             "rel_l2_recorded": relative_l2(model_irradiance, rec.irradiance),
             "fully_recorded_cells": int(full.sum()), "plane_cells": int(full.size),
             "rel_l2_fully_recorded": relative_l2(model_irradiance, truth, mask=full) if full.any() else None}
+
+
+def recorded_comparison(dataset, plane: dict, truth: np.ndarray, model_irradiance: np.ndarray, *,
+                        noise: float = 0.01) -> dict:
+    """:func:`compare_recorded` of a model's irradiance on a simulated ``dataset``'s truth
+    ``plane`` (its record and image ``truth``), E_rec computed here (:func:`recorded_truth`)."""
+    return compare_recorded(recorded_truth(dataset, plane, noise=noise), truth, model_irradiance)

@@ -10,6 +10,7 @@ from pathlib import Path
 
 from nearfield import io
 from nearfield.errors import ConfigError
+from nearfield.model import MODEL_KINDS
 from nearfield.render.backends import RenderOptions, backend_names
 from nearfield.render.mitsuba_render import INTEGRATORS
 from nearfield.schema import Reader
@@ -18,7 +19,7 @@ from ..presets import presets_dir
 
 
 STORAGES = ("float32", "float16", "srgbe")
-MODEL_CHOICES = ("exact", "shift_invariant")
+MODEL_CHOICES = MODEL_KINDS
 BACKENDS = backend_names()
 #: the seed's claim: the constant-geometric-term model stays within 8 % of the exact one
 SI_BOUND = 0.08
@@ -33,11 +34,21 @@ class SourceSpec:
     """One source of the study.
     name: its label in the report (unique).
     config: acquisition preset (TOML, path relative to the study file; stored absolute).
-    set: acquisition overrides (``key.path=value``, TOML values) for every point of it."""
+    set: acquisition overrides (``key.path=value``, TOML values) for every point of it.
+    axes: the names of the axes swept for it (empty: every axis that does not exclude it
+    by its own ``sources``); a source limited to a few axes keeps a costly full-size
+    acquisition to the points that are worth it."""
 
     name: str
     config: str
     set: tuple = ()
+    axes: tuple = ()
+
+    def sweeps(self, axis) -> bool:
+        """Whether ``axis`` (an :class:`Axis`) has points for this source."""
+        if axis.sources and self.name not in axis.sources:
+            return False
+        return not self.axes or axis.name in self.axes
 
 
 @dataclass(frozen=True)
@@ -71,8 +82,8 @@ class Choice:
     (after the source's). grid: (n_u, n_v) keeping the span of the grid centres, or None.
     resolution: N × N pixels / M cells keeping the extent (an int, or "xF": F times the
     config's), or None. spp: acquisition samples per pixel (an int, or "xF"), or None.
-    model: exact | shift_invariant. storage: float32 | float16 | srgbe.
-    render: :class:`RenderChoice`."""
+    model: exact | shift_invariant | normalised (:data:`nearfield.model.MODEL_KINDS`).
+    storage: float32 | float16 | srgbe. render: :class:`RenderChoice`."""
 
     config: str | None = None
     set: tuple = ()
@@ -141,7 +152,10 @@ class Axis:
     rendering (derived from what the values change; for the report). values: the
     :class:`AxisValue` list in plotting order. sources: names it applies to (empty: all).
     x: what the plots put on the x axis: "label" (the values in order), "measures"
-    (n_u·n_v of the grid), "spp" (simulation.spp), "render_spp", "resolution"."""
+    (n_u·n_v of the grid), "spp" (simulation.spp), "render_spp", "resolution", "noise"
+    (the images' relative noise, as the acquisition measured it). The axes whose x is
+    "spp" or "noise", with the base point, are a source's noise sweep: the report
+    extrapolates its errors to noise-free measurements (the projection limit)."""
 
     name: str
     kind: str
@@ -243,7 +257,8 @@ class StudyConfig:
             base["spp"] = b.spp
         return {
             "study": {"name": self.name, "description": self.description},
-            "sources": [{"name": s.name, "config": p(s.config), "set": list(s.set)} for s in self.sources],
+            "sources": [{"name": s.name, "config": p(s.config), "set": list(s.set),
+                         **({"axes": list(s.axes)} if s.axes else {})} for s in self.sources],
             "base": base,
             "axes": [{"name": a.name, "kind": a.kind, "sources": list(a.sources), "x": a.x,
                       "values": [value(v) for v in a.values]} for a in self.axes],
@@ -385,7 +400,7 @@ def _kind(values) -> str:
     return "rendering"
 
 
-X_CHOICES = ("label", "measures", "spp", "render_spp", "resolution")
+X_CHOICES = ("label", "measures", "spp", "render_spp", "resolution", "noise")
 
 
 def parse_study(data: dict, source: str = "<study>", base_dir: Path | None = None) -> StudyConfig:
@@ -405,7 +420,7 @@ def parse_study(data: dict, source: str = "<study>", base_dir: Path | None = Non
         if nm in names:
             s.fail("name", f"duplicate source name {nm!r}")
         names.append(nm)
-        srcs.append(SourceSpec(nm, _file(s, "config", base_dir), _overrides(s)))
+        srcs.append(SourceSpec(nm, _file(s, "config", base_dir), _overrides(s), tuple(s.list("axes", []))))
         s.done()
     b = r.sub("base", {})
     base = Choice(None, _overrides(b), _grid_value(b), _scaled(b, "resolution", 2), _scaled(b, "spp", 1),
@@ -437,6 +452,11 @@ def parse_study(data: dict, source: str = "<study>", base_dir: Path | None = Non
         kind = a.string("kind", _kind(vals), choices=("acquisition", "model", "rendering"))
         a.done()
         axes.append(Axis(an, kind, tuple(vals), only, x))
+    for n, s in enumerate(srcs):
+        for a in s.axes:
+            if a not in anames:
+                raise ConfigError(f"{source}: sources[{n}].axes: no axis named {a!r} "
+                                  f"(axes: {', '.join(anames) or 'none'})")
     products = []
     for n, item in enumerate(r.list("products", [])):
         pr = Reader(item, source, f"products[{n}]", ConfigError)

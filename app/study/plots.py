@@ -79,7 +79,8 @@ def plot_pareto(source, recs, front_ids, path: Path):
 
 def _axis_x(axis: Axis, r):
     return {"measures": r["measures"], "spp": r["spp"], "render_spp": r["render"]["spp"],
-            "resolution": int(r["resolution"].split("x")[0])}.get(axis.x)
+            "resolution": int(r["resolution"].split("x")[0]),
+            "noise": 100.0 * r["image_noise"] if r.get("image_noise") else None}.get(axis.x)
 
 
 def axis_series(axis: Axis, src: str, records, base_rec):
@@ -102,6 +103,7 @@ def plot_axis(axis: Axis, series: dict, path: Path):
         if not pts:
             continue
         xs = [(_axis_x(axis, r) if numeric else n) for n, (lab, r) in enumerate(pts)]
+        xs = [np.nan if x is None else x for x in xs]
         e = [100 * r["plane_error_mean"] if r["plane_error_mean"] is not None else np.nan for _, r in pts]
         room = [100 * r["room_rel_l2"] if r.get("room_rel_l2") is not None else np.nan for _, r in pts]
         t = [r["total_s"] for _, r in pts]
@@ -114,7 +116,7 @@ def plot_axis(axis: Axis, series: dict, path: Path):
                 ax.set_xticks(range(len(pts)), [lab for lab, _ in pts], rotation=20, fontsize=8)
     xl = {"measures": "number of measures n_u·n_v", "spp": "samples per pixel (acquisition)",
           "render_spp": "render samples per pixel", "resolution": "pixels / cells per side",
-          "label": axis.name}[axis.x]
+          "noise": "image noise [%] (as measured by the acquisition)", "label": axis.name}[axis.x]
     for ax in (a1, a2):
         ax.set_xlabel(xl)
         ax.grid(True, which="both", alpha=0.3)
@@ -153,4 +155,40 @@ def plot_si(records, path: Path):
     ax.set_title("shift-invariant vs exact model, every point and plane")
     ax.grid(True, which="both", alpha=0.3)
     ax.legend(fontsize=8)
+    _save(fig, path)
+
+
+def plot_planes(source: str, titles: list[str], evals: list[list], path: Path):
+    """One row per truth plane: the truth, each column's model irradiance (luminance, the
+    truth's scale) and each column's signed error in % of the truth's peak (one symmetric
+    scale per row). ``evals[c][p]``: the PlaneEvaluation of column c on plane p."""
+    from nearfield.figures import luminance
+    plt = _plt()
+    n_rows, n_cols = len(evals[0]), len(evals)
+    fig, axes = plt.subplots(n_rows, 1 + 2 * n_cols, figsize=(2.3 * (1 + 2 * n_cols), 2.4 * n_rows + 0.4),
+                             constrained_layout=True, squeeze=False)
+    for p in range(n_rows):
+        ev0 = evals[0][p]
+        truth = luminance(ev0.truth)
+        peak = float(np.max(truth)) or 1.0
+        errs = [100.0 * (luminance(evals[c][p].irradiance) - truth) / peak for c in range(n_cols)]
+        lim = max(float(np.max(np.abs(e))) for e in errs) or 1.0
+        ny, nx = truth.shape
+        ext = (ev0.origin[0] - 0.5 * ev0.pitch[0], ev0.origin[0] + (nx - 0.5) * ev0.pitch[0],
+               ev0.origin[1] - 0.5 * ev0.pitch[1], ev0.origin[1] + (ny - 0.5) * ev0.pitch[1])
+        kw = {"origin": "lower", "extent": ext}
+        row = axes[p]
+        row[0].imshow(truth, cmap="inferno", vmin=0.0, vmax=peak, **kw)
+        row[0].set_title(f"truth, z = {ev0.z:g} m", fontsize=8)
+        for c in range(n_cols):
+            ev = evals[c][p]
+            row[1 + c].imshow(luminance(ev.irradiance), cmap="inferno", vmin=0.0, vmax=peak, **kw)
+            row[1 + c].set_title(f"{titles[c]}\n{100 * ev.rel_l2:.1f} %" if ev.rel_l2 is not None else titles[c],
+                                 fontsize=7)
+            im = row[1 + n_cols + c].imshow(errs[c], cmap="coolwarm", vmin=-lim, vmax=lim, **kw)
+            row[1 + n_cols + c].set_title(f"error, % of peak\n{titles[c]}", fontsize=7)
+        fig.colorbar(im, ax=row[-1], fraction=0.05)
+        for a in row:
+            a.tick_params(labelsize=6)
+    fig.suptitle(f"{source}: prefiltered (dual) against point-sampled (pinhole) acquisitions", fontsize=10)
     _save(fig, path)

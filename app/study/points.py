@@ -63,7 +63,7 @@ def expand(study: StudyConfig) -> list[Point]:
     for src in study.sources:
         add(src, study.base, ("base", "base"))
         for ax in study.axes:
-            if ax.sources and src.name not in ax.sources:
+            if not src.sweeps(ax):
                 continue
             for v in ax.values:
                 c = v.apply(study.base, src.name)
@@ -71,8 +71,7 @@ def expand(study: StudyConfig) -> list[Point]:
                     add(src, c, (ax.name, v.label))
         axes = {a.name: a for a in study.axes}
         for pr in study.products:
-            lists = [[v for v in axes[a].values if not axes[a].sources or src.name in axes[a].sources]
-                     for a in pr.axes]
+            lists = [[v for v in axes[a].values] if src.sweeps(axes[a]) else [] for a in pr.axes]
             if any(not lst for lst in lists):
                 continue
             for combo in _combinations(lists):

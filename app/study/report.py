@@ -12,6 +12,7 @@ from nearfield import io
 from .claims import claim_grid_fps, claim_polygons, claim_si, headlines
 from .config import StudyConfig
 from .plots import axis_series, plot_axis, plot_pareto, plot_si
+from .sections import blind_spots, model_kinds, point_sampling, projection_limit, stages
 from .results import PLANE_COLUMNS, POINT_COLUMNS, axis_of, csv_rows, pareto_front, pct, sec, write_csv
 
 if TYPE_CHECKING:
@@ -83,7 +84,9 @@ def write_report(study: StudyConfig, records: list[dict], out, *, runner: StudyR
         plot_si(records, p)
         plots[("si", "")] = p
     files += list(plots.values())
-    md = _markdown(study, records, by_src, fronts, plots, truths, gl_reason, command, out, failed)
+    analyses = {k: runner.analyses(k) if runner is not None else {} for k in ("recorded", "limit", "pictures")}
+    files += [out / a["file"] for a in analyses["pictures"].values() if (out / a.get("file", "")).is_file()]
+    md = _markdown(study, records, by_src, fronts, plots, truths, gl_reason, command, out, failed, analyses)
     with io.atomic_path(out / "report.md") as tmp:
         Path(tmp).write_text(md, encoding="utf-8")
     files.insert(0, out / "report.md")
@@ -103,7 +106,7 @@ def _slug(s: str) -> str:
 
 
 def _markdown(study, records, by_src, fronts, plots, truths, gl_reason, command, out: Path,
-              failed=()) -> str:
+              failed=(), analyses=None) -> str:
     L = [f"# Study: {study.name}", ""]
     if study.description:
         L += [study.description, ""]
@@ -145,6 +148,12 @@ def _markdown(study, records, by_src, fronts, plots, truths, gl_reason, command,
     L += claim_si(records)
     L += claim_polygons(records, gl_reason)
     L += claim_grid_fps(records, study, gl_reason)
+    an = analyses or {}
+    L += stages(by_src)
+    L += point_sampling(by_src, an.get("pictures", {}))
+    L += projection_limit(study, by_src, an.get("limit", {}))
+    L += blind_spots(by_src, an.get("recorded", {}))
+    L += model_kinds(by_src)
     for s, recs in by_src.items():
         L += [f"## {s}", ""]
         base = next((r for r in recs if ["base", "base"] in r["memberships"]), None)

@@ -26,6 +26,8 @@ from nearfield.render.mitsuba_render import compare
 from nearfield.render.scene import load_scene
 
 from ..truth_render import render_truth
+from .analyses import (image_noise_summary, least_noisy, model_distances, noise_sweep, plane_evaluations,
+                       recorded_analysis)
 from .config import JOURNAL, JOURNAL_VERSION, RenderChoice, StudyConfig, load_study
 from .points import Point, acquisition_key, content_hash, expand, pinned_evaluation, resolve_acquisition
 from .report import write_report
@@ -35,7 +37,7 @@ class _Journal(Journal):
     """``DIR/journal.json``: finished acquisitions, models, truth renders, GL timings and
     points, each keyed by a content hash; rewritten atomically after every step."""
 
-    SECTIONS = ("acquisitions", "models", "truths", "gl", "points")
+    SECTIONS = ("acquisitions", "models", "truths", "gl", "points", "analyses")
 
     def __init__(self, path: Path):
         super().__init__(path, {"version": JOURNAL_VERSION, **{k: {} for k in self.SECTIONS}})
@@ -233,7 +235,7 @@ class StudyRunner:
     def run_point(self, point: Point) -> dict:
         done = self.journal.get("points", point.id)
         if done is not None and done.get("final"):
-            return done
+            return self._current(point, done)
         cfg = self.config(point)
         try:
             akey, arec = self.acquire(point)
@@ -255,11 +257,65 @@ class StudyRunner:
         return rec
 
     def run(self) -> list[dict]:
-        """Run every point; ``progress`` gets one ``[n/N] …`` line per point with the points
-        done / total, the elapsed time and the ETA (:func:`eta_text`). With a client, the
-        points run on its workers at once (:meth:`_run_on_cluster`)."""
-        if self.client is not None:
-            return self._run_on_cluster()
+        """Run every point, then the analyses across them (:meth:`analyse`); ``progress``
+        gets one ``[n/N] …`` line per point with the points done / total, the elapsed time and
+        the ETA (:func:`eta_text`). With a client, the points run on its workers at once
+        (:meth:`_run_on_cluster`)."""
+        records = self._run_on_cluster() if self.client is not None else self._run_serial()
+        self.analyse(records)
+        return records
+
+    # -- analyses across points -------------------------------------------------------
+    def analyse(self, records: list[dict]) -> None:
+        """Per source, from its finished points: where its rig is blind (the base
+        dataset's recorded light, for each model kind made from it), the distance of the
+        base model from the least noisy one of its noise sweep (the projection limit), and
+        the plane pictures of its point-sampled acquisitions beside the base. Each is
+        journaled under "analyses" by the content of its inputs, so a rerun redoes none."""
+        by_src: dict[str, list[dict]] = {}
+        for r in records:
+            if r is not None and r.get("final"):
+                by_src.setdefault(r["source"], []).append(r)
+        for src, recs in by_src.items():
+            base = next((r for r in recs if ["base", "base"] in r["memberships"]), None)
+            if base is None:
+                continue
+            folder = self.journal.get("acquisitions", base["dataset_key"])["folder"]
+            kinds = {r["model"]: self.journal.get("models", r["model_key"])["file"] for r in recs
+                     if r["dataset_key"] == base["dataset_key"] and r["storage"] == "float32"}
+            self._analysis(src, "recorded", [base["dataset_key"], sorted(kinds.items())],
+                           lambda: recorded_analysis(folder, kinds))
+            best = least_noisy(noise_sweep(self.study, recs, base))
+            if best is not None and best["id"] != base["id"]:
+                fa = self.journal.get("models", base["model_key"])["file"]
+                fb = self.journal.get("models", best["model_key"])["file"]
+                self._analysis(src, "limit", [base["model_key"], best["model_key"]],
+                               lambda: {"best": best["id"], "planes": model_distances(fa, fb, folder)})
+            holes = [r for r in recs if r.get("filter_kind") == "pinhole"]
+            if holes:
+                cols = [base] + sorted(holes, key=lambda r: r.get("images") or 0)
+                files = [(r["id"], self.journal.get("models", r["model_key"])["file"]) for r in cols]
+                png = self.out / f"planes_{''.join(c if c.isalnum() else '_' for c in src)}.png"
+                self._analysis(src, "pictures", [files, png.name],
+                               lambda: _plane_pictures(src, cols, files, folder, png), need=png)
+
+    def _analysis(self, src: str, what: str, inputs, compute, need: Path | None = None) -> dict:
+        key = content_hash([what, src, inputs])
+        rec = self.journal.get("analyses", key)
+        if rec is None or (need is not None and not need.is_file()):
+            self.progress(f"{src}: {what}")
+            rec = {"source": src, "analysis": what, **compute()}
+            self.journal.put("analyses", key, rec)
+        return rec
+
+    def analyses(self, what: str) -> dict[str, dict]:
+        """{source: record} of the journaled analyses of kind ``what`` for this study's
+        current inputs (those of sources no longer in the study are left out)."""
+        names = {s.name for s in self.study.sources}
+        return {r["source"]: r for r in self.journal.data["analyses"].values()
+                if r.get("analysis") == what and r.get("source") in names}
+
+    def _run_serial(self) -> list[dict]:
         records = []
         gl = self.backends.get("gl")
         gl_ok = gl is not None and not gl.available()
@@ -428,7 +484,21 @@ class StudyRunner:
         except BaseException:
             client.cancel(list(futures.values()))
             raise
-        return [self.journal.get("points", p.id) for p in self.points]
+        return [self._current(p, self.journal.get("points", p.id)) for p in self.points]
+
+    def _current(self, point: Point, rec: dict | None) -> dict | None:
+        """A journaled point record as this study names it (its memberships), with the
+        figures a journal written before they were recorded lacks (the images' noise, the
+        filter kind) read from its dataset."""
+        if rec is None:
+            return None
+        rec = {**rec, "memberships": [list(m) for m in point.memberships]}
+        if rec.get("final") and "inv_spp" not in rec:
+            a = self.journal.get("acquisitions", rec["dataset_key"]) or {}
+            rec["filter_kind"], rec["images"] = self.config(point).filter.kind, a.get("images")
+            if a.get("folder") and (Path(a["folder"]) / "dataset.json").is_file():
+                rec.update(image_noise_summary(a["folder"]))
+        return rec
 
 def acquire_step(cfg, folder: Path, overrides) -> dict:
     """Simulate the acquisition ``cfg`` into ``folder`` (resuming what is there); its
@@ -453,18 +523,17 @@ def acquire_step(cfg, folder: Path, overrides) -> dict:
     return {"folder": str(folder), "overrides": overrides, "acquisition_s": img_s,
             "truth_s": max(0.0, total_s - img_s), "acquisition_cpu_s": img_cpu,
             "truth_cpu_s": max(0.0, total_cpu - img_cpu), "images": n_img, "samples": res.samples,
-            "estimator": res.plan.estimator, "time_estimated": estimated}
+            "estimator": res.plan.estimator, "time_estimated": estimated, **image_noise_summary(folder)}
 
 
 def model_step(folder: Path, path: Path, model_kind: str, storage_kind: str) -> dict:
-    """Process the dataset ``folder`` into the model file ``path`` (``model_kind`` exact |
-    shift_invariant, ``storage_kind`` float32 | float16 | srgbe) and evaluate it on the
-    truth planes; its journal record."""
+    """Process the dataset ``folder`` into the model file ``path`` (``model_kind`` of
+    :data:`nearfield.model.MODEL_KINDS`, ``storage_kind`` float32 | float16 | srgbe) and
+    evaluate it on the truth planes; its journal record."""
     folder, path = Path(folder), Path(path)
     t0, c0 = time.perf_counter(), cpu_seconds()
     storage = "float32" if storage_kind == "srgbe" else storage_kind    # sRGBE: coded below
-    res = pipeline.process_dataset(folder, path, shift_invariant=(model_kind == "shift_invariant"),
-                                   storage=storage)
+    res = pipeline.process_dataset(folder, path, model_kind=model_kind, storage=storage)
     codec = {}
     if storage_kind == "srgbe":
         model, codec = _srgbe_roundtrip(load_model(path))
@@ -523,6 +592,17 @@ def render_step(be, model_file, scene, ch: RenderChoice, seed: int, trec: dict, 
     elif tn is not None:
         out["room_noise_floor"] = tn      # a GL image has no Monte Carlo noise of its own
     return out
+
+
+def _plane_pictures(src: str, cols: list[dict], files, folder, png: Path) -> dict:
+    """Truth, the base model and each point-sampled model on every truth plane, with their
+    signed errors: one PNG (:func:`plots.plot_planes`)."""
+    from .plots import plot_planes
+    evals = [plane_evaluations(f, folder) for _, f in files]
+    titles = [f"{'base' if ['base', 'base'] in r['memberships'] else r['label']}: {r['grid']}, "
+              f"{r.get('images') or '?'} images" for r in cols]
+    plot_planes(src, titles, evals, png)
+    return {"file": png.name, "columns": titles}
 
 
 def _remote(fn, *args):
@@ -638,6 +718,8 @@ def _point_record(point, cfg, akey, arec, mkey, mrec, rrec, glrec) -> dict:
         "codec": mrec.get("codec") or {}, "model_bytes": mrec.get("bytes"),
         "border_energy_fraction": mrec.get("border_energy_fraction"),
         "acquisition_time_estimated": arec.get("time_estimated", False),
+        "filter_kind": cfg.filter.kind, "images": arec.get("images"),
+        "image_noise": arec.get("image_noise"), "inv_spp": arec.get("inv_spp"),
     }
     return rec
 
