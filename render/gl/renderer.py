@@ -164,7 +164,8 @@ def shader_source(name: str) -> str:
 def compose_shader(name: str, defines: dict[str, str]) -> str:
     from nearfield.srgbe import GLSL_DECODE
     head = "#version 450 core\n" + "".join(f"#define {k} {v}\n" for k, v in defines.items())
-    return head + shader_source(name).replace("SRGBE_DECODE", GLSL_DECODE)
+    return head + (shader_source(name).replace("SRGBE_DECODE", GLSL_DECODE)
+                   .replace("DISPLAY_ENCODE", shader_source("display_encode.glsl")))
 
 
 def camera_matrices(camera: Camera, near: float = 1e-2, far: float = 1e3, aspect_size=None):
@@ -415,6 +416,10 @@ class GLRenderer:
         self._bake_key = None
         self._lightmap_dirty = True
         self._pp_key = None            # the programs the per-pixel split's VAOs were made with
+        #: the camera of the last frame when it went straight to a display target
+        #: (:meth:`render_display`): its RGBA32F frame is drawn on demand (:meth:`image`)
+        self._pending_camera = None
+        self._lm_order_cam = None      # the camera the lightmap draws' order was made for
         #: with the cache, draw frames per pixel while the lightmap is stale instead of baking
         #: it first (the viewer: a light move shows at once; :meth:`bake` when the camera moves)
         self.defer_bake = False
@@ -430,6 +435,7 @@ class GLRenderer:
         maps only where the change needs it."""
         if not isinstance(options, GLOptions):
             raise ConfigError(f"expected GLOptions, got {type(options).__name__}")
+        self._draw_pending_image()
         self._options = options
         self._setup()
 
@@ -439,6 +445,7 @@ class GLRenderer:
         if not 0 <= index < len(self.models):
             raise ConfigError(f"light index {index} out of range (0..{len(self.models) - 1})")
         M = np.asarray(matrix, np.float64)
+        self._draw_pending_image()
         self._world[index] = self._model_to_world(self.models[index], M)
         self._poses[index] = M
         self._build_emitter_quads()
@@ -453,6 +460,7 @@ class GLRenderer:
     def invalidate_cache(self) -> None:
         """Recompute the lightmap (``cache="lightmap"``) on the next frame, as a light move
         would (benchmarks and tests: the recomputed frame equals the cached one)."""
+        self._draw_pending_image()
         self._lightmap_dirty = True
 
     @property
@@ -508,6 +516,9 @@ class GLRenderer:
 
     def set_camera(self, camera: Camera) -> None:
         """New camera; a size change re-allocates the frame buffers."""
+        p = self._pending_camera
+        if p is not None and (p.width, p.height) != (camera.width, camera.height):
+            self._draw_pending_image()
         self._camera = camera
         self._alloc_framebuffers()
 
@@ -517,7 +528,9 @@ class GLRenderer:
 
     @property
     def color_texture(self):
-        """RGBA32F linear radiance of the last frame (GL orientation: row 0 at the bottom)."""
+        """RGBA32F linear radiance of the last frame (GL orientation: row 0 at the bottom);
+        after :meth:`render_display` drawn first, on this call."""
+        self._draw_pending_image()
         return self._res["color"] if "color" in self._res else self._res["hires"]
 
     @property
@@ -541,19 +554,7 @@ class GLRenderer:
         into :attr:`color_texture`."""
         ctx = self.ctx
         t0 = time.perf_counter()
-        shadow_ms = 0.0
-        if self._shadow_dirty and self._options.shadows != "none":
-            self._shadow_pass()
-            self.shadow_passes += 1
-            ctx.finish()
-            shadow_ms = (time.perf_counter() - t0) * 1e3
-        self._shadow_dirty = False
-        bake_ms = 0.0
-        cached = self.cache_enabled and not (self._lightmap_dirty and self.defer_bake)
-        if cached and self._lightmap_dirty:
-            bake_ms = self.bake()
-        elif cached and self._pp_key != self._prog_key:
-            self._split_per_pixel()           # programs recompiled without a new bake
+        shadow_ms, bake_ms, cached = self._prepare_frame(t0)
         t1 = time.perf_counter()
         if cached:
             self._cached_lighting_pass()
@@ -562,13 +563,82 @@ class GLRenderer:
         if self._options.supersample > 1:
             self._resolve()
         ctx.finish()
+        self._pending_camera = None
         t2 = time.perf_counter()
         return FrameTimings(shadow_ms, (t2 - t1) * 1e3, (t2 - t0) * 1e3, bake_ms)
 
+    @property
+    def frame_is_cached(self) -> bool:
+        """Whether the next frame looks the diffuse surfaces up in the lightmap (the cache on
+        and its bake not deferred)."""
+        return self.cache_enabled and not (self._lightmap_dirty and self.defer_bake)
+
+    def render_display(self, fbo, scale: float) -> FrameTimings | None:
+        """A cached frame drawn straight into the display target ``fbo`` (8-bit colour with a
+        depth attachment, the camera's size) as the display pass would encode the RGBA32F
+        frame (``display_encode.glsl``: × ``scale`` = 2^exposure, clipped, sRGB OETF): the
+        lightmap lookups and the per-pixel surfaces' lighting shader encode their own
+        radiance (``TONEMAP``), so neither the RGBA32F frame, its clear, nor the display pass
+        over it are drawn. Returns None and draws nothing where the frame would not be a
+        cached one (:attr:`frame_is_cached`) or has sub-pixels (the box resolve averages
+        radiance, not codes): then :meth:`render` and the display pass. :meth:`image` and
+        :attr:`color_texture` draw the RGBA32F frame of this camera on demand."""
+        if not self.frame_is_cached or self._options.supersample != 1:
+            return None
+        c = self._camera
+        if tuple(fbo.size) != (c.width, c.height) or fbo.depth_attachment is None:
+            raise ValueError(f"display target {fbo.size}: needs the camera's size {c.width}×{c.height} "
+                             "and a depth attachment")
+        ctx = self.ctx
+        t0 = time.perf_counter()
+        shadow_ms, bake_ms, _ = self._prepare_frame(t0)
+        t1 = time.perf_counter()
+        self._cached_lighting_pass((fbo, float(scale)))
+        ctx.finish()
+        self._pending_camera = c
+        t2 = time.perf_counter()
+        return FrameTimings(shadow_ms, (t2 - t1) * 1e3, (t2 - t0) * 1e3, bake_ms)
+
+    def _prepare_frame(self, t0: float):
+        """The shadow pass where stale, the bake where due; returns (shadow ms, bake ms,
+        whether the frame is a cached one)."""
+        ctx = self.ctx
+        shadow_ms = 0.0
+        if self._shadow_dirty and self._options.shadows != "none":
+            self._shadow_pass()
+            self.shadow_passes += 1
+            ctx.finish()
+            shadow_ms = (time.perf_counter() - t0) * 1e3
+        self._shadow_dirty = False
+        bake_ms = 0.0
+        cached = self.frame_is_cached
+        if cached and self._lightmap_dirty:
+            bake_ms = self.bake()
+        elif cached and self._pp_key != self._prog_key:
+            self._split_per_pixel()           # programs recompiled without a new bake
+        return shadow_ms, bake_ms, cached
+
+    def _draw_pending_image(self):
+        """After :meth:`render_display`: the RGBA32F frame of its camera (of the current
+        camera's size: a size change draws it first), before anything else it depends on
+        changes (the lightmap and the shadow maps are still the frame's)."""
+        cam = self._pending_camera
+        if cam is None:
+            return
+        self._pending_camera = None
+        current = self._camera
+        if cam != current:
+            self.set_camera(cam)
+        self._cached_lighting_pass()
+        self.ctx.finish()
+        if cam != current:
+            self.set_camera(current)
+
     def image(self) -> np.ndarray:
         """(H, W, 3) float32 linear radiance of the last frame, row 0 at the top."""
+        tex = self.color_texture
         c = self._camera
-        raw = self.color_texture.read(alignment=1)
+        raw = tex.read(alignment=1)
         a = np.frombuffer(raw, np.float32).reshape(c.height, c.width, 4)
         return np.ascontiguousarray(a[::-1, :, :3])
 
@@ -699,11 +769,17 @@ class GLRenderer:
             self._res["lm_copy_vao"] = ctx.vertex_array(cp, [])
             self._res["lm_bake_vbo"] = ctx.buffer(atlas.bake.tobytes())
             self._res["lm_frame_vbo"] = ctx.buffer(atlas.frame.tobytes())
-            prog = ctx.program(vertex_shader=compose_shader("lightmap_vs.glsl", {}),
-                               fragment_shader=compose_shader("lightmap_fs.glsl", {}))
-            self._res["lm_frame_prog"] = prog
-            self._res["lm_frame_vao"] = ctx.vertex_array(prog, [vertex_attributes(
-                prog, self._res["lm_frame_vbo"], FRAME_FORMAT, ("in_pos", "in_nrm", "in_lm"))])
+            # the triangles whose three normals are equal (their side is decided per
+            # triangle, SIDE_PER_TRIANGLE) and the others, each in the atlas's order
+            N = atlas.frame[:, 3:6].reshape(-1, 3, 3)
+            flat = (N == N[:, :1]).all(axis=(1, 2))
+            self._lm_groups = {}
+            for key, tris in (("lm_flat_ibo", np.flatnonzero(flat)), ("lm_smooth_ibo", np.flatnonzero(~flat))):
+                if len(tris):
+                    self._lm_groups[key] = tris
+                    self._res[key] = ctx.buffer(reserve=12 * len(tris))     # _order_lightmap fills it
+            self._lm_tri_pos = atlas.frame[:, 0:3].reshape(-1, 3, 3)
+            self._lm_order_cam = None
             self._atlas = atlas
             self._bake_key = None
         if self._atlas is None:
@@ -728,11 +804,12 @@ class GLRenderer:
             self._lightmap_dirty = True
 
     def _release_lightmap(self):
-        for k in ("lm_bake_vao", "lm_bake_prog", "lm_frame_vao", "lm_frame_prog", "lm_bake_vbo",
-                  "lm_frame_vbo", "lm_copy_vao", "lm_copy_prog", "lm_both_fbo", "lm_both"):
+        for k in ("lm_bake_vao", "lm_bake_prog", "lm_vaos", "lm_progs", "lm_flat_ibo", "lm_smooth_ibo",
+                  "lm_bake_vbo", "lm_frame_vbo", "lm_copy_vao", "lm_copy_prog", "lm_both_fbo", "lm_both"):
             v = self._res.pop(k, None)
-            if v is not None:
-                v.release()
+            for o in (v.values() if isinstance(v, dict) else [v]):
+                if o is not None:
+                    o.release()
         self._atlas = None
         self._atlas_texel = None
         self._bake_key = None
@@ -827,7 +904,7 @@ class GLRenderer:
         not, which the cached pass draws black (:meth:`dark_triangles`; the S rectangles are
         black anyway); rebuilt with each bake (light poses, lookup)."""
         ctx = self.ctx
-        for key in ("pp_vaos", "pp_vbos"):
+        for key in ("pp_tm_vaos", "pp_vaos", "pp_vbos"):
             for v in (self._res.pop(key, None) or {}).values():
                 v.release()
         dark_parts = [np.frombuffer(self._emitter_vbo.read(), np.float32).reshape(-1, VERTEX_FLOATS)]
@@ -853,35 +930,103 @@ class GLRenderer:
         self._res["pp_vbos"], self._res["pp_vaos"] = vbos, vaos
         self._pp_key = self._prog_key
 
-    def _cached_lighting_pass(self):
-        """Lightmapped diffuse surfaces (one bilinear tap, depth written), then the surfaces
-        shaded per pixel — glossy, rough plastic, the models' S rectangles — with their own
-        depth pre-pass, so the lighting shader runs once per visible sub-pixel of them."""
+    def _cached_lighting_pass(self, display=None):
+        """The dark surfaces (0) and the depth of those shaded per pixel — glossy, rough
+        plastic, the models' S rectangles — first, then the lightmapped diffuse surfaces
+        (one bilinear tap, depth written) front to back (:meth:`_order_lightmap`), so that
+        few of their fragments are shaded and then covered (a depth pre-pass of them costs
+        more than the lookups it saves); last the per-pixel surfaces where their depth is
+        the frame's, so the lighting shader runs once per visible sub-pixel of them.
+        ``display`` = (fbo, scale): into that 8-bit target with the TONEMAP programs
+        (:meth:`render_display`); the dark surfaces' 0 encodes to 0 there too."""
         import moderngl
         ctx = self.ctx
-        fbo = self._clear_frame()
+        fbo = self._clear_frame(None if display is None else display[0])
         vp = self._view_proj()
-        lm = self._res["lm_frame_vao"]
-        self._set(lm.program, "view_proj", vp)
-        self._set(lm.program, "cam_pos", tuple(float(x) for x in self._camera.position))
-        self._res["lm_both"].use(7)
-        lm.render(moderngl.TRIANGLES)
+        lm = self._lightmap_vaos(tonemap=display is not None)
+        shaded = self._res["pp_vaos"] if display is None else self._tonemap_vaos()
+        if display is not None:
+            for v in lm + list(shaded.values()):
+                self._set(v.program, "u_scale", display[1])
         pp = self._res["pp_vaos"]
         self._set(pp["dark"].program, "view_proj", vp)
         pp["dark"].render(moderngl.TRIANGLES)          # what the lighting shader gives 0
-        per_pixel = [(pp[m], pp[m + " depth"]) for m in self._res["pp_vbos"] if m != "dark"]
+        per_pixel = [m for m in self._res["pp_vbos"] if m != "dark"]
         fbo.color_mask = (False, False, False, False)
-        for _, dv in per_pixel:
-            self._set(dv.program, "view_proj", vp)
-            dv.render(moderngl.TRIANGLES)
+        self._set(self._res["depth_prog"], "view_proj", vp)
+        for m in per_pixel:
+            pp[m + " depth"].render(moderngl.TRIANGLES)
         fbo.color_mask = (True, True, True, True)
+        self._order_lightmap()
+        cam = tuple(float(x) for x in self._camera.position)
+        self._res["lm_both"].use(7)
+        for v in lm:
+            self._set(v.program, "view_proj", vp)
+            self._set(v.program, "cam_pos", cam)
+            v.render(moderngl.TRIANGLES)
         fbo.depth_mask = False
         ctx.depth_func = "<="
         self._bind_lighting_textures()
-        for vao, _ in per_pixel:
-            self._common_uniforms(vao.program)
-            vao.render(moderngl.TRIANGLES)
+        for m in per_pixel:
+            self._common_uniforms(shaded[m].program)
+            shaded[m].render(moderngl.TRIANGLES)
         self._end_lighting(fbo)
+
+    def _order_lightmap(self):
+        """The lightmap draws' triangles front to back for this camera: charts by the distance
+        to their nearest vertex (a chart's triangles stay together, each draw's in its
+        group); rewritten only when the camera moved. The order decides only which of two
+        fragments at exactly the same depth is kept ("<": the first)."""
+        cam = np.asarray(self._camera.position, np.float32)
+        key = tuple(cam)
+        if key == self._lm_order_cam:
+            return
+        a = self._atlas
+        d = np.sqrt(((self._lm_tri_pos - cam) ** 2).sum(axis=-1)).min(axis=1)
+        per_chart = np.full(a.charts, np.inf, np.float32)
+        np.minimum.at(per_chart, a.chart_of, d)
+        for ibo, tris in self._lm_groups.items():
+            t = tris[np.argsort(per_chart[a.chart_of[tris]], kind="stable")]
+            self._res[ibo].write((3 * t[:, None] + np.arange(3)).astype(np.uint32).tobytes())
+        self._lm_order_cam = key
+
+    def _lightmap_vaos(self, tonemap: bool) -> list:
+        """The lightmap lookup's draws (the flat triangles with SIDE_PER_TRIANGLE, then the
+        others), into the RGBA32F frame or (``tonemap``) the display target, made on first
+        use."""
+        ctx = self.ctx
+        vaos = self._res.setdefault("lm_vaos", {})
+        progs = self._res.setdefault("lm_progs", {})
+        out = []
+        for ibo, per_triangle in (("lm_flat_ibo", True), ("lm_smooth_ibo", False)):
+            key = (tonemap, per_triangle)
+            if ibo in self._res and key not in vaos:
+                d = {"SIDE_PER_TRIANGLE": "1"} if per_triangle else {}
+                progs[key] = p = ctx.program(
+                    vertex_shader=compose_shader("lightmap_vs.glsl", d),
+                    fragment_shader=compose_shader("lightmap_fs.glsl", {**d, **({"TONEMAP": "1"} if tonemap else {})}))
+                vaos[key] = ctx.vertex_array(p, [vertex_attributes(p, self._res["lm_frame_vbo"], FRAME_FORMAT,
+                                                                   ("in_pos", "in_nrm", "in_lm"))],
+                                             index_buffer=self._res[ibo], index_element_size=4)
+            if key in vaos:
+                out.append(vaos[key])
+        return out
+
+    def _tonemap_vaos(self) -> dict:
+        """The per-pixel materials' lighting programs compiled with TONEMAP, made on the first
+        display frame after a compile / per-pixel split: {material: VAO}."""
+        ctx = self.ctx
+        progs = self._res.setdefault("tm_progs", {})
+        vaos = self._res.setdefault("pp_tm_vaos", {})
+        for mat in self._res["pp_vbos"]:
+            if mat == "dark" or mat in vaos:
+                continue
+            if mat not in progs:
+                progs[mat] = ctx.program(vertex_shader=compose_shader("scene_vs.glsl", {}),
+                                         fragment_shader=compose_shader("lighting_fs.glsl", {
+                                             **self._lighting_defines(mat), "TONEMAP": "1"}))
+            vaos[mat] = ctx.vertex_array(progs[mat], [vertex_attributes(progs[mat], self._res["pp_vbos"][mat])])
+        return vaos
 
     def _layer_images(self, model: LightFieldModel, shift_invariant: bool) -> np.ndarray:
         model = model.rendering_model()      # normalised: its L^n reconstruct like L^a
@@ -1062,8 +1207,8 @@ class GLRenderer:
 
     def _compile(self):
         ctx = self.ctx
-        for key in ("pp_vaos", "vaos", "depth_vaos", "progs", "depth_prog", "black_prog", "shadow_vao", "shadow_prog",
-                    "shadow_vao1", "shadow_prog1", "resolve_vao", "resolve_prog"):
+        for key in ("pp_tm_vaos", "tm_progs", "pp_vaos", "vaos", "depth_vaos", "progs", "depth_prog", "black_prog",
+                    "shadow_vao", "shadow_prog", "shadow_vao1", "shadow_prog1", "resolve_vao", "resolve_prog"):
             v = self._res.pop(key, None)
             if isinstance(v, dict):
                 for x in v.values():
@@ -1264,20 +1409,22 @@ class GLRenderer:
         if "shadow_tex" in self._res:
             self.gl.bind_array(1, self._res["shadow_tex"])
 
-    def _clear_frame(self):
-        """The supersampled frame buffer, bound and cleared (colour 0, depth 1), depth test
-        "<" without blending or culling; returns it."""
+    def _clear_frame(self, fbo=None):
+        """The supersampled frame buffer (or a display target ``fbo``), bound and cleared
+        (colour 0, depth 1; a display target's alpha 1, as the display pass writes it), depth
+        test "<" without blending or culling; returns it."""
         import moderngl
         ctx = self.ctx
         if self._res_vaos_dirty:
             self._make_vaos()
-        fbo = self._res["hires_fbo"]
+        alpha = 0.0 if fbo is None else 1.0
+        fbo = self._res["hires_fbo"] if fbo is None else fbo
         fbo.use()
         ctx.viewport = (0, 0) + fbo.size
         ctx.enable(moderngl.DEPTH_TEST)
         ctx.disable(moderngl.BLEND | moderngl.CULL_FACE)
         ctx.depth_func = "<"
-        fbo.clear(0.0, 0.0, 0.0, 0.0, depth=1.0)
+        fbo.clear(0.0, 0.0, 0.0, alpha, depth=1.0)
         return fbo
 
     def _begin_lighting(self):

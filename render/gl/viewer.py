@@ -42,8 +42,6 @@ __all__ = ["Viewer", "ViewResult", "signed_colormap", "tonemap", "auto_exposure"
            "open_window", "has_display", "process_age", "start_gui_import", "NEGATIVE_RGB", "NEUTRAL_RGB",
            "POSITIVE_RGB", "LIGHT_STEP", "LIGHT_TURN"]
 
-SHADERS = Path(__file__).resolve().parent / "shaders"
-
 #: the ends and centre (sRGB-encoded, 0–1) of the diverging map of signed values,
 #: :data:`nearfield.figures.DIVERGING_CMAP` ("coolwarm") at −max, 0, +max
 NEGATIVE_RGB = (0.2298057, 0.298717966, 0.753683153)
@@ -274,6 +272,12 @@ class Viewer:
         #: window's default: the GUI stays responsive on a slow GL)
         self.continuous = self.headless
         self._dirty = True
+        #: cached frames go straight into the 8-bit target (GLRenderer.render_display: the
+        #: same codes without the RGBA32F frame and the display pass); False: always the
+        #: RGBA32F frame, then the display pass
+        self.fused_display = True
+        #: whether the last frame the renderer drew went straight into the target
+        self.last_fused = False
         if self.gui_enabled:
             start_gui_import()
         self._open_gl()
@@ -293,13 +297,13 @@ class Viewer:
             soft = any(w in self.gl_renderer.lower() for w in ("llvmpipe", "softpipe", "swrast"))
             self.render_scale = 0.5 if soft and not self.headless else 1.0
         self.render_scale = float(self.render_scale)
-        vs = (SHADERS / "display_vs.glsl").read_text()
-        fs = (SHADERS / "display_fs.glsl").read_text()
-        self._display_prog = self.ctx.program(vertex_shader=vs, fragment_shader=fs)
+        from .renderer import compose_shader
+        vs = compose_shader("display_vs.glsl", {})
+        self._display_prog = self.ctx.program(vertex_shader=vs, fragment_shader=compose_shader("display_fs.glsl", {}))
         self._display_prog["u_radiance"].value = 0
         self._display_vao = self.ctx.vertex_array(self._display_prog, [])
-        head, _, body = fs.partition("\n")
-        self._blit_prog = self.ctx.program(vertex_shader=vs, fragment_shader=f"{head}\n#define BLIT 1\n{body}")
+        self._blit_prog = self.ctx.program(vertex_shader=vs,
+                                           fragment_shader=compose_shader("display_fs.glsl", {"BLIT": "1"}))
         self._blit_prog["u_radiance"].value = 0
         self._blit_vao = self.ctx.vertex_array(self._blit_prog, [])
         self._fb_size = self._framebuffer_size()
@@ -364,10 +368,14 @@ class Viewer:
 
     def _make_target(self) -> None:
         """The tone-mapped 8-bit target of the display pass at the render size (what
-        screenshots save); the window shows it scaled (bilinear)."""
+        screenshots save), with a depth buffer for the cached frames drawn straight into it
+        (:meth:`GLRenderer.render_display`); the window shows it scaled (bilinear)."""
         self._target_tex = self.ctx.texture(self.render_size, 4, dtype="f1")
         self._target_tex.filter = (self._mgl().LINEAR, self._mgl().LINEAR)
-        self._target = self.ctx.framebuffer(color_attachments=[self._target_tex])
+        self._target_depth = self.ctx.depth_renderbuffer(self.render_size)
+        self._target = self.ctx.framebuffer(color_attachments=[self._target_tex],
+                                            depth_attachment=self._target_depth)
+        self._shown_scale = None
 
     @staticmethod
     def _mgl():
@@ -386,8 +394,8 @@ class Viewer:
         if fb == self._fb_size and not force:
             return
         self._fb_size = fb
-        self._target.release()
-        self._target_tex.release()
+        for o in (self._target, self._target_tex, self._target_depth):
+            o.release()
         self._make_target()
         self.renderer.set_camera(self.orbit.to_camera(*self.render_size))
         self._dirty = True
@@ -516,8 +524,10 @@ class Viewer:
         self.ctx.disable(mgl.DEPTH_TEST | mgl.CULL_FACE | mgl.BLEND)
         self.ctx.scissor = None
         self.renderer.color_texture.use(0)
-        self._display_prog["u_scale"].value = 2.0 ** float(self.exposure)
+        scale = 2.0 ** float(self.exposure)
+        self._display_prog["u_scale"].value = scale
         self._display_vao.render(mgl.TRIANGLES, vertices=3)
+        self._shown_scale = scale
 
     def render_frame(self) -> bool:
         """Draw one frame (renderer, display pass, GUI, swap) and count it; returns whether
@@ -527,7 +537,15 @@ class Viewer:
         self._apply_camera()
         rendered = self.continuous or self._dirty
         if rendered:
-            self._timings = self.renderer.render()
+            self._shown_scale = None
+            t = None
+            if self.fused_display and self.exposure is not None:
+                scale = 2.0 ** float(self.exposure)
+                t = self.renderer.render_display(self._target, scale)
+                if t is not None:
+                    self._shown_scale = scale
+            self.last_fused = t is not None
+            self._timings = t if t is not None else self.renderer.render()
             if self._bake_ms:          # baked before this frame, when the camera moved
                 self._timings = dataclasses.replace(self._timings, bake_ms=self._bake_ms,
                                                     total_ms=self._timings.total_ms + self._bake_ms)
@@ -539,11 +557,13 @@ class Viewer:
             self._dirty = False
         if self.exposure is None:
             self.exposure = auto_exposure(self.renderer.image())
-        self._display()
+        if self._shown_scale != 2.0 ** float(self.exposure):     # the target lacks this frame
+            self._display()
         if self.window is not None:
             glfw = import_glfw()
             self.ctx.screen.use()
             self.ctx.viewport = (0, 0, *self._fb_size)
+            self.ctx.disable(self._moderngl.DEPTH_TEST | self._moderngl.CULL_FACE | self._moderngl.BLEND)
             self._target_tex.use(0)
             self._blit_vao.render(self._moderngl.TRIANGLES, vertices=3)
             if self.gui is not None and self.show_gui:
@@ -553,6 +573,7 @@ class Viewer:
             if self.gui is not None and self.show_gui:    # headless GUI (tests): over the target
                 self._target.use()
                 self._draw_gui()
+                self._shown_scale = None
             self.ctx.finish()
         now = time.perf_counter()
         if self._last_frame_t is not None:
@@ -820,7 +841,7 @@ class Viewer:
             self._browser_tex = None
         self.renderer.release()
         for o in (self._display_vao, self._display_prog, self._blit_vao, self._blit_prog,
-                  self._target, self._target_tex):
+                  self._target, self._target_tex, self._target_depth):
             o.release()
         if self.window is not None:
             glfw = import_glfw()

@@ -256,3 +256,56 @@ def test_charts_cover_each_surface_at_the_asked_spacing():
     assert np.allclose(floor.max(axis=0) - floor.min(axis=0), [80, 72], atol=1e-3)
     small = build_atlas(b.vertices, 0.05, 4096, budget=20000)
     assert small.texel > 0.05 and small.spacing <= small.texel and np.prod(small.size) <= 20000 * 1.3
+
+
+@pytest.mark.gl
+def test_frames_drawn_straight_into_the_display_target_equal_the_display_pass(model, room):
+    """``Viewer.fused_display``: a cached frame whose lightmap lookups and per-pixel lighting
+    shaders encode their own radiance (``GLRenderer.render_display``, TONEMAP) has the 8-bit
+    codes of the RGBA32F frame through the display pass, bit for bit: both apply the same
+    display_encode.glsl to the same float radiance (the RGBA32F store is exact). The
+    radiance read after it, and the display pass redone at a new exposure without a new
+    frame, are those of the same frame drawn the other way."""
+    from nearfield.render.gl.viewer import Viewer
+    from nearfield.render.scene import Camera, light_matrix
+    # the glossy ball and the rough-plastic box lit and in view (per pixel), a lit wall
+    cam = Camera(position=(0.2, 1.2, 1.2), look_at=(1.0, 0.9, 2.6), up=(0.0, 1.0, 0.0), fov=50.0, width=48, height=36)
+    pose = light_matrix((0.8, 1.0, 1.4), (0.2, -0.1, 1.2), (0.0, 1.0, 0.0))
+    v = Viewer([model], replace(room, camera=cam), options=_opts(), size=(48, 36), headless=True)
+    try:
+        v.set_light_pose(0, pose)
+        v.render_frame()                      # per pixel (the bake deferred); automatic exposure
+        assert not v.last_fused and v.exposure is not None
+        shown = {}
+        for k, turn in enumerate((0.0, 0.0, 0.05)):
+            v.orbit.orbit(turn, 0.0)
+            for fused in (True, False):
+                v.fused_display = fused
+                v.controls.moved = True
+                v.render_frame()
+                assert v.last_fused == fused
+                shown[fused] = (v.displayed_image(), v.renderer.image())
+            np.testing.assert_array_equal(shown[True][0], shown[False][0])
+            np.testing.assert_array_equal(shown[True][1], shown[False][1])
+        img, lin = shown[True]
+        assert v.renderer.lightmap_bakes == 1
+        assert (img.max(axis=-1) > 0).mean() > 0.2 and (img.max(axis=-1) < 255).mean() > 0.2
+        assert len(v.renderer._res["pp_tm_vaos"]) >= 1, "per-pixel surfaces in view"
+        # a new exposure while nothing moves: the display pass over the frame drawn on demand
+        v.continuous = False
+        v.fused_display = True
+        v.controls.moved = True
+        v.render_frame()
+        assert v.last_fused
+        v.exposure += 1.0
+        assert not v.render_frame()           # the renderer did not run again
+        v.fused_display = False
+        v.continuous = True
+        v.render_frame()
+        again = v.displayed_image()
+        v.exposure -= 1.0
+        v.render_frame()
+        np.testing.assert_array_equal(v.displayed_image(), img)
+        assert not np.array_equal(again, img)
+    finally:
+        v.release()

@@ -1,4 +1,3 @@
-#version 330 core
 // Full-screen triangle for the display pass (render/gl/viewer.py); no vertex buffer:
 // the three corners come from gl_VertexID. v_uv is (0, 0) at the bottom-left of the view,
 // matching the GL orientation of the renderer's colour texture.

@@ -2,7 +2,8 @@
 // Compile-time switches (renderer.GLOptions.defines): LOOKUP_{CENTRE,FOOTPRINT,SAMPLES},
 // FILTER_{LINEAR,NEAREST}, KA (= √K nodes per axis), SHADOW_{NONE,HARD,PCF,PER_SAMPLE},
 // STORAGE_SRGBE, MATERIAL_{DIFFUSE,ROUGHPLASTIC,GLOSSY}, N_MODELS, N_LAYERS, BASELINE, BAKE
-// (diffuse only: the lightmap atlas, both sides of each texel's point; see main).
+// (diffuse only: the lightmap atlas, both sides of each texel's point; see main), TONEMAP
+// (the radiance through display_encode.glsl into the 8-bit display target).
 //
 // Physics (nearfield/model.py). In a model's frame S is z = z_s, M is z = z_s + d. A point
 // x with Δz = x_z − z_s > 0 and α = d/Δz sees the ray from y ∈ S meet M at
@@ -50,6 +51,9 @@ in vec3 v_nrm;
 flat in vec3 v_rgb;
 flat in vec4 v_par;
 out vec4 frag;
+#endif
+#ifdef TONEMAP
+DISPLAY_ENCODE
 #endif
 
 uniform vec3 cam_pos;                           // world [m]
@@ -474,6 +478,10 @@ void main() {
     vec3 wo_w = normalize(cam_pos - xw);
     vec3 nw = normalize(v_nrm);
     if (dot(nw, wo_w) < 0.0) nw = -nw;          // two-sided
+#ifdef TONEMAP
+    frag = vec4(display_encode(shade(xw, nw, wo_w)), 1.0);
+#else
     frag = vec4(shade(xw, nw, wo_w), 1.0);
+#endif
 #endif
 }
