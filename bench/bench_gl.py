@@ -22,14 +22,18 @@ floor falls with the lit fraction of the frame (about 10 % here).
 
 Then orbiting in ``view`` (25 measures, 1024×768, room.toml, the view's default options:
 lookup=centre, pcf, 1024² shadow layers): one headless viewer, the camera turning 1° about
-the target per frame and each pose drawn twice, with the lightmap cache (``cache=lightmap``,
-the view's default) and without (the option switched outside the timing; the light still,
-so the shadow maps and the lightmap stay valid), renderer + display pass; frames per second
-of each and their ratio, the bake's milliseconds, and the cached frame's error against the
-per-pixel one at the scene camera for lightmap_texel 10 and 20 mm (relative L2, largest
-difference / largest value, fraction of pixels off by more than 1 % of the largest value);
-then the same orbit for a 1024×768 window at the view's default render scale on llvmpipe, ½
-(512×384 rendered, shown scaled).
+the target per frame and each pose drawn three ways (ORBIT_VARIANTS, switched outside the
+timing; the light still, so the shadow maps and the lightmap stay valid): with the lightmap
+cache straight into the 8-bit display target (the view's default), with the cache into the
+RGBA32F frame and the display pass over it, and without the cache; per frame the wall
+milliseconds and this process's CPU milliseconds (llvmpipe's threads included: the work,
+less sensitive than the wall time to other jobs on a shared machine), the frames per second
+and the ratios, the load average before and after, the bake's milliseconds, whether the two
+cached ways show the same codes, and the cached frame's error against the per-pixel one at
+the scene camera for lightmap_texel 10 and 20 mm (relative L2, largest difference / largest
+value, fraction of pixels off by more than 1 % of the largest value); then the same orbit for
+a 1024×768 window at the view's default render scale on llvmpipe, ½ (512×384 rendered, shown
+scaled).
 
     .venv/bin/python bench/bench_gl.py [-o bench/results/gl.json] [--quick] [--floor-only] [--orbit-only]
 """
@@ -37,6 +41,7 @@ from __future__ import annotations
 
 import argparse
 import os
+import resource
 import statistics
 import sys
 import time
@@ -196,15 +201,23 @@ ORBIT_SIZE = (1024, 768)
 ORBIT_GOAL_FPS = 30.0
 
 
+#: the orbit's frame variants: (cache, Viewer.fused_display); "lightmap" is the view's default
+#: (cached frames straight into the 8-bit target), "lightmap, display pass" the cached RGBA32F
+#: frame and the display pass over it, "none" every pixel shaded (then the display pass)
+ORBIT_VARIANTS = {"lightmap": ("lightmap", True), "lightmap, display pass": ("lightmap", False),
+                  "none": ("none", False)}
+
+
 def orbit_fps(scene, model, frames: int, texels=(10, 20), render_scale: float = 1.0) -> dict:
-    """Frames per second of a headless viewer orbiting the camera with cache=lightmap and
-    with cache=none (one viewer, one GL context, the option switched between frames outside
-    the timing: the lightmap stays valid; median frame time), and the cached frame's error
-    against the per-pixel frame at the scene camera for each lightmap texel size [mm].
-    ``render_scale``: the viewer's (½ is its default for a window on llvmpipe)."""
+    """Frames per second of a headless viewer orbiting the camera in each ORBIT_VARIANTS way
+    (one viewer, one GL context, the option switched between frames outside the timing: the
+    lightmap stays valid; median frame time), whether the first two show the same codes at
+    the scene camera, and the cached frame's error against the per-pixel frame there for
+    each lightmap texel size [mm]. ``render_scale``: the viewer's (½ is its default for a
+    window on llvmpipe)."""
     from nearfield.render.gl.renderer import GLOptions
     from nearfield.render.gl.viewer import Viewer
-    opts = {c: GLOptions(lookup="centre", cache=c) for c in ("lightmap", "none")}
+    opts = {k: GLOptions(lookup="centre", cache=c) for k, (c, _) in ORBIT_VARIANTS.items()}
     v = Viewer([model], scene, options=opts["lightmap"], size=ORBIT_SIZE, headless=True, exposure=0.0,
                render_scale=render_scale)
     try:
@@ -229,32 +242,60 @@ def orbit_fps(scene, model, frames: int, texels=(10, 20), render_scale: float = 
                                   "pixels_over_1pct": float((d.max(axis=-1) > 0.01 * top).mean())}
         v.set_options(opts["lightmap"])
         r.bake()                                 # the default texel's lightmap again
+        shown = {}
+        for k in ("lightmap", "lightmap, display pass"):   # also compiles the TONEMAP programs
+            v.fused_display = ORBIT_VARIANTS[k][1]
+            v.controls.moved = True
+            v.render_frame()
+            shown[k] = v.displayed_image()
+        same_codes = bool(np.array_equal(*shown.values()))
         bakes = r.lightmap_bakes
-        ms = {c: [] for c in opts}
-        rend = {c: [] for c in opts}             # the renderer's part of each frame
+        ms = {k: [] for k in opts}
+        cpu = {k: [] for k in opts}              # CPU time of this process (llvmpipe's threads too)
+        rend = {k: [] for k in opts}             # the renderer's part of each frame
+        fused = {k: 0 for k in opts}
+        load = [os.getloadavg()[0]]
         for _ in range(frames):
-            v.orbit.orbit(np.radians(1.0), 0.0)     # one pose per frame, drawn both ways
-            for c, o in opts.items():
+            v.orbit.orbit(np.radians(1.0), 0.0)     # one pose per frame, drawn every way
+            for k, o in opts.items():
                 v.set_options(o)
+                v.fused_display = ORBIT_VARIANTS[k][1]
                 v.controls.moved = True
                 v.ctx.finish()
-                t0 = time.perf_counter()
+                c0, t0 = _cpu_s(), time.perf_counter()
                 v.render_frame()
-                ms[c].append((time.perf_counter() - t0) * 1e3)
-                rend[c].append(v._timings.total_ms)
+                ms[k].append((time.perf_counter() - t0) * 1e3)
+                cpu[k].append((_cpu_s() - c0) * 1e3)
+                rend[k].append(v._timings.total_ms)
+                fused[k] += v.last_fused
+        load.append(os.getloadavg()[0])
         bakes = r.lightmap_bakes - bakes
     finally:
         v.release()
-    med = {c: float(statistics.median(x)) for c, x in ms.items()}
-    rmed = {c: float(statistics.median(x)) for c, x in rend.items()}
+    med = {k: float(statistics.median(x)) for k, x in ms.items()}
+    rmed = {k: float(statistics.median(x)) for k, x in rend.items()}
+    cmed = {k: float(statistics.median(x)) for k, x in cpu.items()}
+    c, p = "lightmap", "lightmap, display pass"
     return {"size": list(ORBIT_SIZE), "render_size": list(v.render_size), "frames": frames, "measures": model.geometry.grid.n_u * model.geometry.grid.n_v,
             "options": "lookup=centre (the view's default), pcf, shadow_size 1024",
-            "cached_ms": med["lightmap"], "uncached_ms": med["none"],
-            "cached_fps": 1e3 / med["lightmap"], "uncached_fps": 1e3 / med["none"],
-            "speedup": med["none"] / med["lightmap"], "goal_fps": ORBIT_GOAL_FPS,
-            "cached_renderer_ms": rmed["lightmap"], "uncached_renderer_ms": rmed["none"],
+            "variants": {k: {"cache": cv, "fused_display": fd, "ms": med[k], "fps": 1e3 / med[k],
+                             "cpu_ms": cmed[k], "renderer_ms": rmed[k], "frames_fused": fused[k]}
+                         for k, (cv, fd) in ORBIT_VARIANTS.items()},
+            "cached_ms": med[c], "uncached_ms": med["none"],
+            "cached_fps": 1e3 / med[c], "uncached_fps": 1e3 / med["none"],
+            "speedup": med["none"] / med[c], "goal_fps": ORBIT_GOAL_FPS,
+            "cached_display_pass_ms": med[p], "fused_speedup": med[p] / med[c],
+            "fused_same_codes": same_codes,
+            "cached_renderer_ms": rmed[c], "uncached_renderer_ms": rmed["none"],
             "bake_ms": bake_ms, "bakes_while_orbiting": bakes, "errors": errors,
-            "load_average": os.getloadavg()[0]}
+            "load_average": load[-1], "load_average_before": load[0]}
+
+
+def _cpu_s() -> float:
+    """CPU seconds of this process so far, every thread (llvmpipe's rasteriser threads
+    included): the work of a frame, less sensitive than its wall time to other jobs."""
+    u = resource.getrusage(resource.RUSAGE_SELF)
+    return u.ru_utime + u.ru_stime
 
 
 def time_frames(renderers: dict, frames: int) -> dict:
@@ -298,9 +339,15 @@ def main(argv=None) -> int:
         print(f"orbit {orb['size'][0]}×{orb['size'][1]} (rendered {orb['render_size'][0]}×{orb['render_size'][1]}), "
               f"{orb['measures']} measures: cached {orb['cached_ms']:.1f} ms "
               f"({orb['cached_fps']:.1f} fps, goal ≥ {ORBIT_GOAL_FPS:.0f}), uncached {orb['uncached_ms']:.1f} ms "
-              f"({orb['uncached_fps']:.2f} fps): {orb['speedup']:.1f}×; load average {orb['load_average']:.1f}; bake {orb['bake_ms']:.0f} ms, "
-              f"{orb['bakes_while_orbiting']} bake(s) in {orb['frames']} orbit frames; the renderer's part "
-              f"{orb['cached_renderer_ms']:.1f} / {orb['uncached_renderer_ms']:.1f} ms (the rest: display pass)", flush=True)
+              f"({orb['uncached_fps']:.2f} fps): {orb['speedup']:.1f}×; load average {orb['load_average_before']:.1f} → "
+              f"{orb['load_average']:.1f}; bake {orb['bake_ms']:.0f} ms, "
+              f"{orb['bakes_while_orbiting']} bake(s) in {orb['frames']} orbit frames", flush=True)
+        for k, t in orb["variants"].items():
+            print(f"  {k:24s} {t['ms']:7.1f} ms ({t['fps']:6.2f} fps), CPU {t['cpu_ms']:7.1f} ms, "
+                  f"the renderer's part {t['renderer_ms']:7.1f} ms, "
+                  f"{t['frames_fused']}/{orb['frames']} frames straight into the 8-bit target", flush=True)
+        print(f"  cached with the display pass / straight into the target: {orb['fused_speedup']:.2f}×; "
+              f"same codes at the scene camera: {orb['fused_same_codes']}", flush=True)
         for mm, e in orb["errors"].items():
             print(f"lightmap {mm:6s} atlas {e['atlas'][0]}×{e['atlas'][1]}: rel L2 {e['rel_l2']:.2%}, largest "
                   f"{e['max_over_peak']:.2%} of the peak, {e['pixels_over_1pct']:.2%} of pixels > 1 %", flush=True)
