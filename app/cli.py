@@ -658,18 +658,18 @@ def render(model, scene_path, emitter_id, to_world, position, look_at, up, backe
             _render_check_reference(compare_path, ref, scene.camera.width, scene.camera.height)
     kw = dict(integrator=integrator, spp=spp, max_depth=max_depth, seed=seed, variant=variant)
     t0 = time.perf_counter()
+    truth_s = None
     with open_client(workers, scheduler) as client:
         img, how = _render(backend, model, scene, RenderOptions(spp, integrator, max_depth, opts or (), variant),
                            seed, gl_renderer, client)
-    render_s = time.perf_counter() - t0
-    if xml and ref is not None:         # the film's size is known once the scene is loaded
-        _render_check_reference(compare_path, ref, img.shape[1], img.shape[0])
-    truth_s = None
-    if truth is not None:   # before the first write: a broken truth dataset leaves nothing behind
-        t1 = time.perf_counter()
-        ref = render_truth(truth, scene, progress=progress_bar("render truth", unit="pass"),
-                           recorded_only=recorded_only, **kw)
-        truth_s = time.perf_counter() - t1
+        render_s = time.perf_counter() - t0
+        if xml and ref is not None:         # the film's size is known once the scene is loaded
+            _render_check_reference(compare_path, ref, img.shape[1], img.shape[0])
+        if truth is not None:   # before the first write: a broken truth dataset leaves nothing behind
+            t1 = time.perf_counter()
+            ref = render_truth(truth, scene, progress=progress_bar("render truth", unit="pass"),
+                               recorded_only=recorded_only, client=client, **kw)
+            truth_s = time.perf_counter() - t1
     check_image(img, output)            # a NaN/Inf image, render or truth, writes nothing
     truth_out = output.with_name(f"{output.stem}_truth.exr")
     if truth is not None:

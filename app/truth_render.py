@@ -18,6 +18,10 @@ one ``disk`` per kernel patch with the ``"nearfield_source"`` Python emitter, po
   ``compare(render_truth(recorded_only=True), render_truth())`` the light the acquisition
   never saw (the LED cluster's ci preset: 29 % of its room image, 43 % of its flux, outside
   the ±34° its screen records).
+* ``client``: the passes are rendered on a Dask cluster as the model render's are
+  (:func:`~nearfield.render.mitsuba_render.distributed_passes`, one task a pass,
+  :func:`truth_pass`) and merged here as their spp-weighted mean in float64: from spp ≥
+  workers · 64 on, the serial run's passes and image to the bit.
 """
 from __future__ import annotations
 
@@ -25,17 +29,20 @@ from pathlib import Path
 
 import numpy as np
 
-from nearfield.acquire.config import load_config
+from nearfield.acquire.config import AcquisitionConfig, load_config
 from nearfield.acquire.flashlight import SCENE_UNITS_PER_METRE, build_scene
 from nearfield.acquire.truth import true_source
 from nearfield.backend import import_mitsuba
 from nearfield.basis import get_basis
+from nearfield.cluster import gather_passes, worker_cache, worker_count, worker_setup
 from nearfield.dataset import load_dataset
 from nearfield.errors import ConfigError
-from nearfield.render.mitsuba_render import as_scene, check_arguments, render_lights, scene_dict
+from nearfield.render.mitsuba_render import (_check_film, _merge_passes, _pass_image, as_scene, check_arguments,
+                                             distributed_passes, render_lights, scene_dict)
 from nearfield.render.scene import Scene
+from nearfield.render.xml_scene import load_checked
 
-__all__ = ["render_truth"]
+__all__ = ["render_truth", "truth_pass"]
 
 
 def _flashlight_dict(mi, scene: Scene, params, integrator: str, max_depth: int, spp: int) -> dict:
@@ -67,14 +74,43 @@ def _flashlight_dict(mi, scene: Scene, params, integrator: str, max_depth: int, 
     return d
 
 
+def _truth_scene_dict(mi, cfg: AcquisitionConfig, scene: Scene, integrator: str, max_depth: int,
+                      recorded: tuple | None, spp: int) -> dict:
+    """The Mitsuba scene dict of ``scene`` lit by the source of ``cfg``, its sampler at
+    ``spp``: the flashlight's own objects with ``ptracer`` (:func:`_flashlight_dict`,
+    ``max_depth`` extended by its designed path, see :func:`render_truth`), else the
+    source's kernel (``recorded``: (geometry, support) of the rays kept, or None)."""
+    if cfg.source.type_name == "reflector_flashlight":
+        params = cfg.source.params
+        return _flashlight_dict(mi, scene, params, "ptracer", int(max_depth) + params.designed_depth - 1, spp)
+    lights = true_source(mi, cfg.source, scene.light, recorded=recorded)
+    return scene_dict(mi, scene, lights, integrator, max_depth, spp)
+
+
+def truth_pass(cfg: AcquisitionConfig, scene: Scene, integrator: str, max_depth: int, variant: str | None,
+               recorded: tuple | None, scene_spp: int, token: str, k: int, n: int, seed: int) -> np.ndarray:
+    """Pass ``k`` (``n`` spp) of :func:`render_truth`'s render, in a worker process: the
+    scene is loaded once per process and render (``token``), its sampler set to
+    ``scene_spp`` as in the serial run; the (H, W, 3) float64 pass mean."""
+    worker_setup()
+    mi = import_mitsuba(variant)
+
+    def load():
+        c = scene.camera
+        _check_film(f"{scene.path}: camera.width × camera.height", c.width, c.height)
+        return load_checked(mi, _truth_scene_dict(mi, cfg, scene, integrator, max_depth, recorded, scene_spp))
+    return _pass_image(mi, worker_cache("truth-scene", token, load), k, n, seed)
+
+
 def render_truth(dataset_dir, scene, *, integrator: str = "path", spp: int = 64,
                  max_depth: int = 8, seed: int = 0, variant: str | None = None,
-                 progress=None, recorded_only: bool = False) -> np.ndarray:
+                 progress=None, recorded_only: bool = False, client=None) -> np.ndarray:
     """Render ``scene`` lit by the original synthetic source of ``dataset_dir`` (from its
     saved ``config.toml``) at the scene's light pose; same arguments as
     :func:`nearfield.render.mitsuba_render.render_model`. ``recorded_only``: keep only the
     source's rays that the dataset's acquisition records (module docstring; not for
     ``reflector_flashlight``, whose light leaves a traced reflector, not the kernel).
+    ``client``: a ``distributed.Client`` whose workers render the passes (module docstring).
 
     ``reflector_flashlight``: its own geometry is placed in the room (see
     :func:`_flashlight_dict`) and rendered with ``ptracer`` whatever ``integrator`` says
@@ -89,20 +125,20 @@ def render_truth(dataset_dir, scene, *, integrator: str = "path", spp: int = 64,
         raise ConfigError(f"{dataset_dir}: no config.toml (the resolved config simulate-acquire "
                           "saves); cannot rebuild the source for --truth")
     cfg = load_config(cfg_path)
-    mi = import_mitsuba(variant)
-    if cfg.source.type_name == "reflector_flashlight":
-        if recorded_only:
-            raise ConfigError(f"{dataset_dir}: recorded_only is not available for a "
-                              "reflector_flashlight (its truth is traced through its reflector)")
-        params = cfg.source.params
-        depth = int(max_depth) + params.designed_depth - 1
-
-        def lights(n):
-            return _flashlight_dict(mi, scene, params, "ptracer", depth, n)
-        return render_lights(mi, scene, lights, "ptracer", spp, depth, seed, progress)
     recorded = None
     if recorded_only:
+        if cfg.source.type_name == "reflector_flashlight":
+            raise ConfigError(f"{dataset_dir}: recorded_only is not available for a "
+                              "reflector_flashlight (its truth is traced through its reflector)")
         ds = load_dataset(dataset_dir)
         recorded = (ds.geometry, get_basis(ds.filter["basis"]).support)
-    lights = true_source(mi, cfg.source, scene.light, recorded=recorded)
+    if client is not None:
+        passes = distributed_passes(spp, worker_count(client))
+        images = gather_passes(client, truth_pass, passes, seed, what="truth render", progress=progress,
+                               shared=(cfg, scene, integrator, int(max_depth), variant, recorded, passes[0]))
+        return _merge_passes(images, passes)
+    mi = import_mitsuba(variant)
+
+    def lights(n):
+        return _truth_scene_dict(mi, cfg, scene, integrator, max_depth, recorded, n)
     return render_lights(mi, scene, lights, integrator, spp, max_depth, seed, progress)

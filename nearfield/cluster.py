@@ -13,6 +13,10 @@
   :class:`~nearfield.errors.BackendError`). A task that *raises* is not retried
   (``retries=0``): the first error, a library error with its one-line message, cancels the
   rest and is raised on the client as it was raised on the worker.
+* :func:`gather_passes` — the passes of a render (pass k of n samples per pixel, seeded as
+  the serial run's pass k) on the workers, their images back in pass order for the caller
+  to merge; what the workers' loaded scene depends on travels once, under a hash that keys
+  their cache.
 * :func:`worker_cache` — a small per-process store, so a worker builds the scene, source or
   loaded Mitsuba objects of a config once for all its tasks (keyed by a content hash).
 
@@ -24,15 +28,17 @@ from __future__ import annotations
 
 import collections
 import contextlib
+import hashlib
 import logging
 import os
+import pickle
 import threading
 from typing import Any, Callable, Iterable
 
 from .errors import BackendError, ConfigError
 
-__all__ = ["open_client", "gather_as_completed", "worker_cache", "worker_setup", "check_cluster_options",
-           "THREADS_ENV", "CONNECT_TIMEOUT_S", "cluster_description"]
+__all__ = ["open_client", "gather_as_completed", "gather_passes", "worker_cache", "worker_setup",
+           "check_cluster_options", "THREADS_ENV", "CONNECT_TIMEOUT_S", "cluster_description", "worker_count"]
 
 #: environment variable of a local cluster's worker processes: Dr.Jit threads per worker
 THREADS_ENV = "NEARFIELD_WORKER_THREADS"
@@ -98,6 +104,12 @@ def open_client(workers: int | None = None, scheduler: str | None = None):
             yield client
 
 
+def worker_count(client) -> int:
+    """How many workers the scheduler of ``client`` has now (at least 1: tasks submitted to
+    a cluster without workers wait for one)."""
+    return max(1, len(client.scheduler_info().get("workers", {})))
+
+
 def cluster_description(client) -> str:
     """``2 workers (local)`` / ``8 workers at tcp://…``: what a run was spread over."""
     info = client.scheduler_info()
@@ -145,6 +157,33 @@ def gather_as_completed(client, fn: Callable, items: Iterable[tuple], *, keys: I
     except BaseException:
         client.cancel(futures + shared_f)
         raise
+
+
+def gather_passes(client, fn: Callable, passes: list[int], seed: int, *, shared: tuple, what: str,
+                  progress: Callable[[int, int], None] | None = None) -> list:
+    """``fn(*shared, token, k, n, seed)`` on the workers for each pass k of ``passes`` (n
+    samples per pixel): the passes' results in pass order. ``token``: the hash of the
+    pickled ``shared`` (what a worker's loaded scene depends on, not the seed), the key of
+    its :func:`worker_cache`, so later renders of the same scene reuse it; the tasks' names
+    hold the token, seed and pass plan, unique per render. ``what``: the render's name in an
+    error line (``truth render pass 2/4``); ``progress(done, total)`` at 0 and per pass."""
+    token = hashlib.sha256(pickle.dumps(shared)).hexdigest()
+    run = hashlib.sha256(f"{token} {seed} {passes}".encode()).hexdigest()[:16]
+    images: list = [None] * len(passes)
+    done = [0]
+    if progress:
+        progress(0, len(passes))
+
+    def arrived(k, img):
+        images[k] = img
+        done[0] += 1
+        if progress:
+            progress(done[0], len(passes))
+    slug = "-".join(what.split())
+    gather_as_completed(client, fn, [(k, n, seed) for k, n in enumerate(passes)], shared=(*shared, token),
+                        keys=[f"nearfield-{slug}-{run}-{k}" for k in range(len(passes))],
+                        on_result=arrived, describe=lambda k: f"{what} pass {k + 1}/{len(passes)}")
+    return images
 
 
 def _value(x):

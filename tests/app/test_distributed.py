@@ -160,13 +160,33 @@ def scene():
     return load_scene(SCENE).with_camera(width=32, height=24)
 
 
-def test_render_from_two_passes_per_worker_on_is_the_serial_image(tmp_path, client, model):
-    # spp = 2 × PASS_SPP: the serial run's two passes, each on a worker: the same bits
-    args = ["render", model, "--scene", SCENE, "--width", 16, "--spp", 128, "--max-depth", 2]
+def test_render_and_truth_from_two_passes_per_worker_on_are_the_serial_images(tmp_path, client, model, reference):
+    # spp = 2 × PASS_SPP: the serial run's two passes, each on a worker: the same bits, for
+    # the model render and the --truth render (whose passes are tasks on the cluster too)
+    from distributed import get_task_stream
+    args = ["render", model, "--scene", SCENE, "--width", 16, "--spp", 128, "--max-depth", 2, "--truth", reference]
     a = _cli(*args, "-o", tmp_path / "a.exr", "-q")
-    b = _cli(*args, "-o", tmp_path / "b.exr", "--scheduler", client.scheduler.address, "-q")
+    with get_task_stream(client) as stream:
+        b = _cli(*args, "-o", tmp_path / "b.exr", "--scheduler", client.scheduler.address, "-q")
     assert a.exit_code == 0 and b.exit_code == 0, (a.output, b.output)
-    assert np.array_equal(io.read_image(tmp_path / "a.exr"), io.read_image(tmp_path / "b.exr"))
+    keys = [str(t["key"]) for t in stream.data]
+    assert [sum(k.startswith(f"nearfield-{w}-") for k in keys) for w in ("render", "truth-render")] == [2, 2]
+    for name in ("", "_truth"):
+        img = io.read_image(tmp_path / f"a{name}.exr")
+        assert np.any(img > 0) and np.array_equal(img, io.read_image(tmp_path / f"b{name}.exr"))
+
+
+def test_recorded_only_truth_on_the_cluster_is_the_serial_image(client, reference, scene):
+    # the dataset's geometry travels with the config and the restricted source is rebuilt
+    # on the workers: 2 × 64 spp over 2 workers are the serial run's passes, the same bits
+    from nearfield.app.truth_render import render_truth
+    kw = dict(spp=128, max_depth=2, seed=5)
+    serial = render_truth(reference, scene, recorded_only=True, **kw)
+    assert np.array_equal(render_truth(reference, scene, recorded_only=True, client=client, **kw), serial)
+    # the restriction took effect: the same samples with the unrecorded rays' radiance
+    # zeroed, so no pixel is brighter than the full source's and the total is smaller
+    full = render_truth(reference, scene, **kw)
+    assert np.all(serial <= full) and serial.sum() < full.sum()
 
 
 def _kurtosis(x):
