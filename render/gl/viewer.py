@@ -4,8 +4,9 @@ Each frame: the renderer (:class:`nearfield.render.gl.renderer.GLRenderer`, or t
 multi-pass :class:`~nearfield.render.gl.baseline.SeedBaselineRenderer`) draws linear
 radiance into its colour texture; the display pass (``shaders/display_*.glsl``) scales it
 by 2^exposure, clips to [0, 1] and applies the sRGB OETF into an 8-bit target, which is
-copied to the window; the GUI panel (Dear ImGui through :mod:`.imgui_adapter`) is drawn
-over it. Screenshots are that tone-mapped target (PNG, no GUI) plus the linear radiance
+copied to the window (a frame drawn from the lightmap cache goes into that target directly,
+encoded by its own shaders with the same code: :meth:`GLRenderer.render_display`); the GUI
+panel (Dear ImGui through :mod:`.imgui_adapter`) is drawn over it. Screenshots are that tone-mapped target (PNG, no GUI) plus the linear radiance
 (EXR, float32, W m⁻² sr⁻¹ per channel as the model stores it). Options with ``cache="auto"``
 (the default) render with the renderer's lightmap cache (:mod:`.lightmap`): orbiting the
 camera looks the diffuse surfaces' light up instead of recomputing it; moving a light or
