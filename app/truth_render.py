@@ -37,7 +37,7 @@ from nearfield.basis import get_basis
 from nearfield.cluster import gather_passes, worker_cache, worker_count, worker_setup
 from nearfield.dataset import load_dataset
 from nearfield.errors import ConfigError
-from nearfield.render.mitsuba_render import (_check_film, _merge_passes, _pass_image, as_scene, check_arguments,
+from nearfield.render.mitsuba_render import (check_film, merge_passes, pass_image, as_scene, check_arguments,
                                              distributed_passes, render_lights, scene_dict)
 from nearfield.render.scene import Scene
 from nearfield.render.xml_scene import load_checked
@@ -97,9 +97,9 @@ def truth_pass(cfg: AcquisitionConfig, scene: Scene, integrator: str, max_depth:
 
     def load():
         c = scene.camera
-        _check_film(f"{scene.path}: camera.width × camera.height", c.width, c.height)
+        check_film(f"{scene.path}: camera.width × camera.height", c.width, c.height)
         return load_checked(mi, _truth_scene_dict(mi, cfg, scene, integrator, max_depth, recorded, scene_spp))
-    return _pass_image(mi, worker_cache("truth-scene", token, load), k, n, seed)
+    return pass_image(mi, worker_cache("truth-scene", token, load), k, n, seed)
 
 
 def render_truth(dataset_dir, scene, *, integrator: str = "path", spp: int = 64,
@@ -136,7 +136,7 @@ def render_truth(dataset_dir, scene, *, integrator: str = "path", spp: int = 64,
         passes = distributed_passes(spp, worker_count(client))
         images = gather_passes(client, truth_pass, passes, seed, what="truth render", progress=progress,
                                shared=(cfg, scene, integrator, int(max_depth), variant, recorded, passes[0]))
-        return _merge_passes(images, passes)
+        return merge_passes(images, passes)
     mi = import_mitsuba(variant)
 
     def lights(n):

@@ -34,15 +34,13 @@ reported per pass; pass k > 0 is seeded from (seed, k)).
 """
 from __future__ import annotations
 
-import hashlib
-import pickle
 from pathlib import Path
 
 import numpy as np
 
 from nearfield import figures
 from nearfield.backend import import_mitsuba
-from nearfield.cluster import gather_as_completed, worker_cache, worker_setup
+from nearfield.cluster import gather_passes, worker_cache, worker_count, worker_setup
 from nearfield.errors import ConfigError, NumericalError
 from nearfield.geometry import FLOAT32_MAX
 from nearfield.io import write_image
@@ -58,7 +56,7 @@ from .xml_scene import XmlScene, film_size, load_checked, load_xml, xml_scene_di
 
 __all__ = ["render_model", "render_lights", "scene_dict", "as_scene", "check_arguments", "compare",
            "write_render", "render_attributes", "look_at_matrix", "check_image", "tonemap_srgb", "INTEGRATORS",
-           "PASS_SPP", "distributed_passes", "render_pass"]
+           "PASS_SPP", "distributed_passes", "render_pass", "check_film", "merge_passes", "pass_image"]
 
 INTEGRATORS = ("path", "volpath", "ptracer")
 #: most samples per pixel in one ``mi.render`` call
@@ -101,14 +99,14 @@ def render_lights(mi, scene: Scene, lights, integrator: str, spp: int, max_depth
     callable (spp of one pass) → the whole scene dict. Arguments as :func:`render_model`
     (checked by the caller, :func:`check_arguments`)."""
     c = scene.camera
-    _check_film(f"{scene.path}: camera.width × camera.height", c.width, c.height)
+    check_film(f"{scene.path}: camera.width × camera.height", c.width, c.height)
     passes = _passes(spp)
     d = lights(passes[0]) if callable(lights) else scene_dict(mi, scene, lights, integrator,
                                                               max_depth, passes[0])
     return _render_passes(mi, load_checked(mi, d), passes, seed, progress)
 
 
-def _check_film(what: str, width: int, height: int) -> None:
+def check_film(what: str, width: int, height: int) -> None:
     # Mitsuba's film (RGBA + weight, float32), its output tensor, the float64 sum and copy
     check_memory(f"{what} = {width} × {height} pixels", float(width) * height * (20 + 16 + 24 + 24))
 
@@ -129,7 +127,7 @@ def distributed_passes(spp: int, workers: int) -> list[int]:
     return [spp // n_pass + (k < spp % n_pass) for k in range(n_pass)]
 
 
-def _pass_image(mi, loaded, k: int, n: int, seed: int) -> np.ndarray:
+def pass_image(mi, loaded, k: int, n: int, seed: int) -> np.ndarray:
     """(H, W, 3) float64 mean of pass ``k`` (``n`` spp) of the loaded scene (sensor 0):
     seeded ``seed`` for pass 0, :func:`~nearfield.seeds.pass_seed` (seed, k) after."""
     width, height = film_size(loaded)
@@ -140,7 +138,7 @@ def _pass_image(mi, loaded, k: int, n: int, seed: int) -> np.ndarray:
     return img[..., :3]
 
 
-def _merge_passes(images, passes: list[int]) -> np.ndarray:
+def merge_passes(images, passes: list[int]) -> np.ndarray:
     """The spp-weighted mean Σ nₖ·imgₖ / Σ nₖ of the passes' images, summed in pass
     order in float64 (so a pass plan gives one result whoever rendered its passes)."""
     total = None
@@ -158,7 +156,7 @@ def _render_passes(mi, loaded, passes: list[int], seed: int, progress) -> np.nda
     if progress:
         progress(0, n_pass)
     for k, n in enumerate(passes):
-        total += _pass_image(mi, loaded, k, n, seed) * n
+        total += pass_image(mi, loaded, k, n, seed) * n
         if progress:
             progress(k + 1, n_pass)
     return total / spp
@@ -171,13 +169,13 @@ def _load_model_scene(mi, model, scene, integrator: str, spp: int, max_depth: in
         loaded = load_xml(mi, scene.path, scene.parameters)
         if loaded.sensors():
             w, h = film_size(loaded)
-            _check_film(f"{scene.path}: the film of sensor 0", w, h)
+            check_film(f"{scene.path}: the film of sensor 0", w, h)
         integ = {"type": integrator, "max_depth": int(max_depth)}
         if integrator == "ptracer":
             integ["rr_depth"] = int(max_depth)
         return load_checked(mi, xml_scene_dict(mi, scene, model, integrator=integ, loaded=loaded))
     c = scene.camera
-    _check_film(f"{scene.path}: camera.width × camera.height", c.width, c.height)
+    check_film(f"{scene.path}: camera.width × camera.height", c.width, c.height)
     frag = emitter_dict(model, to_world=scene.light, mi=mi)
     frag["bsdf"] = black_bsdf()
     return load_checked(mi, scene_dict(mi, scene, {"nearfield_light": frag}, integrator, max_depth, spp))
@@ -192,36 +190,20 @@ def render_pass(model, scene, integrator: str, max_depth: int, variant: str | No
     mi = import_mitsuba(variant)
     loaded = worker_cache("render-scene", token,
                           lambda: _load_model_scene(mi, model, scene, integrator, scene_spp, max_depth))
-    return _pass_image(mi, loaded, k, n, seed)
+    return pass_image(mi, loaded, k, n, seed)
 
 
 def _render_distributed(client, model, scene, integrator, spp, max_depth, seed, variant, progress) -> np.ndarray:
     """:func:`render_model` with its passes (:func:`distributed_passes`) rendered on the
-    workers of ``client`` and merged here (:func:`_merge_passes`). The model and the scene
+    workers of ``client`` and merged here (:func:`merge_passes`). The model and the scene
     are sent once; each worker loads the Mitsuba scene once per (model, scene, integrator,
     depth, variant, first pass's spp)."""
     if not isinstance(model, LightFieldModel):
         model = load_model(model)
-    workers = max(1, len(client.scheduler_info().get("workers", {})))
-    passes = distributed_passes(spp, workers)
-    # what the loaded scene depends on (not the seed): later renders of it reuse it
-    token = hashlib.sha256(pickle.dumps((model, scene, integrator, int(max_depth), variant, passes[0]))).hexdigest()
-    run = hashlib.sha256(f"{token} {seed} {passes}".encode()).hexdigest()[:16]
-    images: list = [None] * len(passes)
-    done = {"n": 0}
-    if progress:
-        progress(0, len(passes))
-
-    def arrived(k, img):
-        images[k] = img
-        done["n"] += 1
-        if progress:
-            progress(done["n"], len(passes))
-    gather_as_completed(client, render_pass, [(k, n, seed) for k, n in enumerate(passes)],
-                        shared=(model, scene, integrator, max_depth, variant, passes[0], token),
-                        keys=[f"nearfield-render-{run}-{k}" for k in range(len(passes))],
-                        on_result=arrived, describe=lambda k: f"render pass {k + 1}/{len(passes)}")
-    return _merge_passes(images, passes)
+    passes = distributed_passes(spp, worker_count(client))
+    images = gather_passes(client, render_pass, passes, seed, what="render", progress=progress,
+                           shared=(model, scene, integrator, int(max_depth), variant, passes[0]))
+    return merge_passes(images, passes)
 
 
 def render_model(model_path_or_model, scene, *, integrator: str = "path", spp: int = 64,
