@@ -27,12 +27,27 @@ def image_noise_summary(folder) -> dict:
             "inv_spp": float(np.mean(1.0 / spp)) if spp.size else None}
 
 
-def plane_evaluations(model_file, folder) -> list[PlaneEvaluation]:
-    """The model ``model_file`` evaluated on every truth plane of the dataset ``folder``
-    (with the truth image and the error)."""
+def plane_evaluations(model_file, folder, model=None) -> list[PlaneEvaluation]:
+    """The model ``model_file`` (or the loaded ``model`` of that file) evaluated on every
+    truth plane of the dataset ``folder``, with the truth image and the error. A full-size
+    model takes minutes per plane, so the evaluations are kept beside the model file
+    (``MODEL.planes.pkl``, for that dataset and those planes) and read back from there."""
+    import pickle
     from nearfield.dataset import load_dataset
-    model = load_model(model_file)
-    return [evaluate_plane(model, p["z"], truth=folder) for p in load_dataset(folder).truth.get("planes", [])]
+    planes = [p["z"] for p in load_dataset(folder).truth.get("planes", [])]
+    cache = Path(str(model_file) + ".planes.pkl")
+    key = [str(Path(folder).resolve()), planes, Path(model_file).stat().st_mtime_ns]
+    if cache.is_file():
+        with open(cache, "rb") as f:
+            got = pickle.load(f)
+        if got.get("key") == key:
+            return got["evaluations"]
+    model = load_model(model_file) if model is None else model
+    evals = [evaluate_plane(model, z, truth=folder) for z in planes]
+    with io.atomic_path(cache) as tmp:
+        with open(tmp, "wb") as f:
+            pickle.dump({"key": key, "evaluations": evals}, f)
+    return evals
 
 
 def recorded_analysis(folder, models: dict[str, str], *, noise: float = 0.01) -> dict:

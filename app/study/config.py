@@ -37,12 +37,15 @@ class SourceSpec:
     set: acquisition overrides (``key.path=value``, TOML values) for every point of it.
     axes: the names of the axes swept for it (empty: every axis that does not exclude it
     by its own ``sources``); a source limited to a few axes keeps a costly full-size
-    acquisition to the points that are worth it."""
+    acquisition to the points that are worth it. recorded: whether the study computes the
+    light its rig records on each truth plane (it evaluates every model kind of the base
+    dataset on every plane: minutes per kind for a full-size model)."""
 
     name: str
     config: str
     set: tuple = ()
     axes: tuple = ()
+    recorded: bool = True
 
     def sweeps(self, axis) -> bool:
         """Whether ``axis`` (an :class:`Axis`) has points for this source."""
@@ -258,7 +261,8 @@ class StudyConfig:
         return {
             "study": {"name": self.name, "description": self.description},
             "sources": [{"name": s.name, "config": p(s.config), "set": list(s.set),
-                         **({"axes": list(s.axes)} if s.axes else {})} for s in self.sources],
+                         **({"axes": list(s.axes)} if s.axes else {}),
+                         **({} if s.recorded else {"recorded": False})} for s in self.sources],
             "base": base,
             "axes": [{"name": a.name, "kind": a.kind, "sources": list(a.sources), "x": a.x,
                       "values": [value(v) for v in a.values]} for a in self.axes],
@@ -420,7 +424,8 @@ def parse_study(data: dict, source: str = "<study>", base_dir: Path | None = Non
         if nm in names:
             s.fail("name", f"duplicate source name {nm!r}")
         names.append(nm)
-        srcs.append(SourceSpec(nm, _file(s, "config", base_dir), _overrides(s), tuple(s.list("axes", []))))
+        srcs.append(SourceSpec(nm, _file(s, "config", base_dir), _overrides(s), tuple(s.list("axes", [])),
+                               s.boolean("recorded", True)))
         s.done()
     b = r.sub("base", {})
     base = Choice(None, _overrides(b), _grid_value(b), _scaled(b, "resolution", 2), _scaled(b, "spp", 1),

@@ -15,12 +15,11 @@ import numpy as np
 from nearfield import io, srgbe
 from nearfield.acquire import simulate as sim
 from nearfield.cluster import worker_setup
-from nearfield.dataset import load_dataset
 from nearfield.errors import BackendError, ConfigError, NearfieldError
 from nearfield.journal import Journal
 from nearfield.modelfile import load_model, save_model
 from nearfield.process import pipeline
-from nearfield.process.evaluate import evaluate_like, evaluate_plane, relative_l2
+from nearfield.process.evaluate import evaluate_like, relative_l2
 from nearfield.render.backends import create_backend, cpu_seconds
 from nearfield.render.mitsuba_render import compare
 from nearfield.render.scene import load_scene
@@ -276,15 +275,17 @@ class StudyRunner:
         for r in records:
             if r is not None and r.get("final"):
                 by_src.setdefault(r["source"], []).append(r)
+        spec = {s.name: s for s in self.study.sources}
         for src, recs in by_src.items():
             base = next((r for r in recs if ["base", "base"] in r["memberships"]), None)
-            if base is None:
+            if base is None or src not in spec:
                 continue
             folder = self.journal.get("acquisitions", base["dataset_key"])["folder"]
             kinds = {r["model"]: self.journal.get("models", r["model_key"])["file"] for r in recs
                      if r["dataset_key"] == base["dataset_key"] and r["storage"] == "float32"}
-            self._analysis(src, "recorded", [base["dataset_key"], sorted(kinds.items())],
-                           lambda: recorded_analysis(folder, kinds))
+            if spec[src].recorded:
+                self._analysis(src, "recorded", [base["dataset_key"], sorted(kinds.items())],
+                               lambda: recorded_analysis(folder, kinds))
             best = least_noisy(noise_sweep(self.study, recs, base))
             if best is not None and best["id"] != base["id"]:
                 fa = self.journal.get("models", base["model_key"])["file"]
@@ -541,7 +542,7 @@ def model_step(folder: Path, path: Path, model_kind: str, storage_kind: str) -> 
     proc_s, proc_cpu = time.perf_counter() - t0, cpu_seconds() - c0
     model = load_model(path)              # what is stored is what is judged
     t1 = time.perf_counter()
-    planes = _evaluate(model, folder)
+    planes = _evaluate(model, path, folder)
     return {"file": str(path), "processing_s": proc_s, "processing_cpu_s": proc_cpu,
             "evaluation_s": time.perf_counter() - t1,
             "planes": planes, "kind": model.kind, "storage": storage_kind, "codec": codec,
@@ -658,15 +659,14 @@ def _srgbe_roundtrip(model):
              "coefficient_rel_l2": float(np.linalg.norm(dec - c) / n) if n > 0 else 0.0})
 
 
-def _evaluate(model, folder: Path) -> list[dict]:
-    """Relative L2 error on every truth plane of the dataset at ``folder``; for an exact
-    model also the shift-invariant model's error and its deviation from the exact one."""
-    ds = load_dataset(folder)
+def _evaluate(model, path: Path, folder: Path) -> list[dict]:
+    """Relative L2 error on every truth plane of the dataset at ``folder`` (the evaluations
+    kept beside the model file ``path``, :func:`plane_evaluations`); for an exact model also
+    the shift-invariant model's error and its deviation from the exact one."""
     si = model.to_shift_invariant() if model.kind == "exact" else None
     out = []
-    for p in ds.truth.get("planes", []):
-        ev = evaluate_plane(model, p["z"], truth=folder)
-        rec = {"z": p["z"], "rel_l2": ev.rel_l2, "truth_noise": ev.truth_noise}
+    for ev in plane_evaluations(path, folder, model):
+        rec = {"z": ev.z, "rel_l2": ev.rel_l2, "truth_noise": ev.truth_noise}
         if si is not None:
             ev2 = evaluate_like(si, ev)     # the truth plane ev read, not read again
             rec["si_rel_l2"] = ev2.rel_l2

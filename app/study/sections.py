@@ -58,12 +58,15 @@ def model_kinds(by_src) -> list[str]:
         b = _base(recs)
         if b is None:
             continue
-        kinds = {r["model"]: r for r in recs if r["dataset_key"] == b["dataset_key"] and r["storage"] == "float32"}
+        kinds = {r["model"]: _by_z(r) for r in recs
+                 if r["dataset_key"] == b["dataset_key"] and r["storage"] == "float32"}
+        if b["model"] == "exact" and "shift_invariant" not in kinds:
+            kinds["shift_invariant"] = _by_z(b, "si_rel_l2")    # the base point's own SI figures
         if len(kinds) < 2:
             continue
         order = [k for k in KIND_NAMES if k in kinds]
         for z in sorted(_by_z(b)):
-            errs = {k: _by_z(kinds[k]).get(z) for k in order}
+            errs = {k: kinds[k].get(z) for k in order}
             best = min((e, k) for k, e in errs.items() if e is not None)[1] if any(
                 e is not None for e in errs.values()) else None
             cells = [f"**{pct(errs[k])}**" if k == best else pct(errs[k]) for k in order]
