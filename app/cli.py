@@ -900,7 +900,7 @@ def study(config, output, work, report_only, list_points, strict, workers, sched
     command = "nearfield " + " ".join(shlex.quote(a) for a in sys.argv[1:] if a != "--report-only")
     if report_only:
         runner = StudyRunner(st, output, work=work)
-        recs = [r for p in runner.points if (r := runner.journal.get("points", p.id)) is not None]
+        recs = [r for p in runner.points if (r := runner.current(p, runner.journal.get("points", p.id))) is not None]
         files = write_report(st, recs, output, runner=runner, command=command)
     else:
         quiet = output_settings().quiet

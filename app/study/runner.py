@@ -234,7 +234,7 @@ class StudyRunner:
     def run_point(self, point: Point) -> dict:
         done = self.journal.get("points", point.id)
         if done is not None and done.get("final"):
-            return self._current(point, done)
+            return self.current(point, done)
         cfg = self.config(point)
         try:
             akey, arec = self.acquire(point)
@@ -485,16 +485,16 @@ class StudyRunner:
         except BaseException:
             client.cancel(list(futures.values()))
             raise
-        return [self._current(p, self.journal.get("points", p.id)) for p in self.points]
+        return [self.current(p, self.journal.get("points", p.id)) for p in self.points]
 
-    def _current(self, point: Point, rec: dict | None) -> dict | None:
+    def current(self, point: Point, rec: dict | None) -> dict | None:
         """A journaled point record as this study names it (its memberships), with the
         figures a journal written before they were recorded lacks (the images' noise, the
         filter kind) read from its dataset."""
         if rec is None:
             return None
         rec = {**rec, "memberships": [list(m) for m in point.memberships]}
-        if rec.get("final") and "inv_spp" not in rec:
+        if rec.get("final") and rec.get("inv_spp") is None:
             a = self.journal.get("acquisitions", rec["dataset_key"]) or {}
             rec["filter_kind"], rec["images"] = self.config(point).filter.kind, a.get("images")
             if a.get("folder") and (Path(a["folder"]) / "dataset.json").is_file():
