@@ -27,7 +27,7 @@ from nearfield.basis import get_basis
 from nearfield.dataset import load_dataset
 from nearfield.errors import ConfigError, FormatError
 from nearfield.geometry import TwoPlaneGeometry
-from nearfield.metrics import relative_l2
+from nearfield.metrics import plane_relative_l2
 from nearfield.seeds import image_seed
 
 from .config import AcquisitionConfig, load_config
@@ -105,12 +105,14 @@ def compare_recorded(rec: RecordedPlane, truth: np.ndarray, model_irradiance: np
     """A model's irradiance on a truth plane (image ``truth``) split by what the rig
     recorded (``rec``): recorded_fraction, recorded_noise, rel_l2_recorded (model against
     E_rec: the pipeline's own error), fully_recorded_cells, plane_cells, rel_l2_fully_recorded
-    (model against the truth on the fully recorded cells; None if there are none)."""
+    (model against the truth on the fully recorded cells; None if there are none). Each
+    error is the plane error ``evaluate`` prints (:func:`nearfield.metrics.plane_relative_l2`:
+    every channel, dark cells included), so the three compare."""
     full = rec.fully_recorded(truth)
     return {"recorded_fraction": rec.fraction(truth), "recorded_noise": rec.noise,
-            "rel_l2_recorded": relative_l2(model_irradiance, rec.irradiance),
+            "rel_l2_recorded": plane_relative_l2(model_irradiance, rec.irradiance),
             "fully_recorded_cells": int(full.sum()), "plane_cells": int(full.size),
-            "rel_l2_fully_recorded": relative_l2(model_irradiance, truth, mask=full) if full.any() else None}
+            "rel_l2_fully_recorded": plane_relative_l2(model_irradiance, truth, mask=full) if full.any() else None}
 
 
 def recorded_comparison(dataset, plane: dict, truth: np.ndarray, model_irradiance: np.ndarray, *,

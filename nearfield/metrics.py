@@ -33,6 +33,21 @@ def bright_pixels(ref, floor: float = BRIGHT_FLOOR) -> np.ndarray:
     return m >= floor * top
 
 
+def plane_relative_l2(est, ref, mask=None) -> float:
+    """‖est − ref‖₂ / ‖ref‖₂ over every channel of every cell (dimensionless), or only of
+    the cells of the boolean (n_y, n_x) ``mask``: the error of a model on a truth plane,
+    dark cells included (a model lighting them is wrong there). 0 where nothing is left or
+    both are zero; inf where ``ref`` is zero and ``est`` is not."""
+    e, r = np.asarray(est, np.float64), np.asarray(ref, np.float64)
+    if mask is not None:
+        keep = np.asarray(mask, bool)
+        e, r = e[keep], r[keep]
+    d, n = float(np.linalg.norm(e - r)), float(np.linalg.norm(r))
+    if n > 0:
+        return d / n
+    return 0.0 if d == 0 else float("inf")
+
+
 def relative_rms(error, ref, floor: float = BRIGHT_FLOOR) -> float:
     """sqrt(mean((error/ref)²)) over :func:`bright_pixels` of ``ref`` (dimensionless)."""
     keep = bright_pixels(ref, floor)

@@ -25,6 +25,7 @@ from nearfield import figures, io
 from nearfield.dataset import load_dataset
 from nearfield.errors import ConfigError, FormatError
 from nearfield.geometry import check_length
+from nearfield.metrics import plane_relative_l2
 from nearfield.model import LightFieldModel
 
 __all__ = ["PlaneEvaluation", "evaluate_plane", "evaluate_like", "evaluate_tilted", "plane_frame", "truth_plane",
@@ -81,11 +82,11 @@ class PlaneEvaluation:
 
 
 def relative_l2(estimate: np.ndarray, truth: np.ndarray) -> float:
-    t = np.asarray(truth, np.float64)
-    n = float(np.linalg.norm(t))
-    if n == 0:
+    """The plane error :func:`nearfield.metrics.plane_relative_l2` (every channel, every
+    cell); a truth that is zero on the whole plane is a one-line error."""
+    if not np.any(np.asarray(truth)):
         raise ConfigError("the truth irradiance is zero on this plane: relative error undefined")
-    return float(np.linalg.norm(np.asarray(estimate, np.float64) - t) / n)
+    return plane_relative_l2(estimate, truth)
 
 
 def truth_plane(dataset, z: float, tol: float = 1e-6):

@@ -13,7 +13,9 @@ from nearfield.acquire.recorded import RecordedPlane, recorded_plane
 from nearfield.app.cli import main
 from nearfield.basis import get_basis
 from nearfield.dataset import load_dataset
-from nearfield.metrics import relative_l2
+from nearfield.acquire.recorded import compare_recorded
+from nearfield.metrics import plane_relative_l2
+from nearfield.process.evaluate import relative_l2 as plane_error
 from nearfield.process.evaluate import truth_plane
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -55,8 +57,15 @@ def test_fully_recorded_cells_and_the_masked_error():
     assert rec.fraction(truth) == pytest.approx(0.75, rel=1e-15)
     est = truth.copy()
     est[1] *= 2.0                        # wrong only where the light is not fully recorded
-    assert relative_l2(est, truth, mask=rec.fully_recorded(truth)) == 0.0
-    assert relative_l2(est, truth) > 0.5
+    assert plane_relative_l2(est, truth, mask=rec.fully_recorded(truth)) == 0.0
+    assert plane_relative_l2(est, truth) == pytest.approx(np.sqrt(0.5), rel=1e-15)   # √(9/18)
+    # the three errors are evaluate's plane error: with E_rec = E, the error against the
+    # recorded light is the error against the truth, dark cells included
+    dark = truth.copy()
+    dark[0, 0, 0] = 0.0
+    c = compare_recorded(RecordedPlane(dark, noise=0.0, spp=1), dark, est)
+    assert c["rel_l2_recorded"] == pytest.approx(plane_error(est, dark), rel=1e-15)
+    assert c["rel_l2_fully_recorded"] == pytest.approx(plane_error(est, dark), rel=1e-15)
 
 
 def test_evaluate_recorded(tmp_path):
