@@ -322,13 +322,7 @@ class Viewer:
                 from .imgui_adapter import ImguiAdapter
                 self.gui = ImguiAdapter(self.ctx, self._window_size(), self._fb_scale())
         except BaseException:
-            if self.window is not None:
-                glfw = import_glfw()
-                glfw.destroy_window(self.window)
-                glfw.terminate()
-                self.window = None
-            else:
-                self.ctx.release()
+            self._close_surface()
             raise
 
     def _make_renderer(self):
@@ -844,6 +838,10 @@ class Viewer:
         for o in (self._display_vao, self._display_prog, self._blit_vao, self._blit_prog,
                   self._target, self._target_tex, self._target_depth):
             o.release()
+        self._close_surface()
+
+    def _close_surface(self) -> None:
+        """Destroy the window (and glfw), or release the headless context."""
         if self.window is not None:
             glfw = import_glfw()
             glfw.destroy_window(self.window)
