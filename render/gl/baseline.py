@@ -63,13 +63,7 @@ class SeedBaselineRenderer(GLRenderer):
 
     def _compile(self):
         ctx = self.ctx
-        for key in ("b_vaos", "b_shadow_vao", "b_progs", "b_shadow_prog"):
-            v = self._res.pop(key, None)
-            if isinstance(v, dict):
-                for x in v.values():
-                    x.release()
-            elif v is not None:
-                v.release()
+        self._release_resources("b_vaos", "b_shadow_vao", "b_progs", "b_shadow_prog")
         super()._compile()
         from .renderer import vertex_attributes
         progs = {}

@@ -1205,16 +1205,19 @@ class GLRenderer:
         d[f"MATERIAL_{material.upper()}"] = "1"
         return d
 
+    def _release_resources(self, *keys: str) -> None:
+        """Release the GL objects held under ``keys`` (one object or a dict of them) and
+        forget them, so the next frame compiles them again."""
+        for key in keys:
+            v = self._res.pop(key, None)
+            for x in (v.values() if isinstance(v, dict) else [v] if v is not None else []):
+                x.release()
+
     def _compile(self):
         ctx = self.ctx
-        for key in ("pp_tm_vaos", "tm_progs", "pp_vaos", "vaos", "depth_vaos", "progs", "depth_prog", "black_prog",
-                    "shadow_vao", "shadow_prog", "shadow_vao1", "shadow_prog1", "resolve_vao", "resolve_prog"):
-            v = self._res.pop(key, None)
-            if isinstance(v, dict):
-                for x in v.values():
-                    x.release()
-            elif v is not None:
-                v.release()
+        self._release_resources("pp_tm_vaos", "tm_progs", "pp_vaos", "vaos", "depth_vaos", "progs", "depth_prog",
+                                "black_prog", "shadow_vao", "shadow_prog", "shadow_vao1", "shadow_prog1",
+                                "resolve_vao", "resolve_prog")
         o = self._options
         progs = {}
         for mat in self._batches:
