@@ -22,6 +22,7 @@ and Dr.Jit here only once a variant's base class is defined.
 from __future__ import annotations
 
 import threading
+import traceback
 from typing import Callable
 
 from nearfield.errors import NearfieldError
@@ -134,12 +135,19 @@ def register_emitter(mi, name: str, define: Callable[[object, type], type]) -> t
 def _instantiate(cls, props):
     """``cls(props)``, remembering a library error for :func:`load_scene_dict`: Mitsuba's
     parser turns any exception of a plugin constructor into a RuntimeError whose text
-    holds the whole Python traceback."""
+    holds the whole Python traceback.
+
+    A constructor that raises after ``mi.Emitter.__init__`` leaves a half-built emitter
+    that Dr.Jit has already registered: while the traceback's frames hold it, every later
+    symbolic call on an emitter of the process traces it too, and fails on its missing
+    attributes. Clearing the frames' locals lets it die at once."""
     try:
         return cls(props)
-    except NearfieldError as e:
-        with _lock:
-            _PLUGIN_ERRORS.append(e)
+    except Exception as e:
+        traceback.clear_frames(e.__traceback__)
+        if isinstance(e, NearfieldError):
+            with _lock:
+                _PLUGIN_ERRORS.append(e)
         raise
 
 

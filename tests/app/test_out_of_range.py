@@ -259,6 +259,29 @@ def test_plugin_errors_reach_the_user_unwrapped(mi, bad_models, tmp_path):
     assert _wrapped_library_error(e.value).startswith(str(bad_models["d_big"]))
 
 
+def test_a_refused_plugin_leaves_no_emitter_behind(mi, bad_models, good_model):
+    """The half-built emitter of a constructor that raised must not outlive the error: Dr.Jit
+    traces every registered emitter in a symbolic call, so a stale one (its attributes never
+    set) made every later render of the process fail."""
+    from nearfield.errors import FormatError
+    from nearfield.mitsuba_emitter import load_scene_dict
+    from nearfield.render.emitter import register
+    register(mi)
+    bad = {"type": "scene", "lamp": {"type": "rectangle", "emitter": {
+        "type": "nearfield_lightfield", "model": str(bad_models["d_big"])}}}
+    with pytest.raises(FormatError) as kept:        # the error is still held below
+        load_scene_dict(mi, bad)
+    scene = load_scene_dict(mi, {
+        "type": "scene", "integrator": {"type": "path", "max_depth": 2},
+        "sensor": {"type": "perspective", "fov": 60, "to_world": mi.ScalarTransform4f().look_at(
+            origin=[0, 0, 2], target=[0, 0, 0], up=[0, 1, 0]),
+            "film": {"type": "hdrfilm", "width": 8, "height": 8}},
+        "lamp": {"type": "rectangle", "emitter": {"type": "nearfield_lightfield", "model": str(good_model)}},
+        "floor": {"type": "rectangle", "to_world": mi.ScalarTransform4f().translate([0, 0, -0.5])}})
+    img = np.asarray(mi.render(scene, spp=4))
+    assert kept.value is not None and np.all(np.isfinite(img))
+
+
 def test_cli_maps_a_wrapped_plugin_error(good_model, small_scene, tmp_path, monkeypatch):
     import nearfield.render.mitsuba_render as R
 
