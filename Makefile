@@ -1,7 +1,8 @@
 # nearfield - developer entry points. Idempotent; tested on a bare Debian 12 (root, Python 3.11).
 #
 #   make setup     system packages (only missing ones) + .venv + editable install with [dev]
-#   make test      fast test suite (pyproject addopts exclude `slow` tests)
+#   make test      fast test suite (pyproject addopts exclude `slow` tests), in TEST_JOBS
+#                  pytest-xdist workers (default: the CPUs this process may use, at most 4)
 #   make test-all  every test, slow ones included
 #   make bench     run each bench/bench_*.py (they print ratios)
 #   make demo      python -m nearfield.app.demo
@@ -12,6 +13,11 @@ VENV   := .venv
 VPY    := $(VENV)/bin/python
 # Re-run `pip install -e .[dev]` only when pyproject.toml changes (or the venv is new).
 STAMP  := $(VENV)/.nearfield-install-stamp
+# Many tests are single-threaded Python between Dr.Jit kernels, so two workers on two cores
+# finish the suite in less time than one. A test file stays on one worker (--dist loadfile),
+# so a module's expensive fixture is built once. More than 4 workers would mostly add
+# memory (up to ~2 GB each) for little gain.
+TEST_JOBS ?= $(shell $(PYTHON) -c 'import os; print(max(1, min(4, len(os.sched_getaffinity(0)))))')
 
 .DEFAULT_GOAL := test
 .PHONY: setup system-deps demo test test-all bench clean distclean
@@ -30,10 +36,10 @@ $(STAMP): pyproject.toml | $(VPY)
 	@touch $@
 
 test: setup
-	$(VPY) -m pytest
+	$(VPY) -m pytest -n $(TEST_JOBS) --dist loadfile
 
 test-all: setup
-	$(VPY) -m pytest -m ''
+	$(VPY) -m pytest -n $(TEST_JOBS) --dist loadfile -m ''
 
 bench: setup
 	@set -e; found=0; \

@@ -287,8 +287,7 @@ def test_study_on_the_cluster_gives_the_serial_table(tmp_path, client):
     assert sorted(r["shared_dataset"] for r in rows) == ["False", "True"]     # one acquisition
 
 
-# the ci study serially (no test of the default run makes it: nothing to share) and on the
-# cluster: 130 s + 134 s on this 2-core machine under load 3 to 5 (the test: 251 s under load 6 to 8)
-@pytest.mark.slow
+# the ci study serially and on the cluster: 130 s + 134 s on a 2-core machine under load
+# 3 to 5, the default run's longest test (the other test worker runs the rest meanwhile)
 def test_ci_study_on_the_cluster_gives_the_serial_table(tmp_path, client):
     _study_equal(tmp_path, ROOT / "configs" / "studies" / "ci.toml", client)
