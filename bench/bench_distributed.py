@@ -11,6 +11,11 @@ what one task costs the scheduler (docs/distributed.md).
     and the scheduler's throughput of empty tasks submitted together, against the time of
     one image of (a): the smallest task worth distributing is some 10× the round trip.
 (c) What travels: the pickled config (sent once per run) and one image's result.
+(d) Scaling: the serial run again with Dr.Jit's thread pool at one worker's size (cores /
+    workers threads), against the cluster run. (a) cannot reach the worker count here: the
+    serial process already keeps both cores of this machine busy, so two workers can only
+    share them; (d) is what each worker adds where a process cannot use the whole machine
+    — more nodes, or one worker per GPU.
 
 By default the sensor is 150×150 pixels at twice the pitch (the same 52.5 cm, a quarter of
 the pixels) and each image one round of 64 spp (:data:`REDUCED`); ``--full`` runs the preset
@@ -125,6 +130,23 @@ def main() -> int:
               f"{1e3 * oh['batched_per_task_s']:.2f} ms/task; an image takes {per_task:.2f} s: "
               f"overhead/image = {oh['round_trip_s'] / per_task:.2e}")
 
+        import drjit as dr
+        threads = max(1, (os.cpu_count() or 1) // args.workers)
+        pool = dr.thread_count()
+        dr.set_thread_count(threads)
+        try:
+            load["narrow_start"] = os.getloadavg()[0]
+            t = time.perf_counter()
+            narrow = simulate(cfg, work / "narrow")
+            narrow_s = time.perf_counter() - t
+            load["narrow_end"] = os.getloadavg()[0]
+        finally:
+            dr.set_thread_count(pool)
+        same_narrow = _files(work / "serial") == _files(work / "narrow")
+        print(f"serial, {threads} thread{'s' if threads > 1 else ''}  {narrow_s:.1f} s ({narrow.computed} tasks): "
+              f"scaling over {args.workers} workers {narrow_s / run_s:.2f}× without start-up "
+              f"(byte-identical to the serial run: {same_narrow})")
+
         from nearfield.acquire.simulate import compute_task
         import hashlib
         import tomli_w
@@ -145,6 +167,8 @@ def main() -> int:
             "byte_identical": same, "seconds_per_task_serial": per_task, **oh,
             "serial_cpu_s": serial_cpu, "cluster_cpu_s": cluster_cpu, "load_average_1min": load,
             "overhead_per_image": oh["round_trip_s"] / per_task, **sizes,
+            "serial_one_worker_threads": threads, "serial_one_worker_threads_s": narrow_s,
+            "scaling_without_startup": narrow_s / run_s, "byte_identical_one_worker_threads": same_narrow,
             "note": "a 2-core machine (2 vCPUs) shared with other engineers' work while this ran: the "
                     "times carry their load (load_average_1min)"})
     finally:
