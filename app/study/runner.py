@@ -501,6 +501,21 @@ class StudyRunner:
                 rec.update(image_noise_summary(a["folder"]))
         return rec
 
+def finished_times(folder: Path) -> dict:
+    """A finished dataset's image count (files under images/ and calibration/) and the wall
+    clock its run took, from its files' modification times: the images from the config
+    (written first) to the last image, the truth planes from there to the last truth file."""
+    folder = Path(folder)
+    start = (folder / sim.CONFIG_FILE).stat().st_mtime
+    shots = [p.stat().st_mtime for d in ("images", "calibration") if (folder / d).is_dir()
+             for p in (folder / d).rglob("*") if p.is_file()]
+    truth = [p.stat().st_mtime for p in (folder / "truth").rglob("*") if p.is_file()] \
+        if (folder / "truth").is_dir() else []
+    last = max(shots, default=start)
+    return {"images": len(shots), "acquisition_s": max(0.0, last - start),
+            "truth_s": max(0.0, max(truth, default=last) - last)}
+
+
 def acquire_step(cfg, folder: Path, overrides) -> dict:
     """Simulate the acquisition ``cfg`` into ``folder`` (resuming what is there); its
     journal record: the images' and truth planes' wall clock and process CPU seconds."""
@@ -513,6 +528,12 @@ def acquire_step(cfg, folder: Path, overrides) -> dict:
     res = sim.simulate(cfg, folder, resume=folder.exists(), progress=prog)
     total_s, total_cpu = time.perf_counter() - t0, cpu_seconds() - c0
     n_planes = len(cfg.evaluation.planes)
+    if not marks:
+        # finished before this study saw it (a --work folder shared with another study):
+        # nothing ran, so its clocks come from its files
+        return {"folder": str(folder), "overrides": overrides, **finished_times(folder),
+                "acquisition_cpu_s": None, "truth_cpu_s": None, "samples": 0,
+                "estimator": res.plan.estimator, "time_estimated": True, **image_noise_summary(folder)}
     n_tasks = marks[-1][1] if marks else 0
     n_img = n_tasks - n_planes
     img_s = images_done_time(marks, n_img)

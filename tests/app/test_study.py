@@ -340,6 +340,16 @@ def test_tiny_study_resume_and_report(tmp_path, monkeypatch):
     res = S.run_study(st, out, command="nearfield study tiny.toml -o out")
     assert counts == {"simulate": 2, "process": 3}
     assert all(r.get("total_cpu_s") is None for r in res["points"])
+
+    # another study folder sharing the work folder: the finished datasets are taken as they
+    # are, their image counts and clocks read from their files
+    again = {r["id"]: r for r in S.run_study(st, tmp_path / "out2", work=out / "work")["points"]}
+    assert again.keys() == {r["id"] for r in recs}
+    for r in recs:
+        b = again[r["id"]]
+        assert b["images"] == r["images"] == 2 * r["measures"]
+        assert 0 < b["acquisition_s"] <= r["acquisition_s"] + r["truth_s"] + 1.0
+        assert b["acquisition_cpu_s"] is None and b["planes"] == r["planes"]
     with open(out / "points.csv", newline="") as f:
         rows = list(csv.DictReader(f))
     assert rows and all(row["total_cpu_s"] == "" and row["render_cpu_s"] == "" for row in rows)
