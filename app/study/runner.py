@@ -301,11 +301,18 @@ class StudyRunner:
                                lambda: _plane_pictures(src, cols, files, folder, png), need=png)
 
     def _analysis(self, src: str, what: str, inputs, compute, need: Path | None = None) -> dict:
+        """The journaled analysis ``what`` of ``src`` for ``inputs``, computed if missing; with
+        ``need`` (a file it writes), also when that file is missing or is not the one it
+        wrote (its SHA-256 is journaled): a file left by other inputs is made again."""
         key = content_hash([what, src, inputs])
         rec = self.journal.get("analyses", key)
-        if rec is None or (need is not None and not need.is_file()):
+        stale = need is not None and (not need.is_file() or rec is None
+                                      or rec.get("file_sha256") != io.sha256_file(need))
+        if rec is None or stale:
             self.progress(f"{src}: {what}")
             rec = {"source": src, "analysis": what, **compute()}
+            if need is not None:
+                rec["file_sha256"] = io.sha256_file(need)
             self.journal.put("analyses", key, rec)
         return rec
 

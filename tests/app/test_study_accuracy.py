@@ -4,6 +4,7 @@ carries the projection limit, the recorded light, the model kinds and the point-
 pictures, each analysis computed once."""
 from __future__ import annotations
 
+import hashlib
 import json
 from pathlib import Path
 
@@ -103,6 +104,16 @@ def test_accuracy_sections_of_a_tiny_study(tmp_path):
     S.run_study(S.load_study(path), out, progress=msgs.append)
     assert not any(m.endswith((": recorded", ": limit", ": pictures")) for m in msgs)
     assert json.loads((out / S.JOURNAL).read_text())["analyses"] == journal["analyses"]
+    # a picture that is not the one the journal names (left by other inputs, or damaged) is
+    # made again; the other analyses are not
+    pic = out / kinds["pictures"]["file"]
+    pic.write_bytes(b"a picture of other inputs")
+    msgs.clear()
+    S.run_study(S.load_study(path), out, progress=msgs.append)
+    assert [m for m in msgs if m.endswith((": recorded", ": limit", ": pictures"))] == [
+        m for m in msgs if m.endswith(": pictures")] != []
+    again = {a["analysis"]: a for a in json.loads((out / S.JOURNAL).read_text())["analyses"].values()}
+    assert again["pictures"]["file_sha256"] == hashlib.sha256(pic.read_bytes()).hexdigest()
 
 
 def test_source_axes_limit_its_sweeps(tmp_path):
