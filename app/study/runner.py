@@ -508,6 +508,7 @@ class StudyRunner:
                 rec.update(image_noise_summary(a["folder"]))
         return rec
 
+
 def finished_times(folder: Path) -> dict:
     """A finished dataset's image count (files under images/ and calibration/) and the wall
     clock its run took, from its files' modification times: the images from the config
@@ -541,8 +542,7 @@ def acquire_step(cfg, folder: Path, overrides) -> dict:
         return {"folder": str(folder), "overrides": overrides, **finished_times(folder),
                 "acquisition_cpu_s": None, "truth_cpu_s": None, "samples": 0,
                 "estimator": res.plan.estimator, "time_estimated": True, **image_noise_summary(folder)}
-    n_tasks = marks[-1][1] if marks else 0
-    n_img = n_tasks - n_planes
+    n_img = marks[-1][1] - n_planes
     img_s = images_done_time(marks, n_img)
     img_cpu = images_done_time(marks, n_img, cpu=True)
     estimated = res.skipped > 0 and res.computed > 0
