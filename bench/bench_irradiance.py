@@ -2,7 +2,9 @@
 ``evaluate``, the export accuracy report, ``info`` and the study), which sums per point and
 measure only the band of cells whose preimage on S meets the basis support, against the
 dense path in the same process (``_irradiance_dense``: every cell of every measure for every
-point), with the largest difference of the two results relative to the largest |E|.
+point), with the largest difference of the two results relative to the largest |E|; and
+the banded path on all CPUs (``threads``, the measures summed in parallel) against one
+thread, which must give the same bits.
 
 Cases, 4000 points each (``--points``) on a 0.6 m square: a plane facing S at z = 1 m; the
 same for the shift-invariant model; tilted normals (60° off −z, random azimuth: supports
@@ -24,6 +26,8 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from bench_gl import synthetic_model  # noqa: E402
 from figures import best_time, write_figures  # noqa: E402
+
+from nearfield.model import default_threads  # noqa: E402
 
 
 def cases(model, n_points: int, seed: int = 0):
@@ -48,14 +52,19 @@ def bench_model(name: str, model, n_points: int, repeat_dense: int = 1) -> dict:
     print(f"{name}: {g.n_u}×{g.n_v} measures of {p.n_s}×{p.n_t} cells, {n_points} points")
     model.irradiance(np.array([0.0, 0.0, 1.0]), np.array([0.0, 0.0, -1.0]))   # first call: imports, caches
     rows = {}
+    threads = default_threads()
     for case, m, x, n in cases(model, n_points):
-        t_new, a = best_time(lambda: m.irradiance(x, n), repeat=3)
+        t_one, a = best_time(lambda: m.irradiance(x, n, threads=1), repeat=3)
+        t_new, c = best_time(lambda: m.irradiance(x, n, threads=threads), repeat=3)
         t_old, b = best_time(lambda: m._irradiance_dense(x, n), repeat=repeat_dense)
         diff = float(np.abs(a - b).max() / max(float(np.abs(b).max()), 1e-300))
-        print(f"  {case:24s} banded {t_new:7.3f} s   dense {t_old:7.3f} s   ratio {t_old / t_new:5.1f}×   "
-              f"max relative difference {diff:.1e}")
-        rows[case] = {"banded_s": t_new, "dense_baseline_s": t_old, "ratio": t_old / t_new,
-                      "max_relative_difference": diff}
+        same = bool(np.array_equal(a, c))
+        print(f"  {case:24s} banded {t_one:7.3f} s   dense {t_old:7.3f} s   ratio {t_old / t_one:5.1f}×   "
+              f"max relative difference {diff:.1e}\n  {'':24s} {threads} threads {t_new:7.3f} s   "
+              f"ratio {t_one / t_new:4.2f}× against 1 thread, same bits: {same}")
+        rows[case] = {"banded_s": t_one, "dense_baseline_s": t_old, "ratio": t_old / t_one,
+                      "max_relative_difference": diff, "threads": threads, "threaded_s": t_new,
+                      "threads_ratio": t_one / t_new, "threads_same_bits": same}
     return {"measures": [g.n_u, g.n_v], "cells": [p.n_s, p.n_t], "points": n_points, "cases": rows}
 
 

@@ -54,8 +54,10 @@ Limits at grazing geometry (all finite, never Inf/NaN; tested in tests/core/test
 """
 from __future__ import annotations
 
+import os
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field, replace
-from functools import cached_property
+from functools import cached_property, partial
 
 import numpy as np
 
@@ -75,6 +77,15 @@ RENDER_HEADROOM = 1e6
 #: Largest radiance [W m⁻² sr⁻¹] and flux-like sum [W] a float32 renderer is given
 #: (float32's 3.4e38 / :data:`RENDER_HEADROOM` ≈ 3.4e32; the Sun's radiance is 2e7).
 RENDER_MAX = FLOAT32_MAX / RENDER_HEADROOM
+
+
+def default_threads() -> int:
+    """The number of CPUs this process may run on (its affinity mask where the system has
+    one, else ``os.cpu_count()``): the default thread count of the model's sums."""
+    try:
+        return max(1, len(os.sched_getaffinity(0)))
+    except AttributeError:   # no affinity masks on this system (macOS, Windows)
+        return max(1, os.cpu_count() or 1)
 
 
 def _max_inverse_g(geo: TwoPlaneGeometry, support: float) -> float:
@@ -206,6 +217,12 @@ _DENSE_CELLS = 64
 #: Directions per block of the banded far field: its (block, L, K) weights and gathered
 #: coefficients stay near 2**22 values (32 MB each) whatever the band.
 _BAND_VALUES = 1 << 22
+
+#: Cells (summed over a chunk's points) of the centre measure's bands below which a chunk's
+#: measures run on one thread: their numpy calls are then too short, the threads contend
+#: for the GIL, and two run slower than one (``bench/bench_irradiance.py``: 0.5–0.7× on
+#: sensors of 48² and 4×3 cells, 1.5–2.3× on 300² at ≈ 10⁵·⁹ cells).
+_THREADED_CELLS = 100_000
 
 
 def _require_finite(where: str, **arrays) -> None:
@@ -429,16 +446,22 @@ class LightFieldModel:
         return lo, hi
 
     def irradiance(self, points, normals, *, subdivisions: int | None = None,
-                   chunk: int = 4096) -> np.ndarray:
+                   chunk: int = 4096, threads: int | None = None) -> np.ndarray:
         """Irradiance E(x) [W·m⁻²] at points (model frame) on surfaces with unit
         ``normals``; occlusion ignored. Points with z ≤ z_s receive 0. See the module
         docstring for the accuracy reached. Returns (..., C).
 
         Cost: per measure and point, the few cells whose preimage on S meets the basis
         support (:meth:`_irradiance_chunk`), not the whole sensor; points at most
-        ``chunk`` at a time (the horizon split is decided per measure and chunk)."""
+        ``chunk`` at a time (the horizon split is decided per measure and chunk). The
+        measures of a chunk are summed on ``threads`` threads (default: the CPUs this
+        process may use; numpy releases the GIL in the sums), each measure's part added to
+        E in measure order, so the result is the same to the bit for any ``threads``."""
+        threads = default_threads() if threads is None else int(threads)
+        if threads < 1:
+            raise ConfigError(f"threads must be ≥ 1, got {threads}")
         return self._irradiance_points("irradiance", points, normals, subdivisions, chunk,
-                                       self._irradiance_chunk)
+                                       partial(self._irradiance_chunk, threads=threads))
 
     def _irradiance_dense(self, points, normals, *, subdivisions: int | None = None,
                           chunk: int = 4096) -> np.ndarray:
@@ -546,53 +569,87 @@ class LightFieldModel:
                 acc += np.where(keep[:, None], term, 0.0)
         return acc
 
-    def _irradiance_chunk(self, x, n, subdivisions):
-        """E (P, C) of a chunk, banded: the rays from φ_ij's support [c − b·h, c + b·h]
-        through x land on M in [(1 − α)(c ∓ b·h) + α·x], so only the cells over that
-        interval (widened by one cell each side, against round-off) have a preimage that
-        meets the support; every other cell's weight is exactly 0 (Φ at a clipped end minus
-        Φ at the same end), so dropping it changes only the order of the additions. Points
-        whose band spans over half the sensor (near S, where each cell's preimage is small),
-        and all points of a sensor of at most :data:`_DENSE_CELLS` cells, take the dense sum of :meth:`_irradiance_measure_dense`; the others are grouped by
-        band size (cells K·L within a factor 4), so that a few wide bands do not widen every point's."""
+    def _irradiance_chunk(self, x, n, subdivisions, threads: int = 1):
+        """E (P, C) of a chunk, banded: Σ over the measures of :meth:`_irradiance_measure`,
+        computed on ``threads`` threads and added in measure order (each measure writes
+        each point once, so E's bits do not depend on ``threads``)."""
+        g = self.geometry.grid
+        setup = self._irradiance_setup(x, n, subdivisions)
+        E = np.zeros((x.shape[0], self.n_channels))
+        measures = [(i, j) for i in range(g.n_u) for j in range(g.n_v)]
+        part = partial(self._irradiance_measure, x, n, setup)
+        threads = min(threads, len(measures))
+        if threads <= 1 or self._band_cells(x, setup, g.n_u // 2, g.n_v // 2) < _THREADED_CELLS:
+            parts = map(part, measures)
+            for act, value in parts:
+                E[act] += value
+            return E
+        with ThreadPoolExecutor(threads, thread_name_prefix="irradiance") as pool:
+            for act, value in pool.map(part, measures):
+                E[act] += value
+        return E
+
+    def _band_cells(self, x, setup, i, j) -> int:
+        """Σ over the chunk's valid points of the cells in their band of measure ij (each
+        at most the sensor's): a measure's work, to decide whether threads pay."""
         geo = self.geometry
         g, px = geo.grid, geo.pixels
-        valid, alpha, pref, A, nsub_base = self._irradiance_setup(x, n, subdivisions)
-        E = np.zeros((x.shape[0], self.n_channels))
+        valid, alpha = setup[0], setup[1]
+        on_m = np.abs(1.0 - alpha) < 1e-12
+        cu, cv = (float(c) for c in g.centre(i, j))
+        b = self.basis.support
+        fu = _band_first(px.edges_s(i, j), px.pitch_s, x[:, 0], alpha, on_m, cu, b * g.h_u)
+        fv = _band_first(px.edges_t(i, j), px.pitch_t, x[:, 1], alpha, on_m, cv, b * g.h_v)
+        return int(np.minimum(fu[1] * fv[1], px.n_s * px.n_t)[valid].sum())
+
+    def _irradiance_measure(self, x, n, setup, ij):
+        """(points, E part (points, C)) of measure ``ij`` for a chunk, banded: the rays from
+        φ_ij's support [c − b·h, c + b·h] through x land on M in [(1 − α)(c ∓ b·h) + α·x],
+        so only the cells over that interval (widened by one cell each side, against
+        round-off) have a preimage that meets the support; every other cell's weight is
+        exactly 0 (Φ at a clipped end minus Φ at the same end), so dropping it changes only
+        the order of the additions. Points whose band spans over half the sensor (near S,
+        where each cell's preimage is small), and all points of a sensor of at most
+        :data:`_DENSE_CELLS` cells, take the dense sum of :meth:`_irradiance_measure_dense`;
+        the others are grouped by band size (cells K·L within a factor 4), so that a few
+        wide bands do not widen every point's. Every point appears once in the result."""
+        i, j = ij
+        geo = self.geometry
+        g, px = geo.grid, geo.pixels
+        valid, alpha, pref, A, nsub_base = setup
         b = self.basis.support
         on_m = np.abs(1.0 - alpha) < 1e-12
-        for i in range(g.n_u):
-            for j in range(g.n_v):
-                cu, cv = (float(c) for c in g.centre(i, j))
-                facing, hidden = self._facing(A, n, i, j)
-                act = np.flatnonzero(valid & ~hidden)
-                if not act.size:
-                    continue
-                nsub = nsub_base if np.all(facing[act]) else max(nsub_base, 16)
-                es, et = px.edges_s(i, j), px.edges_t(i, j)
-                fu = _band_first(es, px.pitch_s, x[act, 0], alpha[act], on_m[act], cu, b * g.h_u)
-                fv = _band_first(et, px.pitch_t, x[act, 1], alpha[act], on_m[act], cv, b * g.h_v)
-                wide = (2 * fu[1] * fv[1] > px.n_s * px.n_t) | (px.n_s * px.n_t <= _DENSE_CELLS)
-                if np.any(wide):
-                    pts = act[wide]
-                    E[pts] += pref[pts, None] * self._irradiance_measure_dense(
-                        x[pts], n[pts], A[pts], alpha[pts], facing[pts], i, j, nsub)
-                    if np.all(wide):
-                        continue
-                cm = np.asarray(self.coefficients[i, j], np.float64).reshape(px.n_t * px.n_s, -1)
-                key = np.frexp(fu[1] * fv[1])[1] // 2         # band sizes within 4× of each other
-                for k in np.unique(key[~wide]):
-                    grp = np.flatnonzero((key == k) & ~wide)
-                    K = min(int(fu[1][grp].max()), px.n_s)
-                    L = min(int(fv[1][grp].max()), px.n_t)
-                    step = max(1, _BAND_VALUES // (K * L * max(self.n_channels, nsub)))
-                    for a in range(0, grp.size, step):
-                        sel = grp[a:a + step]
-                        pts = act[sel]
-                        E[pts] += pref[pts, None] * self._irradiance_band(
-                            x[pts], n[pts], A[pts], alpha[pts], on_m[pts], facing[pts], i, j,
-                            (es, fu[0][sel], K), (et, fv[0][sel], L), nsub, cm)
-        return E
+        cu, cv = (float(c) for c in g.centre(i, j))
+        facing, hidden = self._facing(A, n, i, j)
+        act = np.flatnonzero(valid & ~hidden)
+        value = np.zeros((act.size, self.n_channels))
+        if not act.size:
+            return act, value
+        nsub = nsub_base if np.all(facing[act]) else max(nsub_base, 16)
+        es, et = px.edges_s(i, j), px.edges_t(i, j)
+        fu = _band_first(es, px.pitch_s, x[act, 0], alpha[act], on_m[act], cu, b * g.h_u)
+        fv = _band_first(et, px.pitch_t, x[act, 1], alpha[act], on_m[act], cv, b * g.h_v)
+        wide = (2 * fu[1] * fv[1] > px.n_s * px.n_t) | (px.n_s * px.n_t <= _DENSE_CELLS)
+        if np.any(wide):
+            pts = act[wide]
+            value[wide] = pref[pts, None] * self._irradiance_measure_dense(
+                x[pts], n[pts], A[pts], alpha[pts], facing[pts], i, j, nsub)
+            if np.all(wide):
+                return act, value
+        cm = np.asarray(self.coefficients[i, j], np.float64).reshape(px.n_t * px.n_s, -1)
+        key = np.frexp(fu[1] * fv[1])[1] // 2         # band sizes within 4× of each other
+        for k in np.unique(key[~wide]):
+            grp = np.flatnonzero((key == k) & ~wide)
+            K = min(int(fu[1][grp].max()), px.n_s)
+            L = min(int(fv[1][grp].max()), px.n_t)
+            step = max(1, _BAND_VALUES // (K * L * max(self.n_channels, nsub)))
+            for a in range(0, grp.size, step):
+                sel = grp[a:a + step]
+                pts = act[sel]
+                value[sel] = pref[pts, None] * self._irradiance_band(
+                    x[pts], n[pts], A[pts], alpha[pts], on_m[pts], facing[pts], i, j,
+                    (es, fu[0][sel], K), (et, fv[0][sel], L), nsub, cm)
+        return act, value
 
     def _band_weights(self, edges, first, width, x, alpha, on_m, centre, h, nsub):
         """Cell weights (Pu, Qu), each (P, nsub, width), of the band of ``width`` cells from
@@ -655,7 +712,8 @@ class LightFieldModel:
         if K == px.n_s and L == px.n_t and not first_u.any() and not first_v.any():
             return W.reshape(W.shape[0], -1) @ cm
         cells = (lv[:, :, None] * px.n_s + ku[:, None, :]).reshape(W.shape[0], -1)
-        return np.einsum("pq,pqc->pc", W.reshape(W.shape[0], -1), cm[cells])
+        # np.take rather than cm[cells]: the same rows, gathered faster
+        return np.einsum("pq,pqc->pc", W.reshape(W.shape[0], -1), np.take(cm, cells, axis=0))
 
     def _forward_displacements(self, where: str, directions):
         """(batch shape, forward mask (P,), forward unit directions (F, 3), du, dv (F,)) of

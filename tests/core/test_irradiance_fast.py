@@ -99,3 +99,28 @@ def test_banded_irradiance_on_m_and_chunks():
     ref = model._irradiance_dense(x, nrm)
     assert np.all(np.abs(fast - ref) <= 64 * EPS * np.abs(ref).max(axis=1, keepdims=True) + 1e-300)
     assert np.count_nonzero(ref > 0) > 10
+
+
+@pytest.mark.parametrize("kind", ["exact", "shift_invariant"])
+def test_threads_give_the_same_bits(setup, kind, monkeypatch):
+    """The measures summed on 1, 2 or 5 threads (more threads than CPUs and than the
+    model's 6 measures) give E to the bit: each measure's part is added in measure order.
+    3 × 2 measures of 24 × 20 cells, tilted and grazing normals (the horizon split), points
+    near S (the dense branch inside the banded path), chunks of 9 points; the threshold
+    below which a chunk stays on one thread is set to 0 so that the threads run."""
+    from nearfield.errors import ConfigError
+    monkeypatch.setattr(model_module, "_THREADED_CELLS", 0)
+    calls = []
+    real = model_module.ThreadPoolExecutor
+    monkeypatch.setattr(model_module, "ThreadPoolExecutor",
+                        lambda *a, **k: calls.append(a) or real(*a, **k))
+    model = random_model(setup, seed=11, kind=kind, channels=("R", "G", "B"), n_u=3, n_v=2, n_s=24, n_t=20)
+    x, nrm = _points(model, np.random.default_rng(4), 40, near_s=True)
+    one = model.irradiance(x, nrm, threads=1, chunk=9)
+    assert np.count_nonzero(one) > 40
+    assert not calls
+    for threads in (2, 5):
+        assert np.array_equal(model.irradiance(x, nrm, threads=threads, chunk=9), one), threads
+    assert {a[0] for a in calls} == {2, 5}
+    with pytest.raises(ConfigError, match="threads must be ≥ 1, got 0"):
+        model.irradiance(x, nrm, threads=0)
