@@ -62,6 +62,7 @@ from functools import cached_property, partial
 import numpy as np
 
 from .basis import Basis, get_basis
+from .cluster import THREADS_ENV
 from .errors import ConfigError
 from .geometry import FLOAT32_MAX, TwoPlaneGeometry, check_float32_lengths, check_length
 from .normalisation import DualSpec, dual_l1_bound, unit_measurements
@@ -80,8 +81,13 @@ RENDER_MAX = FLOAT32_MAX / RENDER_HEADROOM
 
 
 def default_threads() -> int:
-    """The number of CPUs this process may run on (its affinity mask where the system has
-    one, else ``os.cpu_count()``): the default thread count of the model's sums."""
+    """The default thread count of the model's sums: in a worker of a local cluster its
+    share of the cores (:data:`nearfield.cluster.THREADS_ENV`, so that N workers do not each
+    run as many threads as the machine has cores), else the number of CPUs this process may
+    run on (its affinity mask where the system has one, else ``os.cpu_count()``)."""
+    share = os.environ.get(THREADS_ENV, "")
+    if share.isdigit() and int(share) > 0:
+        return int(share)
     try:
         return max(1, len(os.sched_getaffinity(0)))
     except AttributeError:   # no affinity masks on this system (macOS, Windows)

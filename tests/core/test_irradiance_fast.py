@@ -124,3 +124,16 @@ def test_threads_give_the_same_bits(setup, kind, monkeypatch):
     assert {a[0] for a in calls} == {2, 5}
     with pytest.raises(ConfigError, match="threads must be ≥ 1, got 0"):
         model.irradiance(x, nrm, threads=0)
+
+
+def test_default_threads_take_a_cluster_workers_share(monkeypatch):
+    """In a local cluster's worker (THREADS_ENV set by open_client) the sums take that
+    share of the cores; elsewhere every CPU the process may use."""
+    from nearfield.cluster import THREADS_ENV
+    monkeypatch.delenv(THREADS_ENV, raising=False)
+    every = model_module.default_threads()
+    assert every >= 1
+    monkeypatch.setenv(THREADS_ENV, "3")
+    assert model_module.default_threads() == 3
+    monkeypatch.setenv(THREADS_ENV, "0")
+    assert model_module.default_threads() == every
