@@ -586,8 +586,7 @@ class LightFieldModel:
         part = partial(self._irradiance_measure, x, n, setup)
         threads = min(threads, len(measures))
         if threads <= 1 or self._band_cells(x, setup, g.n_u // 2, g.n_v // 2) < _THREADED_CELLS:
-            parts = map(part, measures)
-            for act, value in parts:
+            for act, value in map(part, measures):
                 E[act] += value
             return E
         with ThreadPoolExecutor(threads, thread_name_prefix="irradiance") as pool:
