@@ -121,6 +121,19 @@ class _Journal:
         return self.done.get(name, {})
 
 
+def screen_markers(cfg: AcquisitionConfig, pixels):
+    """The setup-B screen's registration markers (:func:`nearfield.camera.registration_markers`:
+    texture, extent, corners {id: (4, 3) [m]}): just around the M cells (what processing
+    resamples, so what the camera must see), within the physical screen; large (20 % of the
+    short side) so small cameras see them."""
+    (sx0, sx1), (sy0, sy1) = cfg.screen.extent
+    cs, ct = pixels.edges_s(0, 0), pixels.edges_t(0, 0)
+    mx, my = 0.12 * (cs[-1] - cs[0]), 0.12 * (ct[-1] - ct[0])
+    ext = ((max(sx0, cs[0] - mx), min(sx1, cs[-1] + mx)), (max(sy0, ct[0] - my), min(sy1, ct[-1] + my)))
+    size = 0.2 * min(ext[0][1] - ext[0][0], ext[1][1] - ext[1][0])
+    return registration_markers(ext, cfg.z_m, marker_size=size)
+
+
 class Acquisition:
     """One configured simulation: geometry, duals, source kernel and the per-image steps."""
 
@@ -799,15 +812,7 @@ class _SetupB(_Runner):
         return 0, None
 
     def _markers(self):
-        # markers just around the M cells (what processing resamples, so what the camera must
-        # see), within the physical screen; large (20 % of the short side) so small cameras see them
-        px = self.acq.geometry.pixels
-        (sx0, sx1), (sy0, sy1) = self.cfg.screen.extent
-        cs, ct = px.edges_s(0, 0), px.edges_t(0, 0)
-        mx, my = 0.12 * (cs[-1] - cs[0]), 0.12 * (ct[-1] - ct[0])
-        ext = ((max(sx0, cs[0] - mx), min(sx1, cs[-1] + mx)), (max(sy0, ct[0] - my), min(sy1, ct[-1] + my)))
-        size = 0.2 * min(ext[0][1] - ext[0][0], ext[1][1] - ext[1][0])
-        return registration_markers(ext, self.cfg.z_m, marker_size=size)
+        return screen_markers(self.cfg, self.acq.geometry.pixels)
 
     def manifest(self) -> dict:
         cfg, acq, c = self.cfg, self.acq, self.cfg.camera

@@ -426,3 +426,28 @@ def test_dataset_comparison_allows_last_bit_differences_only(tmp_path):
     doc["geometry"]["d"] *= 1 + 1e-4
     (b / "dataset.json").write_text(json.dumps(doc))
     assert any(d.startswith("dataset.json: geometry.d") for d in cmp.compare(a, b))
+
+
+_B_PRESETS = sorted(p.name for p in (Path(__file__).resolve().parents[2] / "configs").glob("*_B*.toml"))
+
+
+@pytest.mark.parametrize("name", _B_PRESETS)
+def test_setup_b_presets_frame_their_registration_markers(name):
+    """Processing finds the screen from ≥ 3 of its 4 registration markers (a homography), so
+    every shipped setup-B camera must frame at least three of them with a quiet zone: each
+    marker's four corners projected inside the image by ≥ 0.5 % of its width (without it
+    the ArUco detector misses a marker whose border touches the frame: led_cluster_B at a
+    60° field of view and lambertian_disk_B at 85° framed only two, and their processing
+    failed after the whole acquisition)."""
+    from nearfield.acquire.config import load_config
+    from nearfield.acquire.simulate import Acquisition, screen_markers
+    cfg = load_config(Path(__file__).resolve().parents[2] / "configs" / name)
+    cam = cfg.camera.model
+    _, _, corners = screen_markers(cfg, Acquisition(cfg).geometry.pixels)
+    inside = 0
+    for c in corners.values():
+        uv = cam.project(np.asarray(c, np.float64))
+        margin = min(uv[:, 0].min(), uv[:, 1].min(), cam.width - 1 - uv[:, 0].max(),
+                     cam.height - 1 - uv[:, 1].max())
+        inside += bool(margin >= 0.005 * cam.width)
+    assert len(corners) == 4 and inside >= 3, (name, inside)
