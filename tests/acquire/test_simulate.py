@@ -438,7 +438,9 @@ def test_setup_b_presets_frame_their_registration_markers(name):
     marker's four corners projected inside the image by ≥ 0.5 % of its width (without it
     the ArUco detector misses a marker whose border touches the frame: led_cluster_B at a
     60° field of view and lambertian_disk_B at 85° framed only two, and their processing
-    failed after the whole acquisition)."""
+    failed after the whole acquisition), each side at least 9.5 pixels (6 modules of a 4×4
+    marker: guide_B's 120-pixel camera found its markers of 9.8–16.2 px at 85°, and missed
+    those of 8.2 and 8.6 px at 95°)."""
     from nearfield.acquire.config import load_config
     from nearfield.acquire.simulate import Acquisition, screen_markers
     cfg = load_config(Path(__file__).resolve().parents[2] / "configs" / name)
@@ -449,5 +451,6 @@ def test_setup_b_presets_frame_their_registration_markers(name):
         uv = cam.project(np.asarray(c, np.float64))
         margin = min(uv[:, 0].min(), uv[:, 1].min(), cam.width - 1 - uv[:, 0].max(),
                      cam.height - 1 - uv[:, 1].max())
-        inside += bool(margin >= 0.005 * cam.width)
+        side = min(np.linalg.norm(uv[(k + 1) % 4] - uv[k]) for k in range(4))
+        inside += bool(margin >= 0.005 * cam.width and side >= 9.5)
     assert len(corners) == 4 and inside >= 3, (name, inside)
