@@ -188,7 +188,9 @@ class EffectsConfig:
 class SimulationConfig:
     """spp: samples per pixel of each acquisition image; seed: base seed (same seed, same
     files); variant: Mitsuba variant or "auto"; sampler: multijitter | ldsampler |
-    independent; estimator: "auto" (the planner decides), "direct" or "volpath";
+    independent | sobol (an Owen-scrambled Sobol' net per pixel, spp a power of 2: every
+    projection of all the draws stratified; 1.3× less time at 1 % noise on the slide
+    projectors, no gain on the textured disk, docs/simulate.md); estimator: "auto" (the planner decides), "direct" or "volpath";
     truth_noise: relative RMS noise target of the truth irradiance; truth_spp: its first
     sample count (raised ×4 until the target is met, up to truth_max_spp);
     window: how the direct estimator's filter-window strategy draws points on S — "tile"
@@ -631,7 +633,7 @@ def _simulation(r: Reader) -> SimulationConfig:
                          r.integer("max_spp", 16384, minimum=1))
     for key in ("spp", "truth_spp"):
         try:
-            check_sample_count(sampler, getattr(s, key))
+            check_sample_count(sampler, getattr(s, key), key=f"simulation.{key}")
         except ConfigError as e:
             r.fail(key, str(e).split(": ", 1)[-1].replace(f"simulation.{key} ", "", 1))
     if s.noise > 0 and s.max_spp < 2 * s.spp:

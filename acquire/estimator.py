@@ -11,9 +11,10 @@ point source the inner integral is I(ω)·t(y)·cosθ_x/|x − p|².
 We sample x uniformly in the cell and p on the source's emitting geometry (its aperture,
 disk or exit opening) and weight by the filter transmittance — DESIGN §11: sampling the
 filter window instead wastes most rays (they miss the aperture). Samples come from
-Mitsuba's stratified ``multijitter`` (or ``ldsampler``) sampler, one stratified set per
-cell (lanes of a cell are contiguous), so the error falls faster than 1/√spp (measured:
-≈ 2× lower error than independent samples at 64–256 spp on the projector preset).
+Mitsuba's stratified ``multijitter`` (or ``ldsampler``) sampler, or an Owen-scrambled
+Sobol' net (``sobol``, :mod:`.sobol`: every projection of all draws stratified at once), one
+set per cell (lanes of a cell are contiguous), so the error falls faster than 1/√spp
+(measured: ≈ 2× lower error than independent samples at 64–256 spp on the projector preset).
 Free space between the source and the receiver is assumed: the plate is the only
 occluder (transport beyond that is the business of Mitsuba's integrators).
 
@@ -36,7 +37,7 @@ from .transmittance import FilterTransmittance, ProductWindow, WindowDensity, sh
 __all__ = ["CellGrid", "CellQuads", "IrradianceEstimate", "cell_irradiance", "SAMPLERS",
            "WINDOW_SAMPLING", "window_box", "DEFAULT_CHUNK_LANES", "estimate_to_noise", "round_seed"]
 
-SAMPLERS = ("multijitter", "ldsampler", "independent")
+SAMPLERS = ("multijitter", "ldsampler", "independent", "sobol")
 #: How the filter-window strategy draws y on S: "tile" ∝ |t| inside the conservative shadow
 #: of an 8×8 receiver tile, in MIS with emitter sampling (the default); "rect" ∝ the exact
 #: separable |t| inside each receiver point's own footprint on S (:func:`window_box`,
@@ -156,12 +157,14 @@ class IrradianceEstimate:
 
 def check_sample_count(kind: str, spp: int, key: str = "simulation.spp") -> None:
     """ConfigError unless ``spp`` samples per cell suit sampler ``kind``: the ldsampler needs a
-    power of 4; Mitsuba's multijitter stratifies ⌊√n⌋ × ⌈n/⌊√n⌋⌉ and would round other n up,
+    power of 4, the sobol sampler a power of 2 (a whole net per cell); Mitsuba's multijitter stratifies ⌊√n⌋ × ⌈n/⌊√n⌋⌉ and would round other n up,
     breaking the one-wavefront-per-cell layout."""
     if kind not in SAMPLERS:
         raise ConfigError(f"simulation.sampler must be one of {', '.join(SAMPLERS)}, got {kind!r}")
     if isinstance(spp, bool) or int(spp) != spp or spp < 1:
         raise ConfigError(f"{key} must be a positive integer, got {spp!r}")
+    if kind == "sobol" and spp & (spp - 1):
+        raise ConfigError(f"{key} must be a power of 2 for the sobol sampler (16, 32, 64, …), got {spp}")
     if kind == "ldsampler" and (spp & (spp - 1) or (spp.bit_length() - 1) % 2):
         raise ConfigError(f"{key} must be a power of 4 for the ldsampler (16, 64, 256, …), got {spp}")
     if kind == "multijitter" and spp % math.isqrt(spp):
@@ -184,6 +187,9 @@ def valid_sample_count(kind: str, at_least: int) -> int:
 
 def _make_sampler(mi, kind: str, spp: int):
     check_sample_count(kind, spp)
+    if kind == "sobol":
+        from .sobol import SobolSampler
+        return SobolSampler(mi, spp)
     s = mi.load_dict({"type": kind, "sample_count": int(spp)})
     s.set_samples_per_wavefront(int(spp))
     return s

@@ -67,7 +67,7 @@ def test_preset_values():
     assert (c.sensor.n_s, c.sensor.n_t, c.sensor.pitch, c.sensor.pitch_t) == (300, 300, 0.00175, 0.00175)
     assert c.screen is None and c.camera is None
     assert c.effects.enabled() == []
-    assert (c.simulation.spp, c.simulation.seed, c.simulation.sampler) == (64, 1, "multijitter")
+    assert (c.simulation.spp, c.simulation.seed, c.simulation.sampler) == (64, 1, "sobol")
     assert c.evaluation.planes == (0.04, 0.11, 3.0) and c.evaluation.cells == 64
 
 
@@ -280,7 +280,7 @@ def _set(d, key, value):
     ("grid.n_u", 0, r"grid\.n_u: must be ≥ 1"),
     ("simulation.spp", 0, r"simulation\.spp: must be ≥ 1"),
     ("simulation.spp", 2.0, r"simulation\.spp: expected an integer"),
-    ("simulation.sampler", "sobol", r"simulation\.sampler: must be one of"),
+    ("simulation.sampler", "halton", r"simulation\.sampler: must be one of"),
     ("simulation.estimator", "bdpt", r"simulation\.estimator: must be one of auto, direct, volpath"),
     ("effects.occluders", True, r"effects\.occluders: not simulated yet"),
     ("effects.spectral", True, r"effects\.spectral: not simulated yet"),
@@ -305,6 +305,17 @@ def test_ldsampler_needs_power_of_four():
         with pytest.raises(ConfigError, match=rf"simulation\.spp: must be a power of 4 .*got {spp}"):
             parse(_set(copy.deepcopy(d), "simulation.spp", spp))
     for spp in (1, 4, 16, 64, 256):
+        assert parse(_set(copy.deepcopy(d), "simulation.spp", spp)).simulation.spp == spp
+
+
+def test_sobol_sampler_needs_power_of_two():
+    d = _set(base_data(), "simulation.sampler", "sobol")
+    for spp in (48, 3, 100):
+        with pytest.raises(ConfigError, match=rf"simulation\.spp: must be a power of 2 .*got {spp}"):
+            parse(_set(copy.deepcopy(d), "simulation.spp", spp))
+    with pytest.raises(ConfigError, match=r"simulation\.truth_spp: must be a power of 2 .*got 300"):
+        parse(_set(copy.deepcopy(d), "simulation.truth_spp", 300))
+    for spp in (1, 2, 32, 128):
         assert parse(_set(copy.deepcopy(d), "simulation.spp", spp)).simulation.spp == spp
 
 

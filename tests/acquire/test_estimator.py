@@ -372,7 +372,8 @@ def test_relative_noise():
                                       ({"spp": 8, "sampler": "ldsampler"}, "power of 4"),
                                       ({"spp": 32}, r"multiple of ⌊√spp⌋ .*e\.g\. 30 or 35"),
                                       ({"spp": 512}, "multiple of"),
-                                      ({"spp": 16, "sampler": "sobol"}, "sampler must be one of")])
+                                      ({"spp": 16, "sampler": "halton"}, "sampler must be one of"),
+                                      ({"spp": 48, "sampler": "sobol"}, "power of 2")])
 def test_bad_arguments(mi, bell, kw, match):
     k, g, ft = _small_case(mi, bell)
     with pytest.raises(ConfigError, match=match):
