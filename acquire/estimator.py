@@ -91,6 +91,22 @@ class CellGrid:
             return mi.Point3f(s0 + (mi.Float(k) + jx) * ps, t0 + (mi.Float(l) + jy) * pt, z)
         return point
 
+    def region(self, mi):
+        """cell → (x_lo, x_hi, y_lo, y_hi) [m]: the rectangle holding every point the cell
+        draws (the cell itself; its centre alone without jitter)."""
+        point = self.kernel(mi)
+        if not self.jitter:
+            def centre(cell):
+                x = point(cell, None)
+                return x.x, x.x, x.y, x.y
+            return centre
+
+        def rectangle(cell):
+            lo = point(cell, mi.Point2f(0.0, 0.0))
+            hi = point(cell, mi.Point2f(1.0, 1.0))
+            return lo.x, hi.x, lo.y, hi.y
+        return rectangle
+
 
 @dataclass(frozen=True)
 class CellQuads:
@@ -134,6 +150,25 @@ class CellQuads:
             y = w[0] * g[1] + w[1] * g[3] + w[2] * g[5] + w[3] * g[7]
             return mi.Point3f(x, y, z)
         return point
+
+    def region(self, mi):
+        """cell → (x_lo, x_hi, y_lo, y_hi) [m]: the corners' bounding box, which holds the
+        bilinear quad and so every point the cell draws."""
+        import drjit as dr
+        cache = self.__dict__.setdefault("_kernels", {})
+        key = ("region", mi.variant())
+        if key not in cache:
+            c = np.asarray(self.corners, np.float32)
+            cache[key] = [mi.Float(np.ascontiguousarray(c[:, m, a])) for a in range(2) for m in range(4)]
+        arr = cache[key]
+
+        def bounds(cell):
+            xs = [dr.gather(mi.Float, a, cell) for a in arr[:4]]
+            ys = [dr.gather(mi.Float, a, cell) for a in arr[4:]]
+            lo = lambda v: dr.minimum(dr.minimum(v[0], v[1]), dr.minimum(v[2], v[3]))  # noqa: E731
+            hi = lambda v: dr.maximum(dr.maximum(v[0], v[1]), dr.maximum(v[2], v[3]))  # noqa: E731
+            return lo(xs), hi(xs), lo(ys), hi(ys)
+        return bounds
 
 
 @dataclass(frozen=True)
@@ -195,10 +230,18 @@ def _make_sampler(mi, kind: str, spp: int):
     return s
 
 
-def window_box(mi, source_kernel, z_receiver: float, z_s: float, pad: float = 1e-6):
+def window_box(mi, source_kernel, z_receiver: float, z_s: float, pad: float = 1e-6, region: bool = False):
     """box_of(x) → (u_lo, u_hi, v_lo, v_hi, disk) [m] on S outside which no light of the
     source reaches receiver point x (plane z_receiver) through S; disk = (c_u, c_v, R), the
-    exact footprint when the source is one flat disk (else None).
+    exact footprint when the source is one flat disk (else None). With ``region``:
+    box_of(x_lo, x_hi, y_lo, y_hi) → (box, cut), the box for every receiver point of that
+    rectangle (a receiver cell's bounding box): each extent below is affine in x, so its
+    bound over the rectangle sits at a corner, and the disks' union lies in the disk about
+    the rectangle's centre whose radius grows by s·(half diagonal). ``cut`` (a mask, or
+    False) marks rectangles where the slide's pre-image cuts the box for some of their
+    points: that edge moves by |s − gκ|·pitch across a pixel (2.5 mm on the projector
+    preset, against 0.04 mm for the disk), so there the rectangle's box is loose. A point
+    is the rectangle x_lo = x_hi, y_lo = y_hi (the same numbers to the bit).
 
     Each emitting patch (disk of centre c, normal n, radius r) lies in the ball of radius r
     around c, with p_z within c_z ± r·sin(tilt); its crossings y = (1 − s)p + s·x,
@@ -233,31 +276,41 @@ def window_box(mi, source_kernel, z_receiver: float, z_s: float, pad: float = 1e
                                    abs(g) * (0.5 * src.image_height))))
     pad = op(pad)
 
-    def box_of(x):
+    def box_of_region(x0, x1, y0, y1):
         lo_u = lo_v = hi_u = hi_v = None
-        for s, cx, cy, r in ends:
-            a_u, b_u = cx + s * x.x - r, cx + s * x.x + r
-            a_v, b_v = cy + s * x.y - r, cy + s * x.y + r
+        for s, cx, cy, r in ends:        # s ≥ 0: the low end at x0, the high end at x1
+            a_u, b_u = cx + s * x0 - r, cx + s * x1 + r
+            a_v, b_v = cy + s * y0 - r, cy + s * y1 + r
             lo_u = a_u if lo_u is None else dr.minimum(lo_u, a_u)
             hi_u = b_u if hi_u is None else dr.maximum(hi_u, b_u)
             lo_v = a_v if lo_v is None else dr.minimum(lo_v, a_v)
             hi_v = b_v if hi_v is None else dr.maximum(hi_v, b_v)
-        if slide is not None:
+        cut = False
+        if slide is not None:            # a = s − gκ may have either sign
             a, gw, gh = slide
-            lo_u, hi_u = dr.maximum(lo_u, a * x.x - gw), dr.minimum(hi_u, a * x.x + gw)
-            lo_v, hi_v = dr.maximum(lo_v, a * x.y - gh), dr.minimum(hi_v, a * x.y + gh)
+            au0, au1, av0, av1 = a * x0, a * x1, a * y0, a * y1
+            # the slide's pre-image cuts the patches' box for some point of the region
+            cut = ((dr.maximum(au0, au1) - gw > lo_u) | (dr.minimum(au0, au1) + gw < hi_u)
+                   | (dr.maximum(av0, av1) - gh > lo_v) | (dr.minimum(av0, av1) + gh < hi_v))
+            lo_u = dr.maximum(lo_u, dr.minimum(au0, au1) - gw)
+            hi_u = dr.minimum(hi_u, dr.maximum(au0, au1) + gw)
+            lo_v = dr.maximum(lo_v, dr.minimum(av0, av1) - gh)
+            hi_v = dr.minimum(hi_v, dr.maximum(av0, av1) + gh)
         disk = None
         if disk_r is not None:
             s, cx, cy, _r = ends[0]
-            disk = (cx + s * x.x, cy + s * x.y, disk_r)
-        return lo_u - pad, hi_u + pad, lo_v - pad, hi_v + pad, disk
-    return box_of
+            rim = s * (0.5 * dr.sqrt(dr.square(x1 - x0) + dr.square(y1 - y0)))
+            disk = (cx + s * (0.5 * (x0 + x1)), cy + s * (0.5 * (y0 + y1)), disk_r + rim)
+        return (lo_u - pad, hi_u + pad, lo_v - pad, hi_v + pad, disk), cut
+    if region:
+        return box_of_region
+    return lambda x: box_of_region(x.x, x.x, x.y, x.y)[0]
 
 
 def cell_irradiance(mi, source_kernel, receiver, transmittance: FilterTransmittance, z_s: float, *,
                     spp: int, seed: int, delta: bool = False, response_exponent: float = 0.0,
                     sampler: str = "multijitter", mis: bool = True, window: str = "tile",
-                    chunk_lanes: int = DEFAULT_CHUNK_LANES) -> IrradianceEstimate:
+                    chunk_lanes: int = DEFAULT_CHUNK_LANES, loop: bool = True) -> IrradianceEstimate:
     """Cell-averaged irradiance on ``receiver`` (see module docstring).
 
     response_exponent: sensor angular response cos^a θ_x (0 = ideal cosine receiver).
@@ -276,6 +329,12 @@ def cell_irradiance(mi, source_kernel, receiver, transmittance: FilterTransmitta
     outside the footprint). Its support covers the integrand's, so emitter sampling is
     dropped (one strategy, plus the slide guide where useful). Printed rasters are not
     separable: they keep the tile density. Same expectation, less noise per second.
+    loop: with the sobol sampler, one lane per cell looping over its points
+    (:func:`_cell_loop`); with the rect window the footprint state is then computed once per
+    cell, for the cell's whole rectangle (:func:`window_box` with ``region``), instead of
+    once per point: the same points as ``loop=False`` (one lane per point), a slightly
+    wider density (a rim of s·pitch), the same expectation, 2–3× less time per sample on
+    the slide projector (``bench/bench_estimator.py``).
     """
     import drjit as dr
     if isinstance(spp, bool) or int(spp) != spp or int(spp) < 1:
@@ -309,10 +368,45 @@ def cell_irradiance(mi, source_kernel, receiver, transmittance: FilterTransmitta
         return dr.power(dr.maximum(cos_x, 1e-30), resp) if resp is not None else 1.0
 
     smp = _make_sampler(mi, sampler, spp)
+    if sampler == "sobol" and getattr(source_kernel, "tracer", None) is not None:
+        raise ConfigError("simulation.sampler = 'sobol' cannot drive a path-traced source (its Mitsuba "
+                          "integrator needs a Mitsuba sampler): use multijitter")
     n = receiver.count
     per = max(1, chunk_lanes // spp)
     mean = np.empty((n, 3))
     sq = np.empty((n, 3))
+    if sampler == "sobol" and loop:
+        region_of = receiver.region(mi)
+        box_region = window_box(mi, source_kernel, receiver.z, z_s, region=True) if product is not None else None
+        box_point = window_box(mi, source_kernel, receiver.z, z_s) if product is not None else None
+
+        def sample_fn(dens_cell, x):
+            if delta:
+                return _sample_delta(mi, dr, source_kernel, x, t_of, zs, response)
+            return _sample_area(mi, dr, source_kernel, smp, x, t_of, zs, response, dens_cell, guide, use_emitter)
+
+        def run(c, start, local, per_cell):
+            """Sums of the cells start + local (indices within chunk c, its scrambles)."""
+            smp.seed_cells(chunk_seed(seed, c), local)
+            cell = local + dr.opaque(mi.UInt32, start)
+            dens_cell = dens
+            if per_cell:               # one footprint per cell, shared by its points
+                box = box_region(*region_of(cell))[0]
+                dens_cell = product.kernel_for_box(mi, box, None if box[4] is None else (lambda x: box_point(x)[4]))
+            return _cell_loop(mi, dr, smp, spp, cell, point_of, lambda x: sample_fn(dens_cell, x))
+        for c, start in enumerate(range(0, n, per)):
+            m = min(per, n - start)
+            groups = [(np.arange(m, dtype=np.uint32), False)]
+            block = np.zeros((m, 6))
+            if product is not None:
+                groups = _footprint_groups(box_region(*region_of(dr.arange(mi.UInt32, m) + dr.opaque(mi.UInt32, start))), m)
+            for local, per_cell in groups:
+                if len(local):
+                    block[local] = run(c, start, mi.UInt32(local), per_cell)
+            mean[start:start + m] = block[:, :3] / spp
+            sq[start:start + m] = block[:, 3:] / spp
+        var = np.maximum(sq - mean ** 2, 0.0)
+        return IrradianceEstimate(mean, np.sqrt(var / spp), n * spp, spp)
     for c, start in enumerate(range(0, n, per)):
         m = min(per, n - start)
         smp.seed(chunk_seed(seed, c), m * spp)
@@ -333,6 +427,38 @@ def cell_irradiance(mi, source_kernel, receiver, transmittance: FilterTransmitta
         sq[start:start + m] = block[:, 3:] / spp
     var = np.maximum(sq - mean ** 2, 0.0)
     return IrradianceEstimate(mean, np.sqrt(var / spp), n * spp, spp)
+
+
+def _footprint_groups(region_box, m: int):
+    """[(cells, per_cell)] of a chunk's m cells from their (box, cut) (:func:`window_box`
+    with ``region``): cells whose box is empty receive no light at any point (left out:
+    their sums are 0, as every sample of theirs would be); cells the slide's edge crosses
+    draw with each point's own box; the others share their cell's box."""
+    (u0, u1, v0, v1, _disk), cut = region_box
+    dark = (np.asarray(u1) <= np.asarray(u0)) | (np.asarray(v1) <= np.asarray(v0))
+    dark = np.broadcast_to(dark, (m,))
+    cut = np.broadcast_to(np.asarray(cut, bool), (m,))
+    return [(np.flatnonzero(~dark & ~cut).astype(np.uint32), True),
+            (np.flatnonzero(~dark & cut).astype(np.uint32), False)]
+
+
+def _cell_loop(mi, dr, smp, spp: int, cell, point_of, sample_at):
+    """(m, 6) float64 sums of f and f² (RGB) over each cell's ``spp`` points: one lane per
+    cell, a Dr.Jit loop over its points (``smp`` seeded with :meth:`seed_cells`), so
+    whatever the lane computes before the loop (the cell's footprint state) serves all its
+    points, and each lane sums in a fixed order (same seed, same bits)."""
+    m = dr.width(cell)
+    zero = dr.zeros(mi.Float64, m)
+
+    def body(i, *acc):
+        smp.start_point(i)
+        f = sample_at(point_of(cell, smp.next_2d()))
+        fk = [mi.Float64(f[k]) for k in range(3)]
+        return (i + 1, *[acc[k] + fk[k] for k in range(3)], *[acc[3 + k] + fk[k] * fk[k] for k in range(3)])
+    out = dr.while_loop(state=(dr.zeros(mi.UInt32, m), *[zero] * 6),
+                        cond=lambda i, *acc: i < spp, body=body)
+    dr.eval(*out[1:])
+    return np.stack([np.asarray(a, np.float64) for a in out[1:]], axis=-1)
 
 
 def round_seed(seed: int, r: int) -> int:

@@ -132,20 +132,41 @@ class SobolSampler:
         """Start a round: ``wavefront_size`` lanes (a multiple of spp), seeded by ``seed``
         (any non-negative integer: both 32-bit halves enter the hash)."""
         import drjit as dr
-        mi = self.mi
+        lane = dr.arange(self.mi.UInt32, int(wavefront_size))
+        self._index = lane % self.spp
+        self._cell_seed = self._seeds(seed, lane // self.spp)
+        self._dim = 0
+
+    def seed_cells(self, seed: int, cells) -> None:
+        """Start a round with one lane per cell: ``cells``, a UInt32 array of cell indices
+        (or a count n: cells 0 … n − 1), each with the scrambles :meth:`seed` gives that
+        cell. The caller loops over the cell's points and calls :meth:`start_point` before
+        each point's draws."""
+        import drjit as dr
+        if isinstance(cells, (int, np.integer)):
+            cells = dr.arange(self.mi.UInt32, int(cells))
+        self._cell_seed = self._seeds(seed, cells)
+        self._index = None
+        self._dim = 0
+
+    def start_point(self, index) -> None:
+        """Draw the next values from point ``index`` (a UInt32 per lane, < spp; a loop
+        variable inside a Dr.Jit loop), from its first dimension on."""
+        self._index = index
+        self._dim = 0
+
+    def _seeds(self, seed: int, cell):
+        import drjit as dr
         seed = int(seed)
         s32 = _hash_int(_hash_int(seed & 0xFFFFFFFF) ^ ((seed >> 32) & 0xFFFFFFFF))
-        lane = dr.arange(mi.UInt32, int(wavefront_size))
-        self._index = lane % self.spp
         # opaque: a literal would give every round and chunk its own kernel to compile
-        self._cell_seed = _hash((lane // self.spp) ^ dr.opaque(mi.UInt32, s32))
-        self._dim = 0
+        return _hash(cell ^ dr.opaque(self.mi.UInt32, s32))
 
     def _next(self):
         import drjit as dr
         mi = self.mi
         if self._index is None:
-            raise RuntimeError("SobolSampler.seed() must be called before drawing samples")
+            raise RuntimeError("SobolSampler.seed() (or seed_cells() and start_point()) must come before drawing samples")
         d, self._dim = self._dim, self._dim + 1
         base = d % TABLE_DIMENSIONS
         scramble = _hash(self._cell_seed ^ mi.UInt32(_hash_int(d * _GOLDEN + 1)))

@@ -424,6 +424,44 @@ class ProductWindow:
     def kernel(self, mi, box_of):
         """(sample(x, ξ) → (u, v, pdf), pdf(x, u, v)) for Dr.Jit arrays; x: receiver point,
         ``box_of(x)`` → (u_lo, u_hi, v_lo, v_hi, disk) [m], disk = (c_u, c_v, R) or None.
+        The per-point state (the box's CDF values, the slice weights: most of a sample's
+        cost) is computed once per x and shared by the sample and the pdf at that x."""
+        prepare, sample_in, density_in = self._kernel_parts(mi)
+        cache = {}
+
+        def state_of(x):
+            if cache.get("x") is not x:
+                cache.update(x=x, state=prepare(box_of(x)))
+            return cache["state"]
+
+        def sample(x, xi):
+            return sample_in(state_of(x), xi)
+
+        def pdf(x, u, v):
+            return density_in(state_of(x), u, v)
+        return sample, pdf
+
+    def kernel_for_box(self, mi, box, disk_of=None):
+        """The same pair for one box per lane, fixed for every sample of the lane: ``box`` =
+        (u_lo, u_hi, v_lo, v_hi, disk) must contain the footprint of every receiver point
+        the lane draws (a receiver cell's, :func:`~.estimator.window_box` over a region).
+        The state (the box's CDF values, the slices' weights) is computed once here; a
+        density over a superset of the support stays an unbiased strategy. ``disk_of(x)``
+        → the point's own disk (c_u, c_v, R), inside the box's: v is then drawn on that
+        disk's chord, as for a point, and only the slices' weights are the cell's. Without
+        it the cell's disk serves every point, and where the light crosses S in a thin
+        crescent at the disk's edge (a filter beside the footprint) its rim of s·pitch
+        wasted samples: 1.3× the variance on the projector's corner images."""
+        prepare, sample_in, density_in = self._kernel_parts(mi)
+        state = prepare(box)
+        if disk_of is None:
+            return (lambda x, xi: sample_in(state, xi)), (lambda x, u, v: density_in(state, u, v))
+        return ((lambda x, xi: sample_in(state, xi, disk_of(x))),
+                (lambda x, u, v: density_in(state, u, v, disk_of(x))))
+
+    def _kernel_parts(self, mi):
+        """(prepare(box) → state, sample(state, ξ) → (u, v, pdf), density(state, u, v)):
+        the sampler for a box (u_lo, u_hi, v_lo, v_hi, disk) [m], disk = (c_u, c_v, R) or None.
 
         With a disk (the footprint of one flat aperture) v is drawn inside the disk's chord
         at the drawn u (∩ [v_lo, v_hi]): no sample lands in the box's corners outside the
@@ -448,7 +486,6 @@ class ProductWindow:
         parts = self.parts
         n_u, n_v = self.n
         steps = [int(np.ceil(np.log2(max(n, 2)))) + 1 for n in self.n]
-        cache = {}
         K, DELTA = 8, 0.05
 
         def frac(x, axis):
@@ -471,14 +508,12 @@ class ProductWindow:
             half = dr.sqrt(dr.maximum(R * R - d * d, 0.0))
             return dr.maximum(frac(cv - half, 1), f[2]), dr.minimum(frac(cv + half, 1), f[3])
 
-        def prepare(x):
-            """Per receiver point (shared by the sample and the pdf at the same x): the box,
-            the disk, per u table its CDF at the K + 1 knots of [u_lo, u_hi], per v table the
-            weights ĝ_k = ΔF_v(chord(u_k)) + δ·ΔF_v(box) of the K u-slices (u_k the slice
-            midpoint), and the term masses M_c = Σ_k ΔF_u,c,k·ĝ_c,k."""
-            if cache.get("x") is x:
-                return cache["state"]
-            u0, u1, v0, v1, disk = box_of(x)
+        def prepare(box):
+            """Per box (shared by the samples and the pdfs that use it): the box, the disk,
+            per u table its CDF at the K + 1 knots of [u_lo, u_hi], per v table the weights
+            ĝ_k = ΔF_v(chord(u_k)) + δ·ΔF_v(box) of the K u-slices (u_k the slice midpoint),
+            and the term masses M_c = Σ_k ΔF_u,c,k·ĝ_c,k."""
+            u0, u1, v0, v1, disk = box
             f = (frac(u0, 0), frac(u1, 0), frac(v0, 1), frac(v1, 1))
             knots = [f[0] + (f[1] - f[0]) * (kk / K) for kk in range(K + 1)]
             fu = {k: [F(k, q, 0) for q in knots] for k in (0, 1)}
@@ -494,9 +529,7 @@ class ProductWindow:
             slices = [[(fu[pu][kk + 1] - fu[pu][kk]) * gh[pv][kk] for kk in range(K)] for pu, pv in parts]
             ms = [sum(sl[1:], sl[0]) for sl in slices]
             total = sum(ms[1:], ms[0])
-            state = (f, disk, knots, fu, gh, slices, ms, total)
-            cache.update(x=x, state=state)
-            return state
+            return (f, disk, knots, fu, gh, slices, ms, total)
 
         def invert(k, lo, hi, flo, fhi, xi, axis):
             target = lo + F64(xi) * (hi - lo)
@@ -520,9 +553,9 @@ class ProductWindow:
                 out = dr.select(sel == kk, values[kk], out)
             return out
 
-        def density(u, fu, fv, state):
+        def density(u, fu, fv, state, own=None):
             f, disk, knots, fuk, gh, slices, ms, total = state
-            c0, c1 = chord(u, f, disk)
+            c0, c1 = chord(u, f, disk if own is None else own)
             iu = mi.UInt32(dr.clip(dr.floor(fu), 0, n_u - 1))
             iv = mi.UInt32(dr.clip(dr.floor(fv), 0, n_v - 1))
             ks = slice_of(fu, f)
@@ -546,8 +579,8 @@ class ProductWindow:
                 acc = acc + wc
             return sel, lo_acc, w_sel
 
-        def sample(x, xi):
-            state = prepare(x)
+        def sample(state, xi, own=None):
+            """own: the point's disk (c_u, c_v, R) for the v chord, inside the state's."""
             f, disk, knots, fuk, gh, slices, ms, total = state
             # a sign term, then a u-slice, with ξ.x (rescaled in float64), then u and v
             xr = F64(xi.x) * total
@@ -564,17 +597,17 @@ class ProductWindow:
             uhi = dr.select(pu_sel == 0, pick(fuk[0][1:], k_sel), pick(fuk[1][1:], k_sel))
             fu = invert(pu_sel, ulo, uhi, f_lo, f_hi, xu, 0)
             u = org[0] + fu * cel[0]
-            c0, c1 = chord(u, f, disk)
+            c0, c1 = chord(u, f, disk if own is None else own)
             k_v = 2 + pv_sel
             vlo, vhi = F(k_v, c0, 1), F(k_v, dr.maximum(c1, c0), 1)
             fv = invert(k_v, vlo, vhi, c0, dr.maximum(c1, c0), xi.y, 1)
             v = org[1] + fv * cel[1]
-            return u, v, density(u, fu, fv, state)
+            return u, v, density(u, fu, fv, state, own)
 
-        def pdf(x, u, v):
-            return density(u, (u - org[0]) * icel[0], (v - org[1]) * icel[1], prepare(x))
+        def pdf(state, u, v, own=None):
+            return density(u, (u - org[0]) * icel[0], (v - org[1]) * icel[1], state, own)
 
-        return sample, pdf
+        return prepare, sample, pdf
 
 
 def shadow_mask(patches, z_receiver: float, z_s: float, samples: int = 9):

@@ -1,6 +1,8 @@
 """bench/estimator: equal-noise speed-up of simulation.window = "rect" over the default
-"tile" window strategy of the direct estimator, and of the sobol sampler over multijitter
-(both with the rect window), on a reduced slide-projector run.
+"tile" window strategy of the direct estimator, of the sobol sampler over multijitter (both
+with the rect window, one lane per point), and of the sobol sampler's cell loop over one lane
+per point (its footprint shared by a pixel's points, dark pixels left out), on a reduced
+slide-projector run.
 
 Reduced run: configs/slide_projector_A.toml (9×7 split, 300×300 sensor at 0.9 m), but only
 the four probe images bench_simulate.py uses — centre ±, (1, 1)+ and (n_u−2, n_v−2)− — at
@@ -10,7 +12,8 @@ variance of one estimate, so rms((a − b)/√2 / ((a + b)/2)). The RMS over the
 fitted as a·spp^(−b) per strategy, the spp each needs for 1 % follows, times the measured
 seconds per image per spp (second run of each pair, compiled kernels) give the predicted
 time of the whole 126-image acquisition; the ratios printed are time_tile / time_rect and
-time_rect / time_rect_sobol at equal noise. All run in the same process, interleaved per
+time_rect / time_rect_sobol_points and time_rect_sobol_points / time_rect_sobol at
+equal noise. All run in the same process, interleaved per
 image (the machine is shared: ratios, not absolute times, are the result). Nothing is
 asserted.
 
@@ -30,8 +33,11 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from figures import write_figures  # noqa: E402
 
-#: (key, window, sampler) of each strategy compared
-STRATEGIES = (("tile", "tile", "multijitter"), ("rect", "rect", "multijitter"), ("rect_sobol", "rect", "sobol"))
+#: (key, window, sampler, loop) of each strategy compared; loop: the sobol sampler's cell loop
+#: (one lane per pixel, the footprint shared by its points, dark pixels left out) or one lane
+#: per point (the footprint per point)
+STRATEGIES = (("tile", "tile", "multijitter", False), ("rect", "rect", "multijitter", False),
+              ("rect_sobol_points", "rect", "sobol", False), ("rect_sobol", "rect", "sobol", True))
 
 
 def two_seed_noise(a: np.ndarray, b: np.ndarray, floor: float = 0.05) -> float:
@@ -53,42 +59,42 @@ def measure(spps=(16, 64, 256), target=0.01) -> dict:
     g = cfg.grid
     probes = [((g.n_u - 1) // 2, (g.n_v - 1) // 2, "positive"), ((g.n_u - 1) // 2, (g.n_v - 1) // 2, "negative"),
               (1, 1, "positive"), (g.n_u - 2, g.n_v - 2, "negative")]
-    noise = {key: {s: [] for s in spps} for key, _, _ in STRATEGIES}
-    secs = {key: 0.0 for key, _, _ in STRATEGIES}
+    noise = {key: {s: [] for s in spps} for key, *_ in STRATEGIES}
+    secs = {key: 0.0 for key, *_ in STRATEGIES}
     for (i, j, sign) in probes:
         rec, t = acq.sensor_receiver(i, j), acq.transmittance(i, j, sign)
 
-        def run(window, sampler, spp, seed):
+        def run(window, sampler, loop, spp, seed):
             t0 = time.perf_counter()
             est = cell_irradiance(acq.mi, acq.kernel, rec, t, cfg.setup.z_s, spp=spp, seed=seed,
-                                  sampler=sampler, window=window)
+                                  sampler=sampler, window=window, loop=loop)
             return est.mean, time.perf_counter() - t0
-        for _, window, sampler in STRATEGIES:
-            run(window, sampler, 16, 7)            # compile outside the timings
         for spp in spps:
-            for key, window, sampler in STRATEGIES:
-                a, _ = run(window, sampler, spp, 1000 + spp)
-                b, dt = run(window, sampler, spp, 2000 + spp)
+            for key, window, sampler, loop in STRATEGIES:
+                a, _ = run(window, sampler, loop, spp, 1000 + spp)     # compiles this spp's kernel
+                b, dt = run(window, sampler, loop, spp, 2000 + spp)
                 noise[key][spp].append(two_seed_noise(a, b))
                 secs[key] += dt / spp
     out = {"config": "configs/slide_projector_A.toml", "probes": [list(p) for p in probes],
            "images_full_run": g.n_u * g.n_v * 2, "pixels": cfg.sensor.n_s * cfg.sensor.n_t,
            "cpu_count": os.cpu_count(), "spp": list(spps), "target_noise": target}
-    for w, window, sampler in STRATEGIES:
+    for w, window, sampler, loop in STRATEGIES:
         per_image = {s: noise[w][s] for s in spps}
         rms = [float(np.sqrt(np.mean(np.square(noise[w][s])))) for s in spps]
         b, loga = np.polyfit(np.log(spps), np.log(rms), 1)
         a, b = float(np.exp(loga)), float(-b)
         spp_1 = (a / target) ** (1 / b)
         per_spp = secs[w] / len(probes) / len(spps)
-        out[w] = {"window": window, "sampler": sampler, "rel_rms_noise": rms, "per_probe_noise": {str(s): v for s, v in per_image.items()},
+        out[w] = {"window": window, "sampler": sampler, "cell_loop": loop, "rel_rms_noise": rms, "per_probe_noise": {str(s): v for s, v in per_image.items()},
                   "fit": {"a": a, "b": b}, "spp_for_target": spp_1,
                   "seconds_per_image_per_spp": per_spp,
                   "predicted_seconds_full_acquisition": per_spp * spp_1 * out["images_full_run"]}
     out["equal_noise_speedup_rect_over_tile"] = (out["tile"]["predicted_seconds_full_acquisition"] /
                                                  out["rect"]["predicted_seconds_full_acquisition"])
     out["equal_noise_speedup_sobol_over_multijitter"] = (
-        out["rect"]["predicted_seconds_full_acquisition"] / out["rect_sobol"]["predicted_seconds_full_acquisition"])
+        out["rect"]["predicted_seconds_full_acquisition"] / out["rect_sobol_points"]["predicted_seconds_full_acquisition"])
+    out["equal_noise_speedup_cell_loop_over_points"] = (
+        out["rect_sobol_points"]["predicted_seconds_full_acquisition"] / out["rect_sobol"]["predicted_seconds_full_acquisition"])
     return out
 
 
@@ -100,13 +106,14 @@ def main(argv=None) -> int:
     res = measure(tuple(int(s) for s in args.spp.split(",")))
     print(f"slide projector A, {len(res['probes'])} probe images × {res['pixels']} px "
           f"(prediction for all {res['images_full_run']} images at 1 % per-pixel relative RMS noise)")
-    for w, window, sampler in STRATEGIES:
+    for w, window, sampler, loop in STRATEGIES:
         d = res[w]
-        print(f"    window={window:4s} {sampler:11s} noise {', '.join(f'{e:.4f}' for e in d['rel_rms_noise'])} at spp {res['spp']}; "
+        print(f"    window={window:4s} {sampler:11s} {'cell loop' if loop else 'per point':9s} noise {', '.join(f'{e:.4f}' for e in d['rel_rms_noise'])} at spp {res['spp']}; "
               f"fit {d['fit']['a']:.3g}·spp^-{d['fit']['b']:.2f}; 1 % needs ≈ {d['spp_for_target']:.0f} spp, "
               f"{d['seconds_per_image_per_spp'] * 1e3:.2f} ms/image/spp → {d['predicted_seconds_full_acquisition']:.0f} s")
     print(f"    equal-noise speed-up rect / tile: {res['equal_noise_speedup_rect_over_tile']:.1f}×; "
-          f"sobol / multijitter (rect): {res['equal_noise_speedup_sobol_over_multijitter']:.2f}×")
+          f"sobol / multijitter (rect, per point): {res['equal_noise_speedup_sobol_over_multijitter']:.2f}×; "
+          f"cell loop / per point (rect, sobol): {res['equal_noise_speedup_cell_loop_over_points']:.2f}×")
     write_figures(args.output, res)
     return 0
 

@@ -1,0 +1,157 @@
+"""The direct estimator's cell loop (sobol sampler: one lane per receiver cell, looping over its
+points) and the footprint it shares between a cell's points (rect window): the cell's box
+holds every point's box, the loop draws the same points as the one-lane-per-point layout,
+and with the shared footprint the estimate keeps its expectation and its noise."""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+import nearfield  # noqa: F401  (configures libLLVM before Dr.Jit loads)
+from nearfield.acquire.estimator import CellGrid, CellQuads, cell_irradiance, window_box
+from nearfield.acquire.sobol import SobolSampler
+
+Z_S = 0.02
+
+
+@pytest.fixture(scope="module")
+def projector(mi):
+    """The slide projector preset's source and the positive part of a filter beside the
+    aperture's footprint on S (its light crosses S in a crescent at the footprint's edge)."""
+    from nearfield.acquire.sources import SlideProjector
+    from nearfield.acquire.transmittance import FilterTransmittance
+    from nearfield.dual import make_dual
+    from nearfield.filters import split_filter
+    sf = split_filter(make_dual("bell", "shift_invariant"))
+    return SlideProjector().kernel(mi), sf, FilterTransmittance
+
+
+def _points(mi, grid, cells, n, seed=3):
+    rng = np.random.default_rng(seed)
+    cell = np.repeat(cells, n).astype(np.uint32)
+    xi = mi.Point2f(mi.Float(rng.random(len(cell))), mi.Float(rng.random(len(cell))))
+    return cell, grid.kernel(mi)(mi.UInt32(cell), xi)
+
+
+@pytest.mark.parametrize("source", ["projector", "disk"])
+def test_cell_box_holds_every_point_box(mi, projector, source):
+    """For each of 300 random cells (the projector's beam, penumbra and dark) and 8 random points in each: the cell's
+    box contains the point's box, the cell's disk the point's disk; where the slide's edge
+    does not cross the cell (cut false) the cell's box is within s·pitch of the point's; a
+    point is the degenerate rectangle, to the bit."""
+    from nearfield.acquire.sources import LambertianDisk
+    kernel = projector[0] if source == "projector" else LambertianDisk(radius=0.02).kernel(mi)
+    grid = CellGrid((-0.3, -0.3), (0.002, 0.002), (300, 300), 0.9)
+    cells = np.random.default_rng(2).choice(grid.count, 300, replace=False)
+    cell, x = _points(mi, grid, cells, 8)
+    point = window_box(mi, kernel, grid.z, Z_S)
+    region = window_box(mi, kernel, grid.z, Z_S, region=True)
+    (ru0, ru1, rv0, rv1, rdisk), cut = region(*grid.region(mi)(mi.UInt32(cell)))
+    pu0, pu1, pv0, pv1, pdisk = point(x)
+    a = lambda v: np.asarray(v, np.float64)  # noqa: E731
+    tol = 1e-7                                # float32 round-off of the affine bounds [m]
+    lit = (a(pu1) > a(pu0)) & (a(pv1) > a(pv0))
+    assert lit.sum() > 200 and ((~lit).sum() > 200 or source == "disk")
+    for lo_r, hi_r, lo_p, hi_p in ((ru0, ru1, pu0, pu1), (rv0, rv1, pv0, pv1)):
+        assert np.all(a(lo_r)[lit] <= a(lo_p)[lit] + tol) and np.all(a(hi_r)[lit] >= a(hi_p)[lit] - tol)
+    d = np.hypot(a(rdisk[0]) - a(pdisk[0]), a(rdisk[1]) - a(pdisk[1]))
+    assert np.all(d + a(pdisk[2]) <= a(rdisk[2]) + tol)
+    s = Z_S / grid.z
+    tight = ~np.broadcast_to(np.asarray(cut, bool), lit.shape) & lit
+    if source == "disk":
+        assert cut is False
+    assert tight.sum() > 100
+    for r, p in ((ru0, pu0), (ru1, pu1), (rv0, pv0), (rv1, pv1)):
+        assert np.all(np.abs(a(r) - a(p))[tight] <= s * 0.002 + tol)
+    same = region(x.x, x.x, x.y, x.y)[0]
+    for r, p in zip(same[:4] + same[4], (pu0, pu1, pv0, pv1) + pdisk):
+        np.testing.assert_array_equal(a(r), a(p))
+
+
+def test_quad_cell_box_holds_its_points(mi):
+    """A camera pixel's quad on the screen: every point it draws lies in its region."""
+    rng = np.random.default_rng(4)
+    base = rng.uniform(-0.2, 0.2, (50, 1, 2))
+    corners = base + np.array([[0, 0], [1, 0.1], [1.1, 1], [-0.1, 0.9]]) * 0.01 * rng.uniform(0.5, 1.5, (50, 1, 1))
+    quads = CellQuads(corners, 0.5)
+    cell = np.repeat(np.arange(50), 20).astype(np.uint32)
+    xi = mi.Point2f(mi.Float(rng.random(len(cell))), mi.Float(rng.random(len(cell))))
+    x = quads.kernel(mi)(mi.UInt32(cell), xi)
+    x0, x1, y0, y1 = (np.asarray(v, np.float64) for v in quads.region(mi)(mi.UInt32(cell)))
+    xs, ys = np.asarray(x.x, np.float64), np.asarray(x.y, np.float64)
+    assert np.all((xs >= x0 - 1e-7) & (xs <= x1 + 1e-7) & (ys >= y0 - 1e-7) & (ys <= y1 + 1e-7))
+
+
+def test_cell_seeds_give_the_lane_layouts_points(mi):
+    """seed_cells + start_point(i) draw, for cell c and point i, what seed() draws on lane
+    c·spp + i, in every dimension (padded ones included), for any subset of cells."""
+    spp, cells, dims = 16, 7, 20
+    lanes = SobolSampler(mi, spp)
+    lanes.seed(99, cells * spp)
+    ref = np.stack([np.asarray(lanes.next_1d()) for _ in range(dims)], -1).reshape(cells, spp, dims)
+    loop = SobolSampler(mi, spp)
+    pick = np.array([5, 1, 6], np.uint32)
+    loop.seed_cells(99, mi.UInt32(pick))
+    for i in range(spp):
+        loop.start_point(mi.UInt32(np.full(len(pick), i, np.uint32)))
+        got = np.stack([np.asarray(loop.next_1d()) for _ in range(dims)], -1)
+        np.testing.assert_array_equal(got, ref[pick, i])
+
+
+def test_loop_draws_the_lane_layouts_samples(mi, projector):
+    """Tile window (no shared footprint), sobol: the cell loop traces the very samples of the
+    one-lane-per-point layout, so the estimates agree to float32 summation round-off (the
+    loop sums in float64, the lanes in float32 blocks); same seed, same bits."""
+    kernel, sf, FT = projector
+    ft = FT.for_position(sf, "positive", (0.0, 0.0), (0.01, 0.01))
+    g = CellGrid((-0.24, -0.24), (0.03, 0.03), (16, 16), 0.9)
+    run = lambda loop, seed=5: cell_irradiance(mi, kernel, g, ft, Z_S, spp=64, seed=seed,  # noqa: E731
+                                               sampler="sobol", window="tile", loop=loop)
+    a, b = run(False), run(True)
+    scale = a.mean.max()
+    assert scale > 0
+    np.testing.assert_allclose(b.mean, a.mean, rtol=0, atol=2e-6 * scale)
+    np.testing.assert_allclose(b.stderr, a.stderr, rtol=0, atol=2e-5 * scale)
+    np.testing.assert_array_equal(run(True).mean, b.mean)
+    assert not np.array_equal(run(True, seed=6).mean, b.mean)
+
+
+@pytest.mark.parametrize("centre", [(0.0, 0.0), (-0.03, -0.02)])
+def test_shared_footprint_keeps_expectation_and_noise(mi, projector, centre):
+    """Rect window, sobol: the cell loop's shared footprint against the per-point footprint,
+    six seeds each, 24×24 pixels over the beam, its penumbra and the dark (the preset's
+    pitch and distances; the filter at S's centre and beside the footprint, where the light
+    crosses S in a crescent): per-pixel z-scores of the difference are those of an unbiased
+    pair (mean of z², below), the summed difference within 5σ, the
+    pixels no light reaches are exactly 0 both ways, and the variance stays within ±30 % (its
+    estimate from 6 seeds over ≥ 150 pixels is good to ~10 %). z² of a difference whose
+    variance comes from 2 × 5 degrees of freedom is F(1, 10)-distributed: mean 1.25, and its
+    mean over ≥ 150 pixels has a spread of ≤ 0.18, so 1.8 is 3σ above."""
+    kernel, sf, FT = projector
+    ft = FT.for_position(sf, "positive", centre, (0.01, 0.01))
+    g = CellGrid((-0.30, -0.30), (0.025, 0.025), (24, 24), 0.9)
+    seeds = {False: range(11, 17), True: range(21, 27)}       # independent estimates
+    runs = {loop: np.stack([cell_irradiance(mi, kernel, g, ft, Z_S, spp=64, seed=sd, sampler="sobol",
+                                            window="rect", loop=loop).mean.mean(axis=1) for sd in seeds[loop]])
+            for loop in (False, True)}
+    dark = runs[False].max(axis=0) == 0
+    assert dark.sum() > 50
+    assert np.all(runs[True][:, dark] == 0)
+    lit = runs[False].mean(axis=0) > 1e-3 * runs[False].max()
+    assert np.all(runs[True].mean(axis=0)[lit] > 0)           # no lit cell left out
+    every = ~dark                                              # the penumbra's faint cells too
+    d_all = runs[True].mean(axis=0)[every] - runs[False].mean(axis=0)[every]
+    v_all = sum(r.var(axis=0, ddof=1)[every] / len(r) for r in runs.values())
+    assert abs(d_all.sum() / math.sqrt(v_all.sum())) < 5.0
+    m = 0.5 * (runs[False].mean(axis=0) + runs[True].mean(axis=0))
+    keep = m >= 0.05 * m.max()
+    assert keep.sum() >= 150
+    mean = {k: r.mean(axis=0)[keep] for k, r in runs.items()}
+    var = {k: r.var(axis=0, ddof=1)[keep] / len(r) for k, r in runs.items()}
+    d, v = mean[True] - mean[False], var[True] + var[False]
+    assert np.mean(d ** 2 / v) < 1.8
+    assert abs(d.sum() / math.sqrt(v.sum())) < 5.0
+    ratio = np.mean(var[True] / mean[True] ** 2) / np.mean(var[False] / mean[False] ** 2)
+    assert 0.7 < ratio < 1.3, ratio
