@@ -167,15 +167,18 @@ def predict_noise_target(cfg: AcquisitionConfig, plan: Plan, cells: int = PILOT_
     out = []
     for i, j, sg in probes:
         rec, full = _pilot_receiver(acq, i, j, cells)
+        big, _ = _pilot_receiver(acq, i, j, 4 * cells)
         t = acq.transmittance(i, j, sg)
-        acq.irradiance(rec, t, 0, noise=0.0)          # compile outside the timing
+        # compile outside the timings: the sobol cell loop has one kernel per kind of pixel
+        # (shared footprint, per-point footprint), and a subset may lack a kind
+        for r in (rec, big):
+            acq.irradiance(r, t, 0, noise=0.0)
         t0 = time.perf_counter()
         est = estimate_to_noise(lambda n, s: acq.irradiance(rec, t, s, n, noise=0.0), spp=sim.spp,
                                 seed=1, noise=math.inf, max_spp=2 * sim.spp)
         t_small = 0.5 * (time.perf_counter() - t0)
         eps = est.relative_noise()
         # a round's time is t₀ + c·samples: one round on 4× the pixels separates the two
-        big, _ = _pilot_receiver(acq, i, j, 4 * cells)
         t0 = time.perf_counter()
         acq.irradiance(big, t, 2, noise=0.0)
         t_big = time.perf_counter() - t0
