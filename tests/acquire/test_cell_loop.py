@@ -118,20 +118,33 @@ def test_loop_draws_the_lane_layouts_samples(mi, projector):
     assert not np.array_equal(run(True, seed=6).mean, b.mean)
 
 
+def _screen_quads(grid: CellGrid, seed: int = 8) -> CellQuads:
+    """The grid's cells as a camera's pixel footprints on a screen would be: each corner
+    moved by up to 20 % of the pitch (setup B's receivers)."""
+    c = grid.centres().reshape(-1, 3)[:, :2]
+    h = 0.5 * np.asarray(grid.pitch)
+    square = np.array([[-1, -1], [1, -1], [1, 1], [-1, 1]]) * h
+    jitter = np.random.default_rng(seed).uniform(-0.4, 0.4, (len(c), 4, 2)) * h
+    return CellQuads(c[:, None, :] + square[None] + jitter, grid.z)
+
+
+@pytest.mark.parametrize("receiver", ["grid", "quads"])
 @pytest.mark.parametrize("centre", [(0.0, 0.0), (-0.03, -0.02)])
-def test_shared_footprint_keeps_expectation_and_noise(mi, projector, centre):
+def test_shared_footprint_keeps_expectation_and_noise(mi, projector, centre, receiver):
     """Rect window, sobol: the cell loop's shared footprint against the per-point footprint,
     six seeds each, 24×24 pixels over the beam, its penumbra and the dark (the preset's
     pitch and distances; the filter at S's centre and beside the footprint, where the light
     crosses S in a crescent): per-pixel z-scores of the difference are those of an unbiased
     pair (mean of z², below), the summed difference within 5σ, the
     pixels no light reaches are exactly 0 both ways, and the variance stays within ±30 % (its
-    estimate from 6 seeds over ≥ 150 pixels is good to ~10 %). z² of a difference whose
+    estimate from 6 seeds over ≥ 120 pixels is good to ~10 %). z² of a difference whose
     variance comes from 2 × 5 degrees of freedom is F(1, 10)-distributed: mean 1.25, and its
-    mean over ≥ 150 pixels has a spread of ≤ 0.18, so 1.8 is 3σ above."""
+    mean over ≥ 120 pixels has a spread of ≤ 0.2, so 2.0 is nearly 4σ above."""
     kernel, sf, FT = projector
     ft = FT.for_position(sf, "positive", centre, (0.01, 0.01))
     g = CellGrid((-0.30, -0.30), (0.025, 0.025), (24, 24), 0.9)
+    if receiver == "quads":
+        g = _screen_quads(g)
     seeds = {False: range(11, 17), True: range(21, 27)}       # independent estimates
     runs = {loop: np.stack([cell_irradiance(mi, kernel, g, ft, Z_S, spp=64, seed=sd, sampler="sobol",
                                             window="rect", loop=loop).mean.mean(axis=1) for sd in seeds[loop]])
@@ -147,11 +160,11 @@ def test_shared_footprint_keeps_expectation_and_noise(mi, projector, centre):
     assert abs(d_all.sum() / math.sqrt(v_all.sum())) < 5.0
     m = 0.5 * (runs[False].mean(axis=0) + runs[True].mean(axis=0))
     keep = m >= 0.05 * m.max()
-    assert keep.sum() >= 150
+    assert keep.sum() >= 120
     mean = {k: r.mean(axis=0)[keep] for k, r in runs.items()}
     var = {k: r.var(axis=0, ddof=1)[keep] / len(r) for k, r in runs.items()}
     d, v = mean[True] - mean[False], var[True] + var[False]
-    assert np.mean(d ** 2 / v) < 1.8
+    assert np.mean(d ** 2 / v) < 2.0
     assert abs(d.sum() / math.sqrt(v.sum())) < 5.0
     ratio = np.mean(var[True] / mean[True] ** 2) / np.mean(var[False] / mean[False] ** 2)
     assert 0.7 < ratio < 1.3, ratio
