@@ -241,7 +241,9 @@ def window_box(mi, source_kernel, z_receiver: float, z_s: float, pad: float = 1e
     False) marks rectangles where the slide's pre-image cuts the box for some of their
     points: that edge moves by |s − gκ|·pitch across a pixel (2.5 mm on the projector
     preset, against 0.04 mm for the disk), so there the rectangle's box is loose. A point
-    is the rectangle x_lo = x_hi, y_lo = y_hi (the same numbers to the bit).
+    is the rectangle x_lo = x_hi, y_lo = y_hi (the same numbers to the bit). The region
+    function carries ``slide`` = (s − gκ, g·W/2, g·H/2) (opaque values, or None) and
+    ``pad``: y lies in the slide's pre-image of x iff |y − (s − gκ)·x| ≤ g·W/2 per axis.
 
     Each emitting patch (disk of centre c, normal n, radius r) lies in the ball of radius r
     around c, with p_z within c_z ± r·sin(tilt); its crossings y = (1 − s)p + s·x,
@@ -303,6 +305,7 @@ def window_box(mi, source_kernel, z_receiver: float, z_s: float, pad: float = 1e
             disk = (cx + s * (0.5 * (x0 + x1)), cy + s * (0.5 * (y0 + y1)), disk_r + rim)
         return (lo_u - pad, hi_u + pad, lo_v - pad, hi_v + pad, disk), cut
     if region:
+        box_of_region.slide, box_of_region.pad = slide, pad
         return box_of_region
     return lambda x: box_of_region(x.x, x.x, x.y, x.y)[0]
 
@@ -330,11 +333,12 @@ def cell_irradiance(mi, source_kernel, receiver, transmittance: FilterTransmitta
     dropped (one strategy, plus the slide guide where useful). Printed rasters are not
     separable: they keep the tile density. Same expectation, less noise per second.
     loop: with the sobol sampler, one lane per cell looping over its points
-    (:func:`_cell_loop`); with the rect window the footprint state is then computed once per
-    cell, for the cell's whole rectangle (:func:`window_box` with ``region``), instead of
-    once per point: the same points as ``loop=False`` (one lane per point), a slightly
-    wider density (a rim of s·pitch), the same expectation, 2–3× less time per sample on
-    the slide projector (``bench/bench_estimator.py``).
+    (:func:`_cell_loop`), the same points as ``loop=False`` (one lane per point). With the
+    rect window the footprint state is then computed once per cell, for the cell's whole
+    rectangle (:func:`window_box` with ``region``), instead of once per point; cells no
+    light reaches are left out, and sensor pixels the slide's edge crosses draw y first
+    (:func:`_pixel_given_y`; other receivers keep a box per point there). Same expectation,
+    about 3× less time at equal noise on the slide projector (``bench/bench_estimator.py``).
     """
     import drjit as dr
     if isinstance(spp, bool) or int(spp) != spp or int(spp) < 1:
@@ -377,7 +381,8 @@ def cell_irradiance(mi, source_kernel, receiver, transmittance: FilterTransmitta
     sq = np.empty((n, 3))
     if sampler == "sobol" and loop:
         region_of = receiver.region(mi)
-        box_region = window_box(mi, source_kernel, receiver.z, z_s, region=True) if product is not None else None
+        # all light leaves the emitting patches, so their box bounds what reaches a cell
+        box_region = None if delta else window_box(mi, source_kernel, receiver.z, z_s, region=True)
         box_point = window_box(mi, source_kernel, receiver.z, z_s) if product is not None else None
 
         def sample_fn(dens_cell, x):
@@ -385,24 +390,35 @@ def cell_irradiance(mi, source_kernel, receiver, transmittance: FilterTransmitta
                 return _sample_delta(mi, dr, source_kernel, x, t_of, zs, response)
             return _sample_area(mi, dr, source_kernel, smp, x, t_of, zs, response, dens_cell, guide, use_emitter)
 
-        def run(c, start, local, per_cell):
+        # where the slide's edge crosses a sensor pixel: S first, then the pixel's points that
+        # see that y (needs y's own pdf alone in the sum: no emitter or guide strategy)
+        y_first = (product is not None and box_region.slide is not None and isinstance(receiver, CellGrid)
+                   and receiver.jitter and guide is None and not use_emitter and not delta)
+
+        def run(c, start, local, mode):
             """Sums of the cells start + local (indices within chunk c, its scrambles)."""
             smp.seed_cells(chunk_seed(seed, c), local)
             cell = local + dr.opaque(mi.UInt32, start)
-            dens_cell = dens
-            if per_cell:               # one footprint per cell, shared by its points
+            if mode == "cell":         # one footprint per cell, shared by its points
                 box = box_region(*region_of(cell))[0]
                 dens_cell = product.kernel_for_box(mi, box, None if box[4] is None else (lambda x: box_point(x)[4]))
-            return _cell_loop(mi, dr, smp, spp, cell, point_of, lambda x: sample_fn(dens_cell, x))
+                return _cell_loop(mi, dr, smp, spp, dr.width(cell), lambda xi: sample_fn(dens_cell, point_of(cell, xi)))
+            if mode == "y_first":
+                rect = region_of(cell)
+                y_draw = product.kernel_for_box(mi, box_region(*rect)[0])[0]
+                return _cell_loop(mi, dr, smp, spp, dr.width(cell), lambda xi: _pixel_given_y(
+                    mi, dr, smp, xi, rect, receiver.z, y_draw, box_region, sample_fn))
+            return _cell_loop(mi, dr, smp, spp, dr.width(cell), lambda xi: sample_fn(dens, point_of(cell, xi)))
         for c, start in enumerate(range(0, n, per)):
             m = min(per, n - start)
-            groups = [(np.arange(m, dtype=np.uint32), False)]
+            groups = [(np.arange(m, dtype=np.uint32), "point")]
             block = np.zeros((m, 6))
-            if product is not None:
-                groups = _footprint_groups(box_region(*region_of(dr.arange(mi.UInt32, m) + dr.opaque(mi.UInt32, start))), m)
-            for local, per_cell in groups:
+            if box_region is not None:
+                groups = _footprint_groups(box_region(*region_of(dr.arange(mi.UInt32, m) + dr.opaque(mi.UInt32, start))),
+                                           m, "y_first" if y_first else "point", shared=product is not None)
+            for local, mode in groups:
                 if len(local):
-                    block[local] = run(c, start, mi.UInt32(local), per_cell)
+                    block[local] = run(c, start, mi.UInt32(local), mode)
             mean[start:start + m] = block[:, :3] / spp
             sq[start:start + m] = block[:, 3:] / spp
         var = np.maximum(sq - mean ** 2, 0.0)
@@ -429,30 +445,62 @@ def cell_irradiance(mi, source_kernel, receiver, transmittance: FilterTransmitta
     return IrradianceEstimate(mean, np.sqrt(var / spp), n * spp, spp)
 
 
-def _footprint_groups(region_box, m: int):
-    """[(cells, per_cell)] of a chunk's m cells from their (box, cut) (:func:`window_box`
-    with ``region``): cells whose box is empty receive no light at any point (left out:
-    their sums are 0, as every sample of theirs would be); cells the slide's edge crosses
-    draw with each point's own box; the others share their cell's box."""
+def _footprint_groups(region_box, m: int, cut_mode: str, shared: bool = True):
+    """[(cells, mode)] of a chunk's m cells from their (box, cut) (:func:`window_box` with
+    ``region``): cells whose box is empty receive no light at any point (left out: their
+    sums are 0, as every sample of theirs would be). With ``shared`` (the rect window)
+    cells the slide's edge crosses draw in ``cut_mode`` ("point": each point's own box;
+    "y_first": :func:`_pixel_given_y`) and the others share their cell's box ("cell");
+    without it every lit cell draws as it would point by point ("point")."""
     (u0, u1, v0, v1, _disk), cut = region_box
     dark = (np.asarray(u1) <= np.asarray(u0)) | (np.asarray(v1) <= np.asarray(v0))
     dark = np.broadcast_to(dark, (m,))
+    if not shared:
+        return [(np.flatnonzero(~dark).astype(np.uint32), "point")]
     cut = np.broadcast_to(np.asarray(cut, bool), (m,))
-    return [(np.flatnonzero(~dark & ~cut).astype(np.uint32), True),
-            (np.flatnonzero(~dark & cut).astype(np.uint32), False)]
+    return [(np.flatnonzero(~dark & ~cut).astype(np.uint32), "cell"),
+            (np.flatnonzero(~dark & cut).astype(np.uint32), cut_mode)]
 
 
-def _cell_loop(mi, dr, smp, spp: int, cell, point_of, sample_at):
+def _pixel_given_y(mi, dr, smp, xi, rect, z, y_draw, box_region, sample_fn):
+    """One sample of a sensor pixel the slide's edge crosses, S first: y from the pixel's
+    box density p(y) (ξ from the next two dimensions), then x uniform on V(y), the part of
+    the pixel whose slide pre-image holds y: per axis the slab |y − a·x| ≤ g·W/2 (a = s − gκ,
+    :func:`window_box`), an interval of x. Joint density p(y)/|V(y)|, so the estimate of
+    the pixel's mean is F(x, y)·|V(y)|/(A·p(y)): the usual one, F/p, times the fraction of
+    the pixel that sees y. No sample is spent on points that do not see y (with x drawn
+    first, a box for the whole pixel wastes the 2.5 mm-wide strip the slide's edge sweeps
+    across it on the projector preset)."""
+    x0, x1, y0, y1 = rect
+    a, gw, gh = box_region.slide
+    pad = box_region.pad
+    u, v, q = y_draw(None, smp.next_2d())
+    safe = dr.select(dr.abs(a) > 1e-12, a, 1.0)
+
+    def seen(w, half, lo, hi):
+        e0, e1 = (w - half - pad) / safe, (w + half + pad) / safe
+        lo_w = dr.select(dr.abs(a) > 1e-12, dr.maximum(lo, dr.minimum(e0, e1)), lo)
+        hi_w = dr.select(dr.abs(a) > 1e-12, dr.minimum(hi, dr.maximum(e0, e1)), hi)
+        return lo_w, dr.maximum(hi_w - lo_w, 0.0)
+    lo_u, len_u = seen(u, gw, x0, x1)
+    lo_v, len_v = seen(v, gh, y0, y1)
+    frac = len_u * len_v / dr.maximum((x1 - x0) * (y1 - y0), 1e-30)
+    x = mi.Point3f(lo_u + xi.x * len_u, lo_v + xi.y * len_v, dr.opaque(mi.Float, z))
+    drawn = ((lambda _x, _xi: (u, v, q)), (lambda _x, _u, _v: q))
+    return sample_fn(drawn, x) * frac
+
+
+def _cell_loop(mi, dr, smp, spp: int, m: int, sample_at):
     """(m, 6) float64 sums of f and f² (RGB) over each cell's ``spp`` points: one lane per
-    cell, a Dr.Jit loop over its points (``smp`` seeded with :meth:`seed_cells`), so
-    whatever the lane computes before the loop (the cell's footprint state) serves all its
-    points, and each lane sums in a fixed order (same seed, same bits)."""
-    m = dr.width(cell)
+    cell (``smp`` seeded with :meth:`seed_cells` for the m cells), a Dr.Jit loop over its
+    points, ``sample_at(ξ)`` → f from the point's first two dimensions (the point in the
+    cell), so whatever the lane computes before the loop (the cell's footprint state)
+    serves all its points, and each lane sums in a fixed order (same seed, same bits)."""
     zero = dr.zeros(mi.Float64, m)
 
     def body(i, *acc):
         smp.start_point(i)
-        f = sample_at(point_of(cell, smp.next_2d()))
+        f = sample_at(smp.next_2d())
         fk = [mi.Float64(f[k]) for k in range(3)]
         return (i + 1, *[acc[k] + fk[k] for k in range(3)], *[acc[3 + k] + fk[k] * fk[k] for k in range(3)])
     out = dr.while_loop(state=(dr.zeros(mi.UInt32, m), *[zero] * 6),

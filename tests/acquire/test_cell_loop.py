@@ -102,16 +102,17 @@ def test_cell_seeds_give_the_lane_layouts_points(mi):
 
 def test_loop_draws_the_lane_layouts_samples(mi, projector):
     """Tile window (no shared footprint), sobol: the cell loop traces the very samples of the
-    one-lane-per-point layout, so the estimates agree to float32 summation round-off (the
-    loop sums in float64, the lanes in float32 blocks); same seed, same bits."""
+    one-lane-per-point layout (and leaves out the cells no light reaches, where every sample
+    is 0), so the estimates agree to float32 summation round-off (the loop sums in float64,
+    the lanes in float32 blocks); same seed, same bits."""
     kernel, sf, FT = projector
     ft = FT.for_position(sf, "positive", (0.0, 0.0), (0.01, 0.01))
-    g = CellGrid((-0.24, -0.24), (0.03, 0.03), (16, 16), 0.9)
+    g = CellGrid((-0.32, -0.32), (0.04, 0.04), (16, 16), 0.9)
     run = lambda loop, seed=5: cell_irradiance(mi, kernel, g, ft, Z_S, spp=64, seed=seed,  # noqa: E731
                                                sampler="sobol", window="tile", loop=loop)
     a, b = run(False), run(True)
     scale = a.mean.max()
-    assert scale > 0
+    assert scale > 0 and (a.mean.max(axis=1) == 0).sum() > 20      # the loop leaves these out
     np.testing.assert_allclose(b.mean, a.mean, rtol=0, atol=2e-6 * scale)
     np.testing.assert_allclose(b.stderr, a.stderr, rtol=0, atol=2e-5 * scale)
     np.testing.assert_array_equal(run(True).mean, b.mean)
@@ -136,8 +137,9 @@ def test_shared_footprint_keeps_expectation_and_noise(mi, projector, centre, rec
     pitch and distances; the filter at S's centre and beside the footprint, where the light
     crosses S in a crescent): per-pixel z-scores of the difference are those of an unbiased
     pair (mean of z², below), the summed difference within 5σ, the
-    pixels no light reaches are exactly 0 both ways, and the variance stays within ±30 % (its
-    estimate from 6 seeds over ≥ 120 pixels is good to ~10 %). z² of a difference whose
+    pixels no light reaches are exactly 0 both ways, and the variance grows by < 30 % (its
+    estimate from 6 seeds over ≥ 120 pixels is good to ~10 %; where the slide's edge crosses
+    a sensor pixel, drawing y first wastes no sample, so there it falls). z² of a difference whose
     variance comes from 2 × 5 degrees of freedom is F(1, 10)-distributed: mean 1.25, and its
     mean over ≥ 120 pixels has a spread of ≤ 0.2, so 2.0 is nearly 4σ above."""
     kernel, sf, FT = projector
@@ -167,4 +169,4 @@ def test_shared_footprint_keeps_expectation_and_noise(mi, projector, centre, rec
     assert np.mean(d ** 2 / v) < 2.0
     assert abs(d.sum() / math.sqrt(v.sum())) < 5.0
     ratio = np.mean(var[True] / mean[True] ** 2) / np.mean(var[False] / mean[False] ** 2)
-    assert 0.7 < ratio < 1.3, ratio
+    assert ratio < 1.3, ratio
