@@ -334,6 +334,9 @@ def parse_config(data: dict, source: str = "<config>", base_dir: Path | None = N
         raise ConfigError(f"{source}: effects.print_model: a pinhole plate is no printed slide; set "
                           "effects.print_model = false with filter.kind = \"pinhole\"")
     sim = _simulation(r.sub("simulation", {}))
+    if sim.sampler == "sobol" and src.type_name == "reflector_flashlight":
+        raise ConfigError(f"{source}: simulation.sampler: 'sobol' cannot drive the traced reflector "
+                          "(Mitsuba's integrator needs one of its own samplers); use \"multijitter\"")
     sensor = screen = camera = None
     if setup.kind == "A":
         sensor = _sensor(r.sub("sensor", {}))

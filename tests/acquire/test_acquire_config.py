@@ -319,6 +319,15 @@ def test_sobol_sampler_needs_power_of_two():
         assert parse(_set(copy.deepcopy(d), "simulation.spp", spp)).simulation.spp == spp
 
 
+def test_sobol_sampler_cannot_drive_the_traced_reflector():
+    """Mitsuba's integrator behind the flashlight needs a Mitsuba sampler: refused when the
+    config is read, before anything is written, naming the key."""
+    with pytest.raises(ConfigError, match=r"flashlight_A\.ci\.toml: simulation\.sampler: 'sobol' cannot drive "
+                                          r"the traced reflector"):
+        load_config(CONFIGS / "flashlight_A.ci.toml", ['simulation.sampler="sobol"'])
+    assert load_config(CONFIGS / "flashlight_A.ci.toml").simulation.sampler == "multijitter"
+
+
 def test_source_behind_or_through_the_plate():
     # a disk 5 cm in front of the lens plane, the filter at 2 cm: S cuts the source
     d = base_data()
