@@ -4,8 +4,9 @@
     at ≤ 1 % relative noise per image (the RMS of stderr/mean over pixels ≥ 5 % of the
     image's maximum, DESIGN §10, stderr from the spread of independent rounds: unbiased
     whatever the sampler stratifies). On four representative images, in one process, two
-    rounds of 64 spp of today's estimator (window = "tile", one fixed-spp round) and of the
-    preset's (its window, rounds merged to simulation.noise), timed: after R rounds at
+    rounds of 64 spp of the estimator's defaults (window = "tile", multijitter, one
+    fixed-spp round) and of the preset's (its window and sampler, rounds merged to
+    simulation.noise), timed: after R rounds at
     noise ε an image needs R·(ε/0.01)² rounds, so each estimator's time for 1 % follows, and
     their ratio is the equal-noise speed-up. The truth planes: the cubature's time against
     the Monte Carlo loop's (one pair of truth_spp rounds, scaled by (ε/truth_noise)²).
@@ -58,13 +59,16 @@ def part_a(full: bool) -> dict:
     g = cfg.grid
     probes = [((g.n_u - 1) // 2, (g.n_v - 1) // 2, "positive"), ((g.n_u - 1) // 2, (g.n_v - 1) // 2, "negative"),
               (1, 1, "positive"), (g.n_u - 2, g.n_v - 2, "negative")]
+    # the baseline: the estimator's defaults (tile window, multijitter, one lane per point)
     kinds = {"today": "tile", "preset": cfg.simulation.window}
-    acq = {k: Acquisition(dataclasses.replace(cfg, simulation=dataclasses.replace(cfg.simulation, window=w)))
-           for k, w in kinds.items()}
+    samplers = {"today": "multijitter", "preset": cfg.simulation.sampler}
+    acq = {k: Acquisition(dataclasses.replace(cfg, simulation=dataclasses.replace(
+        cfg.simulation, window=w, sampler=samplers[k]))) for k, w in kinds.items()}
     spp = cfg.simulation.spp
     out = {"config": "configs/slide_projector_A.toml", "images": g.n_u * g.n_v * 2,
            "pixels": cfg.sensor.n_s * cfg.sensor.n_t, "spp_per_round": spp, "target": TARGET,
-           "cpu_count": os.cpu_count(), "load_average_start": _load_avg(), "windows": kinds}
+           "cpu_count": os.cpu_count(), "load_average_start": _load_avg(), "windows": kinds,
+           "samplers": samplers}
     per = {k: [] for k in kinds}
     for i, j, sign in probes:
         for k, a in acq.items():
@@ -144,7 +148,7 @@ def main(argv=None) -> int:
         for kind in ("today", "preset"):
             d = a[kind]
             noises = ", ".join(f"{p['noise_two_rounds']:.2%}" for p in d["probes"])
-            print(f"    {kind:7s} window={a['windows'][kind]}: noise after 2 rounds {noises}"
+            print(f"    {kind:7s} window={a['windows'][kind]} {a['samplers'][kind]}: noise after 2 rounds {noises}"
                   f" → {d['predicted_seconds_full_acquisition_at_1pct']:.0f} s for the acquisition at 1 %")
         print(f"    equal-noise speed-up preset / today: {a['equal_noise_speedup_preset_over_today']:.1f}×")
         for t in a["truth"]:
