@@ -25,6 +25,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import types
 from dataclasses import dataclass
 
 import numpy as np
@@ -358,7 +359,10 @@ def cell_irradiance(mi, source_kernel, receiver, transmittance: FilterTransmitta
                 source_kernel.patches, receiver.z, z_s), receiver.box())
     dens = density.kernel(mi) if density is not None else None
     use_emitter = True
-    if product is not None:
+    per_patch = product is not None and len(source_kernel.patches) > 1
+    if per_patch:
+        dens = product.kernel_mixture(mi, [window_box(mi, view, receiver.z, z_s) for view in _patch_views(source_kernel)])
+    elif product is not None:
         dens = product.kernel(mi, window_box(mi, source_kernel, receiver.z, z_s))
         # its support is all of {t ≠ 0} ∩ the footprint: emitter sampling adds nothing
         use_emitter = False
@@ -399,6 +403,11 @@ def cell_irradiance(mi, source_kernel, receiver, transmittance: FilterTransmitta
             """Sums of the cells start + local (indices within chunk c, its scrambles)."""
             smp.seed_cells(chunk_seed(seed, c), local)
             cell = local + dr.opaque(mi.UInt32, start)
+            if mode == "cell" and per_patch:
+                rect = region_of(cell)
+                dens_cell = product.kernel_mixture(mi, [window_box(mi, view, receiver.z, z_s, region=True)(*rect)[0]
+                                                        for view in _patch_views(source_kernel)])
+                return _cell_loop(mi, dr, smp, spp, dr.width(cell), lambda xi: sample_fn(dens_cell, point_of(cell, xi)))
             if mode == "cell":         # one footprint per cell, shared by its points
                 box = box_region(*region_of(cell))[0]
                 dens_cell = product.kernel_for_box(mi, box, None if box[4] is None else (lambda x: box_point(x)[4]))
@@ -443,6 +452,12 @@ def cell_irradiance(mi, source_kernel, receiver, transmittance: FilterTransmitta
         sq[start:start + m] = block[:, 3:] / spp
     var = np.maximum(sq - mean ** 2, 0.0)
     return IrradianceEstimate(mean, np.sqrt(var / spp), n * spp, spp)
+
+
+def _patch_views(source_kernel):
+    """One view per emitting patch of ``source_kernel`` (its ``patches`` alone, no slide),
+    for :func:`window_box` per patch."""
+    return [types.SimpleNamespace(patches=[patch], src=None) for patch in source_kernel.patches]
 
 
 def _footprint_groups(region_box, m: int, cut_mode: str, shared: bool = True):

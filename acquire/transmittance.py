@@ -459,6 +459,64 @@ class ProductWindow:
         return ((lambda x, xi: sample_in(state, xi, disk_of(x))),
                 (lambda x, u, v: density_in(state, u, v, disk_of(x))))
 
+    def kernel_mixture(self, mi, boxes_of):
+        """(sample(x, ξ), pdf(x, u, v)) of the mixture over several boxes per receiver point,
+        one per emitting patch: ``boxes_of[k](x)`` → patch k's box (u_lo, u_hi, v_lo, v_hi,
+        …) [m], or the box itself when it holds every point a lane draws (a cell's; its
+        state is then computed once, here). Boxes alone (a disk's chord is not used): the
+        states of all patches share one shape. Box k is drawn
+        with probability M_k/ΣM (M_k its restricted |t| mass, ξ.x rescaled to keep its
+        strata), then y from box k's density p_k; pdf = Σ_k (M_k/ΣM)·p_k(y). Where a source
+        is a few small disks far apart (the LED cluster), their boxes' union is mostly dark:
+        one box per disk puts every sample where some disk's light can cross. The states
+        (once per x; with boxes that hold a whole cell, once per cell) are shared by the
+        sample and the pdf."""
+        import drjit as dr
+        prepare, sample_in, density_in = self._kernel_parts(mi)
+
+        def prepared(box):
+            # an empty box (a patch whose light cannot reach x) gets no mass, not the
+            # product of two negative widths
+            u0, u1, v0, v1 = box[:4]
+            return prepare((u0, dr.maximum(u1, u0), v0, dr.maximum(v1, v0), None))
+        fixed = None if any(callable(b) for b in boxes_of) else [prepared(b) for b in boxes_of]
+        cache = {}
+
+        def states(x):
+            if fixed is not None:
+                return fixed
+            if cache.get("x") is not x:
+                cache.update(x=x, states=[prepared(b(x)) for b in boxes_of])
+            return cache["states"]
+
+        def total(st):
+            return sum((q[-1] for q in st[1:]), st[0][-1])
+
+        def pdf(x, u, v):
+            st = states(x)
+            t = total(st)
+            safe = dr.select(t > 0, t, 1.0)
+            out = mi.Float(0.0)
+            for q in st:
+                out += mi.Float(q[-1] / safe) * density_in(q, u, v)
+            return dr.select(t > 0, out, 0.0)
+
+        def sample(x, xi):
+            st = states(x)
+            t = total(st)
+            xr = mi.Float64(xi.x) * t
+            k, lo, w = mi.UInt32(0), mi.Float64(0.0), st[0][-1]
+            acc = mi.Float64(0.0)
+            for c, q in enumerate(st):
+                if c:
+                    hit = (xr >= acc) & (q[-1] > 0)
+                    k, lo, w = dr.select(hit, c, k), dr.select(hit, acc, lo), dr.select(hit, q[-1], w)
+                acc = acc + q[-1]
+            xu = mi.Float(dr.clip((xr - lo) / dr.maximum(w, 1e-300), 0.0, 0.99999994))
+            u, v, _q = sample_in(_pick_tree(dr, k, st), mi.Point2f(xu, xi.y))
+            return u, v, pdf(x, u, v)
+        return sample, pdf
+
     def _kernel_parts(self, mi):
         """(prepare(box) → state, sample(state, ξ) → (u, v, pdf), density(state, u, v)):
         the sampler for a box (u_lo, u_hi, v_lo, v_hi, disk) [m], disk = (c_u, c_v, R) or None.
@@ -608,6 +666,22 @@ class ProductWindow:
             return density(u, (u - org[0]) * icel[0], (v - org[1]) * icel[1], state, own)
 
         return prepare, sample, pdf
+
+
+def _pick_tree(dr, k, trees):
+    """Element k (a UInt32 per lane) of a list of equally shaped trees (tuples, lists,
+    dicts, None, Dr.Jit leaves), leaf by leaf."""
+    first = trees[0]
+    if first is None:
+        return None
+    if isinstance(first, dict):
+        return {key: _pick_tree(dr, k, [t[key] for t in trees]) for key in first}
+    if isinstance(first, (tuple, list)):
+        return type(first)(_pick_tree(dr, k, [t[i] for t in trees]) for i in range(len(first)))
+    out = first
+    for c, leaf in enumerate(trees[1:], 1):
+        out = dr.select(k == c, leaf, out)
+    return out
 
 
 def shadow_mask(patches, z_receiver: float, z_s: float, samples: int = 9):

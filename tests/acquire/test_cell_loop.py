@@ -170,3 +170,35 @@ def test_shared_footprint_keeps_expectation_and_noise(mi, projector, centre, rec
     assert abs(d.sum() / math.sqrt(v.sum())) < 5.0
     ratio = np.mean(var[True] / mean[True] ** 2) / np.mean(var[False] / mean[False] ** 2)
     assert ratio < 1.3, ratio
+
+
+def test_led_cluster_one_box_per_disk_is_unbiased_and_less_noisy(mi):
+    """The LED cluster (five small disks, four tilted, one recessed) in the led_cluster_B
+    preset's geometry (S at 5 mm, M cells at 0.305 m, h = 5 mm), 20×20 cells over the
+    screen: the rect window with one box per disk (a mixture of the disks' restricted |t|
+    densities), drawn by the sobol cell loop, against the tile window with emitter MIS
+    (multijitter), six seeds each: per-cell z² and the summed z of an unbiased pair, and
+    at least 2× less variance (measured on the preset's pilot pixels: 3.2 against 8.1 %
+    noise at 64 spp on the centre image, 4.2 against 11.2 % on a corner one)."""
+    from nearfield.acquire.sources import LEDCluster
+    from nearfield.acquire.transmittance import FilterTransmittance
+    from nearfield.dual import make_dual
+    from nearfield.filters import split_filter
+    sf = split_filter(make_dual("bell", "shift_invariant"))
+    ft = FilterTransmittance.for_position(sf, "positive", (0.005, -0.005), (0.005, 0.005))
+    kernel = LEDCluster().kernel(mi)
+    g = CellGrid((-0.3, -0.3), (0.03, 0.03), (20, 20), 0.305)
+    z_s = 0.005
+    runs = {w: np.stack([cell_irradiance(mi, kernel, g, ft, z_s, spp=64, seed=sd, sampler=smp, window=w)
+                         .mean.mean(axis=1) for sd in seeds])
+            for w, smp, seeds in (("tile", "multijitter", range(31, 37)), ("rect", "sobol", range(41, 47)))}
+    m = 0.5 * (runs["tile"].mean(axis=0) + runs["rect"].mean(axis=0))
+    keep = m >= 0.05 * m.max()
+    assert keep.sum() >= 100
+    mean = {k: r.mean(axis=0)[keep] for k, r in runs.items()}
+    var = {k: r.var(axis=0, ddof=1)[keep] / len(r) for k, r in runs.items()}
+    d, v = mean["rect"] - mean["tile"], var["rect"] + var["tile"]
+    assert np.mean(d ** 2 / v) < 2.0               # F(1, 10): mean 1.25 (see above)
+    assert abs(d.sum() / math.sqrt(v.sum())) < 5.0
+    rel = {k: float(np.mean(var[k] / mean[k] ** 2)) for k in runs}
+    assert rel["rect"] < 0.5 * rel["tile"], rel
