@@ -63,7 +63,7 @@ from .points import (Point, acquisition_key, expand, grid_overrides, grid_spacin
                      resolution_overrides, resolve_acquisition, truth_half_widths)
 from .report import write_report
 from .results import PLANE_COLUMNS, POINT_COLUMNS, pareto_front
-from .runner import StudyRunner, images_done_time, run_study
+from .runner import StudyRunner, images_done_time, resumed_times, run_study
 
 __all__ = ["StudyConfig", "SourceSpec", "RenderChoice", "AxisValue", "Axis", "Product", "RoomConfig",
            "GLConfig", "Choice", "Point", "load_study", "parse_study", "expand", "run_study",
@@ -71,4 +71,4 @@ __all__ = ["StudyConfig", "SourceSpec", "RenderChoice", "AxisValue", "Axis", "Pr
            "STORAGES", "MODEL_CHOICES", "SI_BOUND", "BACKENDS", "JOURNAL", "POINT_COLUMNS",
            "PLANE_COLUMNS", "cpu_seconds", "acquisition_key", "grid_overrides", "grid_spacing",
            "pinned_evaluation", "resolution_overrides", "resolve_acquisition", "truth_half_widths",
-           "images_done_time"]
+           "images_done_time", "resumed_times"]

@@ -512,11 +512,12 @@ class StudyRunner:
 def finished_times(folder: Path) -> dict:
     """A finished dataset's image count (files under images/ and calibration/) and the wall
     clock its run took, from its files' modification times: the images from the config
-    (written first) to the last image, the truth planes from there to the last truth file."""
+    (written first; a resumed run rewrites it, so from the first image if that is older) to
+    the last image, the truth planes from there to the last truth file."""
     folder = Path(folder)
-    start = (folder / sim.CONFIG_FILE).stat().st_mtime
     shots = [p.stat().st_mtime for d in ("images", "calibration") if (folder / d).is_dir()
              for p in (folder / d).rglob("*") if p.is_file()]
+    start = min([(folder / sim.CONFIG_FILE).stat().st_mtime] + shots)
     truth = [p.stat().st_mtime for p in (folder / "truth").rglob("*") if p.is_file()] \
         if (folder / "truth").is_dir() else []
     last = max(shots, default=start)
@@ -543,16 +544,30 @@ def acquire_step(cfg, folder: Path, overrides) -> dict:
                 "acquisition_cpu_s": None, "truth_cpu_s": None, "samples": 0,
                 "estimator": res.plan.estimator, "time_estimated": True, **image_noise_summary(folder)}
     n_img = marks[-1][1] - n_planes
-    img_s = images_done_time(marks, n_img)
-    img_cpu = images_done_time(marks, n_img, cpu=True)
-    estimated = res.skipped > 0 and res.computed > 0
-    if estimated:   # resumed: scale the images' time to the whole set
-        img_s *= n_img / max(1, min(n_img, res.computed))
-        img_cpu *= n_img / max(1, min(n_img, res.computed))
-    return {"folder": str(folder), "overrides": overrides, "acquisition_s": img_s,
-            "truth_s": max(0.0, total_s - img_s), "acquisition_cpu_s": img_cpu,
-            "truth_cpu_s": max(0.0, total_cpu - img_cpu), "images": n_img, "samples": res.samples,
-            "estimator": res.plan.estimator, "time_estimated": estimated, **image_noise_summary(folder)}
+    times = resumed_times(marks, n_img, res.skipped, total_s, total_cpu, lambda: finished_times(folder))
+    return {"folder": str(folder), "overrides": overrides, **times, "images": n_img, "samples": res.samples,
+            "estimator": res.plan.estimator, **image_noise_summary(folder)}
+
+
+def resumed_times(marks, n_images: int, skipped: int, total_s: float, total_cpu: float, from_files) -> dict:
+    """The images' and truth planes' wall clock and CPU seconds of a run whose progress
+    ``marks`` (done, total, wall s, CPU s) this process saw, ``skipped`` tasks already done
+    (a resume keeps finished images, which come before the truth planes). Fresh: the marks
+    split the run at its last image. Resumed with images still to make: their time scaled
+    to the whole set (``time_estimated``). Resumed with every image there (this run made
+    truth planes only): the images' wall clock from the files (``from_files()`` →
+    :func:`finished_times`), their CPU unknown, and the whole run is truth."""
+    img_s = images_done_time(marks, n_images)
+    img_cpu = images_done_time(marks, n_images, cpu=True)
+    made = n_images - min(skipped, n_images)
+    if skipped > 0 and made == 0:
+        return {"acquisition_s": from_files()["acquisition_s"], "truth_s": total_s,
+                "acquisition_cpu_s": None, "truth_cpu_s": total_cpu, "time_estimated": True}
+    if skipped > 0:
+        img_s *= n_images / made
+        img_cpu *= n_images / made
+    return {"acquisition_s": img_s, "truth_s": max(0.0, total_s - img_s), "acquisition_cpu_s": img_cpu,
+            "truth_cpu_s": max(0.0, total_cpu - img_cpu), "time_estimated": skipped > 0}
 
 
 def model_step(folder: Path, path: Path, model_kind: str, storage_kind: str) -> dict:

@@ -368,6 +368,24 @@ def test_images_done_time_wall_and_cpu():
     assert S.images_done_time([], 3) == 0.0 and S.images_done_time([], 3, cpu=True) == 0.0
 
 
+def test_resumed_times_split_images_from_truth():
+    """Fresh: split at the last image. Resumed with 2 of 4 images to make: their time ×2.
+    Resumed with every image there and only truth planes made: the images' wall clock
+    comes from the files (CPU unknown) and the whole run is truth (not the truth planes'
+    time scaled as if they were images)."""
+    files = lambda: {"acquisition_s": 2760.0}  # noqa: E731
+    marks = [(1, 6, 0.5, 0.6), (2, 6, 1.0, 1.2), (3, 6, 1.5, 1.8), (4, 6, 2.0, 2.4), (5, 6, 5.0, 6.0), (6, 6, 9.0, 11.0)]
+    fresh = S.resumed_times(marks, 4, 0, 9.0, 11.0, files)
+    assert (fresh["acquisition_s"], fresh["truth_s"], fresh["acquisition_cpu_s"], fresh["truth_cpu_s"]) == (2.0, 7.0, 2.4, 8.6)
+    assert not fresh["time_estimated"]
+    half = S.resumed_times([(3, 6, 0.5, 0.6), (4, 6, 1.0, 1.2), (5, 6, 4.0, 5.0), (6, 6, 8.0, 10.0)], 4, 2, 8.0, 10.0, files)
+    assert (half["acquisition_s"], half["truth_s"], half["acquisition_cpu_s"]) == (2.0, 6.0, 2.4)
+    assert half["time_estimated"]
+    truth_only = S.resumed_times([(5, 6, 1300.0, 1400.0), (6, 6, 5964.0, 6000.0)], 4, 4, 5964.0, 6000.0, files)
+    assert truth_only == {"acquisition_s": 2760.0, "truth_s": 5964.0, "acquisition_cpu_s": None,
+                          "truth_cpu_s": 6000.0, "time_estimated": True}
+
+
 def test_cli_study_list(tmp_path):
     from click.testing import CliRunner
 
