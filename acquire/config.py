@@ -191,16 +191,17 @@ class SimulationConfig:
     independent | sobol (an Owen-scrambled Sobol' net per pixel, spp a power of 2: every
     projection of all the draws stratified, and the estimator's cell loop, one lane per
     pixel sharing its footprint between its points; 3–10× less time at 1 % noise with the
-    rect window on the slide projectors and the disks, docs/simulate.md; not for the traced
+    rect window on the slide projectors, the disks and the LED cluster, docs/simulate.md; not for the traced
     flashlight); estimator: "auto" (the planner decides), "direct" or "volpath";
     truth_noise: relative RMS noise target of the truth irradiance; truth_spp: its first
     sample count (raised ×4 until the target is met, up to truth_max_spp);
     window: how the direct estimator's filter-window strategy draws points on S — "tile"
     (default: ∝ |t| inside the source's shadow on an 8×8 receiver tile, MIS with emitter
     sampling) or "rect" (∝ the exact separable |t| inside each receiver point's own
-    footprint on S — the aperture disk's chord, ∩ the slide's pre-image for the projector —
-    alone; same expectation; at equal noise 2–12× less time on the slide projectors and
-    the disks at full size, but 2–18× more on the LED cluster and the ci-size setup-B disk
+    footprint on S — the aperture disk's chord, ∩ the slide's pre-image for the projector,
+    one box per emitting patch for several (the LED cluster) — alone; same expectation; at
+    equal noise 2–12× less time on the slide projectors and the disks at full size, 11× on
+    the LED cluster with sobol, but 2.4× more on the ci-size setup-B disk
     (docs/simulate.md): the presets choose; printed filters keep "tile"); noise: target relative standard error of each image (RMS of
     stderr/mean over pixels ≥ 5 % of the image's maximum, DESIGN §10), reached by merging
     independent rounds of ``spp`` samples per pixel up to ``max_spp`` in all
