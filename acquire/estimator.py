@@ -347,111 +347,221 @@ def cell_irradiance(mi, source_kernel, receiver, transmittance: FilterTransmitta
     spp = int(spp)
     point_of = receiver.kernel(mi)
     t_of = transmittance.kernel(mi)
-    density = None
     if window not in WINDOW_SAMPLING:
         raise ConfigError(f"simulation.window must be one of {', '.join(WINDOW_SAMPLING)}, got {window!r}")
-    product = None
-    if mis and not delta and transmittance.sign != "open":
+    strategies = _strategies(mi, source_kernel, receiver, transmittance, z_s, window,
+                             window_mis=mis and not delta and transmittance.sign != "open")
+    smp = _make_sampler(mi, sampler, spp)
+    if sampler == "sobol" and getattr(source_kernel, "tracer", None) is not None:
+        raise ConfigError("simulation.sampler = 'sobol' cannot drive a path-traced source (its Mitsuba "
+                          "integrator needs a Mitsuba sampler): use multijitter")
+    sample = _integrand(mi, dr, source_kernel, smp, t_of, z_s, response_exponent, delta, strategies)
+    if sampler == "sobol" and loop:
+        chunk_sums = _CellLoop.build(mi, smp, spp, seed, sample, strategies, receiver, point_of,
+                                     source_kernel, z_s, delta).chunk_sums
+    else:
+        chunk_sums = _lane_sums(mi, dr, smp, spp, seed, point_of, strategies.dens, sample)
+    return _accumulate(chunk_sums, receiver.count, spp, max(1, chunk_lanes // spp))
+
+
+@dataclass(frozen=True)
+class _Strategies:
+    """The sampling strategies of one :func:`cell_irradiance` call besides the emitter's
+    (:func:`_sample_area`). ``dens``: the window density's (sample(x, ξ) → (u, v, pdf),
+    pdf(x, u, v)) pair per receiver point x [1/m² on S], or None; ``product``: the rect
+    window's :class:`~.transmittance.ProductWindow`, or None; ``footprint``: x → its box on
+    S (:func:`window_box`) that a one-box rect density is restricted to, else None;
+    ``per_patch``: the rect density is a mixture of one box per emitting patch;
+    ``use_emitter``: emitter sampling is one of the strategies; ``guide``: the source's own
+    guide where it is useful on this receiver plane, or None."""
+
+    dens: object
+    product: object
+    footprint: object
+    per_patch: bool
+    use_emitter: bool
+    guide: object
+
+
+def _strategies(mi, source_kernel, receiver, transmittance, z_s: float, window: str, *,
+                window_mis: bool) -> _Strategies:
+    """The strategies for ``window`` (:data:`WINDOW_SAMPLING`); ``window_mis`` false: no window
+    density (emitter sampling and the guide alone). The rect window falls back to the tile
+    density where the filter is not separable (no :class:`~.transmittance.ProductWindow`)."""
+    density = product = footprint = None
+    if window_mis:
         if window == "rect":
             product = ProductWindow.build(transmittance)
         if product is None:
             density = WindowDensity.build(transmittance, shadow_mask(
                 source_kernel.patches, receiver.z, z_s), receiver.box())
     dens = density.kernel(mi) if density is not None else None
-    use_emitter = True
     per_patch = product is not None and len(source_kernel.patches) > 1
     if per_patch:
-        dens = product.kernel_mixture(mi, [window_box(mi, view, receiver.z, z_s) for view in _patch_views(source_kernel)])
+        dens = product.kernel_mixture(mi, [window_box(mi, view, receiver.z, z_s)
+                                           for view in _patch_views(source_kernel)])
     elif product is not None:
-        dens = product.kernel(mi, window_box(mi, source_kernel, receiver.z, z_s))
-        # its support is all of {t ≠ 0} ∩ the footprint: emitter sampling adds nothing
-        use_emitter = False
+        footprint = window_box(mi, source_kernel, receiver.z, z_s)
+        dens = product.kernel(mi, footprint)
     guide = getattr(source_kernel, "guide", None)
     if guide is not None and not guide.useful(receiver.z):
         guide = None
+    # a one-box rect density's support is all of {t ≠ 0} ∩ the footprint: emitter sampling adds nothing
+    return _Strategies(dens, product, footprint, per_patch, footprint is None, guide)
+
+
+def _integrand(mi, dr, source_kernel, smp, t_of, z_s: float, response_exponent: float, delta: bool,
+               strategies: _Strategies):
+    """sample(dens, x) → f [W m⁻², RGB]: one sample of the irradiance behind the plate at the
+    receiver points x, weighted by the sensor response cos^a θ_x (a = ``response_exponent``),
+    its ξ from ``smp``'s next dimensions: :func:`_sample_delta` for a point source, else
+    :func:`_sample_area` with window density ``dens`` (one per point or one per cell)."""
     zs = dr.opaque(mi.Float, z_s)
     resp = dr.opaque(mi.Float, response_exponent) if response_exponent else None
 
     def response(cos_x):
         return dr.power(dr.maximum(cos_x, 1e-30), resp) if resp is not None else 1.0
 
-    smp = _make_sampler(mi, sampler, spp)
-    if sampler == "sobol" and getattr(source_kernel, "tracer", None) is not None:
-        raise ConfigError("simulation.sampler = 'sobol' cannot drive a path-traced source (its Mitsuba "
-                          "integrator needs a Mitsuba sampler): use multijitter")
-    n = receiver.count
-    per = max(1, chunk_lanes // spp)
+    def sample(dens, x):
+        if delta:
+            return _sample_delta(mi, dr, source_kernel, x, t_of, zs, response)
+        return _sample_area(mi, dr, source_kernel, smp, x, t_of, zs, response, dens,
+                            strategies.guide, strategies.use_emitter)
+    return sample
+
+
+def _accumulate(chunk_sums, n: int, spp: int, per: int) -> IrradianceEstimate:
+    """The estimate of n cells from chunks of ``per`` cells: ``chunk_sums(c, start, m)`` →
+    (m, 6) float64 sums of f and f² (RGB) over the ``spp`` samples of each of the cells
+    start … start + m − 1 (chunk c). mean = Σf/spp, stderr = √((Σf²/spp − mean²)/spp)."""
     mean = np.empty((n, 3))
     sq = np.empty((n, 3))
-    if sampler == "sobol" and loop:
-        region_of = receiver.region(mi)
-        # all light leaves the emitting patches, so their box bounds what reaches a cell
-        box_region = None if delta else window_box(mi, source_kernel, receiver.z, z_s, region=True)
-        box_point = window_box(mi, source_kernel, receiver.z, z_s) if product is not None else None
-
-        def sample_fn(dens_cell, x):
-            if delta:
-                return _sample_delta(mi, dr, source_kernel, x, t_of, zs, response)
-            return _sample_area(mi, dr, source_kernel, smp, x, t_of, zs, response, dens_cell, guide, use_emitter)
-
-        # where the slide's edge crosses a sensor pixel: S first, then the pixel's points that
-        # see that y (needs y's own pdf alone in the sum: no emitter or guide strategy)
-        y_first = (product is not None and box_region.slide is not None and isinstance(receiver, CellGrid)
-                   and receiver.jitter and guide is None and not use_emitter and not delta)
-
-        def run(c, start, local, mode):
-            """Sums of the cells start + local (indices within chunk c, its scrambles)."""
-            smp.seed_cells(chunk_seed(seed, c), local)
-            cell = local + dr.opaque(mi.UInt32, start)
-            if mode == "cell" and per_patch:
-                rect = region_of(cell)
-                dens_cell = product.kernel_mixture(mi, [window_box(mi, view, receiver.z, z_s, region=True)(*rect)[0]
-                                                        for view in _patch_views(source_kernel)])
-                return _cell_loop(mi, dr, smp, spp, dr.width(cell), lambda xi: sample_fn(dens_cell, point_of(cell, xi)))
-            if mode == "cell":         # one footprint per cell, shared by its points
-                box = box_region(*region_of(cell))[0]
-                dens_cell = product.kernel_for_box(mi, box, None if box[4] is None else (lambda x: box_point(x)[4]))
-                return _cell_loop(mi, dr, smp, spp, dr.width(cell), lambda xi: sample_fn(dens_cell, point_of(cell, xi)))
-            if mode == "y_first":
-                rect = region_of(cell)
-                y_draw = product.kernel_for_box(mi, box_region(*rect)[0])[0]
-                return _cell_loop(mi, dr, smp, spp, dr.width(cell), lambda xi: _pixel_given_y(
-                    mi, dr, smp, xi, rect, receiver.z, y_draw, box_region, sample_fn))
-            return _cell_loop(mi, dr, smp, spp, dr.width(cell), lambda xi: sample_fn(dens, point_of(cell, xi)))
-        for c, start in enumerate(range(0, n, per)):
-            m = min(per, n - start)
-            groups = [(np.arange(m, dtype=np.uint32), "point")]
-            block = np.zeros((m, 6))
-            if box_region is not None:
-                groups = _footprint_groups(box_region(*region_of(dr.arange(mi.UInt32, m) + dr.opaque(mi.UInt32, start))),
-                                           m, "y_first" if y_first else "point", shared=product is not None)
-            for local, mode in groups:
-                if len(local):
-                    block[local] = run(c, start, mi.UInt32(local), mode)
-            mean[start:start + m] = block[:, :3] / spp
-            sq[start:start + m] = block[:, 3:] / spp
-        var = np.maximum(sq - mean ** 2, 0.0)
-        return IrradianceEstimate(mean, np.sqrt(var / spp), n * spp, spp)
     for c, start in enumerate(range(0, n, per)):
         m = min(per, n - start)
+        block = chunk_sums(c, start, m)
+        mean[start:start + m] = block[:, :3] / spp
+        sq[start:start + m] = block[:, 3:] / spp
+    var = np.maximum(sq - mean ** 2, 0.0)
+    return IrradianceEstimate(mean, np.sqrt(var / spp), n * spp, spp)
+
+
+def _lane_sums(mi, dr, smp, spp: int, seed: int, point_of, dens, sample):
+    """chunk_sums(c, start, m) (:func:`_accumulate`) with one lane per sample: the m·spp
+    lanes of chunk c, each cell's ``spp`` lanes contiguous, seeded with
+    :func:`~nearfield.seeds.chunk_seed` (seed, c); ``sample(dens, x)`` → f
+    (:func:`_integrand`)."""
+    def chunk_sums(c, start, m):
         smp.seed(chunk_seed(seed, c), m * spp)
         cell = dr.arange(mi.UInt32, m * spp) // spp + start
-        x = point_of(cell, smp.next_2d())
-        if delta:
-            f = _sample_delta(mi, dr, source_kernel, x, t_of, zs, response)
-        else:
-            f = _sample_area(mi, dr, source_kernel, smp, x, t_of, zs, response, dens, guide, use_emitter)
+        f = sample(dens, point_of(cell, smp.next_2d()))
         # evaluated mode: a reduction kernel with a fixed order (the symbolic mode's atomic
         # scatter-adds would make the same seed give different last bits)
         lanes = [f[k] for k in range(3)] + [f[k] * f[k] for k in range(3)]
         dr.eval(*lanes)
         sums = [dr.block_sum(x, spp, mode="evaluated") for x in lanes]
         dr.eval(*sums)
-        block = np.stack([np.asarray(s, np.float64) for s in sums], axis=-1)
-        mean[start:start + m] = block[:, :3] / spp
-        sq[start:start + m] = block[:, 3:] / spp
-    var = np.maximum(sq - mean ** 2, 0.0)
-    return IrradianceEstimate(mean, np.sqrt(var / spp), n * spp, spp)
+        return np.stack([np.asarray(s, np.float64) for s in sums], axis=-1)
+    return chunk_sums
+
+
+@dataclass(frozen=True)
+class _CellLoop:
+    """The cell-loop layout (sobol sampler): one lane per receiver cell, a Dr.Jit loop over
+    its ``spp`` points (:func:`_cell_loop`), the same points as one lane per point. Cells no
+    light reaches are left out (their sums are 0); with the rect window the others share
+    their cell's footprint on S, or draw y first where the slide's edge crosses a sensor
+    pixel (:func:`_footprint_groups`). ``sample(dens, x)`` → f (:func:`_integrand`);
+    ``point_of(cell, ξ)`` → the cell's point and ``region_of(cell)`` → its rectangle
+    (x_lo, x_hi, y_lo, y_hi) [m] (the receiver's kernels); ``box_region``: :func:`window_box`
+    over a rectangle (None for a point source), ``patch_regions`` one per emitting patch (the
+    rect window's mixture) or None; ``cut_mode``: how the cells the slide's edge crosses
+    draw; ``z``: the receiver plane [m]."""
+
+    mi: object
+    smp: object
+    spp: int
+    seed: int
+    sample: object
+    strategies: _Strategies
+    point_of: object
+    region_of: object
+    box_region: object
+    patch_regions: object
+    cut_mode: str
+    z: float
+
+    @classmethod
+    def build(cls, mi, smp, spp: int, seed: int, sample, strategies: _Strategies, receiver, point_of,
+              source_kernel, z_s: float, delta: bool) -> "_CellLoop":
+        """The layout for ``receiver`` (a :class:`CellGrid` or :class:`CellQuads`) and the
+        call's ``strategies``; ``delta``: a point source (no footprint on S: every cell draws
+        point by point)."""
+        st = strategies
+        # all light leaves the emitting patches, so their box bounds what reaches a cell
+        box_region = None if delta else window_box(mi, source_kernel, receiver.z, z_s, region=True)
+        patch_regions = ([window_box(mi, view, receiver.z, z_s, region=True) for view in _patch_views(source_kernel)]
+                         if st.per_patch else None)
+        # where the slide's edge crosses a sensor pixel: S first, then the pixel's points that
+        # see that y (needs y's own pdf alone in the sum: no emitter or guide strategy)
+        y_first = (st.product is not None and box_region.slide is not None and isinstance(receiver, CellGrid)
+                   and receiver.jitter and st.guide is None and not st.use_emitter and not delta)
+        return cls(mi, smp, spp, seed, sample, st, point_of, receiver.region(mi), box_region, patch_regions,
+                   "y_first" if y_first else "point", receiver.z)
+
+    def chunk_sums(self, c: int, start: int, m: int) -> np.ndarray:
+        """(m, 6) sums of f and f² over the points of the cells start … start + m − 1 (chunk c,
+        its scrambles); each cell's rectangle and box on S are computed once, here, for both
+        its group and its footprint."""
+        import drjit as dr
+        mi = self.mi
+        rect = box = None
+        groups = [(np.arange(m, dtype=np.uint32), "point")]
+        if self.box_region is not None:
+            rect = self.region_of(dr.arange(mi.UInt32, m) + dr.opaque(mi.UInt32, start))
+            box, cut = self.box_region(*rect)
+            dr.eval(rect, box, cut)
+            groups = _footprint_groups((box, cut), m, self.cut_mode, shared=self.strategies.product is not None)
+        block = np.zeros((m, 6))
+        for local, mode in groups:
+            if len(local):
+                idx = mi.UInt32(local)
+                self.smp.seed_cells(chunk_seed(self.seed, c), idx)
+                block[local] = _cell_loop(mi, dr, self.smp, self.spp, len(local),
+                                          self._sampler(mode, idx, start, rect, box))
+        return block
+
+    def _sampler(self, mode: str, idx, start: int, rect, box):
+        """sample_at(ξ) → f for the chunk's cells ``idx`` drawing in ``mode``
+        (:func:`_footprint_groups`); ``rect``, ``box``: the whole chunk's cell rectangles and
+        their boxes on S, of which the group's entries are taken."""
+        import drjit as dr
+        mi, st = self.mi, self.strategies
+        cell = idx + dr.opaque(mi.UInt32, start)
+        if mode == "y_first":
+            group_rect = _take(dr, rect, idx)
+            y_draw = st.product.kernel_for_box(mi, _take(dr, box, idx))[0]
+            return lambda xi: _pixel_given_y(mi, dr, self.smp, xi, group_rect, self.z, y_draw,
+                                             self.box_region, self.sample)
+        if mode == "point":
+            dens = st.dens
+        elif self.patch_regions is not None:     # one box per patch and cell, shared by its points
+            group_rect = _take(dr, rect, idx)
+            dens = st.product.kernel_mixture(mi, [region(*group_rect)[0] for region in self.patch_regions])
+        else:                                    # one box per cell, shared by its points
+            group_box = _take(dr, box, idx)
+            dens = st.product.kernel_for_box(mi, group_box, None if group_box[4] is None
+                                             else (lambda x: st.footprint(x)[4]))
+        return lambda xi: self.sample(dens, self.point_of(cell, xi))
+
+
+def _take(dr, values, idx):
+    """The entries ``idx`` of per-cell Dr.Jit arrays, nested in tuples as :func:`window_box`
+    and the receivers' ``region`` give them (None stays None)."""
+    if values is None:
+        return None
+    if isinstance(values, tuple):
+        return tuple(_take(dr, v, idx) for v in values)
+    return dr.gather(type(values), values, idx)
 
 
 def _patch_views(source_kernel):
