@@ -56,7 +56,7 @@ from __future__ import annotations
 
 from nearfield.render.backends import GLBackend, MitsubaBackend, RenderBackend, cpu_seconds
 
-from .config import (BACKENDS, JOURNAL, MODEL_CHOICES, SI_BOUND, STORAGES, Axis, AxisValue, Choice,
+from .config import (BACKENDS, JOURNAL, RESULTS, MODEL_CHOICES, SI_BOUND, STORAGES, Axis, AxisValue, Choice,
                      GLConfig, Product, RenderChoice, RoomConfig, SourceSpec, StudyConfig, load_study,
                      parse_study)
 from .points import (Point, acquisition_key, expand, grid_overrides, grid_spacing, pinned_evaluation,
@@ -68,7 +68,7 @@ from .runner import StudyRunner, images_done_time, resumed_times, run_study
 __all__ = ["StudyConfig", "SourceSpec", "RenderChoice", "AxisValue", "Axis", "Product", "RoomConfig",
            "GLConfig", "Choice", "Point", "load_study", "parse_study", "expand", "run_study",
            "StudyRunner", "pareto_front", "write_report", "RenderBackend", "MitsubaBackend", "GLBackend",
-           "STORAGES", "MODEL_CHOICES", "SI_BOUND", "BACKENDS", "JOURNAL", "POINT_COLUMNS",
+           "STORAGES", "MODEL_CHOICES", "SI_BOUND", "BACKENDS", "JOURNAL", "RESULTS", "POINT_COLUMNS",
            "PLANE_COLUMNS", "cpu_seconds", "acquisition_key", "grid_overrides", "grid_spacing",
            "pinned_evaluation", "resolution_overrides", "resolve_acquisition", "truth_half_widths",
            "images_done_time", "resumed_times"]

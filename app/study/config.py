@@ -24,6 +24,8 @@ BACKENDS = backend_names()
 #: the seed's claim: the constant-geometric-term model stays within 8 % of the exact one
 SI_BOUND = 0.08
 JOURNAL = "journal.json"
+#: the report's record of every point, and the journal entries that let another checkout resume from it
+RESULTS = "results.json"
 #: the presets folder (default scenes)
 PRESETS = presets_dir()
 JOURNAL_VERSION = 1

@@ -5,9 +5,13 @@ from __future__ import annotations
 
 import hashlib
 import json
+import tomllib
 from dataclasses import dataclass
+from pathlib import Path
 
 import tomli_w
+
+from nearfield import io
 
 from nearfield.acquire.config import grid_from_table, load_config, read_config
 from nearfield.acquire.estimator import valid_sample_count
@@ -198,6 +202,43 @@ def pinned_evaluation(cfg) -> list[str]:
             f"evaluation.cells={cfg.evaluation.cells}"]
 
 
+def named_files(obj, base_dir) -> list[str]:
+    """SHA-256 of each existing file a config's string values name (absolute, or relative
+    to ``base_dir``), in key order: what a content key holds of its input files, so that it
+    follows their bytes and not the folder the checkout lies in."""
+    out: list[str] = []
+
+    def walk(v):
+        if isinstance(v, dict):
+            for k in sorted(v):
+                walk(v[k])
+        elif isinstance(v, (list, tuple)):
+            for x in v:
+                walk(x)
+        elif isinstance(v, str) and v:
+            path = Path(v) if Path(v).is_absolute() else Path(base_dir) / v
+            try:
+                if path.is_file():
+                    out.append(io.sha256_file(path))
+            except OSError:                    # a value too long to be a file name
+                pass
+    walk(obj)
+    return out
+
+
+def scene_identity(path) -> str:
+    """Content hash of a scene file and the files it names (meshes, a base scene)."""
+    path = Path(path)
+    try:
+        table = tomllib.loads(path.read_text(encoding="utf-8"))
+    except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError) as e:
+        raise ConfigError(f"{path}: cannot read the scene: {e}") from None
+    return content_hash([io.sha256_file(path), named_files(table, path.parent)])
+
+
 def acquisition_key(cfg) -> str:
-    """Content hash of a resolved acquisition config (equal configs share a dataset)."""
-    return hashlib.sha256((tomli_w.dumps(cfg.to_dict()) + str(cfg.base_dir)).encode()).hexdigest()[:16]
+    """Content hash of a resolved acquisition config and the files it names (equal configs
+    share a dataset, wherever the checkout lies)."""
+    d = cfg.to_dict()
+    text = tomli_w.dumps(d) + json.dumps(named_files(d, cfg.base_dir))
+    return hashlib.sha256(text.encode()).hexdigest()[:16]

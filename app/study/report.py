@@ -10,7 +10,7 @@ import tomli_w
 from nearfield import io
 
 from .claims import claim_grid_fps, claim_polygons, claim_si, headlines
-from .config import StudyConfig
+from .config import RESULTS, StudyConfig
 from .plots import axis_series, plot_axis, plot_pareto, plot_si
 from .sections import blind_spots, model_kinds, point_sampling, projection_limit, stages
 from .results import PLANE_COLUMNS, POINT_COLUMNS, axis_of, csv_rows, pareto_front, pct, sec, write_csv
@@ -63,10 +63,11 @@ def write_report(study: StudyConfig, records: list[dict], out, *, runner: StudyR
     gl_reason = None
     if runner is not None and runner.backends.get("gl") is not None:
         gl_reason = runner.backends["gl"].available()
-    io.write_json(out / "results.json", {"study": resolved, "points": records, "failed": failed,
-                                         "truth_renders": list(truths.values()),
-                                         "gl_unavailable": gl_reason, "command": command})
-    files.append(out / "results.json")
+    io.write_json(out / RESULTS, {"study": resolved, "points": records, "failed": failed,
+                                  "truth_renders": list(truths.values()),
+                                  "gl_unavailable": gl_reason, "command": command,
+                                  "journal": runner.portable_journal() if runner is not None else {}})
+    files.append(out / RESULTS)
     # plots
     plots = {}
     for s, recs in by_src.items():

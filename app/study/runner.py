@@ -3,6 +3,7 @@ evaluate → render per point, with caching and resume) and :func:`run_study`.""
 from __future__ import annotations
 
 import dataclasses
+import json
 import math
 import statistics
 import time
@@ -27,8 +28,9 @@ from nearfield.render.scene import load_scene
 from ..truth_render import render_truth
 from .analyses import (image_noise_summary, least_noisy, model_distances, noise_sweep, plane_evaluations,
                        recorded_analysis)
-from .config import JOURNAL, JOURNAL_VERSION, RenderChoice, StudyConfig, load_study
-from .points import Point, acquisition_key, content_hash, expand, pinned_evaluation, resolve_acquisition
+from .config import JOURNAL, JOURNAL_VERSION, RESULTS, RenderChoice, StudyConfig, load_study
+from .points import (Point, acquisition_key, content_hash, expand, named_files, pinned_evaluation,
+                     resolve_acquisition, scene_identity)
 from .report import write_report
 
 
@@ -91,6 +93,7 @@ class StudyRunner:
         self._scenes: dict[tuple, object] = {}
         self.calls = {"simulate": 0, "process": 0, "render": 0, "truth": 0}
         self._resolve_all()
+        self._take_over()
 
     # -- configs --------------------------------------------------------------------
     def _resolve_all(self):
@@ -120,6 +123,55 @@ class StudyRunner:
                 merged[key] = Point(p.source, p.choice, list(p.memberships), key)
                 configs[key] = (cfg, over)
         self.points, self._configs = list(merged.values()), configs
+
+    #: the journal sections a report's results.json carries (besides the point records)
+    PORTABLE = ("analyses", "truths", "gl")
+
+    def _take_over(self) -> None:
+        """Seed the journal with what ``out/results.json`` holds and the journal lacks: the
+        finished records of this study's points (matched by their content keys, which do not
+        depend on where the checkout lies) and the analyses, truth renders and GL timings it
+        carries. So a report kept without its journal and work folder (committed, copied to
+        another machine) can be rewritten with ``--report-only`` or extended: a rerun makes only
+        the points it lacks."""
+        path = self.out / RESULTS
+        if not path.is_file():
+            return
+        try:
+            d = json.loads(path.read_text(encoding="utf-8"))
+        except (OSError, UnicodeDecodeError, ValueError) as e:
+            raise ConfigError(f"{path}: cannot read the study's results: {e}") from None
+        if not isinstance(d, dict) or not isinstance(d.get("points", []), list) \
+                or not isinstance(d.get("journal", {}), dict):
+            raise ConfigError(f"{path}: not a study's results (expected a table with a list 'points')")
+        ids = {p.id for p in self.points}
+        # in memory only (listing the points writes nothing): the next journaled step saves them
+        for r in d.get("points", []):
+            if isinstance(r, dict) and r.get("final") and r.get("id") in ids \
+                    and self.journal.get("points", r["id"]) is None:
+                self.journal.data["points"][r["id"]] = r
+        for section in self.PORTABLE:
+            entries = d.get("journal", {}).get(section, {})
+            for k, v in (entries.items() if isinstance(entries, dict) else ()):
+                if isinstance(v, dict) and self.journal.get(section, k) is None:
+                    self.journal.data[section][k] = v
+
+    def portable_journal(self) -> dict:
+        """{section: {key: record}}: the analyses, truth renders and GL timings of this study's
+        current points, as results.json carries them (:meth:`_take_over` reads them back)."""
+        truths, gl = {}, {}
+        for p in self.points:
+            k = self.truth_key(p, p.choice.render)
+            if self.journal.get("truths", k) is not None:
+                truths[k] = self.journal.get("truths", k)
+            rec = self.journal.get("points", p.id) or {}
+            for s in self.study.gl.scenes if rec.get("model_key") else ():
+                g = self.journal.get("gl", self.gl_key(rec["model_key"], s))
+                if g is not None:
+                    gl[self.gl_key(rec["model_key"], s)] = g
+        names = {s.name for s in self.study.sources}
+        analyses = {k: r for k, r in self.journal.data["analyses"].items() if r.get("source") in names}
+        return {"analyses": analyses, "truths": truths, "gl": gl}
 
     def config(self, point: Point):
         return self._configs[point.id][0]
@@ -162,8 +214,10 @@ class StudyRunner:
         scene, size, reference integrator and depth, spp, seed)."""
         room = self.study.room
         integrator, depth = choice.reference()
-        return content_hash([self.config(point).source.to_dict(), room.scene, room.width, room.height,
-                      integrator, depth, room.truth_spp, room.seed])
+        cfg = self.config(point)
+        src = cfg.source.to_dict()
+        return content_hash([src, named_files(src, cfg.base_dir), scene_identity(room.scene), room.width,
+                             room.height, integrator, depth, room.truth_spp, room.seed])
 
     def truth_render(self, akey: str, point: Point, choice: RenderChoice) -> tuple[dict, np.ndarray | None]:
         """The room lit by the true source, once per (source, scene, reference setting)."""
@@ -199,6 +253,11 @@ class StudyRunner:
         self.calls["render"] += 1
         return out
 
+    def gl_key(self, mkey: str, scene: str) -> str:
+        """Key of the GL timing of model ``mkey`` in ``scene`` at this study's GL settings."""
+        gl = self.study.gl
+        return content_hash([mkey, scene_identity(scene), gl.width, gl.height, gl.frames, gl.warmup])
+
     def gl_timings(self, point: Point, mkey: str) -> dict:
         """GL ms/frame of the point's model in the first GL scene (and, for the base
         point, every GL scene) with default options; {} when GL is unavailable."""
@@ -214,7 +273,7 @@ class StudyRunner:
         scenes = gl.scenes if is_base else gl.scenes[:1]
         out = {}
         for s in scenes:
-            key = content_hash([mkey, s, gl.width, gl.height, gl.frames, gl.warmup])
+            key = self.gl_key(mkey, s)
             rec = self.journal.get("gl", key)
             if rec is None:
                 self.progress(f"{point.source.name}: GL timing {Path(s).name}")
@@ -280,25 +339,43 @@ class StudyRunner:
             base = next((r for r in recs if ["base", "base"] in r["memberships"]), None)
             if base is None or src not in spec:
                 continue
-            folder = self.journal.get("acquisitions", base["dataset_key"])["folder"]
-            kinds = {r["model"]: self.journal.get("models", r["model_key"])["file"] for r in recs
-                     if r["dataset_key"] == base["dataset_key"] and r["storage"] == "float32"}
+            akey = base["dataset_key"]
+            kinds = {r["model"]: r["model_key"] for r in recs
+                     if r["dataset_key"] == akey and r["storage"] == "float32"}
             if spec[src].recorded:
-                self._analysis(src, "recorded", [base["dataset_key"], sorted(kinds.items())],
-                               lambda: recorded_analysis(folder, kinds))
+                self._analysis(src, "recorded", [akey, sorted(kinds.items())],
+                               lambda: recorded_analysis(self._cached(src, "acquisitions", akey, "folder"),
+                                                         {k: self._cached(src, "models", m, "file")
+                                                          for k, m in kinds.items()}))
             best = least_noisy(noise_sweep(self.study, recs, base))
             if best is not None and best["id"] != base["id"]:
-                fa = self.journal.get("models", base["model_key"])["file"]
-                fb = self.journal.get("models", best["model_key"])["file"]
                 self._analysis(src, "limit", [base["model_key"], best["model_key"]],
-                               lambda: {"best": best["id"], "planes": model_distances(fa, fb, folder)})
+                               lambda: {"best": best["id"], "planes": model_distances(
+                                   self._cached(src, "models", base["model_key"], "file"),
+                                   self._cached(src, "models", best["model_key"], "file"),
+                                   self._cached(src, "acquisitions", akey, "folder"))})
             holes = [r for r in recs if r.get("filter_kind") == "pinhole"]
             if holes:
                 cols = [base] + sorted(holes, key=lambda r: r.get("images") or 0)
-                files = [(r["id"], self.journal.get("models", r["model_key"])["file"]) for r in cols]
                 png = self.out / f"planes_{''.join(c if c.isalnum() else '_' for c in src)}.png"
-                self._analysis(src, "pictures", [files, png.name],
-                               lambda: _plane_pictures(src, cols, files, folder, png), need=png)
+                self._analysis(src, "pictures", [[(r["id"], r["model_key"]) for r in cols], png.name],
+                               lambda: _plane_pictures(src, cols, [self._cached(src, "models", r["model_key"], "file")
+                                                                   for r in cols],
+                                                       self._cached(src, "acquisitions", akey, "folder"), png),
+                               need=png)
+
+    def _cached(self, src: str, section: str, key: str, field: str) -> str:
+        """The file or folder of a cached dataset or model an analysis reads; a clear error when
+        the cache lacks it (points taken over from a report's results.json, whose work folder
+        is not this one)."""
+        rec = self.journal.get(section, key)
+        path = rec.get(field) if rec else None
+        if not path or not Path(path).exists():
+            kind = "dataset" if section == "acquisitions" else "model"
+            raise NearfieldError(f"{src}: an analysis reads the {kind} {key}, which the work folder "
+                                 f"{self.work} does not hold (its points were taken over from "
+                                 f"{self.out / RESULTS}): run the study with the work folder that made them")
+        return path
 
     def _analysis(self, src: str, what: str, inputs, compute, need: Path | None = None) -> dict:
         """The journaled analysis ``what`` of ``src`` for ``inputs``, computed if missing; with
@@ -500,7 +577,9 @@ class StudyRunner:
         filter kind) read from its dataset."""
         if rec is None:
             return None
-        rec = {**rec, "memberships": [list(m) for m in point.memberships]}
+        # the preset as this checkout names it (a record taken over from another one names its own)
+        rec = {**rec, "memberships": [list(m) for m in point.memberships],
+               "config": str(point.choice.config or point.source.config)}
         if rec.get("final") and rec.get("inv_spp") is None:
             a = self.journal.get("acquisitions", rec["dataset_key"]) or {}
             rec["filter_kind"], rec["images"] = self.config(point).filter.kind, a.get("images")
@@ -642,7 +721,7 @@ def _plane_pictures(src: str, cols: list[dict], files, folder, png: Path) -> dic
     """Truth, the base model and each point-sampled model on every truth plane, with their
     signed errors: one PNG (:func:`plots.plot_planes`)."""
     from .plots import plot_planes
-    evals = [plane_evaluations(f, folder) for _, f in files]
+    evals = [plane_evaluations(f, folder) for f in files]
     titles = [f"{'base' if ['base', 'base'] in r['memberships'] else r['label']}: {r['grid']}, "
               f"{r.get('images') or '?'} images" for r in cols]
     plot_planes(src, titles, evals, png)

@@ -452,3 +452,95 @@ def test_pluggable_render_backend_and_unavailable_gl(tmp_path):
     assert gl["final"] and gl["gl_ms_per_frame"] == pytest.approx(2.5)
     assert gl["room_rel_l2"] == 1.0          # ‖0 − truth‖/‖truth‖
     assert gl["render"]["gl"] == {"lookup": "centre"}
+
+
+# -- a report kept without its journal and work folder ----------------------------------------
+
+def _checkout(root: Path, grids: str) -> Path:
+    """A copy of the presets the tiny study reads, with the study naming them relatively:
+    the same study as another checkout (another folder) would hold it."""
+    import shutil
+    (root / "scenes").mkdir(parents=True)
+    for name in ("slide_projector_A.toml", "slide_projector_A.ci.toml"):
+        shutil.copy(ROOT / "configs" / name, root / name)
+    shutil.copy(SCENE, root / "scenes" / "room.toml")
+    text = (TINY.replace(f'config = "{PRESET}"', 'config = "slide_projector_A.ci.toml"')
+                .replace(f'scene = "{SCENE}"', 'scene = "scenes/room.toml"')
+                .replace('values = [{ grid = "3x3" }, { grid = "4x4" }]', f"values = [{grids}]"))
+    return write(root, text)
+
+
+def test_report_resumes_at_another_path_without_journal_or_work(tmp_path, monkeypatch):
+    import shutil
+    import nearfield.acquire.simulate as sim
+    counts = {"simulate": 0}
+    real_sim = sim.simulate
+
+    def counting_sim(*a, **k):
+        counts["simulate"] += 1
+        return real_sim(*a, **k)
+    monkeypatch.setattr(sim, "simulate", counting_sim)
+    two = '{ grid = "3x3" }, { grid = "4x4" }'
+    a, b = tmp_path / "a", tmp_path / "b"
+    res_a = S.run_study(S.load_study(_checkout(a, two)), a / "out", command="nearfield study tiny.toml -o out")
+    assert counts["simulate"] == 2
+    # what a commit of the report folder carries to another checkout: no journal, no work
+    shutil.copytree(a / "out", b / "out", ignore=shutil.ignore_patterns(S.JOURNAL, "work"))
+    st_b = S.load_study(_checkout(b, two))
+    runner = S.StudyRunner(st_b, b / "out", backends={})
+    assert {p.id for p in runner.points} == {r["id"] for r in res_a["points"]}
+    assert not (b / "out" / S.JOURNAL).exists()            # taking over writes nothing by itself
+    res_b = S.run_study(st_b, b / "out", command="nearfield study tiny.toml -o out")
+    assert counts["simulate"] == 2                          # nothing made again
+    assert [r["planes"] for r in res_b["points"]] == [r["planes"] for r in res_a["points"]]
+    assert (b / "out" / "report.md").read_text() == (a / "out" / "report.md").read_text()
+    results = json.loads((b / "out" / S.RESULTS).read_text())
+    assert results["journal"]["truths"] and results["journal"]["analyses"]
+    # an analysis that must be made again, its dataset in a work folder that is not this one
+    shutil.copytree(b / "out", tmp_path / "d" / "out", ignore=shutil.ignore_patterns(S.JOURNAL, "work"))
+    results["journal"]["analyses"] = {}
+    (tmp_path / "d" / "out" / S.RESULTS).write_text(json.dumps(results))
+    with pytest.raises(NearfieldError, match=r"sp: an analysis reads the dataset \w+, which the work folder"):
+        S.run_study(st_b, tmp_path / "d" / "out")
+    # a study that grows: only its new point runs
+    st_c = S.load_study(write(b, _checkout(tmp_path / "c", two + ', { grid = "5x5" }').read_text()))
+    res_c = S.run_study(st_c, b / "out", command="nearfield study tiny.toml -o out")
+    assert counts["simulate"] == 3 and len(res_c["points"]) == 4
+    old = {r["id"]: r["planes"] for r in res_a["points"]}
+    assert all(r["planes"] == old[r["id"]] for r in res_c["points"] if r["id"] in old)
+
+
+def test_bad_results_file_is_one_line_naming_it(tmp_path):
+    st = S.load_study(_checkout(tmp_path / "a", '{ grid = "3x3" }'))
+    out = tmp_path / "out"
+    out.mkdir()
+    (out / S.RESULTS).write_text("{ not json")
+    with pytest.raises(ConfigError, match=r"results\.json: cannot read"):
+        S.StudyRunner(st, out, backends={})
+    (out / S.RESULTS).write_text('{"points": 3}')
+    with pytest.raises(ConfigError, match=r"results\.json: not a study's results"):
+        S.StudyRunner(st, out, backends={})
+
+
+def test_keys_follow_file_bytes_not_checkout_path(tmp_path):
+    import shutil
+    from nearfield.acquire.config import load_config
+    from nearfield.app.study.points import acquisition_key, scene_identity
+    keys, scenes = [], []
+    for d in (tmp_path / "a", tmp_path / "b"):
+        shutil.copytree(ROOT / "configs" / "ies", d / "ies")
+        shutil.copytree(ROOT / "configs" / "scenes", d / "scenes")
+        for name in ("goniometric_A.toml", "goniometric_A.ci.toml"):
+            shutil.copy(ROOT / "configs" / name, d / name)
+        keys.append(acquisition_key(load_config(d / "goniometric_A.ci.toml")))
+        scenes.append((scene_identity(d / "scenes" / "room.toml"), scene_identity(d / "scenes" / "room_detailed.toml")))
+    assert keys[0] == keys[1] and scenes[0] == scenes[1]
+    # the photometric file's bytes are part of the dataset's key; a mesh's of its scene's
+    ies = tmp_path / "b" / "ies" / "downlight_example.ies"
+    ies.write_bytes(ies.read_bytes() + b"\n")
+    assert acquisition_key(load_config(tmp_path / "b" / "goniometric_A.ci.toml")) != keys[0]
+    mesh = tmp_path / "b" / "scenes" / "meshes" / "torus.obj"
+    mesh.write_bytes(mesh.read_bytes() + b"\n")
+    room, detailed = scene_identity(tmp_path / "b" / "scenes" / "room.toml"), \
+        scene_identity(tmp_path / "b" / "scenes" / "room_detailed.toml")
+    assert room == scenes[0][0] and detailed != scenes[0][1]
