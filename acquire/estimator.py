@@ -233,8 +233,9 @@ def _make_sampler(mi, kind: str, spp: int):
 
 def window_box(mi, source_kernel, z_receiver: float, z_s: float, pad: float = 1e-6, region: bool = False):
     """box_of(x) → (u_lo, u_hi, v_lo, v_hi, disk) [m] on S outside which no light of the
-    source reaches receiver point x (plane z_receiver) through S; disk = (c_u, c_v, R), the
-    exact footprint when the source is one flat disk (else None). With ``region``:
+    source reaches receiver point x (plane z_receiver) through S; disk = (c_u, c_v, R) where
+    the source is one patch: a disk that holds its crossings (:func:`_footprint_disk`; the
+    exact footprint when the patch is flat), else None. With ``region``:
     box_of(x_lo, x_hi, y_lo, y_hi) → (box, cut), the box for every receiver point of that
     rectangle (a receiver cell's bounding box): each extent below is affine in x, so its
     bound over the rectangle sits at a corner, and the disks' union lies in the disk about
@@ -265,8 +266,10 @@ def window_box(mi, source_kernel, z_receiver: float, z_s: float, pad: float = 1e
         for z in sorted({c[2] - radius * sin_t, c[2] + radius * sin_t}):
             s = float(np.clip((z_s - z) / max(z_receiver - z, 1e-12), 0.0, 1.0))
             ends.append((s, float((1 - s) * c[0]), float((1 - s) * c[1]), float((1 - s) * radius)))
-    # one flat disk: its footprint is exactly a disk (radius padded in float64, as the box)
-    disk_r = op(ends[0][3] + pad) if len(ends) == 1 else None
+    # one patch: its crossings lie in a disk (exactly its footprint when the patch is flat)
+    bound = _footprint_disk(ends, pad) if len(source_kernel.patches) == 1 else None
+    tilted = bound is not None and bound[3] > 0
+    bound = None if bound is None else tuple(map(op, bound))
     ends = [tuple(map(op, e)) for e in ends]
     src = getattr(source_kernel, "src", None)
     slide = None
@@ -300,15 +303,36 @@ def window_box(mi, source_kernel, z_receiver: float, z_s: float, pad: float = 1e
             lo_v = dr.maximum(lo_v, dr.minimum(av0, av1) - gh)
             hi_v = dr.minimum(hi_v, dr.maximum(av0, av1) + gh)
         disk = None
-        if disk_r is not None:
-            s, cx, cy, _r = ends[0]
-            rim = s * (0.5 * dr.sqrt(dr.square(x1 - x0) + dr.square(y1 - y0)))
-            disk = (cx + s * (0.5 * (x0 + x1)), cy + s * (0.5 * (y0 + y1)), disk_r + rim)
+        if bound is not None:
+            cx, cy, s_m, half_ds, px, py, radius = bound
+            xc, yc = 0.5 * (x0 + x1), 0.5 * (y0 + y1)
+            hd = 0.5 * dr.sqrt(dr.square(x1 - x0) + dr.square(y1 - y0))
+            if tilted:
+                radius = radius + half_ds * (dr.sqrt(dr.square(xc - px) + dr.square(yc - py)) + hd)
+            disk = (cx + s_m * xc, cy + s_m * yc, radius + s_m * hd)
         return (lo_u - pad, hi_u + pad, lo_v - pad, hi_v + pad, disk), cut
     if region:
         box_of_region.slide, box_of_region.pad = slide, pad
         return box_of_region
     return lambda x: box_of_region(x.x, x.x, x.y, x.y)[0]
+
+
+def _footprint_disk(ends, pad: float) -> tuple:
+    """(c_u0, c_v0, s_m, Δs/2, p_u, p_v, R₀) of the disk that holds one patch's crossings of S
+    from receiver point x: ``ends`` = [(s, (1 − s)c_u, (1 − s)c_v, (1 − s)r)] at the patch's
+    lowest and highest z (one entry when it is flat). The crossings lie in the disks of
+    centre C(s) = (1 − s)c + s·x, radius (1 − s)r, s ∈ [s_lo, s_hi]; C is linear in s, so with
+    s_m the midpoint every crossing is within (1 − s_lo)r + (Δs/2)·|x − c| of C(s_m) =
+    (1 − s_m)c + s_m·x. Over a receiver rectangle of centre x_c and half diagonal d the
+    radius grows to that at |x_c − c| + d, plus s_m·d for the centre's own motion."""
+    s_lo, s_hi = min(e[0] for e in ends), max(e[0] for e in ends)
+    lo = next(e for e in ends if e[0] == s_lo)
+    if s_hi == s_lo:                   # flat: exactly its footprint
+        return (lo[1], lo[2], s_lo, 0.0, 0.0, 0.0, lo[3] + pad)
+    one = 1.0 - s_lo
+    c = (lo[1] / one, lo[2] / one) if one > 0 else (0.0, 0.0)
+    s_m = 0.5 * (s_lo + s_hi)
+    return ((1.0 - s_m) * c[0], (1.0 - s_m) * c[1], s_m, 0.5 * (s_hi - s_lo), c[0], c[1], lo[3] + pad)
 
 
 def cell_irradiance(mi, source_kernel, receiver, transmittance: FilterTransmittance, z_s: float, *,

@@ -462,31 +462,35 @@ class ProductWindow:
     def kernel_mixture(self, mi, boxes_of):
         """(sample(x, ξ), pdf(x, u, v)) of the mixture over several boxes per receiver point,
         one per emitting patch: ``boxes_of[k](x)`` → patch k's box (u_lo, u_hi, v_lo, v_hi,
-        …) [m], or the box itself when it holds every point a lane draws (a cell's; its
-        state is then computed once, here). Boxes alone (a disk's chord is not used): the
-        states of all patches share one shape. Box k is drawn
-        with probability M_k/ΣM (M_k its restricted |t| mass, ξ.x rescaled to keep its
-        strata), then y from box k's density p_k; pdf = Σ_k (M_k/ΣM)·p_k(y). Where a source
-        is a few small disks far apart (the LED cluster), their boxes' union is mostly dark:
-        one box per disk puts every sample where some disk's light can cross. The states
-        (once per x; with boxes that hold a whole cell, once per cell) are shared by the
-        sample and the pdf."""
+        disk) [m], or the box itself when it holds every point a lane draws (a cell's; its
+        state is then computed once, here). Where every patch has a disk (a bound of its
+        crossings of S, :func:`~.estimator.window_box`), v is drawn on that disk's chord, as
+        for one patch. Box k is drawn with probability M_k/ΣM (M_k its restricted |t| mass,
+        ξ.x rescaled to keep its strata), then y from box k's density p_k; pdf = Σ_k
+        (M_k/ΣM)·p_k(y). Where a source is a few small disks far apart (the LED cluster),
+        their boxes' union is mostly dark: one box per disk puts every sample where some
+        disk's light can cross, and the chords leave out the box's corners (21 % of it).
+        Weighting M_k by each patch's radiance toward x did not lower the noise there (its
+        four lobes differ little across one image's cells). The states (once per x; with
+        boxes that hold a whole cell, once per cell) are shared by the sample and the pdf."""
         import drjit as dr
         prepare, sample_in, density_in = self._kernel_parts(mi)
 
-        def prepared(box):
-            # an empty box (a patch whose light cannot reach x) gets no mass, not the
-            # product of two negative widths
-            u0, u1, v0, v1 = box[:4]
-            return prepare((u0, dr.maximum(u1, u0), v0, dr.maximum(v1, v0), None))
-        fixed = None if any(callable(b) for b in boxes_of) else [prepared(b) for b in boxes_of]
+        def prepared(boxes):
+            # each patch's chord where every patch has a disk (the states must share one
+            # shape to be picked per lane); an empty box (a patch whose light cannot reach
+            # x) gets no mass, not the product of two negative widths
+            chords = all(b[4] is not None for b in boxes)
+            return [prepare((b[0], dr.maximum(b[1], b[0]), b[2], dr.maximum(b[3], b[2]), b[4] if chords else None))
+                    for b in boxes]
+        fixed = None if any(callable(b) for b in boxes_of) else prepared(boxes_of)
         cache = {}
 
         def states(x):
             if fixed is not None:
                 return fixed
             if cache.get("x") is not x:
-                cache.update(x=x, states=[prepared(b(x)) for b in boxes_of])
+                cache.update(x=x, states=prepared([b(x) for b in boxes_of]))
             return cache["states"]
 
         def total(st):

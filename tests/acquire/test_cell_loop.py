@@ -202,3 +202,52 @@ def test_led_cluster_one_box_per_disk_is_unbiased_and_less_noisy(mi):
     assert abs(d.sum() / math.sqrt(v.sum())) < 5.0
     rel = {k: float(np.mean(var[k] / mean[k] ** 2)) for k in runs}
     assert rel["rect"] < 0.5 * rel["tile"], rel
+
+
+@pytest.mark.parametrize("tilt", [0.0, 0.21])
+def test_patch_disk_holds_its_crossings(mi, tilt):
+    """One patch (an LED of the cluster: 1.5 mm, tilted 12° or flat), S at 5 mm, receivers at
+    0.305 m: every crossing y = p + s(p)·(x − p) of S by a segment from a point p of the disk
+    to a receiver point x lies in :func:`window_box`'s disk for x, and in the region's disk
+    for every x of a 3 mm receiver rectangle (the cell loop's). A flat patch's disk is its
+    footprint, (1 − s)r about (1 − s)c + s·x, to float32 round-off."""
+    import types
+    import drjit as dr
+    c = np.array([0.006, -0.006, 0.0])
+    n = np.array([tilt, -0.5 * tilt, 1.0])
+    n /= np.linalg.norm(n)
+    r, z_x, z_s = 0.0015, 0.305, 0.005
+    view = types.SimpleNamespace(patches=[(tuple(c), tuple(n), r, 1.0)], src=None)
+    rng = np.random.default_rng(5)
+    e1 = np.cross(n, [0.0, 1.0, 0.0])
+    e1 /= np.linalg.norm(e1)
+    e2 = np.cross(n, e1)
+    a, phi = r * np.sqrt(rng.random(400)), 2 * np.pi * rng.random(400)
+    a[:40], phi[:40] = r, np.linspace(0, 2 * np.pi, 40, endpoint=False)      # the rim
+    p = c + a[:, None] * np.cos(phi)[:, None] * e1 + a[:, None] * np.sin(phi)[:, None] * e2
+
+    def crossings(x):                          # (points, 2) for one receiver point x
+        s = (z_s - p[:, 2]) / (z_x - p[:, 2])
+        return p[:, :2] + s[:, None] * (x - p[:, :2])
+
+    def inside(disk, ys):
+        du, dv, R = (np.asarray(d, np.float64) for d in disk)
+        return np.hypot(ys[:, 0] - du, ys[:, 1] - dv) <= R * (1 + 1e-6)
+    xs = rng.uniform(-0.25, 0.25, (64, 2))
+    point_disk = window_box(mi, view, z_x, z_s)(mi.Point2f(mi.Float(xs[:, 0]), mi.Float(xs[:, 1])))[4]
+    dr.eval(point_disk)
+    for k, x in enumerate(xs):
+        assert inside([d.numpy()[k] for d in point_disk], crossings(x)).all(), x
+    region = window_box(mi, view, z_x, z_s, region=True)
+    lo = xs - 0.0015
+    box, _cut = region(mi.Float(lo[:, 0]), mi.Float(lo[:, 0] + 0.003), mi.Float(lo[:, 1]), mi.Float(lo[:, 1] + 0.003))
+    dr.eval(box)
+    for k in range(len(xs)):
+        disk = [d.numpy()[k] for d in box[4]]
+        for x in lo[k] + 0.003 * rng.random((8, 2)):
+            assert inside(disk, crossings(x)).all(), (k, x)
+    if tilt == 0.0:                            # flat: the footprint itself
+        s = z_s / z_x
+        R = np.asarray(point_disk[2], np.float64)
+        assert np.allclose(R, (1 - s) * r, rtol=1e-6, atol=2e-6)
+        assert np.allclose(point_disk[0].numpy(), (1 - s) * c[0] + s * xs[:, 0], atol=1e-7)
