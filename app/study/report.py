@@ -63,10 +63,11 @@ def write_report(study: StudyConfig, records: list[dict], out, *, runner: StudyR
     gl_reason = None
     if runner is not None and runner.backends.get("gl") is not None:
         gl_reason = runner.backends["gl"].available()
-    io.write_json(out / RESULTS, {"study": resolved, "points": records, "failed": failed,
-                                  "truth_renders": list(truths.values()),
+    io.write_json(out / RESULTS, {"study": resolved, "points": [_relative_paths(r, out) for r in records],
+                                  "failed": failed,
+                                  "truth_renders": [{**t, "file": _rel(t.get("file"), out)} for t in truths.values()],
                                   "gl_unavailable": gl_reason, "command": command,
-                                  "journal": runner.portable_journal() if runner is not None else {}})
+                                  "journal": _portable_journal(runner, out)})
     files.append(out / RESULTS)
     # plots
     plots = {}
@@ -92,6 +93,27 @@ def write_report(study: StudyConfig, records: list[dict], out, *, runner: StudyR
         Path(tmp).write_text(md, encoding="utf-8")
     files.insert(0, out / "report.md")
     return files
+
+
+def _rel(path, out: Path):
+    return os.path.relpath(path, out) if isinstance(path, str) and os.path.isabs(path) else path
+
+
+def _relative_paths(rec: dict, out: Path) -> dict:
+    """A point record as results.json keeps it: its preset and GL scenes relative to the
+    report folder (as study.toml names them), so that the file does not carry the folder
+    the checkout lay in."""
+    gl = {k: {**g, "scene": _rel(g.get("scene"), out)} for k, g in (rec.get("gl") or {}).items()}
+    return {**rec, "config": _rel(rec.get("config"), out), **({"gl": gl} if rec.get("gl") else {})}
+
+
+def _portable_journal(runner, out: Path) -> dict:
+    """The runner's portable journal sections with the paths they name relative to ``out``."""
+    if runner is None:
+        return {}
+    j = runner.portable_journal()
+    return {**j, "gl": {k: {**g, "scene": _rel(g.get("scene"), out)} for k, g in j["gl"].items()},
+            "truths": {k: {**t, "file": _rel(t.get("file"), out)} for k, t in j["truths"].items()}}
 
 
 def _toml_clean(d):

@@ -484,7 +484,9 @@ def test_report_resumes_at_another_path_without_journal_or_work(tmp_path, monkey
     a, b = tmp_path / "a", tmp_path / "b"
     res_a = S.run_study(S.load_study(_checkout(a, two)), a / "out", command="nearfield study tiny.toml -o out")
     assert counts["simulate"] == 2
-    # what a commit of the report folder carries to another checkout: no journal, no work
+    # what a commit of the report folder carries to another checkout: no journal, no work,
+    # and no path of the checkout it was made in
+    assert str(a) not in (a / "out" / S.RESULTS).read_text()
     shutil.copytree(a / "out", b / "out", ignore=shutil.ignore_patterns(S.JOURNAL, "work"))
     st_b = S.load_study(_checkout(b, two))
     runner = S.StudyRunner(st_b, b / "out", backends={})
