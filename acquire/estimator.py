@@ -233,9 +233,9 @@ def _make_sampler(mi, kind: str, spp: int):
 
 def window_box(mi, source_kernel, z_receiver: float, z_s: float, pad: float = 1e-6, region: bool = False):
     """box_of(x) → (u_lo, u_hi, v_lo, v_hi, disk) [m] on S outside which no light of the
-    source reaches receiver point x (plane z_receiver) through S; disk = (c_u, c_v, R) where
-    the source is one patch: a disk that holds its crossings (:func:`_footprint_disk`; the
-    exact footprint when the patch is flat), else None. With ``region``:
+    source reaches receiver point x (plane z_receiver) through S; disk: where the source is
+    one patch, its exact footprint, (c_u, c_v, R) for a flat disk, the ellipse (c_u, c_v,
+    q_a, q_b, q_c) of :func:`_patch_ellipse` for a tilted one; else None. With ``region``:
     box_of(x_lo, x_hi, y_lo, y_hi) → (box, cut), the box for every receiver point of that
     rectangle (a receiver cell's bounding box): each extent below is affine in x, so its
     bound over the rectangle sits at a corner, and the disks' union lies in the disk about
@@ -266,10 +266,13 @@ def window_box(mi, source_kernel, z_receiver: float, z_s: float, pad: float = 1e
         for z in sorted({c[2] - radius * sin_t, c[2] + radius * sin_t}):
             s = float(np.clip((z_s - z) / max(z_receiver - z, 1e-12), 0.0, 1.0))
             ends.append((s, float((1 - s) * c[0]), float((1 - s) * c[1]), float((1 - s) * radius)))
-    # one patch: its crossings lie in a disk (exactly its footprint when the patch is flat)
-    bound = _footprint_disk(ends, pad) if len(source_kernel.patches) == 1 else None
-    tilted = bound is not None and bound[3] > 0
-    bound = None if bound is None else tuple(map(op, bound))
+    # one flat patch: its footprint is exactly a disk (radius padded in float64, as the box);
+    # one tilted patch: exactly an ellipse (:func:`_patch_ellipse`)
+    flat = len(ends) == 1 and len(source_kernel.patches) == 1
+    disk_r = op(ends[0][3] + pad) if flat else None
+    ellipse = (_patch_ellipse(mi, source_kernel.patches[0], z_receiver, z_s, pad)
+               if len(source_kernel.patches) == 1 and not flat else None)
+    s_hi = op(max(e[0] for e in ends))
     ends = [tuple(map(op, e)) for e in ends]
     src = getattr(source_kernel, "src", None)
     slide = None
@@ -303,13 +306,15 @@ def window_box(mi, source_kernel, z_receiver: float, z_s: float, pad: float = 1e
             lo_v = dr.maximum(lo_v, dr.minimum(av0, av1) - gh)
             hi_v = dr.minimum(hi_v, dr.maximum(av0, av1) + gh)
         disk = None
-        if bound is not None:
-            cx, cy, s_m, half_ds, px, py, radius = bound
-            xc, yc = 0.5 * (x0 + x1), 0.5 * (y0 + y1)
-            hd = 0.5 * dr.sqrt(dr.square(x1 - x0) + dr.square(y1 - y0))
-            if tilted:
-                radius = radius + half_ds * (dr.sqrt(dr.square(xc - px) + dr.square(yc - py)) + hd)
-            disk = (cx + s_m * xc, cy + s_m * yc, radius + s_m * hd)
+        if disk_r is not None:
+            s, cx, cy, _r = ends[0]
+            rim = s * (0.5 * dr.sqrt(dr.square(x1 - x0) + dr.square(y1 - y0)))
+            disk = (cx + s * (0.5 * (x0 + x1)), cy + s * (0.5 * (y0 + y1)), disk_r + rim)
+        elif ellipse is not None:
+            # every crossing moves by s(p)·δ when x moves by δ: the rectangle's crossings lie
+            # within s_hi·(half diagonal) of its centre's ellipse
+            rim = s_hi * (0.5 * dr.sqrt(dr.square(x1 - x0) + dr.square(y1 - y0)))
+            disk = ellipse(0.5 * (x0 + x1), 0.5 * (y0 + y1), rim)
         return (lo_u - pad, hi_u + pad, lo_v - pad, hi_v + pad, disk), cut
     if region:
         box_of_region.slide, box_of_region.pad = slide, pad
@@ -317,22 +322,53 @@ def window_box(mi, source_kernel, z_receiver: float, z_s: float, pad: float = 1e
     return lambda x: box_of_region(x.x, x.x, x.y, x.y)[0]
 
 
-def _footprint_disk(ends, pad: float) -> tuple:
-    """(c_u0, c_v0, s_m, Δs/2, p_u, p_v, R₀) of the disk that holds one patch's crossings of S
-    from receiver point x: ``ends`` = [(s, (1 − s)c_u, (1 − s)c_v, (1 − s)r)] at the patch's
-    lowest and highest z (one entry when it is flat). The crossings lie in the disks of
-    centre C(s) = (1 − s)c + s·x, radius (1 − s)r, s ∈ [s_lo, s_hi]; C is linear in s, so with
-    s_m the midpoint every crossing is within (1 − s_lo)r + (Δs/2)·|x − c| of C(s_m) =
-    (1 − s_m)c + s_m·x. Over a receiver rectangle of centre x_c and half diagonal d the
-    radius grows to that at |x_c − c| + d, plus s_m·d for the centre's own motion."""
-    s_lo, s_hi = min(e[0] for e in ends), max(e[0] for e in ends)
-    lo = next(e for e in ends if e[0] == s_lo)
-    if s_hi == s_lo:                   # flat: exactly its footprint
-        return (lo[1], lo[2], s_lo, 0.0, 0.0, 0.0, lo[3] + pad)
-    one = 1.0 - s_lo
-    c = (lo[1] / one, lo[2] / one) if one > 0 else (0.0, 0.0)
-    s_m = 0.5 * (s_lo + s_hi)
-    return ((1.0 - s_m) * c[0], (1.0 - s_m) * c[1], s_m, 0.5 * (s_hi - s_lo), c[0], c[1], lo[3] + pad)
+def _patch_ellipse(mi, patch, z_receiver: float, z_s: float, pad: float):
+    """ellipse(x_u, x_v, ρ) → (c_u, c_v, q_a, q_b, q_c) [m, 1/m²]: the crossings of S by the
+    segments from a tilted disk patch (centre c, normal n, radius r) to the receiver point x,
+    {y : (y − c_y)ᵀ [[q_a, q_b], [q_b, q_c]] (y − c_y) ≤ 1}, grown to hold the ρ-neighbourhood.
+
+    The crossing y = x + (p − x)·(z_S − x_z)/(p_z − x_z) is a central projection from x, a
+    projective map of the disk's plane: with p = c + r(a·e₁ + b·e₂), (y − x)·w = H·(a, b, 1)
+    for H = [[Δ r e₁ₓ, Δ r e₂ₓ, Δ d₀ₓ], [Δ r e₁ᵧ, Δ r e₂ᵧ, Δ d₀ᵧ], [r e₁_z, r e₂_z, d₀_z]],
+    Δ = z_S − x_z, d₀ = c − x; so the unit circle aᵀ·diag(1, 1, −1)·a ≤ 0 maps to the conic
+    Q = adj(H)ᵀ·diag(1, 1, −1)·adj(H) (the adjugate: H⁻¹ up to a positive factor squared),
+    whose centre and normalised 2×2 form follow. Computed in float64 (H mixes 10⁻⁴ and 0.3);
+    the form is then scaled about the centre by (1 + (ρ + pad)/β)(1 + 10⁻⁴), β the minor
+    semi-axis: a scaled ellipse's support function grows by at least ρ everywhere, so it
+    holds the ellipse's ρ-neighbourhood (growing both semi-axes by ρ would not)."""
+    import drjit as dr
+    F64 = mi.Float64
+    c = np.asarray(patch[0], float)
+    n = np.asarray(patch[1], float) / np.linalg.norm(patch[1])
+    e1 = np.cross(n, [0.0, 1.0, 0.0] if abs(n[1]) < 0.9 else [1.0, 0.0, 0.0])
+    e1 /= np.linalg.norm(e1)
+    e2 = np.cross(n, e1)
+    r = float(patch[2])
+    op = lambda v: dr.opaque(F64, float(v))  # noqa: E731
+    re1, re2 = [op(r * v) for v in e1], [op(r * v) for v in e2]
+    cx, cy, cz = op(c[0]), op(c[1]), op(c[2])
+    zx, zs = op(z_receiver), op(z_s)
+
+    def ellipse(xu, xv, rho):
+        xu, xv = F64(xu), F64(xv)
+        dz = zs - zx
+        h = [[dz * re1[0], dz * re2[0], dz * (cx - xu)],
+             [dz * re1[1], dz * re2[1], dz * (cy - xv)],
+             [re1[2], re2[2], cz - zx]]
+        adj = [[h[(j + 1) % 3][(i + 1) % 3] * h[(j + 2) % 3][(i + 2) % 3]
+                - h[(j + 1) % 3][(i + 2) % 3] * h[(j + 2) % 3][(i + 1) % 3] for j in range(3)] for i in range(3)]
+        q = [[adj[0][i] * adj[0][j] + adj[1][i] * adj[1][j] - adj[2][i] * adj[2][j] for j in range(3)]
+             for i in range(3)]
+        det = q[0][0] * q[1][1] - q[0][1] * q[0][1]
+        y0u = -(q[1][1] * q[0][2] - q[0][1] * q[1][2]) / det
+        y0v = -(q[0][0] * q[1][2] - q[0][1] * q[0][2]) / det
+        k = -(q[2][2] + q[0][2] * y0u + q[1][2] * y0v)          # > 0 inside
+        qa, qb, qc = q[0][0] / k, q[0][1] / k, q[1][1] / k
+        lam = 0.5 * (qa + qc) + dr.sqrt(dr.square(0.5 * (qa - qc)) + dr.square(qb))
+        grow = (1.0 + (F64(rho) + pad) * dr.sqrt(lam)) * (1.0 + 1e-4)
+        g2 = dr.square(grow)
+        return (mi.Float(xu + y0u), mi.Float(xv + y0v), mi.Float(qa / g2), mi.Float(qb / g2), mi.Float(qc / g2))
+    return ellipse
 
 
 def cell_irradiance(mi, source_kernel, receiver, transmittance: FilterTransmittance, z_s: float, *,

@@ -477,12 +477,18 @@ class ProductWindow:
         prepare, sample_in, density_in = self._kernel_parts(mi)
 
         def prepared(boxes):
-            # each patch's chord where every patch has a disk (the states must share one
-            # shape to be picked per lane); an empty box (a patch whose light cannot reach
-            # x) gets no mass, not the product of two negative widths
-            chords = all(b[4] is not None for b in boxes)
-            return [prepare((b[0], dr.maximum(b[1], b[0]), b[2], dr.maximum(b[3], b[2]), b[4] if chords else None))
-                    for b in boxes]
+            # each patch's chord where every patch has a disk or ellipse (the states must share
+            # one shape to be picked per lane: disks become ellipses beside ellipses); an empty
+            # box (a patch whose light cannot reach x) gets no mass, not the product of two
+            # negative widths
+            shapes = [b[4] for b in boxes]
+            if any(d is None for d in shapes):
+                shapes = [None] * len(boxes)
+            elif any(len(d) == 5 for d in shapes):
+                shapes = [d if len(d) == 5 else (d[0], d[1], 1.0 / (d[2] * d[2]), mi.Float(0.0), 1.0 / (d[2] * d[2]))
+                          for d in shapes]
+            return [prepare((b[0], dr.maximum(b[1], b[0]), b[2], dr.maximum(b[3], b[2]), d))
+                    for b, d in zip(boxes, shapes)]
         fixed = None if any(callable(b) for b in boxes_of) else prepared(boxes_of)
         cache = {}
 
@@ -562,12 +568,20 @@ class ProductWindow:
             return dr.gather(F64, flat, k * m + i + 1) - dr.gather(F64, flat, k * m + i)
 
         def chord(u, f, disk):
-            """Fractional v range at u: [v0, v1] ∩ the disk's chord."""
+            """Fractional v range at u: [v0, v1] ∩ the chord of the disk (c_u, c_v, R) or of
+            the ellipse (c_u, c_v, q_a, q_b, q_c): q_c·dv² + 2q_b·du·dv + q_a·du² ≤ 1 at
+            du = u − c_u, so dv ∈ −(q_b/q_c)·du ± √(q_c − (q_a q_c − q_b²)·du²)/q_c."""
             if disk is None:
                 return f[2], f[3]
-            cu, cv, R = disk
-            d = u - cu
-            half = dr.sqrt(dr.maximum(R * R - d * d, 0.0))
+            if len(disk) == 3:
+                cu, cv, R = disk
+                d = u - cu
+                half = dr.sqrt(dr.maximum(R * R - d * d, 0.0))
+            else:
+                cu, cv0, qa, qb, qc = disk
+                d = u - cu
+                half = dr.sqrt(dr.maximum(qc - (qa * qc - qb * qb) * d * d, 0.0)) / qc
+                cv = cv0 - qb / qc * d
             return dr.maximum(frac(cv - half, 1), f[2]), dr.minimum(frac(cv + half, 1), f[3])
 
         def prepare(box):

@@ -204,13 +204,20 @@ def test_led_cluster_one_box_per_disk_is_unbiased_and_less_noisy(mi):
     assert rel["rect"] < 0.5 * rel["tile"], rel
 
 
+def _polygon_fill(n: int) -> float:
+    """Area of a regular n-gon inscribed in a circle over the circle's (an ellipse's rim points
+    are an affine image of the circle's, so the same ratio holds for the hull of n of them)."""
+    return n * math.sin(2 * math.pi / n) / (2 * math.pi)
+
+
 @pytest.mark.parametrize("tilt", [0.0, 0.21])
 def test_patch_disk_holds_its_crossings(mi, tilt):
     """One patch (an LED of the cluster: 1.5 mm, tilted 12° or flat), S at 5 mm, receivers at
     0.305 m: every crossing y = p + s(p)·(x − p) of S by a segment from a point p of the disk
-    to a receiver point x lies in :func:`window_box`'s disk for x, and in the region's disk
-    for every x of a 3 mm receiver rectangle (the cell loop's). A flat patch's disk is its
-    footprint, (1 − s)r about (1 − s)c + s·x, to float32 round-off."""
+    to a receiver point x lies in :func:`window_box`'s disk or ellipse for x, which is the
+    footprint itself (its area that of the crossings' hull), and in the region's for every x
+    of a 3 mm receiver rectangle (the cell loop's). A flat patch's disk is (1 − s)r about
+    (1 − s)c + s·x, to float32 round-off."""
     import types
     import drjit as dr
     c = np.array([0.006, -0.006, 0.0])
@@ -231,13 +238,25 @@ def test_patch_disk_holds_its_crossings(mi, tilt):
         return p[:, :2] + s[:, None] * (x - p[:, :2])
 
     def inside(disk, ys):
-        du, dv, R = (np.asarray(d, np.float64) for d in disk)
-        return np.hypot(ys[:, 0] - du, ys[:, 1] - dv) <= R * (1 + 1e-6)
+        d = [np.asarray(v, np.float64) for v in disk]
+        if len(d) == 3:
+            return np.hypot(ys[:, 0] - d[0], ys[:, 1] - d[1]) <= d[2] * (1 + 1e-6)
+        du, dv = ys[:, 0] - d[0], ys[:, 1] - d[1]
+        return d[2] * du * du + 2 * d[3] * du * dv + d[4] * dv * dv <= 1 + 1e-6
+
+    def area(disk):
+        d = [float(v) for v in disk]
+        return math.pi * d[2] ** 2 if len(d) == 3 else math.pi / math.sqrt(d[2] * d[4] - d[3] ** 2)
     xs = rng.uniform(-0.25, 0.25, (64, 2))
     point_disk = window_box(mi, view, z_x, z_s)(mi.Point2f(mi.Float(xs[:, 0]), mi.Float(xs[:, 1])))[4]
     dr.eval(point_disk)
+    from scipy.spatial import ConvexHull
     for k, x in enumerate(xs):
-        assert inside([d.numpy()[k] for d in point_disk], crossings(x)).all(), x
+        disk = [d.numpy()[k] for d in point_disk]
+        assert inside(disk, crossings(x)).all(), x
+        # and it is the footprint itself, not a bound: its area within 0.3 % of the crossings' (the
+        # 1 µm pad against round-off alone is 0.14 %)
+        assert area(disk) <= 1.003 * ConvexHull(crossings(x)[:40]).volume / _polygon_fill(40), x
     region = window_box(mi, view, z_x, z_s, region=True)
     lo = xs - 0.0015
     box, _cut = region(mi.Float(lo[:, 0]), mi.Float(lo[:, 0] + 0.003), mi.Float(lo[:, 1]), mi.Float(lo[:, 1] + 0.003))
