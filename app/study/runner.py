@@ -279,8 +279,8 @@ class StudyRunner:
                 self.progress(f"{point.source.name}: GL timing {Path(s).name}")
                 scene = self.scene(s, gl.width, gl.height)
                 try:
-                    _, ms, mv = be.frame_times(load_model(self.journal.get("models", mkey)["file"]), scene, {},
-                                               moving=True)
+                    model = self._cached(point.source.name, "models", mkey, "file", why="a GL timing")
+                    _, ms, mv = be.frame_times(load_model(model), scene, {}, moving=True)
                 except BackendError:
                     return {}         # not recorded: a rerun tries again (the point still counts)
                 rec = {"scene": s, "triangles": scene.triangle_count(), "ms": ms, "moving_ms": mv,
@@ -364,15 +364,15 @@ class StudyRunner:
                                                        self._cached(src, "acquisitions", akey, "folder"), png),
                                need=png)
 
-    def _cached(self, src: str, section: str, key: str, field: str) -> str:
-        """The file or folder of a cached dataset or model an analysis reads; a clear error when
-        the cache lacks it (points taken over from a report's results.json, whose work folder
-        is not this one)."""
+    def _cached(self, src: str, section: str, key: str, field: str, why: str = "an analysis") -> str:
+        """The file or folder of a cached dataset or model that ``why`` reads for a finished
+        point; a clear error when the cache lacks it (points taken over from a report's
+        results.json, whose work folder is not this one)."""
         rec = self.journal.get(section, key)
         path = rec.get(field) if rec else None
         if not path or not Path(path).exists():
             kind = "dataset" if section == "acquisitions" else "model"
-            raise NearfieldError(f"{src}: an analysis reads the {kind} {key}, which the work folder "
+            raise NearfieldError(f"{src}: {why} reads the {kind} {key}, which the work folder "
                                  f"{self.work} does not hold (its points were taken over from "
                                  f"{self.out / RESULTS}): run the study with the work folder that made them")
         return path
