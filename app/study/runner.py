@@ -91,6 +91,7 @@ class StudyRunner:
         self._pinned: dict[str, list[str]] = {}
         self._configs: dict[str, tuple] = {}
         self._scenes: dict[tuple, object] = {}
+        self._scene_ids: dict[str, str] = {}
         self.calls = {"simulate": 0, "process": 0, "render": 0, "truth": 0}
         self._resolve_all()
         self._take_over()
@@ -216,7 +217,7 @@ class StudyRunner:
         integrator, depth = choice.reference()
         cfg = self.config(point)
         src = cfg.source.to_dict()
-        return content_hash([src, named_files(src, cfg.base_dir), scene_identity(room.scene), room.width,
+        return content_hash([src, named_files(src, cfg.base_dir), self._scene_id(room.scene), room.width,
                              room.height, integrator, depth, room.truth_spp, room.seed])
 
     def truth_render(self, akey: str, point: Point, choice: RenderChoice) -> tuple[dict, np.ndarray | None]:
@@ -253,10 +254,17 @@ class StudyRunner:
         self.calls["render"] += 1
         return out
 
+    def _scene_id(self, path: str) -> str:
+        """:func:`scene_identity`, read once per scene file for this runner (the keys of every
+        point and GL timing use it)."""
+        if path not in self._scene_ids:
+            self._scene_ids[path] = scene_identity(path)
+        return self._scene_ids[path]
+
     def gl_key(self, mkey: str, scene: str) -> str:
         """Key of the GL timing of model ``mkey`` in ``scene`` at this study's GL settings."""
         gl = self.study.gl
-        return content_hash([mkey, scene_identity(scene), gl.width, gl.height, gl.frames, gl.warmup])
+        return content_hash([mkey, self._scene_id(scene), gl.width, gl.height, gl.frames, gl.warmup])
 
     def gl_timings(self, point: Point, mkey: str) -> dict:
         """GL ms/frame of the point's model in the first GL scene (and, for the base
