@@ -4,7 +4,8 @@ with the rect window, one lane per point), and of the sobol sampler's cell loop 
 per point (its footprint shared by a pixel's points, dark pixels left out), on a reduced
 slide-projector run.
 
-Reduced run: configs/slide_projector_A.toml (9×7 split, 300×300 sensor at 0.9 m), but only
+Reduced run: configs/slide_projector_A.toml (9×7 split, 300×300 sensor at 0.9 m; another
+preset with ``--config``, e.g. led_cluster_B.toml: its camera pixels in setup B), but only
 the four probe images bench_simulate.py uses — centre ±, (1, 1)+ and (n_u−2, n_v−2)− — at
 spp 16, 64, 256. Noise per image is the DESIGN §10 per-pixel relative RMS over pixels ≥ 5 %
 of the maximum, estimated from two seeds without a reference: E[(a − b)²]/2 is the
@@ -17,7 +18,8 @@ equal noise. All run in the same process, interleaved per
 image (the machine is shared: ratios, not absolute times, are the result). Nothing is
 asserted.
 
-    .venv/bin/python bench/bench_estimator.py [--spp 16,64,256] [-o bench/results/estimator.json]
+    .venv/bin/python bench/bench_estimator.py [--config configs/led_cluster_B.toml] [--spp 16,64,256]
+        [-o bench/results/estimator.json]
 """
 from __future__ import annotations
 
@@ -40,6 +42,13 @@ STRATEGIES = (("tile", "tile", "multijitter", False), ("rect", "rect", "multijit
               ("rect_sobol_points", "rect", "sobol", False), ("rect_sobol", "rect", "sobol", True))
 
 
+#: (figure, slower strategy, faster strategy) of the equal-noise ratios printed
+SPEEDUPS = (("equal_noise_speedup_rect_over_tile", "tile", "rect"),
+            ("equal_noise_speedup_sobol_over_multijitter", "rect", "rect_sobol_points"),
+            ("equal_noise_speedup_cell_loop_over_points", "rect_sobol_points", "rect_sobol"),
+            ("equal_noise_speedup_preset_over_tile", "tile", "rect_sobol"))
+
+
 def two_seed_noise(a: np.ndarray, b: np.ndarray, floor: float = 0.05) -> float:
     """Per-pixel relative RMS noise of one estimate from two independent ones (N, 3)."""
     m = 0.5 * (a + b).mean(axis=-1)
@@ -48,21 +57,23 @@ def two_seed_noise(a: np.ndarray, b: np.ndarray, floor: float = 0.05) -> float:
     return float(np.sqrt(np.mean(d[keep] ** 2 / 2.0 / m[keep] ** 2)))
 
 
-def measure(spps=(16, 64, 256), target=0.01) -> dict:
+def measure(spps=(16, 64, 256), target=0.01, config: Path = ROOT / "configs" / "slide_projector_A.toml",
+            strategies=STRATEGIES) -> dict:
     import nearfield  # noqa: F401  (configures libLLVM)
     from nearfield.acquire.config import load_config
     from nearfield.acquire.estimator import cell_irradiance
     from nearfield.acquire.simulate import Acquisition
 
-    cfg = load_config(ROOT / "configs" / "slide_projector_A.toml")
+    cfg = load_config(config)
     acq = Acquisition(cfg)
     g = cfg.grid
+    camera = acq.camera_receiver() if cfg.setup.kind == "B" else None
     probes = [((g.n_u - 1) // 2, (g.n_v - 1) // 2, "positive"), ((g.n_u - 1) // 2, (g.n_v - 1) // 2, "negative"),
               (1, 1, "positive"), (g.n_u - 2, g.n_v - 2, "negative")]
-    noise = {key: {s: [] for s in spps} for key, *_ in STRATEGIES}
-    secs = {key: 0.0 for key, *_ in STRATEGIES}
+    noise = {key: {s: [] for s in spps} for key, *_ in strategies}
+    secs = {key: 0.0 for key, *_ in strategies}
     for (i, j, sign) in probes:
-        rec, t = acq.sensor_receiver(i, j), acq.transmittance(i, j, sign)
+        rec, t = camera or acq.sensor_receiver(i, j), acq.transmittance(i, j, sign)
 
         def run(window, sampler, loop, spp, seed):
             t0 = time.perf_counter()
@@ -70,15 +81,15 @@ def measure(spps=(16, 64, 256), target=0.01) -> dict:
                                   sampler=sampler, window=window, loop=loop)
             return est.mean, time.perf_counter() - t0
         for spp in spps:
-            for key, window, sampler, loop in STRATEGIES:
+            for key, window, sampler, loop in strategies:
                 a, _ = run(window, sampler, loop, spp, 1000 + spp)     # compiles this spp's kernel
                 b, dt = run(window, sampler, loop, spp, 2000 + spp)
                 noise[key][spp].append(two_seed_noise(a, b))
                 secs[key] += dt / spp
-    out = {"config": "configs/slide_projector_A.toml", "probes": [list(p) for p in probes],
-           "images_full_run": g.n_u * g.n_v * 2, "pixels": cfg.sensor.n_s * cfg.sensor.n_t,
+    out = {"config": os.path.relpath(Path(config).resolve(), ROOT), "probes": [list(p) for p in probes],
+           "images_full_run": g.n_u * g.n_v * 2, "pixels": (camera or acq.sensor_receiver(0, 0)).count,
            "cpu_count": os.cpu_count(), "spp": list(spps), "target_noise": target}
-    for w, window, sampler, loop in STRATEGIES:
+    for w, window, sampler, loop in strategies:
         per_image = {s: noise[w][s] for s in spps}
         rms = [float(np.sqrt(np.mean(np.square(noise[w][s])))) for s in spps]
         b, loga = np.polyfit(np.log(spps), np.log(rms), 1)
@@ -89,32 +100,44 @@ def measure(spps=(16, 64, 256), target=0.01) -> dict:
                   "fit": {"a": a, "b": b}, "spp_for_target": spp_1,
                   "seconds_per_image_per_spp": per_spp,
                   "predicted_seconds_full_acquisition": per_spp * spp_1 * out["images_full_run"]}
-    out["equal_noise_speedup_rect_over_tile"] = (out["tile"]["predicted_seconds_full_acquisition"] /
-                                                 out["rect"]["predicted_seconds_full_acquisition"])
-    out["equal_noise_speedup_sobol_over_multijitter"] = (
-        out["rect"]["predicted_seconds_full_acquisition"] / out["rect_sobol_points"]["predicted_seconds_full_acquisition"])
-    out["equal_noise_speedup_cell_loop_over_points"] = (
-        out["rect_sobol_points"]["predicted_seconds_full_acquisition"] / out["rect_sobol"]["predicted_seconds_full_acquisition"])
+    for name, a, b in SPEEDUPS:
+        if a in out and b in out:
+            out[name] = out[a]["predicted_seconds_full_acquisition"] / out[b]["predicted_seconds_full_acquisition"]
     return out
 
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--spp", default="16,64,256", help="comma-separated sample counts (multijitter-valid)")
-    ap.add_argument("-o", "--output", default=str(ROOT / "bench" / "results" / "estimator.json"))
+    ap.add_argument("--strategies", default=",".join(k for k, *_ in STRATEGIES),
+                    help="comma-separated subset of " + ", ".join(k for k, *_ in STRATEGIES))
+    ap.add_argument("--config", type=Path, default=ROOT / "configs" / "slide_projector_A.toml",
+                    help="the preset whose probe images are timed (setup A or B)")
+    ap.add_argument("-o", "--output", default=None,
+                    help="JSON figures (default bench/results/estimator.json, estimator_<preset>.json for another)")
     args = ap.parse_args(argv)
-    res = measure(tuple(int(s) for s in args.spp.split(",")))
-    print(f"slide projector A, {len(res['probes'])} probe images × {res['pixels']} px "
+    if not args.config.is_file():
+        ap.error(f"--config {args.config}: no such file")
+    stem = args.config.stem
+    output = args.output or str(ROOT / "bench" / "results" /
+                                ("estimator.json" if stem == "slide_projector_A" else f"estimator_{stem}.json"))
+    known = {k: st for st in STRATEGIES for k in [st[0]]}
+    picked = [k for k in args.strategies.split(",") if k]
+    if not picked or any(k not in known for k in picked):
+        ap.error(f"--strategies {args.strategies}: choose from {', '.join(known)}")
+    res = measure(tuple(int(s) for s in args.spp.split(",")), config=args.config,
+                  strategies=tuple(known[k] for k in picked))
+    print(f"{res['config']}, {len(res['probes'])} probe images × {res['pixels']} px "
           f"(prediction for all {res['images_full_run']} images at 1 % per-pixel relative RMS noise)")
-    for w, window, sampler, loop in STRATEGIES:
+    for w, window, sampler, loop in (st for st in STRATEGIES if st[0] in res):
         d = res[w]
         print(f"    window={window:4s} {sampler:11s} {'cell loop' if loop else 'per point':9s} noise {', '.join(f'{e:.4f}' for e in d['rel_rms_noise'])} at spp {res['spp']}; "
               f"fit {d['fit']['a']:.3g}·spp^-{d['fit']['b']:.2f}; 1 % needs ≈ {d['spp_for_target']:.0f} spp, "
               f"{d['seconds_per_image_per_spp'] * 1e3:.2f} ms/image/spp → {d['predicted_seconds_full_acquisition']:.0f} s")
-    print(f"    equal-noise speed-up rect / tile: {res['equal_noise_speedup_rect_over_tile']:.1f}×; "
-          f"sobol / multijitter (rect, per point): {res['equal_noise_speedup_sobol_over_multijitter']:.2f}×; "
-          f"cell loop / per point (rect, sobol): {res['equal_noise_speedup_cell_loop_over_points']:.2f}×")
-    write_figures(args.output, res)
+    ratios = [f"{a} → {b}: {res[name]:.2f}×" for name, a, b in SPEEDUPS if name in res]
+    if ratios:
+        print("    equal-noise speed-up " + "; ".join(ratios))
+    write_figures(output, res)
     return 0
 
 
