@@ -463,13 +463,13 @@ class ProductWindow:
         """(sample(x, ξ), pdf(x, u, v)) of the mixture over several boxes per receiver point,
         one per emitting patch: ``boxes_of[k](x)`` → patch k's box (u_lo, u_hi, v_lo, v_hi,
         disk) [m], or the box itself when it holds every point a lane draws (a cell's; its
-        state is then computed once, here). Where every patch has a disk (a bound of its
-        crossings of S, :func:`~.estimator.window_box`), v is drawn on that disk's chord, as
-        for one patch. Box k is drawn with probability M_k/ΣM (M_k its restricted |t| mass,
+        state is then computed once, here). Where every patch has its footprint (a disk, or
+        the ellipse of a tilted patch, :func:`~.estimator.window_box`), v is drawn on that
+        footprint's chord, as for one patch. Box k is drawn with probability M_k/ΣM (M_k its restricted |t| mass,
         ξ.x rescaled to keep its strata), then y from box k's density p_k; pdf = Σ_k
         (M_k/ΣM)·p_k(y). Where a source is a few small disks far apart (the LED cluster),
         their boxes' union is mostly dark: one box per disk puts every sample where some
-        disk's light can cross, and the chords leave out the box's corners (21 % of it).
+        disk's light can cross, and the chords leave out the box's dark corners (21–50 % of it).
         Weighting M_k by each patch's radiance toward x did not lower the noise there (its
         four lobes differ little across one image's cells). The states (once per x; with
         boxes that hold a whole cell, once per cell) are shared by the sample and the pdf."""
