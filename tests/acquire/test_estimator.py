@@ -465,21 +465,28 @@ def test_rect_window_unbiased_against_tile_two_seeds(mi, bell, sign):
     g = CellGrid((-0.27, -0.27), (0.045, 0.045), (12, 12), 0.9)
     runs = {w: [cell_irradiance(mi, k, g, ft, Z_S, spp=1024, seed=s, window=w) for s in (101, 102)]
             for w in ("tile", "rect")}
+    _assert_rect_agrees_with_tile_and_is_tighter(runs)
+
+
+def _assert_rect_agrees_with_tile_and_is_tighter(runs, floor=0.05):
+    """``runs`` {"tile": [estimates], "rect": [estimates]} of the same cells from independent
+    seeds: every rect–tile pair agrees per cell (|z| ≤ 5, mean z² ≤ 2; the stratified
+    samplers' stderr is conservative) and summed over the cells ≥ ``floor`` × the brightest
+    (|z| ≤ 5: a bias of a fraction of a per cent shows), and rect's error bars are smaller."""
     m = np.mean([r.mean for rs in runs.values() for r in rs], axis=0)
-    keep = m.mean(axis=1) >= 0.05 * m.mean(axis=1).max()
+    keep = m.mean(axis=1) >= floor * m.mean(axis=1).max()
     assert keep.sum() >= 20
     zs, totals = [], []
     for a in runs["rect"]:
         for b in runs["tile"]:
             d, v = (a.mean - b.mean)[keep], (a.stderr ** 2 + b.stderr ** 2)[keep]
             zs.append(d / np.sqrt(v + 1e-300))
-            # aggregated over the cells, relative (a bias of a fraction of a per cent shows)
             totals.append(np.sum(d / m[keep]) / np.sqrt(np.sum(v / m[keep] ** 2)))
     zs = np.concatenate(zs)
     assert np.abs(zs).max() <= 5.0 and np.mean(zs ** 2) <= 2.0, (np.abs(zs).max(), np.mean(zs ** 2))
     assert np.all(np.abs(totals) <= 5.0), totals
     err = lambda rs: np.mean([(r.stderr[keep] ** 2).sum() for r in rs])  # noqa: E731
-    assert err(runs["rect"]) < err(runs["tile"])
+    assert err(runs["rect"]) < err(runs["tile"]), (err(runs["rect"]), err(runs["tile"]))
 
 
 def test_product_window_pdf_is_normalised_and_consistent(mi, bell):
@@ -557,3 +564,23 @@ def test_rect_window_printed_filter_falls_back_and_screen_quads(mi, bell):
     r = cell_irradiance(mi, k, quads, ft, Z_S, spp=1024, seed=7, window="rect")
     assert np.all(np.abs(t.mean - r.mean) <= 5 * np.sqrt(t.stderr ** 2 + r.stderr ** 2) + ROUND * t.mean.max())
     assert (r.stderr ** 2).sum() < (t.stderr ** 2).sum()
+
+
+@pytest.mark.parametrize("centre", [(0.0, 0.0), (0.005, -0.005)])
+def test_rect_window_flashlight_unbiased_against_tile(mi, bell, centre):
+    """The traced reflector flashlight of configs/flashlight_A.toml (aluminium, cover glass,
+    S at 5 mm, sensor at 0.105 m, h = 5 mm): all its light leaves through the glass's top
+    disk, so the rect window (|t| inside that disk's footprint) and the tile window give the
+    same expectation. Two seeds each, 12×12 pixels over the beam (cells ≥ 1 % of the
+    collimated spot's peak): z-scores of the pairwise differences per cell and summed over
+    the cells, and rect has the smaller error bars."""
+    from nearfield.acquire.flashlight import FlashlightParams
+    from nearfield.acquire.sources import ReflectorFlashlight
+    params = FlashlightParams(focal_length=0.004, opening_radius=0.012, emitter_radius=0.0008,
+                              emitter_offset=0.0005, reflector_material="Al", cover_glass=True)
+    k = ReflectorFlashlight(params).kernel(mi)
+    ft = _ft(bell, "positive", centre=centre, h=(0.005, 0.005))
+    g = CellGrid((-0.045, -0.045), (0.0075, 0.0075), (12, 12), 0.105)
+    runs = {w: [cell_irradiance(mi, k, g, ft, 0.005, spp=256, seed=s, window=w) for s in (201, 202)]
+            for w in ("tile", "rect")}
+    _assert_rect_agrees_with_tile_and_is_tighter(runs, floor=0.01)
