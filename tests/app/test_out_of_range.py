@@ -407,9 +407,11 @@ def test_interrupt_inside_a_native_import_is_130(monkeypatch, tmp_path):
 @pytest.mark.parametrize("delay", [0.5, 0.8, 1.2, 2.0, 3.5])
 def test_ctrl_c_is_one_line_and_exit_130(delay, tmp_path):
     """SIGINT to a real simulate-acquire at start-up (imports), while Mitsuba sets its
-    variant and while it simulates: 'error: interrupted', exit 130, nothing else."""
+    variant and while it simulates: 'error: interrupted', exit 130, nothing else. 1024 spp
+    keep it simulating past the last delay (the preset's 64 finish in ≈ 3.5 s here)."""
     out = tmp_path / "ds"
-    p = subprocess.Popen([str(NEARFIELD), "simulate-acquire", str(DISK_A), "-o", str(out)],
+    p = subprocess.Popen([str(NEARFIELD), "simulate-acquire", str(DISK_A), "-o", str(out),
+                          "--set", "simulation.spp=1024"],
                          stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
                          env={**os.environ, "TQDM_DISABLE": "1"})
     time.sleep(delay)
