@@ -8,6 +8,7 @@ for the independent sampler and conservative for the stratified ones (checked be
 from __future__ import annotations
 
 import math
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -574,11 +575,8 @@ def test_rect_window_flashlight_unbiased_against_tile(mi, bell, centre):
     same expectation. Two seeds each, 12×12 pixels over the beam (cells ≥ 1 % of the
     collimated spot's peak): z-scores of the pairwise differences per cell and summed over
     the cells, and rect has the smaller error bars."""
-    from nearfield.acquire.flashlight import FlashlightParams
-    from nearfield.acquire.sources import ReflectorFlashlight
-    params = FlashlightParams(focal_length=0.004, opening_radius=0.012, emitter_radius=0.0008,
-                              emitter_offset=0.0005, reflector_material="Al", cover_glass=True)
-    k = ReflectorFlashlight(params).kernel(mi)
+    from nearfield.acquire.config import load_config
+    k = load_config(Path(__file__).parents[2] / "configs" / "flashlight_A.toml").source.kernel(mi)
     ft = _ft(bell, "positive", centre=centre, h=(0.005, 0.005))
     g = CellGrid((-0.045, -0.045), (0.0075, 0.0075), (12, 12), 0.105)
     runs = {w: [cell_irradiance(mi, k, g, ft, 0.005, spp=256, seed=s, window=w) for s in (201, 202)]
