@@ -50,14 +50,28 @@ DEFAULT_CHUNK_LANES = 1 << 22
 @dataclass(frozen=True)
 class CellGrid:
     """n_s × n_t axis-aligned cells on the plane z; cell (k, l) covers
-    [s0 + k·p_s, s0 + (k+1)·p_s) × [t0 + l·p_t, …). Flat index l·n_s + k ([l, k] images).
-    With ``jitter`` false every sample sits at the cell centre (point irradiance)."""
+    [s0 + k·p_s, s0 + k·p_s + w_s) × [t0 + l·p_t, …), w = ``size`` (the pitch p when None:
+    cells that tile the plane; smaller: a strided subset of such a grid, e.g. every 6th
+    sensor pixel). Flat index l·n_s + k ([l, k] images). With ``jitter`` false every sample
+    sits at the cell centre (point irradiance)."""
 
     origin: tuple[float, float]
     pitch: tuple[float, float]
     shape: tuple[int, int]           # (n_s, n_t)
     z: float
     jitter: bool = True
+    size: tuple[float, float] | None = None
+
+    def subset(self, stride: int) -> "CellGrid":
+        """Every ``stride``-th cell along both axes (the same cells, same size), from cell
+        (⌊stride/2⌋, ⌊stride/2⌋): a sample of the grid's pixels that keeps its kernel."""
+        stride = max(1, int(stride))
+        first = stride // 2
+        shape = (max(1, (self.shape[0] - first + stride - 1) // stride),
+                 max(1, (self.shape[1] - first + stride - 1) // stride))
+        return CellGrid((self.origin[0] + first * self.pitch[0], self.origin[1] + first * self.pitch[1]),
+                        (stride * self.pitch[0], stride * self.pitch[1]), shape, self.z, self.jitter,
+                        self.size or self.pitch)
 
     @property
     def count(self) -> int:
@@ -65,13 +79,17 @@ class CellGrid:
 
     def box(self):
         """((s_min, s_max), (t_min, t_max)) covered by the cells [m]."""
-        return ((self.origin[0], self.origin[0] + self.shape[0] * self.pitch[0]),
-                (self.origin[1], self.origin[1] + self.shape[1] * self.pitch[1]))
+        if self.size is None:
+            return ((self.origin[0], self.origin[0] + self.shape[0] * self.pitch[0]),
+                    (self.origin[1], self.origin[1] + self.shape[1] * self.pitch[1]))
+        return tuple((self.origin[a], self.origin[a] + (self.shape[a] - 1) * self.pitch[a] + self.size[a])
+                     for a in range(2))
 
     def centres(self) -> np.ndarray:
         """(n_t, n_s, 3) cell centres [m]."""
-        k = self.origin[0] + (np.arange(self.shape[0]) + 0.5) * self.pitch[0]
-        l = self.origin[1] + (np.arange(self.shape[1]) + 0.5) * self.pitch[1]
+        w = self.size or self.pitch
+        k = self.origin[0] + np.arange(self.shape[0]) * self.pitch[0] + 0.5 * w[0]
+        l = self.origin[1] + np.arange(self.shape[1]) * self.pitch[1] + 0.5 * w[1]
         S, T = np.meshgrid(k, l)
         return np.stack([S, T, np.full_like(S, self.z)], axis=-1)
 
@@ -84,13 +102,22 @@ class CellGrid:
         z = dr.opaque(mi.Float, self.z)
         n_s = self.shape[0]
         jitter = self.jitter
+        if self.size is None:
+            def point(cell, xi):
+                l = cell // n_s
+                k = cell - l * n_s
+                jx, jy = (xi.x, xi.y) if jitter else (0.5, 0.5)
+                return mi.Point3f(s0 + (mi.Float(k) + jx) * ps, t0 + (mi.Float(l) + jy) * pt, z)
+            return point
+        ws = dr.opaque(mi.Float, self.size[0])
+        wt = dr.opaque(mi.Float, self.size[1])
 
-        def point(cell, xi):
+        def strided(cell, xi):
             l = cell // n_s
             k = cell - l * n_s
             jx, jy = (xi.x, xi.y) if jitter else (0.5, 0.5)
-            return mi.Point3f(s0 + (mi.Float(k) + jx) * ps, t0 + (mi.Float(l) + jy) * pt, z)
-        return point
+            return mi.Point3f(s0 + mi.Float(k) * ps + jx * ws, t0 + mi.Float(l) * pt + jy * wt, z)
+        return strided
 
     def region(self, mi):
         """cell → (x_lo, x_hi, y_lo, y_hi) [m]: the rectangle holding every point the cell
@@ -451,7 +478,7 @@ def _strategies(mi, source_kernel, receiver, transmittance, z_s: float, window: 
     density = product = footprint = None
     if window_mis:
         if window == "rect":
-            product = ProductWindow.build(transmittance)
+            product = ProductWindow.of(transmittance)
         if product is None:
             density = WindowDensity.build(transmittance, shadow_mask(
                 source_kernel.patches, receiver.z, z_s), receiver.box())

@@ -129,35 +129,59 @@ PILOT_CELLS = 2048
 
 
 def _pilot_receiver(acq, i: int, j: int, cells: int):
-    """A strided subset of about ``cells`` of image (i, j)'s receiver cells, as quads (the
-    noise statistic is a mean over cells, so a subset estimates it), and the full count."""
+    """About ``cells`` of image (i, j)'s receiver cells (the noise statistic is a mean over
+    cells, so a subset estimates it) and the full count. A sensor gives every k-th pixel
+    along both axes as a grid (:meth:`~.estimator.CellGrid.subset`), so the pilot runs the
+    kernels the image runs (a sensor pixel the slide's edge crosses draws S first, which
+    only a grid does) and its time per sample is the image's; a camera's footprints give
+    every k-th quad."""
     from .estimator import CellGrid, CellQuads
     rec = acq.sensor_receiver(i, j) if acq.cfg.sensor is not None else acq.camera_receiver()
+    n = rec.count
+    if cells >= n:
+        return rec, n
     if isinstance(rec, CellGrid):
-        (s0, t0), (ps, pt), (n_s, n_t) = rec.origin, rec.pitch, rec.shape
-        k, l = np.meshgrid(np.arange(n_s), np.arange(n_t))
-        k, l = k.ravel().astype(float), l.ravel().astype(float)
-        corners = np.stack([np.stack([s0 + (k + a) * ps, t0 + (l + b) * pt], axis=-1)
-                            for a, b in ((0, 0), (1, 0), (1, 1), (0, 1))], axis=1)
-    else:
-        corners = np.asarray(rec.corners)
-    n = len(corners)
+        return rec.subset(max(1, round(math.sqrt(n / cells)))), n
     step = max(1, n // cells)
-    return CellQuads(corners[::step], rec.z), n
+    return CellQuads(np.asarray(rec.corners)[::step], rec.z), n
+
+
+def _timed(one_round):
+    """(one_round wrapped, its seconds per call): the pilot keeps the fastest call, not the
+    mean, since a round's cost is deterministic and a shared machine only ever adds to it
+    (another process, a page fault, loading a compiled kernel from the disk cache)."""
+    seconds = []
+
+    def timed(*args):
+        t0 = time.perf_counter()
+        out = one_round(*args)
+        seconds.append(time.perf_counter() - t0)
+        return out
+    return timed, seconds
+
+
+#: a pilot times its images' rounds on the whole image when one round should take at most
+#: this long [s] (judged from the subset's round scaled by the pixel count: an upper bound),
+#: else on a quarter of the image, and extrapolates
+FULL_ROUND_SECONDS = 2.0
 
 
 def predict_noise_target(cfg: AcquisitionConfig, plan: Plan, cells: int = PILOT_CELLS) -> dict | None:
     """Pilot of simulation.noise: two rounds of spp on a pixel subset of two images (the
-    centre position and one next to a corner, where the dual's lobes are weakest), timed;
-    after R rounds at noise ε an image needs R·(ε/noise)² rounds (independent rounds), so
-    its time is that many rounds of its full pixel count, a round costing t₀ + c·samples
-    (t₀, c from the pilot rounds and one round on 4× the pixels).
-    None when there is no noise target (or no sampling: ray sets, volpath)."""
+    centre position and one next to a corner, where the dual's lobes are weakest); after R
+    rounds at noise ε an image needs R·(ε/noise)² rounds (independent rounds), so its time
+    is that many rounds on its full pixel count plus building its filter (the
+    transmittance and its window's tables). A round on the full image is timed as such
+    where it is cheap (:data:`FULL_ROUND_SECONDS`); else a round costs t₀ + c·pixels, t₀ and
+    c from the subset and a quarter of the image. Each time is the fastest of its rounds
+    (:func:`_timed`). None when there is no noise target (or no sampling: ray sets,
+    volpath)."""
     sim = cfg.simulation
     if sim.noise <= 0 or plan.estimator != "direct" or cfg.source.rays_given:
         return None
     from .estimator import estimate_to_noise   # noqa: PLC0415  (simulate imports this module)
     from .simulate import Acquisition          # noqa: PLC0415
+    from .transmittance import ProductWindow   # noqa: PLC0415
     acq = Acquisition(cfg)
     g = cfg.grid
     sign = "positive" if cfg.filter.split else "signed"
@@ -166,28 +190,31 @@ def predict_noise_target(cfg: AcquisitionConfig, plan: Plan, cells: int = PILOT_
     cap = max(1, sim.max_spp // sim.spp)
     out = []
     for i, j, sg in probes:
-        rec, full = _pilot_receiver(acq, i, j, cells)
-        big, _ = _pilot_receiver(acq, i, j, 4 * cells)
+        t0 = time.perf_counter()
         t = acq.transmittance(i, j, sg)
+        if sim.window == "rect":
+            ProductWindow.of(t)                # built once per image, its rounds share it
+        t_filter = time.perf_counter() - t0
+        rec, full = _pilot_receiver(acq, i, j, cells)
         # compile outside the timings: the sobol cell loop has one kernel per kind of pixel
         # (shared footprint, per-point footprint), and a subset may lack a kind
-        for r in (rec, big):
-            acq.irradiance(r, t, 0, noise=0.0)
-        t0 = time.perf_counter()
-        est = estimate_to_noise(lambda n, s: acq.irradiance(rec, t, s, n, noise=0.0), spp=sim.spp,
-                                seed=1, noise=math.inf, max_spp=2 * sim.spp)
-        t_small = 0.5 * (time.perf_counter() - t0)
-        eps = est.relative_noise()
-        # a round's time is t₀ + c·samples: one round on 4× the pixels separates the two
-        t0 = time.perf_counter()
-        acq.irradiance(big, t, 2, noise=0.0)
-        t_big = time.perf_counter() - t0
-        n_small, n_big = rec.count * sim.spp, big.count * sim.spp
-        c = max((t_big - t_small) / max(n_big - n_small, 1), 0.25 * t_big / n_big)
-        t_fixed = max(t_small - c * n_small, 0.0)
+        acq.irradiance(rec, t, 0, noise=0.0)
+        small, t_small = _timed(lambda n, s: acq.irradiance(rec, t, s, n, noise=0.0))
+        eps = estimate_to_noise(small, spp=sim.spp, seed=1, noise=math.inf, max_spp=2 * sim.spp).relative_noise()
+        t_small = min(t_small)
+        whole = t_small * full / rec.count <= FULL_ROUND_SECONDS
+        big, _ = _pilot_receiver(acq, i, j, full if whole else max(rec.count, full // 4))
+        acq.irradiance(big, t, 0, noise=0.0)
+        large, t_big = _timed(lambda s: acq.irradiance(big, t, s, noise=0.0))
+        for s in (3, 4, 5):
+            large(s)
+        t_big = min(t_big)
+        # a round's time is t₀ + c·pixels
+        c = max((t_big - t_small) / max(big.count - rec.count, 1), 0.25 * t_big / big.count)
+        t_round = t_big + c * (full - big.count)
         rounds = min(cap, max(2, math.ceil(2 * (eps / sim.noise) ** 2)))
         out.append({"image": [i, j, sg], "noise_two_rounds": eps, "rounds": rounds,
-                    "seconds": rounds * (t_fixed + c * sim.spp * full)})
+                    "seconds": rounds * t_round + t_filter})
     mean_s = float(np.mean([o["seconds"] for o in out]))
     return {"probes": out, "images": plan.images, "seconds": mean_s * plan.images,
             "spp": float(np.mean([o["rounds"] for o in out])) * sim.spp,

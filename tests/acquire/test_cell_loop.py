@@ -4,6 +4,7 @@ holds every point's box, the loop draws the same points as the one-lane-per-poin
 and with the shared footprint the estimate keeps its expectation and its noise."""
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import numpy as np
@@ -270,3 +271,57 @@ def test_patch_disk_holds_its_crossings(mi, tilt):
         R = np.asarray(point_disk[2], np.float64)
         assert np.allclose(R, (1 - s) * r, rtol=1e-6, atol=2e-6)
         assert np.allclose(point_disk[0].numpy(), (1 - s) * c[0] + s * xs[:, 0], atol=1e-7)
+
+
+@pytest.mark.parametrize("stride", [2, 3, 7])
+def test_grid_subset_is_every_kth_cell(mi, stride):
+    """A strided subset (the noise pilot's pixels): its cells are the full grid's cells
+    (⌊k/2⌋, ⌊k/2⌋), (⌊k/2⌋ + k, …) with the full grid's size: same points for the same ξ,
+    same rectangles, same centres, its box the span of those cells, to float32 round-off."""
+    g = CellGrid((-0.2625, -0.2525), (0.00175, 0.00175), (300, 290), 0.9)
+    sub = g.subset(stride)
+    first = stride // 2
+    ks, ls = np.arange(first, g.shape[0], stride), np.arange(first, g.shape[1], stride)
+    assert sub.shape == (len(ks), len(ls)) and sub.count == len(ks) * len(ls)
+    K, L = np.meshgrid(ks, ls)
+    full_index = (L * g.shape[0] + K).ravel().astype(np.uint32)
+    np.testing.assert_allclose(sub.centres(), g.centres()[np.ix_(ls, ks)], rtol=0, atol=1e-12)
+    rng = np.random.default_rng(stride)
+    xi = mi.Point2f(mi.Float(rng.random(sub.count)), mi.Float(rng.random(sub.count)))
+    a = lambda v: np.asarray(v, np.float64)  # noqa: E731
+    cells = np.arange(sub.count, dtype=np.uint32)
+    mine, theirs = sub.kernel(mi)(mi.UInt32(cells), xi), g.kernel(mi)(mi.UInt32(full_index), xi)
+    for axis in ("x", "y", "z"):
+        np.testing.assert_allclose(a(getattr(mine, axis)), a(getattr(theirs, axis)), rtol=0, atol=2e-7)
+    for r_sub, r_full in zip(sub.region(mi)(mi.UInt32(cells)), g.region(mi)(mi.UInt32(full_index))):
+        np.testing.assert_allclose(a(r_sub), a(r_full), rtol=0, atol=2e-7)
+    (s0, s1), (t0, t1) = sub.box()
+    assert s0 == pytest.approx(g.origin[0] + first * g.pitch[0], abs=1e-12)
+    assert s1 == pytest.approx(g.origin[0] + (ks[-1] + 1) * g.pitch[0], abs=1e-12)
+    assert t1 == pytest.approx(g.origin[1] + (ls[-1] + 1) * g.pitch[1], abs=1e-12)
+    assert g.subset(1) == dataclasses.replace(g, size=g.pitch)
+
+
+def test_grid_subset_estimates_the_full_grids_pixels(mi, projector):
+    """Rect window, sobol, the projector's beam edge: each subset pixel's irradiance agrees
+    with the same pixel of the full grid within their joint error bars (the two are
+    independent estimates: the scrambles follow the cell index), so a pilot's noise on the
+    subset is the image's."""
+    kernel, sf, FT = projector
+    ft = FT.for_position(sf, "positive", (0.0, 0.0), (0.01, 0.01))
+    g = CellGrid((-0.21, -0.21), (0.007, 0.007), (60, 60), 0.9)
+    sub = g.subset(3)
+    run = lambda rec, seed: cell_irradiance(mi, kernel, rec, ft, Z_S, spp=64, seed=seed,  # noqa: E731
+                                            sampler="sobol", window="rect")
+    full = [run(g, s).mean for s in (1, 2, 3, 4)]
+    part = [run(sub, s).mean for s in (5, 6, 7, 8)]
+    pick = (np.arange(1, 60, 3)[:, None] * 60 + np.arange(1, 60, 3)[None, :]).ravel()
+    f = np.stack([m[pick] for m in full]).sum(-1)
+    p = np.stack(part).sum(-1)
+    lit = f.mean(0) > 0.05 * f.mean(0).max()
+    assert lit.sum() > 100 and (~lit).sum() > 20
+    var = f.var(0, ddof=1) / 4 + p.var(0, ddof=1) / 4
+    z = (p.mean(0) - f.mean(0))[lit] / np.sqrt(var[lit])
+    # mean z² of an unbiased pair is 1 (t-distributed with 3 dof each side: E z² ≈ 1.5–3)
+    assert np.mean(z * z) < 4.0
+    assert abs(z.sum()) / math.sqrt(lit.sum()) < 5.0
