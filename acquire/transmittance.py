@@ -381,6 +381,16 @@ class ProductWindow:
     norm: float                        # 1/scale: t = norm·Σ terms
 
     @classmethod
+    def of(cls, filt: "FilterTransmittance") -> "ProductWindow | None":
+        """:meth:`build` once per filter: every round of an image draws from the same tables
+        (building them, exact integrals of every polynomial piece, costs a tenth of a
+        64-spp round of a 300² sensor)."""
+        cache = filt.__dict__.setdefault("_product_window", {})
+        if "window" not in cache:
+            cache["window"] = cls.build(filt)
+        return cache["window"]
+
+    @classmethod
     def build(cls, filt: "FilterTransmittance", sub: int = 64) -> "ProductWindow | None":
         if filt.sign == "open" or filt.raster is not None or filt.table_u is None:
             return None

@@ -154,7 +154,15 @@ class DualBasis1D:
             yield a, b, poly
 
     def extrema(self, i: int = 0) -> tuple[float, float]:
-        """(max φ̃_i, min φ̃_i) over the real line, from the exact piecewise polynomial."""
+        """(max φ̃_i, min φ̃_i) over the real line, from the exact piecewise polynomial;
+        computed once per filter (a shift-invariant dual is one filter at every position)."""
+        key = 0 if self.kind == "shift_invariant" else int(i)
+        cache = self.__dict__.setdefault("_extrema_cache", {})
+        if key not in cache:
+            cache[key] = self._extrema(key)
+        return cache[key]
+
+    def _extrema(self, i: int) -> tuple[float, float]:
         hi, lo = 0.0, 0.0
         for a, b, poly in self._pieces(i):
             cand = [a, b]

@@ -490,6 +490,22 @@ def _assert_rect_agrees_with_tile_and_is_tighter(runs, floor=0.05):
     assert err(runs["rect"]) < err(runs["tile"]), (err(runs["rect"]), err(runs["tile"]))
 
 
+def test_product_window_is_built_once_per_filter(bell):
+    """Every round of an image draws from one ProductWindow: ``of`` builds it on the first
+    call and answers that object after, with the very tables ``build`` makes; another
+    filter (position, sign) gets its own; a printed raster has none."""
+    from nearfield.acquire.transmittance import ProductWindow
+    ft = _ft(bell, "positive")
+    pw = ProductWindow.of(ft)
+    assert ProductWindow.of(ft) is pw
+    ref = ProductWindow.build(ft)
+    np.testing.assert_array_equal(pw.cdf, ref.cdf)
+    assert (pw.n, pw.origin, pw.cell, pw.parts, pw.norm) == (ref.n, ref.origin, ref.cell, ref.parts, ref.norm)
+    other = ProductWindow.of(_ft(bell, "negative"))
+    assert other is not pw and other.parts != pw.parts
+    assert ProductWindow.of(FilterTransmittance.open()) is None
+
+
 def test_product_window_pdf_is_normalised_and_consistent(mi, bell):
     """ProductWindow: the density of the Dr.Jit sampler equals its pdf function at the drawn
     points, matches the numpy reference, and integrates to 1 over the box (no disk)."""

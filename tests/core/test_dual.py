@@ -219,6 +219,23 @@ def test_extrema_and_zero_crossings_match_dense_sampling(name, kind, arg, pos):
         assert lo < 0  # the duals of the smooth bases have negative lobes (DESIGN §4)
 
 
+def test_extrema_are_per_filter_once_computed():
+    """A finite-grid dual's positions are different filters (each its own extrema, asked in
+    any order, twice); a shift-invariant dual is one filter shifted (the same extrema at
+    every position, which ``extrema(i)`` answers from one computation)."""
+    fg = finite_grid_dual(BASES["bell"], 5)
+    first = [fg.extrema(i) for i in (4, 0, 2, 1, 3)]
+    assert len(set(first)) > 1
+    assert [fg.extrema(i) for i in (4, 0, 2, 1, 3)] == first
+    assert [fg._extrema(i) for i in (4, 0, 2, 1, 3)] == first
+    with pytest.raises(ConfigError, match="outside the 5-position grid"):
+        fg.extrema(5)
+    si = shift_invariant_dual(BASES["bell"], 1e-3)
+    assert si.extrema(0) == si.extrema(7) == si._extrema(0)
+    x = np.linspace(-si.support, si.support, 20001)
+    assert si.extrema(3)[0] == pytest.approx(si.value(x, 3).max(), abs=1e-6)
+
+
 def test_value_and_interval_integral_consistent():
     d = shift_invariant_dual("bell", 1e-4)
     a, b = np.array([-5.0, -0.3]), np.array([5.0, 0.4])
