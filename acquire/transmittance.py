@@ -67,10 +67,12 @@ class PiecewiseTable:
         m = np.floor(f).astype(np.int64)
         ok = (m >= 0) & (m < len(self.coeffs))
         tau = f - m
-        c = self.coeffs[np.clip(m, 0, len(self.coeffs) - 1)]
+        idx = np.clip(m, 0, len(self.coeffs) - 1)
+        # Horner, one coefficient column taken per step: no (N, degree + 1) copy of the rows
+        cols = np.ascontiguousarray(self.coeffs.T)
         out = np.zeros_like(x)
-        for k in range(c.shape[-1] - 1, -1, -1):
-            out = out * tau + c[..., k]
+        for k in range(cols.shape[0] - 1, -1, -1):
+            out = out * tau + np.take(cols[k], idx)
         return np.where(ok, out, 0.0)
 
 
