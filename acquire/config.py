@@ -184,6 +184,10 @@ class EffectsConfig:
         return [k for k in EFFECTS if getattr(self, k)]
 
 
+#: simulation.estimator: the planner's choice, or one forced
+ESTIMATORS = ("auto", "direct", "volpath", "light")
+
+
 @dataclass(frozen=True)
 class SimulationConfig:
     """spp: samples per pixel of each acquisition image; seed: base seed (same seed, same
@@ -192,7 +196,9 @@ class SimulationConfig:
     projection of all the draws stratified, and the estimator's cell loop, one lane per
     pixel sharing its footprint between its points; 3–10× less time at 1 % noise with the
     rect window on the slide projectors, the disks and the LED cluster, docs/simulate.md; not for the traced
-    flashlight); estimator: "auto" (the planner decides), "direct" or "volpath";
+    flashlight); estimator: "auto" (the planner decides), "direct", "volpath" or "light"
+    (a traced source's rays traced forward from its emitter, ``rays`` of them, one set binned
+    into every image: each image's noise is their Poisson error, docs/simulate.md);
     truth_noise: relative RMS noise target of the truth irradiance; truth_spp: its first
     sample count (raised ×4 until the target is met, up to truth_max_spp);
     window: how the direct estimator's filter-window strategy draws points on S — "tile"
@@ -218,6 +224,7 @@ class SimulationConfig:
     window: str = "tile"
     noise: float = 0.0
     max_spp: int = 16384
+    rays: int = 1 << 22
 
 
 @dataclass(frozen=True)
@@ -269,6 +276,8 @@ class AcquisitionConfig:
              "filter": dc(self.filter), "effects": dc(self.effects),
              "simulation": dc(self.simulation), "evaluation": dc(self.evaluation)}
         d["filter"]["print"] = d["filter"].pop("print_model")
+        if self.simulation.estimator != "light":     # the ray count means nothing to the others
+            del d["simulation"]["rays"]
         if self.filter.kind == "dual":          # the aperture means nothing without a pinhole
             del d["filter"]["kind"], d["filter"]["aperture"]
         if self.sensor is not None:
@@ -630,13 +639,17 @@ def _simulation(r: Reader) -> SimulationConfig:
         r.fail("spp", f"must be ≥ 1, got {spp}")
     sampler = r.string("sampler", "multijitter", choices=SAMPLERS)
     s = SimulationConfig(spp, r.integer("seed", 1, minimum=0), r.string("variant", "auto"), sampler,
-                         r.string("estimator", "auto", choices=("auto", "direct", "volpath")),
+                         r.string("estimator", "auto", choices=ESTIMATORS),
                          r.number("truth_noise", 0.003, positive=True),
                          r.integer("truth_spp", 256, minimum=1),
                          r.integer("truth_max_spp", 65536, minimum=1),
                          r.string("window", "tile", choices=WINDOW_SAMPLING),
                          r.number("noise", 0.0, minimum=0.0, maximum=1.0),
-                         r.integer("max_spp", 16384, minimum=1))
+                         r.integer("max_spp", 16384, minimum=1),
+                         r.integer("rays", 1 << 22, minimum=1))
+    if s.estimator == "light" and s.noise > 0:
+        r.fail("noise", "must be 0 with simulation.estimator = \"light\": it traces a fixed "
+                        f"simulation.rays = {s.rays} (each image's Poisson error is recorded); got {s.noise:g}")
     for key in ("spp", "truth_spp"):
         try:
             check_sample_count(sampler, getattr(s, key), key=f"simulation.{key}")

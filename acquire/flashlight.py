@@ -84,6 +84,8 @@ SCENE_UNITS_PER_METRE = 1000.0
 
 #: Backward rays start this far outside the query point, along ω [m].
 ORIGIN_EPSILON = 1e-6
+#: how far from the exit disk [m] a light-traced ray's last point may lie (spawn offsets)
+EXIT_TOLERANCE = 1e-5
 
 _FLOAT_FIELDS = ("focal_length", "opening_radius", "emitter_radius", "emitter_offset",
                  "roughness", "glass_thickness", "glass_ior")
@@ -478,6 +480,68 @@ class FlashlightTracer:
             vals = np.array(L, dtype=np.float64).T.reshape(-1, int(spp), 3)
             out[start:start + len(vals)] = vals.mean(axis=1)
         return out
+
+    def exit_rays(self, n: int, seed: int, max_lanes: int = 1 << 22) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Light tracing: ``n`` rays emitted by the emitter (Mitsuba's ``sample_emitter_ray``,
+        area × cosine), traced forward through the reflector and the glass with their BSDFs
+        sampled in importance mode (the adjoint transport: a ray's weight is the flux it
+        carries, with no 1/η² on refraction), paths as long as the backward ``path``
+        integrator's ``max_depth`` allows (the same light, traced the other way). Returns the rays
+        that leave the source (going up with nothing left to hit): their last points
+        (the glass's outer face, or the opening) and directions (M, 3) [m] and their flux
+        (M, 3) [W per RGB channel], which sums to the emitted power's estimate. Launches of
+        at most ``max_lanes`` rays, each seeded by :func:`~nearfield.seeds.chunk_seed`
+        (seed, launch): the same ``seed``, the same rays."""
+        from nearfield.seeds import chunk_seed
+        if isinstance(n, bool) or not isinstance(n, (int, np.integer)) or n < 1:
+            raise ValueError(f"the ray count must be an integer ≥ 1, got {n!r}")
+        out = [self._exit_launch(min(int(max_lanes), int(n) - start), chunk_seed(seed, c))
+               for c, start in enumerate(range(0, int(n), int(max_lanes)))]
+        o, d, w = (np.concatenate([part[k] for part in out]) for k in range(3))
+        return o, d, w / float(n)
+
+    def _exit_launch(self, n: int, seed: int):
+        """One launch of :meth:`exit_rays`: (origins [m], directions, Σ-weights [W]) of its
+        rays that leave, each weight the emitted power's one-ray estimate."""
+        mi, dr = self.mi, _dr()
+        scene = self.scene
+        sampler = mi.load_dict({"type": "independent"})
+        sampler.seed(seed, n)
+        ray, weight, _ = scene.sample_emitter_ray(0.0, sampler.next_1d(), sampler.next_2d(), sampler.next_2d(), True)
+        weight = mi.Spectrum(weight)
+        active = mi.Bool(True)
+        out_o, out_d, out_w = dr.zeros(mi.Point3f, n), dr.zeros(mi.Vector3f, n), dr.zeros(mi.Spectrum, n)
+        left = mi.Bool(False)
+        ctx = mi.BSDFContext(mi.TransportMode.Importance)
+        # a path of max_depth vertices in the backward integrator's count: the ray leaves
+        # after at most max_depth − 1 scattering events (the emitter is the first vertex)
+        for _ in range(self.max_depth):
+            si = scene.ray_intersect(ray, active)
+            leaves = active & ~si.is_valid() & (ray.d.z > 0)
+            out_o, out_d = dr.select(leaves, ray.o, out_o), dr.select(leaves, ray.d, out_d)
+            out_w = dr.select(leaves, weight, out_w)
+            left |= leaves
+            active &= si.is_valid()
+            bs, bw = si.bsdf(ray).sample(ctx, si, sampler.next_1d(active), sampler.next_2d(active), active)
+            weight *= bw
+            active &= dr.any(weight != 0)
+            ray = si.spawn_ray(si.to_world(bs.wo))
+        dr.eval(out_o, out_d, out_w, left)
+        s = SCENE_UNITS_PER_METRE
+        o = np.stack([np.asarray(out_o[k], np.float64) for k in range(3)], -1) / s
+        # light leaves through the exit disk only: a ray that leaves the scene elsewhere found
+        # a crack between the reflector's triangles, and the black housing would absorb it
+        # (rays leaving the scene are lost, as for the backward tracer). The tolerance holds
+        # Mitsuba's spawn offset, ≈ 1 µm here.
+        _, radius, z_exit = self.exit_aperture
+        keep = (np.asarray(left, bool) & (np.abs(o[:, 2] - z_exit) <= EXIT_TOLERANCE)
+                & (np.hypot(o[:, 0], o[:, 1]) <= radius + EXIT_TOLERANCE))
+        o = o[keep]
+        d = np.stack([np.asarray(out_d[k], np.float64) for k in range(3)], -1)[keep]
+        d /= np.linalg.norm(d, axis=1, keepdims=True)
+        # Mitsuba's weight is power in its units, radiance × scene area (mm²): ÷ s² for watts
+        w = np.stack([np.asarray(out_w[k], np.float64) for k in range(3)], -1)[keep] / (s * s)
+        return o, d, w
 
     def emitted_power_estimate(self, n: int = 1 << 18, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
         """Power leaving through the exit aperture [W] per channel and its standard error:

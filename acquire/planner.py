@@ -56,11 +56,15 @@ def make_plan(cfg: AcquisitionConfig) -> Plan:
             raise ConfigError(f"{cfg.path}: effects.{k} needs setup B (a screen)")
     if sim.estimator == "volpath" and st.kind != "B":
         raise ConfigError(f"{cfg.path}: simulation.estimator = \"volpath\" needs setup B")
-    if sim.estimator == "direct" and needs_volpath:
-        raise ConfigError(f"{cfg.path}: simulation.estimator = \"direct\" cannot simulate "
+    if sim.estimator in ("direct", "light") and needs_volpath:
+        raise ConfigError(f"{cfg.path}: simulation.estimator = \"{sim.estimator}\" cannot simulate "
                           f"effects.{needs_volpath[0]}; use \"auto\" or \"volpath\"")
-    estimator = "volpath" if (needs_volpath or sim.estimator == "volpath") else "direct"
     src = cfg.source
+    if sim.estimator == "light" and (src.analytic or src.delta or src.rays_given):
+        raise ConfigError(f"{cfg.path}: simulation.estimator = \"light\" traces rays forward from a traced "
+                          f"source's emitter (reflector_flashlight); source.type = \"{src.type_name}\" is not traced")
+    estimator = "volpath" if (needs_volpath or sim.estimator == "volpath") else \
+        "light" if sim.estimator == "light" else "direct"
     if estimator == "volpath":
         if fx.camera_distortion:
             raise ConfigError(f"{cfg.path}: effects.camera_distortion: Mitsuba's pinhole camera has no lens "
@@ -75,6 +79,11 @@ def make_plan(cfg: AcquisitionConfig) -> Plan:
         if not fx.print_model:
             reasons.append("volpath needs a printed mask: the filter is rasterised at h/64 "
                            "(turn on print_model to choose the print)")
+    elif estimator == "light":
+        reasons.append(f"light: {sim.rays:,} rays traced forward from the emitter through the source's "
+                       "reflector and glass (BSDFs sampled in importance mode), each crossing S and M once and "
+                       "binned in float64 into every image through its filter; one set of rays for all images, "
+                       "so an image's noise is their Poisson error (no rounds, spp unused)")
     else:
         if src.delta:
             reasons.append("direct: point source, E = I(ω)·t(y)·cosθ/r² is closed form per receiver point; "
@@ -96,7 +105,11 @@ def make_plan(cfg: AcquisitionConfig) -> Plan:
             elif sim.window == "rect":
                 reasons.append("simulation.window = \"rect\" has no effect on a printed (rasterised) filter, "
                                "which is not separable: the tile density is used")
-    if src.delta:
+    if estimator == "light":
+        transport = f"light-traced by Mitsuba ({sim.rays:,} rays" + \
+            (", full path depth)" if fx.source_interreflection else
+             f", depth {src.params.designed_depth}: emitter + one mirror bounce (no source_interreflection))")
+    elif src.delta:
         transport = "point"
     elif src.rays_given:
         transport = f"ray set ({src.bundle.n:,} forward rays)"
@@ -178,7 +191,7 @@ def predict_noise_target(cfg: AcquisitionConfig, plan: Plan, cells: int = PILOT_
     volpath)."""
     sim = cfg.simulation
     if sim.noise <= 0 or plan.estimator != "direct" or cfg.source.rays_given:
-        return None
+        return None   # light tracing has no noise target: its noise is set by simulation.rays
     from .estimator import estimate_to_noise   # noqa: PLC0415  (simulate imports this module)
     from .simulate import Acquisition          # noqa: PLC0415
     from .transmittance import ProductWindow   # noqa: PLC0415
@@ -221,6 +234,45 @@ def predict_noise_target(cfg: AcquisitionConfig, plan: Plan, cells: int = PILOT_
             "capped": any(o["rounds"] >= cap for o in out)}
 
 
+#: rays the light-tracing pilot traces (its noise scales as 1/√rays from there)
+PILOT_RAYS = 1 << 20
+
+
+def predict_light(cfg: AcquisitionConfig, plan: Plan, rays: int = PILOT_RAYS) -> dict | None:
+    """Pilot of simulation.estimator = "light": ``rays`` rays traced and binned into the two
+    images the noise-target pilot uses; the Poisson error falls as 1/√rays, so an image's
+    noise with simulation.rays is ε·√(rays/simulation.rays), and 1 % takes rays·(ε/0.01)².
+    Time: tracing per ray, plus binning per ray and image (every image bins every ray), both
+    measured here. None for the other estimators."""
+    if plan.estimator != "light":
+        return None
+    import dataclasses
+
+    from .simulate import Acquisition          # noqa: PLC0415
+    sim = cfg.simulation
+    acq = Acquisition(dataclasses.replace(cfg, simulation=dataclasses.replace(sim, rays=int(rays))))
+    t0 = time.perf_counter()
+    acq.light_rays()
+    t_trace = (time.perf_counter() - t0) / rays
+    g = cfg.grid
+    sign = "positive" if cfg.filter.split else "signed"
+    other = "negative" if cfg.filter.split else "signed"
+    out, t_bin = [], []
+    for i, j, sg in ((g.n_u - 1) // 2, (g.n_v - 1) // 2, sign), (min(1, g.n_u - 1), min(1, g.n_v - 1), other):
+        rec = acq.sensor_receiver(i, j) if cfg.sensor is not None else acq.camera_receiver()
+        t = acq.transmittance(i, j, sg)
+        acq.image_irradiance(rec, t, 0)                          # sorts the rays' crossings once
+        t1 = time.perf_counter()
+        eps = acq.image_irradiance(rec, t, 0).relative_noise()
+        t_bin.append(time.perf_counter() - t1)
+        out.append({"image": [i, j, sg], "noise": eps * math.sqrt(rays / sim.rays),
+                    "rays_for_1pct": rays * (eps / 0.01) ** 2})
+    per_bin = float(np.mean(t_bin)) / rays
+    return {"probes": out, "images": plan.images,
+            "seconds": sim.rays * (t_trace + plan.images * per_bin),
+            "seconds_1pct": max(o["rays_for_1pct"] for o in out) * (t_trace + plan.images * per_bin)}
+
+
 def explain(cfg: AcquisitionConfig, plan: Plan) -> str:
     """Human-readable plan (what runs, why, what each effect costs)."""
     st = cfg.setup
@@ -231,6 +283,8 @@ def explain(cfg: AcquisitionConfig, plan: Plan) -> str:
              f"{'split ± ' if cfg.filter.split else ''}{plan.positions} positions → {plan.images} images",
              f"  estimator: {plan.estimator}" + (f"; camera: {plan.camera}" if plan.camera else ""),
              (f"  rays: the same {cfg.source.bundle.n:,} for every image (no sampling)" if cfg.source.rays_given else
+              f"  rays: {cfg.simulation.rays:,} traced from the emitter once, the same for every image; "
+              f"seed {cfg.simulation.seed}" if plan.estimator == "light" else
               f"  samples: {plan.samples_per_image:,} per image ({cfg.simulation.spp} spp), "
               f"{plan.samples_per_image * plan.images:,} in all; seed {cfg.simulation.seed}"),
              "  why:"]
@@ -256,4 +310,10 @@ def explain(cfg: AcquisitionConfig, plan: Plan) -> str:
                      + ("; max_spp caps some images above the target" if pred["capped"] else ""))
     elif sim.noise > 0:
         lines.append(f"  noise target {sim.noise:.2%}: not applicable to this estimator (fixed samples)")
+    light = predict_light(cfg, plan)
+    if light is not None:
+        probes = ", ".join(f"{p['noise']:.2%} (1 % at ≈ {p['rays_for_1pct']:.2g} rays)" for p in light["probes"])
+        lines.append(f"  light pilot of {PILOT_RAYS:,} rays on 2 images: noise with {sim.rays:,} rays {probes}; "
+                     f"predicted ≈ {light['seconds']:.0f} s for the {light['images']} images on this machine "
+                     f"(≈ {light['seconds_1pct']:.0f} s with the rays for 1 % everywhere)")
     return "\n".join(lines)

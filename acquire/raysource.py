@@ -65,7 +65,8 @@ def pose_matrix(axis=(0.0, 0.0, 1.0), roll_deg: float = 0.0) -> np.ndarray:
 @dataclass(frozen=True, eq=False)
 class RayBundle:
     """Rays in the source frame: ``origin`` (N, 3) [m], unit ``direction`` (N, 3) with
-    ω_z > 0, ``flux`` (N,) [W] after the scale; ``file_rays`` / ``file_flux`` (in the file's
+    ω_z > 0, ``flux`` (N,) [W] after the scale, or (N, 3) [W per RGB channel] for rays traced
+    from a source with a colour of its own; ``file_rays`` / ``file_flux`` (in the file's
     unit) of the ray set read, ``kept_rays`` after subsampling, ``backward_rays`` /
     ``backward_flux`` [W] of the kept rays dropped for ω_z ≤ 0."""
 
@@ -212,9 +213,11 @@ class RayTracer:
             u, v, s, t, wz, phi = u[sel], v[sel], s[sel], t[sel], wz[sel], phi[sel]
             inside = (v >= v0) & (v <= v1)
             u, v, s, t, wz, phi = u[inside], v[inside], s[inside], t[inside], wz[inside], phi[inside]
-        weight = phi * transmittance.value(u, v)
+        tv = transmittance.value(u, v)
+        weight = phi * (tv[:, None] if phi.ndim == 2 else tv)
         if response_exponent:
-            weight = weight * wz ** response_exponent
+            r = wz ** response_exponent
+            weight = weight * (r[:, None] if phi.ndim == 2 else r)
         if isinstance(receiver, CellGrid):
             n_s, n_t = receiver.shape
             k = np.floor((s - receiver.origin[0]) / receiver.pitch[0])
@@ -233,9 +236,14 @@ class RayTracer:
             raise ConfigError(f"ray tracing cannot bin onto a {type(receiver).__name__}")
         wk = weight[ok]
         n = receiver.count
-        flux = np.bincount(cell, wk, minlength=n)
-        sq = np.bincount(cell, wk * wk, minlength=n)
+        if wk.ndim == 1:                 # grey rays: one sum, times the colour
+            wk = wk[:, None]
+            color = self.color
+        else:
+            color = np.ones(3)
+        flux = np.stack([np.bincount(cell, wk[:, c], minlength=n) for c in range(wk.shape[1])], axis=-1)
+        sq = np.stack([np.bincount(cell, wk[:, c] * wk[:, c], minlength=n) for c in range(wk.shape[1])], axis=-1)
         with np.errstate(divide="ignore", invalid="ignore"):
-            e = np.where(area > 0, flux / area, 0.0)
-            se = np.where(area > 0, np.sqrt(sq) / area, 0.0)
-        return IrradianceEstimate(e[:, None] * self.color, se[:, None] * self.color, int(wk.size))
+            e = np.where(area[:, None] > 0, flux / area[:, None], 0.0)
+            se = np.where(area[:, None] > 0, np.sqrt(sq) / area[:, None], 0.0)
+        return IrradianceEstimate(e * color, se * color, int(wk.shape[0]))

@@ -157,6 +157,7 @@ class Acquisition:
         self.kernel = cfg.source.kernel(self.mi, interreflection=cfg.effects.source_interreflection)
         self.geometry = self._geometry()
         self._splits = {}
+        self._light = None
 
     # -- geometry ----------------------------------------------------------------------
     def _geometry(self) -> TwoPlaneGeometry:
@@ -229,6 +230,30 @@ class Acquisition:
                                    sampler=sim.sampler, window=sim.window)
         return estimate_to_noise(one_round, spp=spp or sim.spp, seed=seed,
                                  noise=sim.noise if noise is None else noise, max_spp=sim.max_spp)
+
+    def image_irradiance(self, receiver, transmittance, seed: int) -> IrradianceEstimate:
+        """One acquisition image's irradiance: :meth:`irradiance`, or with simulation.estimator
+        = "light" the binning of the rays traced once from the source's emitter
+        (:meth:`light_rays`) — the truth planes stay with :meth:`irradiance`, independent of
+        the images' rays."""
+        if self.plan.estimator != "light":
+            return self.irradiance(receiver, transmittance, seed)
+        cfg = self.cfg
+        resp = cfg.sensor.angular_exponent if (cfg.sensor is not None and
+                                               cfg.effects.sensor_angular_response) else 0.0
+        locate = self._pixel_locator() if isinstance(receiver, CellQuads) else None
+        return self.light_rays().irradiance(receiver, transmittance, cfg.setup.z_s,
+                                            response_exponent=resp, locate=locate)
+
+    def light_rays(self):
+        """The :class:`~.raysource.RayTracer` of simulation.rays rays traced forward from the
+        emitter, seeded by simulation.seed (traced on the first call, kept)."""
+        if self._light is None:
+            from .raysource import RayBundle, RayTracer
+            sim = self.cfg.simulation
+            o, d, flux = self.kernel.tracer.exit_rays(sim.rays, image_seed(sim.seed, "light"))
+            self._light = RayTracer(RayBundle(o, d, flux, sim.rays, float(flux.sum()), len(o), 0, 0.0))
+        return self._light
 
     def sensor_receiver(self, i: int, j: int) -> CellGrid:
         px = self.geometry.pixels
@@ -601,7 +626,7 @@ class _SetupA(_Runner):
     def _image(self, i, j, sign):
         acq = self.acq
         t = acq.transmittance(i, j, sign)
-        est = acq.irradiance(acq.sensor_receiver(i, j), t, image_seed(self.cfg.simulation.seed, i, j, sign))
+        est = acq.image_irradiance(acq.sensor_receiver(i, j), t, image_seed(self.cfg.simulation.seed, i, j, sign))
         px = acq.geometry.pixels
         E = est.mean.reshape(px.n_t, px.n_s, 3)
         noise = est.relative_noise()
@@ -751,7 +776,7 @@ class _SetupB(_Runner):
 
     def _radiance_projection(self, i, j, sign):
         t = self.acq.transmittance(i, j, sign)
-        est = self.acq.irradiance(self.receiver, t, image_seed(self.cfg.simulation.seed, i, j, sign))
+        est = self.acq.image_irradiance(self.receiver, t, image_seed(self.cfg.simulation.seed, i, j, sign))
         E = est.mean.reshape(self.cam.height, self.cam.width, 3)
         noise = est.relative_noise()
         return self.cfg.screen.albedo * E / math.pi, est.samples, noise, _image_info(est, noise)   # Lambertian

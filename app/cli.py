@@ -381,6 +381,10 @@ def simulate_acquire(config, output, overrides, seed, resume, explain, as_photos
     if cfg.source.rays_given:
         work = f"rays              {cfg.source.bundle.n:,} forward rays traced into every image in {res.seconds:.1f} s"
         why = "the rays' Poisson noise: √Σ(Φt)² per pixel"
+    elif plan.estimator == "light":
+        work = (f"rays              {cfg.simulation.rays:,} traced from the emitter and binned into every image "
+                f"in {res.seconds:.1f} s")
+        why = "the rays' Poisson noise: √Σ(Φt)² per pixel"
     else:
         work = (f"samples           {res.samples:,} in {res.seconds:.1f} s"
                 + (f" ({res.samples / res.seconds / 1e6:.1f} M/s)" if res.seconds > 0 and res.samples else ""))
@@ -394,7 +398,8 @@ def simulate_acquire(config, output, overrides, seed, resume, explain, as_photos
     folder = out if as_photos else res.folder
     emit({**doc, "output": folder, "as_photos": as_photos, "images_computed": res.computed,
           "images_kept": res.skipped, "samples": res.samples, "seconds": res.seconds,
-          "rays": cfg.source.bundle.n if cfg.source.rays_given else None,
+          "rays": cfg.source.bundle.n if cfg.source.rays_given else
+          cfg.simulation.rays if plan.estimator == "light" else None,
           "noise_mean_relative": noise, "files": [folder]})
 
 
