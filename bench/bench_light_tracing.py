@@ -10,13 +10,13 @@ importance mode, and each ray that leaves the source crosses S at y and the sens
 it adds Φ·t(y) to the pixel it hits, and to every image whose filter is non-zero at y: one
 set of rays serves all the images. The per-pixel standard error is the rays' Poisson error,
 √Σ(Φt)²/A, as for a ray file (``acquire/raysource.py``), so the rays that 1 % needs follow from
-one run: N·(ε/0.01)² for the probe image that needs the most.
+one run: N·(ε/0.01)² for the probe image that needs the most. Both estimators run as
+``simulate-acquire`` runs them (``simulation.estimator = "light"`` and the preset's own).
 
 Probe images: the centre position's positive part and position (1, 1)'s negative part, the
 two that the noise-target pilot of ``simulate-acquire --explain`` uses. For each it reports
-the median ray count on its lit pixels, the DESIGN §10 noise statistic, and the ray count
-for 1 %. As a check of the estimator it also reports the power each probe image receives
-over the sensor: Σ_rays Φ·t against Σ_pixels E·A from the direct estimator (64 spp), which
+its lit pixels, the DESIGN §10 noise statistic, and the ray count for 1 %. As a check of the estimator it also reports the power each probe image receives
+(green channel) over the sensor: Σ_rays Φ·t against Σ_pixels E·A from the direct estimator (64 spp), which
 must agree within their errors. Then it prints the seconds light tracing would need for
 the whole acquisition against the pilot's prediction, and their ratio. Those seconds
 are the tracing time plus the binning time, each measured here per ray and per ray-image
@@ -43,109 +43,51 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from figures import best_time, write_figures  # noqa: E402
 
 
-def trace_exit_rays(mi, tracer, n: int, seed: int):
-    """(origins (m, 3) [m], directions (m, 3), flux (m,) [W]) of the rays of ``n`` emitted
-    that leave the source (upward, nothing left to hit), traced forward through its scene."""
-    import drjit as dr
-
-    from nearfield.acquire.flashlight import SCENE_UNITS_PER_METRE as S
-    scene = tracer.scene
-    sampler = mi.load_dict({"type": "independent"})
-    sampler.seed(seed, n)
-    ray, weight, _ = scene.sample_emitter_ray(0.0, sampler.next_1d(), sampler.next_2d(), sampler.next_2d(), True)
-    weight = mi.Spectrum(weight)
-    active = mi.Bool(True)
-    out_o, out_d, out_w = dr.zeros(mi.Point3f, n), dr.zeros(mi.Vector3f, n), dr.zeros(mi.Spectrum, n)
-    left = mi.Bool(False)
-    ctx = mi.BSDFContext(mi.TransportMode.Importance)
-    for _ in range(tracer.max_depth + 1):
-        si = scene.ray_intersect(ray, active)
-        leaves = active & ~si.is_valid() & (ray.d.z > 0)
-        out_o, out_d = dr.select(leaves, ray.o, out_o), dr.select(leaves, ray.d, out_d)
-        out_w = dr.select(leaves, weight, out_w)
-        left |= leaves
-        active &= si.is_valid()
-        bs, bw = si.bsdf(ray).sample(ctx, si, sampler.next_1d(active), sampler.next_2d(active), active)
-        weight *= bw
-        active &= dr.any(weight != 0)
-        ray = si.spawn_ray(si.to_world(bs.wo))
-    dr.eval(out_o, out_d, out_w, left)
-    keep = np.asarray(left)
-    o = np.stack([np.asarray(out_o[k], np.float64) for k in range(3)], -1)[keep] / S
-    d = np.stack([np.asarray(out_d[k], np.float64) for k in range(3)], -1)[keep]
-    # Mitsuba's ray weight is the emitted power in its units (radiance × mm²): ÷ S² for watts
-    w = np.stack([np.asarray(out_w[k], np.float64) for k in range(3)], -1)[keep] / (S * S) / n
-    return o, d, w
-
-
-def bin_rays(o, d, flux, transmittance, receiver, z_s: float):
-    """(Σ Φt, Σ (Φt)², ray count) per receiver pixel (flat index, RGB sums) of the rays
-    (o, d, flux) crossing S at z_s and the receiver grid's plane."""
-    a_s = (z_s - o[:, 2]) / d[:, 2]
-    a_r = (receiver.z - o[:, 2]) / d[:, 2]
-    y = o[:, :2] + a_s[:, None] * d[:, :2]
-    x = o[:, :2] + a_r[:, None] * d[:, :2]
-    t = transmittance.value(y[:, 0], y[:, 1])
-    k = np.floor((x[:, 0] - receiver.origin[0]) / receiver.pitch[0]).astype(np.int64)
-    l = np.floor((x[:, 1] - receiver.origin[1]) / receiver.pitch[1]).astype(np.int64)
-    ok = (a_s >= 0) & (k >= 0) & (k < receiver.shape[0]) & (l >= 0) & (l < receiver.shape[1]) & (t != 0)
-    idx = (l * receiver.shape[0] + k)[ok]
-    f = flux[ok] * t[ok, None]
-    s1 = np.stack([np.bincount(idx, f[:, c], receiver.count) for c in range(3)], -1)
-    s2 = np.stack([np.bincount(idx, f[:, c] ** 2, receiver.count) for c in range(3)], -1)
-    return s1, s2, np.bincount(idx, minlength=receiver.count)
-
-
-def poisson_noise(s1, s2, floor: float = 0.05) -> float:
-    """The DESIGN §10 statistic of light-traced cells: RMS over cells ≥ floor·max of the
-    relative Poisson error √Σ(Φt)²/ΣΦt (RGB summed)."""
-    m, v = s1.sum(-1), s2.sum(-1)
-    keep = m >= floor * m.max()
-    return float(np.sqrt(np.mean(v[keep] / m[keep] ** 2)))
-
-
 def measure(config: Path, rays: int, target: float = 0.01) -> dict:
+    import dataclasses
+
     import nearfield  # noqa: F401  (configures libLLVM)
     from nearfield.acquire.config import load_config
     from nearfield.acquire.estimator import cell_irradiance
     from nearfield.acquire.planner import make_plan, predict_noise_target
-    from nearfield.acquire.raysource import RayBundle, RayTracer
     from nearfield.acquire.simulate import Acquisition
 
     cfg = load_config(config)
-    acq = Acquisition(cfg)
-    tracer = getattr(acq.kernel, "tracer", None)
-    if tracer is None or cfg.sensor is None:
-        raise SystemExit(f"{config}: light tracing here needs a traced source on a sensor (setup A)")
+    light_cfg = dataclasses.replace(cfg, simulation=dataclasses.replace(
+        cfg.simulation, estimator="light", noise=0.0, rays=int(rays)))
+    light = Acquisition(light_cfg)
+    if light.plan.estimator != "light" or cfg.sensor is None:
+        raise SystemExit(f"{config}: this benchmark needs a traced source on a sensor (setup A)")
+    direct = Acquisition(cfg)
     g, z_s = cfg.grid, cfg.setup.z_s
-    trace_exit_rays(acq.mi, tracer, 1 << 16, 0)                     # compiles the kernels
+    light.kernel.tracer.exit_rays(1 << 16, 0)                  # compiles the kernels
     t0 = time.perf_counter()
-    o, d, flux = trace_exit_rays(acq.mi, tracer, rays, 1)
+    tracer = light.light_rays()
     trace_s = time.perf_counter() - t0
     probes = [((g.n_u - 1) // 2, (g.n_v - 1) // 2, "positive"), (min(1, g.n_u - 1), min(1, g.n_v - 1), "negative")]
     out = {"config": os.path.relpath(Path(config).resolve(), ROOT), "cpu_count": os.cpu_count(),
-           "rays_traced": rays, "rays_leaving": int(len(o)), "trace_seconds": trace_s,
+           "rays_traced": rays, "rays_leaving": tracer.bundle.n, "trace_seconds": trace_s,
            "rays_per_second": rays / trace_s, "target_noise": target, "probes": []}
-    # the binning cost: the ray-file source's own light tracer (rays sorted by u on S once,
-    # each image's filter support found by a binary search), grey flux
-    ray_file = RayTracer(RayBundle(o, d, flux.mean(axis=1), len(o), float(flux.sum()), len(o), 0, 0.0))
     bin_s = []
     for i, j, sign in probes:
-        t, rec = acq.transmittance(i, j, sign), acq.sensor_receiver(i, j)
-        ray_file.irradiance(rec, t, z_s)                          # sorts the crossings once
-        bin_s.append(best_time(lambda: ray_file.irradiance(rec, t, z_s), 2)[0])
-        s1, s2, count = bin_rays(o, d, flux, t, rec, z_s)
-        eps = poisson_noise(s1, s2)
-        lit = s1.sum(-1) >= 0.05 * s1.sum(-1).max()
-        direct = cell_irradiance(acq.mi, acq.kernel, rec, t, z_s, spp=64, seed=5, sampler="multijitter",
-                                 window=cfg.simulation.window)
+        t, rec = light.transmittance(i, j, sign), light.sensor_receiver(i, j)
+        light.image_irradiance(rec, t, 0)                         # sorts the crossings once
+        dt, a = best_time(lambda: light.image_irradiance(rec, t, 0), 2)
+        bin_s.append(dt)
+        b = cell_irradiance(direct.mi, direct.kernel, rec, t, z_s, spp=64, seed=5, sampler="multijitter",
+                            window=cfg.simulation.window)
         area = rec.pitch[0] * rec.pitch[1]
+        m = a.mean.sum(-1)
+        lit = m >= 0.05 * m.max()
+        eps = a.relative_noise()
         out["probes"].append({
-            "image": [i, j, sign], "median_rays_on_lit_pixels": float(np.median(count[lit])),
-            "noise": eps, "rays_for_target": rays * (eps / target) ** 2,
-            "power_light_traced_W": float(s1.sum()), "power_light_traced_stderr_W": float(math.sqrt(s2.sum())),
-            "power_direct_W": float(direct.mean.sum() * area),
-            "power_direct_stderr_W": float(math.sqrt((direct.stderr ** 2).sum()) * area)})
+            "image": [i, j, sign], "lit_pixels": int(lit.sum()), "noise": eps,
+            "rays_for_target": rays * (eps / target) ** 2,
+            # green channel: a ray's channels share its geometry, so their errors correlate
+            "power_light_traced_W": float(a.mean[:, 1].sum() * area),
+            "power_light_traced_stderr_W": float(math.sqrt((a.stderr[:, 1] ** 2).sum()) * area),
+            "power_direct_W": float(b.mean[:, 1].sum() * area),
+            "power_direct_stderr_W": float(math.sqrt((b.stderr[:, 1] ** 2).sum()) * area)})
     need = max(p["rays_for_target"] for p in out["probes"])
     images = g.n_u * g.n_v * (2 if cfg.filter.split else 1)
     out["rays_for_target"] = need
@@ -176,7 +118,7 @@ def main(argv=None) -> int:
     print(f"{res['config']}: {res['rays_traced']:,} rays traced forward in {res['trace_seconds']:.2f} s "
           f"({res['rays_per_second'] / 1e6:.2f} M/s), {res['rays_leaving']:,} leave the source")
     for p in res["probes"]:
-        print(f"    image {p['image']}: median {p['median_rays_on_lit_pixels']:.0f} rays on its lit pixels, "
+        print(f"    image {p['image']}: {p['lit_pixels']} lit pixels, "
               f"noise {p['noise']:.2%}, 1 % needs {p['rays_for_target']:.3g} rays; power on the sensor "
               f"{p['power_light_traced_W']:.4g} ± {p['power_light_traced_stderr_W']:.2g} W light-traced, "
               f"{p['power_direct_W']:.4g} ± {p['power_direct_stderr_W']:.2g} W direct")
