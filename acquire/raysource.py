@@ -152,6 +152,11 @@ def ray_bundle(rays, *, units: str = "auto", flux_scale: float | None = None, ma
     return bundle, unit, scale
 
 
+def _same_table(a, b) -> bool:
+    """Whether two piecewise tables are the same function (same lattice, same coefficients)."""
+    return a is b or (a.x0 == b.x0 and a.step == b.step and np.array_equal(a.coeffs, b.coeffs))
+
+
 def _support_box(t: FilterTransmittance):
     """((u0, u1), (v0, v1)) [m] outside which t = 0 (None: everywhere, the open plate)."""
     if t.sign == "open":
@@ -205,6 +210,48 @@ class RayTracer:
         """Cell-mean irradiance [W m⁻², RGB] on ``receiver`` (a :class:`CellGrid`, or
         :class:`CellQuads` with ``locate(s, t) → flat cell index`` or −1) behind the plate
         ``transmittance`` on S (z = ``z_s``), with each cell's Poisson standard error."""
+        return self.irradiance_signs(receiver, [transmittance], z_s, response_exponent=response_exponent,
+                                     locate=locate)[0]
+
+    def irradiance_signs(self, receiver, transmittances, z_s: float, *, response_exponent: float = 0.0,
+                         locate=None) -> list:
+        """:meth:`irradiance` for each of ``transmittances``, the same arrays bit for bit.
+        Filters with one support box share the selection of rays and their cells on the
+        receiver; the parts of one split position (the same dual tables, centre and size: t⁺
+        and t⁻ of one product D) also evaluate D once."""
+        first = transmittances[0]
+        if any(_support_box(t) != _support_box(first) for t in transmittances[1:]):
+            return [self.irradiance(receiver, t, z_s, response_exponent=response_exponent, locate=locate)
+                    for t in transmittances]
+        u, v, s, t, wz, phi = self._select(receiver, first, z_s)
+        ok, cell, area = self._cells(receiver, s, t, locate)
+        one_product = all(f.raster is None and f.table_u is not None and f.sign in ("positive", "negative")
+                          and _same_table(f.table_u, first.table_u) and _same_table(f.table_v, first.table_v)
+                          and f.centre == first.centre and f.h == first.h for f in transmittances)
+        d = first.dual_product(u, v) if one_product else None
+        grey = phi.ndim == 1
+        cols = [phi[ok]] if grey else [np.ascontiguousarray(phi[ok, c]) for c in range(3)]
+        r = wz[ok] ** response_exponent if response_exponent else None
+        out = []
+        for f in transmittances:
+            tv = (f.of_product(d) if d is not None else f.value(u, v))[ok]
+            sums, squares = [], []
+            for col in cols:
+                w = col * tv
+                if r is not None:
+                    w = w * r
+                sums.append(np.bincount(cell, w, minlength=receiver.count))
+                squares.append(np.bincount(cell, w * w, minlength=receiver.count))
+            flux, sq = np.stack(sums, axis=-1), np.stack(squares, axis=-1)
+            color = self.color if grey else np.ones(3)
+            with np.errstate(divide="ignore", invalid="ignore"):
+                e = np.where(area[:, None] > 0, flux / area[:, None], 0.0)
+                se = np.where(area[:, None] > 0, np.sqrt(sq) / area[:, None], 0.0)
+            out.append(IrradianceEstimate(e * color, se * color, int(cell.size)))
+        return out
+
+    def _select(self, receiver, transmittance, z_s: float):
+        """(u, v, s, t, ω_z, Φ) of the rays inside the filter's support box on S."""
         u, v, s, t, wz, phi = self._crossings(z_s, receiver.z)
         box = _support_box(transmittance)
         if box is not None:
@@ -213,37 +260,22 @@ class RayTracer:
             u, v, s, t, wz, phi = u[sel], v[sel], s[sel], t[sel], wz[sel], phi[sel]
             inside = (v >= v0) & (v <= v1)
             u, v, s, t, wz, phi = u[inside], v[inside], s[inside], t[inside], wz[inside], phi[inside]
-        tv = transmittance.value(u, v)
-        weight = phi * (tv[:, None] if phi.ndim == 2 else tv)
-        if response_exponent:
-            r = wz ** response_exponent
-            weight = weight * (r[:, None] if phi.ndim == 2 else r)
+        return u, v, s, t, wz, phi
+
+    @staticmethod
+    def _cells(receiver, s, t, locate):
+        """(rays that land on a cell, their flat cell indices, every cell's area [m²]) for
+        rays crossing the receiver plane at (s, t)."""
         if isinstance(receiver, CellGrid):
             n_s, n_t = receiver.shape
             k = np.floor((s - receiver.origin[0]) / receiver.pitch[0])
             l = np.floor((t - receiver.origin[1]) / receiver.pitch[1])
             ok = (k >= 0) & (k < n_s) & (l >= 0) & (l < n_t)
-            cell = (l[ok] * n_s + k[ok]).astype(np.int64)
-            area = np.full(receiver.count, receiver.pitch[0] * receiver.pitch[1])
-        elif isinstance(receiver, CellQuads):
+            return ok, (l[ok] * n_s + k[ok]).astype(np.int64), np.full(receiver.count, receiver.pitch[0] * receiver.pitch[1])
+        if isinstance(receiver, CellQuads):
             if locate is None:
                 raise ConfigError("ray tracing onto camera-pixel footprints needs the camera (locate)")
             idx = np.asarray(locate(s, t), np.int64)
             ok = idx >= 0
-            cell = idx[ok]
-            area = quad_areas(np.asarray(receiver.corners, np.float64))
-        else:
-            raise ConfigError(f"ray tracing cannot bin onto a {type(receiver).__name__}")
-        wk = weight[ok]
-        n = receiver.count
-        if wk.ndim == 1:                 # grey rays: one sum, times the colour
-            wk = wk[:, None]
-            color = self.color
-        else:
-            color = np.ones(3)
-        flux = np.stack([np.bincount(cell, wk[:, c], minlength=n) for c in range(wk.shape[1])], axis=-1)
-        sq = np.stack([np.bincount(cell, wk[:, c] * wk[:, c], minlength=n) for c in range(wk.shape[1])], axis=-1)
-        with np.errstate(divide="ignore", invalid="ignore"):
-            e = np.where(area[:, None] > 0, flux / area[:, None], 0.0)
-            se = np.where(area[:, None] > 0, np.sqrt(sq) / area[:, None], 0.0)
-        return IrradianceEstimate(e * color, se * color, int(wk.shape[0]))
+            return ok, idx[ok], quad_areas(np.asarray(receiver.corners, np.float64))
+        raise ConfigError(f"ray tracing cannot bin onto a {type(receiver).__name__}")

@@ -134,6 +134,11 @@ def screen_markers(cfg: AcquisitionConfig, pixels):
     return registration_markers(ext, cfg.z_m, marker_size=size)
 
 
+def _same_receiver(a, b) -> bool:
+    """Whether two receivers are the same cells: the same object, or equal grids."""
+    return a is b or (isinstance(a, CellGrid) and isinstance(b, CellGrid) and a == b)
+
+
 class Acquisition:
     """One configured simulation: geometry, duals, source kernel and the per-image steps."""
 
@@ -158,6 +163,7 @@ class Acquisition:
         self.geometry = self._geometry()
         self._splits = {}
         self._light = None
+        self._other_part = None             # (image, receiver, estimate) binned beside another
 
     # -- geometry ----------------------------------------------------------------------
     def _geometry(self) -> TwoPlaneGeometry:
@@ -231,19 +237,33 @@ class Acquisition:
         return estimate_to_noise(one_round, spp=spp or sim.spp, seed=seed,
                                  noise=sim.noise if noise is None else noise, max_spp=sim.max_spp)
 
-    def image_irradiance(self, receiver, transmittance, seed: int) -> IrradianceEstimate:
-        """One acquisition image's irradiance: :meth:`irradiance`, or with simulation.estimator
-        = "light" the binning of the rays traced once from the source's emitter
-        (:meth:`light_rays`) — the truth planes stay with :meth:`irradiance`, independent of
-        the images' rays."""
-        if self.plan.estimator != "light":
-            return self.irradiance(receiver, transmittance, seed)
+    def image_irradiance(self, receiver, transmittance, seed: int, image=None) -> IrradianceEstimate:
+        """One acquisition image's irradiance: :meth:`irradiance`, or where rays are binned
+        (simulation.estimator = "light": the rays traced once from the source's emitter,
+        :meth:`light_rays`; a ray file's rays) their binning — the truth planes stay with
+        :meth:`irradiance`, independent of the images' rays. ``image`` = (i, j, sign): with
+        rays and a split filter both parts of position (i, j) are binned together (one
+        selection of rays, one dual product; the same bytes as one by one) and the other
+        part is kept for its own call."""
         cfg = self.cfg
+        if self.plan.estimator != "light" and not cfg.source.rays_given:
+            return self.irradiance(receiver, transmittance, seed)
+        tracer = self.light_rays() if self.plan.estimator == "light" else self.kernel
         resp = cfg.sensor.angular_exponent if (cfg.sensor is not None and
                                                cfg.effects.sensor_angular_response) else 0.0
         locate = self._pixel_locator() if isinstance(receiver, CellQuads) else None
-        return self.light_rays().irradiance(receiver, transmittance, cfg.setup.z_s,
-                                            response_exponent=resp, locate=locate)
+        kept = self._other_part
+        if image is not None and kept is not None and kept[0] == image and _same_receiver(kept[1], receiver):
+            self._other_part = None
+            return kept[2]
+        if image is None or len(self.signs) != 2:
+            return tracer.irradiance(receiver, transmittance, cfg.setup.z_s, response_exponent=resp, locate=locate)
+        i, j, sign = image
+        other = "negative" if sign == "positive" else "positive"
+        mine, theirs = tracer.irradiance_signs(receiver, [transmittance, self.transmittance(i, j, other)],
+                                               cfg.setup.z_s, response_exponent=resp, locate=locate)
+        self._other_part = ((i, j, other), receiver, theirs)
+        return mine
 
     def light_rays(self):
         """The :class:`~.raysource.RayTracer` of simulation.rays rays traced forward from the
@@ -626,7 +646,8 @@ class _SetupA(_Runner):
     def _image(self, i, j, sign):
         acq = self.acq
         t = acq.transmittance(i, j, sign)
-        est = acq.image_irradiance(acq.sensor_receiver(i, j), t, image_seed(self.cfg.simulation.seed, i, j, sign))
+        est = acq.image_irradiance(acq.sensor_receiver(i, j), t, image_seed(self.cfg.simulation.seed, i, j, sign),
+                                   (i, j, sign))
         px = acq.geometry.pixels
         E = est.mean.reshape(px.n_t, px.n_s, 3)
         noise = est.relative_noise()
@@ -776,7 +797,8 @@ class _SetupB(_Runner):
 
     def _radiance_projection(self, i, j, sign):
         t = self.acq.transmittance(i, j, sign)
-        est = self.acq.image_irradiance(self.receiver, t, image_seed(self.cfg.simulation.seed, i, j, sign))
+        est = self.acq.image_irradiance(self.receiver, t, image_seed(self.cfg.simulation.seed, i, j, sign),
+                                        (i, j, sign))
         E = est.mean.reshape(self.cam.height, self.cam.width, 3)
         noise = est.relative_noise()
         return self.cfg.screen.albedo * E / math.pi, est.samples, noise, _image_info(est, noise)   # Lambertian

@@ -166,15 +166,26 @@ class FilterTransmittance:
         v = np.asarray(v, np.float64)
         if self.sign == "open":
             return np.ones(np.broadcast(u, v).shape)
-        x = (u - self.centre[0]) / self.h[0]
-        y = (v - self.centre[1]) / self.h[1]
         if self.raster is not None:
+            x = (u - self.centre[0]) / self.h[0]
+            y = (v - self.centre[1]) / self.h[1]
             c = np.rint((x - self.raster_origin[0]) / self.raster_pixel).astype(np.int64)
             r = np.rint((y - self.raster_origin[1]) / self.raster_pixel).astype(np.int64)
             ny, nx = self.raster.shape
             ok = (c >= 0) & (c < nx) & (r >= 0) & (r < ny)
             return np.where(ok, self.raster[np.clip(r, 0, ny - 1), np.clip(c, 0, nx - 1)], 0.0)
-        d = self.table_u.value(x) * self.table_v.value(y)
+        return self.of_product(self.dual_product(u, v))
+
+    def dual_product(self, u, v) -> np.ndarray:
+        """D(u, v) = φ̃_i(x)·φ̃_j(y) of a separable filter (x, y in units of h from its centre):
+        the product every split part of this position is made of (numpy, float64)."""
+        x = (np.asarray(u, np.float64) - self.centre[0]) / self.h[0]
+        y = (np.asarray(v, np.float64) - self.centre[1]) / self.h[1]
+        return self.table_u.value(x) * self.table_v.value(y)
+
+    def of_product(self, d) -> np.ndarray:
+        """This filter's transmittance from the dual product ``d`` (:meth:`dual_product`): its
+        sign's part, max(±D, 0), over its scale."""
         if self.sign == "positive":
             d = np.maximum(d, 0.0)
         elif self.sign == "negative":

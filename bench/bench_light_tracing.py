@@ -72,8 +72,10 @@ def measure(config: Path, rays: int, target: float = 0.01) -> dict:
     for i, j, sign in probes:
         t, rec = light.transmittance(i, j, sign), light.sensor_receiver(i, j)
         light.image_irradiance(rec, t, 0)                         # sorts the crossings once
-        dt, a = best_time(lambda: light.image_irradiance(rec, t, 0), 2)
-        bin_s.append(dt)
+        # as simulate-acquire bins them: a position's two parts together, per image
+        pair = [t, light.transmittance(i, j, "negative" if sign == "positive" else "positive")]
+        dt, (a, _) = best_time(lambda: light.light_rays().irradiance_signs(rec, pair, z_s), 2)
+        bin_s.append(dt / 2)
         b = cell_irradiance(direct.mi, direct.kernel, rec, t, z_s, spp=64, seed=5, sampler="multijitter",
                             window=cfg.simulation.window)
         area = rec.pitch[0] * rec.pitch[1]

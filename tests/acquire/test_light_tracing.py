@@ -107,3 +107,27 @@ def test_ray_count_is_in_the_resolved_config_only_for_light():
     configs, so the datasets and study points made before it keep their configs and keys."""
     assert "rays" not in load_config(CI).to_dict()["simulation"]
     assert load_config(CI, LIGHT).to_dict()["simulation"]["rays"] == 4194304
+
+
+def test_both_parts_binned_together_are_the_parts_binned_alone(acquisitions):
+    """Where rays are binned, a position's two parts are binned from one selection of rays
+    and one dual product (and the second kept for its own call): the same arrays, bit for
+    bit, as each part binned alone, in either order; parts of different positions fall
+    back to one by one."""
+    light, _ = acquisitions
+    rec = light.sensor_receiver(1, 3)
+    tp, tn = light.transmittance(1, 3, "positive"), light.transmittance(1, 3, "negative")
+    alone = [light.image_irradiance(rec, t, 0) for t in (tp, tn)]
+    for first, second, (a, b) in (("positive", "negative", (0, 1)), ("negative", "positive", (1, 0))):
+        t_first = tp if first == "positive" else tn
+        t_second = tn if first == "positive" else tp
+        got_first = light.image_irradiance(rec, t_first, 0, (1, 3, first))
+        got_second = light.image_irradiance(rec, t_second, 0, (1, 3, second))
+        for got, ref in ((got_first, alone[a]), (got_second, alone[b])):
+            np.testing.assert_array_equal(got.mean, ref.mean)
+            np.testing.assert_array_equal(got.stderr, ref.stderr)
+            assert got.samples == ref.samples
+    tracer = light.light_rays()
+    mixed = [tp, light.transmittance(2, 3, "negative")]
+    for got, t in zip(tracer.irradiance_signs(rec, mixed, light.cfg.setup.z_s), mixed):
+        np.testing.assert_array_equal(got.mean, tracer.irradiance(rec, t, light.cfg.setup.z_s).mean)
