@@ -234,8 +234,9 @@ def predict_noise_target(cfg: AcquisitionConfig, plan: Plan, cells: int = PILOT_
             "capped": any(o["rounds"] >= cap for o in out)}
 
 
-#: rays the light-tracing pilot traces (its noise scales as 1/√rays from there)
-PILOT_RAYS = 1 << 20
+#: rays the light-tracing pilot traces (its noise scales as 1/√rays from there; with fewer,
+#: a dim image's brightest pixel, and with it the noise statistic's 5 % floor, is mostly noise)
+PILOT_RAYS = 1 << 22
 
 
 def predict_light(cfg: AcquisitionConfig, plan: Plan, rays: int = PILOT_RAYS) -> dict | None:
@@ -262,9 +263,13 @@ def predict_light(cfg: AcquisitionConfig, plan: Plan, rays: int = PILOT_RAYS) ->
         rec = acq.sensor_receiver(i, j) if cfg.sensor is not None else acq.camera_receiver()
         t = acq.transmittance(i, j, sg)
         acq.image_irradiance(rec, t, 0)                          # sorts the rays' crossings once
+        # timed as the run bins: both parts of a split position together, then the kept one
+        pair = [(sg, t)] + ([("negative" if sg == "positive" else "positive", None)] if len(acq.signs) == 2 else [])
         t1 = time.perf_counter()
-        eps = acq.image_irradiance(rec, t, 0).relative_noise()
-        t_bin.append(time.perf_counter() - t1)
+        est = [acq.image_irradiance(rec, tt if tt is not None else acq.transmittance(i, j, s2), 0, (i, j, s2))
+               for s2, tt in pair]
+        t_bin.append((time.perf_counter() - t1) / len(pair))
+        eps = est[0].relative_noise()
         out.append({"image": [i, j, sg], "noise": eps * math.sqrt(rays / sim.rays),
                     "rays_for_1pct": rays * (eps / 0.01) ** 2})
     per_bin = float(np.mean(t_bin)) / rays

@@ -131,3 +131,20 @@ def test_both_parts_binned_together_are_the_parts_binned_alone(acquisitions):
     mixed = [tp, light.transmittance(2, 3, "negative")]
     for got, t in zip(tracer.irradiance_signs(rec, mixed, light.cfg.setup.z_s), mixed):
         np.testing.assert_array_equal(got.mean, tracer.irradiance(rec, t, light.cfg.setup.z_s).mean)
+
+
+def test_light_pilot_predicts_the_images_noise(acquisitions):
+    """--explain's light pilot with simulation.rays = its own ray count traces the run's very
+    rays (the same seed), so its noise for each probe image is that image's, exactly, and
+    the rays it asks for 1 % follow as N·(ε/1 %)²; the predicted time is positive."""
+    from nearfield.acquire.planner import PILOT_RAYS, make_plan, predict_light
+    light, _ = acquisitions
+    cfg = load_config(CI, ['simulation.estimator="light"', f"simulation.rays={PILOT_RAYS}"])
+    pred = predict_light(cfg, make_plan(cfg))
+    assert pred is not None and pred["seconds"] > 0 and len(pred["probes"]) == 2
+    for p in pred["probes"]:
+        i, j, sign = p["image"]
+        est = light.image_irradiance(light.sensor_receiver(i, j), light.transmittance(i, j, sign), 0)
+        assert p["noise"] == pytest.approx(est.relative_noise(), rel=1e-12)
+        assert p["rays_for_1pct"] == pytest.approx(PILOT_RAYS * (p["noise"] / 0.01) ** 2, rel=1e-12)
+    assert predict_light(load_config(CI), make_plan(load_config(CI))) is None
