@@ -202,7 +202,9 @@ class RayTracer:
             u, v = o[:, 0] + a_s * w[:, 0], o[:, 1] + a_s * w[:, 1]
             s, t = o[:, 0] + a_r * w[:, 0], o[:, 1] + a_r * w[:, 1]
             order = np.flatnonzero(ok)[np.argsort(u[ok], kind="stable")]
-            self._cache = (key, u[order], v[order], s[order], t[order], w[order, 2], b.flux[order])
+            # RGB flux as three contiguous columns: each is one bincount's weights
+            flux = b.flux[order] if b.flux.ndim == 1 else np.ascontiguousarray(b.flux[order].T)
+            self._cache = (key, u[order], v[order], s[order], t[order], w[order, 2], flux)
         return self._cache[1:]
 
     def irradiance(self, receiver, transmittance: FilterTransmittance, z_s: float, *,
@@ -223,59 +225,77 @@ class RayTracer:
         if any(_support_box(t) != _support_box(first) for t in transmittances[1:]):
             return [self.irradiance(receiver, t, z_s, response_exponent=response_exponent, locate=locate)
                     for t in transmittances]
-        u, v, s, t, wz, phi = self._select(receiver, first, z_s)
-        ok, cell, area = self._cells(receiver, s, t, locate)
+        u, v, s, t, wz, phi, inside = self._select(receiver, first, z_s)
+        landed, cell, area = self._cells(receiver, s, t, locate, inside)
         one_product = all(f.raster is None and f.table_u is not None and f.sign in ("positive", "negative")
                           and _same_table(f.table_u, first.table_u) and _same_table(f.table_v, first.table_v)
                           and f.centre == first.centre and f.h == first.h for f in transmittances)
         d = first.dual_product(u, v) if one_product else None
         grey = phi.ndim == 1
-        cols = [phi[ok]] if grey else [np.ascontiguousarray(phi[ok, c]) for c in range(3)]
-        r = wz[ok] ** response_exponent if response_exponent else None
+        cols = [phi] if grey else list(phi)
+        r = wz ** response_exponent if response_exponent else None
+        n = receiver.count
         out = []
         for f in transmittances:
-            tv = (f.of_product(d) if d is not None else f.value(u, v))[ok]
+            tv = f.of_product(d) if d is not None else f.value(u, v)
             sums, squares = [], []
             for col in cols:
                 w = col * tv
                 if r is not None:
                     w = w * r
-                sums.append(np.bincount(cell, w, minlength=receiver.count))
-                squares.append(np.bincount(cell, w * w, minlength=receiver.count))
+                # rays off the receiver count in bin n, dropped: each cell sums its own rays in
+                # ray order, as a sum over the landed rays alone would
+                sums.append(np.bincount(cell, w, minlength=n + 1)[:n])
+                squares.append(np.bincount(cell, w * w, minlength=n + 1)[:n])
             flux, sq = np.stack(sums, axis=-1), np.stack(squares, axis=-1)
             color = self.color if grey else np.ones(3)
             with np.errstate(divide="ignore", invalid="ignore"):
                 e = np.where(area[:, None] > 0, flux / area[:, None], 0.0)
                 se = np.where(area[:, None] > 0, np.sqrt(sq) / area[:, None], 0.0)
-            out.append(IrradianceEstimate(e * color, se * color, int(cell.size)))
+            out.append(IrradianceEstimate(e * color, se * color, landed))
         return out
 
     def _select(self, receiver, transmittance, z_s: float):
-        """(u, v, s, t, ω_z, Φ) of the rays inside the filter's support box on S."""
+        """(u, v, s, t, ω_z, Φ, inside) of the rays inside the filter's support box on S (Φ's
+        last axis the rays): copies where the box holds less than half of those in its u
+        range, else that u range itself and ``inside``, the mask of the rays within the box
+        (None: all are)."""
         u, v, s, t, wz, phi = self._crossings(z_s, receiver.z)
         box = _support_box(transmittance)
         if box is not None:
             (u0, u1), (v0, v1) = box
             sel = slice(int(np.searchsorted(u, u0, side="left")), int(np.searchsorted(u, u1, side="right")))
-            u, v, s, t, wz, phi = u[sel], v[sel], s[sel], t[sel], wz[sel], phi[sel]
+            u, v, s, t, wz, phi = u[sel], v[sel], s[sel], t[sel], wz[sel], phi[..., sel]
             inside = (v >= v0) & (v <= v1)
-            u, v, s, t, wz, phi = u[inside], v[inside], s[inside], t[inside], wz[inside], phi[inside]
-        return u, v, s, t, wz, phi
+            if inside.mean() < 0.5:
+                u, v, s, t, wz, phi = u[inside], v[inside], s[inside], t[inside], wz[inside], phi[..., inside]
+                inside = None
+            # else: keep them all (views, no copies): t = 0 outside its support, so the rays
+            # outside the box add exactly nothing to any cell
+        else:
+            inside = None
+        return u, v, s, t, wz, phi, inside
 
     @staticmethod
-    def _cells(receiver, s, t, locate):
-        """(rays that land on a cell, their flat cell indices, every cell's area [m²]) for
-        rays crossing the receiver plane at (s, t)."""
+    def _cells(receiver, s, t, locate, inside=None):
+        """(how many rays land on a cell — of those ``inside`` the filter's box, if given —,
+        each ray's flat cell index — receiver.count for the rays that land on none —, every
+        cell's area [m²]) for rays crossing the receiver plane at (s, t)."""
+        n = receiver.count
         if isinstance(receiver, CellGrid):
             n_s, n_t = receiver.shape
             k = np.floor((s - receiver.origin[0]) / receiver.pitch[0])
             l = np.floor((t - receiver.origin[1]) / receiver.pitch[1])
             ok = (k >= 0) & (k < n_s) & (l >= 0) & (l < n_t)
-            return ok, (l[ok] * n_s + k[ok]).astype(np.int64), np.full(receiver.count, receiver.pitch[0] * receiver.pitch[1])
-        if isinstance(receiver, CellQuads):
+            cell = np.where(ok, l * n_s + k, n).astype(np.int64)
+            area = np.full(n, receiver.pitch[0] * receiver.pitch[1])
+        elif isinstance(receiver, CellQuads):
             if locate is None:
                 raise ConfigError("ray tracing onto camera-pixel footprints needs the camera (locate)")
             idx = np.asarray(locate(s, t), np.int64)
             ok = idx >= 0
-            return ok, idx[ok], quad_areas(np.asarray(receiver.corners, np.float64))
-        raise ConfigError(f"ray tracing cannot bin onto a {type(receiver).__name__}")
+            cell = np.where(ok, idx, n)
+            area = quad_areas(np.asarray(receiver.corners, np.float64))
+        else:
+            raise ConfigError(f"ray tracing cannot bin onto a {type(receiver).__name__}")
+        return int(np.count_nonzero(ok if inside is None else ok & inside)), cell, area
