@@ -189,6 +189,7 @@ class RayTracer:
         self.bundle = bundle
         self.color = np.asarray(color, np.float64)
         self._cache = None
+        self._fv = None
 
     def _crossings(self, z_s: float, z_r: float):
         key = (float(z_s), float(z_r))
@@ -225,12 +226,19 @@ class RayTracer:
         if any(_support_box(t) != _support_box(first) for t in transmittances[1:]):
             return [self.irradiance(receiver, t, z_s, response_exponent=response_exponent, locate=locate)
                     for t in transmittances]
-        u, v, s, t, wz, phi, inside = self._select(receiver, first, z_s)
+        (u, v, s, t, wz, phi, inside), pick = self._select(receiver, first, z_s)
         landed, cell, area = self._cells(receiver, s, t, locate, inside)
         one_product = all(f.raster is None and f.table_u is not None and f.sign in ("positive", "negative")
                           and _same_table(f.table_u, first.table_u) and _same_table(f.table_v, first.table_v)
                           and f.centre == first.centre and f.h == first.h for f in transmittances)
-        d = first.dual_product(u, v) if one_product else None
+        d = None
+        if one_product:
+            # D = φ̃_i(x)·φ̃_j(y): the y factor is one row's for every position of that row,
+            # evaluated once over all rays and kept (the product is FilterTransmittance's)
+            fv = self._factor_v(first, z_s, receiver.z)[pick[0]]
+            if pick[1] is not None:
+                fv = fv[pick[1]]
+            d = first.table_u.value((u - first.centre[0]) / first.h[0]) * fv
         grey = phi.ndim == 1
         cols = [phi] if grey else list(phi)
         r = wz ** response_exponent if response_exponent else None
@@ -256,10 +264,10 @@ class RayTracer:
         return out
 
     def _select(self, receiver, transmittance, z_s: float):
-        """(u, v, s, t, ω_z, Φ, inside) of the rays inside the filter's support box on S (Φ's
-        last axis the rays): copies where the box holds less than half of those in its u
-        range, else that u range itself and ``inside``, the mask of the rays within the box
-        (None: all are)."""
+        """((u, v, s, t, ω_z, Φ, inside), (u range, mask)) of the rays inside the filter's
+        support box on S (Φ's last axis the rays): copies where the box holds less than half
+        of those in its u range (the slice of the sorted rays, then the mask), else that u
+        range itself and ``inside``, the mask of the rays within the box (None: all are)."""
         u, v, s, t, wz, phi = self._crossings(z_s, receiver.z)
         box = _support_box(transmittance)
         if box is not None:
@@ -269,12 +277,22 @@ class RayTracer:
             inside = (v >= v0) & (v <= v1)
             if inside.mean() < 0.5:
                 u, v, s, t, wz, phi = u[inside], v[inside], s[inside], t[inside], wz[inside], phi[..., inside]
-                inside = None
+                return (u, v, s, t, wz, phi, None), (sel, inside)
             # else: keep them all (views, no copies): t = 0 outside its support, so the rays
             # outside the box add exactly nothing to any cell
-        else:
-            inside = None
-        return u, v, s, t, wz, phi, inside
+            return (u, v, s, t, wz, phi, inside), (sel, None)
+        return (u, v, s, t, wz, phi, None), (slice(None), None)
+
+    def _factor_v(self, transmittance, z_s: float, z_r: float) -> np.ndarray:
+        """φ̃_j((v − c_v)/h_v) of ``transmittance``'s v table at every sorted ray, computed once
+        per (table, centre, size) and kept (the positions of one grid row share it)."""
+        table = transmittance.table_v
+        key = (float(z_s), float(z_r), table.x0, table.step, table.coeffs.tobytes(),
+               transmittance.centre[1], transmittance.h[1])
+        if self._fv is None or self._fv[0] != key:
+            v = self._crossings(z_s, z_r)[1]
+            self._fv = (key, table.value((np.asarray(v, np.float64) - transmittance.centre[1]) / transmittance.h[1]))
+        return self._fv[1]
 
     @staticmethod
     def _cells(receiver, s, t, locate, inside=None):
