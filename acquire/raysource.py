@@ -234,11 +234,11 @@ class RayTracer:
         d = None
         if one_product:
             # D = φ̃_i(x)·φ̃_j(y): the y factor is one row's for every position of that row,
-            # evaluated once over all rays and kept (the product is FilterTransmittance's)
+            # evaluated once over all rays and kept
             fv = self._factor_v(first, z_s, receiver.z)[pick[0]]
             if pick[1] is not None:
                 fv = fv[pick[1]]
-            d = first.table_u.value((u - first.centre[0]) / first.h[0]) * fv
+            d = first.dual_product(u, v, fv)
         grey = phi.ndim == 1
         cols = [phi] if grey else list(phi)
         r = wz ** response_exponent if response_exponent else None
@@ -290,8 +290,7 @@ class RayTracer:
         key = (float(z_s), float(z_r), table.x0, table.step, table.coeffs.tobytes(),
                transmittance.centre[1], transmittance.h[1])
         if self._fv is None or self._fv[0] != key:
-            v = self._crossings(z_s, z_r)[1]
-            self._fv = (key, table.value((np.asarray(v, np.float64) - transmittance.centre[1]) / transmittance.h[1]))
+            self._fv = (key, transmittance.factor_v(self._crossings(z_s, z_r)[1]))
         return self._fv[1]
 
     @staticmethod

@@ -176,12 +176,16 @@ class FilterTransmittance:
             return np.where(ok, self.raster[np.clip(r, 0, ny - 1), np.clip(c, 0, nx - 1)], 0.0)
         return self.of_product(self.dual_product(u, v))
 
-    def dual_product(self, u, v) -> np.ndarray:
+    def dual_product(self, u, v, factor_v=None) -> np.ndarray:
         """D(u, v) = φ̃_i(x)·φ̃_j(y) of a separable filter (x, y in units of h from its centre):
-        the product every split part of this position is made of (numpy, float64)."""
+        the product every split part of this position is made of (numpy, float64).
+        ``factor_v``: φ̃_j(y) at these points already (:meth:`factor_v`), e.g. kept for a row."""
         x = (np.asarray(u, np.float64) - self.centre[0]) / self.h[0]
-        y = (np.asarray(v, np.float64) - self.centre[1]) / self.h[1]
-        return self.table_u.value(x) * self.table_v.value(y)
+        return self.table_u.value(x) * (self.factor_v(v) if factor_v is None else factor_v)
+
+    def factor_v(self, v) -> np.ndarray:
+        """φ̃_j(y), y = (v − c_v)/h_v: the v factor of :meth:`dual_product`."""
+        return self.table_v.value((np.asarray(v, np.float64) - self.centre[1]) / self.h[1])
 
     def of_product(self, d) -> np.ndarray:
         """This filter's transmittance from the dual product ``d`` (:meth:`dual_product`): its
