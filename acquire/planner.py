@@ -273,7 +273,8 @@ def predict_light(cfg: AcquisitionConfig, plan: Plan, rays: int = PILOT_RAYS) ->
         out.append({"image": [i, j, sg], "noise": eps * math.sqrt(rays / sim.rays),
                     "rays_for_1pct": rays * (eps / 0.01) ** 2})
     per_bin = float(np.mean(t_bin)) / rays
-    return {"probes": out, "images": plan.images,
+    return {"probes": out, "images": plan.images, "trace_seconds_per_ray": t_trace,
+            "bin_seconds_per_ray_image": per_bin,
             "seconds": sim.rays * (t_trace + plan.images * per_bin),
             "seconds_1pct": max(o["rays_for_1pct"] for o in out) * (t_trace + plan.images * per_bin)}
 

@@ -5,7 +5,7 @@
 # one wall-clock budget, writing device_check.json and device_check.log into $OUT (the device
 # tool's folder that comes back; elsewhere bench/results/device).
 #
-#   bench/device_check.sh [--cpu] [--unpack-only] [--budget SECONDS] [--steps acquire,gl,emitter]
+#   bench/device_check.sh [--cpu] [--unpack-only] [--budget SECONDS] [--steps acquire,gl,emitter,light]
 #
 # The interpreter is $NEARFIELD_DEVICE_PYTHON, else python3: it must be the Python the bundle
 # was built for (3.12 on the device machine) with numpy, scipy, click, tqdm, matplotlib,

@@ -44,6 +44,7 @@ BENCH = ROOT / "bench"
 BUNDLE = ROOT / "bench" / "device" / "bundle"
 PRESET = ROOT / "configs" / "slide_projector_A.toml"
 CPU_PRESET = ROOT / "configs" / "slide_projector_A.ci.toml"
+LIGHT_PRESET = ROOT / "configs" / "flashlight_A.toml"
 #: a shipped preset whose images carry more mean relative noise than this gets the 1 % run
 #: too (1 % target plus a quarter for the noise estimate's own scatter)
 ONE_PERCENT_LIMIT = 0.0125
@@ -52,12 +53,12 @@ ONE_PERCENT_SET = ("simulation.noise=0.01",)
 #: device runs: 1920×1080, 63 measures (the README's GPU rows); frames per renderer; lanes per
 #: sample_ray launch (2²⁴: long enough that launch overhead is a few % on a GPU)
 GPU = {"variant": "cuda_ad_rgb", "size": (1920, 1080), "grid": (9, 7), "scene": "room_detailed.toml",
-       "frames": 7, "lanes": 1 << 24, "rounds": 9, "preset": PRESET}
+       "frames": 7, "lanes": 1 << 24, "rounds": 9, "preset": PRESET, "light_rays": 1 << 24}
 CPU = {"variant": "llvm_ad_rgb", "size": (320, 180), "grid": (5, 5), "scene": "room.toml",
-       "frames": 1, "lanes": 1 << 18, "rounds": 3, "preset": CPU_PRESET}
+       "frames": 1, "lanes": 1 << 18, "rounds": 3, "preset": CPU_PRESET, "light_rays": 1 << 20}
 #: seconds the GL and emitter steps may take at most; an acquisition gets at least its cap
 #: and otherwise what the budget leaves after STEP_RESERVE for each later step
-STEP_CAP = {"gl": 150.0, "emitter": 150.0, "acquire": 120.0}
+STEP_CAP = {"gl": 150.0, "emitter": 150.0, "acquire": 120.0, "light": 120.0}
 STEP_RESERVE = 100.0
 
 
@@ -267,7 +268,25 @@ def step_emitter(a) -> dict:
     return res
 
 
-STEPS = {"gl": step_gl, "emitter": step_emitter}
+def step_light(a) -> dict:
+    """Light tracing of the flashlight preset (simulation.estimator = "light") in the check's
+    variant: rays traced per second (the cuda variant traces them on the card), seconds of
+    binning per ray and image (numpy, on the host), and each probe image's noise with
+    ``a.lanes`` rays and the rays its 1 % needs (:func:`nearfield.acquire.planner.predict_light`)."""
+    import nearfield  # noqa: F401
+    from nearfield.acquire.config import load_config
+    from nearfield.acquire.planner import make_plan, predict_light
+    cfg = load_config(LIGHT_PRESET, ['simulation.estimator="light"', "simulation.noise=0",
+                                     f"simulation.rays={a.lanes}", f'simulation.variant="{a.variant}"'])
+    res = predict_light(cfg, make_plan(cfg), rays=a.lanes)
+    res.update({"variant": a.variant, "rays": a.lanes, "preset": LIGHT_PRESET.name})
+    probes = "; ".join(f"{p['image']}: {p['noise']:.2%}, 1 % at {p['rays_for_1pct']:.2g} rays" for p in res["probes"])
+    print(f"light tracing ({a.variant}, {a.lanes:,} rays): {1 / res['trace_seconds_per_ray'] / 1e6:.2f} M rays/s traced, "
+          f"{res['bin_seconds_per_ray_image'] * 1e9:.0f} ns of binning per ray and image; {probes}", flush=True)
+    return res
+
+
+STEPS = {"gl": step_gl, "emitter": step_emitter, "light": step_light}
 
 
 def _write_step(a, doc) -> None:
@@ -307,6 +326,13 @@ def summary_rows(doc: dict) -> list[str]:
         rows.append(f"| Mitsuba emitter `sample_ray` ({e.get('variant')}), {lg['table_bytes'] / 2**20:.0f} MiB vs "
                     f"{sm['table_bytes'] / 2**20:.0f} MiB table, {card} | {lg['rays_per_second'] / 1e6:.1f} vs "
                     f"{sm['rays_per_second'] / 1e6:.1f} M rays/s ({e['ratio_small_over_large']:.2f}×) | {script} |")
+    lt = doc.get("light") or {}
+    if lt.get("trace_seconds_per_ray"):
+        worst = max(p["rays_for_1pct"] for p in lt["probes"])
+        rows.append(f"| light tracing ({lt.get('variant')}), {lt.get('preset')}, {lt['rays']:,} rays, {card} | "
+                    f"{1 / lt['trace_seconds_per_ray'] / 1e6:.1f} M rays/s traced, "
+                    f"{lt['bin_seconds_per_ray_image'] * 1e9:.0f} ns of binning per ray and image; 1 % needs "
+                    f"{worst:.2g} rays | {script} |")
     return rows
 
 
@@ -402,7 +428,7 @@ def main(argv=None) -> int:
     ap.add_argument("--out", type=Path, default=Path(os.environ.get("OUT") or ROOT / "bench" / "results" / "device"),
                     help="where device_check.json goes (default: $OUT, else bench/results/device)")
     ap.add_argument("--dest", type=Path, default=BUNDLE / "unpacked", help="persistent folder of the unpacked bundle")
-    ap.add_argument("--steps", default="acquire,gl,emitter", help="comma-separated subset, in this order")
+    ap.add_argument("--steps", default="acquire,gl,emitter,light", help="comma-separated subset, in this order")
     ap.add_argument("--summary", type=Path, metavar="JSON",
                     help="print the README rows of a device_check.json and exit")
     # a child process's own step
@@ -427,9 +453,9 @@ def main(argv=None) -> int:
     mode = CPU if a.cpu else GPU
     a.variant = mode["variant"]
     steps = [s for s in a.steps.split(",") if s]
-    unknown = [s for s in steps if s not in ("acquire", "gl", "emitter")]
+    unknown = [s for s in steps if s not in ("acquire", "gl", "emitter", "light")]
     if unknown:
-        raise SystemExit(f"error: --steps: unknown step(s) {', '.join(unknown)} (acquire, gl, emitter)")
+        raise SystemExit(f"error: --steps: unknown step(s) {', '.join(unknown)} (acquire, gl, emitter, light)")
     bundle = unpack(BUNDLE, a.dest.resolve())
     print(f"bundle {bundle['id']}: " + ", ".join(f"{k} {v}" for k, v in bundle["units"].items())
           + f" ({bundle['seconds']:.1f} s)", flush=True)
@@ -471,6 +497,8 @@ def main(argv=None) -> int:
                                          "--scene", mode["scene"], "--frames", str(mode["frames"])])
             elif s == "emitter":
                 chk.step("emitter", common + ["--lanes", str(mode["lanes"]), "--rounds", str(mode["rounds"])])
+            elif s == "light":
+                chk.step("light", common + ["--lanes", str(mode["light_rays"])])
             else:
                 noise = chk.doc.get("acquire", {}).get("noise_mean_relative")
                 if noise is not None and noise > ONE_PERCENT_LIMIT:
@@ -483,7 +511,7 @@ def main(argv=None) -> int:
             chk.save()
     chk.doc["total_wall_s"] = time.perf_counter() - t_start
     chk.save()
-    failed = [k for k in ("acquire", "gl", "emitter", "acquire_1pct") if chk.doc.get(k, {}).get("error")]
+    failed = [k for k in ("acquire", "gl", "emitter", "light", "acquire_1pct") if chk.doc.get(k, {}).get("error")]
     print("README performance rows:\n" + "\n".join(summary_rows(chk.doc)), flush=True)
     print(f"device check done in {chk.doc['total_wall_s']:.0f} s; figures in {a.out / 'device_check.json'}"
           + (f"; failed: {', '.join(failed)}" if failed else ""), flush=True)
