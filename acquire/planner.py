@@ -29,7 +29,7 @@ from nearfield.errors import ConfigError
 
 from .config import EFFECTS, AcquisitionConfig
 
-__all__ = ["Plan", "make_plan", "explain", "predict_noise_target"]
+__all__ = ["Plan", "make_plan", "explain", "predict_noise_target", "predict_light", "probe_images"]
 
 
 @dataclass(frozen=True)
@@ -159,6 +159,15 @@ def _pilot_receiver(acq, i: int, j: int, cells: int):
     return CellQuads(np.asarray(rec.corners)[::step], rec.z), n
 
 
+def probe_images(cfg: AcquisitionConfig) -> list:
+    """The two images a pilot measures, (i, j, sign): the centre position's positive part
+    and, next to a corner where the dual's lobes are weakest, position (1, 1)'s negative
+    part (both "signed" for an unsplit filter)."""
+    g = cfg.grid
+    sign, other = ("positive", "negative") if cfg.filter.split else ("signed", "signed")
+    return [((g.n_u - 1) // 2, (g.n_v - 1) // 2, sign), (min(1, g.n_u - 1), min(1, g.n_v - 1), other)]
+
+
 def _timed(one_round):
     """(one_round wrapped, its seconds per call): the pilot keeps the fastest call, not the
     mean, since a round's cost is deterministic and a shared machine only ever adds to it
@@ -196,13 +205,9 @@ def predict_noise_target(cfg: AcquisitionConfig, plan: Plan, cells: int = PILOT_
     from .simulate import Acquisition          # noqa: PLC0415
     from .transmittance import ProductWindow   # noqa: PLC0415
     acq = Acquisition(cfg)
-    g = cfg.grid
-    sign = "positive" if cfg.filter.split else "signed"
-    other = "negative" if cfg.filter.split else "signed"
-    probes = [((g.n_u - 1) // 2, (g.n_v - 1) // 2, sign), (min(1, g.n_u - 1), min(1, g.n_v - 1), other)]
     cap = max(1, sim.max_spp // sim.spp)
     out = []
-    for i, j, sg in probes:
+    for i, j, sg in probe_images(cfg):
         t0 = time.perf_counter()
         t = acq.transmittance(i, j, sg)
         if sim.window == "rect":
@@ -255,11 +260,8 @@ def predict_light(cfg: AcquisitionConfig, plan: Plan, rays: int = PILOT_RAYS) ->
     t0 = time.perf_counter()
     acq.light_rays()
     t_trace = (time.perf_counter() - t0) / rays
-    g = cfg.grid
-    sign = "positive" if cfg.filter.split else "signed"
-    other = "negative" if cfg.filter.split else "signed"
     out, t_bin = [], []
-    for i, j, sg in ((g.n_u - 1) // 2, (g.n_v - 1) // 2, sign), (min(1, g.n_u - 1), min(1, g.n_v - 1), other):
+    for i, j, sg in probe_images(cfg):
         rec = acq.sensor_receiver(i, j) if cfg.sensor is not None else acq.camera_receiver()
         t = acq.transmittance(i, j, sg)
         acq.image_irradiance(rec, t, 0)                          # sorts the rays' crossings once

@@ -222,8 +222,7 @@ class Acquisition:
         simulation.noise; 0: one round) or simulation.max_spp is reached
         (:func:`~.estimator.estimate_to_noise`). A ray set is traced once (no samples)."""
         cfg, sim = self.cfg, self.cfg.simulation
-        resp = cfg.sensor.angular_exponent if (cfg.sensor is not None and
-                                               cfg.effects.sensor_angular_response) else 0.0
+        resp = self.response_exponent
         if cfg.source.rays_given:
             # the rays themselves: light tracing, no samples to draw (seed and spp unused)
             locate = self._pixel_locator() if isinstance(receiver, CellQuads) else None
@@ -237,6 +236,13 @@ class Acquisition:
         return estimate_to_noise(one_round, spp=spp or sim.spp, seed=seed,
                                  noise=sim.noise if noise is None else noise, max_spp=sim.max_spp)
 
+    @property
+    def response_exponent(self) -> float:
+        """a of the sensor's angular response cos^a θ (0: an ideal cosine receiver, or off)."""
+        cfg = self.cfg
+        return cfg.sensor.angular_exponent if (cfg.sensor is not None and
+                                               cfg.effects.sensor_angular_response) else 0.0
+
     def image_irradiance(self, receiver, transmittance, seed: int, image=None) -> IrradianceEstimate:
         """One acquisition image's irradiance: :meth:`irradiance`, or where rays are binned
         (simulation.estimator = "light": the rays traced once from the source's emitter,
@@ -249,13 +255,12 @@ class Acquisition:
         if self.plan.estimator != "light" and not cfg.source.rays_given:
             return self.irradiance(receiver, transmittance, seed)
         tracer = self.light_rays() if self.plan.estimator == "light" else self.kernel
-        resp = cfg.sensor.angular_exponent if (cfg.sensor is not None and
-                                               cfg.effects.sensor_angular_response) else 0.0
-        locate = self._pixel_locator() if isinstance(receiver, CellQuads) else None
         kept = self._other_part
         if image is not None and kept is not None and kept[0] == image and _same_receiver(kept[1], receiver):
             self._other_part = None
             return kept[2]
+        resp = self.response_exponent
+        locate = self._pixel_locator() if isinstance(receiver, CellQuads) else None
         if image is None or len(self.signs) != 2:
             return tracer.irradiance(receiver, transmittance, cfg.setup.z_s, response_exponent=resp, locate=locate)
         i, j, sign = image
@@ -953,8 +958,7 @@ def _truth_plane(acq: Acquisition, folder: Path, journal: _Journal, n: int):
     grid = _truth_grid(acq, n)
     sim = cfg.simulation
     if cfg.source.analytic and not cfg.source.delta and not cfg.source.rays_given:
-        resp = cfg.sensor.angular_exponent if (cfg.sensor is not None and
-                                               cfg.effects.sensor_angular_response) else 0.0
+        resp = acq.response_exponent
         found = cubature_truth(acq.mi, cfg.source, grid.centres().reshape(-1, 3), target=sim.truth_noise,
                                response_exponent=resp)
         if found is not None:

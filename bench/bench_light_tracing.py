@@ -49,7 +49,7 @@ def measure(config: Path, rays: int, target: float = 0.01) -> dict:
     import nearfield  # noqa: F401  (configures libLLVM)
     from nearfield.acquire.config import load_config
     from nearfield.acquire.estimator import cell_irradiance
-    from nearfield.acquire.planner import make_plan, predict_noise_target
+    from nearfield.acquire.planner import make_plan, predict_noise_target, probe_images
     from nearfield.acquire.simulate import Acquisition
 
     cfg = load_config(config)
@@ -64,7 +64,7 @@ def measure(config: Path, rays: int, target: float = 0.01) -> dict:
     t0 = time.perf_counter()
     tracer = light.light_rays()
     trace_s = time.perf_counter() - t0
-    probes = [((g.n_u - 1) // 2, (g.n_v - 1) // 2, "positive"), (min(1, g.n_u - 1), min(1, g.n_v - 1), "negative")]
+    probes = probe_images(cfg)
     out = {"config": os.path.relpath(Path(config).resolve(), ROOT), "cpu_count": os.cpu_count(),
            "rays_traced": rays, "rays_leaving": tracer.bundle.n, "trace_seconds": trace_s,
            "rays_per_second": rays / trace_s, "target_noise": target, "probes": []}
