@@ -199,6 +199,12 @@ class SimulationConfig:
     flashlight); estimator: "auto" (the planner decides), "direct", "volpath" or "light"
     (a traced source's rays traced forward from its emitter, ``rays`` of them, one set binned
     into every image: each image's noise is their Poisson error, docs/simulate.md);
+    rotations: with "light", how many copies of each traced ray count, rotated about the
+    source's axis by 2π m/rotations (a divisor of the source's rotational symmetry: the
+    flashlight's mesh_segments; 1 = the rays alone): ``rays``·rotations rays for the price of
+    ``rays``, every image binned at once in 16 batches whose spread gives each pixel's
+    error; truth_estimator: "direct" (the truth planes by the direct estimator, below) or
+    "light" (binned from ``rays``·rotations rays of their own, cell means);
     truth_noise: relative RMS noise target of the truth irradiance; truth_spp: its first
     sample count (raised ×4 until the target is met, up to truth_max_spp);
     window: how the direct estimator's filter-window strategy draws points on S — "tile"
@@ -225,6 +231,12 @@ class SimulationConfig:
     noise: float = 0.0
     max_spp: int = 16384
     rays: int = 1 << 22
+    rotations: int = 1
+    truth_estimator: str = "direct"
+
+
+#: simulation.truth_estimator: how the truth planes are made
+TRUTH_ESTIMATORS = ("direct", "light")
 
 
 @dataclass(frozen=True)
@@ -277,7 +289,11 @@ class AcquisitionConfig:
              "simulation": dc(self.simulation), "evaluation": dc(self.evaluation)}
         d["filter"]["print"] = d["filter"].pop("print_model")
         if self.simulation.estimator != "light":     # the ray count means nothing to the others
-            del d["simulation"]["rays"]
+            del d["simulation"]["rotations"]
+            if self.simulation.truth_estimator != "light":
+                del d["simulation"]["rays"]
+        if self.simulation.truth_estimator == "direct":
+            del d["simulation"]["truth_estimator"]
         if self.filter.kind == "dual":          # the aperture means nothing without a pinhole
             del d["filter"]["kind"], d["filter"]["aperture"]
         if self.sensor is not None:
@@ -646,10 +662,19 @@ def _simulation(r: Reader) -> SimulationConfig:
                          r.string("window", "tile", choices=WINDOW_SAMPLING),
                          r.number("noise", 0.0, minimum=0.0, maximum=1.0),
                          r.integer("max_spp", 16384, minimum=1),
-                         r.integer("rays", 1 << 22, minimum=1))
+                         r.integer("rays", 1 << 22, minimum=1),
+                         r.integer("rotations", 1, minimum=1),
+                         r.string("truth_estimator", "direct", choices=TRUTH_ESTIMATORS))
     if s.estimator == "light" and s.noise > 0:
         r.fail("noise", "must be 0 with simulation.estimator = \"light\": it traces a fixed "
                         f"simulation.rays = {s.rays} (each image's Poisson error is recorded); got {s.noise:g}")
+    from .lightbin import LIGHT_BATCHES
+    if s.rotations > 1 and s.estimator != "light":
+        r.fail("rotations", f"must be 1 unless simulation.estimator = \"light\" (it copies light-traced "
+                                 f"rays), got {s.rotations}")
+    if (s.rotations > 1 or s.truth_estimator == "light") and s.rays % LIGHT_BATCHES:
+        r.fail("rays", f"must be a multiple of {LIGHT_BATCHES} (the batches whose spread gives each pixel's "
+                       f"error) with simulation.rotations > 1 or truth_estimator = \"light\", got {s.rays}")
     for key in ("spp", "truth_spp"):
         try:
             check_sample_count(sampler, getattr(s, key), key=f"simulation.{key}")

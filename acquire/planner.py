@@ -47,6 +47,29 @@ class Plan:
     effects_off: list[str] = field(default_factory=list)
 
 
+def _check_light_options(cfg: AcquisitionConfig) -> None:
+    """ConfigError for simulation.rotations and truth_estimator values this source and rig
+    cannot take: rotated copies are exact only for a source invariant under those rotations,
+    and they are binned by :class:`~.lightbin.PositionBinner`, which needs a setup-A sensor
+    behind a separable (unprinted) dual filter."""
+    sim, src, fx = cfg.simulation, cfg.source, cfg.effects
+    if sim.truth_estimator == "light" and (src.analytic or src.delta or src.rays_given):
+        raise ConfigError(f"{cfg.path}: simulation.truth_estimator = \"light\" traces rays forward from a traced "
+                          f"source's emitter (reflector_flashlight); source.type = \"{src.type_name}\" is not traced")
+    if sim.rotations <= 1:
+        return
+    order = src.rotation_order()
+    if order % sim.rotations:
+        raise ConfigError(f"{cfg.path}: simulation.rotations = {sim.rotations}: source.type = \"{src.type_name}\" "
+                          f"is invariant under rotations by 360°/{order} only; choose a divisor of {order}")
+    if cfg.setup.kind != "A" or cfg.sensor is None:
+        raise ConfigError(f"{cfg.path}: simulation.rotations > 1 bins every image of a setup-A sensor at once; "
+                          "setup B's camera images cannot take it")
+    if cfg.filter.kind != "dual" or fx.print_model:
+        raise ConfigError(f"{cfg.path}: simulation.rotations > 1 needs the separable dual filter "
+                          f"({'effects.print_model rasterises it' if fx.print_model else 'filter.kind = pinhole'})")
+
+
 def make_plan(cfg: AcquisitionConfig) -> Plan:
     fx, st, sim = cfg.effects, cfg.setup, cfg.simulation
     reasons = []
@@ -63,6 +86,7 @@ def make_plan(cfg: AcquisitionConfig) -> Plan:
     if sim.estimator == "light" and (src.analytic or src.delta or src.rays_given):
         raise ConfigError(f"{cfg.path}: simulation.estimator = \"light\" traces rays forward from a traced "
                           f"source's emitter (reflector_flashlight); source.type = \"{src.type_name}\" is not traced")
+    _check_light_options(cfg)
     estimator = "volpath" if (needs_volpath or sim.estimator == "volpath") else \
         "light" if sim.estimator == "light" else "direct"
     if estimator == "volpath":
@@ -84,6 +108,11 @@ def make_plan(cfg: AcquisitionConfig) -> Plan:
                        "reflector and glass (BSDFs sampled in importance mode), each crossing S and M once and "
                        "binned in float64 into every image through its filter; one set of rays for all images, "
                        "so an image's noise is their Poisson error (no rounds, spp unused)")
+        if sim.rotations > 1:
+            reasons.append(f"light: each ray also counts rotated by 360°·m/{sim.rotations} about the source's "
+                           f"axis (the source is invariant under these rotations): {sim.rays * sim.rotations:,} "
+                           "rays binned into all images at once, each pixel's error from the spread of "
+                           "16 batches")
     else:
         if src.delta:
             reasons.append("direct: point source, E = I(ω)·t(y)·cosθ/r² is closed form per receiver point; "
@@ -242,6 +271,8 @@ def predict_noise_target(cfg: AcquisitionConfig, plan: Plan, cells: int = PILOT_
 #: rays the light-tracing pilot traces (its noise scales as 1/√rays from there; with fewer,
 #: a dim image's brightest pixel, and with it the noise statistic's 5 % floor, is mostly noise)
 PILOT_RAYS = 1 << 22
+#: rays of the pilot with simulation.rotations > 1 (each counted rotations times)
+ROTATED_PILOT_RAYS = 1 << 20
 
 
 def predict_light(cfg: AcquisitionConfig, plan: Plan, rays: int = PILOT_RAYS) -> dict | None:
@@ -256,6 +287,8 @@ def predict_light(cfg: AcquisitionConfig, plan: Plan, rays: int = PILOT_RAYS) ->
 
     from .simulate import Acquisition          # noqa: PLC0415
     sim = cfg.simulation
+    if sim.rotations > 1:
+        return _predict_rotated(cfg, plan, ROTATED_PILOT_RAYS)
     acq = Acquisition(dataclasses.replace(cfg, simulation=dataclasses.replace(sim, rays=int(rays))))
     t0 = time.perf_counter()
     acq.light_rays()
@@ -279,6 +312,34 @@ def predict_light(cfg: AcquisitionConfig, plan: Plan, rays: int = PILOT_RAYS) ->
             "bin_seconds_per_ray_image": per_bin,
             "seconds": sim.rays * (t_trace + plan.images * per_bin),
             "seconds_1pct": max(o["rays_for_1pct"] for o in out) * (t_trace + plan.images * per_bin)}
+
+
+def _predict_rotated(cfg: AcquisitionConfig, plan: Plan, rays: int) -> dict:
+    """:func:`predict_light` with simulation.rotations > 1: a whole run with ``rays`` rays
+    (every image binned at once, as the run bins them), so the noise it measures holds the
+    rotated copies' correlation; noise falls as 1/√rays from there and time grows as rays."""
+    import dataclasses
+
+    from .simulate import Acquisition          # noqa: PLC0415
+    sim = cfg.simulation
+    acq = Acquisition(dataclasses.replace(cfg, simulation=dataclasses.replace(sim, rays=int(rays))))
+    warm = acq.position_binner()                # compiles the kernels (cached on disk after)
+    warm.add(np.zeros(16), np.zeros(16), np.zeros(16), np.zeros(16), np.zeros((16, 3)), rotations=sim.rotations)
+    warm.end_batch()
+    t0 = time.perf_counter()
+    binner = acq.binned_images()
+    seconds = time.perf_counter() - t0
+    g = cfg.grid
+    noise = np.array([binner.image(i, j, sg).relative_noise()
+                      for i in range(g.n_u) for j in range(g.n_v) for sg in acq.signs])
+    rms = float(np.sqrt(np.mean(noise ** 2)))
+    scale = math.sqrt(rays / sim.rays)
+    probes = [{"image": [i, j, sg], "noise": binner.image(i, j, sg).relative_noise() * scale,
+               "rays_for_1pct": rays * (binner.image(i, j, sg).relative_noise() / 0.01) ** 2}
+              for i, j, sg in probe_images(cfg)]
+    return {"probes": probes, "images": plan.images, "rms_noise": rms * scale, "max_noise": float(noise.max()) * scale,
+            "rays_for_1pct_rms": rays * (rms / 0.01) ** 2, "seconds_per_ray": seconds / rays,
+            "seconds": sim.rays * seconds / rays, "seconds_1pct": rays * (rms / 0.01) ** 2 * seconds / rays}
 
 
 def explain(cfg: AcquisitionConfig, plan: Plan) -> str:
@@ -321,7 +382,14 @@ def explain(cfg: AcquisitionConfig, plan: Plan) -> str:
     light = predict_light(cfg, plan)
     if light is not None:
         probes = ", ".join(f"{p['noise']:.2%} (1 % at ≈ {p['rays_for_1pct']:.2g} rays)" for p in light["probes"])
-        lines.append(f"  light pilot of {PILOT_RAYS:,} rays on 2 images: noise with {sim.rays:,} rays {probes}; "
-                     f"predicted ≈ {light['seconds']:.0f} s for the {light['images']} images on this machine "
-                     f"(≈ {light['seconds_1pct']:.0f} s with the rays for 1 % everywhere)")
+        if "rms_noise" in light:
+            lines.append(f"  light pilot of {ROTATED_PILOT_RAYS:,} rays × {sim.rotations} rotations, every image: "
+                         f"with {sim.rays:,} rays the images' RMS noise ≈ {light['rms_noise']:.2%} (largest "
+                         f"{light['max_noise']:.2%}; 1 % RMS at ≈ {light['rays_for_1pct_rms']:.3g} rays); the probes "
+                         f"{probes}; predicted ≈ {light['seconds']:.0f} s for the {light['images']} images on this "
+                         f"machine (≈ {light['seconds_1pct']:.0f} s for 1 % RMS)")
+        else:
+            lines.append(f"  light pilot of {PILOT_RAYS:,} rays on 2 images: noise with {sim.rays:,} rays {probes}; "
+                         f"predicted ≈ {light['seconds']:.0f} s for the {light['images']} images on this machine "
+                         f"(≈ {light['seconds_1pct']:.0f} s with the rays for 1 % everywhere)")
     return "\n".join(lines)

@@ -31,7 +31,7 @@ from nearfield.errors import ConfigError
 from .estimator import CellGrid, CellQuads, IrradianceEstimate
 from .transmittance import FilterTransmittance
 
-__all__ = ["RayBundle", "RayTracer", "ray_bundle", "pose_matrix", "quad_areas", "FLUX_UNITS", "LUMENS_PER_WATT"]
+__all__ = ["RayBundle", "RayTracer", "ray_bundle", "plane_crossings", "pose_matrix", "quad_areas", "FLUX_UNITS", "LUMENS_PER_WATT"]
 
 #: Flux columns a ray set may be read by: "auto" (radiant if the file has it, else luminous).
 FLUX_UNITS = ("auto", "W", "lm")
@@ -174,6 +174,19 @@ def _support_box(t: FilterTransmittance):
     return tuple(out)
 
 
+def plane_crossings(origin: np.ndarray, direction: np.ndarray, z_s: float, z_r: float):
+    """(counts, u, v, s, t): where rays (N, 3) [m] cross S (z = ``z_s``) at (u, v) and the
+    receiver plane (z = ``z_r``) at (s, t) [m]; a ray counts where it reaches both going
+    forward (it starts before each plane)."""
+    o, w = origin, direction
+    a_s = (z_s - o[:, 2]) / w[:, 2]
+    a_r = (z_r - o[:, 2]) / w[:, 2]
+    ok = (a_r >= 0) & (a_s >= 0)
+    u, v = o[:, 0] + a_s * w[:, 0], o[:, 1] + a_s * w[:, 1]
+    s, t = o[:, 0] + a_r * w[:, 0], o[:, 1] + a_r * w[:, 1]
+    return ok, u, v, s, t
+
+
 def quad_areas(corners: np.ndarray) -> np.ndarray:
     """Areas [m²] of quadrilaterals (N, 4, 2) (shoelace formula)."""
     x, y = corners[..., 0], corners[..., 1]
@@ -195,13 +208,8 @@ class RayTracer:
         key = (float(z_s), float(z_r))
         if self._cache is None or self._cache[0] != key:
             b = self.bundle
-            o, w = b.origin, b.direction
-            a_s = (z_s - o[:, 2]) / w[:, 2]
-            a_r = (z_r - o[:, 2]) / w[:, 2]
-            # a ray counts where it reaches the receiver going forward (start before the plane)
-            ok = (a_r >= 0) & (a_s >= 0)
-            u, v = o[:, 0] + a_s * w[:, 0], o[:, 1] + a_s * w[:, 1]
-            s, t = o[:, 0] + a_r * w[:, 0], o[:, 1] + a_r * w[:, 1]
+            ok, u, v, s, t = plane_crossings(b.origin, b.direction, z_s, z_r)
+            w = b.direction
             order = np.flatnonzero(ok)[np.argsort(u[ok], kind="stable")]
             # RGB flux as three contiguous columns: each is one bincount's weights
             flux = b.flux[order] if b.flux.ndim == 1 else np.ascontiguousarray(b.flux[order].T)

@@ -47,6 +47,7 @@ from .cubature import cubature_truth
 from .estimator import (CellGrid, CellQuads, IrradianceEstimate, cell_irradiance, estimate_to_noise,
                         valid_sample_count)
 from .planner import Plan, make_plan
+from .raysource import plane_crossings as _ray_crossings
 from .transmittance import FilterTransmittance
 from .volpath import render_setup_b, setup_b_scene
 
@@ -163,6 +164,11 @@ class Acquisition:
         self.geometry = self._geometry()
         self._splits = {}
         self._light = None
+        self._binned = None
+        #: the light-traced truth planes (simulation.truth_estimator = "light"), made once
+        self.truth_planes = None
+        #: where binned_images keeps its sums between batches (None: nowhere); set by simulate
+        self.checkpoint = None
         self._other_part = None             # (image, receiver, estimate) binned beside another
 
     # -- geometry ----------------------------------------------------------------------
@@ -254,6 +260,10 @@ class Acquisition:
         cfg = self.cfg
         if self.plan.estimator != "light" and not cfg.source.rays_given:
             return self.irradiance(receiver, transmittance, seed)
+        if self.bins_all_images:
+            if image is None:
+                raise ValueError("simulation.rotations > 1 bins whole images: name the image (i, j, sign)")
+            return self.binned_images().image(*image, samples=self._light_copies())
         tracer = self.light_rays() if self.plan.estimator == "light" else self.kernel
         kept = self._other_part
         if image is not None and kept is not None and kept[0] == image and _same_receiver(kept[1], receiver):
@@ -279,6 +289,90 @@ class Acquisition:
             o, d, flux = self.kernel.tracer.exit_rays(sim.rays, image_seed(sim.seed, "light"))
             self._light = RayTracer(RayBundle(o, d, flux, sim.rays, float(flux.sum()), len(o), 0, 0.0))
         return self._light
+
+    @property
+    def bins_all_images(self) -> bool:
+        """Whether every image is binned at once from rotated copies of the traced rays
+        (simulation.estimator = "light" with rotations > 1, :class:`~.lightbin.PositionBinner`)."""
+        return self.plan.estimator == "light" and self.cfg.simulation.rotations > 1
+
+    def _light_copies(self) -> int:
+        sim = self.cfg.simulation
+        return sim.rays * sim.rotations
+
+    def light_batches(self, key: str):
+        """(batch, rays) for each of the :data:`~.lightbin.LIGHT_BATCHES` batches of
+        simulation.rays rays traced forward from the emitter, seeded by simulation.seed and
+        ``key`` per batch: origins, directions (N, 3) and flux (N, 3) [W], each batch's flux
+        a whole estimate of the emitted power (traced one batch at a time, on demand)."""
+        from .lightbin import LIGHT_BATCHES
+        sim = self.cfg.simulation
+        for b in range(LIGHT_BATCHES):
+            yield b, self.kernel.tracer.exit_rays(sim.rays // LIGHT_BATCHES, image_seed(sim.seed, key, b))
+
+    def position_binner(self):
+        """An empty :class:`~.lightbin.PositionBinner` for this acquisition's grid, dual filter
+        and sensor."""
+        from .lightbin import PositionBinner
+        g = self.cfg.grid
+        rows = [self.transmittance(i, 0, "positive") for i in range(g.n_u)]
+        cols = [self.transmittance(0, j, "positive") for j in range(g.n_v)]
+        rec = self.sensor_receiver(0, 0)
+        return PositionBinner([t.table_u for t in rows], [t.table_v for t in cols],
+                              [t.centre[0] for t in rows], [t.centre[1] for t in cols], (g.h_u, g.h_v),
+                              self.scales(), len(self.signs) == 2, rec.origin, rec.pitch, rec.shape)
+
+    def binned_images(self):
+        """The :class:`~.lightbin.PositionBinner` holding every image, all batches binned
+        (computed once and kept). With :attr:`checkpoint` set, the sums so far are saved
+        there after each batch and a run resumes from them."""
+        if self._binned is not None and self._binned.batches == self._binned_total():
+            return self._binned
+        binner = self._binned or self.position_binner()
+        key = self._checkpoint_key()
+        if self.checkpoint is not None and binner.batches == 0:
+            binner.restore(self.checkpoint, key)
+        z_s, rec = self.cfg.setup.z_s, self.sensor_receiver(0, 0)
+        resp, rot = self.response_exponent, self.cfg.simulation.rotations
+        for b, (o, d, flux) in self.light_batches("light"):
+            if b < binner.batches:
+                continue
+            ok, u, v, s, t = _ray_crossings(o, d, z_s, rec.z)
+            w = flux[ok] * (d[ok, 2:3] ** resp if resp else 1.0) / self._binned_total()
+            binner.add(u[ok], v[ok], s[ok], t[ok], w, rotations=rot)
+            binner.end_batch()
+            if self.checkpoint is not None:
+                binner.save(self.checkpoint, key)
+        self._binned = binner
+        return binner
+
+    def _binned_total(self) -> int:
+        from .lightbin import LIGHT_BATCHES
+        return LIGHT_BATCHES
+
+    def _checkpoint_key(self) -> str:
+        import json
+        return hashlib.sha256(json.dumps(self.cfg.to_dict(), sort_keys=True, default=str).encode()).hexdigest()
+
+    def light_truth(self, grids) -> list:
+        """Cell-mean irradiance on each truth plane grid (:class:`CellGrid`) binned from
+        simulation.rays rays of their own (seeded apart from the images'), each with
+        simulation.rotations rotated copies: an :class:`IrradianceEstimate` per plane, its
+        standard error from the batches' spread."""
+        from .lightbin import LIGHT_BATCHES, plane_sums
+        sim = self.cfg.simulation
+        rot = sim.rotations if self.plan.estimator == "light" else 1
+        sums = [[] for _ in grids]
+        for _, (o, d, flux) in self.light_batches("truth light"):
+            for n, g in enumerate(grids):
+                ok, _, _, s, t = _ray_crossings(o, d, g.z, g.z)
+                sums[n].append(plane_sums(s[ok], t[ok], flux[ok], g.origin, g.pitch, g.shape, rot))
+        out = []
+        for g, parts in zip(grids, sums):
+            x = np.stack(parts) / (g.pitch[0] * g.pitch[1])             # (batches, cells, 3)
+            se = x.std(axis=0, ddof=1) / math.sqrt(LIGHT_BATCHES)
+            out.append(IrradianceEstimate(x.mean(axis=0), se, self._light_copies() if rot > 1 else sim.rays))
+        return out
 
     def sensor_receiver(self, i: int, j: int) -> CellGrid:
         px = self.geometry.pixels
@@ -364,6 +458,9 @@ def _with_local_inputs(cfg: AcquisitionConfig) -> tuple[dict, list[tuple[Path, s
     return resolved, copies
 
 
+#: The binned batches of a run with simulation.rotations > 1, kept until its manifest is written.
+LIGHT_CHECKPOINT = "light_batches.npz"
+
 #: What a run writes before its first image. A folder holding nothing else (and no journal
 #: yet, or stale temporaries of ours) is a start that was interrupted: it may start again.
 STARTUP_FILES = (LOCK, JOURNAL, CONFIG_FILE, "inputs")
@@ -417,16 +514,21 @@ def simulate(cfg: AcquisitionConfig, out_dir, *, resume: bool = False,
                     shutil.copyfile(src, tmp)
             with io.atomic_path(folder / CONFIG_FILE) as tmp:
                 Path(tmp).write_text(text, encoding="utf-8")
-            if client is None:
+            if acq.bins_all_images:
+                # every image comes out of one binning pass in this process (its batches kept
+                # for --resume); workers would each repeat it
+                acq.checkpoint = folder / LIGHT_CHECKPOINT
+            if client is None or acq.bins_all_images:
                 _run_tasks(tasks, folder, journal, stats, progress)
             else:
                 _run_remote(client, cfg, chash, tasks, folder, journal, stats, progress)
             manifest = _manifest(acq, runner, journal, resolved)
             write_manifest(folder, manifest)
         except BaseException:
-            if fresh and stats["computed"] == 0:
+            if fresh and stats["computed"] == 0 and not (folder / LIGHT_CHECKPOINT).exists():
                 _remove_created(folder, created)
             raise
+        (folder / LIGHT_CHECKPOINT).unlink(missing_ok=True)
         journal.path.unlink(missing_ok=True)
     noise = {"images_mean_relative": float(np.mean(stats["noise"])) if stats["noise"] else None}
     return SimulationResult(folder, acq.plan, stats["computed"], stats["skipped"], stats["samples"],
@@ -948,7 +1050,9 @@ def _truth_tasks(acq: Acquisition, folder: Path, runner):
 
 
 def _truth_plane(acq: Acquisition, folder: Path, journal: _Journal, n: int):
-    """Point irradiance at the cell centres. Analytic area sources: closed form or
+    """Point irradiance at the cell centres. With simulation.truth_estimator = "light": cell
+    means binned from rays of their own (every plane from one set, :meth:`Acquisition.light_truth`).
+    Analytic area sources: closed form or
     deterministic cubature (:func:`~.cubature.cubature_truth`), its error estimated from two
     orders, to the noise target. Otherwise (or if the cubature's node budget cannot reach
     the target) Monte Carlo, spp ×4 until two independent halves agree to the target
@@ -957,6 +1061,14 @@ def _truth_plane(acq: Acquisition, folder: Path, journal: _Journal, n: int):
     cfg = acq.cfg
     grid = _truth_grid(acq, n)
     sim = cfg.simulation
+    if sim.truth_estimator == "light":
+        if acq.truth_planes is None:
+            acq.truth_planes = acq.light_truth([_truth_grid(acq, m) for m in range(len(cfg.evaluation.planes))])
+        est = acq.truth_planes[n]
+        E = est.mean.reshape(grid.shape[1], grid.shape[0], 3)
+        _write_exr(folder, f"truth/plane_{n}.exr", E, journal, {"noise": est.relative_noise(), "rays": est.samples,
+                                                                 "method": "light tracing, cell means"})
+        return est.samples, None
     if cfg.source.analytic and not cfg.source.delta and not cfg.source.rays_given:
         resp = acq.response_exponent
         found = cubature_truth(acq.mi, cfg.source, grid.centres().reshape(-1, 3), target=sim.truth_noise,
@@ -1001,6 +1113,8 @@ def _truth_block(acq: Acquisition, journal: _Journal) -> dict:
                        "pitch": list(g.pitch), "shape": list(g.shape), "quantity": "irradiance W/m^2 on a surface facing the source (normal −z)",
                        "noise": info.get("noise"), "spp": info.get("spp"),
                        "method": info.get("method", "monte carlo"), "order": info.get("order")})
+        if cfg.simulation.truth_estimator == "light":
+            planes[-1].update(rays=info.get("rays"), noise_kind="spread of 16 batches of rays")
     src = cfg.source
     if src.rays_given:
         return {"source": src.to_dict(), "radiance": "ray set, light-traced", "planes": [

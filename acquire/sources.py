@@ -172,6 +172,12 @@ class Source(abc.ABC):
     def kernel(self, mi, **options):
         """Dr.Jit kernel bound to the variant of ``mi`` (see module docstring)."""
 
+    def rotation_order(self) -> int:
+        """n where the source is invariant under rotations by 2π/n about the z axis
+        (emission and all), so a light-traced ray rotated so is as likely as the ray itself;
+        1: no such symmetry is claimed."""
+        return 1
+
 
 # --------------------------------------------------------------------------------------
 # disk patches shared by the area sources
@@ -662,6 +668,11 @@ class ReflectorFlashlight(Source):
 
     def kernel(self, mi, *, interreflection: bool = True, **_):
         return _FlashlightKernel(self, mi, interreflection)
+
+    def rotation_order(self) -> int:
+        # the reflector mesh repeats every 2π/mesh_segments (its rings are regular polygons,
+        # every quad split the same way); emitter sphere, glass disks and bezel are round
+        return self.params.mesh_segments
 
 
 class _FlashlightKernel:

@@ -381,6 +381,11 @@ def simulate_acquire(config, output, overrides, seed, resume, explain, as_photos
     if cfg.source.rays_given:
         work = f"rays              {cfg.source.bundle.n:,} forward rays traced into every image in {res.seconds:.1f} s"
         why = "the rays' Poisson noise: √Σ(Φt)² per pixel"
+    elif plan.estimator == "light" and cfg.simulation.rotations > 1:
+        sim = cfg.simulation
+        work = (f"rays              {sim.rays:,} traced from the emitter, each counted at {sim.rotations} rotations "
+                f"({sim.rays * sim.rotations:,}), binned into every image in {res.seconds:.1f} s")
+        why = "the spread of 16 batches of rays per pixel"
     elif plan.estimator == "light":
         work = (f"rays              {cfg.simulation.rays:,} traced from the emitter and binned into every image "
                 f"in {res.seconds:.1f} s")
