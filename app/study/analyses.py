@@ -21,8 +21,9 @@ def image_noise_summary(folder) -> dict:
     inv_spp, the mean over the images of 1/spp (samples per pixel, all rounds) — to which the
     variance of a model made from them is proportional at a fixed per-sample variance."""
     files = io.read_json(Path(folder) / "dataset.json").get("truth", {}).get("images", {}).get("files", {})
-    noise = np.array([f["noise"] for f in files.values() if f.get("noise", 0.0) > 0.0], np.float64)
-    spp = np.array([f["spp"] for f in files.values() if f.get("spp", 0) > 0], np.float64)
+    # light-traced images have no samples per pixel (spp None), images not made yet no noise
+    noise = np.array([f["noise"] for f in files.values() if (f.get("noise") or 0.0) > 0.0], np.float64)
+    spp = np.array([f["spp"] for f in files.values() if (f.get("spp") or 0) > 0], np.float64)
     return {"image_noise": float(np.sqrt(np.mean(noise ** 2))) if noise.size else None,
             "inv_spp": float(np.mean(1.0 / spp)) if spp.size else None}
 

@@ -126,3 +126,15 @@ def test_source_axes_limit_its_sweeps(tmp_path):
     path.write_text(bad, encoding="utf-8")
     with pytest.raises(ConfigError, match=r"sources\[0\]\.axes: no axis named 'modle'"):
         S.load_study(path)
+
+
+def test_image_noise_summary_of_light_traced_images(tmp_path):
+    """Light-traced images record no samples per pixel (spp None): the summary's noise is
+    the RMS of the recorded noises and its inv_spp None; images not made yet are left out."""
+    from nearfield.app.study.analyses import image_noise_summary
+    files = {"a.exr": {"noise": 0.01, "spp": None}, "b.exr": {"noise": 0.02, "spp": None},
+             "c.exr": {"noise": None, "spp": None}}
+    (tmp_path / "dataset.json").write_text(json.dumps({"truth": {"images": {"files": files}}}))
+    got = image_noise_summary(tmp_path)
+    assert got["image_noise"] == pytest.approx(np.sqrt((0.01 ** 2 + 0.02 ** 2) / 2), rel=1e-12)
+    assert got["inv_spp"] is None
