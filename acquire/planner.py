@@ -106,8 +106,9 @@ def make_plan(cfg: AcquisitionConfig) -> Plan:
     elif estimator == "light":
         reasons.append(f"light: {sim.rays:,} rays traced forward from the emitter through the source's "
                        "reflector and glass (BSDFs sampled in importance mode), each crossing S and M once and "
-                       "binned in float64 into every image through its filter; one set of rays for all images, "
-                       "so an image's noise is their Poisson error (no rounds, spp unused)")
+                       "binned in float64 into every image through its filter; one set of rays for all images"
+                       + (" (no rounds, spp unused)" if sim.rotations > 1 else
+                          ", so an image's noise is their Poisson error (no rounds, spp unused)"))
         if sim.rotations > 1:
             reasons.append(f"light: each ray also counts rotated by 360°·m/{sim.rotations} about the source's "
                            f"axis (the source is invariant under these rotations): {sim.rays * sim.rotations:,} "
@@ -362,10 +363,14 @@ def explain(cfg: AcquisitionConfig, plan: Plan) -> str:
     for k in plan.effects_on:
         lines.append(f"    + {k}: {EFFECTS[k]}")
     lines.append("  effects off (cost nothing): " + (", ".join(plan.effects_off) or "none"))
+    sim = cfg.simulation
+    light_rot = sim.rotations if plan.estimator == "light" else 1
     noise = ("the rays binned once (their Poisson noise is recorded per cell)" if cfg.source.rays_given
-             else f"noise ≤ {cfg.simulation.truth_noise:.2%}")
+             else f"cell means of {sim.rays:,} rays of their own × {light_rot} rotations, light-traced "
+                  "(the spread of 16 batches recorded)" if sim.truth_estimator == "light"
+             else f"noise ≤ {sim.truth_noise:.2%}")
     lines.append(f"  truth: irradiance on planes z = {', '.join(f'{z:g}' for z in cfg.evaluation.planes)} m, "
-                 f"{cfg.evaluation.cells}² points, {noise}"
+                 f"{cfg.evaluation.cells}² {'cells' if sim.truth_estimator == 'light' else 'points'}, {noise}"
                  + ("; closed form or cubature (error from two orders), Monte Carlo where none reaches it"
                     if cfg.source.analytic and not cfg.source.delta and not cfg.source.rays_given else ""))
     sim = cfg.simulation
