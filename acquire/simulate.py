@@ -32,7 +32,7 @@ from nearfield import io
 from nearfield.backend import import_mitsuba
 from nearfield.camera import SensorResponse, charuco_board, noise_fields, registration_markers
 from nearfield.cluster import gather_as_completed, worker_cache, worker_setup
-from nearfield.dataset import write_manifest
+from nearfield.dataset import TRUTH_CELL_MEAN, write_manifest
 from nearfield.dual import make_duals
 from nearfield.errors import ConfigError
 from nearfield.filters import SplitFilter
@@ -1114,13 +1114,14 @@ def _truth_block(acq: Acquisition, journal: _Journal) -> dict:
                        "noise": info.get("noise"), "spp": info.get("spp"),
                        "method": info.get("method", "monte carlo"), "order": info.get("order")})
         if cfg.simulation.truth_estimator == "light":
-            planes[-1].update(rays=info.get("rays"), noise_kind="spread of 16 batches of rays")
+            planes[-1].update(rays=info.get("rays"), noise_kind="spread of 16 batches of rays",
+                              sampling=TRUTH_CELL_MEAN)
     src = cfg.source
     if src.rays_given:
         return {"source": src.to_dict(), "radiance": "ray set, light-traced", "planes": [
             {**{k: v for k, v in p.items() if k not in ("spp", "method", "order")}, "quantity": "irradiance W/m^2 on a surface facing the source (normal −z), the rays "
                               "binned over each cell (cell mean)",
-             "noise_kind": "Poisson (the rays' own sampling noise)",
+             "noise_kind": "Poisson (the rays' own sampling noise)", "sampling": TRUTH_CELL_MEAN,
              "rays": journal.info(p["file"]).get("rays")} for p in planes],
                 "rays": _ray_summary(src), "box_on_m": [list(x) for x in receiver_box(cfg)]}
     return {"source": src.to_dict(),

@@ -58,7 +58,7 @@ from .geometry import TwoPlaneGeometry
 from .modelfile import geometry_block
 from .validation import DATASET_SCHEMA, shaped_array, validate
 
-__all__ = ["Dataset", "ImageEntry", "load_dataset", "write_manifest", "DATASET_FORMAT",
+__all__ = ["Dataset", "ImageEntry", "load_dataset", "write_manifest", "DATASET_FORMAT", "TRUTH_CELL_MEAN",
            "DATASET_VERSION", "SIGNS", "POSITION_TAG", "SIGN_TAG"]
 
 DATASET_FORMAT = "nearfield-dataset"
@@ -68,6 +68,9 @@ SIGNS = ("positive", "negative", "signed")
 OPTIONAL_BLOCKS = ("calibration", "sensor", "camera", "screen", "truth", "config")
 POSITION_TAG = "nearfield:position"     # file attribute "I,J": the grid index the image was taken at
 SIGN_TAG = "nearfield:sign"             # file attribute: which split filter ("positive", …)
+#: truth.planes[].sampling of a plane binned from rays: each value is its cell's mean
+#: irradiance (absent: the irradiance at the cell centres)
+TRUTH_CELL_MEAN = "cell mean"
 
 
 @dataclass(frozen=True)

@@ -5,6 +5,12 @@ square of ``size`` metres sampled at ``resolution``² cell centres; with a truth
 plane, extent and sampling are the truth plane's own (the one at that z), and the error is
 the relative L2 norm ‖E_model − E_true‖₂ / ‖E_true‖₂ over all cells and channels.
 
+A truth plane is either the irradiance at its cell centres or, where it was binned from rays
+(``"sampling": "cell mean"``: a ray set's, or a light-traced one), the mean over each cell.
+Against a cell mean the model is averaged over the cell too, at the 2 × 2 Gauss–Legendre
+points (exact for any bicubic variation within a cell): a point value differs from the cell
+mean by ≈ (p²/24)·∇²E, which on the flashlight's 0.5 m plane is as large as the model's error.
+
 Orientation. An evaluation's arrays are indexed [row, column]: column k runs along the
 plane's column axis a, row l along its row axis b, row 0 at the smallest b; a plane z = Z
 has a = +x, b = +y (row 0 the smallest y, as the dataset's truth planes). Every file
@@ -16,13 +22,14 @@ units (``docs/formats.md``, *Evaluation images*).
 """
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
 from nearfield import figures, io
-from nearfield.dataset import load_dataset
+from nearfield.dataset import TRUTH_CELL_MEAN, load_dataset
 from nearfield.errors import ConfigError, FormatError
 from nearfield.geometry import check_length
 from nearfield.metrics import plane_relative_l2
@@ -49,6 +56,8 @@ class PlaneEvaluation:
     row_axis: tuple[float, float, float] = (0.0, 1.0, 0.0)
     normal: tuple[float, float, float] = (0.0, 0.0, -1.0)
     centre: tuple[float, float, float] | None = None
+    #: the irradiance is each cell's mean (the truth plane's sampling), not its centre value
+    cell_mean: bool = False
 
     @property
     def error(self) -> np.ndarray | None:
@@ -78,6 +87,8 @@ class PlaneEvaluation:
             a["nearfield:rel_l2"] = float(self.rel_l2)
         if self.truth_noise is not None:
             a["nearfield:truth_noise"] = float(self.truth_noise)
+        if self.cell_mean:
+            a["nearfield:plane_sampling"] = "cell mean (the model averaged over each cell, as its truth)"
         return a
 
 
@@ -146,6 +157,25 @@ def _grid_points(origin, pitch, shape, z):
     return np.stack([X, Y, np.full_like(X, z)], axis=-1)
 
 
+#: offsets of the 2 × 2 Gauss–Legendre points of a cell from its centre, in pitches
+CELL_NODES = (-0.5 / math.sqrt(3.0), 0.5 / math.sqrt(3.0))
+
+
+def _plane_irradiance(model, origin, pitch, shape, z, cell_mean: bool) -> np.ndarray:
+    """The model's irradiance on a wall facing the source at the cells' centres, or each
+    cell's mean (the average over its 2 × 2 Gauss–Legendre points)."""
+    normal = np.array([0.0, 0.0, -1.0])
+    if not cell_mean:
+        return model.irradiance(_grid_points(origin, pitch, shape, z), normal)
+    out = None
+    for dx in CELL_NODES:
+        for dy in CELL_NODES:
+            at = (origin[0] + dx * pitch[0], origin[1] + dy * pitch[1])
+            e = model.irradiance(_grid_points(at, pitch, shape, z), normal)
+            out = e if out is None else out + e
+    return 0.25 * out
+
+
 def plane_frame(normal) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(a, b, n): orthonormal axes of a plane whose unit normal n faces the source
     (n_z < 0); a, b span the plane, a ≈ +x, b = a × n (so a × b = −n: seen from the source,
@@ -195,10 +225,12 @@ def evaluate_plane(model: LightFieldModel, distance: float, *, size: float | Non
     if not np.isfinite(z) or z <= model.geometry.z_s:
         raise ConfigError(f"--distance {distance!r}: the plane must lie beyond S (z_s = {model.geometry.z_s} m)")
     tr = noise = None
+    cell_mean = False
     if truth is not None:
         rec, tr = truth_plane(truth, z)
         origin, pitch, shape = tuple(rec["origin"]), tuple(rec["pitch"]), tuple(rec["shape"])
         noise = rec.get("noise")
+        cell_mean = rec.get("sampling") == TRUTH_CELL_MEAN
     else:
         if resolution < 1:
             raise ConfigError(f"--resolution must be ≥ 1, got {resolution}")
@@ -212,9 +244,8 @@ def evaluate_plane(model: LightFieldModel, distance: float, *, size: float | Non
         pitch = (size / resolution, size / resolution)
         origin = (centre[0] - 0.5 * size + 0.5 * pitch[0], centre[1] - 0.5 * size + 0.5 * pitch[1])
         shape = (resolution, resolution)
-    pts = _grid_points(origin, pitch, shape, z)
-    E = model.irradiance(pts, np.array([0.0, 0.0, -1.0]))   # a wall facing the source
-    ev = PlaneEvaluation(z, origin, pitch, E, tr, noise)
+    E = _plane_irradiance(model, origin, pitch, shape, z, cell_mean)      # a wall facing the source
+    ev = PlaneEvaluation(z, origin, pitch, E, tr, noise, cell_mean=cell_mean)
     if tr is not None:
         if tr.shape != E.shape:
             raise FormatError(f"truth plane at z = {z:g} has {tr.shape}, the model gives {E.shape}")
@@ -227,9 +258,9 @@ def evaluate_like(model: LightFieldModel, ev: PlaneEvaluation) -> PlaneEvaluatio
     against that truth): a second model judged on a truth plane already read, without
     reading the dataset again."""
     shape = (ev.irradiance.shape[1], ev.irradiance.shape[0])   # _grid_points' (n_x, n_y)
-    E = model.irradiance(_grid_points(ev.origin, ev.pitch, shape, ev.z), np.array([0.0, 0.0, -1.0]))
+    E = _plane_irradiance(model, ev.origin, ev.pitch, shape, ev.z, ev.cell_mean)
     out = PlaneEvaluation(ev.z, ev.origin, ev.pitch, E, ev.truth, ev.truth_noise, column_axis=ev.column_axis,
-                          row_axis=ev.row_axis, normal=ev.normal, centre=ev.centre)
+                          row_axis=ev.row_axis, normal=ev.normal, centre=ev.centre, cell_mean=ev.cell_mean)
     if ev.truth is not None:
         out.rel_l2 = relative_l2(E, ev.truth)
     return out

@@ -143,6 +143,7 @@ def test_truth_binning_matches_the_disk_irradiance_within_poisson_noise(dataset)
     assert rays["forward_flux_W"] == pytest.approx(math.pi ** 2 * R_DISK ** 2, rel=1e-6)
     g = np.polynomial.legendre.leggauss(4)       # cell means of the closed form, 4×4 Gauss points
     for plane in truth["planes"]:
+        assert plane["sampling"] == "cell mean"          # evaluate averages the model over cells
         E = io.read_image(dataset / plane["file"])[..., 0].astype(np.float64)
         (sx, sy), (ps, pt) = plane["origin"], plane["pitch"]
         n_x, n_y = plane["shape"]
