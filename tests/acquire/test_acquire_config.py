@@ -88,7 +88,7 @@ def test_every_preset_loads_plans_and_round_trips(path):
     parsed again it gives the same config."""
     c = load_config(path)
     plan = make_plan(c)
-    assert plan.estimator in ("direct", "volpath")
+    assert plan.estimator in ("direct", "volpath", "light")
     d = c.to_dict()
     text = tomli_w.dumps(d)
     again = parse_config(tomllib.loads(text), "resolved.toml", path.parent)
