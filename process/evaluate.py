@@ -161,6 +161,14 @@ def _grid_points(origin, pitch, shape, z):
 CELL_NODES = (-0.5 / math.sqrt(3.0), 0.5 / math.sqrt(3.0))
 
 
+def _is_cell_mean(rec: dict) -> bool:
+    """Whether a truth plane's values are cell means: its ``sampling`` says so, or, in a
+    dataset written before that key, its method or quantity does (light-traced planes, ray
+    sets binned over each cell)."""
+    return (rec.get("sampling") == TRUTH_CELL_MEAN or rec.get("method") == "light tracing, cell means"
+            or "(cell mean)" in str(rec.get("quantity", "")))
+
+
 def _plane_irradiance(model, origin, pitch, shape, z, cell_mean: bool) -> np.ndarray:
     """The model's irradiance on a wall facing the source at the cells' centres, or each
     cell's mean (the average over its 2 × 2 Gauss–Legendre points)."""
@@ -230,7 +238,7 @@ def evaluate_plane(model: LightFieldModel, distance: float, *, size: float | Non
         rec, tr = truth_plane(truth, z)
         origin, pitch, shape = tuple(rec["origin"]), tuple(rec["pitch"]), tuple(rec["shape"])
         noise = rec.get("noise")
-        cell_mean = rec.get("sampling") == TRUTH_CELL_MEAN
+        cell_mean = _is_cell_mean(rec)
     else:
         if resolution < 1:
             raise ConfigError(f"--resolution must be ≥ 1, got {resolution}")

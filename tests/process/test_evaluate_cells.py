@@ -38,3 +38,13 @@ def test_cell_mean_is_exact_for_bicubic_variation():
     # the centre values differ from the means by the curvature term, which is not zero here
     assert np.abs(centre[..., 1] - want).max() > 1e-5
     assert CELL_NODES == pytest.approx((-0.5 / np.sqrt(3), 0.5 / np.sqrt(3)))
+
+
+def test_truth_planes_say_whether_they_are_cell_means():
+    from nearfield.process.evaluate import _is_cell_mean
+    assert _is_cell_mean({"sampling": "cell mean"})
+    # datasets written before the key: their method or quantity says it
+    assert _is_cell_mean({"method": "light tracing, cell means"})
+    assert _is_cell_mean({"quantity": "irradiance W/m^2 on a surface facing the source (normal −z), the rays "
+                                      "binned over each cell (cell mean)"})
+    assert not _is_cell_mean({"method": "monte carlo", "quantity": "irradiance W/m^2"})
