@@ -40,6 +40,8 @@ __all__ = ["LIGHT_BATCHES", "AxisTables", "PositionBinner", "rotation_angles"]
 
 #: independent batches of rays whose spread gives each pixel's standard error
 LIGHT_BATCHES = 16
+#: fixed parts of the rays a truth plane's cells sum apart (in parallel), then in order
+PLANE_PARTS = 16
 
 
 def rotation_angles(rotations: int) -> tuple[np.ndarray, np.ndarray]:
@@ -218,19 +220,25 @@ def _kernels():
             out[p, 0] += acc_d
             out[p, 1] += acc_m
 
-    @nb.njit(cache=True)
+    @nb.njit(cache=True, parallel=True)
     def cell_sums(s, t, phi, cos_r, sin_r, s0, t0, pitch_s, pitch_t, n_k, n_l, out):
-        """out[cell, c] += Φ_c of every rotated copy landing in the cell, in order."""
-        for r in range(len(s)):
-            for m in range(len(cos_r)):
-                x = cos_r[m] * s[r] - sin_r[m] * t[r]
-                y = sin_r[m] * s[r] + cos_r[m] * t[r]
-                k = math.floor((x - s0) / pitch_s)
-                l = math.floor((y - t0) / pitch_t)
-                if k >= 0 and k < n_k and l >= 0 and l < n_l:
-                    cell = int(l) * n_k + int(k)
-                    for c in range(phi.shape[0]):
-                        out[cell, c] += phi[c, r]
+        """out[part, cell, c] += Φ_c of every rotated copy landing in the cell, the rays split
+        into out.shape[0] fixed parts summed apart in ray order (in parallel: the parts, not
+        the threads, fix the order)."""
+        n_parts = out.shape[0]
+        for part in nb.prange(n_parts):
+            lo = len(s) * part // n_parts
+            hi = len(s) * (part + 1) // n_parts
+            for r in range(lo, hi):
+                for m in range(len(cos_r)):
+                    x = cos_r[m] * s[r] - sin_r[m] * t[r]
+                    y = sin_r[m] * s[r] + cos_r[m] * t[r]
+                    k = math.floor((x - s0) / pitch_s)
+                    l = math.floor((y - t0) / pitch_t)
+                    if k >= 0 and k < n_k and l >= 0 and l < n_l:
+                        cell = int(l) * n_k + int(k)
+                        for c in range(phi.shape[0]):
+                            out[part, cell, c] += phi[c, r]
 
     @nb.njit(cache=True, parallel=True)
     def close_batch(batch, inv, s1, s2):
@@ -261,12 +269,15 @@ def plane_sums(s, t, flux, origin, pitch, shape, rotations: int = 1) -> np.ndarr
     carrying flux/rotations (cells in row-major order, s fastest)."""
     cell_sums = _kernels()[3]
     cos_r, sin_r = rotation_angles(rotations)
-    out = np.zeros((int(shape[0]) * int(shape[1]), 3))
+    out = np.zeros((PLANE_PARTS, int(shape[0]) * int(shape[1]), 3))
     phi = np.ascontiguousarray(np.asarray(flux, np.float64).T) / len(cos_r)
     cell_sums(np.ascontiguousarray(s, np.float64), np.ascontiguousarray(t, np.float64), phi, cos_r, sin_r,
               float(origin[0]), float(origin[1]), float(pitch[0]), float(pitch[1]), int(shape[0]),
               int(shape[1]), out)
-    return out
+    total = out[0]
+    for part in out[1:]:                 # in part order: the same bytes on any thread count
+        total += part
+    return total
 
 
 class PositionBinner:

@@ -226,3 +226,33 @@ def test_rotations_stay_out_of_other_estimators_configs():
     assert "rotations" not in d and "truth_estimator" not in d and "rays" not in d
     d = load_config(CI, LIGHT + ["simulation.rotations=4"]).to_dict()["simulation"]
     assert d["rotations"] == 4 and "truth_estimator" not in d
+
+
+def test_plane_sums_bin_every_rotated_copy():
+    """The truth planes' binning against numpy on the explicit copies (each rotated ray's
+    cell by np.floor, its flux/rotations added by bincount): equal to round-off, and the
+    same bytes on one thread as on all."""
+    import numba
+
+    from nearfield.acquire.lightbin import plane_sums, rotation_angles
+    rng = np.random.default_rng(4)
+    n, rot = 5000, 16
+    s, t = rng.normal(0.0, 0.01, n), rng.normal(0.0, 0.01, n)
+    flux = rng.random((n, 3))
+    origin, pitch, shape = (-0.02, -0.015), (0.001, 0.0015), (40, 20)
+    got = plane_sums(s, t, flux, origin, pitch, shape, rot)
+    c, sn = rotation_angles(rot)
+    x, y = (c[None, :] * s[:, None] - sn[None, :] * t[:, None]), (sn[None, :] * s[:, None] + c[None, :] * t[:, None])
+    k, l = np.floor((x - origin[0]) / pitch[0]), np.floor((y - origin[1]) / pitch[1])
+    ok = (k >= 0) & (k < shape[0]) & (l >= 0) & (l < shape[1])
+    cell = (l * shape[0] + k)[ok].astype(np.int64)
+    for ch in range(3):
+        w = np.repeat(flux[:, ch:ch + 1] / rot, rot, axis=1)[ok]
+        np.testing.assert_allclose(got[:, ch], np.bincount(cell, w, minlength=shape[0] * shape[1]), rtol=1e-12,
+                                   atol=1e-15)
+    threads = numba.get_num_threads()
+    numba.set_num_threads(1)
+    try:
+        assert np.array_equal(plane_sums(s, t, flux, origin, pitch, shape, rot), got)
+    finally:
+        numba.set_num_threads(threads)
