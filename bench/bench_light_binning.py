@@ -11,13 +11,14 @@ one's nanoseconds per ray and image.
 
 Then the same rays with ``--rotations`` copies each (the flashlight is invariant under
 rotations by 2π/mesh_segments): the time per copy, the images' RMS noise (batch spread,
-16 batches) against the rays alone (Poisson), and the worth of a copy in independent rays,
-(ε_alone/ε_rotated)²/rotations: 1 if copies were as good as new rays, less where copies
-of one ray share pixels. The closing of a batch (its images' sums and squares) is timed
+16 batches), and the worth of a copy in independent rays, ε_alone²·N_alone/(ε_rotated²·copies)
+with ``--alone`` rays alone (16× ``--rays`` by default, so both noises are low enough for
+the 1/√N law): 1 if copies were as good as new rays, less where copies of one ray share
+pixels. The closing of a batch (its images' sums and squares) is timed
 apart: it costs the same for any number of rays. Nothing is asserted.
 
     .venv/bin/python bench/bench_light_binning.py [--config configs/flashlight_A.toml]
-        [--rays 1048576] [--rotations 128] [-o bench/results/light_binning.json]
+        [--rays 1048576] [--rotations 128] [--alone N] [-o bench/results/light_binning.json]
 """
 from __future__ import annotations
 
@@ -41,7 +42,19 @@ def _images(acq):
     return [(i, j) for i in range(g.n_u) for j in range(g.n_v)]
 
 
-def measure(config: Path, rays: int, rotations: int) -> dict:
+def _crossings(acq, rays: int):
+    """(u, v, s, t, flux (N, 3)) of ``rays`` rays traced from ``acq``'s emitter, in a random
+    order: the crossings come sorted by u, and contiguous batches must be independent."""
+    sim = dataclasses.replace(acq.cfg.simulation, rays=int(rays))
+    from nearfield.acquire.simulate import Acquisition
+    other = Acquisition(dataclasses.replace(acq.cfg, simulation=sim))
+    tracer = other.light_rays()
+    cross = tracer._crossings(acq.cfg.setup.z_s, acq.sensor_receiver(0, 0).z)
+    order = np.random.default_rng(0).permutation(len(cross[0]))
+    return tuple(np.ascontiguousarray(x[order]) for x in cross[:4]) + (np.ascontiguousarray(cross[5][:, order].T),)
+
+
+def measure(config: Path, rays: int, rotations: int, alone: int) -> dict:
     import nearfield  # noqa: F401  (configures libLLVM)
     from nearfield.acquire.config import load_config
     from nearfield.acquire.lightbin import LIGHT_BATCHES
@@ -92,10 +105,19 @@ def measure(config: Path, rays: int, rotations: int) -> dict:
 
     t_rot, br = one_pass(rotations, LIGHT_BATCHES)
     eps_rot = [br.image(i, j, sg).relative_noise() for i, j in _images(acq) for sg in acq.signs]
-    eps_alone = [e.relative_noise() for e in ref.values()]
     rms_rot = math.sqrt(np.mean(np.square(eps_rot)))
-    rms_alone = math.sqrt(np.mean(np.square(eps_alone)))
     copies = br.copies
+    # the rays alone at a noise as low: the statistic's 5 % floor follows each image's
+    # brightest pixel, which at tens of per cent is mostly noise and flatters the rays alone
+    ua, va, sa, ta, fa = _crossings(acq, alone)
+    ba = acq.position_binner()
+    step = -(-len(ua) // LIGHT_BATCHES)
+    for lo in range(0, len(ua), step):
+        sl = slice(lo, lo + step)
+        ba.add(ua[sl], va[sl], sa[sl], ta[sl], fa[sl])
+        ba.end_batch()
+    rms_alone = math.sqrt(np.mean(np.square([ba.image(i, j, sg).relative_noise()
+                                             for i, j in _images(acq) for sg in acq.signs])))
     return {"config": os.path.relpath(Path(config).resolve(), ROOT), "cpu_count": os.cpu_count(),
             "rays_binned": len(u), "images": images,
             "per_image_seconds": t_img, "one_pass_seconds": t_one,
@@ -105,8 +127,8 @@ def measure(config: Path, rays: int, rotations: int) -> dict:
             "largest_relative_difference": worst, "close_batch_seconds": t_close,
             "rotations": rotations, "rotated_copies": copies, "rotated_seconds": t_rot,
             "rotated_ns_per_copy": 1e9 * t_rot / copies,
-            "rms_noise_alone": rms_alone, "rms_noise_rotated": rms_rot,
-            "copy_worth_in_rays": (rms_alone / rms_rot) ** 2 / rotations if rms_rot > 0 else None}
+            "alone_rays_binned": len(ua), "rms_noise_alone": rms_alone, "rms_noise_rotated": rms_rot,
+            "copy_worth_in_rays": (rms_alone ** 2 * len(ua)) / (rms_rot ** 2 * copies) if rms_rot > 0 else None}
 
 
 def main(argv=None) -> int:
@@ -115,6 +137,8 @@ def main(argv=None) -> int:
                     help="a preset with a traced source in setup A")
     ap.add_argument("--rays", type=int, default=1 << 20, help="rays traced (a multiple of 16)")
     ap.add_argument("--rotations", type=int, default=128, help="copies of each ray in the rotated run")
+    ap.add_argument("--alone", type=int, default=None,
+                    help="rays traced for the rays-alone noise (default 16 × --rays)")
     ap.add_argument("-o", "--output", default=str(ROOT / "bench" / "results" / "light_binning.json"))
     args = ap.parse_args(argv)
     if not args.config.is_file():
@@ -123,15 +147,18 @@ def main(argv=None) -> int:
         ap.error(f"--rays {args.rays}: must be a positive multiple of 16")
     if args.rotations < 1:
         ap.error(f"--rotations {args.rotations}: must be ≥ 1")
-    r = measure(args.config, args.rays, args.rotations)
+    alone = 16 * args.rays if args.alone is None else args.alone
+    if alone < 16 or alone % 16:
+        ap.error(f"--alone {alone}: must be a positive multiple of 16")
+    r = measure(args.config, args.rays, args.rotations, alone)
     print(f"{r['config']}: {r['rays_binned']:,} rays into {r['images']} images")
     print(f"    image by image {r['per_image_seconds']:.2f} s ({r['per_image_ns_per_ray_image']:.1f} ns per ray and "
           f"image), one pass {r['one_pass_seconds']:.2f} s ({r['one_pass_ns_per_ray_image']:.2f} ns): "
           f"{r['speedup_one_pass_over_per_image']:.1f}× faster; means agree to {r['largest_relative_difference']:.1e}; "
           f"closing a batch {r['close_batch_seconds']:.2f} s")
     print(f"    × {r['rotations']} rotations: {r['rotated_copies']:,} copies in {r['rotated_seconds']:.1f} s "
-          f"({r['rotated_ns_per_copy']:.0f} ns per copy, all images); RMS noise {r['rms_noise_rotated']:.2%} "
-          f"against {r['rms_noise_alone']:.2%} for the rays alone: a copy is worth "
+          f"({r['rotated_ns_per_copy']:.0f} ns per copy, all images); RMS noise {r['rms_noise_rotated']:.2%}; "
+          f"{r['alone_rays_binned']:,} rays alone give {r['rms_noise_alone']:.2%}: a copy is worth "
           f"{r['copy_worth_in_rays']:.2f} rays")
     write_figures(args.output, r)
     return 0
