@@ -348,7 +348,7 @@ def explain(cfg: AcquisitionConfig, plan: Plan) -> str:
     st = cfg.setup
     lines = [f"plan for {cfg.path}",
              f"  setup {st.kind}: source {cfg.source.type_name} ({plan.source_transport}), S at z = {st.z_s} m, "
-             f"M at z = {cfg.z_m} m",
+             f"M at z = {cfg.z_m:.6g} m",
              f"  filter: {cfg.filter.basis} {cfg.filter.dual_kind} dual, "
              f"{'split ± ' if cfg.filter.split else ''}{plan.positions} positions → {plan.images} images",
              f"  estimator: {plan.estimator}" + (f"; camera: {plan.camera}" if plan.camera else ""),
