@@ -335,8 +335,9 @@ def _predict_rotated(cfg: AcquisitionConfig, plan: Plan, rays: int) -> dict:
                       for i in range(g.n_u) for j in range(g.n_v) for sg in acq.signs])
     rms = float(np.sqrt(np.mean(noise ** 2)))
     scale = math.sqrt(rays / sim.rays)
-    probes = [{"image": [i, j, sg], "noise": binner.image(i, j, sg).relative_noise() * scale,
-               "rays_for_1pct": rays * (binner.image(i, j, sg).relative_noise() / 0.01) ** 2}
+    eps = {(i, j, sg): e for (i, j, sg), e in zip(
+        ((i, j, sg) for i in range(g.n_u) for j in range(g.n_v) for sg in acq.signs), noise)}
+    probes = [{"image": [i, j, sg], "noise": eps[(i, j, sg)] * scale, "rays_for_1pct": rays * (eps[(i, j, sg)] / 0.01) ** 2}
               for i, j, sg in probe_images(cfg)]
     return {"probes": probes, "images": plan.images, "rms_noise": rms * scale, "max_noise": float(noise.max()) * scale,
             "rays_for_1pct_rms": rays * (rms / 0.01) ** 2, "seconds_per_ray": seconds / rays,

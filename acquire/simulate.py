@@ -326,7 +326,8 @@ class Acquisition:
         """The :class:`~.lightbin.PositionBinner` holding every image, all batches binned
         (computed once and kept). With :attr:`checkpoint` set, the sums so far are saved
         there after each batch and a run resumes from them."""
-        if self._binned is not None and self._binned.batches == self._binned_total():
+        from .lightbin import LIGHT_BATCHES
+        if self._binned is not None and self._binned.batches == LIGHT_BATCHES:
             return self._binned
         binner = self._binned or self.position_binner()
         key = self._checkpoint_key()
@@ -338,17 +339,14 @@ class Acquisition:
             if b < binner.batches:
                 continue
             ok, u, v, s, t = _ray_crossings(o, d, z_s, rec.z)
-            w = flux[ok] * (d[ok, 2:3] ** resp if resp else 1.0) / self._binned_total()
+            # each batch is a whole estimate: its 1/16 joins the mean (lightbin's convention)
+            w = flux[ok] * (d[ok, 2:3] ** resp if resp else 1.0) / LIGHT_BATCHES
             binner.add(u[ok], v[ok], s[ok], t[ok], w, rotations=rot)
             binner.end_batch()
             if self.checkpoint is not None:
                 binner.save(self.checkpoint, key)
         self._binned = binner
         return binner
-
-    def _binned_total(self) -> int:
-        from .lightbin import LIGHT_BATCHES
-        return LIGHT_BATCHES
 
     def _checkpoint_key(self) -> str:
         import json
