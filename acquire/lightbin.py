@@ -147,25 +147,34 @@ def _kernels():
                 else:
                     key[q] = -1
 
-    @nb.njit(cache=True)
-    def counting_sort(key, n_bins, uu, vv, n_rot):
+    @nb.njit(cache=True, parallel=True)
+    def counting_sort(key, n_bins, uu, vv, n_rot, n_parts):
         """A stable sort of the copies with keys ≥ 0 by key: (starts, u, v, ray), with
-        starts[b]:starts[b + 1] the copies of bin b."""
+        starts[b]:starts[b + 1] the copies of bin b. The bins are split into ``n_parts``
+        ranges of about equal counts, each filled by one thread scanning every key in order:
+        each bin is filled in key order whatever the split, so any thread count gives the
+        same arrays."""
         starts = np.zeros(n_bins + 1, np.int64)
         for q in range(len(key)):
             if key[q] >= 0:
                 starts[key[q] + 1] += 1
         for b in range(n_bins):
             starts[b + 1] += starts[b]
-        fill = starts[:-1].copy()
         n = starts[n_bins]
+        bounds = np.empty(n_parts + 1, np.int64)
+        for p in range(n_parts + 1):
+            bounds[p] = np.searchsorted(starts[:-1], n * p // n_parts, side="right") - 1 if 0 < p < n_parts else \
+                (0 if p == 0 else n_bins)
         su, sv, ray = np.empty(n), np.empty(n), np.empty(n, np.int64)
-        for q in range(len(key)):
-            b = key[q]
-            if b >= 0:
-                d = fill[b]
-                su[d], sv[d], ray[d] = uu[q], vv[q], q // n_rot
-                fill[b] += 1
+        for p in nb.prange(n_parts):
+            lo, hi = bounds[p], bounds[p + 1]
+            fill = starts[lo:hi].copy()
+            for q in range(len(key)):
+                b = key[q]
+                if b >= lo and b < hi:
+                    d = fill[b - lo]
+                    su[d], sv[d], ray[d] = uu[q], vv[q], q // n_rot
+                    fill[b - lo] += 1
         return starts, su, sv, ray
 
     @nb.njit(cache=True, inline="always", fastmath={"contract"})
@@ -262,6 +271,11 @@ def _kernels():
 _K = None
 
 
+def _threads() -> int:
+    import numba
+    return int(numba.get_num_threads())
+
+
 def plane_sums(s, t, flux, origin, pitch, shape, rotations: int = 1) -> np.ndarray:
     """(cells, 3) flux [W] landing in each cell of the grid with lower corner ``origin``,
     ``pitch`` and ``shape`` (n_s, n_t) from rays crossing its plane at (s, t) [m] with
@@ -328,7 +342,7 @@ class PositionBinner:
             copies(np.ascontiguousarray(u[sl]), np.ascontiguousarray(v[sl]), np.ascontiguousarray(s[sl]),
                    np.ascontiguousarray(t[sl]), cos_r, sin_r, self.origin[0], self.origin[1],
                    self.pitch[0], self.pitch[1], self.base[0], self.base[1], uu, vv, key)
-            starts, su, sv, ray = counting_sort(key, self.n_pixels, uu, vv, len(cos_r))
+            starts, su, sv, ray = counting_sort(key, self.n_pixels, uu, vv, len(cos_r), _threads())
             accumulate(starts, su, sv, ray, np.ascontiguousarray(phi[:, sl]), ua, va, self.batch)
             self.copies += n
 
