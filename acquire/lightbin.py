@@ -299,7 +299,7 @@ class PositionBinner:
     docstring). ``u_tables`` / ``v_tables``: the dual's per-position tables along u and v
     (:class:`~.transmittance.PiecewiseTable`), ``centres_u`` / ``centres_v`` [m] the grid's
     positions and ``h`` (h_u, h_v) [m]; ``scales`` (n_u, n_v, 2) the max⁺, max⁻ divisors;
-    ``split`` whether images are t⁺ and t⁻ (else D itself, a non-negative dual); the sensor
+    ``split`` whether images are t⁺ and t⁻ (else t⁺ alone, of a non-negative dual); the sensor
     of image (0, 0) has its lower corner at ``origin`` [m], ``pitch`` (p_s, p_t) [m] and
     ``shape`` (n_s, n_t) pixels, and image (i, j)'s lies (i·m_u, j·m_v) pixels further."""
 
