@@ -202,8 +202,9 @@ class SimulationConfig:
     rotations: with "light", how many copies of each traced ray count, rotated about the
     source's axis by 2π m/rotations (a divisor of the source's rotational symmetry: the
     flashlight's mesh_segments; 1 = the rays alone): ``rays``·rotations rays for the price of
-    ``rays``, every image binned at once in 16 batches whose spread gives each pixel's
-    error; truth_estimator: "direct" (the truth planes by the direct estimator, below) or
+    ``rays``, every image binned at once in 16 batches of ``rays``/16 whose spread gives each
+    pixel's error (with ``noise`` > 0 more such batches follow until every image reaches it,
+    up to ``max_rays`` traced rays in all); truth_estimator: "direct" (the truth planes by the direct estimator, below) or
     "light" (binned from ``rays``·rotations rays of their own, cell means);
     truth_noise: relative RMS noise target of the truth irradiance; truth_spp: its first
     sample count (raised ×4 until the target is met, up to truth_max_spp);
@@ -217,7 +218,8 @@ class SimulationConfig:
     (docs/simulate.md): the presets choose; printed filters keep "tile"); noise: target relative standard error of each image (RMS of
     stderr/mean over pixels ≥ 5 % of the image's maximum, DESIGN §10), reached by merging
     independent rounds of ``spp`` samples per pixel up to ``max_spp`` in all
-    (:func:`~.estimator.estimate_to_noise`); 0 = one round of ``spp`` (a fixed sample count)."""
+    (:func:`~.estimator.estimate_to_noise`); 0 = one round of ``spp`` (a fixed sample count);
+    with "light", batches of ``rays``/16 rays up to ``max_rays``."""
 
     spp: int = 64
     seed: int = 1
@@ -233,6 +235,13 @@ class SimulationConfig:
     rays: int = 1 << 22
     rotations: int = 1
     truth_estimator: str = "direct"
+    max_rays: int = 1 << 30
+
+    @property
+    def light_in_batches(self) -> bool:
+        """Whether light tracing bins every image at once, batch after batch
+        (:class:`~.lightbin.PositionBinner`): with rotated copies, or towards a noise target."""
+        return self.estimator == "light" and (self.rotations > 1 or self.noise > 0)
 
 
 #: simulation.truth_estimator: how the truth planes are made
@@ -294,6 +303,8 @@ class AcquisitionConfig:
                 del d["simulation"]["rays"]
         if self.simulation.truth_estimator == "direct":
             del d["simulation"]["truth_estimator"]
+        if not (self.simulation.estimator == "light" and self.simulation.noise > 0):
+            del d["simulation"]["max_rays"]
         if self.filter.kind == "dual":          # the aperture means nothing without a pinhole
             del d["filter"]["kind"], d["filter"]["aperture"]
         if self.sensor is not None:
@@ -664,23 +675,25 @@ def _simulation(r: Reader) -> SimulationConfig:
                          r.integer("max_spp", 16384, minimum=1),
                          r.integer("rays", 1 << 22, minimum=1),
                          r.integer("rotations", 1, minimum=1),
-                         r.string("truth_estimator", "direct", choices=TRUTH_ESTIMATORS))
-    if s.estimator == "light" and s.noise > 0:
-        r.fail("noise", "must be 0 with simulation.estimator = \"light\": it traces a fixed "
-                        f"simulation.rays = {s.rays} (each image's Poisson error is recorded); got {s.noise:g}")
+                         r.string("truth_estimator", "direct", choices=TRUTH_ESTIMATORS),
+                         r.integer("max_rays", 1 << 30, minimum=1))
     from .lightbin import LIGHT_BATCHES
     if s.rotations > 1 and s.estimator != "light":
         r.fail("rotations", f"must be 1 unless simulation.estimator = \"light\" (it copies light-traced "
                                  f"rays), got {s.rotations}")
-    if (s.rotations > 1 or s.truth_estimator == "light") and s.rays % LIGHT_BATCHES:
+    if (s.light_in_batches or s.truth_estimator == "light") and s.rays % LIGHT_BATCHES:
         r.fail("rays", f"must be a multiple of {LIGHT_BATCHES} (the batches whose spread gives each pixel's "
-                       f"error) with simulation.rotations > 1 or truth_estimator = \"light\", got {s.rays}")
+                       f"error) with simulation.rotations > 1, a noise target or truth_estimator = \"light\", "
+                       f"got {s.rays}")
+    if s.estimator == "light" and s.noise > 0 and s.max_rays < s.rays:
+        r.fail("max_rays", f"must be ≥ simulation.rays = {s.rays} (the first {LIGHT_BATCHES} batches), "
+                           f"got {s.max_rays}")
     for key in ("spp", "truth_spp"):
         try:
             check_sample_count(sampler, getattr(s, key), key=f"simulation.{key}")
         except ConfigError as e:
             r.fail(key, str(e).split(": ", 1)[-1].replace(f"simulation.{key} ", "", 1))
-    if s.noise > 0 and s.max_spp < 2 * s.spp:
+    if s.noise > 0 and s.estimator != "light" and s.max_spp < 2 * s.spp:
         r.fail("max_spp", f"must be ≥ 2·spp = {2 * s.spp} with simulation.noise > 0 (the error is "
                           f"estimated from two rounds of spp at least), got {s.max_spp}")
     r.done()

@@ -14,10 +14,11 @@ step h is a whole number m of pixel pitches, image (i, j)'s pixel (k, l) is the 
 (k + i·m_u, l + j·m_v) of image (0, 0)'s sensor extended by the other positions' offsets, so
 one pixel index per ray serves every image.
 
-The rays are taken in :data:`LIGHT_BATCHES` batches of equal size, each batch's images
-summed apart: the mean is their sum and its standard error their spread,
+The rays are taken in batches of equal size (:data:`LIGHT_BATCHES` at least), each batch a
+whole estimate x_b of every image: the mean is x̄ = Σ_b x_b / B and its standard error their
+spread,
 
-    σ² = B/(B − 1) · (Σ_b x_b² − (Σ_b x_b)²/B),
+    σ² = (Σ_b x_b² − (Σ_b x_b)²/B) / (B (B − 1)),
 
 which stays right when one traced ray counts several times (its copies rotated about the
 source's axis, ``rotations``) and so adds correlated terms to a pixel. Within a batch the
@@ -36,7 +37,7 @@ from nearfield.errors import ConfigError
 
 from .estimator import IrradianceEstimate
 
-__all__ = ["LIGHT_BATCHES", "AxisTables", "PositionBinner", "rotation_angles"]
+__all__ = ["LIGHT_BATCHES", "AxisTables", "PositionBinner", "rotation_angles", "whole_pixel_step"]
 
 #: independent batches of rays whose spread gives each pixel's standard error
 LIGHT_BATCHES = 16
@@ -311,13 +312,16 @@ class PositionBinner:
         self.split = bool(split)
         self.pitch = (float(pitch[0]), float(pitch[1]))
         self.shape = (int(shape[0]), int(shape[1]))
-        self.step = tuple(_whole_pixels(h[a], self.pitch[a], "uv"[a]) for a in range(2))
+        self.step = tuple(whole_pixel_step(h[a], self.pitch[a], "uv"[a]) for a in range(2))
         self.origin = (float(origin[0]), float(origin[1]))
         self.base = (self.shape[0] + (self.n_u - 1) * self.step[0], self.shape[1] + (self.n_v - 1) * self.step[1])
         self.batch = None
         self.s1 = self.s2 = None
         self.batches = 0
         self.copies = 0
+        #: the batch count a run is heading for (kept with the sums, so a resumed run takes
+        #: the decisions the interrupted one took)
+        self.goal = LIGHT_BATCHES
 
     @property
     def n_pixels(self) -> int:
@@ -325,7 +329,8 @@ class PositionBinner:
 
     def add(self, u, v, s, t, flux, rotations: int = 1, chunk: int = 1 << 23) -> None:
         """Adds rays crossing S at (u, v) and the sensor plane at (s, t) [m] with ``flux``
-        (N, 3) [W] (any response weight already applied) to the current batch, each as
+        (N, 3) [W] (any response weight already applied; a batch's rays carry the whole
+        emitted power) to the current batch, each as
         ``rotations`` copies rotated about the axis by 2π m/rotations, each copy carrying
         flux/rotations."""
         copies, counting_sort, accumulate = _kernels()[:3]
@@ -370,7 +375,8 @@ class PositionBinner:
         from nearfield import io
         with io.atomic_path(path, suffix=".npz") as tmp:
             with open(tmp, "wb") as f:
-                np.savez(f, s1=self.s1, s2=self.s2, batches=self.batches, copies=self.copies, key=key)
+                np.savez(f, s1=self.s1, s2=self.s2, batches=self.batches, copies=self.copies, goal=self.goal,
+                         key=key)
 
     def restore(self, path, key: str) -> bool:
         """Takes the sums saved at ``path`` if they were saved with ``key`` (the same config):
@@ -379,10 +385,10 @@ class PositionBinner:
         if not Path(path).is_file():
             return False
         with np.load(path) as z:
-            if str(z["key"]) != key or z["s1"].shape[0] != self.n_pixels:
+            if str(z["key"]) != key or z["s1"].shape[0] != self.n_pixels or "goal" not in z:
                 return False
             self.s1, self.s2 = z["s1"], z["s2"]
-            self.batches, self.copies = int(z["batches"]), int(z["copies"])
+            self.batches, self.copies, self.goal = int(z["batches"]), int(z["copies"]), int(z["goal"])
         return True
 
     def image(self, i: int, j: int, sign: str, samples: int = 0) -> IrradianceEstimate:
@@ -398,13 +404,19 @@ class PositionBinner:
         s1 = self.s1[rows.ravel(), k, :, i, j]
         s2 = self.s2[rows.ravel(), k, :, i, j]
         b = self.batches
-        var = np.maximum(b / (b - 1.0) * (s2 - s1 * s1 / b), 0.0)
-        return IrradianceEstimate(s1 / area, np.sqrt(var) / area, int(samples))
+        var = np.maximum((s2 - s1 * s1 / b) / (b * (b - 1.0)), 0.0)
+        return IrradianceEstimate(s1 / (b * area), np.sqrt(var) / area, int(samples))
+
+    def images(self, positions, samples: int = 0) -> list:
+        """:meth:`image` of each (i, j, sign) in ``positions``."""
+        return [self.image(i, j, sign, samples) for i, j, sign in positions]
 
 
-def _whole_pixels(h: float, pitch: float, axis: str) -> int:
+def whole_pixel_step(h: float, pitch: float, axis: str, why: str = "light tracing in batches") -> int:
+    """The grid step h [m] in sensor pitches, which must be whole for one pixel index per ray
+    to serve every image (ConfigError naming ``why`` otherwise)."""
     m = round(h / pitch)
     if m < 1 or abs(m * pitch - h) > 1e-9 * h:
-        raise ConfigError(f"simulation.rotations > 1 bins every image at once and needs the grid step "
+        raise ConfigError(f"{why} bins every image at once and needs the grid step "
                           f"h_{axis} = {h:g} m to be a whole number of sensor pitches ({pitch:g} m)")
     return int(m)

@@ -28,6 +28,7 @@ import numpy as np
 from nearfield.errors import ConfigError
 
 from .config import EFFECTS, AcquisitionConfig
+from .lightbin import LIGHT_BATCHES
 
 __all__ = ["Plan", "make_plan", "explain", "predict_noise_target", "predict_light", "probe_images"]
 
@@ -56,18 +57,25 @@ def _check_light_options(cfg: AcquisitionConfig) -> None:
     if sim.truth_estimator == "light" and (src.analytic or src.delta or src.rays_given):
         raise ConfigError(f"{cfg.path}: simulation.truth_estimator = \"light\" traces rays forward from a traced "
                           f"source's emitter (reflector_flashlight); source.type = \"{src.type_name}\" is not traced")
-    if sim.rotations <= 1:
+    if not sim.light_in_batches:
         return
     order = src.rotation_order()
     if order % sim.rotations:
         raise ConfigError(f"{cfg.path}: simulation.rotations = {sim.rotations}: source.type = \"{src.type_name}\" "
                           f"is invariant under rotations by 360°/{order} only; choose a divisor of {order}")
+    why = "simulation.rotations > 1" if sim.rotations > 1 else "simulation.noise > 0 with light tracing"
     if cfg.setup.kind != "A" or cfg.sensor is None:
-        raise ConfigError(f"{cfg.path}: simulation.rotations > 1 bins every image of a setup-A sensor at once; "
+        raise ConfigError(f"{cfg.path}: {why} bins every image of a setup-A sensor at once; "
                           "setup B's camera images cannot take it")
     if cfg.filter.kind != "dual" or fx.print_model:
-        raise ConfigError(f"{cfg.path}: simulation.rotations > 1 needs the separable dual filter "
+        raise ConfigError(f"{cfg.path}: {why} needs the separable dual filter "
                           f"({'effects.print_model rasterises it' if fx.print_model else 'filter.kind = pinhole'})")
+    from .lightbin import whole_pixel_step
+    for axis, h, pitch in (("u", cfg.grid.h_u, cfg.sensor.pitch), ("v", cfg.grid.h_v, cfg.sensor.pitch_t)):
+        try:
+            whole_pixel_step(h, pitch, axis, why)
+        except ConfigError as e:
+            raise ConfigError(f"{cfg.path}: {e}") from None
 
 
 def make_plan(cfg: AcquisitionConfig) -> Plan:
@@ -107,8 +115,13 @@ def make_plan(cfg: AcquisitionConfig) -> Plan:
         reasons.append(f"light: {sim.rays:,} rays traced forward from the emitter through the source's "
                        "reflector and glass (BSDFs sampled in importance mode), each crossing S and M once and "
                        "binned in float64 into every image through its filter; one set of rays for all images"
-                       + (" (no rounds, spp unused)" if sim.rotations > 1 else
+                       + (" (no rounds, spp unused)" if sim.light_in_batches else
                           ", so an image's noise is their Poisson error (no rounds, spp unused)"))
+        if sim.noise > 0:
+            reasons.append(f"light: noise target {sim.noise:.2%} for every image: after the first "
+                           f"{LIGHT_BATCHES} batches of {sim.rays // LIGHT_BATCHES:,} rays, batches are added "
+                           f"until the noisiest image meets it (at most {sim.max_rays:,} rays); each pixel's "
+                           "error from the batches' spread")
         if sim.rotations > 1:
             reasons.append(f"light: each ray also counts rotated by 360°·m/{sim.rotations} about the source's "
                            f"axis (the source is invariant under these rotations): {sim.rays * sim.rotations:,} "
@@ -230,7 +243,7 @@ def predict_noise_target(cfg: AcquisitionConfig, plan: Plan, cells: int = PILOT_
     volpath)."""
     sim = cfg.simulation
     if sim.noise <= 0 or plan.estimator != "direct" or cfg.source.rays_given:
-        return None   # light tracing has no noise target: its noise is set by simulation.rays
+        return None   # light tracing's target is predicted by its own pilot (predict_light)
     from .estimator import estimate_to_noise   # noqa: PLC0415  (simulate imports this module)
     from .simulate import Acquisition          # noqa: PLC0415
     from .transmittance import ProductWindow   # noqa: PLC0415
@@ -288,7 +301,7 @@ def predict_light(cfg: AcquisitionConfig, plan: Plan, rays: int = PILOT_RAYS) ->
 
     from .simulate import Acquisition          # noqa: PLC0415
     sim = cfg.simulation
-    if sim.rotations > 1:
+    if sim.light_in_batches:
         return _predict_rotated(cfg, plan, ROTATED_PILOT_RAYS)
     acq = Acquisition(dataclasses.replace(cfg, simulation=dataclasses.replace(sim, rays=int(rays))))
     t0 = time.perf_counter()
@@ -316,14 +329,16 @@ def predict_light(cfg: AcquisitionConfig, plan: Plan, rays: int = PILOT_RAYS) ->
 
 
 def _predict_rotated(cfg: AcquisitionConfig, plan: Plan, rays: int) -> dict:
-    """:func:`predict_light` with simulation.rotations > 1: a whole run with ``rays`` rays
-    (every image binned at once, as the run bins them), so the noise it measures holds the
-    rotated copies' correlation; noise falls as 1/√rays from there and time grows as rays."""
+    """:func:`predict_light` where every image is binned at once (rotated copies or a noise
+    target): a whole run with ``rays`` rays in 16 batches, as the run bins them, so the noise
+    it measures holds the rotated copies' correlation; noise falls as 1/√rays from there and
+    time grows as rays. With simulation.noise > 0 also the rays the noisiest image needs
+    for it (``rays_for_target``, capped by simulation.max_rays) and their time."""
     import dataclasses
 
     from .simulate import Acquisition          # noqa: PLC0415
     sim = cfg.simulation
-    acq = Acquisition(dataclasses.replace(cfg, simulation=dataclasses.replace(sim, rays=int(rays))))
+    acq = Acquisition(dataclasses.replace(cfg, simulation=dataclasses.replace(sim, rays=int(rays), noise=0.0)))
     warm = acq.position_binner()                # compiles the kernels (cached on disk after)
     warm.add(np.zeros(16), np.zeros(16), np.zeros(16), np.zeros(16), np.zeros((16, 3)), rotations=sim.rotations)
     warm.end_batch()
@@ -339,9 +354,15 @@ def _predict_rotated(cfg: AcquisitionConfig, plan: Plan, rays: int) -> dict:
         ((i, j, sg) for i in range(g.n_u) for j in range(g.n_v) for sg in acq.signs), noise)}
     probes = [{"image": [i, j, sg], "noise": eps[(i, j, sg)] * scale, "rays_for_1pct": rays * (eps[(i, j, sg)] / 0.01) ** 2}
               for i, j, sg in probe_images(cfg)]
-    return {"probes": probes, "images": plan.images, "rms_noise": rms * scale, "max_noise": float(noise.max()) * scale,
-            "rays_for_1pct_rms": rays * (rms / 0.01) ** 2, "seconds_per_ray": seconds / rays,
-            "seconds": sim.rays * seconds / rays, "seconds_1pct": rays * (rms / 0.01) ** 2 * seconds / rays}
+    out = {"probes": probes, "images": plan.images, "rms_noise": rms * scale, "max_noise": float(noise.max()) * scale,
+           "rays_for_1pct_rms": rays * (rms / 0.01) ** 2, "seconds_per_ray": seconds / rays,
+           "seconds": sim.rays * seconds / rays, "seconds_1pct": rays * (rms / 0.01) ** 2 * seconds / rays}
+    if sim.noise > 0:
+        batch = sim.rays // LIGHT_BATCHES
+        need = rays * (float(noise.max()) / sim.noise) ** 2
+        traced = min(max(sim.rays, batch * math.ceil(need / batch)), max(sim.rays, sim.max_rays // batch * batch))
+        out.update(rays_for_target=traced, capped=need > traced, seconds_target=traced * seconds / rays)
+    return out
 
 
 def explain(cfg: AcquisitionConfig, plan: Plan) -> str:
@@ -383,7 +404,7 @@ def explain(cfg: AcquisitionConfig, plan: Plan) -> str:
                      f"{pred['seconds']:.0f} s for the {pred['images']} images on this machine "
                      f"(≈ {pred['spp']:.0f} spp per pixel)"
                      + ("; max_spp caps some images above the target" if pred["capped"] else ""))
-    elif sim.noise > 0:
+    elif sim.noise > 0 and plan.estimator != "light":
         lines.append(f"  noise target {sim.noise:.2%}: not applicable to this estimator (fixed samples)")
     light = predict_light(cfg, plan)
     if light is not None:
@@ -394,6 +415,11 @@ def explain(cfg: AcquisitionConfig, plan: Plan) -> str:
                          f"{light['max_noise']:.2%}; 1 % RMS at ≈ {light['rays_for_1pct_rms']:.3g} rays); the probes "
                          f"{probes}; predicted ≈ {light['seconds']:.0f} s for the {light['images']} images on this "
                          f"machine (≈ {light['seconds_1pct']:.0f} s for 1 % RMS)")
+            if "rays_for_target" in light:
+                lines.append(f"  noise target {sim.noise:.2%} for every image (batches of {sim.rays // LIGHT_BATCHES:,} "
+                             f"rays after the first {LIGHT_BATCHES}, at most {sim.max_rays:,} rays): ≈ "
+                             f"{light['rays_for_target']:,} rays, ≈ {light['seconds_target']:.0f} s on this machine"
+                             + ("; max_rays caps the noisiest images above the target" if light["capped"] else ""))
         else:
             lines.append(f"  light pilot of {PILOT_RAYS:,} rays on 2 images: noise with {sim.rays:,} rays {probes}; "
                          f"predicted ≈ {light['seconds']:.0f} s for the {light['images']} images on this machine "

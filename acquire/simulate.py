@@ -46,6 +46,7 @@ from .config import AcquisitionConfig, covered_box, receiver_box
 from .cubature import cubature_truth
 from .estimator import (CellGrid, CellQuads, IrradianceEstimate, cell_irradiance, estimate_to_noise,
                         valid_sample_count)
+from .lightbin import LIGHT_BATCHES
 from .planner import Plan, make_plan
 from .raysource import plane_crossings as _ray_crossings
 from .transmittance import FilterTransmittance
@@ -72,6 +73,7 @@ class SimulationResult:
     samples: int             # Monte Carlo samples traced in this run
     seconds: float
     noise: dict              # {"images": mean relative noise estimate, "truth": [...]} where known
+    rays: int | None = None  # rays traced behind each image where every image is binned at once
 
 
 class _Journal:
@@ -169,6 +171,9 @@ class Acquisition:
         self.truth_planes = None
         #: where binned_images keeps its sums between batches (None: nowhere); set by simulate
         self.checkpoint = None
+        #: called as (phase, batches done, batches planned) after each batch of light-traced
+        #: rays, phase "images" or "truth" (None: not called); set by simulate
+        self.on_batch = None
         self._other_part = None             # (image, receiver, estimate) binned beside another
 
     # -- geometry ----------------------------------------------------------------------
@@ -263,7 +268,8 @@ class Acquisition:
         if self.bins_all_images:
             if image is None:
                 raise ValueError("simulation.rotations > 1 bins whole images: name the image (i, j, sign)")
-            return self.binned_images().image(*image, samples=self._light_copies())
+            binner = self.binned_images()
+            return binner.image(*image, samples=self._light_copies(binner.batches))
         tracer = self.light_rays() if self.plan.estimator == "light" else self.kernel
         kept = self._other_part
         if image is not None and kept is not None and kept[0] == image and _same_receiver(kept[1], receiver):
@@ -292,23 +298,31 @@ class Acquisition:
 
     @property
     def bins_all_images(self) -> bool:
-        """Whether every image is binned at once from rotated copies of the traced rays
-        (simulation.estimator = "light" with rotations > 1, :class:`~.lightbin.PositionBinner`)."""
-        return self.plan.estimator == "light" and self.cfg.simulation.rotations > 1
+        """Whether every image is binned at once, batch after batch, from the traced rays
+        (simulation.estimator = "light" with rotations > 1 or a noise target,
+        :class:`~.lightbin.PositionBinner`)."""
+        return self.plan.estimator == "light" and self.cfg.simulation.light_in_batches
 
-    def _light_copies(self) -> int:
+    def _light_copies(self, batches: int | None = None) -> int:
+        """Rays binned into each image (rotated copies counted) after ``batches`` batches
+        (default :data:`~.lightbin.LIGHT_BATCHES`)."""
         sim = self.cfg.simulation
-        return sim.rays * sim.rotations
+        return sim.rays // LIGHT_BATCHES * (batches or LIGHT_BATCHES) * sim.rotations
 
-    def light_batches(self, key: str):
-        """(batch, rays) for each of the :data:`~.lightbin.LIGHT_BATCHES` batches of
-        simulation.rays rays traced forward from the emitter, seeded by simulation.seed and
-        ``key`` per batch: origins, directions (N, 3) and flux (N, 3) [W], each batch's flux
-        a whole estimate of the emitted power (traced one batch at a time, on demand)."""
-        from .lightbin import LIGHT_BATCHES
+    def light_batches(self, key: str, first: int = 0, stop: int | None = None):
+        """(batch, rays) for batches ``first`` … ``stop`` − 1 (default
+        :data:`~.lightbin.LIGHT_BATCHES`) of simulation.rays/16 rays traced forward from the
+        emitter, batch b seeded by simulation.seed, ``key`` and b: origins, directions (N, 3)
+        and flux (N, 3) [W], each batch's flux a whole estimate of the emitted power (traced
+        one batch at a time, on demand)."""
         sim = self.cfg.simulation
-        for b in range(LIGHT_BATCHES):
+        for b in range(first, LIGHT_BATCHES if stop is None else stop):
             yield b, self.kernel.tracer.exit_rays(sim.rays // LIGHT_BATCHES, image_seed(sim.seed, key, b))
+
+    def positions(self) -> list:
+        """Every image (i, j, sign) of the grid, i slowest."""
+        g = self.cfg.grid
+        return [(i, j, sg) for i in range(g.n_u) for j in range(g.n_v) for sg in self.signs]
 
     def position_binner(self):
         """An empty :class:`~.lightbin.PositionBinner` for this acquisition's grid, dual filter
@@ -323,11 +337,12 @@ class Acquisition:
                               self.scales(), len(self.signs) == 2, rec.origin, rec.pitch, rec.shape)
 
     def binned_images(self):
-        """The :class:`~.lightbin.PositionBinner` holding every image, all batches binned
-        (computed once and kept). With :attr:`checkpoint` set, the sums so far are saved
-        there after each batch and a run resumes from them."""
-        from .lightbin import LIGHT_BATCHES
-        if self._binned is not None and self._binned.batches == LIGHT_BATCHES:
+        """The :class:`~.lightbin.PositionBinner` holding every image, all its batches binned
+        (computed once and kept): :data:`~.lightbin.LIGHT_BATCHES`, and with simulation.noise
+        > 0 more until every image's relative noise reaches it (:meth:`next_light_goal`).
+        With :attr:`checkpoint` set, the sums so far are saved there after each batch and a
+        run resumes from them."""
+        if self._binned is not None and self._binned.goal == self._binned.batches:
             return self._binned
         binner = self._binned or self.position_binner()
         key = self._checkpoint_key()
@@ -335,36 +350,62 @@ class Acquisition:
             binner.restore(self.checkpoint, key)
         z_s, rec = self.cfg.setup.z_s, self.sensor_receiver(0, 0)
         resp, rot = self.response_exponent, self.cfg.simulation.rotations
-        for b, (o, d, flux) in self.light_batches("light"):
-            if b < binner.batches:
-                continue
-            ok, u, v, s, t = _ray_crossings(o, d, z_s, rec.z)
-            # each batch is a whole estimate: its 1/16 joins the mean (lightbin's convention)
-            w = flux[ok] * (d[ok, 2:3] ** resp if resp else 1.0) / LIGHT_BATCHES
-            binner.add(u[ok], v[ok], s[ok], t[ok], w, rotations=rot)
-            binner.end_batch()
-            if self.checkpoint is not None:
-                binner.save(self.checkpoint, key)
+        while binner.batches < binner.goal:
+            for b, (o, d, flux) in self.light_batches("light", binner.batches, binner.goal):
+                ok, u, v, s, t = _ray_crossings(o, d, z_s, rec.z)
+                binner.add(u[ok], v[ok], s[ok], t[ok], flux[ok] * (d[ok, 2:3] ** resp if resp else 1.0),
+                           rotations=rot)
+                binner.end_batch()
+                if binner.batches == binner.goal:
+                    binner.goal = self.next_light_goal(binner)
+                if self.checkpoint is not None:
+                    binner.save(self.checkpoint, key)
+                if self.on_batch is not None:
+                    self.on_batch("images", binner.batches, binner.goal)
         self._binned = binner
         return binner
 
+    def light_rays_traced(self) -> int:
+        """Rays traced behind every image where they are binned at once (the batches binned
+        times simulation.rays/16; rotated copies not counted)."""
+        return self.binned_images().batches * (self.cfg.simulation.rays // LIGHT_BATCHES)
+
+    def next_light_goal(self, binner) -> int:
+        """The batch count to go on to once ``binner`` has reached its goal: the same where
+        there is no noise target or every image meets it; else B·(ε_max/noise)² batches
+        (the error falls as 1/√B), at least one more, at most what simulation.max_rays
+        allows."""
+        sim = self.cfg.simulation
+        b = binner.batches
+        if sim.noise <= 0:
+            return b
+        worst = max(est.relative_noise() for est in binner.images(self.positions()))
+        most = max(b, sim.max_rays // (sim.rays // LIGHT_BATCHES))
+        if not worst > sim.noise or b >= most:
+            return b
+        return int(min(most, max(b + 1, math.ceil(b * (worst / sim.noise) ** 2))))
+
     def _checkpoint_key(self) -> str:
         import json
-        return hashlib.sha256(json.dumps(self.cfg.to_dict(), sort_keys=True, default=str).encode()).hexdigest()
+        # the sums' convention travels in the key: each batch a whole estimate
+        text = json.dumps({"config": self.cfg.to_dict(), "sums": "whole batches"}, sort_keys=True, default=str)
+        return hashlib.sha256(text.encode()).hexdigest()
 
     def light_truth(self, grids) -> list:
         """Cell-mean irradiance on each truth plane grid (:class:`CellGrid`) binned from
         simulation.rays rays of their own (seeded apart from the images'), each with
         simulation.rotations rotated copies: an :class:`IrradianceEstimate` per plane, its
         standard error from the batches' spread."""
-        from .lightbin import LIGHT_BATCHES, plane_sums
+        from .lightbin import plane_sums
         sim = self.cfg.simulation
         rot = sim.rotations if self.plan.estimator == "light" else 1
         sums = [[] for _ in grids]
-        for _, (o, d, flux) in self.light_batches("truth light"):
+        for b, (o, d, flux) in self.light_batches("truth light"):
             for n, g in enumerate(grids):
                 ok, _, _, s, t = _ray_crossings(o, d, g.z, g.z)
                 sums[n].append(plane_sums(s[ok], t[ok], flux[ok], g.origin, g.pitch, g.shape, rot))
+            if self.on_batch is not None:
+                self.on_batch("truth", b + 1, LIGHT_BATCHES)
         out = []
         for g, parts in zip(grids, sums):
             x = np.stack(parts) / (g.pitch[0] * g.pitch[1])             # (batches, cells, 3)
@@ -465,7 +506,8 @@ STARTUP_FILES = (LOCK, JOURNAL, CONFIG_FILE, "inputs")
 
 
 def simulate(cfg: AcquisitionConfig, out_dir, *, resume: bool = False,
-             progress: Callable[[int, int], None] | None = None, client=None) -> SimulationResult:
+             progress: Callable[[int, int], None] | None = None, client=None,
+             batch_progress: Callable[[str, int, int], None] | None = None) -> SimulationResult:
     """Run the acquisition described by ``cfg`` into ``out_dir`` (see module docstring).
 
     Everything that can refuse the config (sources, duals, geometry, the manifest's
@@ -476,7 +518,11 @@ def simulate(cfg: AcquisitionConfig, out_dir, *, resume: bool = False,
     ``client``: a ``distributed.Client`` (:func:`nearfield.cluster.open_client`): the
     images and truth planes still to make are computed on its workers
     (:func:`compute_task`) and written here, by this process alone, as they arrive; the
-    files are byte-identical to a run without it."""
+    files are byte-identical to a run without it.
+
+    ``batch_progress(phase, done, planned)``: called after each batch of light-traced rays
+    where the images or the truth planes are binned batch after batch (phase "images" or
+    "truth"; ``planned`` grows where a noise target asks for more batches)."""
     t0 = time.perf_counter()
     folder = Path(out_dir)
     resolved, inputs = _with_local_inputs(cfg)
@@ -516,6 +562,7 @@ def simulate(cfg: AcquisitionConfig, out_dir, *, resume: bool = False,
                 # every image comes out of one binning pass in this process (its batches kept
                 # for --resume); workers would each repeat it
                 acq.checkpoint = folder / LIGHT_CHECKPOINT
+            acq.on_batch = batch_progress
             if client is None or acq.bins_all_images:
                 _run_tasks(tasks, folder, journal, stats, progress)
             else:
@@ -529,8 +576,10 @@ def simulate(cfg: AcquisitionConfig, out_dir, *, resume: bool = False,
         (folder / LIGHT_CHECKPOINT).unlink(missing_ok=True)
         journal.path.unlink(missing_ok=True)
     noise = {"images_mean_relative": float(np.mean(stats["noise"])) if stats["noise"] else None}
+    files = manifest["truth"]["images"]["files"].values()
+    rays = max((f.get("rays") or 0 for f in files), default=0) or None
     return SimulationResult(folder, acq.plan, stats["computed"], stats["skipped"], stats["samples"],
-                            time.perf_counter() - t0, noise)
+                            time.perf_counter() - t0, noise, rays)
 
 
 def _prepare(cfg: AcquisitionConfig, folder: Path, chash: str, resume: bool):
@@ -756,8 +805,11 @@ class _SetupA(_Runner):
         px = acq.geometry.pixels
         E = est.mean.reshape(px.n_t, px.n_s, 3)
         noise = est.relative_noise()
+        info = _image_info(est, noise)
+        if acq.bins_all_images:
+            info["rays"] = acq.light_rays_traced()
         _write_exr(self.folder, self._name(i, j, sign), self._record(E, (i, j, sign)), self.journal,
-                   _image_info(est, noise), tags=position_tags(i, j, sign))
+                   info, tags=position_tags(i, j, sign))
         return est.samples, noise
 
     def _dark(self, n):
@@ -1136,6 +1188,10 @@ def _image_noise_block(acq: Acquisition, runner, journal: _Journal) -> dict:
         name = runner.image_file(i, j, sign)
         info = journal.info(name)
         files[name] = {"noise": info.get("noise"), "spp": info.get("spp")}
+        if acq.bins_all_images:
+            files[name]["rays"] = info.get("rays")
+    if acq.bins_all_images:
+        return {"noise_target": sim.noise, "max_rays": sim.max_rays if sim.noise > 0 else None, "files": files}
     return {"noise_target": sim.noise, "max_spp": sim.max_spp, "files": files}
 
 

@@ -374,6 +374,8 @@ def simulate_acquire(config, output, overrides, seed, resume, explain, as_photos
     out = output or Path(f"{config.stem}_{'photos' if as_photos else 'dataset'}")
     with open_client(workers, scheduler) as client:
         on = {"client": client} if client is not None else {}     # the serial call as it always was
+        if not as_photos and plan.estimator == "light":
+            on["batch_progress"] = _batch_bars()
         res = run(cfg, out, resume=resume, progress=progress_bar("simulate-acquire", unit="image"), **on)
     noise = res.noise.get("images_mean_relative")
     head = (f"photos            {out}  (rig.toml, captures.csv, photos/)\n" if as_photos else
@@ -381,11 +383,15 @@ def simulate_acquire(config, output, overrides, seed, resume, explain, as_photos
     if cfg.source.rays_given:
         work = f"rays              {cfg.source.bundle.n:,} forward rays traced into every image in {res.seconds:.1f} s"
         why = "the rays' Poisson noise: √Σ(Φt)² per pixel"
-    elif plan.estimator == "light" and cfg.simulation.rotations > 1:
+    elif plan.estimator == "light" and cfg.simulation.light_in_batches:
+        from nearfield.acquire.lightbin import LIGHT_BATCHES
         sim = cfg.simulation
-        work = (f"rays              {sim.rays:,} traced from the emitter, each counted at {sim.rotations} rotations "
-                f"({sim.rays * sim.rotations:,}), binned into every image in {res.seconds:.1f} s")
-        why = "the spread of 16 batches of rays per pixel"
+        rays = res.rays or sim.rays
+        work = (f"rays              {rays:,} traced from the emitter"
+                + (f", each counted at {sim.rotations} rotations ({rays * sim.rotations:,})" if sim.rotations > 1 else "")
+                + f", binned into every image in {res.seconds:.1f} s")
+        why = (f"the spread of {rays // (sim.rays // LIGHT_BATCHES)} batches of rays per pixel"
+               + (f", target {100 * sim.noise:g} % for every image" if sim.noise > 0 else ""))
     elif plan.estimator == "light":
         work = (f"rays              {cfg.simulation.rays:,} traced from the emitter and binned into every image "
                 f"in {res.seconds:.1f} s")
@@ -404,8 +410,20 @@ def simulate_acquire(config, output, overrides, seed, resume, explain, as_photos
     emit({**doc, "output": folder, "as_photos": as_photos, "images_computed": res.computed,
           "images_kept": res.skipped, "samples": res.samples, "seconds": res.seconds,
           "rays": cfg.source.bundle.n if cfg.source.rays_given else
-          cfg.simulation.rays if plan.estimator == "light" else None,
+          (res.rays or cfg.simulation.rays) if plan.estimator == "light" else None,
           "noise_mean_relative": noise, "files": [folder]})
+
+
+def _batch_bars():
+    """A ``batch_progress(phase, done, planned)`` callback: one progress bar per phase of
+    light-traced batches ("images", "truth")."""
+    bars: dict = {}
+
+    def update(phase, done, planned):
+        if phase not in bars:
+            bars[phase] = progress_bar(f"light batches, {phase}", unit="batch")
+        bars[phase](done, planned)
+    return update
 
 
 # -- process / evaluate ----------------------------------------------------------------

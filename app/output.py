@@ -163,6 +163,7 @@ def progress_bar(label: str, unit: str = "pos"):
         def update(done, total):
             if "bar" not in state:
                 state["bar"] = tqdm(total=total, desc=label, unit=unit, leave=False, file=sys.stderr)
+            state["bar"].total = total            # a noise target can plan more work as it goes
             state["bar"].n = done
             state["bar"].refresh()
             if done >= total:

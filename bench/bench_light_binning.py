@@ -91,7 +91,7 @@ def measure(config: Path, rays: int, rotations: int, alone: int) -> dict:
         for lo in range(0, len(u), step):
             sl = slice(lo, lo + step)
             t0 = time.perf_counter()
-            b.add(u[sl], v[sl], s[sl], t[sl], flux[sl], rotations=rot)
+            b.add(u[sl], v[sl], s[sl], t[sl], batches * flux[sl], rotations=rot)   # each batch a whole estimate
             t_add += time.perf_counter() - t0
             b.end_batch()
         return t_add, b
@@ -114,7 +114,7 @@ def measure(config: Path, rays: int, rotations: int, alone: int) -> dict:
     step = -(-len(ua) // LIGHT_BATCHES)
     for lo in range(0, len(ua), step):
         sl = slice(lo, lo + step)
-        ba.add(ua[sl], va[sl], sa[sl], ta[sl], fa[sl])
+        ba.add(ua[sl], va[sl], sa[sl], ta[sl], LIGHT_BATCHES * fa[sl])
         ba.end_batch()
     rms_alone = math.sqrt(np.mean(np.square([ba.image(i, j, sg).relative_noise()
                                              for i, j in _images(acq) for sg in acq.signs])))

@@ -54,7 +54,7 @@ def test_one_pass_binner_sums_what_each_image_sums():
     binner = acq.position_binner()
     half = len(u) // 2
     for sl in (slice(0, half), slice(half, None)):
-        binner.add(u[sl], v[sl], s[sl], t[sl], phi.T[sl])
+        binner.add(u[sl], v[sl], s[sl], t[sl], 2.0 * phi.T[sl])     # each half a whole estimate
         binner.end_batch()
     g = acq.cfg.grid
     for i in range(g.n_u):
@@ -152,8 +152,8 @@ def test_checkpoint_resumes_with_the_same_bytes(tmp_path, monkeypatch):
     calls = {"n": 0}
     batches = Acquisition.light_batches
 
-    def stop_after_five(self, key):
-        for item in batches(self, key):
+    def stop_after_five(self, key, *span):
+        for item in batches(self, key, *span):
             if calls["n"] == 5:
                 raise KeyboardInterrupt
             calls["n"] += 1

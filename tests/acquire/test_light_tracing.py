@@ -87,12 +87,14 @@ def test_same_seed_same_rays(acquisitions):
 
 
 @pytest.mark.parametrize("sets,key", [
-    (['simulation.estimator="light"', "simulation.noise=0.01"], "simulation.noise"),
+    (['simulation.estimator="light"', "simulation.noise=0.01", "simulation.rays=1000"], "simulation.rays: must be a multiple of 16"),
+    (['simulation.estimator="light"', "simulation.noise=0.01", "simulation.max_rays=1024"], "simulation.max_rays: must be ≥"),
     (['simulation.estimator="light"', "simulation.rays=0"], "simulation.rays"),
 ])
 def test_bad_light_settings_are_one_line(sets, key):
-    with pytest.raises(ConfigError, match=key):
+    with pytest.raises(ConfigError, match=key) as e:
         load_config(CI, sets)
+    assert "\n" not in str(e.value)
 
 
 def test_light_needs_a_traced_source():
