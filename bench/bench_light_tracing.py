@@ -13,6 +13,14 @@ set of rays serves all the images. The per-pixel standard error is the rays' Poi
 one run: N·(ε/0.01)² for the probe image that needs the most. Both estimators run as
 ``simulate-acquire`` runs them (``simulation.estimator = "light"`` and the preset's own).
 
+The slide projector (``--config configs/slide_projector_A.toml``) is analytic, so its rays
+are drawn here rather than traced: a point p uniform on the aperture disk and a point q on the
+slide at the focus distance D, drawn in proportion to the slide's texel luminance and
+uniformly inside the texel, the ray from p toward q carrying L(p, ω)·D²/r⁴·πa²/pdf(q)/N
+(two parallel planes, cos θ = D/r at both ends). So every ray carries about the same flux,
+and the noise is what the geometry of the dual and the sensor leaves: it tells whether
+light tracing could beat the projector's direct estimator.
+
 Probe images: the centre position's positive part and position (1, 1)'s negative part, the
 two that the noise-target pilot of ``simulate-acquire --explain`` uses. For each it reports
 its lit pixels, the DESIGN §10 noise statistic, and the ray count for 1 %. As a check of the estimator it also reports the power each probe image receives
@@ -43,6 +51,28 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from figures import best_time, write_figures  # noqa: E402
 
 
+def projector_rays(src, n: int, seed: int):
+    """(origins, directions, RGB flux [W]) of ``n`` rays of a SlideProjector (module
+    docstring): p uniform on the aperture, q on the slide ∝ its texel luminance."""
+    rng = np.random.default_rng(seed)
+    a, D, W, H = src.aperture_radius, src.focus_distance, src.image_width, src.image_height
+    lum = src.image[::-1].astype(np.float64).mean(axis=2)      # row 0 at −y, as radiance_np
+    n_y, n_x = lum.shape
+    cdf = np.cumsum(lum.ravel())
+    r, th = a * np.sqrt(rng.random(n)), 2.0 * np.pi * rng.random(n)
+    p = np.stack([r * np.cos(th), r * np.sin(th), np.zeros(n)], axis=1)
+    k = np.minimum(np.searchsorted(cdf, rng.random(n) * cdf[-1], side="right"), lum.size - 1)
+    ty, tx = np.divmod(k, n_x)
+    q = np.stack([((tx + rng.random(n)) / n_x - 0.5) * W, ((ty + rng.random(n)) / n_y - 0.5) * H,
+                  np.full(n, D)], axis=1)
+    pdf_q = lum.ravel()[k] / cdf[-1] * (n_x * n_y) / (W * H)
+    d = q - p
+    r2 = np.einsum("ij,ij->i", d, d)
+    w = d / np.sqrt(r2)[:, None]
+    flux = src.radiance_np(p, w) * (D * D / (r2 * r2) * math.pi * a * a / pdf_q / n)[:, None]
+    return p, w, flux
+
+
 def measure(config: Path, rays: int, target: float = 0.01) -> dict:
     import dataclasses
 
@@ -50,19 +80,27 @@ def measure(config: Path, rays: int, target: float = 0.01) -> dict:
     from nearfield.acquire.config import load_config
     from nearfield.acquire.estimator import cell_irradiance
     from nearfield.acquire.planner import make_plan, predict_noise_target, probe_images
+    from nearfield.acquire.raysource import RayBundle, RayTracer
     from nearfield.acquire.simulate import Acquisition
 
     cfg = load_config(config)
-    light_cfg = dataclasses.replace(cfg, simulation=dataclasses.replace(
-        cfg.simulation, estimator="light", noise=0.0, rays=int(rays)))
-    light = Acquisition(light_cfg)
-    if light.plan.estimator != "light" or cfg.sensor is None:
-        raise SystemExit(f"{config}: this benchmark needs a traced source on a sensor (setup A)")
+    if cfg.sensor is None:
+        raise SystemExit(f"{config}: this benchmark needs a sensor (setup A)")
     direct = Acquisition(cfg)
+    if cfg.source.type_name == "slide_projector":
+        def trace():
+            o, d, f = projector_rays(cfg.source, int(rays), 1)
+            return RayTracer(RayBundle(o, d, f, len(o), float(f.sum()), len(o), 0, 0.0))
+    else:
+        light = Acquisition(dataclasses.replace(cfg, simulation=dataclasses.replace(
+            cfg.simulation, estimator="light", noise=0.0, rays=int(rays))))
+        if light.plan.estimator != "light":
+            raise SystemExit(f"{config}: this benchmark needs a traced source or the slide projector")
+        light.kernel.tracer.exit_rays(1 << 16, 0)              # compiles the kernels
+        trace = light.light_rays
     g, z_s = cfg.grid, cfg.setup.z_s
-    light.kernel.tracer.exit_rays(1 << 16, 0)                  # compiles the kernels
     t0 = time.perf_counter()
-    tracer = light.light_rays()
+    tracer = trace()
     trace_s = time.perf_counter() - t0
     probes = probe_images(cfg)
     out = {"config": os.path.relpath(Path(config).resolve(), ROOT), "cpu_count": os.cpu_count(),
@@ -70,11 +108,11 @@ def measure(config: Path, rays: int, target: float = 0.01) -> dict:
            "rays_per_second": rays / trace_s, "target_noise": target, "probes": []}
     bin_s = []
     for i, j, sign in probes:
-        t, rec = light.transmittance(i, j, sign), light.sensor_receiver(i, j)
-        light.image_irradiance(rec, t, 0)                         # sorts the crossings once
+        t, rec = direct.transmittance(i, j, sign), direct.sensor_receiver(i, j)
+        tracer.irradiance(rec, t, z_s)                            # sorts the crossings once
         # as simulate-acquire bins them: a position's two parts together, per image
-        pair = [t, light.transmittance(i, j, "negative" if sign == "positive" else "positive")]
-        dt, (a, _) = best_time(lambda: light.light_rays().irradiance_signs(rec, pair, z_s), 2)
+        pair = [t, direct.transmittance(i, j, "negative" if sign == "positive" else "positive")]
+        dt, (a, _) = best_time(lambda: tracer.irradiance_signs(rec, pair, z_s), 2)
         bin_s.append(dt / 2)
         b = cell_irradiance(direct.mi, direct.kernel, rec, t, z_s, spp=64, seed=5, sampler="multijitter",
                             window=cfg.simulation.window)
@@ -108,7 +146,7 @@ def measure(config: Path, rays: int, target: float = 0.01) -> dict:
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--config", type=Path, default=ROOT / "configs" / "flashlight_A.toml",
-                    help="a preset with a traced source in setup A")
+                    help="a preset in setup A with a traced source or the slide projector")
     ap.add_argument("--rays", type=int, default=1 << 24, help="rays emitted in the timed run")
     ap.add_argument("-o", "--output", default=str(ROOT / "bench" / "results" / "light_tracing.json"))
     args = ap.parse_args(argv)
