@@ -339,7 +339,7 @@ def _predict_rotated(cfg: AcquisitionConfig, plan: Plan, rays: int) -> dict:
     from .simulate import Acquisition          # noqa: PLC0415
     sim = cfg.simulation
     acq = Acquisition(dataclasses.replace(cfg, simulation=dataclasses.replace(sim, rays=int(rays), noise=0.0)))
-    warm = acq.position_binner()                # compiles the kernels (cached on disk after)
+    warm = acq.position_binner(shape=(1, 1))    # compiles the kernels (cached on disk after)
     warm.add(np.zeros(16), np.zeros(16), np.zeros(16), np.zeros(16), np.zeros((16, 3)), rotations=sim.rotations)
     warm.end_batch()
     t0 = time.perf_counter()

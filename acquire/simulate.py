@@ -324,9 +324,10 @@ class Acquisition:
         g = self.cfg.grid
         return [(i, j, sg) for i in range(g.n_u) for j in range(g.n_v) for sg in self.signs]
 
-    def position_binner(self):
+    def position_binner(self, shape=None):
         """An empty :class:`~.lightbin.PositionBinner` for this acquisition's grid, dual filter
-        and sensor."""
+        and sensor (or a sensor of ``shape`` pixels at its corner: the same kernels, less
+        memory)."""
         from .lightbin import PositionBinner
         g = self.cfg.grid
         rows = [self.transmittance(i, 0, "positive") for i in range(g.n_u)]
@@ -334,7 +335,7 @@ class Acquisition:
         rec = self.sensor_receiver(0, 0)
         return PositionBinner([t.table_u for t in rows], [t.table_v for t in cols],
                               [t.centre[0] for t in rows], [t.centre[1] for t in cols], (g.h_u, g.h_v),
-                              self.scales(), len(self.signs) == 2, rec.origin, rec.pitch, rec.shape)
+                              self.scales(), len(self.signs) == 2, rec.origin, rec.pitch, shape or rec.shape)
 
     def binned_images(self):
         """The :class:`~.lightbin.PositionBinner` holding every image, all its batches binned

@@ -118,3 +118,19 @@ def test_the_target_stays_out_of_configs_without_it():
     d = load_config(CI, RAYS + ["simulation.noise=0.02"]).to_dict()["simulation"]
     assert d["max_rays"] == 1 << 30 and d["noise"] == 0.02
     assert "max_rays" not in load_config(CI, ["simulation.noise=0.02"]).to_dict()["simulation"]
+
+
+def test_explain_predicts_the_first_goal(fixed):
+    """The pilot with the run's own ray count bins the run's first 16 batches, so it
+    predicts the noisiest image's error, and the rays of the first goal, exactly."""
+    from nearfield.acquire.planner import _predict_rotated, make_plan
+    _, _, eps16 = fixed
+    target = 0.75 * eps16
+    cfg = load_config(CI, RAYS + [f"simulation.noise={target!r}"])
+    pred = _predict_rotated(cfg, make_plan(cfg), 32768)
+    assert pred["max_noise"] == pytest.approx(eps16, rel=1e-12)
+    assert pred["rays_for_target"] == 2048 * math.ceil(16 * (eps16 / target) ** 2)
+    assert not pred["capped"]
+    capped = load_config(CI, RAYS + [f"simulation.noise={target!r}", "simulation.max_rays=40960"])
+    pred = _predict_rotated(capped, make_plan(capped), 32768)
+    assert pred["rays_for_target"] == 40960 and pred["capped"]
