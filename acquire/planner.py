@@ -395,7 +395,15 @@ def explain(cfg: AcquisitionConfig, plan: Plan) -> str:
                  f"{cfg.evaluation.cells}² {'cells' if sim.truth_estimator == 'light' else 'points'}, {noise}"
                  + ("; closed form or cubature (error from two orders), Monte Carlo where none reaches it"
                     if cfg.source.analytic and not cfg.source.delta and not cfg.source.rays_given else ""))
-    sim = cfg.simulation
+    src = cfg.source
+    if plan.estimator == "direct" and not (src.analytic or src.delta or src.rays_given):
+        order = src.rotation_order()
+        lines.append("  light tracing: this traced source can be light-traced instead (rays from its emitter "
+                     "serve every image at once; far less time where most backward paths miss the emitter): "
+                     "--set simulation.estimator=\"light\""
+                     + (f" --set simulation.rotations={order} (it is invariant under rotations by 360°/{order})"
+                        if order > 1 else "")
+                     + " --explain predicts its noise and time")
     pred = predict_noise_target(cfg, plan)
     if pred is not None:
         probes = ", ".join(f"{p['noise_two_rounds']:.2%} → {p['rounds']} rounds" for p in pred["probes"])

@@ -150,3 +150,13 @@ def test_light_pilot_predicts_the_images_noise(acquisitions):
         assert p["noise"] == pytest.approx(est.relative_noise(), rel=1e-12)
         assert p["rays_for_1pct"] == pytest.approx(PILOT_RAYS * (p["noise"] / 0.01) ** 2, rel=1e-12)
     assert predict_light(load_config(CI), make_plan(load_config(CI))) is None
+
+
+def test_explain_points_a_traced_source_to_light_tracing():
+    from nearfield.acquire.planner import explain, make_plan
+    cfg = load_config(CI)
+    text = explain(cfg, make_plan(cfg))
+    assert 'light tracing: this traced source can be light-traced' in text
+    assert "simulation.rotations=128" in text
+    disk = load_config(CONFIGS / "lambertian_disk_A.ci.toml")
+    assert "light tracing:" not in explain(disk, make_plan(disk))
