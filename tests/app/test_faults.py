@@ -166,6 +166,36 @@ def test_simulate_acquire_on_a_full_disk_resumes_once_there_is_room():
         assert (out / "dataset.json").exists() and not temporaries(disk)
 
 
+LIGHT_SETS = ["--set", 'simulation.estimator="light"', "--set", "simulation.rays=32768",
+              "--set", "simulation.rotations=32", "--set", "evaluation.planes=[0.5]", "-q"]
+
+
+def test_light_batches_on_a_full_disk_resume_to_the_same_bytes(tmp_path):
+    """Light tracing in batches keeps its sums in light_batches.npz (3 MB here): a disk
+    with room for one copy but not for its next atomic rewrite fails in one line naming
+    it, keeps the last batch's sums, and --resume there (once there is room) writes the
+    files of a run that never stopped."""
+    flash = ROOT / "configs" / "flashlight_A.ci.toml"
+    ref = tmp_path / "ref"
+    r = CliRunner().invoke(main, ["simulate-acquire", str(flash), "-o", str(ref), *LIGHT_SETS])
+    assert r.exit_code == 0, r.output
+    with small_disk("5m") as disk:
+        out = disk / "ds"
+        args = ["simulate-acquire", flash, "-o", out, *LIGHT_SETS]
+        line = fails_with_full_disk(args, disk)
+        assert "light_batches.npz" in line
+        with np.load(out / "light_batches.npz") as z:
+            assert 1 <= int(z["batches"]) < 16
+        subprocess.run(["mount", "-o", "remount,size=64m", str(disk)], check=True)
+        r = CliRunner().invoke(main, [str(a) for a in args] + ["--resume"])
+        assert r.exit_code == 0, r.output
+        assert not (out / "light_batches.npz").exists() and not temporaries(disk)
+        names = sorted(p.relative_to(ref) for p in ref.rglob("*") if p.is_file())
+        assert names == sorted(p.relative_to(out) for p in out.rglob("*") if p.is_file())
+        for name in names:
+            assert (ref / name).read_bytes() == (out / name).read_bytes(), name
+
+
 def test_study_on_a_full_disk(tmp_path):
     from test_study import TINY
     cfg = tmp_path / "tiny.toml"
