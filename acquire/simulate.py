@@ -267,7 +267,7 @@ class Acquisition:
             return self.irradiance(receiver, transmittance, seed)
         if self.bins_all_images:
             if image is None:
-                raise ValueError("simulation.rotations > 1 bins whole images: name the image (i, j, sign)")
+                raise ValueError("light tracing in batches bins whole images: name the image (i, j, sign)")
             binner = self.binned_images()
             return binner.image(*image, samples=self._light_copies(binner.batches))
         tracer = self.light_rays() if self.plan.estimator == "light" else self.kernel

@@ -177,9 +177,11 @@ def progress_bar(label: str, unit: str = "pos"):
             return
         share = done / total
         elapsed = time.perf_counter() - state["t0"]
+        grew = state.setdefault("total", total) != total      # more work planned: a line now
+        state["total"] = total
         if elapsed < PROGRESS_DELAY and not s.verbose:
             return
-        if not (s.verbose or share >= state["next"] or done >= total) or state.get("finished"):
+        if not (s.verbose or grew or share >= state["next"] or done >= total) or state.get("finished"):
             return
         state["next"] = (math.floor(share / PROGRESS_STEP + 1e-9) + 1) * PROGRESS_STEP
         state["finished"] = done >= total
