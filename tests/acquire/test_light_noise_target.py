@@ -68,28 +68,13 @@ def test_max_rays_caps_the_batches(fixed):
 
 
 def test_a_run_stopped_between_goals_resumes_to_the_same_bytes(fixed, tmp_path, monkeypatch):
-    from nearfield.acquire.simulate import Acquisition
+    from test_light_rotations import resumed_after_stop
     _, _, eps16 = fixed
     sets = [f"simulation.noise={0.75 * eps16!r}"]
     whole = _acq(*sets).binned_images()
     assert whole.batches > 20
 
-    stopped = _acq(*sets)
-    stopped.checkpoint = tmp_path / "batches.npz"
-    batches = Acquisition.light_batches
-
-    def stop_at_twenty(self, key, first=0, stop=None):
-        for b, rays in batches(self, key, first, stop):
-            if b == 20:
-                raise KeyboardInterrupt
-            yield b, rays
-    monkeypatch.setattr(Acquisition, "light_batches", stop_at_twenty)
-    with pytest.raises(KeyboardInterrupt):
-        stopped.binned_images()
-    monkeypatch.setattr(Acquisition, "light_batches", batches)
-    resumed = _acq(*sets)
-    resumed.checkpoint = tmp_path / "batches.npz"
-    got = resumed.binned_images()
+    got = resumed_after_stop(lambda: _acq(*sets), 20, tmp_path, monkeypatch)
     assert (got.batches, got.goal) == (whole.batches, whole.goal)
     assert np.array_equal(got.s1, whole.s1) and np.array_equal(got.s2, whole.s2)
 

@@ -138,33 +138,36 @@ def test_flashlight_mesh_is_invariant_under_its_rotations():
     assert src.rotation_order() == src.params.mesh_segments
 
 
+def resumed_after_stop(make, stop_at: int, tmp_path, monkeypatch):
+    """The binner of a run (``make()``: an Acquisition) interrupted when batch ``stop_at``
+    was due, then resumed from its checkpoint by a fresh Acquisition."""
+    from nearfield.acquire.simulate import Acquisition
+    stopped = make()
+    stopped.checkpoint = tmp_path / "batches.npz"
+    batches = Acquisition.light_batches
+
+    def interrupted(self, key, first=0, stop=None):
+        for b, rays in batches(self, key, first, stop):
+            if b == stop_at:
+                raise KeyboardInterrupt
+            yield b, rays
+    monkeypatch.setattr(Acquisition, "light_batches", interrupted)
+    with pytest.raises(KeyboardInterrupt):
+        stopped.binned_images()
+    monkeypatch.setattr(Acquisition, "light_batches", batches)
+    resumed = make()
+    resumed.checkpoint = tmp_path / "batches.npz"
+    return resumed.binned_images()
+
+
 def test_checkpoint_resumes_with_the_same_bytes(tmp_path, monkeypatch):
     """A run stopped after 5 of the 16 batches and resumed from its checkpoint gives the sums
     of a run that never stopped, bit for bit; so does one on a single thread."""
     import numba
 
-    from nearfield.acquire.simulate import Acquisition
     sets = ["simulation.rays=32768", "simulation.rotations=32"]
     whole = _acq(*sets).binned_images()
-
-    stopped = _acq(*sets)
-    stopped.checkpoint = tmp_path / "batches.npz"
-    calls = {"n": 0}
-    batches = Acquisition.light_batches
-
-    def stop_after_five(self, key, *span):
-        for item in batches(self, key, *span):
-            if calls["n"] == 5:
-                raise KeyboardInterrupt
-            calls["n"] += 1
-            yield item
-    monkeypatch.setattr(Acquisition, "light_batches", stop_after_five)
-    with pytest.raises(KeyboardInterrupt):
-        stopped.binned_images()
-    monkeypatch.setattr(Acquisition, "light_batches", batches)
-    resumed = _acq(*sets)
-    resumed.checkpoint = tmp_path / "batches.npz"
-    got = resumed.binned_images()
+    got = resumed_after_stop(lambda: _acq(*sets), 5, tmp_path, monkeypatch)
     assert got.batches == 16
     assert np.array_equal(got.s1, whole.s1) and np.array_equal(got.s2, whole.s2)
 

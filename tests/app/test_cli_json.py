@@ -185,60 +185,54 @@ def test_progress_off_a_terminal_is_one_line_per_tenth(tmp_path, monkeypatch):
     assert all(re.search(r"\[\d\d:\d\d<\d\d:\d\d, .*image", ln) for ln in lines), lines   # elapsed<ETA, rate
 
 
-def test_progress_lines_follow_a_growing_total(monkeypatch):
-    """A noise target can plan more batches as it goes: off a terminal the line that
-    reports the new total comes at once, then one per tenth of the new total."""
-    clock = [10.0]
-    monkeypatch.setattr(output.time, "perf_counter", lambda: clock[0])
-    captured = []
-    with click.Context(main) as ctx:
-        ctx.meta.clear()
-        echo = click.echo
-        click.echo = lambda msg=None, err=False, **k: captured.append(msg)   # noqa: E731
-        try:
-            bar = output.progress_bar("batches", unit="batch")
-            clock[0] = 20.0                        # past PROGRESS_DELAY
-            for k in range(1, 16):
-                bar(k, 16)
-            captured.clear()
-            bar(16, 35)                            # the goal grew from 16 to 35 batches
-            assert len(captured) == 1 and captured[0].startswith("batches:  46% 16/35 batch"), captured
-            for k in range(17, 36):
-                bar(k, 35)
-            # 50 %, 60 %, …, 100 % of 35
-            assert len(captured) == 7 and "100% 35/35" in captured[-1], captured
-        finally:
-            click.echo = echo
-
-
-def test_progress_bar_lines_and_verbose(monkeypatch):
+@pytest.fixture
+def echoed(monkeypatch):
+    """(a fake clock [s], the lines progress bars echo, the CLI context) off a terminal."""
     clock = [0.0]
     monkeypatch.setattr(output.time, "perf_counter", lambda: clock[0])
     captured = []
+    monkeypatch.setattr(click, "echo", lambda msg=None, err=False, **k: captured.append(msg))
     with click.Context(main) as ctx:
         ctx.meta.clear()
-        echo = click.echo
-        click.echo = lambda msg=None, err=False, **k: captured.append(msg)   # noqa: E731
-        try:
-            bar = output.progress_bar("work", unit="step")
-            for k in range(1, 1001):        # 0.01 s per step: silent for the first PROGRESS_DELAY = 5 s
-                clock[0] = 0.01 * k
-                bar(k, 1000)
-            # from 5 s on (step 500, 50 %) one line per tenth: 50 %, 60 %, …, 100 %
-            assert len(captured) == 6 and captured[0].startswith("work:  50% 500/1000 step [00:05<00:05"), captured
-            captured.clear()
-            output.settings(ctx).verbose = True
-            bar = output.progress_bar("work", unit="step")
-            for k in range(1, 21):
-                bar(k, 20)
-            assert len(captured) == 20
-            captured.clear()
-            output.settings(ctx).quiet = True
-            bar = output.progress_bar("work")
-            bar(1, 1)
-            assert captured == []
-        finally:
-            click.echo = echo
+        yield clock, captured, ctx
+
+
+def test_progress_lines_follow_a_growing_total(echoed):
+    """A noise target can plan more batches as it goes: off a terminal the line that
+    reports the new total comes at once, then one per tenth of the new total."""
+    clock, captured, _ = echoed
+    bar = output.progress_bar("batches", unit="batch")
+    clock[0] = 20.0                                # past PROGRESS_DELAY
+    for k in range(1, 16):
+        bar(k, 16)
+    captured.clear()
+    bar(16, 35)                                    # the goal grew from 16 to 35 batches
+    assert len(captured) == 1 and captured[0].startswith("batches:  46% 16/35 batch"), captured
+    for k in range(17, 36):
+        bar(k, 35)
+    # 50 %, 60 %, …, 100 % of 35
+    assert len(captured) == 7 and "100% 35/35" in captured[-1], captured
+
+
+def test_progress_bar_lines_and_verbose(echoed):
+    clock, captured, ctx = echoed
+    bar = output.progress_bar("work", unit="step")
+    for k in range(1, 1001):        # 0.01 s per step: silent for the first PROGRESS_DELAY = 5 s
+        clock[0] = 0.01 * k
+        bar(k, 1000)
+    # from 5 s on (step 500, 50 %) one line per tenth: 50 %, 60 %, …, 100 %
+    assert len(captured) == 6 and captured[0].startswith("work:  50% 500/1000 step [00:05<00:05"), captured
+    captured.clear()
+    output.settings(ctx).verbose = True
+    bar = output.progress_bar("work", unit="step")
+    for k in range(1, 21):
+        bar(k, 20)
+    assert len(captured) == 20
+    captured.clear()
+    output.settings(ctx).quiet = True
+    bar = output.progress_bar("work")
+    bar(1, 1)
+    assert captured == []
 
 
 def _commands(group: click.Group, prefix=()):
