@@ -28,7 +28,7 @@ import numpy as np
 from nearfield.errors import ConfigError
 
 from .config import EFFECTS, AcquisitionConfig
-from .lightbin import LIGHT_BATCHES
+from .lightbin import LIGHT_BATCHES, whole_pixel_step
 
 __all__ = ["Plan", "make_plan", "explain", "predict_noise_target", "predict_light", "probe_images"]
 
@@ -70,7 +70,6 @@ def _check_light_options(cfg: AcquisitionConfig) -> None:
     if cfg.filter.kind != "dual" or fx.print_model:
         raise ConfigError(f"{cfg.path}: {why} needs the separable dual filter "
                           f"({'effects.print_model rasterises it' if fx.print_model else 'filter.kind = pinhole'})")
-    from .lightbin import whole_pixel_step
     for axis, h, pitch in (("u", cfg.grid.h_u, cfg.sensor.pitch), ("v", cfg.grid.h_v, cfg.sensor.pitch_t)):
         try:
             whole_pixel_step(h, pitch, axis, why)
