@@ -174,17 +174,21 @@ def _support_box(t: FilterTransmittance):
     return tuple(out)
 
 
+def plane_crossing(origin: np.ndarray, direction: np.ndarray, z: float):
+    """(counts, s, t): where rays (N, 3) [m] cross the plane z = ``z`` [m]; a ray counts
+    where it reaches it going forward (it starts before the plane)."""
+    o, w = origin, direction
+    a = (z - o[:, 2]) / w[:, 2]
+    return a >= 0, o[:, 0] + a * w[:, 0], o[:, 1] + a * w[:, 1]
+
+
 def plane_crossings(origin: np.ndarray, direction: np.ndarray, z_s: float, z_r: float):
     """(counts, u, v, s, t): where rays (N, 3) [m] cross S (z = ``z_s``) at (u, v) and the
     receiver plane (z = ``z_r``) at (s, t) [m]; a ray counts where it reaches both going
     forward (it starts before each plane)."""
-    o, w = origin, direction
-    a_s = (z_s - o[:, 2]) / w[:, 2]
-    a_r = (z_r - o[:, 2]) / w[:, 2]
-    ok = (a_r >= 0) & (a_s >= 0)
-    u, v = o[:, 0] + a_s * w[:, 0], o[:, 1] + a_s * w[:, 1]
-    s, t = o[:, 0] + a_r * w[:, 0], o[:, 1] + a_r * w[:, 1]
-    return ok, u, v, s, t
+    ok_s, u, v = plane_crossing(origin, direction, z_s)
+    ok_r, s, t = plane_crossing(origin, direction, z_r)
+    return ok_r & ok_s, u, v, s, t
 
 
 def quad_areas(corners: np.ndarray) -> np.ndarray:

@@ -48,6 +48,7 @@ from .estimator import (CellGrid, CellQuads, IrradianceEstimate, cell_irradiance
                         valid_sample_count)
 from .lightbin import LIGHT_BATCHES
 from .planner import Plan, make_plan
+from .raysource import plane_crossing
 from .raysource import plane_crossings as _ray_crossings
 from .transmittance import FilterTransmittance
 from .volpath import render_setup_b, setup_b_scene
@@ -403,7 +404,7 @@ class Acquisition:
         sums = [[] for _ in grids]
         for b, (o, d, flux) in self.light_batches("truth light"):
             for n, g in enumerate(grids):
-                ok, _, _, s, t = _ray_crossings(o, d, g.z, g.z)
+                ok, s, t = plane_crossing(o, d, g.z)
                 sums[n].append(plane_sums(s[ok], t[ok], flux[ok], g.origin, g.pitch, g.shape, rot))
             if self.on_batch is not None:
                 self.on_batch("truth", b + 1, LIGHT_BATCHES)
