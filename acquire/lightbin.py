@@ -37,7 +37,7 @@ from nearfield.errors import ConfigError
 
 from .estimator import IrradianceEstimate
 
-__all__ = ["LIGHT_BATCHES", "AxisTables", "PositionBinner", "rotation_angles", "whole_pixel_step"]
+__all__ = ["LIGHT_BATCHES", "AxisTables", "PositionBinner", "light_goal", "most_batches", "rotation_angles", "whole_pixel_step"]
 
 #: independent batches of rays whose spread gives each pixel's standard error
 LIGHT_BATCHES = 16
@@ -410,6 +410,22 @@ class PositionBinner:
     def images(self, positions, samples: int = 0) -> list:
         """:meth:`image` of each (i, j, sign) in ``positions``."""
         return [self.image(i, j, sign, samples) for i, j, sign in positions]
+
+
+def most_batches(rays: int, max_rays: int) -> int:
+    """The batches of ``rays``/:data:`LIGHT_BATCHES` rays that ``max_rays`` traced rays
+    allow (the first :data:`LIGHT_BATCHES` always)."""
+    return max(LIGHT_BATCHES, int(max_rays) // (int(rays) // LIGHT_BATCHES))
+
+
+def light_goal(batches: int, worst: float, target: float, most: int) -> int:
+    """The batch count a noise target asks for after ``batches`` batches whose noisiest
+    image is at relative noise ``worst``: the same where it meets ``target`` (or ``most``
+    is reached), else B·(worst/target)² (an image's error falls as 1/√B), at least one
+    more, at most ``most``."""
+    if not worst > target or batches >= most:
+        return batches
+    return int(min(most, max(batches + 1, math.ceil(batches * (worst / target) ** 2))))
 
 
 def whole_pixel_step(h: float, pitch: float, axis: str, why: str = "light tracing in batches") -> int:

@@ -28,7 +28,7 @@ import numpy as np
 from nearfield.errors import ConfigError
 
 from .config import EFFECTS, AcquisitionConfig
-from .lightbin import LIGHT_BATCHES, whole_pixel_step
+from .lightbin import LIGHT_BATCHES, light_goal, most_batches, whole_pixel_step
 
 __all__ = ["Plan", "make_plan", "explain", "predict_noise_target", "predict_light", "probe_images"]
 
@@ -357,10 +357,12 @@ def _predict_rotated(cfg: AcquisitionConfig, plan: Plan, rays: int) -> dict:
            "rays_for_1pct_rms": rays * (rms / 0.01) ** 2, "seconds_per_ray": seconds / rays,
            "seconds": sim.rays * seconds / rays, "seconds_1pct": rays * (rms / 0.01) ** 2 * seconds / rays}
     if sim.noise > 0:
-        batch = sim.rays // LIGHT_BATCHES
-        need = rays * (float(noise.max()) / sim.noise) ** 2
-        traced = min(max(sim.rays, batch * math.ceil(need / batch)), max(sim.rays, sim.max_rays // batch * batch))
-        out.update(rays_for_target=traced, capped=need > traced, seconds_target=traced * seconds / rays)
+        # the run's first goal, from its first 16 batches' noise as the pilot scales it
+        worst = float(noise.max()) * scale
+        goal = light_goal(LIGHT_BATCHES, worst, sim.noise, most_batches(sim.rays, sim.max_rays))
+        traced = goal * (sim.rays // LIGHT_BATCHES)
+        out.update(rays_for_target=traced, capped=worst * math.sqrt(LIGHT_BATCHES / goal) > sim.noise,
+                   seconds_target=traced * seconds / rays)
     return out
 
 

@@ -46,7 +46,7 @@ from .config import AcquisitionConfig, covered_box, receiver_box
 from .cubature import cubature_truth
 from .estimator import (CellGrid, CellQuads, IrradianceEstimate, cell_irradiance, estimate_to_noise,
                         valid_sample_count)
-from .lightbin import LIGHT_BATCHES
+from .lightbin import LIGHT_BATCHES, light_goal, most_batches
 from .planner import Plan, make_plan
 from .raysource import plane_crossing
 from .raysource import plane_crossings as _ray_crossings
@@ -373,19 +373,14 @@ class Acquisition:
         return self.binned_images().batches * (self.cfg.simulation.rays // LIGHT_BATCHES)
 
     def next_light_goal(self, binner) -> int:
-        """The batch count to go on to once ``binner`` has reached its goal: the same where
-        there is no noise target or every image meets it; else B·(ε_max/noise)² batches
-        (the error falls as 1/√B), at least one more, at most what simulation.max_rays
-        allows."""
+        """The batch count to go on to once ``binner`` has reached its goal: the same
+        without a noise target, else :func:`~.lightbin.light_goal` of its noisiest image,
+        at most what simulation.max_rays allows."""
         sim = self.cfg.simulation
-        b = binner.batches
         if sim.noise <= 0:
-            return b
+            return binner.batches
         worst = max(est.relative_noise() for est in binner.images(self.positions()))
-        most = max(b, sim.max_rays // (sim.rays // LIGHT_BATCHES))
-        if not worst > sim.noise or b >= most:
-            return b
-        return int(min(most, max(b + 1, math.ceil(b * (worst / sim.noise) ** 2))))
+        return light_goal(binner.batches, worst, sim.noise, most_batches(sim.rays, sim.max_rays))
 
     def _checkpoint_key(self) -> str:
         import json
