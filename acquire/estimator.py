@@ -33,7 +33,7 @@ import numpy as np
 from nearfield.errors import ConfigError
 from nearfield.seeds import chunk_seed, pass_seed
 
-from .transmittance import FilterTransmittance, ProductWindow, WindowDensity, shadow_mask
+from .transmittance import BOX_TABLE_LANES, FilterTransmittance, ProductWindow, WindowDensity, shadow_mask
 
 __all__ = ["CellGrid", "CellQuads", "IrradianceEstimate", "cell_irradiance", "SAMPLERS",
            "WINDOW_SAMPLING", "window_box", "DEFAULT_CHUNK_LANES", "estimate_to_noise", "round_seed"]
@@ -609,8 +609,10 @@ class _CellLoop:
             dr.eval(rect, box, cut)
             groups = _footprint_groups((box, cut), m, self.cut_mode, shared=self.strategies.product is not None)
         block = np.zeros((m, 6))
-        for local, mode in groups:
-            if len(local):
+        for cells, mode in groups:
+            # pieces bound the memory of the per-cell box tables; each cell keeps its own
+            # scrambles, so the pieces draw the points the whole group would
+            for local in np.array_split(cells, -(-len(cells) // BOX_TABLE_LANES)) if len(cells) else ():
                 idx = mi.UInt32(local)
                 self.smp.seed_cells(chunk_seed(self.seed, c), idx)
                 block[local] = _cell_loop(mi, dr, self.smp, self.spp, len(local),

@@ -24,6 +24,9 @@ compile once per filter shape (DESIGN §11).
 """
 from __future__ import annotations
 
+import hashlib
+import threading
+from collections import OrderedDict
 from dataclasses import dataclass
 from fractions import Fraction
 
@@ -366,6 +369,21 @@ def _part_integrals(coeffs: np.ndarray, sub: int) -> tuple[np.ndarray, np.ndarra
 
 #: Sign patterns (u factor, v factor) whose product makes each split part of D = φ̃_i(u)·φ̃_j(v):
 #: t⁺ lives where the factors agree in sign, t⁻ where they differ, |D| everywhere.
+#: u-slices of a box that serves every sample of a lane (:meth:`ProductWindow.kernel_for_box`,
+#: the cell loop): its tables are built once per lane and searched 4-ary, so many thin slices
+#: cost a sample about 1.1× what the 8 of a per-point box cost, and follow the chord's v mass
+#: closely (1.66× less variance at 64 spp on the projector's probe images than 8 slices). A
+#: power of 2, so the knots are exact in float32; 0 gives such boxes the per-point density
+#: (8 slices, the baseline of bench/bench_estimator.py).
+BOX_SLICES = 64
+#: most lanes whose box tables (≈ 3 kB each at 64 slices) one call builds
+BOX_TABLE_LANES = 1 << 15
+#: most lanes whose box tables are kept for the next round of the same image (its boxes are
+#: the same every round, and building the tables costs about a third of a 64-spp round)
+BOX_TABLES_KEPT = 1 << 16
+_box_tables: "OrderedDict[tuple, tuple]" = OrderedDict()
+_box_tables_lock = threading.Lock()
+
 _SIGN_PARTS = {"positive": ((0, 0), (1, 1)), "negative": ((0, 1), (1, 0)),
                "signed": ((0, 0), (1, 1), (0, 1), (1, 0))}
 
@@ -472,19 +490,45 @@ class ProductWindow:
         """The same pair for one box per lane, fixed for every sample of the lane: ``box`` =
         (u_lo, u_hi, v_lo, v_hi, disk) must contain the footprint of every receiver point
         the lane draws (a receiver cell's, :func:`~.estimator.window_box` over a region).
-        The state (the box's CDF values, the slices' weights) is computed once here; a
-        density over a superset of the support stays an unbiased strategy. ``disk_of(x)``
+        The state is computed once here, in memory: :data:`BOX_SLICES` u-slices instead of
+        the 8 a per-point box gets (the lane's (term, slice) pair is found by a 4-ary search
+        of its cumulative masses, so its cost grows with log₄ of the slices); at most
+        :data:`BOX_TABLE_LANES` lanes per call. A density over a superset of the support
+        stays an unbiased strategy. ``disk_of(x)``
         → the point's own disk (c_u, c_v, R), inside the box's: v is then drawn on that
         disk's chord, as for a point, and only the slices' weights are the cell's. Without
         it the cell's disk serves every point, and where the light crosses S in a thin
         crescent at the disk's edge (a filter beside the footprint) its rim of s·pitch
         wasted samples: 1.3× the variance on the projector's corner images."""
-        prepare, sample_in, density_in = self._kernel_parts(mi)
-        state = prepare(box)
+        prepare, sample_in, density_in = self._kernel_parts(mi, table=BOX_SLICES)
+        state = self._box_tables(prepare, box) if BOX_SLICES else prepare(box)
         if disk_of is None:
             return (lambda x, xi: sample_in(state, xi)), (lambda x, u, v: density_in(state, u, v))
         return ((lambda x, xi: sample_in(state, xi, disk_of(x))),
                 (lambda x, u, v: density_in(state, u, v, disk_of(x))))
+
+    def _box_tables(self, prepare, box):
+        """prepare(box), or the tables built for the very same boxes of this window before
+        (the previous rounds of an image), least recently used dropped beyond
+        :data:`BOX_TABLES_KEPT` lanes. The key is the boxes' bytes, so any other boxes
+        (another receiver, source or plane) build their own."""
+        leaves = [np.ascontiguousarray(np.asarray(x, np.float32)) for x in (*box[:4], *(box[4] or ()))]
+        digest = hashlib.blake2b(digest_size=16)
+        for leaf in leaves:
+            digest.update(str(leaf.shape).encode())
+            digest.update(leaf.tobytes())
+        key = (id(self), BOX_SLICES, digest.digest())
+        with _box_tables_lock:
+            if key in _box_tables:
+                _box_tables.move_to_end(key)
+                return _box_tables[key][1]
+        state = prepare(box)
+        lanes = max(leaf.size for leaf in leaves)
+        with _box_tables_lock:
+            _box_tables[key] = (lanes, state, self)   # self: its id stays this window's
+            while sum(v[0] for v in _box_tables.values()) > BOX_TABLES_KEPT and len(_box_tables) > 1:
+                _box_tables.popitem(last=False)
+        return state
 
     def kernel_mixture(self, mi, boxes_of):
         """(sample(x, ξ), pdf(x, u, v)) of the mixture over several boxes per receiver point,
@@ -554,7 +598,7 @@ class ProductWindow:
             return u, v, pdf(x, u, v)
         return sample, pdf
 
-    def _kernel_parts(self, mi):
+    def _kernel_parts(self, mi, table: int = 0):
         """(prepare(box) → state, sample(state, ξ) → (u, v, pdf), density(state, u, v)):
         the sampler for a box (u_lo, u_hi, v_lo, v_hi, disk) [m], disk = (c_u, c_v, R) or None.
 
@@ -568,6 +612,13 @@ class ProductWindow:
         pdf = Σ_c f_u,c(u)·ĝ_c,k(u)·f_v,c(v) / (Σ M·g_c(u)), terms with an empty chord 0
         (a sub-density, which the balance heuristic accepts). Without the slices the corner
         images (filter centre near the footprint's edge) were 3× noisier.
+
+        ``table`` > 0 (a power of 2): the same density with ``table`` slices, for boxes fixed
+        per lane; prepare(box) evaluates the lane's tables into memory (the J = terms ×
+        slices cumulative masses, ĝ, the u CDFs at the knots) and a sample finds its pair
+        by a 4-ary search (log₄J levels of three independent gathers) instead of a select
+        chain over the slices; the u and v bisections take only the steps the widest slice
+        and chord need.
         """
         import drjit as dr
         F64 = mi.Float64
@@ -634,10 +685,13 @@ class ProductWindow:
             total = sum(ms[1:], ms[0])
             return (f, disk, knots, fu, gh, slices, ms, total)
 
-        def invert(k, lo, hi, flo, fhi, xi, axis):
+        def invert(k, lo, hi, flo, fhi, xi, axis, n_steps=None):
+            """f in [flo, fhi] where CDF k reaches lo + ξ·(hi − lo); ``n_steps`` bisection
+            steps (enough when 2^n_steps ≥ the cells from ⌊flo⌋ to ⌈fhi⌉; default: the
+            whole lattice)."""
             target = lo + F64(xi) * (hi - lo)
             a, b = mi.UInt32(dr.floor(flo)), mi.UInt32(dr.minimum(dr.ceil(fhi), self.n[axis]))
-            for _ in range(steps[axis]):           # largest i in [a, b) with F[i] ≤ target
+            for _ in range(steps[axis] if n_steps is None else n_steps):   # largest i in [a, b) with F[i] ≤ target
                 mid = (a + b) >> 1
                 go = dr.gather(F64, flat, k * m + mid) <= target
                 a, b = dr.select(go, mid, a), dr.select(go, b, mid)
@@ -710,7 +764,127 @@ class ProductWindow:
         def pdf(state, u, v, own=None):
             return density(u, (u - org[0]) * icel[0], (v - org[1]) * icel[1], state, own)
 
-        return prepare, sample, pdf
+        if not table:
+            return prepare, sample, pdf
+        T = int(table)
+        n_terms = len(parts)
+        J = n_terms * T
+        step_t = 1.0 / T                              # a power of 2: knots exact in float32
+        levels = int(np.ceil(np.log(J) / np.log(4)))  # 4-ary search: 4^levels ≥ J
+
+        def knot(f, k):
+            return f[0] + (f[1] - f[0]) * (mi.Float(k) * step_t)
+
+        def lanes_of(per_lane, lanes, f, disk):
+            """One thread per (lane, entry): its lane, entry, and the lane's f and disk."""
+            i = dr.arange(mi.UInt32, lanes * per_lane)
+            ln = i // per_lane
+            fl = tuple(dr.gather(mi.Float, x, ln) for x in f)
+            dl = None if disk is None else tuple(dr.gather(mi.Float, x, ln) for x in disk)
+            return ln, i - ln * per_lane, fl, dl
+
+        def prepare_table(box):
+            """Per lane (one fixed box each), in memory: the cumulative masses of the J = terms ×
+            T (term, slice) pairs, ĝ of each v table and slice, and each u table's CDF at the
+            T + 1 knots; evaluated here, once (one thread per entry), so a sample reads them
+            with a few gathers."""
+            u0, u1, v0, v1, disk = box
+            lanes = max(dr.width(x) for x in (u0, u1, v0, v1))
+            widen = lambda x: mi.Float(x) + dr.zeros(mi.Float, lanes)  # noqa: E731
+            f = tuple(widen(frac(x, ax)) for x, ax in ((u0, 0), (u1, 0), (v0, 1), (v1, 1)))
+            disk = None if disk is None else tuple(widen(x) for x in disk)
+            dr.eval(f, disk)
+            lane = dr.arange(mi.UInt32, lanes)
+            ln, r, fl, _ = lanes_of(2 * (T + 1), lanes, f, disk)
+            k = r // (T + 1)
+            fu_tab = F(k, knot(fl, r - k * (T + 1)), 0)
+            ln, r, fl, dl = lanes_of(2 * T, lanes, f, disk)
+            k = r // T
+            kk = r - k * T
+            box_mass = F(2 + k, fl[3], 1) - F(2 + k, fl[2], 1)
+            if dl is None:
+                g_tab = box_mass
+            else:
+                c0, c1 = chord(org[0] + 0.5 * (knot(fl, kk) + knot(fl, kk + 1)) * cel[0], fl, dl)
+                g_tab = dr.select(c1 > c0, F(2 + k, dr.maximum(c1, c0), 1) - F(2 + k, c0, 1), 0.0) + DELTA * box_mass
+            dr.eval(fu_tab, g_tab)
+            ln, r, _, _ = lanes_of(J, lanes, f, disk)
+            c = r // T
+            kk = r - c * T
+            pu = pick([mi.UInt32(p_u) for p_u, _ in parts], c)
+            pv = pick([mi.UInt32(p_v) for _, p_v in parts], c)
+            row = ln * (2 * (T + 1)) + pu * (T + 1) + kk
+            w = ((dr.gather(F64, fu_tab, row + 1) - dr.gather(F64, fu_tab, row))
+                 * dr.gather(F64, g_tab, ln * (2 * T) + pv * T + kk))
+            cum = dr.block_prefix_sum(w, J, exclusive=False)
+            dr.eval(cum)
+            total = dr.gather(F64, cum, lane * J + (J - 1))
+            dr.eval(total)
+            # a slice (a chord) spans at most this many lattice cells: the u (v) bisection
+            # needs no more steps than that
+            wide_u = float(dr.max(f[1] - f[0])[0]) / T + 2.0 if lanes else 2.0
+            wide_v = float(dr.max(f[3] - f[2])[0]) + 2.0 if lanes else 2.0
+            n_steps = tuple(int(np.ceil(np.log2(w))) + 1 for w in (wide_u, wide_v))
+            return (f, disk, lane, fu_tab, g_tab, cum, total, n_steps)
+
+        def density_table(u, fu, fv, state, own=None):
+            f, disk, lane, fu_tab, g_tab, cum, total, _ = state
+            c0, c1 = chord(u, f, disk if own is None else own)
+            iu = mi.UInt32(dr.clip(dr.floor(fu), 0, n_u - 1))
+            iv = mi.UInt32(dr.clip(dr.floor(fv), 0, n_v - 1))
+            w = dr.maximum(f[1] - f[0], 1e-30)
+            ks = mi.UInt32(dr.clip(dr.floor((fu - f[0]) / w * T), 0, T - 1))
+            num = F64(0.0)
+            for pu, pv in parts:
+                dc = F(2 + pv, c1, 1) - F(2 + pv, dr.minimum(c0, c1), 1)
+                g = dr.gather(F64, g_tab, lane * (2 * T) + pv * T + ks)
+                term = cell_mass(pu, iu) * g * cell_mass(2 + pv, iv)
+                num = num + dr.select(dc > 0, term / dr.select(dc > 0, dc, 1.0), 0.0)
+            ok = (total > 0) & (fu >= f[0]) & (fu < f[1]) & (fv >= c0) & (fv < c1)
+            return dr.select(ok, mi.Float(num / dr.select(ok, total, 1.0)) * inv_area, 0.0)
+
+        def first_above(cum, base, xr):
+            """The first j < J with cum[base + j] > xr: a 4-ary search (three independent
+            gathers per level, so half the dependent steps of a bisection)."""
+            a = mi.UInt32(0)
+            for level in reversed(range(levels)):
+                q = 4 ** level
+                n_le = mi.UInt32(0)
+                for s in (1, 2, 3):
+                    j = a + s * q - 1
+                    n_le += dr.select((j < J) & (dr.gather(F64, cum, base + dr.minimum(j, J - 1)) <= xr), 1, 0)
+                a = a + n_le * q
+            return dr.minimum(a, J - 1)
+
+        def sample_table(state, xi, own=None):
+            """A (term, slice) pair by searching the lane's cumulative masses with ξ.x
+            (rescaled in float64), then u and v as :func:`sample` draws them."""
+            f, disk, lane, fu_tab, g_tab, cum, total, n_steps = state
+            xr = F64(xi.x) * total
+            base = lane * J
+            j = first_above(cum, base, xr)
+            hi = dr.gather(F64, cum, base + j)
+            lo = dr.select(j > 0, dr.gather(F64, cum, base + dr.maximum(j, 1) - 1), 0.0)
+            xu = mi.Float(dr.clip((xr - lo) / dr.maximum(hi - lo, 1e-300), 0.0, 0.99999994))
+            c_sel = j // T
+            k_sel = j - c_sel * T
+            pu_sel = pick([mi.UInt32(pu) for pu, _ in parts], c_sel)
+            pv_sel = pick([mi.UInt32(pv) for _, pv in parts], c_sel)
+            row = lane * (2 * (T + 1)) + pu_sel * (T + 1) + k_sel
+            ulo, uhi = dr.gather(F64, fu_tab, row), dr.gather(F64, fu_tab, row + 1)
+            fu = invert(pu_sel, ulo, uhi, knot(f, k_sel), knot(f, k_sel + 1), xu, 0, n_steps[0])
+            u = org[0] + fu * cel[0]
+            c0, c1 = chord(u, f, disk if own is None else own)
+            k_v = 2 + pv_sel
+            vlo, vhi = F(k_v, c0, 1), F(k_v, dr.maximum(c1, c0), 1)
+            fv = invert(k_v, vlo, vhi, c0, dr.maximum(c1, c0), xi.y, 1, n_steps[1])
+            v = org[1] + fv * cel[1]
+            return u, v, density_table(u, fu, fv, state, own)
+
+        def pdf_table(state, u, v, own=None):
+            return density_table(u, (u - org[0]) * icel[0], (v - org[1]) * icel[1], state, own)
+
+        return prepare_table, sample_table, pdf_table
 
 
 def _pick_tree(dr, k, trees):

@@ -35,17 +35,20 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from figures import write_figures  # noqa: E402
 
-#: (key, window, sampler, loop) of each strategy compared; loop: the sobol sampler's cell loop
-#: (one lane per pixel, the footprint shared by its points, dark pixels left out) or one lane
-#: per point (the footprint per point)
-STRATEGIES = (("tile", "tile", "multijitter", False), ("rect", "rect", "multijitter", False),
-              ("rect_sobol_points", "rect", "sobol", False), ("rect_sobol", "rect", "sobol", True))
+#: (key, window, sampler, loop, slices) of each strategy compared; loop: the sobol sampler's
+#: cell loop (one lane per pixel, the footprint shared by its points, dark pixels left out) or
+#: one lane per point (the footprint per point); slices: the u-slices of a cell's box
+#: (transmittance.BOX_SLICES: None its default, 0 the 8 of a per-point box)
+STRATEGIES = (("tile", "tile", "multijitter", False, None), ("rect", "rect", "multijitter", False, None),
+              ("rect_sobol_points", "rect", "sobol", False, None),
+              ("rect_sobol_slices8", "rect", "sobol", True, 0), ("rect_sobol", "rect", "sobol", True, None))
 
 
 #: (figure, slower strategy, faster strategy) of the equal-noise ratios printed
 SPEEDUPS = (("equal_noise_speedup_rect_over_tile", "tile", "rect"),
             ("equal_noise_speedup_sobol_over_multijitter", "rect", "rect_sobol_points"),
             ("equal_noise_speedup_cell_loop_over_points", "rect_sobol_points", "rect_sobol"),
+            ("equal_noise_speedup_box_tables_over_8_slices", "rect_sobol_slices8", "rect_sobol"),
             ("equal_noise_speedup_preset_over_tile", "tile", "rect_sobol"))
 
 
@@ -62,6 +65,7 @@ def measure(spps=(16, 64, 256), target=0.01, config: Path = ROOT / "configs" / "
     import nearfield  # noqa: F401  (configures libLLVM)
     from nearfield.acquire.config import load_config
     from nearfield.acquire.estimator import cell_irradiance
+    from nearfield.acquire import transmittance
     from nearfield.acquire.simulate import Acquisition
 
     cfg = load_config(config)
@@ -75,28 +79,34 @@ def measure(spps=(16, 64, 256), target=0.01, config: Path = ROOT / "configs" / "
     for (i, j, sign) in probes:
         rec, t = camera or acq.sensor_receiver(i, j), acq.transmittance(i, j, sign)
 
-        def run(window, sampler, loop, spp, seed):
-            t0 = time.perf_counter()
-            est = cell_irradiance(acq.mi, acq.kernel, rec, t, cfg.setup.z_s, spp=spp, seed=seed,
-                                  sampler=sampler, window=window, loop=loop)
-            return est.mean, time.perf_counter() - t0
+        def run(window, sampler, loop, slices, spp, seed):
+            default = transmittance.BOX_SLICES
+            transmittance.BOX_SLICES = default if slices is None else slices
+            try:
+                t0 = time.perf_counter()
+                est = cell_irradiance(acq.mi, acq.kernel, rec, t, cfg.setup.z_s, spp=spp, seed=seed,
+                                      sampler=sampler, window=window, loop=loop)
+                return est.mean, time.perf_counter() - t0
+            finally:
+                transmittance.BOX_SLICES = default
         for spp in spps:
-            for key, window, sampler, loop in strategies:
-                a, _ = run(window, sampler, loop, spp, 1000 + spp)     # compiles this spp's kernel
-                b, dt = run(window, sampler, loop, spp, 2000 + spp)
+            for key, *how in strategies:
+                a, _ = run(*how, spp, 1000 + spp)     # compiles this spp's kernel
+                b, dt = run(*how, spp, 2000 + spp)
                 noise[key][spp].append(two_seed_noise(a, b))
                 secs[key] += dt / spp
     out = {"config": os.path.relpath(Path(config).resolve(), ROOT), "probes": [list(p) for p in probes],
            "images_full_run": g.n_u * g.n_v * 2, "pixels": (camera or acq.sensor_receiver(0, 0)).count,
            "cpu_count": os.cpu_count(), "spp": list(spps), "target_noise": target}
-    for w, window, sampler, loop in strategies:
+    for w, window, sampler, loop, slices in strategies:
         per_image = {s: noise[w][s] for s in spps}
         rms = [float(np.sqrt(np.mean(np.square(noise[w][s])))) for s in spps]
         b, loga = np.polyfit(np.log(spps), np.log(rms), 1)
         a, b = float(np.exp(loga)), float(-b)
         spp_1 = (a / target) ** (1 / b)
         per_spp = secs[w] / len(probes) / len(spps)
-        out[w] = {"window": window, "sampler": sampler, "cell_loop": loop, "rel_rms_noise": rms, "per_probe_noise": {str(s): v for s, v in per_image.items()},
+        out[w] = {"window": window, "sampler": sampler, "cell_loop": loop,
+                  "box_slices": transmittance.BOX_SLICES if slices is None else slices, "rel_rms_noise": rms, "per_probe_noise": {str(s): v for s, v in per_image.items()},
                   "fit": {"a": a, "b": b}, "spp_for_target": spp_1,
                   "seconds_per_image_per_spp": per_spp,
                   "predicted_seconds_full_acquisition": per_spp * spp_1 * out["images_full_run"]}
@@ -129,9 +139,10 @@ def main(argv=None) -> int:
                   strategies=tuple(known[k] for k in picked))
     print(f"{res['config']}, {len(res['probes'])} probe images × {res['pixels']} px "
           f"(prediction for all {res['images_full_run']} images at 1 % per-pixel relative RMS noise)")
-    for w, window, sampler, loop in (st for st in STRATEGIES if st[0] in res):
+    for w, window, sampler, loop, _slices in (st for st in STRATEGIES if st[0] in res):
         d = res[w]
-        print(f"    window={window:4s} {sampler:11s} {'cell loop' if loop else 'per point':9s} noise {', '.join(f'{e:.4f}' for e in d['rel_rms_noise'])} at spp {res['spp']}; "
+        how = f"cell loop, {d['box_slices'] or 8} slices" if loop else "per point"
+        print(f"    window={window:4s} {sampler:11s} {how:22s} noise {', '.join(f'{e:.4f}' for e in d['rel_rms_noise'])} at spp {res['spp']}; "
               f"fit {d['fit']['a']:.3g}·spp^-{d['fit']['b']:.2f}; 1 % needs ≈ {d['spp_for_target']:.0f} spp, "
               f"{d['seconds_per_image_per_spp'] * 1e3:.2f} ms/image/spp → {d['predicted_seconds_full_acquisition']:.0f} s")
     ratios = [f"{a} → {b}: {res[name]:.2f}×" for name, a, b in SPEEDUPS if name in res]

@@ -325,3 +325,29 @@ def test_grid_subset_estimates_the_full_grids_pixels(mi, projector):
     # mean z² of an unbiased pair is 1 (t-distributed with 3 dof each side: E z² ≈ 1.5–3)
     assert np.mean(z * z) < 4.0
     assert abs(z.sum()) / math.sqrt(lit.sum()) < 5.0
+
+
+def test_box_tables_are_kept_for_the_same_boxes_only(mi, projector):
+    """The cell loop's box tables built in one round serve the next round of the same image
+    (same boxes): its estimate is bit for bit the one built afresh; another receiver plane
+    (other boxes, same filter) builds its own and matches its own fresh build."""
+    from nearfield.acquire import transmittance
+    kernel, sf, FT = projector
+    ft = FT.for_position(sf, "positive", (0.0, 0.0), (0.01, 0.01))
+
+    def run(z, seed):
+        g = CellGrid((-0.30, -0.30), (0.025, 0.025), (24, 24), z)
+        return cell_irradiance(mi, kernel, g, ft, Z_S, spp=16, seed=seed, sampler="sobol", window="rect").mean
+
+    transmittance._box_tables.clear()
+    first = run(0.9, 1)
+    kept = len(transmittance._box_tables)
+    assert kept > 0
+    second = run(0.9, 2)                                       # the next round: tables reused
+    assert len(transmittance._box_tables) == kept
+    other = run(0.5, 2)                                        # other boxes: tables of its own
+    assert len(transmittance._box_tables) > kept
+    transmittance._box_tables.clear()
+    assert np.array_equal(second, run(0.9, 2)) and not np.array_equal(first, second)
+    transmittance._box_tables.clear()
+    assert np.array_equal(other, run(0.5, 2))

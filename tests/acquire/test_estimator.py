@@ -544,6 +544,63 @@ def test_product_window_pdf_is_normalised_and_consistent(mi, bell):
         assert np.std(w[w > 0]) / np.mean(w[w > 0]) < 0.05
 
 
+def _box_samples(mi, pw, box, n, seed, per_lane):
+    """(u, v, pdf of the draw, pdf re-evaluated) of n draws from ``pw`` in ``box`` =
+    (u0, u1, v0, v1, (c_u, c_v, R)): one box per lane (the cell loop's tables) or
+    ``per_lane`` false: the per-point density (8 slices)."""
+    import drjit as dr
+    rng = np.random.default_rng(seed)
+    xi = mi.Point2f(*(mi.Float(rng.random(n).astype(np.float32)) for _ in range(2)))
+    x = mi.Point3f(dr.zeros(mi.Float, n), 0.0, 0.1)
+    wide = lambda b: mi.Float(np.full(n, b, np.float32))  # noqa: E731
+    lanes = (*(wide(b) for b in box[:4]), tuple(wide(b) for b in box[4]))
+    if per_lane:
+        sample, pdf = pw.kernel_for_box(mi, lanes)
+    else:
+        sample, pdf = pw.kernel(mi, lambda _x: lanes)
+    u, v, p = sample(x, xi)
+    p2 = pdf(x, u, v)
+    return tuple(np.asarray(a, np.float64) for a in (u, v, p, p2))
+
+
+@pytest.mark.parametrize("sign", ["positive", "negative"])
+def test_box_tables_are_unbiased_and_follow_the_chord(mi, bell, sign):
+    """The per-lane box tables (64 slices found by bisection) draw inside box ∩ disk with
+    the density their pdf reports; E[t/pdf] over the draws is ∫ t over box ∩ disk (a fine
+    midpoint rule) within 4 standard errors; and the weight t/pdf, constant where the density
+    follows |t|·chord exactly, spreads less than with the per-point box's 8 slices (the
+    chord's v mass varies inside a slice, most at the disk's rim: 0.055 against 0.083 for
+    the positive part, 0.14 against 1.6 for the negative one)."""
+    from nearfield.acquire.transmittance import ProductWindow
+    ft = _ft(bell, sign)
+    pw = ProductWindow.build(ft)
+    # a box wider than its disk: slices at the rim hold a chord that grows from nothing
+    box = (-0.03, 0.03, -0.03, 0.03, (0.003, -0.002, 0.014))
+    n = 1 << 16
+    spread = {}
+    for per_lane in (True, False):
+        u, v, p, p2 = _box_samples(mi, pw, box, n, 5, per_lane)
+        inside = ((u >= box[0] - 1e-7) & (u <= box[1] + 1e-7) & (v >= box[2] - 1e-7) & (v <= box[3] + 1e-7)
+                  & (np.hypot(u - box[4][0], v - box[4][1]) <= box[4][2] * (1 + 1e-5)))
+        # draws in the δ mass of u beyond the disk find an empty chord: pdf 0, no contribution
+        assert inside[p > 0].all() and (p > 0).mean() > 0.99
+        ok = p2 > 0
+        assert ok.mean() > 0.99
+        # a point within round-off of a slice or lattice edge may take its neighbour's value
+        assert np.mean(np.abs(p[ok] - p2[ok]) <= 1e-4 * p2[ok]) > 0.999
+        w = np.where(p > 0, ft.value(u, v) / np.where(p > 0, p, 1.0), 0.0)
+        spread[per_lane] = np.std(w) / np.mean(w)
+        if per_lane:
+            est, err = w.mean(), w.std() / math.sqrt(n)
+    m = 1600
+    U, V = np.meshgrid(box[0] + (np.arange(m) + 0.5) * (box[1] - box[0]) / m,
+                       box[2] + (np.arange(m) + 0.5) * (box[3] - box[2]) / m)
+    disk = np.hypot(U - box[4][0], V - box[4][1]) <= box[4][2]
+    ref = np.where(disk, ft.value(U, V), 0.0).mean() * (box[1] - box[0]) * (box[3] - box[2])
+    assert abs(est - ref) < 4 * err + 1e-3 * abs(ref)
+    assert spread[True] < 0.8 * spread[False]
+
+
 def test_rect_window_bad_value_and_config(mi, bell):
     k, g, ft = _small_case(mi, bell)
     with pytest.raises(ConfigError, match="simulation.window"):
