@@ -339,7 +339,26 @@ class WindowDensity:
 
 
 
+_part_integral_cache: dict = {}
+
+
 def _part_integrals(coeffs: np.ndarray, sub: int) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`_part_integrals_of`, computed once per table: the filters of a shift-invariant
+    dual share their 1D tables (one per offset of the basis), so the 126 images of a 9×7
+    split acquisition need a handful of them (read-only arrays)."""
+    c = np.ascontiguousarray(coeffs, np.float64)
+    key = (c.shape, c.tobytes(), int(sub))
+    if key not in _part_integral_cache:
+        parts = _part_integrals_of(c, sub)
+        for a in parts:
+            a.setflags(write=False)
+        if len(_part_integral_cache) >= 256:
+            _part_integral_cache.clear()
+        _part_integral_cache[key] = parts
+    return _part_integral_cache[key]
+
+
+def _part_integrals_of(coeffs: np.ndarray, sub: int) -> tuple[np.ndarray, np.ndarray]:
     """Exact ∫ max(±φ, 0) over each of ``sub`` equal cells of every polynomial interval of a
     :class:`PiecewiseTable` (coefficients in τ ∈ [0, 1)), divided by the cell width in τ:
     the real roots inside the interval and the cell edges split it into pieces of one sign,
@@ -793,7 +812,8 @@ class ProductWindow:
             widen = lambda x: mi.Float(x) + dr.zeros(mi.Float, lanes)  # noqa: E731
             f = tuple(widen(frac(x, ax)) for x, ax in ((u0, 0), (u1, 0), (v0, 1), (v1, 1)))
             disk = None if disk is None else tuple(widen(x) for x in disk)
-            dr.eval(f, disk)
+            v_mass = [F(2 + k, f[3], 1) - F(2 + k, f[2], 1) for k in (0, 1)]   # the box's, per v table
+            dr.eval(f, disk, v_mass)
             lane = dr.arange(mi.UInt32, lanes)
             ln, r, fl, _ = lanes_of(2 * (T + 1), lanes, f, disk)
             k = r // (T + 1)
@@ -801,7 +821,7 @@ class ProductWindow:
             ln, r, fl, dl = lanes_of(2 * T, lanes, f, disk)
             k = r // T
             kk = r - k * T
-            box_mass = F(2 + k, fl[3], 1) - F(2 + k, fl[2], 1)
+            box_mass = dr.select(k == 0, dr.gather(F64, v_mass[0], ln), dr.gather(F64, v_mass[1], ln))
             if dl is None:
                 g_tab = box_mass
             else:
