@@ -520,23 +520,23 @@ class ProductWindow:
         crescent at the disk's edge (a filter beside the footprint) its rim of s·pitch
         wasted samples: 1.3× the variance on the projector's corner images."""
         prepare, sample_in, density_in = self._kernel_parts(mi, table=BOX_SLICES)
-        state = self._box_tables(prepare, box) if BOX_SLICES else prepare(box)
+        state = self._box_tables(mi, prepare, box) if BOX_SLICES else prepare(box)
         if disk_of is None:
             return (lambda x, xi: sample_in(state, xi)), (lambda x, u, v: density_in(state, u, v))
         return ((lambda x, xi: sample_in(state, xi, disk_of(x))),
                 (lambda x, u, v: density_in(state, u, v, disk_of(x))))
 
-    def _box_tables(self, prepare, box):
+    def _box_tables(self, mi, prepare, box):
         """prepare(box), or the tables built for the very same boxes of this window before
         (the previous rounds of an image), least recently used dropped beyond
         :data:`BOX_TABLES_KEPT` lanes. The key is the boxes' bytes, so any other boxes
-        (another receiver, source or plane) build their own."""
+        (another receiver, source or plane) build their own, and so does another variant."""
         leaves = [np.ascontiguousarray(np.asarray(x, np.float32)) for x in (*box[:4], *(box[4] or ()))]
         digest = hashlib.blake2b(digest_size=16)
         for leaf in leaves:
             digest.update(str(leaf.shape).encode())
             digest.update(leaf.tobytes())
-        key = (id(self), BOX_SLICES, digest.digest())
+        key = (id(self), mi.variant(), BOX_SLICES, digest.digest())
         with _box_tables_lock:
             if key in _box_tables:
                 _box_tables.move_to_end(key)
