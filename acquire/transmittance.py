@@ -390,7 +390,7 @@ def _part_integrals_of(coeffs: np.ndarray, sub: int) -> tuple[np.ndarray, np.nda
 #: t⁺ lives where the factors agree in sign, t⁻ where they differ, |D| everywhere.
 #: u-slices of a box that serves every sample of a lane (:meth:`ProductWindow.kernel_for_box`,
 #: the cell loop): its tables are built once per lane and searched 4-ary, so many thin slices
-#: cost a sample about 1.1× what the 8 of a per-point box cost, and follow the chord's v mass
+#: cost a sample about what the 8 of a per-point box cost, and follow the chord's v mass
 #: closely (1.66× less variance at 64 spp on the projector's probe images than 8 slices). A
 #: power of 2, so the knots are exact in float32; 0 gives such boxes the per-point density
 #: (8 slices, the baseline of bench/bench_estimator.py).
@@ -899,9 +899,16 @@ class ProductWindow:
             vlo, vhi = F(k_v, c0, 1), F(k_v, dr.maximum(c1, c0), 1)
             fv = invert(k_v, vlo, vhi, c0, dr.maximum(c1, c0), xi.y, 1, n_steps[1])
             v = org[1] + fv * cel[1]
-            return u, v, density_table(u, fu, fv, state, own)
+            p = density_table(u, fu, fv, state, own)
+            drawn.update(u=u, v=v, p=p)
+            return u, v, p
+
+        drawn = {}
 
         def pdf_table(state, u, v, own=None):
+            # the estimator asks again for the density of the point just drawn: it is known
+            if drawn.get("u") is u and drawn.get("v") is v:
+                return drawn["p"]
             return density_table(u, (u - org[0]) * icel[0], (v - org[1]) * icel[1], state, own)
 
         return prepare_table, sample_table, pdf_table
