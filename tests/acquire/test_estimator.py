@@ -559,7 +559,9 @@ def _box_samples(mi, pw, box, n, seed, per_lane):
     else:
         sample, pdf = pw.kernel(mi, lambda _x: lanes)
     u, v, p = sample(x, xi)
-    p2 = pdf(x, u, v)
+    # fresh arrays: the density of the very points just drawn is handed back as drawn
+    p2 = pdf(x, mi.Float(np.asarray(u)), mi.Float(np.asarray(v)))
+    assert pdf(x, u, v) is p or not per_lane
     return tuple(np.asarray(a, np.float64) for a in (u, v, p, p2))
 
 
