@@ -729,19 +729,33 @@ class ProductWindow:
                 out = dr.select(sel == kk, values[kk], out)
             return out
 
-        def density(u, fu, fv, state, own=None):
-            f, disk, knots, fuk, gh, slices, ms, total = state
-            c0, c1 = chord(u, f, disk if own is None else own)
+        def density_with(u, fu, fv, f, disk, total, g_of):
+            """pdf at (u, v) (fractional fu, fv) for a box f with ``disk`` (the point's own, or
+            the box's) and total mass ``total``; ``g_of(pv)`` → ĝ of v table 2 + pv in the
+            slice holding fu."""
+            c0, c1 = chord(u, f, disk)
             iu = mi.UInt32(dr.clip(dr.floor(fu), 0, n_u - 1))
             iv = mi.UInt32(dr.clip(dr.floor(fv), 0, n_v - 1))
-            ks = slice_of(fu, f)
             num = F64(0.0)
             for pu, pv in parts:
                 dc = F(2 + pv, c1, 1) - F(2 + pv, dr.minimum(c0, c1), 1)
-                term = cell_mass(pu, iu) * pick(gh[pv], ks) * cell_mass(2 + pv, iv)
+                term = cell_mass(pu, iu) * g_of(pv) * cell_mass(2 + pv, iv)
                 num = num + dr.select(dc > 0, term / dr.select(dc > 0, dc, 1.0), 0.0)
             ok = (total > 0) & (fu >= f[0]) & (fu < f[1]) & (fv >= c0) & (fv < c1)
             return dr.select(ok, mi.Float(num / dr.select(ok, total, 1.0)) * inv_area, 0.0)
+
+        def draw_v(fu, f, disk, pv_sel, xi_y, n_steps=None):
+            """(u, fv): v ∝ f_v of table 2 + pv_sel on the chord of ``disk`` at u."""
+            u = org[0] + fu * cel[0]
+            c0, c1 = chord(u, f, disk)
+            k_v = 2 + pv_sel
+            vlo, vhi = F(k_v, c0, 1), F(k_v, dr.maximum(c1, c0), 1)
+            return u, invert(k_v, vlo, vhi, c0, dr.maximum(c1, c0), xi_y, 1, n_steps)
+
+        def density(u, fu, fv, state, own=None):
+            f, disk, knots, fuk, gh, slices, ms, total = state
+            ks = slice_of(fu, f)
+            return density_with(u, fu, fv, f, disk if own is None else own, total, lambda pv: pick(gh[pv], ks))
 
         def choose(xr, weights):
             """Index with cumulative weight ≤ xr < next (xr ∈ [0, Σw)), its weight and start."""
@@ -772,11 +786,7 @@ class ProductWindow:
             ulo = dr.select(pu_sel == 0, pick(fuk[0][:-1], k_sel), pick(fuk[1][:-1], k_sel))
             uhi = dr.select(pu_sel == 0, pick(fuk[0][1:], k_sel), pick(fuk[1][1:], k_sel))
             fu = invert(pu_sel, ulo, uhi, f_lo, f_hi, xu, 0)
-            u = org[0] + fu * cel[0]
-            c0, c1 = chord(u, f, disk if own is None else own)
-            k_v = 2 + pv_sel
-            vlo, vhi = F(k_v, c0, 1), F(k_v, dr.maximum(c1, c0), 1)
-            fv = invert(k_v, vlo, vhi, c0, dr.maximum(c1, c0), xi.y, 1)
+            u, fv = draw_v(fu, f, disk if own is None else own, pv_sel, xi.y)
             v = org[1] + fv * cel[1]
             return u, v, density(u, fu, fv, state, own)
 
@@ -849,19 +859,10 @@ class ProductWindow:
 
         def density_table(u, fu, fv, state, own=None):
             f, disk, lane, fu_tab, g_tab, cum, total, _ = state
-            c0, c1 = chord(u, f, disk if own is None else own)
-            iu = mi.UInt32(dr.clip(dr.floor(fu), 0, n_u - 1))
-            iv = mi.UInt32(dr.clip(dr.floor(fv), 0, n_v - 1))
             w = dr.maximum(f[1] - f[0], 1e-30)
             ks = mi.UInt32(dr.clip(dr.floor((fu - f[0]) / w * T), 0, T - 1))
-            num = F64(0.0)
-            for pu, pv in parts:
-                dc = F(2 + pv, c1, 1) - F(2 + pv, dr.minimum(c0, c1), 1)
-                g = dr.gather(F64, g_tab, lane * (2 * T) + pv * T + ks)
-                term = cell_mass(pu, iu) * g * cell_mass(2 + pv, iv)
-                num = num + dr.select(dc > 0, term / dr.select(dc > 0, dc, 1.0), 0.0)
-            ok = (total > 0) & (fu >= f[0]) & (fu < f[1]) & (fv >= c0) & (fv < c1)
-            return dr.select(ok, mi.Float(num / dr.select(ok, total, 1.0)) * inv_area, 0.0)
+            return density_with(u, fu, fv, f, disk if own is None else own, total,
+                                lambda pv: dr.gather(F64, g_tab, lane * (2 * T) + pv * T + ks))
 
         def first_above(cum, base, xr):
             """The first j < J with cum[base + j] > xr: a 4-ary search (three independent
@@ -893,11 +894,7 @@ class ProductWindow:
             row = lane * (2 * (T + 1)) + pu_sel * (T + 1) + k_sel
             ulo, uhi = dr.gather(F64, fu_tab, row), dr.gather(F64, fu_tab, row + 1)
             fu = invert(pu_sel, ulo, uhi, knot(f, k_sel), knot(f, k_sel + 1), xu, 0, n_steps[0])
-            u = org[0] + fu * cel[0]
-            c0, c1 = chord(u, f, disk if own is None else own)
-            k_v = 2 + pv_sel
-            vlo, vhi = F(k_v, c0, 1), F(k_v, dr.maximum(c1, c0), 1)
-            fv = invert(k_v, vlo, vhi, c0, dr.maximum(c1, c0), xi.y, 1, n_steps[1])
+            u, fv = draw_v(fu, f, disk if own is None else own, pv_sel, xi.y, n_steps[1])
             v = org[1] + fv * cel[1]
             p = density_table(u, fu, fv, state, own)
             drawn.update(u=u, v=v, p=p)
