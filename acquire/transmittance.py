@@ -704,10 +704,11 @@ class ProductWindow:
             total = sum(ms[1:], ms[0])
             return (f, disk, knots, fu, gh, slices, ms, total)
 
-        def invert(k, lo, hi, flo, fhi, xi, axis, n_steps=None):
-            """f in [flo, fhi] where CDF k reaches lo + ξ·(hi − lo); ``n_steps`` bisection
-            steps (enough when 2^n_steps ≥ the cells from ⌊flo⌋ to ⌈fhi⌉; default: the
-            whole lattice)."""
+        def invert_cell(k, lo, hi, flo, fhi, xi, axis, n_steps=None):
+            """(f, i, ΔF_i): f in [flo, fhi] where CDF k reaches lo + ξ·(hi − lo), the lattice
+            cell i it was placed in and that cell's mass; ``n_steps`` bisection steps
+            (enough when 2^n_steps ≥ the cells from ⌊flo⌋ to ⌈fhi⌉; default: the whole
+            lattice)."""
             target = lo + F64(xi) * (hi - lo)
             a, b = mi.UInt32(dr.floor(flo)), mi.UInt32(dr.minimum(dr.ceil(fhi), self.n[axis]))
             for _ in range(steps[axis] if n_steps is None else n_steps):   # largest i in [a, b) with F[i] ≤ target
@@ -716,8 +717,12 @@ class ProductWindow:
                 a, b = dr.select(go, mid, a), dr.select(go, b, mid)
             i = dr.minimum(a, self.n[axis] - 1)
             fa = dr.gather(F64, flat, k * m + i)
-            r = mi.Float(dr.clip((target - fa) / dr.maximum(cell_mass(k, i), 1e-300), 0.0, 1.0))
-            return dr.clip(mi.Float(i) + r, flo, fhi)
+            mass = cell_mass(k, i)
+            r = mi.Float(dr.clip((target - fa) / dr.maximum(mass, 1e-300), 0.0, 1.0))
+            return dr.clip(mi.Float(i) + r, flo, fhi), i, mass
+
+        def invert(k, lo, hi, flo, fhi, xi, axis, n_steps=None):
+            return invert_cell(k, lo, hi, flo, fhi, xi, axis, n_steps)[0]
 
         def slice_of(fu, f):
             w = dr.maximum(f[1] - f[0], 1e-30)
@@ -744,13 +749,20 @@ class ProductWindow:
             ok = (total > 0) & (fu >= f[0]) & (fu < f[1]) & (fv >= c0) & (fv < c1)
             return dr.select(ok, mi.Float(num / dr.select(ok, total, 1.0)) * inv_area, 0.0)
 
-        def draw_v(fu, f, disk, pv_sel, xi_y, n_steps=None):
-            """(u, fv): v ∝ f_v of table 2 + pv_sel on the chord of ``disk`` at u."""
+        def draw_v_cell(fu, f, disk, pv_sel, xi_y, n_steps=None):
+            """(u, fv, i_v, ΔF_i_v, (c0, c1), ΔF_chord): v ∝ f_v of table 2 + pv_sel on the
+            chord [c0, c1] of ``disk`` at u, its lattice cell, that cell's mass, and the
+            chord's mass in that table (0 for an empty chord)."""
             u = org[0] + fu * cel[0]
             c0, c1 = chord(u, f, disk)
             k_v = 2 + pv_sel
             vlo, vhi = F(k_v, c0, 1), F(k_v, dr.maximum(c1, c0), 1)
-            return u, invert(k_v, vlo, vhi, c0, dr.maximum(c1, c0), xi_y, 1, n_steps)
+            fv, iv, mass_v = invert_cell(k_v, vlo, vhi, c0, dr.maximum(c1, c0), xi_y, 1, n_steps)
+            return u, fv, iv, mass_v, (c0, c1), vhi - vlo
+
+        def draw_v(fu, f, disk, pv_sel, xi_y, n_steps=None):
+            """(u, fv): v ∝ f_v of table 2 + pv_sel on the chord of ``disk`` at u."""
+            return draw_v_cell(fu, f, disk, pv_sel, xi_y, n_steps)[:2]
 
         def density(u, fu, fv, state, own=None):
             f, disk, knots, fuk, gh, slices, ms, total = state
@@ -800,6 +812,8 @@ class ProductWindow:
         J = n_terms * T
         step_t = 1.0 / T                              # a power of 2: knots exact in float32
         levels = int(np.ceil(np.log(J) / np.log(4)))  # 4-ary search: 4^levels ≥ J
+        # per table and lattice cell: does it hold mass (the same float64 differences as cell_mass)
+        has_mass = mi.Bool(np.ascontiguousarray(np.diff(self.cdf, axis=1) > 0).ravel())
 
         def knot(f, k):
             return f[0] + (f[1] - f[0]) * (mi.Float(k) * step_t)
@@ -893,12 +907,41 @@ class ProductWindow:
             pv_sel = pick([mi.UInt32(pv) for _, pv in parts], c_sel)
             row = lane * (2 * (T + 1)) + pu_sel * (T + 1) + k_sel
             ulo, uhi = dr.gather(F64, fu_tab, row), dr.gather(F64, fu_tab, row + 1)
-            fu = invert(pu_sel, ulo, uhi, knot(f, k_sel), knot(f, k_sel + 1), xu, 0, n_steps[0])
-            u, fv = draw_v(fu, f, disk if own is None else own, pv_sel, xi.y, n_steps[1])
+            fu, iu, mass_u = invert_cell(pu_sel, ulo, uhi, knot(f, k_sel), knot(f, k_sel + 1), xu, 0, n_steps[0])
+            u, fv, iv, mass_v, (c0, c1), dc = draw_v_cell(fu, f, disk if own is None else own, pv_sel, xi.y,
+                                                          n_steps[1])
             v = org[1] + fv * cel[1]
-            p = density_table(u, fu, fv, state, own)
+            # the density of the branch drawn: its term from the numbers just used, the
+            # other sign term only where both its factors have mass in the cells drawn
+            g_sel = dr.gather(F64, g_tab, lane * (2 * T) + pv_sel * T + k_sel)
+            num = dr.select(dc > 0, mass_u * g_sel * mass_v / dr.select(dc > 0, dc, 1.0), 0.0)
+            if n_terms > 1:
+                num += other_terms(lane, g_tab, (c_sel, pu_sel, pv_sel), (mass_u, mass_v), k_sel, iu, iv, c0, c1)
+            ok = (total > 0) & (fu >= f[0]) & (fu < f[1]) & (fv >= c0) & (fv < c1)
+            p = dr.select(ok, mi.Float(num / dr.select(ok, total, 1.0)) * inv_area, 0.0)
             drawn.update(u=u, v=v, p=p)
             return u, v, p
+
+        def other_terms(lane, g_tab, drawn_term, drawn_mass, ks, iu, iv, c0, c1):
+            """Σ of f_u·ĝ·f_v/ΔF_v(chord) over the sign terms not drawn, at the cells iu, iv
+            of slice ks. A term is 0 unless both its factors hold mass in those cells (the
+            two sign parts of a factor share a cell only where it changes sign), so each is
+            evaluated (:func:`drjit.if_stmt`) for those lanes alone."""
+            c_sel, pu_sel, pv_sel = drawn_term
+            other_u = dr.gather(mi.Bool, has_mass, (1 - pu_sel) * (m - 1) + iu)
+            other_v = dr.gather(mi.Bool, has_mass, (3 - pv_sel) * (m - 1) + iv)
+            out = F64(0.0)
+            for c, (pu, pv) in enumerate(parts):
+                def term(ks, iu, iv, c0, c1, pu=pu, pv=pv):
+                    dc = F(2 + pv, c1, 1) - F(2 + pv, dr.minimum(c0, c1), 1)
+                    g = dr.gather(F64, g_tab, lane * (2 * T) + pv * T + ks)
+                    t = cell_mass(pu, iu) * g * cell_mass(2 + pv, iv)
+                    return dr.select(dc > 0, t / dr.select(dc > 0, dc, 1.0), 0.0)
+                has_u = dr.select(pu_sel == pu, drawn_mass[0] > 0, other_u)
+                has_v = dr.select(pv_sel == pv, drawn_mass[1] > 0, other_v)
+                out += dr.if_stmt(args=(ks, iu, iv, c0, c1), cond=(c_sel != c) & has_u & has_v,
+                                  true_fn=term, false_fn=lambda *_: F64(0.0))
+            return out
 
         drawn = {}
 

@@ -603,6 +603,39 @@ def test_box_tables_are_unbiased_and_follow_the_chord(mi, bell, sign):
     assert spread[True] < 0.8 * spread[False]
 
 
+def test_box_tables_density_of_the_drawn_branch_with_four_sign_terms(mi, bell):
+    """|t| of the unsplit dual has four sign terms. The density handed back with a draw is
+    its own term from the numbers the draw used plus the other terms, evaluated only where
+    both their cells hold mass, which happens in the lattice cells where a factor changes
+    sign. In a box of one such cell in u and one in v every term is positive: the handed-back
+    density equals the density function at the point (≥ 99 % of draws to 1e-4; a point
+    within float32 round-off of a lattice edge keeps the cell it was drawn in), and
+    E[|t|/pdf] is ∫|t| over the box within 4 standard errors; in a wide box as well."""
+    from nearfield.acquire.transmittance import ProductWindow
+    ft = _ft(bell, "signed")
+    pw = ProductWindow.build(ft)
+    assert len(pw.parts) == 4
+    mass = np.diff(pw.cdf, axis=1)
+    iu = int(np.flatnonzero((mass[0] > 0) & (mass[1] > 0))[0])
+    iv = int(np.flatnonzero((mass[2] > 0) & (mass[3] > 0))[0])
+    u0, v0 = pw.origin[0] + iu * pw.cell[0], pw.origin[1] + iv * pw.cell[1]
+    mixed = (u0, u0 + pw.cell[0], v0, v0 + pw.cell[1], (u0, v0, 0.05))
+    wide = (-0.03, 0.03, -0.03, 0.03, (0.003, -0.002, 0.014))
+    n = 1 << 16
+    for box in (mixed, wide):
+        u, v, p, p2 = _box_samples(mi, pw, box, n, 9, True)
+        ok = p2 > 0
+        assert ok.mean() > 0.99 and ((p > 0) == ok).mean() > 0.999
+        assert np.mean(np.abs(p[ok] - p2[ok]) <= 1e-4 * p2[ok]) > 0.99
+        w = np.where(p > 0, np.abs(ft.value(u, v)) / np.where(p > 0, p, 1.0), 0.0)
+        m = 1600
+        U, V = np.meshgrid(box[0] + (np.arange(m) + 0.5) * (box[1] - box[0]) / m,
+                           box[2] + (np.arange(m) + 0.5) * (box[3] - box[2]) / m)
+        disk = np.hypot(U - box[4][0], V - box[4][1]) <= box[4][2]
+        ref = np.where(disk, np.abs(ft.value(U, V)), 0.0).mean() * (box[1] - box[0]) * (box[3] - box[2])
+        assert abs(w.mean() - ref) < 4 * w.std() / math.sqrt(n) + 1e-3 * ref
+
+
 def test_rect_window_bad_value_and_config(mi, bell):
     k, g, ft = _small_case(mi, bell)
     with pytest.raises(ConfigError, match="simulation.window"):
