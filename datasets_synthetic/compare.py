@@ -8,7 +8,10 @@ for blocked sums (N ≤ 10⁷: ≤ 1.4·10⁻⁶), so two runs agree when
 
 * every float image: max |a − b| ≤ RTOL · max |b| over the image (RTOL = 1e-5, ~7× that bound);
 * every LDR image (PNG/TIFF codes): codes differ by at most 1 (a value on a rounding edge);
-* every JSON/TOML number: |a − b| ≤ RTOL · max(|a|, |b|); all other content identical;
+* every JSON/TOML number: |a − b| ≤ RTOL · max(|a|, |b|), and a ``noise`` (a relative
+  standard error, dimensionless) also passes when both are ≤ NOISE_FLOOR = 1e-12: a
+  deterministic cubature's error estimate is float64 round-off (~1e-16) whose digits
+  follow the summation order; all other content identical;
 * the same set of files.
 
     python datasets_synthetic/compare.py COMMITTED REGENERATED   # exit 1 and one line per difference
@@ -23,6 +26,7 @@ from pathlib import Path
 import numpy as np
 
 RTOL = 1e-5
+NOISE_FLOOR = 1e-12
 
 
 def _close_numbers(a, b, where: str, out: list) -> None:
@@ -42,6 +46,8 @@ def _close_numbers(a, b, where: str, out: list) -> None:
                 _close_numbers(x, y, f"{where}[{n}]", out)
         elif a != b:
             out.append(f"{where}: {a!r} != {b!r}")
+        return
+    if where.endswith(".noise") and max(abs(a), abs(b)) <= NOISE_FLOOR:
         return
     if abs(a - b) > RTOL * max(abs(a), abs(b)):
         out.append(f"{where}: {a!r} vs {b!r} (relative difference above {RTOL:g})")

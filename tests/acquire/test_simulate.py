@@ -426,6 +426,13 @@ def test_dataset_comparison_allows_last_bit_differences_only(tmp_path):
     doc["geometry"]["d"] *= 1 + 1e-4
     (b / "dataset.json").write_text(json.dumps(doc))
     assert any(d.startswith("dataset.json: geometry.d") for d in cmp.compare(a, b))
+    # a cubature's error estimate is round-off: its digits may differ; a real noise may not
+    for x, y, flagged in ((2.6e-16, 2.4e-16, False), (1e-3, 1.001e-3, True)):
+        for folder, value in ((a, x), (b, y)):
+            doc = json.loads((folder / "dataset.json").read_text())
+            doc["truth"]["planes"][0]["noise"] = value
+            (folder / "dataset.json").write_text(json.dumps(doc))
+        assert any(".noise" in d for d in cmp.compare(a, b)) == flagged
 
 
 _B_PRESETS = sorted(p.name for p in (Path(__file__).resolve().parents[2] / "configs").glob("*_B*.toml"))
