@@ -11,7 +11,8 @@ spp 16, 64, 256. Noise per image is the DESIGN §10 per-pixel relative RMS over 
 of the maximum, estimated from two seeds without a reference: E[(a − b)²]/2 is the
 variance of one estimate, so rms((a − b)/√2 / ((a + b)/2)). The RMS over the four images is
 fitted as a·spp^(−b) per strategy, the spp each needs for 1 % follows, times the measured
-seconds per image per spp (second run of each pair, compiled kernels) give the predicted
+seconds per image per spp (second run of each pair, compiled kernels; with ``--repeat`` N
+the fastest of N runs of that seed) give the predicted
 time of the whole 126-image acquisition; the ratios printed are time_tile / time_rect and
 time_rect / time_rect_sobol_points and time_rect_sobol_points / time_rect_sobol at
 equal noise. All run in the same process, interleaved per
@@ -19,7 +20,7 @@ image (the machine is shared: ratios, not absolute times, are the result). Nothi
 asserted.
 
     .venv/bin/python bench/bench_estimator.py [--config configs/led_cluster_B.toml] [--spp 16,64,256]
-        [-o bench/results/estimator.json]
+        [--repeat 3] [-o bench/results/estimator.json]
 """
 from __future__ import annotations
 
@@ -61,7 +62,7 @@ def two_seed_noise(a: np.ndarray, b: np.ndarray, floor: float = 0.05) -> float:
 
 
 def measure(spps=(16, 64, 256), target=0.01, config: Path = ROOT / "configs" / "slide_projector_A.toml",
-            strategies=STRATEGIES) -> dict:
+            strategies=STRATEGIES, repeat: int = 1) -> dict:
     import nearfield  # noqa: F401  (configures libLLVM)
     from nearfield.acquire.config import load_config
     from nearfield.acquire.estimator import cell_irradiance
@@ -93,11 +94,14 @@ def measure(spps=(16, 64, 256), target=0.01, config: Path = ROOT / "configs" / "
             for key, *how in strategies:
                 a, _ = run(*how, spp, 1000 + spp)     # compiles this spp's kernel
                 b, dt = run(*how, spp, 2000 + spp)
+                # the same seed again: the same work, so the fastest of the runs is the time
+                # least disturbed by the machine's other load
+                dt = min([dt] + [run(*how, spp, 2000 + spp)[1] for _ in range(repeat - 1)])
                 noise[key][spp].append(two_seed_noise(a, b))
                 secs[key] += dt / spp
     out = {"config": os.path.relpath(Path(config).resolve(), ROOT), "probes": [list(p) for p in probes],
            "images_full_run": g.n_u * g.n_v * 2, "pixels": (camera or acq.sensor_receiver(0, 0)).count,
-           "cpu_count": os.cpu_count(), "spp": list(spps), "target_noise": target}
+           "cpu_count": os.cpu_count(), "spp": list(spps), "target_noise": target, "timing_repeats": repeat}
     for w, window, sampler, loop, slices in strategies:
         per_image = {s: noise[w][s] for s in spps}
         rms = [float(np.sqrt(np.mean(np.square(noise[w][s])))) for s in spps]
@@ -123,11 +127,15 @@ def main(argv=None) -> int:
                     help="comma-separated subset of " + ", ".join(k for k, *_ in STRATEGIES))
     ap.add_argument("--config", type=Path, default=ROOT / "configs" / "slide_projector_A.toml",
                     help="the preset whose probe images are timed (setup A or B)")
+    ap.add_argument("--repeat", type=int, default=1,
+                    help="time each image this many times (the same seed) and keep the fastest")
     ap.add_argument("-o", "--output", default=None,
                     help="JSON figures (default bench/results/estimator.json, estimator_<preset>.json for another)")
     args = ap.parse_args(argv)
     if not args.config.is_file():
         ap.error(f"--config {args.config}: no such file")
+    if args.repeat < 1:
+        ap.error(f"--repeat {args.repeat}: must be at least 1")
     stem = args.config.stem
     output = args.output or str(ROOT / "bench" / "results" /
                                 ("estimator.json" if stem == "slide_projector_A" else f"estimator_{stem}.json"))
@@ -136,7 +144,7 @@ def main(argv=None) -> int:
     if not picked or any(k not in known for k in picked):
         ap.error(f"--strategies {args.strategies}: choose from {', '.join(known)}")
     res = measure(tuple(int(s) for s in args.spp.split(",")), config=args.config,
-                  strategies=tuple(known[k] for k in picked))
+                  strategies=tuple(known[k] for k in picked), repeat=args.repeat)
     print(f"{res['config']}, {len(res['probes'])} probe images × {res['pixels']} px "
           f"(prediction for all {res['images_full_run']} images at 1 % per-pixel relative RMS noise)")
     for w, window, sampler, loop, _slices in (st for st in STRATEGIES if st[0] in res):
