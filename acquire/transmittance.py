@@ -912,7 +912,7 @@ class ProductWindow:
                                                           n_steps[1])
             v = org[1] + fv * cel[1]
             # the density of the branch drawn: its term from the numbers just used, the
-            # other sign term only where both its factors have mass in the cells drawn
+            # other sign terms only where both their factors have mass in the cells drawn
             g_sel = dr.gather(F64, g_tab, lane * (2 * T) + pv_sel * T + k_sel)
             num = dr.select(dc > 0, mass_u * g_sel * mass_v / dr.select(dc > 0, dc, 1.0), 0.0)
             if n_terms > 1:
@@ -926,7 +926,8 @@ class ProductWindow:
             """Σ of f_u·ĝ·f_v/ΔF_v(chord) over the sign terms not drawn, at the cells iu, iv
             of slice ks. A term is 0 unless both its factors hold mass in those cells (the
             two sign parts of a factor share a cell only where it changes sign), so each is
-            evaluated (:func:`drjit.if_stmt`) for those lanes alone."""
+            evaluated in a :func:`drjit.if_stmt`: its gathers run only in the SIMD packets
+            (warps) that hold such a lane."""
             c_sel, pu_sel, pv_sel = drawn_term
             other_u = dr.gather(mi.Bool, has_mass, (1 - pu_sel) * (m - 1) + iu)
             other_v = dr.gather(mi.Bool, has_mass, (3 - pv_sel) * (m - 1) + iv)
