@@ -530,24 +530,42 @@ class ProductWindow:
         """prepare(box), or the tables built for the very same boxes of this window before
         (the previous rounds of an image), least recently used dropped beyond
         :data:`BOX_TABLES_KEPT` lanes. The key is the boxes' bytes, so any other boxes
-        (another receiver, source or plane) build their own, and so does another variant."""
+        (another receiver, source or plane) build their own, and so does another variant.
+        A window with the same 1D tables and lattice (the other sign of the same filter
+        position: another pair of sign terms over the same factors) on the same boxes
+        shares the factor tables it built and adds only its cumulative masses."""
         leaves = [np.ascontiguousarray(np.asarray(x, np.float32)) for x in (*box[:4], *(box[4] or ()))]
         digest = hashlib.blake2b(digest_size=16)
         for leaf in leaves:
             digest.update(str(leaf.shape).encode())
             digest.update(leaf.tobytes())
-        key = (id(self), mi.variant(), BOX_SLICES, digest.digest())
+        boxes = digest.digest()
+        key = (id(self), mi.variant(), BOX_SLICES, boxes)
+        factor_key = (self._tables_digest(), mi.variant(), BOX_SLICES, boxes)
         with _box_tables_lock:
             if key in _box_tables:
                 _box_tables.move_to_end(key)
                 return _box_tables[key][1]
-        state = prepare(box)
+            shared = next((v[1] for v in _box_tables.values() if v[3] == factor_key), None)
+        factors = None if shared is None else (*shared[:5], shared[7])
+        state = prepare(box, factors)
         lanes = max(leaf.size for leaf in leaves)
         with _box_tables_lock:
-            _box_tables[key] = (lanes, state, self)   # self: its id stays this window's
+            _box_tables[key] = (lanes, state, self, factor_key)   # self: its id stays this window's
             while sum(v[0] for v in _box_tables.values()) > BOX_TABLES_KEPT and len(_box_tables) > 1:
                 _box_tables.popitem(last=False)
         return state
+
+    def _tables_digest(self) -> bytes:
+        """A digest of what the factor tables of a box depend on besides the box: the 1D
+        CDFs, the lattice's origin, cell and size (computed once per window)."""
+        if "_digest" not in self.__dict__:
+            d = hashlib.blake2b(digest_size=16)
+            d.update(np.ascontiguousarray(self.cdf, np.float64).tobytes())
+            d.update(np.asarray([*self.origin, *self.cell], np.float64).tobytes())
+            d.update(np.asarray(self.n, np.int64).tobytes())
+            self.__dict__["_digest"] = d.digest()
+        return self.__dict__["_digest"]
 
     def kernel_mixture(self, mi, boxes_of):
         """(sample(x, ξ), pdf(x, u, v)) of the mixture over several boxes per receiver point,
@@ -826,11 +844,12 @@ class ProductWindow:
             dl = None if disk is None else tuple(dr.gather(mi.Float, x, ln) for x in disk)
             return ln, i - ln * per_lane, fl, dl
 
-        def prepare_table(box):
-            """Per lane (one fixed box each), in memory: the cumulative masses of the J = terms ×
-            T (term, slice) pairs, ĝ of each v table and slice, and each u table's CDF at the
-            T + 1 knots; evaluated here, once (one thread per entry), so a sample reads them
-            with a few gathers."""
+        def factor_tables(box):
+            """Per lane (one fixed box each), in memory: ĝ of each v table and slice and each u
+            table's CDF at the T + 1 knots (evaluated once, one thread per entry), with the
+            lanes' fractional boxes, disks and the bisection steps their slices and chords need.
+            They depend on the 1D tables and the boxes, not on the sign terms: both signs of
+            a filter position share them (:meth:`ProductWindow._box_tables`)."""
             u0, u1, v0, v1, disk = box
             lanes = max(dr.width(x) for x in (u0, u1, v0, v1))
             widen = lambda x: mi.Float(x) + dr.zeros(mi.Float, lanes)  # noqa: E731
@@ -838,7 +857,6 @@ class ProductWindow:
             disk = None if disk is None else tuple(widen(x) for x in disk)
             v_mass = [F(2 + k, f[3], 1) - F(2 + k, f[2], 1) for k in (0, 1)]   # the box's, per v table
             dr.eval(f, disk, v_mass)
-            lane = dr.arange(mi.UInt32, lanes)
             ln, r, fl, _ = lanes_of(2 * (T + 1), lanes, f, disk)
             k = r // (T + 1)
             fu_tab = F(k, knot(fl, r - k * (T + 1)), 0)
@@ -852,7 +870,20 @@ class ProductWindow:
                 c0, c1 = chord(org[0] + 0.5 * (knot(fl, kk) + knot(fl, kk + 1)) * cel[0], fl, dl)
                 g_tab = dr.select(c1 > c0, F(2 + k, dr.maximum(c1, c0), 1) - F(2 + k, c0, 1), 0.0) + DELTA * box_mass
             dr.eval(fu_tab, g_tab)
-            ln, r, _, _ = lanes_of(J, lanes, f, disk)
+            # a slice (a chord) spans at most this many lattice cells: the u (v) bisection
+            # needs no more steps than that
+            wide_u = float(dr.max(f[1] - f[0])[0]) / T + 2.0 if lanes else 2.0
+            wide_v = float(dr.max(f[3] - f[2])[0]) + 2.0 if lanes else 2.0
+            n_steps = tuple(int(np.ceil(np.log2(w))) + 1 for w in (wide_u, wide_v))
+            return (f, disk, dr.arange(mi.UInt32, lanes), fu_tab, g_tab, n_steps)
+
+        def prepare_table(box, factors=None):
+            """Per lane (one fixed box each), in memory: the cumulative masses of the J = terms ×
+            T (term, slice) pairs over the lane's :func:`factor_tables` (``factors``: those
+            of the same boxes, built before; else built here), so a sample reads them with
+            a few gathers."""
+            f, disk, lane, fu_tab, g_tab, n_steps = factor_tables(box) if factors is None else factors
+            ln, r, _, _ = lanes_of(J, dr.width(lane), f, disk)
             c = r // T
             kk = r - c * T
             pu = pick([mi.UInt32(p_u) for p_u, _ in parts], c)
@@ -864,11 +895,6 @@ class ProductWindow:
             dr.eval(cum)
             total = dr.gather(F64, cum, lane * J + (J - 1))
             dr.eval(total)
-            # a slice (a chord) spans at most this many lattice cells: the u (v) bisection
-            # needs no more steps than that
-            wide_u = float(dr.max(f[1] - f[0])[0]) / T + 2.0 if lanes else 2.0
-            wide_v = float(dr.max(f[3] - f[2])[0]) + 2.0 if lanes else 2.0
-            n_steps = tuple(int(np.ceil(np.log2(w))) + 1 for w in (wide_u, wide_v))
             return (f, disk, lane, fu_tab, g_tab, cum, total, n_steps)
 
         def density_table(u, fu, fv, state, own=None):

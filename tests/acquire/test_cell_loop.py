@@ -351,3 +351,36 @@ def test_box_tables_are_kept_for_the_same_boxes_only(mi, projector):
     assert np.array_equal(second, run(0.9, 2)) and not np.array_equal(first, second)
     transmittance._box_tables.clear()
     assert np.array_equal(other, run(0.5, 2))
+
+
+def test_box_tables_of_the_other_sign_share_the_factor_tables(mi, projector):
+    """The negative image of a filter position draws on the same boxes and 1D tables as its
+    positive one: its tables reuse the positive's factor tables (the u CDFs at the knots, the
+    chord shares: the very arrays) and add only its own cumulative masses, and its estimate
+    is bit for bit the one with every table built afresh. Another position (other 1D tables'
+    origin) builds its own."""
+    from nearfield.acquire import transmittance
+    kernel, sf, FT = projector
+    g = CellGrid((-0.30, -0.30), (0.025, 0.025), (24, 24), 0.9)
+
+    def run(sign, centre=(0.0, 0.0)):
+        ft = FT.for_position(sf, sign, centre, (0.01, 0.01))
+        return cell_irradiance(mi, kernel, g, ft, Z_S, spp=16, seed=3, sampler="sobol", window="rect").mean
+
+    def tables():
+        return [v[1] for v in transmittance._box_tables.values()]
+
+    transmittance._box_tables.clear()
+    run("positive")
+    positive = tables()
+    negative = run("negative")
+    built = tables()[len(positive):]
+    assert len(built) == len(positive) > 0
+    for a, b in zip(positive, built):
+        assert a[3] is b[3] and a[4] is b[4]                 # u CDFs at the knots, chord shares
+        assert a[5] is not b[5]                              # the sign terms' cumulative masses
+    transmittance._box_tables.clear()
+    assert np.array_equal(negative, run("negative"))
+    run("positive", (0.01, 0.0))
+    moved = tables()[-1]
+    assert all(moved[3] is not a[3] for a in tables()[:-1])
