@@ -36,6 +36,7 @@ from pathlib import Path
 import click
 import numpy as np
 
+from nearfield.backend import tune_allocator
 from nearfield.cluster import check_cluster_options, open_client
 from nearfield.errors import (ERROR_CLASSES, EXIT_FAILURE, EXIT_INTERRUPTED, EXIT_USAGE, BackendError,
                               ConfigError, FormatError, NearfieldError)
@@ -159,6 +160,7 @@ def _fail(e: BaseException, message: str, code: int):
 class _Group(click.Group):
     def main(self, *args, **kwargs):
         _python_sigint()
+        tune_allocator()
         with warnings.catch_warnings(record=True) as caught:
             warnings.simplefilter("default")
             failed = True

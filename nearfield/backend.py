@@ -13,6 +13,8 @@ Everything that decides *how* nearfield computes lives here:
   else ``scalar_*`` with a :class:`SlowBackendWarning` (scalar variants are
   40-300x slower: a last resort);
 * which OpenGL implementation a headless context gets (:func:`gl_renderer_info`);
+* how glibc's allocator keeps freed memory for the host side of long runs
+  (:func:`tune_allocator`, called by the CLI and by cluster workers);
 * a report of all of it for ``nearfield info`` and bug reports
   (:func:`system_info`, :func:`format_system_info`).
 
@@ -271,6 +273,36 @@ def configure_llvm() -> Path | None:
 # --------------------------------------------------------------------------- #
 # Dr.Jit backends and Mitsuba variants
 # --------------------------------------------------------------------------- #
+
+
+#: glibc malloc settings of :func:`tune_allocator` [bytes]: allocations below the mmap
+#: threshold come from the heap, and up to the trim threshold of free memory at its top is
+#: kept for the next ones
+MALLOC_MMAP_THRESHOLD = 32 << 20
+MALLOC_TRIM_THRESHOLD = 128 << 20
+
+
+def tune_allocator() -> bool:
+    """Let glibc keep freed numpy temporaries of a few MB for reuse; True where it applied
+    (Linux with glibc), False elsewhere (nothing changes).
+
+    glibc serves an allocation above its mmap threshold (128 KiB at first) with pages of its
+    own and hands them back at free, so every new temporary of the host side (a 300² image's
+    per-pixel sums are 2 MB) is zero-filled page by page again: max(sq − mean², 0) on
+    90 000 × 3 float64 values took 1.9 ms, against 0.34 ms with these settings. Memory freed
+    by the process stays with it, up to :data:`MALLOC_TRIM_THRESHOLD` above what is in use.
+    A process-wide setting: the CLI and the cluster workers call it, importing the library
+    does not."""
+    import ctypes
+    if platform.system() != "Linux" or platform.libc_ver()[0] != "glibc":
+        return False
+    try:
+        libc = ctypes.CDLL("libc.so.6")
+    except OSError:
+        return False
+    m_trim_threshold, m_mmap_threshold = -1, -3          # <malloc.h>
+    return bool(libc.mallopt(m_mmap_threshold, MALLOC_MMAP_THRESHOLD)) and \
+        bool(libc.mallopt(m_trim_threshold, MALLOC_TRIM_THRESHOLD))
 
 
 def _drjit():

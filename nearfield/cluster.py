@@ -215,13 +215,16 @@ _setup_done = False
 
 
 def worker_setup() -> None:
-    """Once per worker process: Dr.Jit's thread pool sized by :data:`THREADS_ENV` (set by
-    :func:`open_client` for a local cluster; a worker started by hand keeps Dr.Jit's
-    default, one thread per core)."""
+    """Once per worker process: glibc's allocator keeps freed temporaries
+    (:func:`~nearfield.backend.tune_allocator`), and Dr.Jit's thread pool is sized by
+    :data:`THREADS_ENV` (set by :func:`open_client` for a local cluster; a worker started by
+    hand keeps Dr.Jit's default, one thread per core)."""
     global _setup_done
     if _setup_done:
         return
     _setup_done = True
+    from .backend import tune_allocator
+    tune_allocator()
     n = os.environ.get(THREADS_ENV)
     if n:
         from .backend import configure_llvm

@@ -296,3 +296,46 @@ def test_format_system_info_small() -> None:
         "flag:        yes",
         "gl.renderer: x",
     ]
+
+
+_MMAPPED_BYTES = """
+import ctypes, sys
+import numpy as np
+import nearfield.backend as backend
+
+
+class MallInfo2(ctypes.Structure):
+    _fields_ = [(name, ctypes.c_size_t) for name in
+                ("arena", "ordblks", "smblks", "hblks", "hblkhd", "usmblks", "fsmblks", "uordblks",
+                 "fordblks", "keepcost")]
+
+
+libc = ctypes.CDLL("libc.so.6")
+libc.mallinfo2.restype = MallInfo2
+tuned = sys.argv[1] == "tuned" and backend.tune_allocator()
+before = libc.mallinfo2().hblkhd
+a = np.ones(4 << 20, np.uint8)                  # 4 MiB: above glibc's starting mmap threshold
+print(tuned, libc.mallinfo2().hblkhd - before)
+"""
+
+
+@pytest.mark.skipif(platform.system() != "Linux" or platform.libc_ver()[0] != "glibc", reason="glibc only")
+def test_tuned_allocator_serves_temporaries_of_a_few_mb_from_the_heap():
+    """A fresh process gives a 4 MiB array pages of their own (glibc's mmap threshold starts at
+    128 KiB); after :func:`tune_allocator` the heap serves it, so freeing it keeps the pages
+    for the next temporary."""
+    out = {}
+    for mode in ("default", "tuned"):
+        done = subprocess.run([sys.executable, "-c", _MMAPPED_BYTES, mode], capture_output=True, text=True,
+                              timeout=120, check=True)
+        tuned, mmapped = done.stdout.split()
+        out[mode] = (tuned == "True", int(mmapped))
+    assert out["default"] == (False, out["default"][1]) and out["default"][1] >= 4 << 20
+    assert out["tuned"] == (True, 0)
+
+
+def test_tune_allocator_does_nothing_without_glibc(monkeypatch):
+    monkeypatch.setattr(backend.platform, "libc_ver", lambda *a, **k: ("", ""))
+    assert backend.tune_allocator() is False
+    monkeypatch.setattr(backend.platform, "system", lambda: "Darwin")
+    assert backend.tune_allocator() is False
