@@ -690,3 +690,16 @@ def test_rect_window_flashlight_unbiased_against_tile(mi, bell, centre):
     runs = {w: [cell_irradiance(mi, k, g, ft, 0.005, spp=256, seed=s, window=w) for s in (201, 202)]
             for w in ("tile", "rect")}
     _assert_rect_agrees_with_tile_and_is_tighter(runs, floor=0.01)
+
+
+def test_channel_mean_is_numpys_mean_to_the_bit():
+    """The noise statistic's channel mean sums whole columns in numpy's order for 3 channels:
+    the same bits as ``mean(axis=-1)`` over values spanning 1e-300 … 1e300 (zeros included);
+    other channel counts use numpy's mean."""
+    from nearfield.acquire.estimator import _channel_mean
+    rng = np.random.default_rng(4)
+    a = rng.random((5000, 3)) * 10.0 ** rng.integers(-300, 300, (5000, 3))
+    a[::7, 1] = 0.0
+    assert np.array_equal(_channel_mean(a), a.mean(axis=-1))
+    b = rng.random((50, 4))
+    assert np.array_equal(_channel_mean(b), b.mean(axis=-1))
