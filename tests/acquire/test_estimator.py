@@ -544,6 +544,14 @@ def test_product_window_pdf_is_normalised_and_consistent(mi, bell):
         assert np.std(w[w > 0]) / np.mean(w[w > 0]) < 0.05
 
 
+def _midpoint_over_box_disk(fn, box, m=1600):
+    """∫ fn over box ∩ disk, box = (u0, u1, v0, v1, (c_u, c_v, R)), by an m × m midpoint rule."""
+    U, V = np.meshgrid(box[0] + (np.arange(m) + 0.5) * (box[1] - box[0]) / m,
+                       box[2] + (np.arange(m) + 0.5) * (box[3] - box[2]) / m)
+    disk = np.hypot(U - box[4][0], V - box[4][1]) <= box[4][2]
+    return np.where(disk, fn(U, V), 0.0).mean() * (box[1] - box[0]) * (box[3] - box[2])
+
+
 def _box_samples(mi, pw, box, n, seed, per_lane):
     """(u, v, pdf of the draw, pdf re-evaluated) of n draws from ``pw`` in ``box`` =
     (u0, u1, v0, v1, (c_u, c_v, R)): one box per lane (the cell loop's tables) or
@@ -594,11 +602,7 @@ def test_box_tables_are_unbiased_and_follow_the_chord(mi, bell, sign):
         spread[per_lane] = np.std(w) / np.mean(w)
         if per_lane:
             est, err = w.mean(), w.std() / math.sqrt(n)
-    m = 1600
-    U, V = np.meshgrid(box[0] + (np.arange(m) + 0.5) * (box[1] - box[0]) / m,
-                       box[2] + (np.arange(m) + 0.5) * (box[3] - box[2]) / m)
-    disk = np.hypot(U - box[4][0], V - box[4][1]) <= box[4][2]
-    ref = np.where(disk, ft.value(U, V), 0.0).mean() * (box[1] - box[0]) * (box[3] - box[2])
+    ref = _midpoint_over_box_disk(ft.value, box)
     assert abs(est - ref) < 4 * err + 1e-3 * abs(ref)
     assert spread[True] < 0.8 * spread[False]
 
@@ -628,11 +632,7 @@ def test_box_tables_density_of_the_drawn_branch_with_four_sign_terms(mi, bell):
         assert ok.mean() > 0.99 and ((p > 0) == ok).mean() > 0.999
         assert np.mean(np.abs(p[ok] - p2[ok]) <= 1e-4 * p2[ok]) > 0.99
         w = np.where(p > 0, np.abs(ft.value(u, v)) / np.where(p > 0, p, 1.0), 0.0)
-        m = 1600
-        U, V = np.meshgrid(box[0] + (np.arange(m) + 0.5) * (box[1] - box[0]) / m,
-                           box[2] + (np.arange(m) + 0.5) * (box[3] - box[2]) / m)
-        disk = np.hypot(U - box[4][0], V - box[4][1]) <= box[4][2]
-        ref = np.where(disk, np.abs(ft.value(U, V)), 0.0).mean() * (box[1] - box[0]) * (box[3] - box[2])
+        ref = _midpoint_over_box_disk(lambda a, b: np.abs(ft.value(a, b)), box)
         assert abs(w.mean() - ref) < 4 * w.std() / math.sqrt(n) + 1e-3 * ref
 
 
