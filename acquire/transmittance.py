@@ -398,7 +398,9 @@ BOX_SLICES = 64
 #: most lanes whose box tables (≈ 3 kB each at 64 slices) one call builds
 BOX_TABLE_LANES = 1 << 15
 #: most lanes whose box tables are kept for the next round of the same image (its boxes are
-#: the same every round, and building the tables costs about a third of a 64-spp round)
+#: the same every round, and building the tables costs about a third of a 64-spp round) and
+#: for the other sign of its filter position (the same boxes: it shares their factor tables;
+#: a lane counts once per sign, so shared tables are counted twice)
 BOX_TABLES_KEPT = 1 << 16
 _box_tables: "OrderedDict[tuple, tuple]" = OrderedDict()
 _box_tables_lock = threading.Lock()
