@@ -215,7 +215,7 @@ class IrradianceEstimate:
 
     mean: np.ndarray
     stderr: np.ndarray
-    samples: int           # samples (paths) traced in all
+    samples: int           # samples (paths) traced in all (cells no light reaches are not traced)
     spp: int = 0           # samples per cell in all rounds (0: not a per-cell sampled estimate)
     rounds: int = 1        # independent rounds merged (≥ 2: stderr from their spread)
 
@@ -528,17 +528,20 @@ def _integrand(mi, dr, source_kernel, smp, t_of, z_s: float, response_exponent: 
 
 def _accumulate(chunk_sums, n: int, spp: int, per: int) -> IrradianceEstimate:
     """The estimate of n cells from chunks of ``per`` cells: ``chunk_sums(c, start, m)`` →
-    (m, 6) float64 sums of f and f² (RGB) over the ``spp`` samples of each of the cells
-    start … start + m − 1 (chunk c). mean = Σf/spp, stderr = √((Σf²/spp − mean²)/spp)."""
+    ((m, 6) float64 sums of f and f² (RGB) over the ``spp`` samples of each of the cells
+    start … start + m − 1 (chunk c), the number of those cells it traced). mean = Σf/spp,
+    stderr = √((Σf²/spp − mean²)/spp); samples: the traced cells × spp."""
     mean = np.empty((n, 3))
     sq = np.empty((n, 3))
+    traced = 0
     for c, start in enumerate(range(0, n, per)):
         m = min(per, n - start)
-        block = chunk_sums(c, start, m)
+        block, cells = chunk_sums(c, start, m)
+        traced += cells
         mean[start:start + m] = block[:, :3] / spp
         sq[start:start + m] = block[:, 3:] / spp
     var = np.maximum(sq - mean ** 2, 0.0)
-    return IrradianceEstimate(mean, np.sqrt(var / spp), n * spp, spp)
+    return IrradianceEstimate(mean, np.sqrt(var / spp), traced * spp, spp)
 
 
 def _lane_sums(mi, dr, smp, spp: int, seed: int, point_of, dens, sample):
@@ -556,7 +559,7 @@ def _lane_sums(mi, dr, smp, spp: int, seed: int, point_of, dens, sample):
         dr.eval(*lanes)
         sums = [dr.block_sum(x, spp, mode="evaluated") for x in lanes]
         dr.eval(*sums)
-        return np.stack([np.asarray(s, np.float64) for s in sums], axis=-1)
+        return np.stack([np.asarray(s, np.float64) for s in sums], axis=-1), m
     return chunk_sums
 
 
@@ -604,10 +607,11 @@ class _CellLoop:
         return cls(mi, smp, spp, seed, sample, st, point_of, receiver.region(mi), box_region, patch_regions,
                    "y_first" if y_first else "point", receiver.z)
 
-    def chunk_sums(self, c: int, start: int, m: int) -> np.ndarray:
-        """(m, 6) sums of f and f² over the points of the cells start … start + m − 1 (chunk c,
-        its scrambles); each cell's rectangle and box on S are computed once, here, for both
-        its group and its footprint."""
+    def chunk_sums(self, c: int, start: int, m: int) -> tuple[np.ndarray, int]:
+        """((m, 6) sums of f and f² over the points of the cells start … start + m − 1 (chunk
+        c, its scrambles), the number of those cells traced: the dark ones are not); each
+        cell's rectangle and box on S are computed once, here, for both its group and its
+        footprint."""
         import drjit as dr
         mi = self.mi
         rect = box = None
@@ -626,7 +630,7 @@ class _CellLoop:
                 self.smp.seed_cells(chunk_seed(self.seed, c), idx)
                 block[local] = _cell_loop(mi, dr, self.smp, self.spp, len(local),
                                           self._sampler(mode, idx, start, rect, box))
-        return block
+        return block, sum(len(cells) for cells, _ in groups)
 
     def _sampler(self, mode: str, idx, start: int, rect, box):
         """sample_at(ξ) → f for the chunk's cells ``idx`` drawing in ``mode``

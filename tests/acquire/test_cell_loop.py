@@ -384,3 +384,18 @@ def test_box_tables_of_the_other_sign_share_the_factor_tables(mi, projector):
     run("positive", (0.01, 0.0))
     moved = tables()[-1]
     assert all(moved[3] is not a[3] for a in tables()[:-1])
+
+
+def test_samples_count_the_traced_cells_only(mi, projector):
+    """The cell loop leaves out the cells no light reaches; ``samples`` counts what it traced:
+    a multiple of spp, below cells × spp where the beam misses some of the receiver, and at
+    least spp for every cell that received light. One lane per point traces every cell."""
+    kernel, sf, FT = projector
+    ft = FT.for_position(sf, "positive", (0.0, 0.0), (0.01, 0.01))
+    g = CellGrid((-0.60, -0.60), (0.05, 0.05), (24, 24), 0.9)
+    spp = 16
+    est = cell_irradiance(mi, kernel, g, ft, Z_S, spp=spp, seed=3, sampler="sobol", window="rect")
+    lit = int(np.count_nonzero(est.mean.max(axis=-1) > 0))
+    assert est.samples % spp == 0 and lit * spp <= est.samples < g.count * spp
+    points = cell_irradiance(mi, kernel, g, ft, Z_S, spp=spp, seed=3, sampler="sobol", window="rect", loop=False)
+    assert points.samples == g.count * spp
